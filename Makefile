@@ -1,0 +1,38 @@
+# frtc developer commands. `make setup` once, then `make demo`, `make test`.
+PYTHON ?= $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || ls /root/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.12 2>/dev/null | head -n1)
+VENV := .venv
+BIN := $(VENV)/bin
+export HF_HUB_OFFLINE := 1
+export MUJOCO_GL ?= egl
+
+.PHONY: setup test test-fast lint format typecheck bench demo demo-quick sample clean
+
+setup:  ## create .venv with python3.12 and install frtc (editable, dev extra)
+	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -e ".[dev]"
+
+test:  ## the whole suite: unit + integration + slow (what CI runs)
+	$(BIN)/python -m pytest -q
+
+test-fast:  ## unit tests only
+	$(BIN)/python -m pytest -q -m "not integration and not slow"
+
+lint:  ## ruff lint + format check, mypy on the packages
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+format:
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench:  ## benchmarks (never in CI): ratios against a same-process baseline
+	$(BIN)/python -m benchmarks.run
+
+sample:  ## convert a synthetic teleop recording that frtc generates itself
+	$(BIN)/python -m frtc_data.testing.sample outputs/sample
+
+clean:
+	rm -rf outputs .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""frtc data pipeline: conversion, latent cache, delay sampler, simulation."""

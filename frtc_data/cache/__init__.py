@@ -1,0 +1,1 @@
+"""The latent cache: frozen-encoder latents stored as memmaps for fast random access."""

@@ -1,0 +1,218 @@
+"""On-disk layout of a latent cache (DESIGN.md, "Latent cache"), in one place.
+
+::
+
+    manifest.json            CacheManifest (format version, encoder, dataset fingerprint, ...)
+    latents/<camera>.npy     [N_frames, T, D] float16 | bfloat16 (stored as uint16 bits)
+    state.npy, action.npy    [N_frames, S] / [N_frames, A] float32
+    episode_index.npy        [N_frames] int64
+    frame_index.npy          [N_frames] int64 (frame within its episode)
+    stats.json               per-dimension statistics of state, action and latents
+
+Frames are stored in dataset order; episode ``e`` occupies rows
+``[start, start + length)``. ``T = gh * gw`` tokens on a row-major grid.
+bfloat16 latents are stored as their raw uint16 bit patterns (numpy has no bfloat16);
+:meth:`LatentCache.latents_as_float32` decodes either dtype.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+STATS = "stats.json"
+LATENT_DIR = "latents"
+LATENT_DTYPES = ("float16", "bfloat16")
+
+
+@dataclass
+class EncoderIdentity:
+    """Which frozen encoder produced the latents."""
+
+    name: str  # registry name, e.g. "pixels", "demo", "smolvla", "pi05"
+    config: dict[str, Any]  # the encoder's JSON-able construction config
+    weights_sha256: str  # digest of the weights ("" for weight-free encoders)
+
+
+@dataclass
+class CameraSpec:
+    """One camera's latent layout."""
+
+    key: str  # dataset feature key, e.g. "observation.images.front"
+    grid: list[int]  # [gh, gw]; tokens T = gh * gw, row-major
+    dim: int  # latent width D
+    dtype: str  # "float16" | "bfloat16"
+
+    @property
+    def tokens(self) -> int:
+        """Number of tokens T = gh * gw."""
+        return int(self.grid[0] * self.grid[1])
+
+
+@dataclass
+class EpisodeSpan:
+    """Rows ``[start, start + length)`` of every array belong to dataset episode ``index``."""
+
+    index: int
+    start: int
+    length: int
+
+
+@dataclass
+class CacheManifest:
+    """Everything needed to trust and read a cache."""
+
+    encoder: EncoderIdentity
+    dataset_fingerprint: str
+    fps: float
+    cameras: list[CameraSpec]
+    episodes: list[EpisodeSpan]
+    complete_episodes: list[int] = field(default_factory=list)
+    state_dim: int = 0
+    action_dim: int = 0
+    format_version: int = FORMAT_VERSION
+
+    @property
+    def num_frames(self) -> int:
+        """Total rows over all episodes."""
+        return sum(e.length for e in self.episodes)
+
+    @property
+    def is_complete(self) -> bool:
+        """True when every episode has been written."""
+        return set(self.complete_episodes) >= {e.index for e in self.episodes}
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-able dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> CacheManifest:
+        """Inverse of :meth:`to_json`."""
+        version = int(data.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise FrtcUserError(
+                f"latent cache format version {version} is not supported (expected "
+                f"{FORMAT_VERSION}): rebuild it with 'frtc-data cache-latents'"
+            )
+        return cls(
+            encoder=EncoderIdentity(**data["encoder"]),
+            dataset_fingerprint=data["dataset_fingerprint"],
+            fps=float(data["fps"]),
+            cameras=[CameraSpec(**c) for c in data["cameras"]],
+            episodes=[EpisodeSpan(**e) for e in data["episodes"]],
+            complete_episodes=[int(i) for i in data.get("complete_episodes", [])],
+            state_dim=int(data.get("state_dim", 0)),
+            action_dim=int(data.get("action_dim", 0)),
+            format_version=version,
+        )
+
+
+def storage_dtype(latent_dtype: str) -> np.dtype:
+    """numpy dtype used on disk for a latent dtype name."""
+    if latent_dtype == "float16":
+        return np.dtype(np.float16)
+    if latent_dtype == "bfloat16":
+        return np.dtype(np.uint16)
+    raise FrtcUserError(f"latent dtype '{latent_dtype}' is not one of {', '.join(LATENT_DTYPES)}")
+
+
+def bfloat16_bits_to_float32(bits: np.ndarray) -> np.ndarray:
+    """Decode uint16 bfloat16 bit patterns to float32 (same shape)."""
+    return (bits.astype(np.uint32) << 16).view(np.float32)
+
+
+def float32_to_bfloat16_bits(values: np.ndarray) -> np.ndarray:
+    """Round float32 to bfloat16 (round-to-nearest-even) and return the uint16 bits."""
+    as_int = np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
+    rounding = ((as_int >> 16) & 1) + 0x7FFF
+    return ((as_int + rounding) >> 16).astype(np.uint16)
+
+
+def latent_path(root: Path, camera_key: str) -> Path:
+    """Memmap file of one camera."""
+    return root / LATENT_DIR / f"{camera_key}.npy"
+
+
+def read_manifest(root: Path) -> CacheManifest:
+    """Load ``manifest.json`` with a clear error when the folder is not a cache."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise FrtcUserError(
+            f"{root} is not a latent cache (no {MANIFEST}): build one with 'frtc-data cache-latents'"
+        )
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise FrtcUserError(f"{path} is corrupt ({err}): rebuild the cache") from err
+    return CacheManifest.from_json(data)
+
+
+def write_manifest(root: Path, manifest: CacheManifest) -> None:
+    """Write ``manifest.json`` atomically (temp file + rename)."""
+    path = Path(root) / MANIFEST
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest.to_json(), indent=2))
+    tmp.replace(path)
+
+
+class LatentCache:
+    """Read-only, zero-copy view of a cache directory.
+
+    Attributes (all memmaps, rows in dataset order):
+        latents: dict camera key -> [N, T, D] (float16, or uint16 bfloat16 bits)
+        state: [N, S] float32;  action: [N, A] float32
+        episode_index, frame_index: [N] int64
+    """
+
+    def __init__(self, root: str | Path, *, require_complete: bool = True) -> None:
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        if require_complete and not self.manifest.is_complete:
+            missing = sorted(
+                {e.index for e in self.manifest.episodes} - set(self.manifest.complete_episodes)
+            )
+            raise FrtcUserError(
+                f"latent cache {self.root} is incomplete ({len(missing)} episodes missing, e.g. "
+                f"{missing[:5]}): run 'frtc-data cache-latents' again to finish it"
+            )
+        self.latents = {
+            cam.key: np.load(latent_path(self.root, cam.key), mmap_mode="r")
+            for cam in self.manifest.cameras
+        }
+        self.state = np.load(self.root / "state.npy", mmap_mode="r")
+        self.action = np.load(self.root / "action.npy", mmap_mode="r")
+        self.episode_index = np.load(self.root / "episode_index.npy", mmap_mode="r")
+        self.frame_index = np.load(self.root / "frame_index.npy", mmap_mode="r")
+
+    @property
+    def cameras(self) -> list[str]:
+        """Camera keys in manifest order."""
+        return [c.key for c in self.manifest.cameras]
+
+    def camera(self, key: str) -> CameraSpec:
+        """The spec of one camera."""
+        for cam in self.manifest.cameras:
+            if cam.key == key:
+                return cam
+        raise FrtcUserError(f"camera '{key}' is not in the cache (it has: {', '.join(self.cameras)})")
+
+    def stats(self) -> dict[str, Any]:
+        """Contents of ``stats.json`` (empty dict when absent)."""
+        path = self.root / STATS
+        return json.loads(path.read_text()) if path.is_file() else {}
+
+    def latents_as_float32(self, key: str, rows: np.ndarray) -> np.ndarray:
+        """Gather ``rows`` of camera ``key`` as float32 ``[len(rows), T, D]``."""
+        raw = self.latents[key][rows]
+        if self.camera(key).dtype == "bfloat16":
+            return bfloat16_bits_to_float32(raw)
+        return raw.astype(np.float32)

@@ -1,0 +1,1 @@
+"""Command-line entry points of ``frtc-data``: one module per verb."""

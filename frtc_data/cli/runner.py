@@ -1,0 +1,60 @@
+"""Shared CLI plumbing: verb registry, user-error handling, ``--debug``.
+
+Each verb module exposes ``HELP`` (one line), ``EXAMPLE`` (a command line),
+``add_arguments(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import traceback
+from collections.abc import Sequence
+from types import ModuleType
+
+from frtc_data.errors import FrtcUserError
+
+USER_ERROR_EXIT = 2
+
+
+def _load_verb(module_path: str) -> ModuleType:
+    return importlib.import_module(module_path)
+
+
+def build_parser(prog: str, description: str, verbs: dict[str, str]) -> argparse.ArgumentParser:
+    """Build a parser with one sub-command per entry of ``verbs`` (name -> module path)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    sub.required = True
+    for name, module_path in verbs.items():
+        module = _load_verb(module_path)
+        verb_parser = sub.add_parser(
+            name,
+            help=module.HELP,
+            description=module.HELP,
+            epilog=f"example:\n  {module.EXAMPLE}",
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        verb_parser.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+        module.add_arguments(verb_parser)
+        verb_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen verb; user errors become one line and exit 2."""
+    args = parser.parse_args(argv)
+    debug = bool(getattr(args, "debug", False)) or os.environ.get("FRTC_DEBUG") == "1"
+    try:
+        return int(args._run(args) or 0)
+    except FrtcUserError as err:
+        if debug:
+            traceback.print_exc()
+        print(f"{parser.prog}: error: {err}", file=sys.stderr)
+        return USER_ERROR_EXIT
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,1 @@
+"""Frozen image encoders: uint8 frames -> latent token grids, chosen by name."""

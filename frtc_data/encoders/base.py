@@ -1,0 +1,79 @@
+"""The frozen-encoder contract and its registry.
+
+An encoder maps uint8 frames ``[B, H, W, 3]`` (RGB) of one camera to latents
+``[B, T, D]`` on a row-major ``gh x gw`` grid (``T = gh * gw``): exactly the tensor the
+policy consumes at the point where frtc swaps in a predicted latent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from frtc_data.cache.format import EncoderIdentity
+from frtc_data.errors import FrtcUserError, did_you_mean
+
+
+class FrozenEncoder(Protocol):
+    """A frozen vision encoder (no gradients, eval mode)."""
+
+    name: str
+    grid: tuple[int, int]  # (gh, gw)
+    dim: int  # D
+
+    def identity(self) -> EncoderIdentity:
+        """Name, JSON config and weights digest (recorded in cache manifests)."""
+        ...
+
+    def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` frames of ``camera`` -> float32 latents ``[B, T, D]``."""
+        ...
+
+    def to(self, device: torch.device | str) -> FrozenEncoder:
+        """Move to ``device``; returns self."""
+        ...
+
+
+EncoderBuilder = Callable[..., FrozenEncoder]
+_ENCODERS: dict[str, EncoderBuilder] = {}
+# modules that register encoders when imported (kept lazy: heavy backends import LeRobot)
+_ENCODER_MODULES = {
+    "pixels": "frtc_data.encoders.pixels",
+    "demo": "frtc_data.encoders.demo",
+    "smolvla": "frtc_data.encoders.smolvla",
+    "pi05": "frtc_data.encoders.pi05",
+}
+
+
+def register_encoder(name: str) -> Callable[[EncoderBuilder], EncoderBuilder]:
+    """Decorator registering ``builder(checkpoint: Path | None, **options)`` under ``name``."""
+
+    def wrap(builder: EncoderBuilder) -> EncoderBuilder:
+        _ENCODERS[name] = builder
+        return builder
+
+    return wrap
+
+
+def encoder_names() -> list[str]:
+    """All known encoder names."""
+    return sorted(_ENCODER_MODULES)
+
+
+def build_encoder(name: str, checkpoint: str | Path | None = None, **options: Any) -> FrozenEncoder:
+    """Build the encoder registered as ``name`` (importing its module on first use)."""
+    if name not in _ENCODERS:
+        module = _ENCODER_MODULES.get(name)
+        if module is None:
+            raise FrtcUserError(
+                f"unknown encoder '{name}'{did_you_mean(name, _ENCODER_MODULES)}; "
+                f"choose one of {', '.join(encoder_names())}"
+            )
+        import importlib
+
+        importlib.import_module(module)
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    return _ENCODERS[name](ckpt, **options)

@@ -1,0 +1,1 @@
+"""Readers for teleop recordings: ROS1 bags, ROS2 bag folders, standalone MCAP."""

@@ -1,0 +1,1 @@
+"""frtc trainer: frozen policies, adapter, losses, training loop."""

@@ -1,0 +1,1 @@
+"""Frozen flow-matching policies behind one protocol (demo, SmolVLA, pi0.5)."""

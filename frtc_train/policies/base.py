@@ -1,0 +1,95 @@
+"""The frozen-policy contract (DESIGN.md, "Frozen policies") and its registry.
+
+Flow time (as LeRobot and openpi): ``x_tau = tau * eps + (1 - tau) * A``; tau = 1 is
+noise, tau = 0 is data; the velocity target is ``u = eps - A``; the one-step estimate
+is ``A_hat = x_tau - tau * v(x_tau, tau | context)``.
+
+Units: ``state`` and the chunks returned by ``sample`` are in raw dataset units.
+``x_tau``, ``noise`` and ``v`` live in the policy's own (normalised) action space,
+the space its flow is defined in; ``to_policy_actions`` / ``from_policy_actions`` map
+raw chunks into and out of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from frtc_data.errors import FrtcUserError, did_you_mean
+
+Latents = dict[str, torch.Tensor]  # camera key -> [B, T, D]
+
+
+class FrozenPolicy(Protocol):
+    """A frozen flow-matching action-chunk policy with an entry point for latents."""
+
+    cameras: list[str]  # camera keys in the policy's order
+    chunk_size: int  # H
+    action_dim: int  # A (raw)
+    state_dim: int  # S (raw)
+
+    def encode(self, images: dict[str, torch.Tensor]) -> Latents:
+        """uint8 ``[B, H, W, 3]`` per camera -> latents ``[B, T, D]`` per camera."""
+        ...
+
+    def velocity(
+        self, x_tau: torch.Tensor, tau: torch.Tensor, latents: Latents, state: torch.Tensor
+    ) -> torch.Tensor:
+        """Flow field at one tau: ``x_tau [B, H, A'], tau [B], state [B, S]`` -> ``v [B, H, A']``."""
+        ...
+
+    def sample(
+        self, latents: Latents, state: torch.Tensor, noise: torch.Tensor, steps: int
+    ) -> torch.Tensor:
+        """Euler-integrate from ``noise [B, H, A']`` (tau 1 -> 0): raw chunk ``[B, H, A]``."""
+        ...
+
+    def to_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """Raw chunk ``[B, H, A]`` -> the flow's action space ``[B, H, A']``."""
+        ...
+
+    def from_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`to_policy_actions`."""
+        ...
+
+
+PolicyBuilder = Callable[..., FrozenPolicy]
+_POLICIES: dict[str, PolicyBuilder] = {}
+_POLICY_MODULES = {
+    "demo": "frtc_train.policies.demo",
+    "smolvla": "frtc_train.policies.smolvla",
+    "pi05": "frtc_train.policies.pi05",
+}
+
+
+def register_policy(name: str) -> Callable[[PolicyBuilder], PolicyBuilder]:
+    """Decorator registering ``builder(checkpoint: Path, **options)`` under ``name``."""
+
+    def wrap(builder: PolicyBuilder) -> PolicyBuilder:
+        _POLICIES[name] = builder
+        return builder
+
+    return wrap
+
+
+def policy_names() -> list[str]:
+    """All known policy backends."""
+    return sorted(_POLICY_MODULES)
+
+
+def build_policy(name: str, checkpoint: str | Path, **options: Any) -> FrozenPolicy:
+    """Load the frozen policy ``name`` from a local checkpoint folder."""
+    if name not in _POLICIES:
+        module = _POLICY_MODULES.get(name)
+        if module is None:
+            raise FrtcUserError(
+                f"unknown policy backend '{name}'{did_you_mean(name, _POLICY_MODULES)}; "
+                f"choose one of {', '.join(policy_names())}"
+            )
+        import importlib
+
+        importlib.import_module(module)
+    return _POLICIES[name](Path(checkpoint), **options)
