@@ -205,6 +205,31 @@ class LatentCache:
                 return cam
         raise FrtcUserError(f"camera '{key}' is not in the cache (it has: {', '.join(self.cameras)})")
 
+    def require_match(
+        self, *, dataset_fingerprint: str | None = None, encoder: EncoderIdentity | None = None
+    ) -> None:
+        """Refuse (FrtcUserError) a cache built from another dataset or another encoder.
+
+        ``dataset_fingerprint``: see :func:`frtc_data.cache.fingerprint.dataset_fingerprint`;
+        ``encoder``: the identity of the encoder the latents will be used with.
+        """
+        rebuild = "rebuild it with 'frtc-data cache-latents' or point at the matching cache"
+        if dataset_fingerprint is not None and dataset_fingerprint != self.manifest.dataset_fingerprint:
+            raise FrtcUserError(
+                f"latent cache {self.root} was built from a different dataset (fingerprint "
+                f"{self.manifest.dataset_fingerprint[:15]}…, dataset has {dataset_fingerprint[:15]}…): "
+                f"{rebuild}"
+            )
+        if encoder is not None:
+            mine = json.loads(json.dumps(asdict(self.manifest.encoder)))
+            theirs = json.loads(json.dumps(asdict(encoder)))
+            if mine != theirs:
+                differs = [k for k in ("name", "config", "weights_sha256") if mine[k] != theirs[k]]
+                raise FrtcUserError(
+                    f"latent cache {self.root} was built with encoder '{mine['name']}', which "
+                    f"differs from '{theirs['name']}' in {', '.join(differs)}: {rebuild}"
+                )
+
     def stats(self) -> dict[str, Any]:
         """Contents of ``stats.json`` (empty dict when absent)."""
         path = self.root / STATS

@@ -1,0 +1,237 @@
+"""``cache-latents`` as a library call: dataset + frozen encoder -> latent cache folder."""
+
+from __future__ import annotations
+
+import errno
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from frtc_data.cache import distributed
+from frtc_data.cache.fingerprint import dataset_fingerprint
+from frtc_data.cache.format import LATENT_DTYPES, CacheManifest, CameraSpec, EpisodeSpan
+from frtc_data.cache.pipeline import BufferPool, FrameBatch, Prefetcher, episode_batches
+from frtc_data.cache.source import DatasetSource
+from frtc_data.cache.store import CacheStore, completed_episodes, disk_full_error, prepare_output
+from frtc_data.encoders.base import FrozenEncoder, build_encoder
+from frtc_data.errors import FrtcUserError
+
+# testing aid: sleep this many seconds after each completed episode (to interrupt a real run)
+SLOW_ENV = "FRTC_DEBUG_SLOW_EPISODE_S"
+
+
+@dataclass
+class CacheRequest:
+    """Arguments of one ``cache-latents`` run."""
+
+    dataset: Path  # LeRobot v3 dataset root
+    encoder: str  # registry name
+    output: Path  # cache folder
+    checkpoint: Path | None = None  # encoder weights folder
+    cameras: list[str] | None = None  # None: every RGB video camera
+    batch_size: int = 64
+    device: str = "auto"  # "auto" | "cpu" | "cuda" | "cuda:N"
+    dtype: str = "float16"  # "float16" | "bfloat16"
+    options: dict[str, Any] = field(default_factory=dict)  # encoder builder options
+    state_key: str = "observation.state"
+    action_key: str = "action"
+    progress: bool = True  # show a progress bar (rank 0)
+
+
+@dataclass
+class CacheReport:
+    """What a run did (this rank's share)."""
+
+    output: Path
+    episodes_total: int
+    episodes_skipped: int  # complete before this run
+    episodes_encoded: int
+    frames_encoded: int  # camera frames (images) encoded by this rank
+    seconds: float  # wall-clock time of the whole run
+    encode_seconds: float  # wall-clock time of the decode + encode loop
+
+    @property
+    def frames_per_second(self) -> float:
+        """Encoded camera frames per second of the decode + encode loop."""
+        return self.frames_encoded / self.encode_seconds if self.encode_seconds > 0 else 0.0
+
+
+def build_cache(request: CacheRequest) -> CacheReport:
+    """Write (or finish) the cache of ``request``; safe to rerun after a kill."""
+    if request.dtype not in LATENT_DTYPES:
+        raise FrtcUserError(f"--dtype {request.dtype} is not one of {', '.join(LATENT_DTYPES)}")
+    if request.batch_size < 1:
+        raise FrtcUserError(f"--batch-size must be at least 1, got {request.batch_size}")
+    ranks = distributed.init_ranks()
+    try:
+        return _build(request, ranks)
+    except OSError as err:
+        if err.errno == errno.ENOSPC:
+            raise disk_full_error(request.output, err) from err
+        raise
+    finally:
+        distributed.shutdown(ranks)
+
+
+def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
+    started = time.perf_counter()
+    source = DatasetSource(request.dataset)
+    cameras = source.resolve_cameras(request.cameras)
+    device = distributed.rank_device(request.device, ranks)
+    encoder = build_encoder(request.encoder, request.checkpoint, **request.options).to(device)
+    specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
+    manifest = _manifest(source, request, encoder, specs)
+    root = Path(request.output)
+    if ranks.is_main:
+        root.mkdir(parents=True, exist_ok=True)
+        prepare_output(root, manifest, lambda: _columns(source, request))
+    distributed.barrier(ranks)
+    if not ranks.is_main:
+        prepare_output(root, manifest, lambda: {})  # validates; rank 0 created it
+    done = completed_episodes(root)
+    pending = [e for e in source.episodes if e.index not in done]
+    mine = distributed.shard(pending, ranks)
+    frames, loop_started = 0, time.perf_counter()
+    if mine:
+        frames = _encode(root, mine, cameras, source.fps, encoder, device, request, ranks)
+    loop_seconds = time.perf_counter() - loop_started
+    distributed.barrier(ranks)
+    if ranks.is_main and pending:
+        CacheStore(root).finalize()
+    distributed.barrier(ranks)
+    return CacheReport(
+        output=root,
+        episodes_total=len(source.episodes),
+        episodes_skipped=len(source.episodes) - len(pending),
+        episodes_encoded=len(mine),
+        frames_encoded=frames,
+        seconds=time.perf_counter() - started,
+        encode_seconds=loop_seconds,
+    )
+
+
+def _manifest(
+    source: DatasetSource, request: CacheRequest, encoder: FrozenEncoder, specs: list[CameraSpec]
+) -> CacheManifest:
+    """The manifest this request produces (before any episode is complete)."""
+    starts = np.cumsum([0] + [e.length for e in source.episodes])
+    return CacheManifest(
+        encoder=encoder.identity(),
+        dataset_fingerprint=dataset_fingerprint(source.root),
+        fps=source.fps,
+        cameras=specs,
+        episodes=[
+            EpisodeSpan(e.index, int(s), e.length)
+            for e, s in zip(source.episodes, starts, strict=False)
+        ],
+        state_dim=source.feature_dim(request.state_key),
+        action_dim=source.feature_dim(request.action_key),
+    )
+
+
+def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarray]:
+    """The copied columns, by cache file name."""
+    cols = source.read_columns([request.state_key, request.action_key, "episode_index"])
+    frame_index = np.concatenate([np.arange(e.length) for e in source.episodes])
+    return {
+        "state.npy": cols[request.state_key].astype(np.float32),
+        "action.npy": cols[request.action_key].astype(np.float32),
+        "episode_index.npy": cols["episode_index"].astype(np.int64),
+        "frame_index.npy": frame_index.astype(np.int64),
+    }
+
+
+def _probe(
+    encoder: FrozenEncoder, source: DatasetSource, key: str, device: torch.device, dtype: str
+) -> CameraSpec:
+    """Run the encoder once on a blank frame of ``key`` to learn (and check) its output."""
+    height, width = (int(v) for v in source.features[key]["shape"][:2])
+    blank = torch.zeros((1, height, width, 3), dtype=torch.uint8, device=device)
+    out = encoder.encode(blank, key)
+    gh, gw = encoder.grid
+    if tuple(out.shape) != (1, gh * gw, encoder.dim):
+        raise FrtcUserError(
+            f"encoder '{encoder.name}' returned {list(out.shape)} for camera {key}, expected "
+            f"[1, {gh * gw}, {encoder.dim}] (grid {gh}x{gw})"
+        )
+    return CameraSpec(key=key, grid=[gh, gw], dim=encoder.dim, dtype=dtype)
+
+
+def to_storage(latents: torch.Tensor, dtype: str) -> np.ndarray:
+    """float32 ``[B, T, D]`` (any device) -> storage array (float16, or bfloat16 bits as uint16)."""
+    if dtype == "float16":
+        cast = latents.to(torch.float16)
+        if not bool(torch.isfinite(cast).all()):
+            raise FrtcUserError(
+                "latents are not finite in float16 (overflow or NaN): use --dtype bfloat16"
+            )
+        return cast.cpu().numpy()
+    if not bool(torch.isfinite(latents).all()):
+        raise FrtcUserError("the encoder produced non-finite latents (NaN or inf)")
+    return latents.to(torch.bfloat16).view(torch.int16).cpu().numpy().view(np.uint16)
+
+
+def _encode(
+    root: Path,
+    episodes: list,
+    cameras: list[str],
+    fps: float,
+    encoder: FrozenEncoder,
+    device: torch.device,
+    request: CacheRequest,
+    ranks: distributed.Ranks,
+) -> int:
+    """Encode this rank's episodes into the cache; returns the camera frames encoded."""
+    store = CacheStore(root)
+    rows = {e.index: e.start for e in store.manifest.episodes}
+    spans = {e.index: e for e in store.manifest.episodes}
+    pool = BufferPool(pin=device.type == "cuda")
+    batches = episode_batches(episodes, cameras, rows, fps, request.batch_size, pool)
+    prefetch = Prefetcher(batches)
+    total = sum(e.length for e in episodes) * len(cameras)
+    bar = tqdm(
+        total=total,
+        unit="frame",
+        unit_scale=True,
+        desc=f"encoding {len(episodes)} episodes x {len(cameras)} cameras",
+        disable=not (request.progress and ranks.is_main),
+        mininterval=0.5,
+    )
+    slow = float(os.environ.get(SLOW_ENV, "0") or 0)
+    frames = 0
+    try:
+        for batch in prefetch:
+            _encode_one(store, encoder, batch, device, request.dtype, pool)
+            frames += batch.count
+            bar.update(batch.count)
+            if batch.episode_done:
+                store.mark_complete(spans[batch.episode.index])
+                if slow:
+                    time.sleep(slow)
+    finally:
+        prefetch.close()
+        bar.close()
+        store.close()
+    return frames
+
+
+def _encode_one(
+    store: CacheStore,
+    encoder: FrozenEncoder,
+    batch: FrameBatch,
+    device: torch.device,
+    dtype: str,
+    pool: BufferPool,
+) -> None:
+    """Encode one batch (one transfer to ``device``) and write its rows."""
+    frames = batch.frames.to(device, non_blocking=True)
+    values = to_storage(encoder.encode(frames, batch.camera), dtype)  # synchronises
+    pool.give(batch.buffer)
+    store.write(batch.camera, batch.row, values)
+

@@ -1,0 +1,147 @@
+"""Decode-ahead: a thread decodes episodes into frame batches while the encoder runs.
+
+Batches never span two episodes, so the batches of an episode are the same whatever the
+run's sharding or resume point (and so are the latents computed from them). Buffers are
+reused from a small pool; on CUDA they are pinned so the host-to-device copy is one
+asynchronous transfer per batch.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+
+from frtc_data.cache.source import SourceEpisode
+from frtc_data.video import VideoDecoders
+
+
+@dataclass
+class FrameBatch:
+    """``count`` frames of one camera of one episode, for cache rows ``[row, row + count)``."""
+
+    episode: SourceEpisode
+    camera: str
+    row: int  # first cache row
+    count: int
+    buffer: torch.Tensor  # uint8 [capacity, H, W, 3]; rows [:count] are valid
+    episode_done: bool  # the last batch of the episode (all cameras)
+
+    @property
+    def frames(self) -> torch.Tensor:
+        """uint8 ``[count, H, W, 3]``."""
+        return self.buffer[: self.count]
+
+
+class BufferPool:
+    """Reusable uint8 frame buffers, keyed by shape (pinned when ``pin``)."""
+
+    def __init__(self, pin: bool) -> None:
+        self.pin = pin
+        self._free: dict[tuple[int, ...], list[torch.Tensor]] = {}
+        self._lock = threading.Lock()
+
+    def take(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """A buffer of ``shape`` (contents undefined)."""
+        with self._lock:
+            free = self._free.get(shape)
+            if free:
+                return free.pop()
+        return torch.empty(shape, dtype=torch.uint8, pin_memory=self.pin)
+
+    def give(self, buffer: torch.Tensor) -> None:
+        """Return ``buffer`` once nothing reads it any more."""
+        with self._lock:
+            self._free.setdefault(tuple(buffer.shape), []).append(buffer)
+
+
+def episode_batches(
+    episodes: list[SourceEpisode],
+    cameras: list[str],
+    rows: dict[int, int],
+    fps: float,
+    batch_size: int,
+    pool: BufferPool,
+) -> Iterator[FrameBatch]:
+    """Decode ``episodes`` in order, camera by camera, as batches of at most ``batch_size``.
+
+    ``rows`` maps an episode index to its first cache row.
+    """
+    decoders = VideoDecoders()
+    try:
+        for episode in episodes:
+            for cam_pos, camera in enumerate(cameras):
+                span = episode.videos[camera]
+                buffer: torch.Tensor | None = None
+                filled, first = 0, 0
+                frames = decoders.episode(camera, span.path, span.from_ts, episode.length, fps)
+                for frame in frames:
+                    if buffer is None:
+                        buffer = pool.take((batch_size, *frame.shape))
+                    buffer[filled] = torch.from_numpy(frame)
+                    filled += 1
+                    if filled == batch_size or first + filled == episode.length:
+                        last = first + filled == episode.length and cam_pos == len(cameras) - 1
+                        row = rows[episode.index] + first
+                        yield FrameBatch(episode, camera, row, filled, buffer, last)
+                        first, filled, buffer = first + filled, 0, None
+    finally:
+        decoders.close()
+
+
+_END = object()
+
+
+class Prefetcher:
+    """Runs an iterator of batches in a thread, ``depth`` batches ahead of the consumer."""
+
+    def __init__(self, batches: Iterator[FrameBatch], depth: int = 4) -> None:
+        self._queue: queue.Queue[object] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._batches = batches
+        self._thread = threading.Thread(target=self._run, name="frtc-decode", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for batch in self._batches:
+                while not self._stop.is_set():
+                    try:
+                        self._queue.put(batch, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop.is_set():
+                    return
+            self._put_final(_END)
+        except BaseException as err:  # handed to the consumer, raised there
+            self._put_final(err)
+
+    def _put_final(self, item: object) -> None:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def __iter__(self) -> Iterator[FrameBatch]:
+        while True:
+            item = self._queue.get()
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            assert isinstance(item, FrameBatch)
+            yield item
+
+    def close(self) -> None:
+        """Stop the thread (also when the consumer failed midway)."""
+        self._stop.set()
+        self._thread.join(timeout=10)
+        close = getattr(self._batches, "close", None)
+        if close is not None and not self._thread.is_alive():
+            close()

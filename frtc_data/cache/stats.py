@@ -1,0 +1,81 @@
+"""Per-dimension statistics of a cache (``stats.json``).
+
+Layout::
+
+    {"state":   {"mean": [S], "std": [S], "min": [S], "max": [S], "count": N},
+     "action":  {... [A] ...},
+     "latents": {"<camera key>": {"mean": [D], "std": [D], "min": [D], "max": [D],
+                                  "count": N * T}}}
+
+Latent statistics are per channel ``D`` over every frame and token, computed from the stored
+(float16 / bfloat16) values. They are accumulated per episode in float64 and combined in
+episode order, so a resumed or sharded build gives the same bytes as a single run.
+``std`` is the population standard deviation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class Moments:
+    """Sufficient statistics of ``[n, dim]`` samples (float64)."""
+
+    count: int
+    total: np.ndarray  # [dim] sum
+    total_sq: np.ndarray  # [dim] sum of squares
+    low: np.ndarray  # [dim] min
+    high: np.ndarray  # [dim] max
+
+    @classmethod
+    def of(cls, samples: np.ndarray) -> Moments:
+        """Moments of ``samples`` ``[n, dim]`` (any float dtype)."""
+        x = np.asarray(samples, dtype=np.float64)
+        return cls(int(x.shape[0]), x.sum(0), np.square(x).sum(0), x.min(0), x.max(0))
+
+    def merge(self, other: Moments) -> Moments:
+        """Moments of both sample sets."""
+        return Moments(
+            self.count + other.count,
+            self.total + other.total,
+            self.total_sq + other.total_sq,
+            np.minimum(self.low, other.low),
+            np.maximum(self.high, other.high),
+        )
+
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        """Named arrays for ``np.savez``."""
+        return {
+            f"{prefix}.count": np.array(self.count),
+            f"{prefix}.total": self.total,
+            f"{prefix}.total_sq": self.total_sq,
+            f"{prefix}.low": self.low,
+            f"{prefix}.high": self.high,
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Any, prefix: str) -> Moments:
+        """Inverse of :meth:`to_arrays`."""
+        return cls(
+            int(arrays[f"{prefix}.count"]),
+            arrays[f"{prefix}.total"],
+            arrays[f"{prefix}.total_sq"],
+            arrays[f"{prefix}.low"],
+            arrays[f"{prefix}.high"],
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """``{"mean", "std", "min", "max", "count"}`` as JSON lists."""
+        mean = self.total / self.count
+        var = np.maximum(self.total_sq / self.count - np.square(mean), 0.0)
+        return {
+            "mean": mean.tolist(),
+            "std": np.sqrt(var).tolist(),
+            "min": self.low.tolist(),
+            "max": self.high.tolist(),
+            "count": self.count,
+        }

@@ -1,0 +1,211 @@
+"""Writing a cache folder resumably (the layout itself is in :mod:`frtc_data.cache.format`).
+
+Life of a cache:
+
+1. ``create``: every array is allocated at full size up front (``posix_fallocate``, so a
+   full disk fails here with a clear error and never as a crash mid-run); state, action,
+   episode and frame indices are copied; ``manifest.json`` is written last with no
+   complete episodes.
+2. Latents are written episode by episode. When all cameras of an episode are on disk the
+   memmaps are flushed and ``.progress/episode-<index>.npz`` (its latent moments) is
+   renamed into place: that file is the episode's completion marker. Ranks of a sharded
+   run write disjoint rows and their own markers.
+3. ``finalize`` (once, after every episode): combines the moments in episode order into
+   ``stats.json``, records every episode as complete in the manifest and removes
+   ``.progress``. A killed run leaves the markers; the next run skips those episodes.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from frtc_data.cache.format import (
+    LATENT_DIR,
+    MANIFEST,
+    STATS,
+    CacheManifest,
+    bfloat16_bits_to_float32,
+    EpisodeSpan,
+    latent_path,
+    read_manifest,
+    storage_dtype,
+    write_manifest,
+)
+from frtc_data.cache.stats import Moments
+from frtc_data.errors import FrtcUserError
+
+PROGRESS_DIR = ".progress"
+COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy")
+_CACHE_NAMES = {MANIFEST, f"{MANIFEST}.tmp", STATS, LATENT_DIR, PROGRESS_DIR, *COLUMN_FILES}
+Columns = dict[str, np.ndarray]  # file name (COLUMN_FILES) -> array
+
+
+def disk_full_error(root: Path, err: OSError) -> FrtcUserError:
+    """The user-facing error for ENOSPC while writing ``root``."""
+    return FrtcUserError(
+        f"the disk holding {root} is full ({err.strerror}): free space or choose another "
+        "--output, then run the same command again (it resumes)"
+    )
+
+
+def _normalised(value: Any) -> Any:
+    return json.loads(json.dumps(value))
+
+
+def manifest_differences(existing: CacheManifest, wanted: CacheManifest) -> list[str]:
+    """Names of the manifest fields that make ``existing`` a different cache than ``wanted``."""
+    old, new = existing.to_json(), wanted.to_json()
+    checks = {
+        "encoder": "encoder",
+        "dataset_fingerprint": "dataset",
+        "cameras": "cameras/dtype",
+        "episodes": "episodes",
+        "fps": "fps",
+        "state_dim": "state width",
+        "action_dim": "action width",
+    }
+    return [label for key, label in checks.items() if _normalised(old[key]) != _normalised(new[key])]
+
+
+def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Columns]) -> bool:
+    """Create the cache at ``root`` or check that it is ``wanted``; True when it is complete."""
+    if (root / MANIFEST).is_file():
+        existing = read_manifest(root)
+        differences = manifest_differences(existing, wanted)
+        if differences:
+            raise FrtcUserError(
+                f"{root} already holds a different latent cache (differs in: "
+                f"{', '.join(differences)}): delete it or choose another --output"
+            )
+        return existing.is_complete
+    if root.exists():
+        if not root.is_dir():
+            raise FrtcUserError(f"--output {root} is a file: choose a folder")
+        stray = sorted(p.name for p in root.iterdir() if p.name not in _CACHE_NAMES)
+        if stray:
+            raise FrtcUserError(
+                f"--output {root} is a non-empty folder that is not a latent cache (it holds "
+                f"{', '.join(stray[:3])}): choose a new folder"
+            )
+    try:
+        _create(root, wanted, columns())
+    except OSError as err:
+        if err.errno == errno.ENOSPC:
+            raise disk_full_error(root, err) from err
+        raise
+    return False
+
+
+def _create(root: Path, manifest: CacheManifest, columns: Columns) -> None:
+    """Allocate every file and write the columns and the manifest (last)."""
+    shutil.rmtree(root / PROGRESS_DIR, ignore_errors=True)
+    (root / LATENT_DIR).mkdir(parents=True, exist_ok=True)
+    n = manifest.num_frames
+    shapes = {
+        latent_path(root, c.key): ((n, c.tokens, c.dim), storage_dtype(c.dtype))
+        for c in manifest.cameras
+    }
+    needed = sum(int(np.prod(s)) * d.itemsize for s, d in shapes.values())
+    needed += sum(a.nbytes for a in columns.values())
+    free = shutil.disk_usage(root).free
+    if needed > free:
+        raise disk_full_error(root, OSError(errno.ENOSPC, f"needs {needed / 1e9:.2f} GB, "
+                                            f"{free / 1e9:.2f} GB free"))
+    for path, (shape, dtype) in shapes.items():
+        array = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
+        del array
+        _allocate(path)
+    for name, values in columns.items():
+        np.save(root / name, values)
+    write_manifest(root, manifest)
+
+
+def _allocate(path: Path) -> None:
+    """Reserve the blocks of ``path`` now (ENOSPC here, never SIGBUS on a memmap write later)."""
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, os.fstat(fd).st_size)
+    except OSError as err:
+        if err.errno not in (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            raise
+    finally:
+        os.close(fd)
+
+
+def completed_episodes(root: Path) -> set[int]:
+    """Episodes finished so far: the manifest's list plus the progress markers."""
+    done = set(read_manifest(root).complete_episodes)
+    progress = root / PROGRESS_DIR
+    if progress.is_dir():
+        done |= {int(p.stem.split("-")[1]) for p in progress.glob("episode-*.npz")}
+    return done
+
+
+class CacheStore:
+    """Writable memmaps of an existing (created) cache."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        self.latents = {
+            c.key: np.load(latent_path(self.root, c.key), mmap_mode="r+")
+            for c in self.manifest.cameras
+        }
+        (self.root / PROGRESS_DIR).mkdir(exist_ok=True)
+
+    def write(self, camera: str, row: int, values: np.ndarray) -> None:
+        """Store ``values`` ``[B, T, D]`` (storage dtype) at rows ``[row, row + B)``."""
+        self.latents[camera][row : row + values.shape[0]] = values
+
+    def mark_complete(self, episode: EpisodeSpan) -> None:
+        """Flush the episode's rows and write its completion marker (atomically)."""
+        arrays: dict[str, np.ndarray] = {}
+        rows = slice(episode.start, episode.start + episode.length)
+        for cam in self.manifest.cameras:
+            memmap = self.latents[cam.key]
+            memmap.flush()
+            values = np.asarray(memmap[rows])
+            if cam.dtype == "bfloat16":
+                values = bfloat16_bits_to_float32(values)
+            arrays.update(Moments.of(values.reshape(-1, cam.dim)).to_arrays(cam.key))
+        marker = self.root / PROGRESS_DIR / f"episode-{episode.index:06d}.npz"
+        tmp = marker.with_suffix(".tmp")
+        with tmp.open("wb") as handle:
+            np.savez(handle, **arrays)
+        tmp.replace(marker)
+
+    def finalize(self) -> None:
+        """Write ``stats.json``, mark every episode complete and drop the progress folder."""
+        manifest = self.manifest
+        progress = self.root / PROGRESS_DIR
+        latent_stats: dict[str, Moments | None] = {c.key: None for c in manifest.cameras}
+        for episode in sorted(manifest.episodes, key=lambda e: e.start):
+            with np.load(progress / f"episode-{episode.index:06d}.npz") as arrays:
+                for key, acc in latent_stats.items():
+                    part = Moments.from_arrays(arrays, key)
+                    latent_stats[key] = part if acc is None else acc.merge(part)
+        stats = {
+            "state": Moments.of(np.load(self.root / "state.npy")).summary(),
+            "action": Moments.of(np.load(self.root / "action.npy")).summary(),
+            "latents": {k: m.summary() for k, m in latent_stats.items() if m is not None},
+        }
+        tmp = self.root / f"{STATS}.tmp"
+        tmp.write_text(json.dumps(stats, indent=1) + "\n")
+        tmp.replace(self.root / STATS)
+        manifest.complete_episodes = sorted(e.index for e in manifest.episodes)
+        write_manifest(self.root, manifest)
+        shutil.rmtree(progress)
+
+    def close(self) -> None:
+        """Flush and drop the memmaps."""
+        for memmap in self.latents.values():
+            memmap.flush()
+        self.latents.clear()

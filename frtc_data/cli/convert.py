@@ -1,0 +1,63 @@
+"""``frtc-data convert``: teleop recordings (ROS1 bag, ROS2 bag, MCAP) -> a LeRobot v3 dataset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = "convert recordings (.bag, rosbag2 folders, .mcap) into a LeRobot v3 dataset"
+EXAMPLE = (
+    "frtc-data convert run1.bag run2.mcap --mapping rig.yaml --output data/rig --report r.json"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the verb's arguments."""
+    parser.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="recordings")
+    parser.add_argument("--mapping", type=Path, help="mapping YAML (topics -> features)")
+    parser.add_argument("--preset", help="a built-in mapping (e.g. aloha); --mapping overlays it")
+    parser.add_argument("--output", type=Path, required=True, help="dataset folder to create")
+    parser.add_argument("--report", type=Path, help="write the conversion report (JSON) here")
+    parser.add_argument("--workers", type=int, default=1, help="inputs converted in parallel")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --output")
+    parser.add_argument(
+        "--salvage", action="store_true", help="convert the readable prefix of damaged inputs"
+    )
+    parser.add_argument(
+        "--msg-dir",
+        type=Path,
+        action="append",
+        default=[],
+        dest="msg_dirs",
+        help="folder of .msg definitions for types the recording lacks (repeatable)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Convert, print a summary, write the report."""
+    from frtc_data.convert.pipeline import ConvertOptions, convert
+    from frtc_data.convert.report import summary, write_report
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.presets import resolve_mapping
+
+    if args.workers < 1:
+        raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    mapping = resolve_mapping(args.mapping, args.preset)
+    options = ConvertOptions(
+        overwrite=args.overwrite,
+        salvage=args.salvage,
+        msg_dirs=tuple(args.msg_dirs),
+        workers=args.workers,
+        progress=not args.quiet,
+    )
+    report = convert(args.inputs, mapping, args.output, options)
+    if args.report is not None:
+        write_report(report, args.report)
+    if not args.quiet:
+        print(summary(report))
+        if args.report is not None:
+            print(f"report: {args.report}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,1 @@
+"""Teleop recordings to LeRobot datasets: image decoding, resampling, the dataset sink."""

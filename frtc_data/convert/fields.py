@@ -1,0 +1,238 @@
+"""Field extraction: a decoded message -> a flat float32 vector (and per-value names).
+
+Payloads are attribute objects (rosbags / mcap decoded messages, protobuf messages) or
+``dict``s (JSON channels). A source's ``field`` is a dotted path (``pose.pose.position``) or a
+list of them, concatenated. What a path points at flattens as follows:
+
+- numbers and bools -> 1 value; numeric arrays / lists / ``bytes`` -> pass through;
+- geometry: Point / Vector3 -> ``x y z``; Quaternion -> ``x y z w``; Pose -> position +
+  orientation (7); Transform -> translation + rotation (7); Twist / Accel -> linear + angular
+  (6); Wrench -> force + torque (6);
+- wrappers unwrap to their content: ``*Stamped`` (header + one payload) and
+  ``*WithCovariance`` (pose or twist + covariance), so ``pose`` on an Odometry is a Pose (7);
+- a list of messages flattens each element in order.
+
+Names: a ``JointState``-like message (``name`` beside ``position`` / ``velocity`` / ``effort``)
+names its values by joint; everything else is named by its path (``pose.position.x``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from frtc_data.errors import MappingError, did_you_mean
+
+_XYZ = ("x", "y", "z")
+_XYZW = ("x", "y", "z", "w")
+# (required members, flattened members in order): first match wins.
+_GEOMETRY: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
+    (("position", "orientation"), ("position", "orientation")),  # Pose
+    (("translation", "rotation"), ("translation", "rotation")),  # Transform
+    (("linear", "angular"), ("linear", "angular")),  # Twist, Accel
+    (("force", "torque"), ("force", "torque")),  # Wrench
+)
+_WRAPPED = ("pose", "twist", "accel", "wrench", "transform", "point", "vector", "quaternion")
+_JOINT_ARRAYS = ("position", "velocity", "effort")
+
+
+def get_member(obj: Any, name: str) -> Any:
+    """``obj.name`` for attribute objects, ``obj[name]`` for dicts; None when absent."""
+    if isinstance(obj, dict):
+        return obj.get(name)
+    return getattr(obj, name, None)
+
+
+def member_names(obj: Any) -> list[str]:
+    """The field names of a message (private and ``__msgtype__``-like names left out)."""
+    return [n for n in _all_members(obj) if not n.startswith("_")]
+
+
+def _all_members(obj: Any) -> list[str]:
+    if isinstance(obj, dict):
+        return [str(k) for k in obj]
+    descriptor = getattr(obj, "DESCRIPTOR", None)
+    if descriptor is not None and hasattr(descriptor, "fields"):
+        return [f.name for f in descriptor.fields]
+    if dataclasses.is_dataclass(obj):
+        return [f.name for f in dataclasses.fields(obj)]
+    slots = getattr(type(obj), "__slots__", None)
+    if slots:
+        return list(slots)
+    return list(vars(obj)) if hasattr(obj, "__dict__") else []
+
+
+def resolve(payload: Any, path: str, topic: str) -> Any:
+    """Follow a dotted ``path`` into ``payload``; a wrong name fails naming the valid ones."""
+    value = payload
+    walked: list[str] = []
+    for part in path.split("."):
+        nxt = get_member(value, part) if part else None
+        if nxt is None:
+            names = member_names(value)
+            where = ".".join(walked) or "the message"
+            hint = did_you_mean(part, names) or (f" (fields: {', '.join(names)})" if names else "")
+            raise MappingError(f"topic {topic}: {where} has no field '{part}'{hint}")
+        walked.append(part)
+        value = nxt
+    return value
+
+
+def flatten(value: Any, label: str, topic: str) -> tuple[np.ndarray, list[str]]:
+    """Flatten one resolved value -> (float32 vector ``[n]``, ``n`` names)."""
+    if isinstance(value, np.ndarray):
+        return _numeric_array(value, label, topic)
+    if isinstance(value, bool | int | float | np.number | np.bool_):
+        return np.array([value], dtype=np.float32), [label]
+    if isinstance(value, str):
+        raise MappingError(f"topic {topic}: field '{label}' is text ({value[:20]!r}), not a number")
+    if isinstance(value, bytes | bytearray | memoryview):
+        return _numeric_array(np.frombuffer(value, dtype=np.uint8), label, topic)
+    if isinstance(value, dict) or _is_message(value):
+        return _flatten_message(value, label, topic)
+    if isinstance(value, Sequence) or hasattr(value, "__len__"):
+        items = list(value)
+        if items and (isinstance(items[0], dict) or _is_message(items[0])):
+            parts = [flatten(v, f"{label}[{i}]", topic) for i, v in enumerate(items)]
+            return _concat(parts)
+        return _numeric_array(np.asarray(items), label, topic)
+    raise MappingError(
+        f"topic {topic}: field '{label}' has unsupported type {type(value).__name__}"
+    )
+
+
+def _flatten_message(value: Any, label: str, topic: str) -> tuple[np.ndarray, list[str]]:
+    inner = _unwrap(value)
+    if inner is not None:
+        key, content = inner
+        return flatten(content, _join(label, key), topic)
+    for required, members in _GEOMETRY:
+        if all(get_member(value, m) is not None for m in required):
+            return _concat([flatten(get_member(value, m), _join(label, m), topic) for m in members])
+    for axes in (_XYZW, _XYZ):
+        got = [get_member(value, a) for a in axes]
+        if all(isinstance(g, int | float | np.number) for g in got):
+            if axes is _XYZ and get_member(value, "w") is not None:
+                continue
+            return np.array(got, dtype=np.float32), [_join(label, a) for a in axes]
+    names = member_names(value)
+    where = label or "the message"
+    raise MappingError(
+        f"topic {topic}: '{where}' is a message with fields {', '.join(names)}; "
+        f"pick numeric ones with field: [{', '.join(_join(label, n) for n in names[:2])}, ...]"
+    )
+
+
+def _unwrap(value: Any) -> tuple[str, Any] | None:
+    """``(member, content)`` for a *Stamped or *WithCovariance wrapper, else None."""
+    names = set(member_names(value))
+    present = [w for w in _WRAPPED if w in names and get_member(value, w) is not None]
+    if len(present) != 1:
+        return None
+    others = names - {present[0]}
+    if others <= {"header", "covariance", "child_frame_id"} and others:
+        return present[0], get_member(value, present[0])
+    return None
+
+
+def _numeric_array(arr: np.ndarray, label: str, topic: str) -> tuple[np.ndarray, list[str]]:
+    if arr.dtype.kind not in "biuf":
+        raise MappingError(f"topic {topic}: field '{label}' holds {arr.dtype} values, not numbers")
+    flat = arr.astype(np.float32, copy=False).reshape(-1)
+    return flat, [f"{label}[{i}]" for i in range(flat.size)]
+
+
+def _concat(parts: list[tuple[np.ndarray, list[str]]]) -> tuple[np.ndarray, list[str]]:
+    if not parts:
+        return np.zeros(0, dtype=np.float32), []
+    return np.concatenate([p[0] for p in parts]), [n for p in parts for n in p[1]]
+
+
+def _join(label: str, part: str) -> str:
+    return f"{label}.{part}" if label else part
+
+
+def _is_message(value: Any) -> bool:
+    return (
+        hasattr(value, "DESCRIPTOR")
+        or hasattr(value, "__dataclass_fields__")
+        or (hasattr(type(value), "__slots__") and bool(member_names(value)))
+    )
+
+
+class Extractor:
+    """Reads one source's fields (and ``select``) from decoded messages of one topic.
+
+    ``extract(payload) -> float32 [n]``; ``names`` is filled from the first message.
+    """
+
+    def __init__(
+        self, topic: str, fields: tuple[str, ...], select: tuple[int | str, ...] | None
+    ) -> None:
+        self.topic = topic
+        self.fields = fields
+        self.select = select
+        self.names: list[str] = []
+        self._index: np.ndarray | None = None
+        self._width: int | None = None
+
+    def extract(self, payload: Any) -> np.ndarray:
+        """The source's flat float32 vector ``[n]`` of one message."""
+        paths = self.fields or ("",)
+        parts = []
+        for path in paths:
+            value = resolve(payload, path, self.topic) if path else payload
+            parts.append(flatten(value, path, self.topic))
+        values, names = _concat(parts)
+        if self._width is None:
+            self._first(payload, values, names)
+        elif values.size != self._width:
+            raise MappingError(
+                f"topic {self.topic}: field {'/'.join(self.fields) or 'message'} changed size "
+                f"from {self._width} to {values.size} values between messages"
+            )
+        return values if self._index is None else values[self._index]
+
+    def _first(self, payload: Any, values: np.ndarray, names: list[str]) -> None:
+        self._width = int(values.size)
+        names = _joint_names(payload, self.fields, values.size) or names
+        if self.select is None:
+            self.names = names
+            return
+        index = []
+        for item in self.select:
+            if isinstance(item, str):
+                if item not in names:
+                    hint = did_you_mean(item, names)
+                    raise MappingError(f"topic {self.topic}: select name '{item}' not found{hint}")
+                index.append(names.index(item))
+            elif not -values.size <= item < values.size:
+                raise MappingError(
+                    f"topic {self.topic}: select index {item} out of range for {values.size} values"
+                )
+            else:
+                index.append(item % values.size)
+        self._index = np.asarray(index, dtype=np.intp)
+        self.names = [names[i] for i in index]
+
+
+def _joint_names(payload: Any, fields: tuple[str, ...], size: int) -> list[str] | None:
+    """Joint names for JointState-like fields (``position``/``velocity``/``effort``)."""
+    if not fields or any(f.rsplit(".", 1)[-1] not in _JOINT_ARRAYS for f in fields):
+        return None
+    names: list[str] = []
+    for path in fields:
+        parent_path, _, leaf = path.rpartition(".")
+        parent = payload
+        for part in parent_path.split(".") if parent_path else ():
+            parent = get_member(parent, part)
+        joint = get_member(parent, "name")
+        values = get_member(parent, leaf)
+        if joint is None or values is None or len(list(joint)) != len(values):
+            return None
+        suffix = f".{leaf}" if len(fields) > 1 else ""
+        names.extend(f"{n}{suffix}" for n in joint)
+    return names if len(names) == size else None

@@ -1,0 +1,71 @@
+"""Frame assembly: LeRobot feature specs and per-episode numeric columns from pass-1 values."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from frtc_data.convert.mapping import Feature, MappingSpec
+from frtc_data.convert.plan import EpisodePlan
+from frtc_data.convert.scan import Scan, SourceRef
+from frtc_data.convert.sink import video_feature
+
+
+def feature_refs(feature: Feature) -> list[SourceRef]:
+    """The feature's sources as :class:`SourceRef` (same identity as in the scan)."""
+    return [SourceRef(feature.key, i, s) for i, s in enumerate(feature.sources)]
+
+
+def is_image_feature(feature: Feature, scan: Scan) -> bool:
+    """True when the feature's (single) source is an image topic."""
+    return bool(feature.sources) and scan.topics[feature.sources[0].topic].image
+
+
+def lerobot_features(mapping: MappingSpec, scan: Scan) -> dict[str, dict[str, Any]]:
+    """The LeRobot features dict: cameras as video ``(h, w, 3)`` (depth ``(h, w, 1)``),
+    vectors as float32 ``(n,)`` with per-value names."""
+    out: dict[str, dict[str, Any]] = {}
+    for feat in mapping.features:
+        if feat.derived is not None:
+            continue
+        if is_image_feature(feat, scan):
+            info = scan.images[feature_refs(feat)[0]]
+            out[feat.key] = video_feature(info.shape[0], info.shape[1], depth=info.depth)
+            continue
+        names = _feature_names(feat, scan)
+        out[feat.key] = {"dtype": "float32", "shape": (len(names),), "names": names}
+    for feat in mapping.features:
+        if feat.derived is not None:
+            base = out[feat.derived.from_feature]
+            out[feat.key] = {**base, "names": list(base["names"])}
+    return out
+
+
+def _feature_names(feature: Feature, scan: Scan) -> list[str]:
+    """Concatenated value names; prefixed by topic when two sources repeat a name."""
+    per_source = [(ref.source.topic, scan.values[ref].names) for ref in feature_refs(feature)]
+    flat = [n for _, names in per_source for n in names]
+    if len(set(flat)) == len(flat):
+        return flat
+    return [f"{topic}:{n}" for topic, names in per_source for n in names]
+
+
+def numeric_columns(
+    episode: EpisodePlan, mapping: MappingSpec, scan: Scan
+) -> dict[str, np.ndarray]:
+    """Per numeric feature, its values at the episode's frames -> float32 ``[F, n]``."""
+    lo, _ = episode.pad
+    count = episode.frames
+    full: dict[str, np.ndarray] = {}
+    for feat in mapping.features:
+        if feat.derived is not None or is_image_feature(feat, scan):
+            continue
+        parts = [scan.values[ref].values[episode.picks[ref]] for ref in feature_refs(feat)]
+        full[feat.key] = np.concatenate(parts, axis=1).astype(np.float32, copy=False)
+    cols = {key: grid_values[lo : lo + count] for key, grid_values in full.items()}
+    for feat in mapping.features:
+        if feat.derived is not None:
+            start = lo + feat.derived.shift
+            cols[feat.key] = full[feat.derived.from_feature][start : start + count]
+    return cols

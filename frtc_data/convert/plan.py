@@ -1,0 +1,147 @@
+"""From pass-1 times to episodes: ticks, the sample each source takes per tick, staleness.
+
+Episodes: one per input, or, with ``episodes: {split_on: TOPIC}``, one per marker message
+(each marker starts an episode that runs until the next marker or the end of the recording;
+the part before the first marker is not converted and its messages are counted as unused).
+Derived features (``{from: F, shift: k}``) take ``F`` at tick ``f + k``; an episode loses the
+``|k|`` ticks at its end (``k > 0``) or start (``k < 0``) that have no such tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from frtc_data.convert.grid import NS, bounds, select, select_latched, stale_mask, tick_times
+from frtc_data.convert.mapping import MappingSpec
+from frtc_data.convert.scan import Scan, SourceRef, source_refs
+from frtc_data.errors import FrtcUserError
+
+
+@dataclass
+class EpisodePlan:
+    """One episode of one input: ticks and, per source, the chosen sample of every tick."""
+
+    position: int  # episode number within its input
+    task: str
+    ticks: np.ndarray  # int64 [F] tick times (ns, the grid's clock)
+    picks: dict[SourceRef, np.ndarray]  # intp [lo + F + hi]: log-order message index per grid tick
+    stale: dict[SourceRef, int]  # stale ticks per source
+    stale_any: int = 0  # ticks stale in at least one source
+    dropped: str = ""  # why the episode is not written ("" = written)
+    window: tuple[int, int] = (0, 0)  # [start, end) of the episode's segment (ns)
+    pad: tuple[int, int] = (0, 0)  # picks cover lo ticks before and hi after the frames
+
+    @property
+    def frames(self) -> int:
+        """Number of ticks (frames)."""
+        return int(self.ticks.size)
+
+    @property
+    def duration_s(self) -> float:
+        """Frames / fps is the dataset's duration; this is first to last tick in seconds."""
+        return float((self.ticks[-1] - self.ticks[0]) / NS) if self.ticks.size else 0.0
+
+
+@dataclass
+class InputPlan:
+    """All episodes of one input."""
+
+    episodes: list[EpisodePlan] = field(default_factory=list)
+    t_start: int = 0
+    t_end: int = 0
+
+
+def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
+    """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
+    refs = source_refs(mapping)
+    bounding = [scan.topics[r.source.topic].times for r in refs if not r.source.latched]
+    streams = [t for t in bounding if t is not None]
+    if not streams:
+        raise FrtcUserError(f"{where}: every source is latched; at least one must bound the grid")
+    t_start, t_end = bounds(streams)
+    if t_end < t_start:
+        raise FrtcUserError(
+            f"{where}: the mapped streams do not overlap in time (latest start "
+            f"{t_start / NS:.3f} s, earliest end {t_end / NS:.3f} s); check clock: header vs log"
+        )
+    plan = InputPlan(t_start=t_start, t_end=t_end)
+    for position, (start, stop, task) in enumerate(_segments(scan, mapping, t_start, t_end)):
+        grid = tick_times(max(start, t_start), min(stop - 1, t_end), mapping.fps)
+        episode = _pick(scan, mapping, refs, grid, position, task)
+        episode.window = (start, stop)
+        plan.episodes.append(episode)
+    return plan
+
+
+def _segments(
+    scan: Scan, mapping: MappingSpec, t_start: int, t_end: int
+) -> list[tuple[int, int, str]]:
+    """``[(start, stop, task)]`` windows in the grid's clock."""
+    if mapping.episodes is None:
+        return [(t_start, t_end + 1, mapping.task)]
+    marker = scan.topics[mapping.episodes.split_on]
+    assert marker.times is not None
+    order = marker.times.order
+    starts = marker.times.stamps[order].tolist()
+    texts = [marker.texts[i] if marker.texts else "" for i in order]
+    stops = [*starts[1:], max(t_end + 1, starts[-1] + 1)]
+    return [(a, b, text or mapping.task) for a, b, text in zip(starts, stops, texts, strict=True)]
+
+
+def shift_pad(mapping: MappingSpec) -> tuple[int, int]:
+    """Grid ticks kept before / after an episode's frames so every derived feature has its tick."""
+    shifts = [f.derived.shift for f in mapping.features if f.derived is not None]
+    return max([0, *(-s for s in shifts)]), max([0, *shifts])
+
+
+def _pick(
+    scan: Scan,
+    mapping: MappingSpec,
+    refs: list[SourceRef],
+    grid: np.ndarray,
+    position: int,
+    task: str,
+) -> EpisodePlan:
+    """Choose samples on ``grid`` (int64 ``[G]``); frames are ``grid[lo : G - hi]``."""
+    lo, hi = shift_pad(mapping)
+    if grid.size <= lo + hi:
+        grid = grid[:0]
+        lo = hi = 0
+    frames = slice(lo, grid.size - hi)
+    picks: dict[SourceRef, np.ndarray] = {}
+    stale: dict[SourceRef, int] = {}
+    any_stale = np.zeros(grid[frames].shape, dtype=bool)
+    for ref in refs:
+        times = scan.topics[ref.source.topic].times
+        assert times is not None
+        idx = (select_latched if ref.source.latched else select)(times, grid)
+        picks[ref] = idx
+        mask = stale_mask(times, grid, idx, mapping.max_age_ns(ref.source))[frames]
+        stale[ref] = int(mask.sum())
+        any_stale |= mask
+    return EpisodePlan(
+        position, task, grid[frames], picks, stale, int(any_stale.sum()), pad=(lo, hi)
+    )
+
+
+def apply_stale_policy(plan: InputPlan, mapping: MappingSpec, where: str) -> None:
+    """``drop_episode`` marks episodes with stale ticks dropped; ``error`` raises on the first."""
+    for episode in plan.episodes:
+        if episode.frames == 0:
+            episode.dropped = "no ticks (the episode is shorter than one frame)"
+            continue
+        if episode.stale_any == 0 or mapping.on_stale == "hold":
+            continue
+        worst = max(episode.stale, key=lambda r: episode.stale[r])
+        detail = f"{episode.stale[worst]} stale ticks in {worst.label}"
+        if mapping.on_stale == "error":
+            age = mapping.max_age_ns(worst.source) / 1e9
+            raise FrtcUserError(
+                f"{where}: episode {episode.position}: {detail} (newest sample older than "
+                f"max_age {age if math.isfinite(age) else 'inf'} s); raise max_age or use "
+                "on_stale: hold / drop_episode"
+            )
+        episode.dropped = f"on_stale: drop_episode ({detail})"

@@ -1,0 +1,219 @@
+"""The conversion report: per episode and per stream, and where every mapped message went.
+
+JSON shape (``--report``)::
+
+    {"output": str, "fps": int, "robot_type": str, "clock": "header" | "log",
+     "episodes": [{"index", "input", "position", "task", "frames", "duration_s", "start_ns",
+                   "stale_ticks", "streams": [{"feature", "topic", "msgtype", "clock",
+                   "clock_note", "samples", "rate_hz", "skew_ms", "stale_ticks", "used"}]}],
+     "dropped_episodes": [{"input", "position", "frames", "reason"}],
+     "inputs": [{"path", "salvage", "topics": {topic: {"messages", "used", "unused": {...}}}}],
+     "totals": {"episodes", "frames", "messages", "used", "unused"}}
+
+For every input and mapped topic ``messages == used + sum(unused.values())``. ``unused``
+counts, by where the message's stamp falls: ``superseded`` (inside an episode, but a newer
+sample was taken at every tick), ``before_first_tick``, ``after_last_tick``,
+``between_episodes`` and ``dropped_episodes``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from frtc_data.convert.grid import NS
+from frtc_data.convert.mapping import MappingSpec
+from frtc_data.convert.plan import EpisodePlan, InputPlan
+from frtc_data.convert.scan import Scan, TopicScan, source_refs
+
+
+def input_report(path: str, scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, Any]:
+    """Per-input section: episodes (unnumbered), dropped episodes, message accounting."""
+    episodes = [_episode(path, e, scan, mapping) for e in plan.episodes if not e.dropped]
+    dropped = [
+        {"input": path, "position": e.position, "frames": e.frames, "reason": e.dropped}
+        for e in plan.episodes
+        if e.dropped
+    ]
+    return {
+        "episodes": episodes,
+        "dropped_episodes": dropped,
+        "input": {
+            "path": path,
+            "salvage": scan.salvage,
+            "topics": _accounting(scan, plan, mapping),
+        },
+    }
+
+
+def combine(output: str, mapping: MappingSpec, parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Merge per-input sections (in input order) and number the episodes."""
+    episodes = [e for p in parts for e in p["episodes"]]
+    for index, episode in enumerate(episodes):
+        episode["index"] = index
+    topics = [t for p in parts for t in p["input"]["topics"].values()]
+    return {
+        "output": output,
+        "fps": mapping.fps,
+        "robot_type": mapping.robot_type,
+        "clock": mapping.clock,
+        "on_stale": mapping.on_stale,
+        "episodes": episodes,
+        "dropped_episodes": [d for p in parts for d in p["dropped_episodes"]],
+        "inputs": [p["input"] for p in parts],
+        "totals": {
+            "episodes": len(episodes),
+            "frames": sum(e["frames"] for e in episodes),
+            "stale_ticks": sum(e["stale_ticks"] for e in episodes),
+            "messages": sum(t["messages"] for t in topics),
+            "used": sum(t["used"] for t in topics),
+            "unused": sum(sum(t["unused"].values()) for t in topics),
+        },
+    }
+
+
+def write_report(report: dict[str, Any], path: Path) -> None:
+    """Write the report as indented JSON."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2) + "\n")
+
+
+def summary(report: dict[str, Any]) -> str:
+    """A short terminal summary of a report."""
+    t = report["totals"]
+    lines = [
+        f"wrote {report['output']}: {t['episodes']} episodes, {t['frames']} frames at "
+        f"{report['fps']} fps; {t['used']} of {t['messages']} mapped messages used, "
+        f"{t['stale_ticks']} stale ticks (on_stale: {report['on_stale']})"
+    ]
+    for ep in report["episodes"]:
+        lines.append(
+            f"  episode {ep['index']}: {ep['frames']} frames, {ep['duration_s']:.2f} s, "
+            f"{ep['stale_ticks']} stale ticks  <- {ep['input']}"
+        )
+        for s in ep["streams"]:
+            skew = s["skew_ms"]
+            skew_txt = f", skew {skew['median']:+.1f} ms" if skew else ""
+            note = f" ({s['clock_note']})" if s["clock_note"] else ""
+            lines.append(
+                f"    {s['feature']:<28} {s['topic']:<32} {s['rate_hz']:7.1f} Hz  "
+                f"clock {s['clock']}{note}{skew_txt}, stale {s['stale_ticks']}"
+            )
+    for d in report["dropped_episodes"]:
+        lines.append(f"  dropped {d['input']} episode {d['position']}: {d['reason']}")
+    for inp in report["inputs"]:
+        if inp["salvage"].get("damaged"):
+            s = inp["salvage"]
+            lines.append(
+                f"  salvaged {inp['path']}: {s['messages_recovered']} messages recovered "
+                f"({s['detail']})"
+            )
+    return "\n".join(lines)
+
+
+def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dict[str, Any]:
+    lo, _ = e.pad
+    streams = []
+    for ref in source_refs(mapping):
+        topic = scan.topics[ref.source.topic]
+        assert topic.times is not None
+        inside = _count_between(topic.times.sorted, int(e.ticks[0]), int(e.ticks[-1]))
+        span = (e.ticks[-1] - e.ticks[0]) / NS
+        streams.append(
+            {
+                "feature": ref.feature,
+                "topic": topic.name,
+                "msgtype": topic.msgtype,
+                "latched": ref.source.latched,
+                "clock": topic.clock,
+                "clock_note": topic.clock_note,
+                "samples": inside,
+                "rate_hz": round(inside / span, 3) if span > 0 else 0.0,
+                "skew_ms": topic.skew_ms(),
+                "stale_ticks": e.stale[ref],
+                "used": int(np.unique(e.picks[ref][lo : lo + e.frames]).size),
+            }
+        )
+    return {
+        "input": path,
+        "position": e.position,
+        "task": e.task,
+        "frames": e.frames,
+        "duration_s": round(e.frames / mapping.fps, 6),
+        "start_ns": int(e.ticks[0]),
+        "stale_ticks": e.stale_any,
+        "streams": streams,
+    }
+
+
+def _count_between(sorted_stamps: np.ndarray, lo: int, hi: int) -> int:
+    a = np.searchsorted(sorted_stamps, lo, side="left")
+    b = np.searchsorted(sorted_stamps, hi, side="right")
+    return int(b - a)
+
+
+def _accounting(scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, dict[str, Any]]:
+    """Per topic: messages, used, and why the rest were not used."""
+    refs = source_refs(mapping)
+    kept = [e for e in plan.episodes if not e.dropped]
+    out = {}
+    for name, topic in scan.topics.items():
+        used = np.zeros(topic.count, dtype=bool)
+        for e in kept:
+            for ref in refs:
+                if ref.source.topic == name:
+                    used[e.picks[ref]] = True
+        if mapping.episodes is not None and name == mapping.episodes.split_on:
+            used[:] = _markers_used(topic, plan)
+        out[name] = {
+            "topic": topic.name,
+            "messages": topic.count,
+            "used": int(used.sum()),
+            "unused": _why_unused(topic, plan, ~used),
+        }
+    return out
+
+
+def _markers_used(topic: TopicScan, plan: InputPlan) -> np.ndarray:
+    """A marker is used when the episode it starts is written."""
+    assert topic.times is not None
+    used = np.zeros(topic.count, dtype=bool)
+    for e, index in zip(plan.episodes, topic.times.order, strict=False):
+        used[index] = not e.dropped
+    return used
+
+
+def _why_unused(topic: TopicScan, plan: InputPlan, unused: np.ndarray) -> dict[str, int]:
+    assert topic.times is not None
+    stamps = topic.times.stamps[unused]
+    why = {
+        "superseded": 0,
+        "before_first_tick": 0,
+        "after_last_tick": 0,
+        "between_episodes": 0,
+        "dropped_episodes": 0,
+    }
+    kept = [e for e in plan.episodes if not e.dropped and e.frames]
+    placed = np.zeros(stamps.shape, dtype=bool)
+    for e in plan.episodes:
+        if e.dropped:
+            inside = (stamps >= e.window[0]) & (stamps < e.window[1]) & ~placed
+            why["dropped_episodes"] += int(inside.sum())
+            placed |= inside
+    for e in kept:
+        inside = (stamps >= e.ticks[0]) & (stamps <= e.ticks[-1]) & ~placed
+        why["superseded"] += int(inside.sum())
+        placed |= inside
+    if kept:
+        first, last = kept[0].ticks[0], kept[-1].ticks[-1]
+        why["before_first_tick"] = int((~placed & (stamps < first)).sum())
+        why["after_last_tick"] = int((~placed & (stamps > last)).sum())
+        why["between_episodes"] = int(stamps.size - placed.sum()) - (
+            why["before_first_tick"] + why["after_last_tick"]
+        )
+    else:
+        why["dropped_episodes"] += int((~placed).sum())
+    return why

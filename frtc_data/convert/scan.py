@@ -1,0 +1,272 @@
+"""Pass 1: read every mapped topic once for times (and the values of numeric sources).
+
+Image topics contribute only their stamps here (plus one decoded sample for the shape); pixel
+decoding happens in pass 2 and only for the samples the grid selects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from frtc_data.convert.fields import Extractor, get_member
+from frtc_data.convert.grid import StreamTimes
+from frtc_data.convert.images import decode_image
+from frtc_data.convert.mapping import MappingSpec, Source
+from frtc_data.errors import MappingError, closest
+from frtc_data.readers.base import Recording, capture_stamp_ns
+
+IMAGE_TYPES = ("Image", "CompressedImage", "RawImage")
+
+
+def is_image_type(msgtype: str) -> bool:
+    """True for sensor_msgs Image / CompressedImage and foxglove RawImage / CompressedImage."""
+    return msgtype.replace("::", "/").split("/")[-1].split(".")[-1] in IMAGE_TYPES
+
+
+@dataclass(frozen=True)
+class SourceRef:
+    """A source of a feature, addressed by position in the mapping."""
+
+    feature: str  # feature key
+    index: int  # position among the feature's sources
+    source: Source
+
+    @property
+    def label(self) -> str:
+        """Human name: ``feature[i] <- topic``."""
+        return f"{self.feature}[{self.index}] <- {self.source.topic}"
+
+
+@dataclass
+class TopicScan:
+    """What pass 1 learned about one topic of one recording."""
+
+    topic: str  # the mapping's topic name
+    name: str  # the recording's topic name (may differ by a leading '/')
+    msgtype: str
+    image: bool
+    log_ns: list[int] = field(default_factory=list)
+    capture_ns: list[int] = field(default_factory=list)  # 0 where a message has no stamp
+    times: StreamTimes | None = None  # the clock the grid uses, after finish()
+    clock: str = "log"  # "header" or "log" (what ``times`` holds)
+    clock_note: str = ""  # why the clock differs from the mapping's, if it does
+    texts: list[str] = field(default_factory=list)  # marker task texts (split topic only)
+
+    @property
+    def count(self) -> int:
+        """Number of messages."""
+        return len(self.log_ns)
+
+    def skew_ms(self) -> dict[str, float] | None:
+        """Capture stamp minus log time over stamped messages: median / min / max in ms."""
+        cap = np.asarray(self.capture_ns, dtype=np.int64)
+        log = np.asarray(self.log_ns, dtype=np.int64)
+        ok = cap != 0
+        if not ok.any():
+            return None
+        skew = (cap[ok] - log[ok]) / 1e6
+        return {
+            "median": float(np.median(skew)),
+            "min": float(skew.min()),
+            "max": float(skew.max()),
+        }
+
+    def finish(self, clock: str) -> None:
+        """Choose this stream's clock and build its sorted times."""
+        cap = np.asarray(self.capture_ns, dtype=np.int64)
+        log = np.asarray(self.log_ns, dtype=np.int64)
+        missing = int((cap == 0).sum())
+        if clock == "header" and missing == 0:
+            self.clock, stamps = "header", cap
+        else:
+            self.clock, stamps = "log", log
+            if clock == "header":
+                self.clock_note = (
+                    f"{missing} of {cap.size} messages have no capture stamp: log time used"
+                )
+        self.times = StreamTimes.from_stamps(stamps)
+
+
+@dataclass
+class SourceValues:
+    """Numeric values of one source, one row per message of its topic (log order)."""
+
+    values: np.ndarray  # float32 [n_messages, dim]
+    names: list[str]
+
+
+@dataclass
+class ImageInfo:
+    """Shape of one image source's decoded (and resized) frames."""
+
+    shape: tuple[int, ...]  # (h, w, 3) colour or (h, w) depth
+    depth: bool
+
+
+@dataclass
+class Scan:
+    """Pass-1 result for one recording."""
+
+    topics: dict[str, TopicScan]  # by mapping topic name
+    values: dict[SourceRef, SourceValues]  # numeric sources
+    images: dict[SourceRef, ImageInfo]  # image sources
+    salvage: dict[str, Any]
+
+
+def source_refs(mapping: MappingSpec) -> list[SourceRef]:
+    """Every source of every (non-derived) feature, in mapping order."""
+    return [SourceRef(f.key, i, s) for f in mapping.features for i, s in enumerate(f.sources)]
+
+
+def resolve_topics(mapping: MappingSpec, available: dict[str, Any], where: str) -> dict[str, str]:
+    """Mapping topic -> recording topic; a missing topic fails naming the closest ones."""
+    out = {}
+    for topic in mapping.topics():
+        alternatives = (topic, "/" + topic.lstrip("/"), topic.lstrip("/"))
+        found = next((t for t in alternatives if t in available), None)
+        if found is None:
+            near = closest(topic, available, n=3)
+            hint = (
+                f"; closest: {', '.join(near)}"
+                if near
+                else f"; topics: {', '.join(sorted(available)[:8])}"
+            )
+            raise MappingError(f"topic '{topic}' not found in {where}{hint}")
+        if available[found].count == 0:
+            raise MappingError(f"topic '{topic}' has no messages in {where}")
+        out[topic] = found
+    return out
+
+
+def scan_recording(
+    rec: Recording, mapping: MappingSpec, progress: Callable[[int], None] | None = None
+) -> Scan:
+    """Pass 1 over ``rec``: times of every mapped topic, values of numeric sources."""
+    info = rec.topics()
+    names = resolve_topics(mapping, info, str(rec.path))
+    topics = {
+        t: TopicScan(t, n, info[n].msgtype, is_image_type(info[n].msgtype))
+        for t, n in names.items()
+    }
+    refs = source_refs(mapping)
+    by_topic: dict[str, list[SourceRef]] = {}
+    for ref in refs:
+        by_topic.setdefault(names[ref.source.topic], []).append(ref)
+    extractors = {r: Extractor(r.source.topic, r.source.fields, r.source.select) for r in refs}
+    rows: dict[SourceRef, list[np.ndarray]] = {r: [] for r in refs}
+    images: dict[SourceRef, ImageInfo] = {}
+    scans = {n: topics[t] for t, n in names.items()}
+    split = mapping.episodes
+    split_name = names[split.split_on] if split is not None else None
+    need_decode = mapping.clock == "header"
+    pending = 0
+    for msg in rec.messages(list(scans)):
+        scan = scans[msg.topic]
+        scan.log_ns.append(msg.log_time_ns)
+        users = by_topic.get(msg.topic, ())
+        payload = msg.decode() if (need_decode or not scan.image) else None
+        scan.capture_ns.append(0 if payload is None else capture_stamp_ns(payload) or 0)
+        for ref in users:
+            if scan.image:
+                if ref not in images:
+                    images[ref] = _image_info(scan.msgtype, msg.decode(), ref)
+            else:
+                rows[ref].append(extractors[ref].extract(payload))
+        if msg.topic == split_name and split is not None:
+            scan.texts.append(_marker_text(msg.decode(), split.task_field, split.split_on))
+        pending += 1
+        if progress is not None and pending >= 256:
+            progress(pending)
+            pending = 0
+    if progress is not None and pending:
+        progress(pending)
+    for scan in topics.values():
+        scan.finish(mapping.clock)
+    if split is not None:
+        _align_marker(topics[split.split_on], [topics[r.source.topic] for r in refs])
+    values = {
+        r: SourceValues(
+            np.stack(rows[r]) if rows[r] else np.zeros((0, 0), np.float32), extractors[r].names
+        )
+        for r in refs
+        if not topics[r.source.topic].image
+    }
+    _check_sources(mapping, topics, refs)
+    return Scan(topics, values, images, _salvage_dict(rec))
+
+
+def _align_marker(marker: TopicScan, streams: list[TopicScan]) -> None:
+    """Put a marker without capture stamps on the header clock of the streams it cuts.
+
+    Markers (e.g. ``std_msgs/String``) rarely carry a header; when the streams use header
+    time, the marker's log time is shifted by their median capture-minus-log offset.
+    """
+    if marker.clock == "header":
+        return
+    offsets = [
+        np.asarray(s.capture_ns, dtype=np.int64) - np.asarray(s.log_ns, dtype=np.int64)
+        for s in streams
+        if s.clock == "header" and s is not marker
+    ]
+    if not offsets:
+        return
+    offset = int(np.median(np.concatenate(offsets)))
+    marker.times = StreamTimes.from_stamps(np.asarray(marker.log_ns, dtype=np.int64) + offset)
+    marker.clock = "log+offset"
+    marker.clock_note = (
+        f"no capture stamps: log time shifted by the streams' median capture-log offset "
+        f"({offset / 1e6:+.3f} ms)"
+    )
+
+
+def _image_info(msgtype: str, payload: Any, ref: SourceRef) -> ImageInfo:
+    frame = decode_image(msgtype, payload, resize=ref.source.resize)
+    return ImageInfo(tuple(int(x) for x in frame.shape), frame.ndim == 2)
+
+
+def _marker_text(payload: Any, task_field: str | None, topic: str) -> str:
+    if task_field is None:
+        return ""
+    value = payload
+    for part in task_field.split("."):
+        value = get_member(value, part)
+    if value is None:
+        raise MappingError(f"episodes.task_field '{task_field}' not found in messages of {topic}")
+    return str(value)
+
+
+def _check_sources(
+    mapping: MappingSpec, topics: dict[str, TopicScan], refs: list[SourceRef]
+) -> None:
+    for ref in refs:
+        scan = topics[ref.source.topic]
+        if scan.image and (ref.source.fields or ref.source.select):
+            raise MappingError(f"{ref.label}: an image topic takes no field/select (use resize)")
+        if not scan.image and ref.source.resize is not None:
+            raise MappingError(f"{ref.label}: resize applies to image topics only ({scan.msgtype})")
+    for feat in mapping.features:
+        kinds = {topics[s.topic].image for s in feat.sources}
+        if True in kinds and len(feat.sources) > 1:
+            raise MappingError(f"feature {feat.key}: an image feature has exactly one source")
+        if feat.derived is not None and any(
+            topics[s.topic].image for s in mapping.feature(feat.derived.from_feature).sources
+        ):
+            raise MappingError(
+                f"feature {feat.key}: from: must name a numeric feature, not an image"
+            )
+
+
+def _salvage_dict(rec: Recording) -> dict[str, Any]:
+    info = getattr(rec, "salvage", None)
+    if info is None:
+        return {"damaged": False}
+    return {
+        "damaged": bool(info.damaged),
+        "detail": info.detail,
+        "messages_recovered": int(info.messages_recovered),
+        "last_good_log_time_ns": info.last_good_log_time_ns,
+    }

@@ -1,0 +1,250 @@
+"""Shared pieces of the LeRobot-backed encoders and policies (``smolvla``, ``pi05``).
+
+A LeRobot checkpoint is a local ``pretrained_model`` folder: ``config.json`` (with its
+policy ``type``), ``model.safetensors`` and the processor pipelines
+``policy_preprocessor.json`` / ``policy_postprocessor.json`` (+ their statistics files).
+Nothing here reaches a model hub.
+
+The latent entry point: :func:`install_latent_slot` replaces a model's ``embed_image``
+(on the instance, never in the installed package) by a :class:`LatentSlot` that runs the
+original vision tower, or, inside :meth:`LatentSlot.supplying`, passes the tensor it is
+given straight through. Calling the policy's own prefix embedding with latents in place
+of images then yields exactly the prefix the original forward pass builds from images.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.errors import FrtcUserError
+
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+PREPROCESSOR_FILE = "policy_preprocessor.json"
+POSTPROCESSOR_FILE = "policy_postprocessor.json"
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def check_checkpoint_dir(checkpoint: Path | None, policy_type: str) -> Path:
+    """Validate a local LeRobot ``pretrained_model`` folder of ``policy_type``; return it."""
+    if checkpoint is None:
+        raise FrtcUserError(
+            f"the {policy_type} backend needs a checkpoint: pass --checkpoint DIR "
+            "(a LeRobot pretrained_model folder)"
+        )
+    path = Path(checkpoint).expanduser()
+    if not path.is_dir():
+        raise FrtcUserError(
+            f"checkpoint folder '{path}' does not exist: pass a local LeRobot pretrained_model "
+            "folder (the model hub is not used)"
+        )
+    for name in (CONFIG_FILE, WEIGHTS_FILE, PREPROCESSOR_FILE, POSTPROCESSOR_FILE):
+        if not (path / name).is_file():
+            raise FrtcUserError(
+                f"checkpoint folder '{path}' has no {name}: pass the LeRobot pretrained_model "
+                "folder saved with its policy and processors"
+            )
+    try:
+        found = json.loads((path / CONFIG_FILE).read_text()).get("type")
+    except (OSError, json.JSONDecodeError) as err:
+        raise FrtcUserError(f"cannot read {path / CONFIG_FILE}: {err}") from err
+    if found != policy_type:
+        raise FrtcUserError(
+            f"checkpoint '{path}' holds a '{found}' policy, not '{policy_type}': "
+            f"choose the backend matching the checkpoint"
+        )
+    return path
+
+
+def resolve_device(device: torch.device | str | None) -> torch.device:
+    """``None`` means CUDA when available, else CPU."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def resolve_dtype(dtype: str | None) -> torch.dtype:
+    """Name (``float32`` | ``bfloat16``, ``None`` = float32) -> torch dtype."""
+    name = dtype or "float32"
+    if name not in DTYPES:
+        raise FrtcUserError(f"unsupported dtype '{name}': choose one of {', '.join(DTYPES)}")
+    return DTYPES[name]
+
+
+def load_policy_config(checkpoint: Path, device: torch.device) -> Any:
+    """The checkpoint's ``PreTrainedConfig`` with ``device`` set to where it will run."""
+    from lerobot.configs import PreTrainedConfig
+
+    config = PreTrainedConfig.from_pretrained(checkpoint, local_files_only=True)
+    config.device = device.type if device.index is None else str(device)
+    return config
+
+
+def load_processors(
+    config: Any,
+    checkpoint: Path,
+    device: torch.device,
+    preprocessor_overrides: dict[str, Any] | None = None,
+    hint: str = "",
+) -> tuple[Any, Any]:
+    """The checkpoint's own pre-/post-processor pipelines, preprocessing onto ``device``.
+
+    ``hint`` ends the error message when they cannot be loaded (e.g. a missing tokenizer).
+    """
+    from lerobot.policies.factory import make_pre_post_processors
+
+    overrides = {"device_processor": {"device": str(device)}}
+    overrides.update(preprocessor_overrides or {})
+    try:
+        return make_pre_post_processors(
+            config,
+            pretrained_path=str(checkpoint),
+            preprocessor_overrides=overrides,
+        )
+    except (OSError, ValueError) as err:
+        reason = str(err).splitlines()[0][-300:]
+        raise FrtcUserError(
+            f"cannot load the processors of checkpoint '{checkpoint}' offline ({reason}){hint}"
+        ) from err
+
+
+def processor_step(pipeline: Any, step_type: type) -> Any:
+    """The first step of ``pipeline`` that is a ``step_type``."""
+    for step in pipeline.steps:
+        if isinstance(step, step_type):
+            return step
+    raise FrtcUserError(
+        f"the checkpoint's processor has no {step_type.__name__}: re-save the checkpoint "
+        "with LeRobot 0.6"
+    )
+
+
+def weights_digest(checkpoint: Path) -> str:
+    """sha256 of the checkpoint's ``model.safetensors`` (streamed, 8 MiB blocks)."""
+    digest = hashlib.sha256()
+    with (checkpoint / WEIGHTS_FILE).open("rb") as handle:
+        for block in iter(lambda: handle.read(8 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def frames_to_images(frames: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """uint8 ``[B, H, W, 3]`` -> float32 ``[B, 3, H, W]`` in [0, 1] (LeRobot's image layout)."""
+    if frames.dtype != torch.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+        raise FrtcUserError(
+            f"frames must be uint8 [B, H, W, 3], got {tuple(frames.shape)} {frames.dtype}"
+        )
+    return frames.to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+class LatentSlot:
+    """Stands in for a model's ``embed_image``.
+
+    Outside :meth:`supplying` it runs the original vision tower; inside, the "image" it
+    receives is already a latent ``[B, T, D]`` and is returned cast to ``dtype`` (the
+    dtype the original tower would have produced).
+    """
+
+    def __init__(self, embed_image: Callable[[torch.Tensor], torch.Tensor], dtype: torch.dtype):
+        self.embed_image = embed_image
+        self.dtype = dtype
+        self._passthrough = False
+
+    def __call__(self, image: torch.Tensor) -> torch.Tensor:
+        if self._passthrough:
+            return image.to(self.dtype)
+        return self.embed_image(image)
+
+    @contextmanager
+    def supplying(self) -> Iterator[None]:
+        """Within this block, ``embed_image(latent)`` returns ``latent``."""
+        self._passthrough = True
+        try:
+            yield
+        finally:
+            self._passthrough = False
+
+
+def install_latent_slot(module: torch.nn.Module, dtype: torch.dtype) -> LatentSlot:
+    """Shadow ``module.embed_image`` with a :class:`LatentSlot` (instance attribute only)."""
+    current = module.__dict__.get("embed_image")
+    if isinstance(current, LatentSlot):
+        return current
+    slot = LatentSlot(module.embed_image, dtype)
+    object.__setattr__(module, "embed_image", slot)
+    return slot
+
+
+def check_latents(latents: dict[str, torch.Tensor], cameras: list[str]) -> None:
+    """Every policy camera present, each ``[B, T, D]`` with one batch size."""
+    from frtc_data.errors import did_you_mean
+
+    for camera in cameras:
+        if camera not in latents:
+            raise FrtcUserError(
+                f"no latent for camera '{camera}'{did_you_mean(camera, latents)}: "
+                f"the policy needs {', '.join(cameras)}"
+            )
+    sizes = {latents[c].shape[0] for c in cameras}
+    if len(sizes) != 1 or any(latents[c].ndim != 3 for c in cameras):
+        shapes = {c: tuple(latents[c].shape) for c in cameras}
+        raise FrtcUserError(f"latents must be [B, T, D] with one batch size, got {shapes}")
+
+
+# --- tiny pi0.5 models (tests, demos) -------------------------------------------------
+# LeRobot's pi0.5 hard-codes the Gemma widths, the 257152-token vocabulary and the SigLIP
+# sizes. A tiny checkpoint records its own sizes in TINY_SPEC_FILE; while such a policy is
+# built, the config getter and the two model constructors of LeRobot's pi05 module are
+# substituted so that the same LeRobot code builds the small model.
+TINY_SPEC_FILE = "frtc_tiny_model.json"
+
+
+def tiny_spec(checkpoint: Path) -> dict[str, Any] | None:
+    """The tiny-model spec of a checkpoint folder, or ``None`` for a real model."""
+    path = checkpoint / TINY_SPEC_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+@contextmanager
+def pi05_construction(spec: dict[str, Any] | None) -> Iterator[None]:
+    """Build LeRobot pi0.5 models at ``spec``'s sizes inside this block (no-op for ``None``)."""
+    if spec is None:
+        yield
+        return
+    from lerobot.policies.pi05 import modeling_pi05 as mod
+
+    saved = (mod.get_gemma_config, mod.PaliGemmaForConditionalGenerationWithPiGemma, mod.PiGemmaForCausalLM)
+    vlm_cls, expert_cls = saved[1], saved[2]
+    vocab, vision = int(spec["vocab_size"]), spec["vision"]
+
+    def gemma_config(variant: str) -> Any:
+        return mod.GemmaConfig(**spec["gemma"][variant])
+
+    def build_vlm(config: Any) -> Any:
+        config.text_config.vocab_size = vocab
+        config._vocab_size = vocab
+        config.image_token_index = vocab - 1
+        for key, value in vision.items():
+            setattr(config.vision_config, key, value)
+        config.vision_config.projection_dim = config.text_config.hidden_size
+        config.projection_dim = config.text_config.hidden_size
+        return vlm_cls(config=config)
+
+    def build_expert(config: Any) -> Any:
+        config.vocab_size = vocab
+        return expert_cls(config=config)
+
+    mod.get_gemma_config = gemma_config
+    mod.PaliGemmaForConditionalGenerationWithPiGemma = build_vlm
+    mod.PiGemmaForCausalLM = build_expert
+    try:
+        yield
+    finally:
+        (mod.get_gemma_config, mod.PaliGemmaForConditionalGenerationWithPiGemma, mod.PiGemmaForCausalLM) = saved

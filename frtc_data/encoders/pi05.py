@@ -1,0 +1,141 @@
+"""LeRobot pi0.5's image encoder: SigLIP vision tower + multi-modal projector.
+
+``encode`` returns per camera what ``PaliGemmaWithExpertModel.embed_image`` gives the
+prefix (``[B, 256, 2048]`` on a 16 x 16 grid for the real model; pi0.5 applies no further
+scaling to image tokens). Frames go through pi0.5's own ``_preprocess_images`` (resize
+with padding to ``image_resolution``, [0, 1] -> [-1, 1]).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.cache.format import EncoderIdentity
+from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.lerobot_common import (
+    WEIGHTS_FILE,
+    LatentSlot,
+    check_checkpoint_dir,
+    frames_to_images,
+    install_latent_slot,
+    load_policy_config,
+    pi05_construction,
+    resolve_device,
+    resolve_dtype,
+    tiny_spec,
+    weights_digest,
+)
+from frtc_data.encoders.smolvla import policy_cameras
+from frtc_data.errors import FrtcUserError, did_you_mean
+
+POLICY_TYPE = "pi05"
+
+
+def load_pi05_policy(
+    checkpoint: Path | None,
+    device: torch.device | str | None = None,
+    dtype: str | None = None,
+) -> Any:
+    """A frozen ``PI05Policy`` from a local folder, loaded strictly (every key must match).
+
+    ``dtype="bfloat16"`` builds it with pi0.5's own mixed precision (vision path, norms
+    float32; the rest bfloat16).
+    """
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+    from safetensors.torch import load_file
+
+    path = check_checkpoint_dir(checkpoint, POLICY_TYPE)
+    target = resolve_device(device)
+    config = load_policy_config(path, target)
+    config.dtype = "bfloat16" if resolve_dtype(dtype) == torch.bfloat16 else "float32"
+    with pi05_construction(tiny_spec(path)):
+        policy = PI05Policy(config)
+    saved = load_file(str(path / WEIGHTS_FILE), device=str(target))
+    fixed = policy._fix_pytorch_state_dict_keys(saved, config)
+    state = {key if key.startswith("model.") else f"model.{key}": v for key, v in fixed.items()}
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise FrtcUserError(
+            f"checkpoint '{path}' does not match its pi0.5 config: {len(missing)} missing "
+            f"keys (e.g. {missing[:2]}), {len(unexpected)} unexpected (e.g. {unexpected[:2]})"
+        )
+    policy.to(target).eval().requires_grad_(False)
+    return policy
+
+
+class Pi05Encoder:
+    """Frozen pi0.5 vision path of a loaded ``PI05Policy``: uint8 frames -> ``[B, T, D]``."""
+
+    name = POLICY_TYPE
+
+    def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
+        self.policy = policy
+        self.checkpoint = checkpoint
+        self.dtype_name = dtype or "float32"
+        paligemma = policy.model.paligemma_with_expert.paligemma
+        vision = paligemma.config.vision_config
+        side = vision.image_size // vision.patch_size
+        self.grid: tuple[int, int] = (side, side)
+        self.dim: int = int(vision.projection_dim)
+        self.cameras = policy_cameras(policy.config)
+        # embed_image returns the dtype of its (float32) input images
+        self.slot: LatentSlot = install_latent_slot(
+            policy.model.paligemma_with_expert, torch.float32
+        )
+        self._digest: str | None = None
+
+    @property
+    def device(self) -> torch.device:
+        """Where the model's parameters live."""
+        return next(self.policy.parameters()).device
+
+    def identity(self) -> EncoderIdentity:
+        """Name, vision config and the checkpoint weights' sha256."""
+        if self._digest is None:
+            self._digest = weights_digest(self.checkpoint)
+        vision = self.policy.model.paligemma_with_expert.paligemma.config.vision_config
+        config = {
+            "policy_type": POLICY_TYPE,
+            "vision_config": vision.to_dict(),
+            "image_resolution": list(self.policy.config.image_resolution),
+            "dtype": self.dtype_name,
+            "grid": list(self.grid),
+            "dim": self.dim,
+        }
+        return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
+
+    def check_camera(self, camera: str) -> None:
+        """Raise a user error for a camera the policy does not know."""
+        if camera not in self.cameras:
+            raise FrtcUserError(
+                f"camera '{camera}' is not an input of this pi0.5 checkpoint"
+                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}"
+            )
+
+    @torch.no_grad()
+    def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]`` (SigLIP + projector)."""
+        self.check_camera(camera)
+        images = frames_to_images(frames, self.device)
+        prepared, _ = self.policy._preprocess_images({camera: images})
+        return self.slot.embed_image(prepared[0]).float()
+
+    def to(self, device: torch.device | str) -> Pi05Encoder:
+        """Move the model to ``device``; returns self."""
+        self.policy.to(device)
+        return self
+
+
+@register_encoder(POLICY_TYPE)
+def build_pi05_encoder(
+    checkpoint: Path | None,
+    device: torch.device | str | None = None,
+    dtype: str | None = None,
+) -> Pi05Encoder:
+    """The ``pi05`` encoder of a local LeRobot pi0.5 checkpoint folder."""
+    policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
+    assert checkpoint is not None  # checked by load_pi05_policy
+    return Pi05Encoder(policy, Path(checkpoint).expanduser(), dtype=dtype)

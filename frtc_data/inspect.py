@@ -1,0 +1,212 @@
+"""``frtc-data inspect``: what a recording holds, per topic, before converting it.
+
+One pass over the messages (timestamps only) gives counts, first/last log times and
+rates; up to ``sample`` messages per topic, spread evenly over the topic, are decoded
+to measure the capture/log skew (``header.stamp`` or Foxglove ``timestamp`` minus the
+log time). Image payloads are deserialised for those samples only, never decompressed.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.readers.base import capture_stamp_ns
+from frtc_data.readers.open import open_recording
+
+DEFAULT_SAMPLE = 200
+
+
+@dataclass
+class Skew:
+    """Capture stamp minus log time over the sampled messages, in seconds."""
+
+    median_s: float
+    min_s: float
+    max_s: float
+    sampled: int
+    without_stamp: int = 0
+
+
+@dataclass
+class TopicReport:
+    """One topic's line of the inspection."""
+
+    name: str
+    msgtype: str
+    encoding: str
+    count: int
+    rate_hz: float | None
+    first_ns: int | None
+    last_ns: int | None
+    definition_found: bool
+    skew: Skew | None = None
+    note: str = ""
+
+
+@dataclass
+class InspectReport:
+    """The whole inspection (``--json`` prints :meth:`to_dict`)."""
+
+    path: str
+    container: str
+    detail: str
+    start_ns: int | None
+    end_ns: int | None
+    message_count: int
+    topics: list[TopicReport] = field(default_factory=list)
+    salvage: dict[str, Any] | None = None
+
+    @property
+    def duration_s(self) -> float:
+        """Seconds between the first and the last message (0 when empty)."""
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    @property
+    def missing_definitions(self) -> list[tuple[str, str]]:
+        """(topic, type) of every topic that cannot be decoded."""
+        return [(t.name, t.msgtype) for t in self.topics if not t.definition_found]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        out = asdict(self)
+        out["duration_s"] = self.duration_s
+        out["missing_definitions"] = [
+            {"topic": name, "type": msgtype} for name, msgtype in self.missing_definitions
+        ]
+        return out
+
+
+@dataclass
+class _Tally:
+    stride: int
+    count: int = 0
+    first: int | None = None
+    last: int | None = None
+    skews: list[int] = field(default_factory=list)
+    unstamped: int = 0
+    note: str = ""
+
+
+def inspect_recording(
+    path: str | Path,
+    *,
+    msg_dirs: Iterable[str | Path] = (),
+    salvage: bool = False,
+    sample: int = DEFAULT_SAMPLE,
+) -> InspectReport:
+    """Inspect ``path`` (any container :func:`open_recording` reads)."""
+    with open_recording(path, msg_dirs=msg_dirs, salvage=salvage) as rec:
+        infos = rec.topics()
+        tallies = {
+            name: _Tally(stride=max(1, -(-info.count // max(sample, 1))))
+            for name, info in infos.items()
+        }
+        for message in rec.messages():
+            tally = tallies[message.topic]
+            if tally.first is None:
+                tally.first = message.log_time_ns
+            tally.last = message.log_time_ns
+            if tally.count % tally.stride == 0 and infos[message.topic].definition_found:
+                _sample_skew(tally, message.decode, message.log_time_ns)
+            tally.count += 1
+        topics = [_topic_report(infos[name], tallies[name]) for name in infos]
+        damaged = rec.salvage.damaged
+        return InspectReport(
+            path=str(path),
+            container=rec.container,
+            detail=rec.detail,
+            start_ns=rec.start_ns(),
+            end_ns=rec.end_ns(),
+            message_count=sum(t.count for t in topics),
+            topics=topics,
+            salvage=asdict(rec.salvage) if damaged else None,
+        )
+
+
+def _sample_skew(tally: _Tally, decode: Any, log_time_ns: int) -> None:
+    if tally.note:
+        return
+    try:
+        stamp = capture_stamp_ns(decode())
+    except FrtcUserError as err:
+        tally.note = str(err)
+        return
+    if stamp is None:
+        tally.unstamped += 1
+    else:
+        tally.skews.append(stamp - log_time_ns)
+
+
+def _topic_report(info: Any, tally: _Tally) -> TopicReport:
+    rate = None
+    if tally.count > 1 and tally.first is not None and tally.last is not None:
+        span = tally.last - tally.first
+        rate = (tally.count - 1) * 1e9 / span if span > 0 else None
+    skew = None
+    if tally.skews:
+        skew = Skew(
+            median_s=statistics.median(tally.skews) / 1e9,
+            min_s=min(tally.skews) / 1e9,
+            max_s=max(tally.skews) / 1e9,
+            sampled=len(tally.skews),
+            without_stamp=tally.unstamped,
+        )
+    return TopicReport(
+        name=info.name,
+        msgtype=info.msgtype,
+        encoding=info.encoding,
+        count=tally.count,
+        rate_hz=rate,
+        first_ns=tally.first,
+        last_ns=tally.last,
+        definition_found=info.definition_found,
+        skew=skew,
+        note=tally.note,
+    )
+
+
+def format_report(report: InspectReport) -> str:
+    """The human-readable table."""
+    lines = [
+        f"path:       {report.path}",
+        f"container:  {report.container}" + (f" ({report.detail})" if report.detail else ""),
+        f"messages:   {report.message_count} on {len(report.topics)} topics",
+        f"duration:   {report.duration_s:.3f} s",
+        f"start/end:  {_stamp(report.start_ns)} / {_stamp(report.end_ns)}",
+    ]
+    if report.salvage:
+        lines.append(f"salvaged:   {report.salvage['detail']}")
+    header = ("topic", "type", "enc", "count", "rate Hz", "skew median s", "skew range s")
+    rows = [header] + [_row(t) for t in report.topics]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines.append("")
+    for row in rows:
+        lines.append("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+    missing = report.missing_definitions
+    if missing:
+        lines.append("")
+        lines.append(f"missing definitions ({len(missing)}): pass --msg-dir DIR with their .msg files")
+        lines.extend(f"  {topic}: {msgtype}" for topic, msgtype in missing)
+    return "\n".join(lines)
+
+
+def _row(topic: TopicReport) -> tuple[str, ...]:
+    rate = f"{topic.rate_hz:.2f}" if topic.rate_hz is not None else "-"
+    if topic.skew is not None:
+        median = f"{topic.skew.median_s:+.6f}"
+        spread = f"[{topic.skew.min_s:+.6f}, {topic.skew.max_s:+.6f}]"
+    else:
+        median = "no definition" if not topic.definition_found else "no stamp"
+        spread = "-"
+    return (topic.name, topic.msgtype, topic.encoding, str(topic.count), rate, median, spread)
+
+
+def _stamp(value: int | None) -> str:
+    return "-" if value is None else f"{value / 1e9:.9f}"

@@ -1,0 +1,140 @@
+"""rosbag2 bag folders: sqlite3 or mcap storage, split files, with or without metadata.
+
+``metadata.yaml`` (when present) names the storage files and their compression; a
+folder without it (a bag that was never closed or reindexed) is read from every
+``.db3``/``.mcap`` file inside, in natural file-name order. Storage files are the
+sources; their messages merge in log-time order across splits.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import yaml
+import zstandard
+
+from frtc_data.errors import RecordingError
+from frtc_data.readers.mcap_file import McapFile
+from frtc_data.readers.merge import MergedRecording, Source
+from frtc_data.readers.sqlite import Sqlite3File
+
+STORAGE_SUFFIXES = (".db3", ".mcap")
+
+
+def natural_key(path: Path) -> list[Any]:
+    """Sort key putting ``bag_2`` before ``bag_10``."""
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", path.name)]
+
+
+def read_metadata(folder: Path) -> dict[str, Any] | None:
+    """The ``rosbag2_bagfile_information`` mapping of ``folder/metadata.yaml`` (or None)."""
+    meta = folder / "metadata.yaml"
+    if not meta.is_file():
+        return None
+    try:
+        loaded = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as err:
+        raise RecordingError(f"{meta} is not valid YAML ({err})") from err
+    info = loaded.get("rosbag2_bagfile_information") if isinstance(loaded, dict) else None
+    if not isinstance(info, dict):
+        raise RecordingError(f"{meta} has no rosbag2_bagfile_information section")
+    return info
+
+
+def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
+    """The storage files of a bag folder, from its metadata or its contents."""
+    if info is not None and info.get("relative_file_paths"):
+        files = [folder / str(name) for name in info["relative_file_paths"]]
+        missing = [f.name for f in files if not f.is_file()]
+        if missing:
+            raise RecordingError(
+                f"{folder}: metadata.yaml lists {', '.join(missing)}, which is missing"
+            )
+        return files
+    found = [p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES)]
+    if not found:
+        raise RecordingError(
+            f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files"
+        )
+    return sorted(found, key=natural_key)
+
+
+def storage_kind(files: Iterable[Path]) -> str:
+    """``rosbag2-sqlite3`` or ``rosbag2-mcap`` (by the first file's suffix)."""
+    for file in files:
+        name = file.name.removesuffix(".zstd")
+        if name.endswith(".mcap"):
+            return "rosbag2-mcap"
+        if name.endswith(".db3"):
+            return "rosbag2-sqlite3"
+    return "rosbag2-sqlite3"
+
+
+def open_bag_folder(
+    folder: Path, *, msg_dirs: Iterable[str | Path] = (), salvage: bool = False
+) -> MergedRecording:
+    """Open a rosbag2 folder as one recording."""
+    info = read_metadata(folder)
+    files = storage_files(folder, info)
+    mode = str((info or {}).get("compression_mode") or "").upper()
+    fmt = str((info or {}).get("compression_format") or "").lower()
+    if mode and fmt and fmt != "zstd":
+        raise RecordingError(f"{folder}: compression format {fmt!r} is not supported (zstd is)")
+    scratch: Path | None = None
+    if any(f.name.endswith(".zstd") for f in files):
+        scratch = Path(tempfile.mkdtemp(prefix="frtc-rosbag2-"))
+        files = [_unzstd(f, scratch) if f.name.endswith(".zstd") else f for f in files]
+    unpack = _zstd_message if mode == "MESSAGE" else None
+    sources: list[Source] = []
+    try:
+        for index, file in enumerate(files):
+            sources.append(_open_file(file, index, salvage, unpack))
+        cleanup = (lambda: shutil.rmtree(scratch, ignore_errors=True)) if scratch else None
+        return MergedRecording(
+            folder, storage_kind(files), sources, msg_dirs, detail=_detail(info), cleanup=cleanup
+        )
+    except BaseException:
+        for source in sources:
+            source.close()
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+        raise
+
+
+def _open_file(
+    file: Path, index: int, salvage: bool, unpack: Callable[[bytes], bytes] | None
+) -> Source:
+    if file.name.endswith(".mcap"):
+        return McapFile(file, salvage=salvage, file_index=index)
+    return Sqlite3File(file, salvage=salvage, file_index=index, decompress=unpack)
+
+
+def _detail(info: dict[str, Any] | None) -> str:
+    if info is None:
+        return "no metadata.yaml (read from the storage files)"
+    distro = info.get("ros_distro")
+    return f"rosbag2 metadata version {info.get('version', '?')}" + (
+        f", {distro}" if distro else ""
+    )
+
+
+def _unzstd(file: Path, scratch: Path) -> Path:
+    target = scratch / file.name.removesuffix(".zstd")
+    try:
+        with file.open("rb") as src, target.open("wb") as dst:
+            zstandard.ZstdDecompressor().copy_stream(src, dst)
+    except zstandard.ZstdError as err:
+        raise RecordingError(f"{file} does not decompress as zstd ({err})") from err
+    return target
+
+
+def _zstd_message(data: bytes) -> bytes:
+    try:
+        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+    except zstandard.ZstdError as err:
+        raise RecordingError(f"a compressed rosbag2 message does not decompress ({err})") from err

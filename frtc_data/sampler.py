@@ -1,0 +1,235 @@
+"""Delay-augmented training tuples from a latent cache (DESIGN.md, "Conventions", "Sampler").
+
+For every tuple: ``d ~ U[1, d_max]``, then a handoff ``h ~ U[d, L-1]`` drawn uniformly among
+all (episode, h) pairs valid for that ``d`` (so an episode is chosen in proportion to its
+valid handoffs, and episodes with ``L <= d`` are skipped for that ``d``). The stale step is
+``g = h - d``; the committed actions are ``a[g..h-1]``; the future chunk is ``a[h..h+H-1]``,
+padded past the episode end with the episode's last action and flagged in ``chunk_pad``.
+
+Batch ``b`` of epoch ``e`` on rank ``r`` is a pure function of ``(seed, e, r, b)``; ranks draw
+from disjoint shards (handoffs with ``h % world_size == rank``). All gathers are vectorised
+numpy fancy indexing on the memmaps; bfloat16 latents are decoded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from frtc_data.cache.format import LatentCache
+from frtc_data.errors import FrtcUserError
+
+LATENT_OUTPUTS = ("float32", "native")
+
+
+@dataclass
+class TupleIndex:
+    """Row indices of one batch (all numpy int64 / bool, rows of the cache arrays).
+
+    episode: [B] dataset episode index;  delay: [B] d;  handoff: [B] h within its episode
+    stale_row, future_row, init_row: [B];  committed_rows, committed_mask: [B, d_max]
+    chunk_rows, chunk_pad: [B, H]
+    """
+
+    episode: np.ndarray
+    delay: np.ndarray
+    handoff: np.ndarray
+    stale_row: np.ndarray
+    future_row: np.ndarray
+    init_row: np.ndarray
+    committed_rows: np.ndarray
+    committed_mask: np.ndarray
+    chunk_rows: np.ndarray
+    chunk_pad: np.ndarray
+
+
+def _positive(name: str, value: int) -> int:
+    if int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+class DelaySampler:
+    """Draw batches of delay-augmented tuples from a :class:`LatentCache`.
+
+    ``batch(B)`` returns a dict of torch tensors:
+        z_stale, z_future, z_init: dict camera -> [B, T, D] (float32, or the stored dtype
+            as torch float16/bfloat16 with ``latent_output="native"``)
+        s_stale, s_future: [B, S] float32
+        actions_committed: [B, d_max, A] float32 (zeros where not committed)
+        committed_mask: [B, d_max] bool (first ``d`` True)
+        delay: [B] int64;  chunk_future: [B, H, A] float32;  chunk_pad: [B, H] bool
+        episode_index: [B] int64 (dataset episode);  frame_index: [B] int64 (h in its episode)
+    """
+
+    def __init__(
+        self,
+        cache: LatentCache | str | Path,
+        *,
+        d_max: int,
+        chunk_size: int,
+        episodes: Sequence[int] | None = None,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        cameras: Sequence[str] | None = None,
+        latent_output: str = "float32",
+    ) -> None:
+        self.cache = cache if isinstance(cache, LatentCache) else LatentCache(cache)
+        self.d_max = _positive("d_max", d_max)
+        self.chunk_size = _positive("chunk_size", chunk_size)
+        self.world_size = _positive("world_size", world_size)
+        if not 0 <= rank < self.world_size:
+            raise ValueError(f"rank must be in [0, {self.world_size}), got {rank!r}")
+        if latent_output not in LATENT_OUTPUTS:
+            raise ValueError(f"latent_output must be one of {LATENT_OUTPUTS}, got {latent_output!r}")
+        if int(seed) != seed or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.rank, self.seed, self.latent_output = int(rank), int(seed), latent_output
+        self.cameras = list(cameras) if cameras is not None else self.cache.cameras
+        for key in self.cameras:
+            self.cache.camera(key)  # raises a clear error for an unknown camera
+        self._set_episodes(episodes)
+        self._build_tables()
+        self.epoch = 0
+        self.step = 0
+
+    def _set_episodes(self, episodes: Sequence[int] | None) -> None:
+        spans = {e.index: e for e in self.cache.manifest.episodes}
+        chosen = sorted(spans) if episodes is None else [int(e) for e in episodes]
+        missing = [e for e in chosen if e not in spans]
+        if missing:
+            raise FrtcUserError(
+                f"episode {missing[0]} is not in the latent cache {self.cache.root} (it has "
+                f"{len(spans)} episodes, indices {min(spans)}..{max(spans)}); fix the split"
+            )
+        if len(set(chosen)) != len(chosen) or not chosen:
+            raise FrtcUserError(f"the episode list must be non-empty and unique, got {chosen[:10]}")
+        self.episodes = chosen
+        self._ep_index = np.array(chosen, dtype=np.int64)
+        self._ep_start = np.array([spans[e].start for e in chosen], dtype=np.int64)
+        self._ep_len = np.array([spans[e].length for e in chosen], dtype=np.int64)
+
+    def _build_tables(self) -> None:
+        """Per delay ``d`` and episode: first handoff of this rank and its handoff count."""
+        d = np.arange(1, self.d_max + 1, dtype=np.int64)[:, None]  # [d_max, 1]
+        w, r = self.world_size, self.rank
+        first = d + np.mod(r - d, w)  # smallest h >= d with h % w == r
+        last = self._ep_len[None, :] - 1
+        count = np.where(first <= last, (last - first) // w + 1, 0)  # [d_max, E]
+        self._first, self._count = np.broadcast_to(first, count.shape).copy(), count
+        self.handoffs_per_delay = count.sum(1)  # [d_max]
+        if (self.handoffs_per_delay == 0).any():
+            bad = int(np.argmax(self.handoffs_per_delay == 0)) + 1
+            raise FrtcUserError(
+                f"no handoff with delay {bad} on rank {r} of {w}: the longest episode has "
+                f"{int(self._ep_len.max())} frames, a delay of d needs more than d (and more "
+                "frames per rank when sharding); lower d_max or add episodes"
+            )
+        cum = np.cumsum(count, axis=1)
+        self._big = int(cum[:, -1].max()) + 1
+        self._cum_flat = (cum + self._big * np.arange(self.d_max)[:, None]).ravel()
+        self._cum = cum
+
+    def set_epoch(self, epoch: int) -> None:
+        """Start epoch ``epoch`` at its first batch."""
+        self.epoch, self.step = int(epoch), 0
+
+    def indices(self, batch_size: int, step: int, epoch: int | None = None) -> TupleIndex:
+        """Row indices of batch ``step`` of ``epoch`` (default: the current one); pure."""
+        batch_size = _positive("batch_size", batch_size)
+        ep = self.epoch if epoch is None else int(epoch)
+        rng = np.random.default_rng([self.seed, ep, self.rank, int(step)])
+        delay = rng.integers(1, self.d_max + 1, size=batch_size)
+        k = rng.integers(0, self.handoffs_per_delay[delay - 1])
+        flat = np.searchsorted(self._cum_flat, k + self._big * (delay - 1), side="right")
+        e = flat - (delay - 1) * self._ep_len.size
+        before = self._cum[delay - 1, e] - self._count[delay - 1, e]
+        h = self._first[delay - 1, e] + (k - before) * self.world_size
+        start, length = self._ep_start[e], self._ep_len[e]
+        g = h - delay
+        steps = np.arange(self.d_max)
+        mask = steps[None, :] < delay[:, None]
+        committed = start[:, None] + np.where(mask, g[:, None] + steps, g[:, None])
+        t = h[:, None] + np.arange(self.chunk_size)[None, :]
+        pad = t > (length - 1)[:, None]
+        chunk = start[:, None] + np.minimum(t, (length - 1)[:, None])
+        return TupleIndex(
+            episode=self._ep_index[e], delay=delay, handoff=h, stale_row=start + g,
+            future_row=start + h, init_row=start, committed_rows=committed,
+            committed_mask=mask, chunk_rows=chunk, chunk_pad=pad,
+        )  # fmt: skip
+
+    def _latents(self, key: str, rows: np.ndarray) -> torch.Tensor:
+        """Gather ``rows`` of one camera: ``[n] -> [n, T, D]`` torch."""
+        raw = self.cache.latents[key][rows]
+        if self.cache.camera(key).dtype == "bfloat16":
+            out = torch.from_numpy(raw.view(np.int16)).view(torch.bfloat16)
+        else:
+            out = torch.from_numpy(raw)
+        return out.float() if self.latent_output == "float32" else out
+
+    def gather(self, index: TupleIndex) -> dict[str, Any]:
+        """Read the rows of ``index`` from the memmaps into a batch dict (see class doc)."""
+        n = index.stale_row.size
+        rows = np.concatenate([index.stale_row, index.future_row, index.init_row])
+        z_stale, z_future, z_init = {}, {}, {}
+        for key in self.cameras:
+            lat = self._latents(key, rows)
+            z_stale[key], z_future[key], z_init[key] = lat[:n], lat[n : 2 * n], lat[2 * n :]
+        state = torch.from_numpy(np.asarray(self.cache.state[rows[: 2 * n]], dtype=np.float32))
+        committed = np.asarray(self.cache.action[index.committed_rows], dtype=np.float32)
+        committed *= index.committed_mask[..., None]
+        chunk = np.asarray(self.cache.action[index.chunk_rows], dtype=np.float32)
+        return {
+            "z_stale": z_stale,
+            "z_future": z_future,
+            "z_init": z_init,
+            "s_stale": state[:n],
+            "s_future": state[n:],
+            "actions_committed": torch.from_numpy(committed),
+            "committed_mask": torch.from_numpy(index.committed_mask),
+            "delay": torch.from_numpy(index.delay.astype(np.int64)),
+            "chunk_future": torch.from_numpy(chunk),
+            "chunk_pad": torch.from_numpy(index.chunk_pad),
+            "episode_index": torch.from_numpy(index.episode.astype(np.int64)),
+            "frame_index": torch.from_numpy(index.handoff.astype(np.int64)),
+        }
+
+    def draw(self, batch_size: int, step: int, epoch: int | None = None) -> dict[str, Any]:
+        """Batch ``step`` of ``epoch`` without moving the sampler's position."""
+        return self.gather(self.indices(batch_size, step, epoch))
+
+    def batch(self, batch_size: int) -> dict[str, Any]:
+        """The next batch of the current epoch."""
+        out = self.draw(batch_size, self.step)
+        self.step += 1
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue the exact same stream."""
+        return {
+            "seed": self.seed,
+            "epoch": self.epoch,
+            "step": self.step,
+            "rank": self.rank,
+            "world_size": self.world_size,
+            "d_max": self.d_max,
+            "chunk_size": self.chunk_size,
+            "episodes": list(self.episodes),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`; the stream layout must match."""
+        for key in ("seed", "rank", "world_size", "d_max", "chunk_size", "episodes"):
+            mine = self.state_dict()[key]
+            if state.get(key) != mine:
+                raise ValueError(
+                    f"sampler state has {key}={state.get(key)!r} but this sampler has {mine!r}"
+                )
+        self.epoch, self.step = int(state["epoch"]), int(state["step"])

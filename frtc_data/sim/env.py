@@ -1,0 +1,315 @@
+"""``SimEnv``: the push scene as a reusable, deterministic environment.
+
+Action: absolute joint targets ``[4]`` for the position actuators (the leader arm), ordered as
+``JOINT_NAMES`` (rad, rad, m, rad), held for one control period. State: the follower's joint
+positions ``[4]`` as its 100 Hz joint-state stream last reported them (what a real rig's policy
+reads). Images: ``uint8 [H, W, 3]`` RGB per camera. The puck and goal poses are never in the state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.sim import scene
+from frtc_data.sim.gl import gl_error
+
+import mujoco  # isort: skip
+
+INITIAL_STATE_VERSION = 1.0
+INITIAL_STATE_NAMES: tuple[str, ...] = (
+    "version",
+    *(f"q0.{name}" for name in scene.JOINT_NAMES),
+    "puck_x",
+    "puck_y",
+    "puck_yaw",
+    "goal_x",
+    "goal_y",
+)
+HOME = np.array([-1.1, 2.3, 0.07, 0.0])  # retracted arm, paddle lifted, radians / metres
+
+JointSampleHook = Callable[[int], None]  # called with the sample's time in ns since reset
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Rates, image size and cameras of a :class:`SimEnv`."""
+
+    fps: int = 30  # control rate: one step() lasts 1/fps s
+    joint_hz: int = 100  # rate of the follower joint samples the state reports
+    physics_hz: int = 600  # physics rate; a multiple of fps and of joint_hz
+    image_size: tuple[int, int] = (96, 96)  # (height, width) of every camera
+    cameras: tuple[str, ...] = scene.CAMERA_NAMES  # which cameras render() returns
+    render: bool = True  # reset()/step() return images
+    hold_time_s: float = 0.5  # puck in goal this long = success
+
+    def __post_init__(self) -> None:
+        for name in ("fps", "joint_hz", "physics_hz"):
+            if int(getattr(self, name)) <= 0:
+                raise FrtcUserError(f"sim {name} must be positive, got {getattr(self, name)}")
+        if self.physics_hz % self.fps or self.physics_hz % self.joint_hz:
+            raise FrtcUserError(
+                f"sim physics_hz {self.physics_hz} must be a multiple of fps {self.fps} and "
+                f"joint_hz {self.joint_hz}"
+            )
+        height, width = self.image_size
+        if not (8 <= height <= 2048 and 8 <= width <= 2048):
+            raise FrtcUserError(f"image size {height}x{width} is outside 8..2048 pixels")
+        unknown = [c for c in self.cameras if c not in scene.CAMERA_NAMES]
+        if unknown:
+            raise FrtcUserError(f"unknown camera {unknown[0]!r}; the scene has {scene.CAMERA_NAMES}")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control step."""
+        return self.physics_hz // self.fps
+
+    @property
+    def hold_steps(self) -> int:
+        """Control steps the puck must stay in the goal."""
+        return max(1, round(self.hold_time_s * self.fps))
+
+
+@dataclass
+class Observation:
+    """What the robot observes after a reset or a step."""
+
+    state: np.ndarray  # [4] float64 newest follower joint sample
+    images: dict[str, np.ndarray]  # camera -> uint8 [H, W, 3] (empty when rendering is off)
+    time_ns: int  # simulated time since reset
+    step: int  # control steps since reset
+    success: bool  # the puck has stayed in the goal for hold_time_s
+
+
+@dataclass(frozen=True)
+class SimState:
+    """An exact snapshot of a :class:`SimEnv` (physics and bookkeeping)."""
+
+    physics: np.ndarray  # mj_getState(mjSTATE_INTEGRATION)
+    substep: int
+    in_goal_steps: int
+    success: bool
+    joint_sample: np.ndarray = field(repr=False)  # [4]
+    initial_state: np.ndarray = field(repr=False)  # [len(INITIAL_STATE_NAMES)]
+
+
+class SimEnv:
+    """The push scene: reset, step, render, success and exact state copies."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = config or SimConfig()
+        height, width = self.config.image_size
+        self.model = scene.load_model(height, width)
+        self.model.opt.timestep = 1.0 / self.config.physics_hz
+        self.data = mujoco.MjData(self.model)
+        self._renderer: mujoco.Renderer | None = None
+        self._arm_qpos = np.array([self.model.joint(n).qposadr[0] for n in scene.JOINT_NAMES])
+        self._arm_dof = np.array([self.model.joint(n).dofadr[0] for n in scene.JOINT_NAMES])
+        self._puck_qpos = int(self.model.joint("puck").qposadr[0])
+        self._goal_mocap = int(self.model.body("goal").mocapid[0])
+        self._spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self._substep = 0
+        self._in_goal_steps = 0
+        self._success = False
+        self._joint_sample = HOME.copy()
+        self._initial_state = sample_initial_state(np.random.default_rng(0))
+        self.reset(initial_state=self._initial_state)
+
+    # -- episode --------------------------------------------------------------------------
+
+    def reset(
+        self, seed: int | None = None, initial_state: np.ndarray | None = None
+    ) -> Observation:
+        """Start an episode: from ``initial_state`` exactly, else a scene drawn from ``seed``."""
+        if initial_state is None:
+            initial_state = sample_initial_state(np.random.default_rng(seed))
+        vector = check_initial_state(initial_state)
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        q0 = vector[1:5]
+        data.qpos[self._arm_qpos] = q0
+        data.ctrl[:] = q0
+        puck_x, puck_y, yaw, goal_x, goal_y = vector[5:10]
+        p = self._puck_qpos
+        data.qpos[p : p + 7] = [puck_x, puck_y, scene.PUCK_Z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        data.mocap_pos[self._goal_mocap] = [goal_x, goal_y, 0.0006]
+        mujoco.mj_forward(model, data)
+        self._initial_state = vector
+        self._substep = 0
+        self._in_goal_steps = 0
+        self._success = False
+        self._joint_sample = data.qpos[self._arm_qpos].copy()
+        return self.observe()
+
+    def step(self, action: np.ndarray, on_joint_sample: JointSampleHook | None = None) -> Observation:
+        """Hold joint targets ``action`` ``[4]`` for one control period and observe.
+
+        ``on_joint_sample(t_ns)`` runs at every follower joint sample inside the period (the
+        simulation is at that instant), which lets a recorder publish 100 Hz streams.
+        """
+        target = np.asarray(action, dtype=np.float64).reshape(-1)
+        if target.shape != (len(scene.JOINT_NAMES),) or not np.all(np.isfinite(target)):
+            raise ValueError(f"action must be 4 finite joint targets, got {action!r}")
+        self.data.ctrl[:] = target
+        every = self.config.physics_hz // self.config.joint_hz
+        for _ in range(self.config.substeps):
+            mujoco.mj_step(self.model, self.data)
+            self._substep += 1
+            if self._substep % every == 0:
+                self._joint_sample = self.data.qpos[self._arm_qpos].copy()
+                if on_joint_sample is not None:
+                    on_joint_sample(self.time_ns)
+        self._update_success()
+        return self.observe()
+
+    def _update_success(self) -> None:
+        distance = float(np.linalg.norm(self.object_xy() - self.goal_xy()))
+        self._in_goal_steps = self._in_goal_steps + 1 if distance < scene.SUCCESS_RADIUS else 0
+        if self._in_goal_steps >= self.config.hold_steps:
+            self._success = True
+
+    def observe(self) -> Observation:
+        """The observation at the current instant (renders the cameras when enabled)."""
+        images = self.render() if self.config.render else {}
+        return Observation(
+            state=self._joint_sample.copy(),
+            images=images,
+            time_ns=self.time_ns,
+            step=self._substep // self.config.substeps,
+            success=self._success,
+        )
+
+    # -- readings -------------------------------------------------------------------------
+
+    @property
+    def success(self) -> bool:
+        """True once the puck has stayed in the goal region for ``hold_time_s``."""
+        return self._success
+
+    @property
+    def time_ns(self) -> int:
+        """Simulated time since reset, integer nanoseconds (exact: counted in substeps)."""
+        return self._substep * 1_000_000_000 // self.config.physics_hz
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """The vector ``[len(INITIAL_STATE_NAMES)]`` that resets this episode exactly."""
+        return self._initial_state.copy()
+
+    def follower_position(self) -> np.ndarray:
+        """Follower joint positions ``[4]`` now (not the last 100 Hz sample)."""
+        return self.data.qpos[self._arm_qpos].copy()
+
+    def follower_velocity(self) -> np.ndarray:
+        """Follower joint velocities ``[4]`` (rad/s, m/s)."""
+        return self.data.qvel[self._arm_dof].copy()
+
+    def follower_effort(self) -> np.ndarray:
+        """Actuator forces ``[4]`` (N·m, N)."""
+        return self.data.actuator_force.copy()
+
+    def object_xy(self) -> np.ndarray:
+        """Puck centre ``[2]`` in the table plane (metres); not part of the state."""
+        return self.data.qpos[self._puck_qpos : self._puck_qpos + 2].copy()
+
+    def goal_xy(self) -> np.ndarray:
+        """Goal centre ``[2]`` (metres); not part of the state."""
+        return self.data.mocap_pos[self._goal_mocap, :2].copy()
+
+    # -- rendering ------------------------------------------------------------------------
+
+    def render(self) -> dict[str, np.ndarray]:
+        """Render every configured camera: name -> uint8 ``[H, W, 3]`` RGB."""
+        renderer = self._ensure_renderer()
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        frames = {}
+        for camera in self.config.cameras:
+            renderer.update_scene(self.data, camera=camera)
+            frames[camera] = renderer.render()
+        return frames
+
+    def _ensure_renderer(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            height, width = self.config.image_size
+            try:
+                self._renderer = mujoco.Renderer(self.model, height, width)
+            except Exception as err:
+                raise gl_error(err) from err
+        return self._renderer
+
+    def close(self) -> None:
+        """Release the GL context."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> SimEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- exact copies ---------------------------------------------------------------------
+
+    def get_state(self) -> SimState:
+        """Snapshot everything that determines the future (physics, timers, success)."""
+        size = mujoco.mj_stateSize(self.model, self._spec)
+        physics = np.empty(size, dtype=np.float64)
+        mujoco.mj_getState(self.model, self.data, physics, self._spec)
+        return SimState(
+            physics=physics,
+            substep=self._substep,
+            in_goal_steps=self._in_goal_steps,
+            success=self._success,
+            joint_sample=self._joint_sample.copy(),
+            initial_state=self._initial_state.copy(),
+        )
+
+    def set_state(self, state: SimState) -> None:
+        """Restore a :meth:`get_state` snapshot; stepping on continues bit-identically."""
+        mujoco.mj_setState(self.model, self.data, state.physics, self._spec)
+        mujoco.mj_kinematics(self.model, self.data)
+        self._substep = state.substep
+        self._in_goal_steps = state.in_goal_steps
+        self._success = state.success
+        self._joint_sample = state.joint_sample.copy()
+        self._initial_state = state.initial_state.copy()
+
+    def fork(self, render: bool = False) -> SimEnv:
+        """A new environment in exactly this state (e.g. for an oracle); rendering off by default."""
+        config = SimConfig(**{**self.config.__dict__, "render": render})
+        twin = SimEnv(config)
+        twin.set_state(self.get_state())
+        return twin
+
+
+def sample_initial_state(rng: np.random.Generator) -> np.ndarray:
+    """Draw a scene ``[len(INITIAL_STATE_NAMES)]``: puck and goal apart, values float32-exact."""
+    while True:
+        puck = rng.uniform([scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]], [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]])
+        goal = rng.uniform([scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]], [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]])
+        if scene.MIN_SEPARATION <= np.linalg.norm(goal - puck) <= scene.MAX_SEPARATION:
+            break
+    yaw = rng.uniform(-np.pi, np.pi)
+    vector = np.array([INITIAL_STATE_VERSION, *HOME, puck[0], puck[1], yaw, goal[0], goal[1]])
+    return vector.astype(np.float32).astype(np.float64)
+
+
+def check_initial_state(initial_state: np.ndarray) -> np.ndarray:
+    """Validate an initial-state vector and return it as float64."""
+    vector = np.asarray(initial_state, dtype=np.float64).reshape(-1)
+    if vector.shape != (len(INITIAL_STATE_NAMES),) or not np.all(np.isfinite(vector)):
+        raise FrtcUserError(
+            f"initial state must be {len(INITIAL_STATE_NAMES)} finite values "
+            f"{INITIAL_STATE_NAMES}, got shape {vector.shape}"
+        )
+    if vector[0] != INITIAL_STATE_VERSION:
+        raise FrtcUserError(
+            f"initial state has scene version {vector[0]:g}, this frtc expects "
+            f"{INITIAL_STATE_VERSION:g}: record the episodes again with this frtc"
+        )
+    return vector

@@ -1,0 +1,184 @@
+"""Record scripted-teleop episodes as real-rig recordings (one file or folder per episode).
+
+Topic layout (ROS 2 types; ``ros1`` recordings use the ROS 1 names):
+
+=====================================  ==============================  ======  ===============
+topic                                  type                            rate    clock
+=====================================  ==============================  ======  ===============
+/cam_scene/color/image_raw/compressed  sensor_msgs/msg/CompressedImage fps     header = capture
+/cam_wrist/color/image_raw/compressed  sensor_msgs/msg/CompressedImage fps     header = capture
+/follower/joint_states                 sensor_msgs/msg/JointState      100 Hz  header = sample
+/leader/joint_states                   sensor_msgs/msg/JointState      100 Hz  header = sample
+/sim/success                           std_msgs/msg/Bool               fps     log = tick
+/sim/initial_state                     std_msgs/msg/Float64MultiArray  once    log = start
+=====================================  ==============================  ======  ===============
+
+Log times are capture times plus a seeded transport latency (cameras ~15 ms, joints ~2 ms, with
+jitter and rare spikes); messages are written in log-time order, as a recorder would receive them.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from frtc_data.recording import FORMAT_INFO, RecordingWriter, time_ns_to_stamp
+from frtc_data.sim import scene
+from frtc_data.sim.env import INITIAL_STATE_NAMES, Observation, SimConfig, SimEnv
+from frtc_data.sim.rollout import EpisodeSeeds, teleop_rollout
+from frtc_data.sim.teleop import ScriptedTeleop
+
+CAMERA_TOPICS = {camera: f"/cam_{camera}/color/image_raw/compressed" for camera in scene.CAMERA_NAMES}
+FOLLOWER_TOPIC = "/follower/joint_states"
+LEADER_TOPIC = "/leader/joint_states"
+SUCCESS_TOPIC = "/sim/success"
+INITIAL_STATE_TOPIC = "/sim/initial_state"
+IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+JOINT_TYPE = "sensor_msgs/msg/JointState"
+BASE_TIME_NS = 1_767_225_600 * 10**9  # 2026-01-01 00:00 UTC: episode i starts i * 10 min later
+JPEG_QUALITY = 90
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """What one recorded episode holds (written to ``record_sim.json``)."""
+
+    index: int
+    path: str
+    frames: int  # control ticks recorded (steps + 1)
+    success: bool
+    success_time_s: float | None
+    duration_s: float
+    initial_state: list[float]
+    messages: dict[str, int]
+
+
+def episode_path(output: Path, fmt: str, index: int) -> Path:
+    """Where episode ``index`` goes: a folder for rosbag2 formats, else a .bag/.mcap file."""
+    info = FORMAT_INFO[fmt]
+    if info.is_dir:
+        return output / f"episode_{index:06d}"
+    return output / f"episode_{index:06d}{'.bag' if fmt == 'ros1' else '.mcap'}"
+
+
+def record_episode(path: Path, fmt: str, seed: int, index: int, config: SimConfig) -> EpisodeRecord:
+    """Run episode ``index`` of a run seeded ``seed`` and write it to ``path`` as ``fmt``."""
+    seeds = EpisodeSeeds.derive(seed, index)
+    start_ns = BASE_TIME_NS + index * 600 * 10**9
+    with SimEnv(config) as env, RecordingWriter(path, fmt) as writer:
+        first = env.reset(seed=seeds.scene)
+        queue = _LogQueue(writer, np.random.default_rng(seeds.transport))
+        queue.publish_initial_state(start_ns, env.initial_state)
+
+        def on_sample(t_ns: int, command: np.ndarray) -> None:
+            stamp = start_ns + t_ns
+            queue.push(FOLLOWER_TOPIC, JOINT_TYPE, stamp, "joint", _follower_msg(env, stamp))
+            queue.push(LEADER_TOPIC, JOINT_TYPE, stamp, "joint", _joint_msg(stamp, command))
+
+        def on_tick(obs: Observation) -> None:
+            stamp = start_ns + round(obs.step * 1e9 / config.fps)
+            for camera, image in obs.images.items():
+                queue.push(CAMERA_TOPICS[camera], IMAGE_TYPE, stamp, "camera", _image_msg(stamp, camera, image))
+            queue.push(SUCCESS_TOPIC, "std_msgs/msg/Bool", stamp, "none", {"data": obs.success})
+
+        result = teleop_rollout(env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick)
+        queue.flush()
+        return EpisodeRecord(
+            index=index,
+            path=str(path),
+            frames=result.steps + 1,
+            success=result.success,
+            success_time_s=None if result.success_step is None else result.success_step / config.fps,
+            duration_s=result.steps / config.fps,
+            initial_state=[float(v) for v in env.initial_state],
+            messages=writer.counts,
+        )
+
+
+class _LogQueue:
+    """Delays messages by a seeded transport latency and writes them in log-time order."""
+
+    def __init__(self, writer: RecordingWriter, rng: np.random.Generator) -> None:
+        self._writer = writer
+        self._rng = rng
+        self._heap: list[tuple[int, int, str, str, dict[str, Any]]] = []
+        self._order = itertools.count()
+
+    def publish_initial_state(self, start_ns: int, vector: np.ndarray) -> None:
+        """The episode's initial scene (a latched topic), logged at the episode's start."""
+        layout = {"dim": [{"label": ",".join(INITIAL_STATE_NAMES), "size": len(vector), "stride": len(vector)}], "data_offset": 0}
+        self._writer.write(INITIAL_STATE_TOPIC, "std_msgs/msg/Float64MultiArray", start_ns, {"layout": layout, "data": np.asarray(vector, dtype=np.float64)})
+
+    def push(self, topic: str, msgtype: str, capture_ns: int, kind: str, msg: dict[str, Any]) -> None:
+        """Queue ``msg`` captured at ``capture_ns``; write everything already received."""
+        log_ns = capture_ns + self._latency_ns(kind)
+        heapq.heappush(self._heap, (log_ns, next(self._order), topic, msgtype, msg))
+        while self._heap and self._heap[0][0] <= capture_ns:
+            self._write(heapq.heappop(self._heap))
+
+    def flush(self) -> None:
+        """Write every queued message."""
+        while self._heap:
+            self._write(heapq.heappop(self._heap))
+
+    def _write(self, item: tuple[int, int, str, str, dict[str, Any]]) -> None:
+        log_ns, _, topic, msgtype, msg = item
+        self._writer.write(topic, msgtype, log_ns, msg)
+
+    def _latency_ns(self, kind: str) -> int:
+        if kind == "camera":
+            latency = 0.015 + self._rng.uniform(-0.004, 0.006)
+            if self._rng.random() < 0.01:
+                latency += self._rng.uniform(0.01, 0.03)  # a rare transport spike
+        elif kind == "joint":
+            latency = 0.0012 + self._rng.exponential(0.0008)
+        else:
+            latency = 0.0
+        return round(latency * 1e9)
+
+
+def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    return {"stamp": time_ns_to_stamp(stamp_ns), "frame_id": frame_id}
+
+
+def _joint_msg(stamp_ns: int, position: np.ndarray) -> dict[str, Any]:
+    return {
+        "header": _header(stamp_ns, "base_link"),
+        "name": list(scene.JOINT_NAMES),
+        "position": np.asarray(position, dtype=np.float64),
+        "velocity": np.zeros(0),
+        "effort": np.zeros(0),
+    }
+
+
+def _follower_msg(env: SimEnv, stamp_ns: int) -> dict[str, Any]:
+    msg = _joint_msg(stamp_ns, env.follower_position())
+    msg["velocity"] = env.follower_velocity()
+    msg["effort"] = env.follower_effort()
+    return msg
+
+
+def _image_msg(stamp_ns: int, camera: str, rgb: np.ndarray) -> dict[str, Any]:
+    ok, jpeg = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise RuntimeError(f"JPEG encoding of the {camera} camera failed")
+    return {"header": _header(stamp_ns, f"cam_{camera}_optical"), "format": "jpeg", "data": jpeg.reshape(-1)}
+
+
+def summary_dict(records: list[EpisodeRecord], *, seed: int, fmt: str, config: SimConfig) -> dict[str, Any]:
+    """The run's ``record_sim.json`` content."""
+    return {
+        "seed": seed,
+        "format": fmt,
+        "fps": config.fps,
+        "image_size": list(config.image_size),
+        "joint_names": list(scene.JOINT_NAMES),
+        "initial_state_names": list(INITIAL_STATE_NAMES),
+        "episodes": [asdict(r) for r in records],
+    }

@@ -1,0 +1,125 @@
+"""Sequential per-episode frame decoding of LeRobot v3 videos (PyAV, no random seeks).
+
+LeRobot v3 packs consecutive episodes of one camera into shared mp4 files; an episode's
+frames are the ones with presentation times ``from_timestamp + k / fps`` (``k`` in
+``[0, length)``), times measured the way LeRobot's own decoder measures them
+(``frame.pts * stream.time_base``). :class:`VideoFileDecoder` keeps one file open and
+decodes forward: reading episodes in file order never seeks, and a jump seeks once to the
+keyframe before the episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import av
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+
+# a request this far ahead of the decoder's position seeks instead of decoding through
+_SEEK_AHEAD_S = 2.0
+
+
+class VideoFileDecoder:
+    """Forward decoder of one video file, shared by the episodes stored in it."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._container = av.open(str(self.path))
+        except (av.FFmpegError, OSError) as err:
+            raise FrtcUserError(f"cannot open video {self.path} ({err}): is the dataset complete?") from err
+        self._stream = self._container.streams.video[0]
+        self._stream.thread_type = "AUTO"
+        self._frames: Iterator[av.VideoFrame] | None = None
+        self._pending: av.VideoFrame | None = None  # decoded but not yet consumed
+
+    def close(self) -> None:
+        """Release the file."""
+        self._container.close()
+
+    def _time(self, frame: av.VideoFrame) -> float:
+        return float(frame.pts * self._stream.time_base)
+
+    def _next(self) -> av.VideoFrame | None:
+        if self._pending is not None:
+            frame, self._pending = self._pending, None
+            return frame
+        assert self._frames is not None
+        for frame in self._frames:
+            if frame.pts is not None:
+                return frame
+        return None
+
+    def _position(self, from_ts: float, tolerance: float) -> None:
+        """Make the next decoded frame the first one at or before ``from_ts`` when possible."""
+        if self._frames is not None:
+            if self._pending is None:
+                self._pending = self._next()
+            pending = self._pending
+            if pending is not None:
+                ahead = from_ts - self._time(pending)
+                if -tolerance <= ahead <= _SEEK_AHEAD_S:
+                    return
+        offset = round(from_ts / self._stream.time_base)
+        self._container.seek(max(offset - 1, 0), backward=True, any_frame=False, stream=self._stream)
+        self._frames = self._container.decode(self._stream)
+        self._pending = None
+
+    def episode(self, from_ts: float, length: int, fps: float) -> Iterator[np.ndarray]:
+        """Yield the ``length`` uint8 RGB frames ``[H, W, 3]`` starting at ``from_ts``."""
+        tolerance = 0.5 / fps
+        self._position(from_ts, tolerance)
+        wanted = 0
+        while wanted < length:
+            frame = self._next()
+            if frame is None:
+                break
+            offset = self._time(frame) - from_ts
+            if offset < -tolerance:
+                continue  # before the episode (decoded from the preceding keyframe)
+            k = round(offset * fps)
+            if k >= length:
+                self._pending = frame
+                break
+            if k < wanted:
+                continue  # duplicate timestamp
+            if k > wanted:
+                raise FrtcUserError(
+                    f"video {self.path} has no frame at {from_ts + wanted / fps:.4f} s "
+                    f"(frame {wanted} of the episode starting at {from_ts:.4f} s): the video is "
+                    "missing frames; re-encode or re-convert the dataset"
+                )
+            yield frame.to_ndarray(format="rgb24")
+            wanted += 1
+        if wanted < length:
+            raise FrtcUserError(
+                f"video {self.path} ends after {wanted} of {length} frames of the episode starting "
+                f"at {from_ts:.4f} s: the video is truncated; re-convert the dataset"
+            )
+
+
+class VideoDecoders:
+    """One :class:`VideoFileDecoder` per open file (a camera moves on file by file)."""
+
+    def __init__(self) -> None:
+        self._open: dict[str, VideoFileDecoder] = {}  # camera -> decoder of its current file
+
+    def episode(
+        self, camera: str, path: Path, from_ts: float, length: int, fps: float
+    ) -> Iterator[np.ndarray]:
+        """Frames of one episode of ``camera`` stored in ``path`` (see :meth:`VideoFileDecoder.episode`)."""
+        decoder = self._open.get(camera)
+        if decoder is None or decoder.path != path:
+            if decoder is not None:
+                decoder.close()
+            decoder = self._open[camera] = VideoFileDecoder(path)
+        return decoder.episode(from_ts, length, fps)
+
+    def close(self) -> None:
+        """Close every open file."""
+        for decoder in self._open.values():
+            decoder.close()
+        self._open.clear()

@@ -1,0 +1,232 @@
+"""``FutureRTCAdapter``: State Correction + Observation Prediction, saved as JSON + safetensors.
+
+Inputs and outputs are in raw dataset units (DESIGN.md "Units"); normalisation statistics
+are buffers inside the weights. An untrained adapter is the identity:
+``z_hat = z_stale`` and ``s_hat = s~`` (the roll-forward).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from frtc_data.cache.format import LatentCache
+from frtc_data.errors import FrtcUserError
+from frtc_train.adapter.config import AdapterConfig
+from frtc_train.adapter.motion import MotionEncoder, physical_features
+from frtc_train.adapter.normalization import AdapterStats, Normalizer, stats_from_cache
+from frtc_train.adapter.opm import ObservationPrediction
+from frtc_train.adapter.scm import StateCorrection
+
+Latents = dict[str, torch.Tensor]
+CONFIG_FILE = "adapter_config.json"
+WEIGHTS_FILE = "adapter.safetensors"
+FORMAT = "frtc-adapter"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class AdapterOutput:
+    """What the adapter predicts for a batch of ``B`` (raw units).
+
+    z_hat: camera -> [B, T, D];  s_hat, s_tilde: [B, S];  s_delta: [B, S'] (tangent)
+    alpha, beta: camera -> [B, T] transport / synthesis gates;  flow: camera -> [B, T, 2]
+    """
+
+    z_hat: Latents
+    s_hat: torch.Tensor
+    s_tilde: torch.Tensor
+    s_delta: torch.Tensor
+    alpha: Latents
+    beta: Latents
+    flow: Latents
+
+
+class FutureRTCAdapter(nn.Module):
+    """The FutureRTC adapter for one policy's cameras, state and action layout."""
+
+    def __init__(self, config: AdapterConfig, stats: AdapterStats | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.rollforward = config.build_rollforward()
+        c = config
+        tangent = self.rollforward.tangent_dim
+        self.norm = Normalizer(len(c.cameras), c.dim, c.state_dim, c.action_dim, tangent)
+        if stats is not None:
+            self.norm.load_stats(stats, c.camera_keys)
+        self.scm = StateCorrection(c.state_dim, tangent, c.scm_hidden, c.scm_layers) if c.scm else None
+        self.motion: MotionEncoder | None = None
+        self.opm: ObservationPrediction | None = None
+        if c.opm:
+            self.motion = MotionEncoder(
+                c.action_dim, c.d_max, c.motion_dim, c.motion_layers, c.motion_heads
+            )
+            self.opm = ObservationPrediction(
+                c.dim, len(c.cameras), c.motion_dim + c.state_dim, c.hidden, c.synth_dim,
+                c.fuse_blocks,
+            )  # fmt: skip
+
+    @classmethod
+    def for_cache(
+        cls,
+        cache: LatentCache,
+        *,
+        d_max: int,
+        rollforward: dict[str, Any],
+        cameras: list[str] | None = None,
+        episodes: list[int] | None = None,
+        **options: Any,
+    ) -> FutureRTCAdapter:
+        """A fresh adapter shaped after ``cache`` with its normalisation statistics."""
+        config = AdapterConfig.for_cache(
+            cache, d_max=d_max, rollforward=rollforward, cameras=cameras, **options
+        )
+        stats = stats_from_cache(
+            cache, config.build_rollforward(), d_max=d_max, cameras=config.camera_keys,
+            episodes=episodes,
+        )  # fmt: skip
+        return cls(config, stats)
+
+    def normalize_latent(self, key: str, z: torch.Tensor) -> torch.Tensor:
+        """Raw ``[B, T, D]`` latent of camera ``key`` -> the normalised space of L_obs."""
+        return self.norm.latent(z, self.config.camera_keys.index(key))
+
+    def correct_state(
+        self, s_stale: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor, ratio: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(s~, s_delta, s_hat)`` for ``[B, S]`` stale states and committed actions."""
+        s_tilde = self.rollforward.roll(s_stale, actions, mask)
+        if self.scm is None:
+            zero = s_tilde.new_zeros(s_tilde.shape[0], self.rollforward.tangent_dim)
+            return s_tilde, zero, s_tilde
+        s_delta = self.scm(self.norm.state(s_tilde), ratio) * self.norm.residual_scale
+        return s_tilde, s_delta, self.rollforward.oplus(s_tilde, s_delta)
+
+    def _predict_latents(
+        self, z_stale: Latents, z_init: Latents, cond: torch.Tensor
+    ) -> tuple[Latents, Latents, Latents, Latents]:
+        """Run the OPM per group of cameras sharing a grid (stacked along the batch)."""
+        assert self.opm is not None
+        groups: dict[tuple[int, int], list[int]] = defaultdict(list)
+        for i, cam in enumerate(self.config.cameras):
+            groups[(cam.grid[0], cam.grid[1])].append(i)
+        out: dict[str, Latents] = {"z_hat": {}, "alpha": {}, "beta": {}, "flow": {}}
+        b = cond.shape[0]
+        for grid, ids in groups.items():
+            keys = [self.config.cameras[i].key for i in ids]
+            z = torch.cat([z_stale[k] for k in keys])
+            z_n = torch.cat([self.norm.latent(z_stale[k], i) for k, i in zip(keys, ids)])
+            z0_n = torch.cat([self.norm.latent(z_init[k], i) for k, i in zip(keys, ids)])
+            cam = torch.tensor(ids, device=z.device).repeat_interleave(b)
+            std = self.norm.latent_std[cam]
+            res = self.opm(z, z_n, z0_n, std, cam, cond.repeat(len(ids), 1), grid)
+            for name, value in res.items():
+                for n, k in enumerate(keys):
+                    out[name][k] = value[n * b : (n + 1) * b]
+        return out["z_hat"], out["alpha"], out["beta"], out["flow"]
+
+    def forward(
+        self,
+        z_stale: Latents,
+        z_init: Latents,
+        s_stale: torch.Tensor,
+        actions: torch.Tensor,
+        mask: torch.Tensor,
+        delay: torch.Tensor,
+    ) -> AdapterOutput:
+        """Latents per camera ``[B, T, D]``, ``s_stale [B, S]``, committed ``actions
+        [B, d_max, A]`` with ``mask [B, d_max]``, ``delay [B]`` -> :class:`AdapterOutput`."""
+        actions, mask = self._pad_committed(actions, mask)
+        ratio = delay.to(s_stale.dtype) / self.config.d_max
+        s_tilde, s_delta, s_hat = self.correct_state(s_stale, actions, mask, ratio)
+        if self.opm is None or self.motion is None:
+            keys = self.config.camera_keys
+            z_hat = {k: z_stale[k] for k in keys}
+            gates = {k: z_stale[k].new_zeros(z_stale[k].shape[:2]) for k in keys}
+            flows = {k: z_stale[k].new_zeros(*z_stale[k].shape[:2], 2) for k in keys}
+            return AdapterOutput(z_hat, s_hat, s_tilde, s_delta, gates, dict(gates), flows)
+        u = physical_features(actions / self.norm.action_scale, mask)
+        motion = self.motion(u, mask, ratio)
+        cond = torch.cat([motion, self.norm.state(s_hat)], dim=-1)
+        z_hat, alpha, beta, flow = self._predict_latents(z_stale, z_init, cond)
+        return AdapterOutput(z_hat, s_hat, s_tilde, s_delta, alpha, beta, flow)
+
+    def predict(self, batch: dict[str, Any]) -> AdapterOutput:
+        """Run on a :class:`frtc_data.sampler.DelaySampler` batch."""
+        return self(
+            batch["z_stale"], batch["z_init"], batch["s_stale"], batch["actions_committed"],
+            batch["committed_mask"], batch["delay"],
+        )  # fmt: skip
+
+    def _pad_committed(
+        self, actions: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pad committed actions to ``d_max`` columns; refuse longer delays."""
+        d_max, have = self.config.d_max, actions.shape[1]
+        if have > d_max and bool(mask[:, d_max:].any()):
+            raise FrtcUserError(
+                f"a delay above the adapter's d_max ({d_max}) was given; train the adapter "
+                "with a larger d_max"
+            )
+        if have >= d_max:
+            return actions[:, :d_max], mask[:, :d_max]
+        extra = d_max - have
+        actions = torch.cat([actions, actions.new_zeros(actions.shape[0], extra, actions.shape[2])], 1)
+        return actions, torch.cat([mask, mask.new_zeros(mask.shape[0], extra)], 1)
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``adapter_config.json`` and ``adapter.safetensors`` atomically; return the folder."""
+        folder = Path(directory)
+        folder.mkdir(parents=True, exist_ok=True)
+        meta = {"format": FORMAT, "version": FORMAT_VERSION, "config": self.config.to_json()}
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        tmp_weights = folder / (WEIGHTS_FILE + ".tmp")
+        save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
+        tmp_config = folder / (CONFIG_FILE + ".tmp")
+        tmp_config.write_text(json.dumps(meta, indent=2) + "\n")
+        os.replace(tmp_weights, folder / WEIGHTS_FILE)
+        os.replace(tmp_config, folder / CONFIG_FILE)
+        return folder
+
+    @classmethod
+    def from_pretrained(
+        cls, directory: str | Path, map_location: str | torch.device = "cpu"
+    ) -> FutureRTCAdapter:
+        """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
+        folder = Path(directory)
+        config_path, weights_path = folder / CONFIG_FILE, folder / WEIGHTS_FILE
+        if not config_path.is_file() or not weights_path.is_file():
+            raise FrtcUserError(
+                f"{folder} is not an adapter folder (needs {CONFIG_FILE} and {WEIGHTS_FILE}); "
+                "point at the folder frtc-train exported"
+            )
+        try:
+            meta = json.loads(config_path.read_text())
+        except json.JSONDecodeError as err:
+            raise FrtcUserError(f"{config_path} is corrupt ({err}); export the adapter again") from err
+        if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
+            raise FrtcUserError(
+                f"{config_path} is not a version-{FORMAT_VERSION} {FORMAT} config; export it again"
+            )
+        adapter = cls(AdapterConfig.from_json(meta["config"]))
+        try:
+            weights = load_file(str(weights_path), device=str(map_location))
+        except (SafetensorError, OSError) as err:
+            raise FrtcUserError(f"{weights_path} cannot be read ({err}); export it again") from err
+        missing, unexpected = adapter.load_state_dict(weights, strict=False)
+        if missing or unexpected:
+            names = (missing or unexpected)[:3]
+            raise FrtcUserError(
+                f"{weights_path} does not match its config (missing {len(missing)}, unexpected "
+                f"{len(unexpected)} tensors, e.g. {names}); export the adapter again"
+            )
+        return adapter.to(map_location)

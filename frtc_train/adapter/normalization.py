@@ -1,0 +1,121 @@
+"""Normalisation statistics of the adapter (from the cache), kept as buffers in its weights.
+
+Latents are normalised per channel with the cache's mean/std; states with the state
+mean/std; committed actions are divided by the action std (no shift: sums of actions stay
+displacements); the State Correction residual is expressed in units of the spread of the
+true correction ``s[h] (-) s~`` measured on the cache.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from frtc_data.cache.format import LatentCache
+from frtc_data.sampler import DelaySampler
+from frtc_train.rollforward import RollForward
+
+_MIN_STD = 1e-6
+
+
+@dataclass
+class AdapterStats:
+    """Numbers the :class:`Normalizer` needs (numpy float arrays)."""
+
+    latent_mean: dict[str, np.ndarray]  # camera -> [D]
+    latent_std: dict[str, np.ndarray]  # camera -> [D]
+    state_mean: np.ndarray  # [S]
+    state_std: np.ndarray  # [S]
+    action_scale: np.ndarray  # [A]
+    residual_scale: np.ndarray  # [S'] spread of s[h] (-) s~
+
+
+def _moments(stats: dict[str, Any], data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, std)`` from a stats.json entry, else from ``data [n, k]``."""
+    if "mean" in stats and "std" in stats:
+        return np.asarray(stats["mean"], np.float64), np.asarray(stats["std"], np.float64)
+    x = np.asarray(data, np.float64)
+    return x.mean(0), x.std(0)
+
+
+def stats_from_cache(
+    cache: LatentCache,
+    rollforward: RollForward,
+    *,
+    d_max: int,
+    cameras: list[str],
+    episodes: list[int] | None = None,
+    samples: int = 4096,
+    seed: int = 0,
+) -> AdapterStats:
+    """Read ``stats.json`` (falling back to a row subsample) and measure the residual spread."""
+    stats = cache.stats()
+    step = max(1, cache.state.shape[0] // samples)
+    state_mean, state_std = _moments(stats.get("state", {}), cache.state[::step])
+    _, action_std = _moments(stats.get("action", {}), cache.action[::step])
+    lat_mean, lat_std = {}, {}
+    for key in cameras:
+        entry = stats.get("latents", {}).get(key, {})
+        rows = np.arange(0, cache.state.shape[0], max(1, cache.state.shape[0] // 256))
+        sample = cache.latents_as_float32(key, rows) if "mean" not in entry else np.zeros((1, 1))
+        lat_mean[key], lat_std[key] = _moments(entry, sample.reshape(-1, sample.shape[-1]))
+    sampler = DelaySampler(cache, d_max=d_max, chunk_size=1, episodes=episodes, seed=seed)
+    idx = sampler.indices(samples, step=0)
+    s_g = torch.from_numpy(np.asarray(cache.state[idx.stale_row], np.float64))
+    s_h = torch.from_numpy(np.asarray(cache.state[idx.future_row], np.float64))
+    acts = torch.from_numpy(np.asarray(cache.action[idx.committed_rows], np.float64))
+    mask = torch.from_numpy(idx.committed_mask)
+    residual = rollforward.ominus(s_h, rollforward.roll(s_g, acts, mask)).numpy()
+    return AdapterStats(
+        latent_mean=lat_mean,
+        latent_std=lat_std,
+        state_mean=state_mean,
+        state_std=state_std,
+        action_scale=action_std,
+        residual_scale=residual.std(0),
+    )
+
+
+def _floor(std: torch.Tensor) -> torch.Tensor:
+    """Replace degenerate spreads (constant dims) by 1."""
+    return torch.where(std > _MIN_STD, std, torch.ones_like(std))
+
+
+class Normalizer(nn.Module):
+    """Buffers ``latent_mean/std [n_cam, D]``, ``state_mean/std [S]``, ``action_scale [A]``,
+    ``residual_scale [S']``; identity until :meth:`load_stats`."""
+
+    def __init__(self, n_cameras: int, dim: int, state_dim: int, action_dim: int, tangent_dim: int):
+        super().__init__()
+        self.register_buffer("latent_mean", torch.zeros(n_cameras, dim))
+        self.register_buffer("latent_std", torch.ones(n_cameras, dim))
+        self.register_buffer("state_mean", torch.zeros(state_dim))
+        self.register_buffer("state_std", torch.ones(state_dim))
+        self.register_buffer("action_scale", torch.ones(action_dim))
+        self.register_buffer("residual_scale", torch.ones(tangent_dim))
+
+    def load_stats(self, stats: AdapterStats, cameras: list[str]) -> None:
+        """Copy ``stats`` into the buffers (cameras in config order)."""
+
+        def t(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x, np.float32))
+
+        with torch.no_grad():
+            self.latent_mean.copy_(torch.stack([t(stats.latent_mean[k]) for k in cameras]))
+            self.latent_std.copy_(_floor(torch.stack([t(stats.latent_std[k]) for k in cameras])))
+            self.state_mean.copy_(t(stats.state_mean))
+            self.state_std.copy_(_floor(t(stats.state_std)))
+            self.action_scale.copy_(_floor(t(stats.action_scale)))
+            self.residual_scale.copy_(_floor(t(stats.residual_scale)))
+
+    def latent(self, z: torch.Tensor, camera: int) -> torch.Tensor:
+        """``[B, T, D]`` raw -> normalised."""
+        return (z - self.latent_mean[camera]) / self.latent_std[camera]
+
+    def state(self, s: torch.Tensor) -> torch.Tensor:
+        """``[B, S]`` raw -> normalised."""
+        return (s - self.state_mean) / self.state_std

@@ -1,0 +1,202 @@
+"""What the LeRobot ``smolvla`` and ``pi05`` frozen-policy backends share.
+
+Both models build a prefix (image tokens, language tokens, for SmolVLA a state token),
+run it once through the VLM into a key/value cache, then evaluate the action expert's
+velocity with ``model.denoise_step(prefix_pad_masks, past_key_values, x_t, timestep)``.
+The backends build that prefix from *supplied latents* (the encoder's
+:class:`~frtc_data.encoders.lerobot_common.LatentSlot` passes them through
+``embed_image``) and keep everything else LeRobot's own code: the checkpoint's
+preprocessor (state normalisation, prompt tokenisation), ``embed_prefix``,
+``denoise_step``, ``euler_integrate``.
+
+Flow time as LeRobot: ``x_tau = tau * eps + (1 - tau) * A``, tau = 1 noise, tau = 0 data,
+``v = eps - A``. The flow's action space ``A'`` is the checkpoint's normalised action space
+zero-padded to ``max_action_dim`` (``policy_action_dim``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from frtc_data.encoders.lerobot_common import check_latents, processor_step
+from frtc_data.errors import FrtcUserError
+
+Latents = dict[str, torch.Tensor]
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+TOKENS_KEY = "observation.language.tokens"
+TOKEN_MASK_KEY = "observation.language.attention_mask"
+
+
+class LeRobotVLABackend(ABC):
+    """A frozen LeRobot flow-matching VLA behind frtc's ``FrozenPolicy`` protocol.
+
+    ``task`` is the language instruction used when a call names none.
+    """
+
+    def __init__(self, encoder: Any, preprocessor: Any, postprocessor: Any, task: str = ""):
+        from lerobot.processor import NormalizerProcessorStep, UnnormalizerProcessorStep
+
+        self.encoder = encoder
+        self.policy = encoder.policy
+        config = self.policy.config
+        self.cameras: list[str] = list(encoder.cameras)
+        self.chunk_size = int(config.chunk_size)
+        self.action_dim = int(config.output_features[ACTION_KEY].shape[0])
+        self.state_dim = int(config.input_features[STATE_KEY].shape[0])
+        self.policy_action_dim = int(config.max_action_dim)  # A'
+        self.task = task
+        self.preprocessor = preprocessor
+        self._normalizer = processor_step(preprocessor, NormalizerProcessorStep)
+        self._unnormalizer = processor_step(postprocessor, UnnormalizerProcessorStep)
+        self._blank: torch.Tensor | None = None
+
+    # --- subclass hooks -------------------------------------------------------------
+    @property
+    @abstractmethod
+    def num_steps(self) -> int:
+        """The checkpoint's number of Euler steps."""
+
+    @abstractmethod
+    def blank_image(self) -> torch.Tensor:
+        """The model-ready image LeRobot feeds for an empty camera ``[1, 3, h, w]``."""
+
+    @abstractmethod
+    def prefix(
+        self, images: list[torch.Tensor], masks: list[torch.Tensor], batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, Any]:
+        """Latents per camera + preprocessed batch -> ``(prefix_pad_masks [B, L], kv cache)``."""
+
+    # --- FrozenPolicy ---------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        """Where the model's parameters live."""
+        return next(self.policy.parameters()).device
+
+    def encode(self, images: dict[str, torch.Tensor]) -> Latents:
+        """uint8 ``[B, H, W, 3]`` per camera -> float32 latents ``[B, T, D]`` per camera."""
+        return {camera: self.encoder.encode(frames, camera) for camera, frames in images.items()}
+
+    def to_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """Raw ``[B, H, A]`` -> normalised, zero-padded ``[B, H, A']``."""
+        from lerobot.lerobot_types import TransitionKey
+
+        if chunk.shape[-1] != self.action_dim:
+            raise FrtcUserError(f"actions have {chunk.shape[-1]} dims, the policy {self.action_dim}")
+        normed = self._normalizer({TransitionKey.ACTION: chunk.float()})[TransitionKey.ACTION]
+        pad = self.policy_action_dim - self.action_dim
+        return torch.nn.functional.pad(normed, (0, pad))
+
+    def from_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """Normalised ``[B, H, A']`` -> raw ``[B, H, A]`` (padding dropped)."""
+        from lerobot.lerobot_types import TransitionKey
+
+        trimmed = chunk[..., : self.action_dim].float()
+        return self._unnormalizer({TransitionKey.ACTION: trimmed})[TransitionKey.ACTION]
+
+    def velocity(
+        self,
+        x_tau: torch.Tensor,
+        tau: torch.Tensor,
+        latents: Latents,
+        state: torch.Tensor,
+        *,
+        task: str | Sequence[str] | None = None,
+    ) -> torch.Tensor:
+        """``x_tau [B, H, A'], tau [B]``, latents, raw ``state [B, S]`` -> ``v [B, H, A']``.
+
+        Differentiable in ``latents`` (and, for SmolVLA, ``state``).
+        """
+        pad_masks, cache = self._context(latents, state, task)
+        device = pad_masks.device
+        tau = torch.as_tensor(tau, dtype=torch.float32, device=device).expand(x_tau.shape[0])
+        return self.policy.model.denoise_step(
+            prefix_pad_masks=pad_masks,
+            past_key_values=cache,
+            x_t=x_tau.to(device, torch.float32),
+            timestep=tau,
+        )
+
+    @torch.no_grad()
+    def sample(
+        self,
+        latents: Latents,
+        state: torch.Tensor,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        *,
+        task: str | Sequence[str] | None = None,
+    ) -> torch.Tensor:
+        """Euler-integrate ``noise [B, H, A']`` from tau 1 to 0 -> raw chunk ``[B, H, A]``.
+
+        ``steps`` defaults to the checkpoint's own number of steps.
+        """
+        from lerobot.policies.common.flow_matching import euler_integrate
+
+        pad_masks, cache = self._context(latents, state, task)
+        x = euler_integrate(
+            lambda x_t, t: self.policy.model.denoise_step(
+                prefix_pad_masks=pad_masks, past_key_values=cache, x_t=x_t, timestep=t
+            ),
+            noise.to(pad_masks.device, torch.float32),
+            steps or self.num_steps,
+        )
+        return self.from_policy_actions(x)
+
+    def to(self, device: torch.device | str) -> LeRobotVLABackend:
+        """Move the model and its preprocessing to ``device``; returns self."""
+        from lerobot.processor import DeviceProcessorStep
+
+        self.policy.to(device)
+        for step in self.preprocessor.steps:
+            if isinstance(step, DeviceProcessorStep):
+                step.device = str(device)
+                step.__post_init__()  # re-resolves its torch device
+        self._blank = None
+        return self
+
+    # --- helpers --------------------------------------------------------------------
+    def _context(
+        self, latents: Latents, state: torch.Tensor, task: str | Sequence[str] | None
+    ) -> tuple[torch.Tensor, Any]:
+        """Check inputs, run the checkpoint's preprocessor, build the prefix cache."""
+        check_latents(latents, self.cameras)
+        if state.ndim != 2 or state.shape[1] != self.state_dim:
+            raise FrtcUserError(
+                f"state must be [B, {self.state_dim}], got {tuple(state.shape)}"
+            )
+        batch_size = state.shape[0]
+        batch = self.preprocessor(
+            {STATE_KEY: state.float(), "task": self._tasks(task, batch_size)}
+        )
+        images, masks = self._image_inputs(latents, batch_size)
+        return self.prefix(images, masks, batch)
+
+    def _tasks(self, task: str | Sequence[str] | None, batch_size: int) -> list[str]:
+        """One instruction per batch row."""
+        chosen = self.task if task is None else task
+        if isinstance(chosen, str):
+            return [chosen] * batch_size
+        tasks = list(chosen)
+        if len(tasks) != batch_size:
+            raise FrtcUserError(f"got {len(tasks)} tasks for a batch of {batch_size}")
+        return tasks
+
+    def _image_inputs(
+        self, latents: Latents, batch_size: int
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Latents in the policy's camera order, then LeRobot's empty cameras (masked)."""
+        device = self.device
+        images = [latents[camera].to(device) for camera in self.cameras]
+        masks = [torch.ones(batch_size, dtype=torch.bool, device=device) for _ in images]
+        for _ in range(int(self.policy.config.empty_cameras)):
+            if self._blank is None:
+                with torch.no_grad():
+                    self._blank = self.encoder.slot.embed_image(self.blank_image().to(device))
+            images.append(self._blank.expand(batch_size, -1, -1))
+            masks.append(torch.zeros(batch_size, dtype=torch.bool, device=device))
+        return images, masks

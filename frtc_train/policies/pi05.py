@@ -1,0 +1,93 @@
+"""The ``pi05`` frozen policy: LeRobot 0.6.1 pi0.5 with a latent entry point.
+
+Latents are what ``PaliGemmaWithExpertModel.embed_image`` returns (SigLIP + projector;
+see :mod:`frtc_data.encoders.pi05`). pi0.5 has no state token: the checkpoint's
+preprocessor normalises the raw state, discretises it into 256 bins and writes it into
+the prompt (``"Task: ..., State: 149 119 ...;\\nAction: "``). Every call re-runs that
+preprocessor, so a corrected state is re-tokenised. The state therefore carries no
+gradient; latents do.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.encoders.lerobot_common import load_processors
+from frtc_data.encoders.pi05 import Pi05Encoder, load_pi05_policy
+from frtc_data.errors import FrtcUserError
+from frtc_train.policies.base import register_policy
+from frtc_train.policies.lerobot_vla import TOKEN_MASK_KEY, TOKENS_KEY, LeRobotVLABackend
+
+
+class Pi05Backend(LeRobotVLABackend):
+    """pi0.5 behind the ``FrozenPolicy`` protocol (see :class:`LeRobotVLABackend`)."""
+
+    @property
+    def num_steps(self) -> int:
+        """The checkpoint's number of Euler steps."""
+        return int(self.policy.config.num_inference_steps)
+
+    def blank_image(self) -> torch.Tensor:
+        """pi0.5's empty camera: -1 everywhere at ``image_resolution``."""
+        height, width = self.policy.config.image_resolution
+        return -torch.ones(1, 3, height, width)
+
+    def prefix(
+        self, images: list[torch.Tensor], masks: list[torch.Tensor], batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, Any]:
+        """``embed_prefix`` on supplied latents + the prompt, then the key/value prefill."""
+        from lerobot.policies.common.vla_utils import make_att_2d_masks, prepare_attention_masks_4d
+
+        model = self.policy.model
+        with self.encoder.slot.supplying():
+            embs, pad_masks, att_masks = model.embed_prefix(
+                images, masks, batch[TOKENS_KEY], batch[TOKEN_MASK_KEY]
+            )
+        att_4d = prepare_attention_masks_4d(make_att_2d_masks(pad_masks, att_masks))
+        position_ids = torch.cumsum(pad_masks, dim=1) - 1
+        language_model = model.paligemma_with_expert.paligemma.model.language_model
+        language_model.config._attn_implementation = "eager"  # as pi0.5's sample_actions
+        _, cache = model.paligemma_with_expert.forward(
+            attention_mask=att_4d,
+            position_ids=position_ids,
+            past_key_values=None,
+            inputs_embeds=[embs, None],
+            use_cache=True,
+        )
+        return pad_masks, cache
+
+
+@register_policy("pi05")
+def build_pi05_policy(
+    checkpoint: Path,
+    device: torch.device | str | None = None,
+    dtype: str | None = None,
+    tokenizer: str | Path | None = None,
+    task: str = "",
+) -> Pi05Backend:
+    """Load a local pi0.5 checkpoint folder as a frozen policy.
+
+    ``tokenizer``: local folder of the prompt tokenizer (PaliGemma's) when the one the
+    checkpoint names is not in HF_HOME; ``task``: default instruction.
+    """
+    policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
+    if policy.config.use_relative_actions:
+        raise FrtcUserError(
+            "pi0.5 checkpoints with use_relative_actions=true are not supported by frtc yet: "
+            "their action space depends on the state at inference time"
+        )
+    path = Path(checkpoint).expanduser()
+    overrides = {}
+    if tokenizer is not None:
+        folder = Path(tokenizer).expanduser()
+        if not folder.is_dir():
+            raise FrtcUserError(f"tokenizer folder '{folder}' does not exist")
+        overrides = {"tokenizer_processor": {"tokenizer_name": str(folder.resolve())}}
+    hint = "; pass tokenizer=DIR (a local copy of the prompt tokenizer)"
+    device = next(policy.parameters()).device
+    pre, post = load_processors(policy.config, path, device, overrides, hint=hint)
+    encoder = Pi05Encoder(policy, path, dtype=dtype)
+    return Pi05Backend(encoder, pre, post, task=task)

@@ -1,0 +1,85 @@
+"""The ``smolvla`` frozen policy: LeRobot 0.6.1 SmolVLA with a latent entry point.
+
+Latents are what ``embed_image`` returns (vision model + connector, before the prefix's
+``sqrt(D)`` scaling; see :mod:`frtc_data.encoders.smolvla`). The raw state goes through
+the checkpoint's preprocessor (normalisation), SmolVLA's ``prepare_state`` (padding) and
+its own state projection inside ``embed_prefix``; the instruction through its tokenizer.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.encoders.lerobot_common import load_processors
+from frtc_data.encoders.smolvla import SmolVLAEncoder, load_smolvla_policy
+from frtc_data.errors import FrtcUserError
+from frtc_train.policies.base import register_policy
+from frtc_train.policies.lerobot_vla import TOKEN_MASK_KEY, TOKENS_KEY, LeRobotVLABackend
+
+
+class SmolVLABackend(LeRobotVLABackend):
+    """SmolVLA behind the ``FrozenPolicy`` protocol (see :class:`LeRobotVLABackend`)."""
+
+    @property
+    def num_steps(self) -> int:
+        """The checkpoint's number of Euler steps."""
+        return int(self.policy.config.num_steps)
+
+    def blank_image(self) -> torch.Tensor:
+        """SmolVLA's empty camera: -1 everywhere at ``resize_imgs_with_padding`` (w, h)."""
+        width, height = self.policy.config.resize_imgs_with_padding
+        return -torch.ones(1, 3, height, width)
+
+    def prefix(
+        self, images: list[torch.Tensor], masks: list[torch.Tensor], batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, Any]:
+        """``embed_prefix`` on supplied latents, then the VLM's key/value prefill."""
+        from lerobot.policies.common.vla_utils import make_att_2d_masks
+
+        model = self.policy.model
+        state = self.policy.prepare_state(batch)
+        with self.encoder.slot.supplying():
+            embs, pad_masks, att_masks = model.embed_prefix(
+                images, masks, batch[TOKENS_KEY], batch[TOKEN_MASK_KEY], state=state
+            )
+        att_2d = make_att_2d_masks(pad_masks, att_masks)
+        position_ids = torch.cumsum(pad_masks, dim=1) - 1
+        _, cache = model.vlm_with_expert.forward(
+            attention_mask=att_2d,
+            position_ids=position_ids,
+            past_key_values=None,
+            inputs_embeds=[embs, None],
+            use_cache=self.policy.config.use_cache,
+        )
+        return pad_masks, cache
+
+
+@register_policy("smolvla")
+def build_smolvla_policy(
+    checkpoint: Path,
+    device: torch.device | str | None = None,
+    dtype: str | None = None,
+    vlm: str | Path | None = None,
+    task: str = "",
+) -> SmolVLABackend:
+    """Load a local SmolVLA checkpoint folder as a frozen policy.
+
+    ``vlm``: local folder with the VLM's config/processor/tokenizer when the checkpoint's
+    ``vlm_model_name`` is a hub id; ``task``: default instruction.
+    """
+    policy = load_smolvla_policy(checkpoint, device=device, dtype=dtype, vlm=vlm)
+    if policy.config.adapt_to_pi_aloha:
+        raise FrtcUserError(
+            "SmolVLA checkpoints with adapt_to_pi_aloha=true are not supported by frtc: "
+            "its Aloha action remapping has no raw-unit inverse here"
+        )
+    path = Path(checkpoint).expanduser()
+    tokenizer = {"tokenizer_processor": {"tokenizer_name": policy.config.vlm_model_name}}
+    hint = "; pass vlm=DIR (a folder with the VLM's tokenizer)"
+    device = next(policy.parameters()).device
+    pre, post = load_processors(policy.config, path, device, tokenizer, hint=hint)
+    encoder = SmolVLAEncoder(policy, path, dtype=dtype)
+    return SmolVLABackend(encoder, pre, post, task=task)

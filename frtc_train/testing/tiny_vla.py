@@ -1,0 +1,278 @@
+"""Tiny, randomly initialised LeRobot SmolVLA / pi0.5 checkpoints, built offline.
+
+They exercise the real LeRobot code (models, processors, ``from_pretrained``) in
+milliseconds on a CPU. Each builder writes a complete ``pretrained_model`` folder:
+
+SmolVLA: ``config.json`` whose ``vlm_model_name`` is ``<folder>/vlm`` (a tiny
+``SmolVLMConfig``: Llama text model, SmolVLM vision model with ``image_size`` equal to
+``resize_imgs_with_padding``, processor and byte-level tokenizer), weights, processors.
+
+pi0.5: weights, processors whose prompt tokenizer is ``<folder>/tokenizer`` (byte level),
+and ``frtc_tiny_model.json`` with the Gemma / SigLIP sizes that LeRobot hard-codes for
+the real model (read back by :func:`frtc_data.encoders.lerobot_common.pi05_construction`).
+
+Weights are LeRobot's initialisation plus Gaussian noise (std ``jitter``) so that no
+zero-initialised gate hides a path from a test.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.encoders.lerobot_common import TINY_SPEC_FILE, pi05_construction
+
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+DEFAULT_CAMERAS = ("observation.images.front", "observation.images.wrist")
+SMOLVLM_SPECIALS = {
+    "fake_image_token": "<fake_token_around_image>",
+    "image_token": "<image>",
+    "global_image_token": "<global-img>",
+    "end_of_utterance_token": "<end_of_utterance>",
+    "video_token": "<video>",
+}
+IMAGE_SIZE = 32  # square model input of both tiny vision towers
+
+
+def byte_tokenizer(specials: Sequence[str], **named: str) -> Any:
+    """A byte-level BPE tokenizer without merges (never yields an unknown token).
+
+    ``specials`` come first (id 0 is the pad token); ``named`` become named special tokens
+    (``pad_token``, ``eos_token``, or transformers' ``extra_special_tokens``).
+    """
+    from tokenizers import Tokenizer, decoders, models
+    from tokenizers.pre_tokenizers import ByteLevel
+    from transformers import PreTrainedTokenizerFast
+
+    vocab = {token: i for i, token in enumerate(specials)}
+    for char in sorted(ByteLevel.alphabet()):
+        vocab[char] = len(vocab)
+    core = Tokenizer(models.BPE(vocab=vocab, merges=[]))
+    core.pre_tokenizer = ByteLevel(add_prefix_space=False)
+    core.decoder = decoders.ByteLevel()
+    base = {k: named.pop(k) for k in ("pad_token", "eos_token", "bos_token") if k in named}
+    extra = {"extra_special_tokens": named} if named else {}
+    return PreTrainedTokenizerFast(tokenizer_object=core, **base, **extra)
+
+
+def random_stats(state_dim: int, action_dim: int, seed: int) -> dict[str, dict[str, torch.Tensor]]:
+    """Dataset statistics for every LeRobot normalisation mode (mean/std, min/max, q01/q99)."""
+    gen = torch.Generator().manual_seed(seed)
+    stats = {}
+    for key, dim in ((STATE_KEY, state_dim), (ACTION_KEY, action_dim)):
+        centre = torch.randn(dim, generator=gen)
+        spread = torch.rand(dim, generator=gen) + 0.5
+        stats[key] = {
+            "mean": centre,
+            "std": spread,
+            "min": centre - 2 * spread,
+            "max": centre + 2 * spread,
+            "q01": centre - 1.5 * spread,
+            "q99": centre + 1.5 * spread,
+        }
+    return stats
+
+
+def features(cameras: Sequence[str], image_shape: tuple[int, int, int], s: int, a: int) -> dict:
+    """LeRobot ``input_features`` / ``output_features`` for the tiny policies."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    inputs = {STATE_KEY: PolicyFeature(FeatureType.STATE, (s,))}
+    inputs.update({cam: PolicyFeature(FeatureType.VISUAL, image_shape) for cam in cameras})
+    return {
+        "input_features": inputs,
+        "output_features": {ACTION_KEY: PolicyFeature(FeatureType.ACTION, (a,))},
+    }
+
+
+def jitter_(module: torch.nn.Module, std: float, seed: int) -> None:
+    """Add Gaussian noise to every parameter in place (deterministic in ``seed``)."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for param in module.parameters():
+            noise = torch.randn(param.shape, generator=gen) * std
+            param.add_(noise.to(param.dtype))
+
+
+def save_checkpoint(policy: Any, pre: Any, post: Any, folder: Path) -> Path:
+    """Write a LeRobot ``pretrained_model`` folder (policy + both processors)."""
+    policy.save_pretrained(folder)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    return folder
+
+
+def write_tiny_smolvlm(folder: Path) -> Any:
+    """A tiny SmolVLM config, processor and tokenizer in ``folder``; returns the tokenizer."""
+    from transformers import (
+        SmolVLMConfig,
+        SmolVLMImageProcessor,
+        SmolVLMProcessor,
+        SmolVLMVideoProcessor,
+    )
+
+    specials = ["<pad>", "<|endoftext|>", *SMOLVLM_SPECIALS.values()]
+    tokenizer = byte_tokenizer(specials, pad_token="<pad>", eos_token="<|endoftext|>", **SMOLVLM_SPECIALS)
+    text = {
+        "model_type": "llama",
+        "hidden_size": 32,
+        "intermediate_size": 64,
+        "num_hidden_layers": 2,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "head_dim": 8,
+        "vocab_size": len(tokenizer),
+        "pad_token_id": 0,
+        "max_position_embeddings": 512,
+    }
+    vision = {
+        "hidden_size": 16,
+        "intermediate_size": 32,
+        "num_hidden_layers": 1,
+        "num_attention_heads": 2,
+        "image_size": IMAGE_SIZE,
+        "patch_size": 4,
+    }
+    image_token = tokenizer.convert_tokens_to_ids(SMOLVLM_SPECIALS["image_token"])
+    config = SmolVLMConfig(
+        text_config=text, vision_config=vision, scale_factor=2, image_token_id=image_token, pad_token_id=0
+    )
+    config.save_pretrained(folder)
+    size = {"longest_edge": IMAGE_SIZE}
+    processor = SmolVLMProcessor(
+        image_processor=SmolVLMImageProcessor(do_image_splitting=False, max_image_size=size, size=size),
+        tokenizer=tokenizer,
+        video_processor=SmolVLMVideoProcessor(),
+        image_seq_len=16,
+    )
+    processor.save_pretrained(folder)
+    return tokenizer
+
+
+def build_tiny_smolvla(
+    folder: Path,
+    *,
+    cameras: Sequence[str] = DEFAULT_CAMERAS,
+    image_shape: tuple[int, int, int] = (3, 24, 40),
+    state_dim: int = 6,
+    action_dim: int = 5,
+    chunk_size: int = 8,
+    num_steps: int = 4,
+    seed: int = 0,
+    jitter: float = 0.05,
+) -> Path:
+    """Write a tiny random SmolVLA checkpoint folder (grid 4 x 4, D = 32); return it.
+
+    ``max_state_dim`` / ``max_action_dim`` are 8, so raw states and actions are padded.
+    """
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+    from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
+
+    folder = Path(folder)
+    vlm = folder / "vlm"
+    vlm.mkdir(parents=True, exist_ok=True)
+    write_tiny_smolvlm(vlm)
+    config = SmolVLAConfig(
+        vlm_model_name=str(vlm.resolve()),
+        load_vlm_weights=False,
+        resize_imgs_with_padding=(IMAGE_SIZE, IMAGE_SIZE),
+        chunk_size=chunk_size,
+        n_action_steps=chunk_size,
+        max_state_dim=8,
+        max_action_dim=8,
+        tokenizer_max_length=24,
+        num_steps=num_steps,
+        device="cpu",
+        **features(cameras, image_shape, state_dim, action_dim),
+    )
+    torch.manual_seed(seed)
+    policy = SmolVLAPolicy(config)
+    jitter_(policy, jitter, seed)
+    pre, post = make_smolvla_pre_post_processors(config, random_stats(state_dim, action_dim, seed))
+    return save_checkpoint(policy, pre, post, folder)
+
+
+def pi05_tiny_spec(vocab_size: int) -> dict[str, Any]:
+    """Sizes of the tiny pi0.5 (8 heads: LeRobot's attention reshape requires them)."""
+    return {
+        "kind": "pi05",
+        "vocab_size": vocab_size,
+        "vision": {
+            "hidden_size": 16,
+            "intermediate_size": 32,
+            "num_hidden_layers": 1,
+            "num_attention_heads": 2,
+            "patch_size": 8,
+        },
+        "gemma": {
+            "gemma_2b": {"width": 32, "depth": 2, "mlp_dim": 64, "num_heads": 8, "num_kv_heads": 1, "head_dim": 4},
+            "gemma_300m": {"width": 16, "depth": 2, "mlp_dim": 32, "num_heads": 8, "num_kv_heads": 1, "head_dim": 4},
+        },
+    }
+
+
+def _with_tokenizer(factory: Callable[..., Any], tokenizer_dir: Path) -> Callable[..., Any]:
+    """``TokenizerProcessorStep`` factory that reads the prompt tokenizer from a folder."""
+
+    def make(**kwargs: Any) -> Any:
+        kwargs["tokenizer_name"] = str(tokenizer_dir.resolve())
+        return factory(**kwargs)
+
+    return make
+
+
+def build_tiny_pi05(
+    folder: Path,
+    *,
+    cameras: Sequence[str] = DEFAULT_CAMERAS,
+    image_shape: tuple[int, int, int] = (3, 24, 40),
+    state_dim: int = 6,
+    action_dim: int = 5,
+    chunk_size: int = 8,
+    num_steps: int = 4,
+    seed: int = 0,
+    jitter: float = 0.05,
+) -> Path:
+    """Write a tiny random pi0.5 checkpoint folder (grid 4 x 4, D = 32); return it."""
+    from lerobot.policies.pi05 import processor_pi05
+    from lerobot.policies.pi05.configuration_pi05 import PI05Config
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+
+    folder = Path(folder)
+    tokenizer_dir = folder / "tokenizer"
+    tokenizer_dir.mkdir(parents=True, exist_ok=True)
+    tokenizer = byte_tokenizer(["<pad>", "<eos>", "<bos>"], pad_token="<pad>", eos_token="<eos>", bos_token="<bos>")
+    tokenizer.save_pretrained(tokenizer_dir)
+    spec = pi05_tiny_spec(len(tokenizer))
+    config = PI05Config(
+        image_resolution=(IMAGE_SIZE, IMAGE_SIZE),
+        chunk_size=chunk_size,
+        n_action_steps=chunk_size,
+        max_state_dim=8,
+        max_action_dim=8,
+        tokenizer_max_length=96,
+        num_inference_steps=num_steps,
+        device="cpu",
+        **features(cameras, image_shape, state_dim, action_dim),
+    )
+    torch.manual_seed(seed)
+    with pi05_construction(spec):
+        policy = PI05Policy(config)
+    jitter_(policy, jitter, seed)
+    original = processor_pi05.TokenizerProcessorStep
+    processor_pi05.TokenizerProcessorStep = _with_tokenizer(original, tokenizer_dir)  # type: ignore[misc]
+    try:
+        pre, post = processor_pi05.make_pi05_pre_post_processors(
+            config, random_stats(state_dim, action_dim, seed)
+        )
+    finally:
+        processor_pi05.TokenizerProcessorStep = original  # type: ignore[misc]
+    save_checkpoint(policy, pre, post, folder)
+    (folder / TINY_SPEC_FILE).write_text(json.dumps(spec, indent=2))
+    return folder

@@ -1,0 +1,206 @@
+"""`frtc-data cache-latents` / `cache-info` on tiny LeRobot datasets (in process)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from dataset_factory import make_lerobot_dataset
+
+from frtc_data.cache.build import CacheRequest, build_cache
+from frtc_data.cache.fingerprint import dataset_fingerprint
+from frtc_data.cache.format import LatentCache, read_manifest
+from frtc_data.cache.verify import open_cache
+from frtc_data.cli.main import main
+from frtc_data.encoders.base import build_encoder
+from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
+from frtc_data.errors import FrtcUserError
+
+FRONT, WRIST = "observation.images.front", "observation.images.wrist"
+LENGTHS = (12, 9, 15)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("cache-ds") / "ds"
+    return make_lerobot_dataset(
+        root, episode_lengths=LENGTHS, cameras={"front": (48, 64), "wrist": (32, 32)}
+    )
+
+
+@pytest.fixture(scope="module")
+def demo_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    net = DemoEncoderNet(DemoEncoderConfig(cameras=[FRONT, WRIST], widths=[8, 16, 16], dim=16))
+    return save_demo_encoder(net, tmp_path_factory.mktemp("demo-enc") / "enc")
+
+
+def _dataset_frames(root: Path, key: str) -> torch.Tensor:
+    """Every frame of ``key`` through LeRobot's own reader, uint8 [N, H, W, 3]."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("frtc/tiny", root=root, video_backend="pyav", return_uint8=True)
+    return torch.stack([ds[i][key].permute(1, 2, 0) for i in range(len(ds))])
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_pixels_cache_holds_what_the_encoder_gives_on_lerobot_frames(dataset, tmp_path) -> None:
+    out = tmp_path / "cache"
+    report = build_cache(CacheRequest(dataset, "pixels", out, batch_size=5, progress=False))
+    assert report.episodes_encoded == 3 and report.frames_encoded == 2 * sum(LENGTHS)
+    cache = LatentCache(out)
+    manifest = cache.manifest
+    assert cache.cameras == [FRONT, WRIST]
+    assert [(e.index, e.start, e.length) for e in manifest.episodes] == [
+        (0, 0, 12),
+        (1, 12, 9),
+        (2, 21, 15),
+    ]
+    assert manifest.is_complete and manifest.fps == 10
+    assert manifest.dataset_fingerprint == dataset_fingerprint(dataset)
+    assert manifest.encoder.name == "pixels" and manifest.encoder.config["patch"] == 4
+    encoder = build_encoder("pixels")
+    for key in (FRONT, WRIST):
+        spec = cache.camera(key)
+        assert spec.grid == [8, 8] and spec.dim == 48 and spec.dtype == "float16"
+        expected = encoder.encode(_dataset_frames(dataset, key), key).half().numpy()
+        np.testing.assert_array_equal(np.asarray(cache.latents[key]), expected)
+    assert cache.state.shape == (36, 4) and cache.action.shape == (36, 3)
+    assert list(cache.episode_index) == [0] * 12 + [1] * 9 + [2] * 15
+    assert list(cache.frame_index[10:14]) == [10, 11, 0, 1]
+    # the first frames of each episode differ (episodes are not mixed up)
+    assert not np.array_equal(cache.latents[FRONT][0], cache.latents[FRONT][12])
+
+
+def test_state_action_copies_and_stats(dataset, tmp_path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = tmp_path / "cache"
+    build_cache(CacheRequest(dataset, "pixels", out, cameras=["front"], progress=False))
+    cache = LatentCache(out)
+    ds = LeRobotDataset("frtc/tiny", root=dataset, video_backend="pyav")
+    state = np.stack([ds.hf_dataset[i]["observation.state"].numpy() for i in range(len(ds))])
+    np.testing.assert_array_equal(np.asarray(cache.state), state)
+    stats = cache.stats()
+    np.testing.assert_allclose(stats["state"]["mean"], state.mean(0), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(stats["action"]["std"], np.asarray(cache.action).std(0), rtol=1e-5)
+    latents = np.asarray(cache.latents[FRONT], dtype=np.float64).reshape(-1, 48)
+    lat = stats["latents"][FRONT]
+    assert lat["count"] == 36 * 64 and len(lat["mean"]) == 48
+    np.testing.assert_allclose(lat["mean"], latents.mean(0), rtol=1e-9)
+    np.testing.assert_allclose(lat["std"], latents.std(0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(lat["max"], latents.max(0))
+    assert list(stats["latents"]) == [FRONT]
+
+
+def test_demo_cache_in_bfloat16(dataset, demo_checkpoint, tmp_path) -> None:
+    out = tmp_path / "cache"
+    build_cache(
+        CacheRequest(dataset, "demo", out, checkpoint=demo_checkpoint, dtype="bfloat16", batch_size=7, progress=False)
+    )
+    cache = LatentCache(out)
+    encoder = build_encoder("demo", demo_checkpoint)
+    assert cache.manifest.encoder.weights_sha256 == encoder.identity().weights_sha256
+    spec = cache.camera(WRIST)
+    assert spec.dtype == "bfloat16" and spec.dim == 16 and spec.grid == [8, 8]
+    frames = _dataset_frames(dataset, WRIST)
+    expected = encoder.encode(frames, WRIST).numpy()
+    stored = cache.latents_as_float32(WRIST, np.arange(36))
+    np.testing.assert_allclose(stored, expected, rtol=2**-7, atol=1e-3)
+    assert cache.latents[WRIST].dtype == np.uint16
+
+
+def test_rerun_of_a_complete_cache_changes_nothing(dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "cache"
+    argv = ["cache-latents", str(dataset), "--encoder", "pixels", "--output", str(out)]
+    assert main([*argv, "--no-progress"]) == 0
+    before = _tree(out)
+    assert main([*argv, "--no-progress"]) == 0
+    assert "already complete (3 episodes)" in capsys.readouterr().out
+    assert _tree(out) == before
+
+
+def test_cache_refuses_other_dataset_and_encoder(dataset, tmp_path) -> None:
+    out = tmp_path / "cache"
+    build_cache(CacheRequest(dataset, "pixels", out, progress=False))
+    other = make_lerobot_dataset(tmp_path / "other", episode_lengths=(5,), seed=1)
+    assert dataset_fingerprint(other) != dataset_fingerprint(dataset)
+    with pytest.raises(FrtcUserError, match="built from a different dataset"):
+        open_cache(out, dataset=other)
+    small = build_encoder("pixels", patch=2).identity()
+    with pytest.raises(FrtcUserError, match="differs from 'pixels' in config"):
+        open_cache(out, encoder=small)
+    assert open_cache(out, dataset=dataset, encoder=build_encoder("pixels").identity()).cameras
+    # writing another encoder's latents into the same folder is refused too
+    with pytest.raises(FrtcUserError, match=r"different latent cache \(differs in: encoder"):
+        build_cache(CacheRequest(dataset, "pixels", out, options={"patch": 2}, progress=False))
+
+
+def test_fingerprint_is_stable_and_tracks_data(dataset, tmp_path) -> None:
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy)
+    assert dataset_fingerprint(copy) == dataset_fingerprint(dataset)
+    video = next(copy.glob("videos/**/*.mp4"))
+    data = bytearray(video.read_bytes())
+    data[-10] ^= 0xFF
+    video.write_bytes(bytes(data))
+    assert dataset_fingerprint(copy) != dataset_fingerprint(dataset)
+
+
+def _cli_error(argv: list[str], capsys) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def test_cli_errors_are_one_line(dataset, tmp_path, capsys) -> None:
+    base = ["cache-latents", str(dataset), "--output", str(tmp_path / "c"), "--no-progress"]
+    err = _cli_error([*base, "--encoder", "pixels", "--cameras", "frnt"], capsys)
+    assert "camera 'frnt' is not a camera" in err and "did you mean" in err
+    err = _cli_error([*base, "--encoder", "demo", "--checkpoint", str(tmp_path)], capsys)
+    assert "is not a demo encoder or demo policy checkpoint" in err
+    err = _cli_error([*base, "--encoder", "pixels", "--state-key", "observation.stat"], capsys)
+    assert "no feature 'observation.stat'" in err
+    err = _cli_error(["cache-latents", str(tmp_path), "--encoder", "pixels", "--output", "x"], capsys)
+    assert "is not a LeRobot v3 dataset" in err
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    err = _cli_error(
+        ["cache-latents", str(dataset), "--encoder", "pixels", "--output", str(tmp_path / "busy")],
+        capsys,
+    )
+    assert "not a latent cache" in err
+
+
+def test_full_disk_is_a_user_error(dataset, tmp_path, monkeypatch, capsys) -> None:
+    def no_space(fd: int, offset: int, length: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "posix_fallocate", no_space)
+    argv = ["cache-latents", str(dataset), "--encoder", "pixels", "--output", str(tmp_path / "c")]
+    err = _cli_error(argv, capsys)
+    assert "is full" in err and "run the same command again" in err
+
+
+def test_cache_info(dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "cache"
+    build_cache(CacheRequest(dataset, "pixels", out, cameras=["wrist"], progress=False))
+    assert main(["cache-info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "episodes   3/3 complete" in text and "frames     36/36" in text
+    assert f"camera     {WRIST}: grid 8x8 (64 tokens) x 48, float16" in text
+    assert main(["cache-info", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["complete"] and summary["bytes_on_disk"] > 36 * 64 * 48 * 2
+    assert read_manifest(out).cameras[0].key == WRIST

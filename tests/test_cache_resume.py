@@ -1,0 +1,120 @@
+"""Real interrupted and sharded `cache-latents` runs (subprocesses, SIGKILL, torchrun)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from dataset_factory import make_lerobot_dataset
+
+from frtc_data.cache.build import SLOW_ENV, CacheRequest, build_cache
+from frtc_data.cache.format import read_manifest
+from frtc_data.cache.store import PROGRESS_DIR
+from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
+
+pytestmark = pytest.mark.integration
+
+FRONT, WRIST = "observation.images.front", "observation.images.wrist"
+LENGTHS = (8, 6, 9, 7, 8, 5)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    """(dataset, demo checkpoint, reference cache built in one uninterrupted run)."""
+    base = tmp_path_factory.mktemp("resume")
+    dataset = make_lerobot_dataset(
+        base / "ds", episode_lengths=LENGTHS, cameras={"front": (48, 64), "wrist": (32, 32)}
+    )
+    torch.manual_seed(0)
+    net = DemoEncoderNet(DemoEncoderConfig(cameras=[FRONT, WRIST], widths=[8, 16, 16], dim=16))
+    checkpoint = save_demo_encoder(net, base / "enc")
+    reference = base / "reference"
+    build_cache(
+        CacheRequest(dataset, "demo", reference, checkpoint=checkpoint, batch_size=4, progress=False)
+    )
+    return dataset, checkpoint, reference
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _args(dataset: Path, checkpoint: Path, out: Path) -> list[str]:
+    return [
+        "cache-latents",
+        str(dataset),
+        "--encoder",
+        "demo",
+        "--checkpoint",
+        str(checkpoint),
+        "--output",
+        str(out),
+        "--batch-size",
+        "4",
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
+
+
+def _markers(out: Path) -> list[Path]:
+    return sorted((out / PROGRESS_DIR).glob("episode-*.npz"))
+
+
+def test_sigkilled_run_resumes_to_identical_bytes(setup, tmp_path) -> None:
+    dataset, checkpoint, reference = setup
+    out = tmp_path / "cache"
+    command = [sys.executable, "-m", "frtc_data.cli.main", *_args(dataset, checkpoint, out)]
+    slow_env = {**os.environ, SLOW_ENV: "1.0"}
+    proc = subprocess.Popen(command, env=slow_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 90
+    while len(_markers(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    done = len(_markers(out))
+    assert 2 <= done < len(LENGTHS)
+    assert not read_manifest(out).is_complete
+    info = subprocess.run(
+        [sys.executable, "-m", "frtc_data.cli.main", "cache-info", str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert f"episodes   {done}/{len(LENGTHS)} complete" in info.stdout and "INCOMPLETE" in info.stdout
+
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"encoded {len(LENGTHS) - done} episodes" in rerun.stdout
+    assert f"{done} of {len(LENGTHS)} were already complete" in rerun.stdout
+    assert _tree(out) == _tree(reference)
+
+
+def test_torchrun_two_processes_equal_one(setup, tmp_path) -> None:
+    dataset, checkpoint, reference = setup
+    out = tmp_path / "cache"
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        "-m",
+        "frtc_data.cli.main",
+        *_args(dataset, checkpoint, out),
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    # both ranks encoded a share of the episodes
+    shares = [line for line in run.stdout.splitlines() if "encoded" in line]
+    assert len(shares) == 2 and all("encoded 0 episodes" not in line for line in shares)
+    assert _tree(out) == _tree(reference)

@@ -1,0 +1,205 @@
+"""The ``pi05`` encoder and frozen policy on a tiny random pi0.5 built offline.
+
+LeRobot hard-codes the real pi0.5's sizes; the tiny folder records its own
+(``frtc_tiny_model.json``) and LeRobot's own code builds it at those sizes. The reference
+is LeRobot's path: ``PI05Policy.from_pretrained`` + the checkpoint's processors +
+``predict_action_chunk`` / ``select_action``. With ``FRTC_PI05_CHECKPOINT=DIR`` (a real
+local checkpoint) the equality tests also run against that model.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from frtc_data.encoders.base import build_encoder
+from frtc_data.encoders.lerobot_common import pi05_construction, tiny_spec
+from frtc_data.errors import FrtcUserError
+from frtc_train.policies.base import build_policy
+from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05
+
+B = 2
+FRAME_HW = (24, 40)
+REAL = os.environ.get("FRTC_PI05_CHECKPOINT")
+
+
+@pytest.fixture(scope="module", params=["tiny", "real"])
+def checkpoint(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if request.param == "real":
+        if not REAL:
+            pytest.skip("set FRTC_PI05_CHECKPOINT=DIR to also test a real local pi0.5 checkpoint")
+        return Path(REAL)
+    return build_tiny_pi05(tmp_path_factory.mktemp("pi05") / "pretrained_model")
+
+
+@pytest.fixture(scope="module")
+def backend(checkpoint: Path):
+    return build_policy("pi05", checkpoint, device="cpu", task="pick up the cube")
+
+
+@pytest.fixture(scope="module")
+def original(checkpoint: Path):
+    """LeRobot's own policy (built at the tiny sizes when the folder says so) and processors."""
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+
+    with pi05_construction(tiny_spec(checkpoint)):
+        policy = PI05Policy.from_pretrained(checkpoint)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    return policy, pre, post
+
+
+def make_inputs(backend, seed: int) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    frames = {
+        cam: torch.randint(0, 256, (B, *FRAME_HW, 3), dtype=torch.uint8, generator=gen)
+        for cam in backend.cameras
+    }
+    state = torch.randn(B, backend.state_dim, generator=gen)
+    noise = torch.randn(B, backend.chunk_size, backend.policy_action_dim, generator=gen)
+    return frames, state, noise
+
+
+def lerobot_batch(frames: dict[str, torch.Tensor], state: torch.Tensor, task: str) -> dict:
+    """A batch as a LeRobot dataset / robot gives it: float CHW images in [0, 1]."""
+    batch: dict = {cam: f.permute(0, 3, 1, 2).float() / 255.0 for cam, f in frames.items()}
+    batch["observation.state"] = state.clone()
+    batch["task"] = [task] * state.shape[0]
+    return batch
+
+
+def test_encode_returns_the_tensor_lerobots_forward_computes(backend, original) -> None:
+    policy, pre, _ = original
+    seen: list[torch.Tensor] = []
+    projector = policy.model.paligemma_with_expert.paligemma.model.multi_modal_projector
+    hook = projector.register_forward_hook(lambda _m, _i, out: seen.append(out.detach().clone()))
+    frames, state, noise = make_inputs(backend, 0)
+    try:
+        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise)
+    finally:
+        hook.remove()
+    latents = backend.encode(frames)
+    assert len(seen) == len(backend.cameras)
+    for cam, internal in zip(backend.cameras, seen, strict=True):
+        assert latents[cam].shape == (B, backend.encoder.grid[0] * backend.encoder.grid[1], backend.encoder.dim)
+        torch.testing.assert_close(latents[cam], internal.float(), rtol=0, atol=0)
+
+
+def test_sample_with_latents_equals_predict_action_chunk(backend, original) -> None:
+    policy, pre, post = original
+    frames, state, noise = make_inputs(backend, 1)
+    reference = post(
+        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise)
+    )
+    chunk = backend.sample(backend.encode(frames), state, noise)
+    assert chunk.shape == (B, backend.chunk_size, backend.action_dim)
+    torch.testing.assert_close(chunk, reference, rtol=1e-5, atol=1e-5)
+
+
+def test_sample_equals_select_action_for_the_same_noise(backend, original) -> None:
+    policy, pre, post = original
+    frames, state, noise = make_inputs(backend, 2)
+    policy.reset()
+    batch = pre(lerobot_batch(frames, state, "stack"))
+    torch.manual_seed(123)  # select_action draws its own noise with LeRobot's sampler
+    first = post(policy.select_action(batch))
+    torch.manual_seed(123)
+    drawn = policy.model.sample_noise(noise.shape, torch.device("cpu"))
+    chunk = backend.sample(backend.encode(frames), state, drawn, task="stack")
+    torch.testing.assert_close(chunk[:, 0], first, rtol=1e-5, atol=1e-5)
+
+
+def test_corrected_state_is_retokenised_into_the_prompt(backend) -> None:
+    frames, state, noise = make_inputs(backend, 3)
+    latents = backend.encode(frames)
+    base = backend.sample(latents, state, noise)
+    # a change far below one of the 256 bins leaves the prompt, hence the chunk, unchanged
+    torch.testing.assert_close(backend.sample(latents, state + 1e-7, noise), base, rtol=0, atol=0)
+    assert not torch.allclose(backend.sample(latents, state + 0.5, noise), base, atol=1e-4)
+    moved = dict(latents)
+    moved[backend.cameras[-1]] = latents[backend.cameras[-1]] + 0.5
+    assert not torch.allclose(backend.sample(moved, state, noise), base, atol=1e-4)
+
+
+def test_velocity_is_consistent_with_one_euler_step(backend) -> None:
+    frames, state, noise = make_inputs(backend, 4)
+    latents = backend.encode(frames)
+    v = backend.velocity(noise, torch.ones(B), latents, state)
+    assert v.shape == noise.shape
+    one_step = backend.sample(latents, state, noise, steps=1)
+    torch.testing.assert_close(one_step, backend.from_policy_actions(noise - v), rtol=1e-5, atol=1e-5)
+
+
+def test_velocity_carries_gradients_to_latents(backend) -> None:
+    frames, state, noise = make_inputs(backend, 5)
+    latents = {cam: z.requires_grad_(True) for cam, z in backend.encode(frames).items()}
+    backend.velocity(noise, torch.full((B,), 0.5), latents, state).square().sum().backward()
+    for z in latents.values():
+        assert z.grad is not None and z.grad.abs().sum() > 0
+    assert all(p.grad is None for p in backend.policy.parameters())
+
+
+def test_policy_action_space_round_trips_raw_chunks(backend) -> None:
+    chunk = torch.randn(B, backend.chunk_size, backend.action_dim) * 3
+    inner = backend.to_policy_actions(chunk)
+    assert inner.shape == (B, backend.chunk_size, backend.policy_action_dim)
+    assert torch.all(inner[..., backend.action_dim :] == 0)
+    torch.testing.assert_close(backend.from_policy_actions(inner), chunk, rtol=1e-5, atol=1e-4)
+
+
+def test_registered_encoder_matches_policy_encode(checkpoint: Path, backend) -> None:
+    encoder = build_encoder("pi05", checkpoint, device="cpu")
+    frames, _, _ = make_inputs(backend, 6)
+    cam = backend.cameras[0]
+    torch.testing.assert_close(encoder.encode(frames[cam], cam), backend.encode(frames)[cam])
+    ident = encoder.identity()
+    assert ident.name == "pi05" and len(ident.weights_sha256) == 64
+    assert ident.config["grid"] == list(encoder.grid)
+
+
+def test_tiny_model_has_the_documented_layout(tmp_path: Path) -> None:
+    folder = build_tiny_pi05(tmp_path / "tiny")
+    encoder = build_encoder("pi05", folder, device="cpu")
+    assert encoder.grid == (4, 4) and encoder.dim == 32
+    assert encoder.cameras == list(DEFAULT_CAMERAS)
+
+
+def test_bfloat16_runs_and_stays_close(tmp_path: Path) -> None:
+    folder = build_tiny_pi05(tmp_path / "tiny")
+    full = build_policy("pi05", folder, device="cpu")
+    half = build_policy("pi05", folder, device="cpu", dtype="bfloat16")
+    frames, state, noise = make_inputs(full, 8)
+    chunk = half.sample(half.encode(frames), state, noise)
+    reference = full.sample(full.encode(frames), state, noise)
+    assert torch.isfinite(chunk).all()
+    assert (chunk - reference).abs().max() < 0.25 * reference.abs().max()
+
+
+def test_prompt_tokenizer_can_be_given_as_a_folder(tmp_path: Path) -> None:
+    folder = build_tiny_pi05(tmp_path / "tiny")
+    moved = tmp_path / "tokenizer-copy"
+    shutil.move(folder / "tokenizer", moved)
+    with pytest.raises(FrtcUserError, match="offline"):
+        build_policy("pi05", folder, device="cpu")
+    backend = build_policy("pi05", folder, device="cpu", tokenizer=moved)
+    frames, state, noise = make_inputs(backend, 9)
+    assert backend.sample(backend.encode(frames), state, noise).shape == (B, 8, 5)
+
+
+def test_user_errors_name_the_problem(tmp_path: Path) -> None:
+    folder = build_tiny_pi05(tmp_path / "tiny")
+    with pytest.raises(FrtcUserError, match="does not exist"):
+        build_policy("pi05", tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FrtcUserError, match="has no config.json"):
+        build_encoder("pi05", tmp_path / "empty")
+    config = json.loads((folder / "config.json").read_text())
+    config["type"] = "smolvla"
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(FrtcUserError, match="'smolvla' policy, not 'pi05'"):
+        build_encoder("pi05", folder)

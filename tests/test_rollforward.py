@@ -1,0 +1,183 @@
+"""Roll-forward modes and rotation maths against known compositions (SciPy as reference)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from frtc_data.errors import FrtcUserError
+from frtc_train import rotations
+from frtc_train.rollforward import build_rollforward, from_json, rollforward_names
+
+CONVENTIONS = ["xyz", "zyx", "xzy", "yxz", "XYZ", "ZYX", "YZX", "ZXY"]
+
+
+def _random_rotvecs(n: int, seed: int = 0) -> np.ndarray:
+    return Rotation.random(n, random_state=seed).as_rotvec()
+
+
+def test_axis_angle_matrix_matches_scipy() -> None:
+    v = _random_rotvecs(64)
+    m = rotations.axis_angle_to_matrix(torch.tensor(v))
+    np.testing.assert_allclose(m.numpy(), Rotation.from_rotvec(v).as_matrix(), atol=1e-10)
+    back = rotations.matrix_to_axis_angle(m)
+    np.testing.assert_allclose(back.numpy(), v, atol=1e-8)
+
+
+def test_quaternion_round_trip_and_order() -> None:
+    rot = Rotation.random(32, random_state=1)
+    xyzw = torch.tensor(rot.as_quat())
+    m = rotations.to_matrix(xyzw, "quaternion", order="xyzw")
+    np.testing.assert_allclose(m.numpy(), rot.as_matrix(), atol=1e-10)
+    wxyz = torch.cat([xyzw[:, 3:], xyzw[:, :3]], 1)
+    m2 = rotations.to_matrix(wxyz, "quaternion", order="wxyz")
+    np.testing.assert_allclose(m2.numpy(), rot.as_matrix(), atol=1e-10)
+    q = rotations.from_matrix(m, "quaternion", order="xyzw").numpy()
+    same = np.abs(np.sum(q * rot.as_quat(), axis=1))  # q and -q are the same rotation
+    np.testing.assert_allclose(same, 1.0, atol=1e-10)
+
+
+@pytest.mark.parametrize("convention", CONVENTIONS)
+def test_euler_matches_scipy(convention: str) -> None:
+    rng = np.random.default_rng(2)
+    angles = rng.uniform(-1.4, 1.4, size=(16, 3))
+    m = rotations.euler_to_matrix(torch.tensor(angles), convention)
+    ref = Rotation.from_euler(convention, angles).as_matrix()
+    np.testing.assert_allclose(m.numpy(), ref, atol=1e-10)
+    back = rotations.matrix_to_euler(m, convention)
+    np.testing.assert_allclose(back.numpy(), angles, atol=1e-6)
+
+
+def test_small_and_pi_angles_are_finite_with_gradients() -> None:
+    v = torch.tensor([[0.0, 0.0, 0.0], [1e-9, 0.0, 0.0], [math.pi - 1e-6, 0.0, 0.0]],
+                     dtype=torch.float64, requires_grad=True)  # fmt: skip
+    out = rotations.matrix_to_axis_angle(rotations.axis_angle_to_matrix(v))
+    np.testing.assert_allclose(out.detach().numpy(), v.detach().numpy(), atol=1e-6)
+    out.sum().backward()
+    assert v.grad is not None and torch.isfinite(v.grad).all()
+
+
+def test_bad_euler_convention_is_a_user_error() -> None:
+    with pytest.raises(FrtcUserError, match="Euler convention 'xXz'"):
+        rotations.euler_to_matrix(torch.zeros(1, 3), "xXz")
+
+
+def _committed(actions: list[list[float]], d_max: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """One row: pad ``actions`` (d x A) to ``[1, d_max, A]`` with garbage plus its mask."""
+    a = torch.full((1, d_max, len(actions[0])), 99.0, dtype=torch.float64)
+    a[0, : len(actions)] = torch.tensor(actions, dtype=torch.float64)
+    mask = torch.zeros(1, d_max, dtype=torch.bool)
+    mask[0, : len(actions)] = True
+    return a, mask
+
+
+def test_absolute_replaces_mapped_dims_with_last_action() -> None:
+    rf = build_rollforward("absolute", 4, 2, state_dims=[3, 1], action_dims=[0, 1])
+    s = torch.tensor([[1.0, 2.0, 3.0, 4.0]], dtype=torch.float64)
+    a, mask = _committed([[10.0, 20.0], [11.0, 21.0], [12.0, 22.0]], d_max=5)
+    out = rf.roll(s, a, mask)
+    assert out.tolist() == [[1.0, 22.0, 3.0, 12.0]]  # padding (99) never used
+
+
+def test_delta_sums_only_real_actions() -> None:
+    rf = build_rollforward("delta", 3, 2)  # default map: action k -> state k
+    s = torch.tensor([[1.0, 2.0, 3.0]], dtype=torch.float64)
+    a, mask = _committed([[0.5, -1.0], [0.25, -1.0]], d_max=4)
+    assert rf.roll(s, a, mask).tolist() == [[1.75, 0.0, 3.0]]
+    diff = rf.ominus(torch.tensor([[2.0, 2.0, 2.0]], dtype=torch.float64), s)
+    assert diff.tolist() == [[1.0, 0.0, -1.0]]
+
+
+def _pose_state(pos: list[float], rotvec: np.ndarray, grip: float) -> torch.Tensor:
+    return torch.tensor([[*pos, *rotvec, grip]], dtype=torch.float64)
+
+
+POSE = {
+    "position_state": [0, 1, 2],
+    "position_action": [0, 1, 2],
+    "rotation_state": [3, 4, 5],
+    "rotation_action": [3, 4, 5],
+    "gripper_state": [6],
+    "gripper_action": [6],
+}
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_delta_pose_composes_rotations(frame: str) -> None:
+    rf = build_rollforward("delta_pose", 7, 7, frame=frame, **POSE)
+    start = Rotation.from_rotvec([0.3, -0.2, 0.5])
+    steps = Rotation.from_rotvec(_random_rotvecs(3, seed=4) * 0.3)
+    acts = [[0.1, 0.0, -0.1, *steps[k].as_rotvec(), float(k)] for k in range(3)]
+    a, mask = _committed(acts, d_max=6)
+    out = rf.roll(_pose_state([1.0, 2.0, 3.0], start.as_rotvec(), 0.0), a, mask)
+    expected = start
+    for k in range(3):
+        expected = steps[k] * expected if frame == "world" else expected * steps[k]
+    np.testing.assert_allclose(out[0, :3].numpy(), [1.3, 2.0, 2.7], atol=1e-12)
+    got = Rotation.from_rotvec(out[0, 3:6].numpy())
+    assert (got.inv() * expected).magnitude() < 1e-9
+    assert out[0, 6].item() == 2.0  # gripper is absolute: the last real action
+    # a component-wise sum of rotation vectors is a different (wrong) answer
+    summed = start.as_rotvec() + sum(steps[k].as_rotvec() for k in range(3))
+    assert (Rotation.from_rotvec(summed).inv() * expected).magnitude() > 1e-3
+
+
+def test_delta_pose_quaternion_state_euler_actions() -> None:
+    opts = dict(POSE, rotation_state=[3, 4, 5, 6], gripper_state=[7], gripper_action=[6])
+    rf = build_rollforward(
+        "delta_pose", 8, 7, rotation="euler", euler="ZYX", state_rotation="quaternion", **opts
+    )
+    assert rf.tangent_dim == 7
+    start = Rotation.from_euler("ZYX", [0.4, 0.1, -0.3])
+    step = Rotation.from_euler("ZYX", [0.2, -0.1, 0.05])
+    s = torch.tensor([[0.0, 0.0, 0.0, *start.as_quat(), 1.0]], dtype=torch.float64)
+    a, mask = _committed([[0.0, 0.0, 0.0, 0.2, -0.1, 0.05, 0.0]], d_max=2)
+    out = rf.roll(s, a, mask)
+    got = Rotation.from_quat(out[0, 3:7].numpy())
+    assert (got.inv() * (step * start)).magnitude() < 1e-9
+
+
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_oplus_inverts_ominus(frame: str) -> None:
+    rf = build_rollforward("delta_pose", 7, 7, frame=frame, **POSE)
+    rng = np.random.default_rng(5)
+    base = torch.tensor(np.c_[rng.normal(size=(8, 3)), _random_rotvecs(8, 6), rng.normal(size=8)])
+    target = torch.tensor(np.c_[rng.normal(size=(8, 3)), _random_rotvecs(8, 7), rng.normal(size=8)])
+    delta = rf.ominus(target, base)
+    assert delta.shape == (8, 7)
+    back = rf.oplus(base, delta)
+    np.testing.assert_allclose(back[:, [0, 1, 2, 6]].numpy(), target[:, [0, 1, 2, 6]].numpy())
+    r_back = Rotation.from_rotvec(back[:, 3:6].numpy())
+    r_target = Rotation.from_rotvec(target[:, 3:6].numpy())
+    assert np.all((r_back.inv() * r_target).magnitude() < 1e-8)
+
+
+def test_registry_and_json_round_trip() -> None:
+    assert rollforward_names() == ["absolute", "delta", "delta_pose"]
+    rf = build_rollforward("delta_pose", 7, 7, rotation="euler", euler="xyz", **POSE)
+    again = from_json(rf.to_json())
+    assert again.to_json() == rf.to_json()
+    with pytest.raises(FrtcUserError, match="did you mean 'delta'"):
+        build_rollforward("deltaa", 3, 3)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"state_dims": [0, 5], "action_dims": [0, 1]}, "index 5 is outside"),
+        ({"state_dims": [0, 1], "action_dims": [0]}, "must pair up"),
+        ({"state_dims": [1, 1], "action_dims": [0, 1]}, "lists an index twice"),
+    ],
+)
+def test_bad_dimension_maps_are_user_errors(options: dict, message: str) -> None:
+    with pytest.raises(FrtcUserError, match=message):
+        build_rollforward("delta", 3, 2, **options)
+
+
+def test_delta_pose_rotation_width_is_checked() -> None:
+    with pytest.raises(FrtcUserError, match="needs 4 dims for 'quaternion'"):
+        build_rollforward("delta_pose", 7, 7, state_rotation="quaternion", **POSE)
