@@ -192,7 +192,8 @@ def format_report(report: InspectReport) -> str:
     missing = report.missing_definitions
     if missing:
         lines.append("")
-        lines.append(f"missing definitions ({len(missing)}): pass --msg-dir DIR with their .msg files")
+        hint = "pass --msg-dir DIR with their .msg files"
+        lines.append(f"missing definitions ({len(missing)}): {hint}")
         lines.extend(f"  {topic}: {msgtype}" for topic, msgtype in missing)
     return "\n".join(lines)
 

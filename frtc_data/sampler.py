@@ -87,7 +87,9 @@ class DelaySampler:
         if not 0 <= rank < self.world_size:
             raise ValueError(f"rank must be in [0, {self.world_size}), got {rank!r}")
         if latent_output not in LATENT_OUTPUTS:
-            raise ValueError(f"latent_output must be one of {LATENT_OUTPUTS}, got {latent_output!r}")
+            raise ValueError(
+                f"latent_output must be one of {LATENT_OUTPUTS}, got {latent_output!r}"
+            )
         if int(seed) != seed or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         self.rank, self.seed, self.latent_output = int(rank), int(seed), latent_output

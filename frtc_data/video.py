@@ -30,9 +30,14 @@ class VideoFileDecoder:
         try:
             self._container = av.open(str(self.path))
         except (av.FFmpegError, OSError) as err:
-            raise FrtcUserError(f"cannot open video {self.path} ({err}): is the dataset complete?") from err
+            raise FrtcUserError(
+                f"cannot open video {self.path} ({err}): is the dataset complete?"
+            ) from err
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
+        if self._stream.time_base is None:
+            raise FrtcUserError(f"video {self.path} has no time base: the file is corrupt")
+        self._time_base = self._stream.time_base
         self._frames: Iterator[av.VideoFrame] | None = None
         self._pending: av.VideoFrame | None = None  # decoded but not yet consumed
 
@@ -41,7 +46,7 @@ class VideoFileDecoder:
         self._container.close()
 
     def _time(self, frame: av.VideoFrame) -> float:
-        return float(frame.pts * self._stream.time_base)
+        return float(frame.pts * self._time_base)
 
     def _next(self) -> av.VideoFrame | None:
         if self._pending is not None:
@@ -63,8 +68,10 @@ class VideoFileDecoder:
                 ahead = from_ts - self._time(pending)
                 if -tolerance <= ahead <= _SEEK_AHEAD_S:
                     return
-        offset = round(from_ts / self._stream.time_base)
-        self._container.seek(max(offset - 1, 0), backward=True, any_frame=False, stream=self._stream)
+        offset = round(from_ts / self._time_base)
+        self._container.seek(
+            max(offset - 1, 0), backward=True, any_frame=False, stream=self._stream
+        )
         self._frames = self._container.decode(self._stream)
         self._pending = None
 
@@ -110,7 +117,7 @@ class VideoDecoders:
     def episode(
         self, camera: str, path: Path, from_ts: float, length: int, fps: float
     ) -> Iterator[np.ndarray]:
-        """Frames of one episode of ``camera`` stored in ``path`` (see :meth:`VideoFileDecoder.episode`)."""
+        """Frames of one episode of ``camera`` in ``path`` (as :meth:`VideoFileDecoder.episode`)."""
         decoder = self._open.get(camera)
         if decoder is None or decoder.path != path:
             if decoder is not None:

@@ -47,7 +47,9 @@ class LossWeights:
             )
 
 
-def state_loss(adapter: FutureRTCAdapter, out: AdapterOutput, batch: dict[str, Any]) -> torch.Tensor:
+def state_loss(
+    adapter: FutureRTCAdapter, out: AdapterOutput, batch: dict[str, Any]
+) -> torch.Tensor:
     """``L_state``: mean squared error of the residual, in residual-scale units (scalar)."""
     target = adapter.rollforward.ominus(batch["s_future"], out.s_tilde)
     return (((target - out.s_delta) / adapter.norm.residual_scale) ** 2).mean()
@@ -63,7 +65,9 @@ def obs_loss(
         true = adapter.normalize_latent(key, batch["z_future"][key])
         term = ((pred - true) ** 2).mean()
         if cosine > 0:
-            sim = torch.nn.functional.cosine_similarity(out.z_hat[key], batch["z_future"][key], dim=-1)
+            sim = torch.nn.functional.cosine_similarity(
+                out.z_hat[key], batch["z_future"][key], dim=-1
+            )
             term = term + cosine * (1.0 - sim).mean()
         terms.append(term)
     return torch.stack(terms).mean()
@@ -131,7 +135,9 @@ def adapter_loss(
     }
     if weights.policy > 0:
         if policy is None:
-            raise FrtcUserError("L_policy needs the frozen policy: configure one or set its weight to 0")
+            raise FrtcUserError(
+                "L_policy needs the frozen policy: configure one or set its weight to 0"
+            )
         terms["policy"] = policy_loss(
             policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator
         )

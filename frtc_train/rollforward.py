@@ -320,4 +320,6 @@ def build_rollforward(mode: str, state_dim: int, action_dim: int, **options: Any
 def from_json(data: dict[str, Any]) -> RollForward:
     """Inverse of :meth:`RollForward.to_json`."""
     opts = dict(data)
-    return build_rollforward(opts.pop("mode"), opts.pop("state_dim"), opts.pop("action_dim"), **opts)
+    return build_rollforward(
+        opts.pop("mode"), opts.pop("state_dim"), opts.pop("action_dim"), **opts
+    )

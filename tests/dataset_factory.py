@@ -4,7 +4,7 @@ Use from any test (``tests/`` is on ``sys.path`` under pytest)::
 
     from dataset_factory import make_lerobot_dataset
 
-    root = make_lerobot_dataset(tmp_path / "ds", episode_lengths=(12, 9), cameras={"front": (48, 64)})
+    root = make_lerobot_dataset(tmp_path / "ds", episode_lengths=(12, 9))
 
 Frames show a coloured square moving across a gradient (so encoders see structure and the
 video codec has real motion to compress); state and action are smooth curves. Everything is

@@ -3,7 +3,8 @@
 ``values="index"`` makes every number tell where it came from (exact-index tests):
     latents[cam][row, t, :] = [row, t, camera number, 0, ...]
     state[row] = [row, 100 * episode, frame, 0, ...]; action[row] = [row + 0.5, frame, 0, ...]
-``values="random"`` fills latents, states and actions with seeded normal noise.
+``values="random"`` fills latents, states and actions with seeded normal noise;
+``values="tiled"`` repeats one random block of 4096 latent rows (fast, for benchmarks).
 """
 
 from __future__ import annotations
@@ -58,7 +59,9 @@ def write_latent_cache(
     root = Path(root)
     (root / "latents").mkdir(parents=True, exist_ok=True)
     ids = list(range(len(lengths))) if episode_ids is None else list(episode_ids)
-    episode = np.concatenate([np.full(n, e, dtype=np.int64) for e, n in zip(ids, lengths)])
+    episode = np.concatenate(
+        [np.full(n, e, dtype=np.int64) for e, n in zip(ids, lengths, strict=True)]
+    )
     frame = np.concatenate([np.arange(n, dtype=np.int64) for n in lengths])
     n_rows = int(sum(lengths))
     rows = np.arange(n_rows, dtype=np.float32)
@@ -85,15 +88,19 @@ def write_latent_cache(
                 block[:, :, 0] = rows[lo:hi, None]
                 block[:, :, 1] = np.arange(tokens)[None, :]
                 block[:, :, 2 % dim] = number if dim > 2 else block[:, :, 2 % dim]
+            elif values == "tiled":  # fast for large benchmark caches: one random block repeated
+                if lo == 0:
+                    tile = rng.normal(size=(min(n_rows, 4096), tokens, dim)).astype(np.float32)
+                block = tile[: hi - lo]
             else:
                 block = rng.normal(size=(hi - lo, tokens, dim)).astype(np.float32)
             out[lo:hi] = _encode(block, dtype)
         out.flush()
-        sample = np.asarray(out[:: max(1, n_rows // 512)], dtype=np.float32)
+        stored = np.asarray(out[:: max(1, n_rows // 512)])
         if dtype == "bfloat16":
-            sample = (np.asarray(out[:: max(1, n_rows // 512)]).astype(np.uint32) << 16).view(
-                np.float32
-            )
+            sample = (stored.astype(np.uint32) << 16).view(np.float32)
+        else:
+            sample = stored.astype(np.float32)
         latent_stats[key] = _stats(sample)
         specs.append(CameraSpec(key=key, grid=list(grid), dim=dim, dtype=dtype))
         del out
@@ -107,8 +114,10 @@ def write_latent_cache(
         dataset_fingerprint="test",
         fps=10.0,
         cameras=specs,
-        episodes=[EpisodeSpan(index=e, start=int(s), length=int(n))
-                  for e, s, n in zip(ids, starts, lengths)],  # fmt: skip
+        episodes=[
+            EpisodeSpan(index=e, start=int(s), length=int(n))
+            for e, s, n in zip(ids, starts, lengths, strict=True)
+        ],
         complete_episodes=ids,
         state_dim=state_dim,
         action_dim=action_dim,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +87,8 @@ def test_physical_features() -> None:
 
 
 @pytest.mark.parametrize(
-    ("name", "grid", "dim", "budget"), [("smolvla", (8, 8), 960, 6e6), ("pi05", (16, 16), 2048, 7e6)]
+    ("name", "grid", "dim", "budget"),
+    [("smolvla", (8, 8), 960, 6e6), ("pi05", (16, 16), 2048, 7e6)],
 )
 def test_parameter_budget_at_paper_shapes(name: str, grid: tuple, dim: int, budget: float) -> None:
     cams = [{"key": f"cam{i}", "grid": list(grid), "dim": dim} for i in range(3)]
@@ -109,7 +111,10 @@ def test_save_and_load_round_trip(cache: LatentCache, tmp_path: Path) -> None:
         for p in adapter.parameters():
             p.add_(0.01 * torch.randn_like(p))
     folder = adapter.save_pretrained(tmp_path / "export")
-    assert sorted(p.name for p in folder.iterdir()) == ["adapter.safetensors", "adapter_config.json"]
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "adapter.safetensors",
+        "adapter_config.json",
+    ]
     again = FutureRTCAdapter.from_pretrained(folder)
     batch = example_inputs(adapter.config, batch=3, delay=2)
     a, b = adapter.predict(batch), again.predict(batch)
@@ -174,8 +179,17 @@ def _moving_blob_cache(root: Path) -> LatentCache:
     return LatentCache(root)
 
 
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """Tiny training loops run far faster single-threaded on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.integration
-def test_adapter_learns_to_transport_latents(tmp_path: Path) -> None:
+def test_adapter_learns_to_transport_latents(tmp_path: Path, one_thread: None) -> None:
     torch.manual_seed(0)
     cache = _moving_blob_cache(tmp_path / "blob")
     adapter = FutureRTCAdapter.for_cache(
@@ -188,12 +202,13 @@ def test_adapter_learns_to_transport_latents(tmp_path: Path) -> None:
         stale = obs_loss(adapter, adapter.predict(held), held).item()
     opt = torch.optim.Adam(adapter.parameters(), lr=3e-3)
     weights = LossWeights(policy=0.0, state=0.0)
-    for _ in range(150):
-        batch = sampler.batch(64)
+    for _ in range(80):
+        batch = sampler.batch(32)
         loss = adapter_loss(adapter, adapter.predict(batch), batch, weights)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
         trained = obs_loss(adapter, adapter.predict(held), held).item()
+    print(f"held-out L_obs: stale {stale:.4f}, trained {trained:.4f}")
     assert trained < 0.5 * stale, (trained, stale)

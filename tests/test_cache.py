@@ -49,7 +49,9 @@ def _dataset_frames(root: Path, key: str) -> torch.Tensor:
 
 
 def _tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 def test_pixels_cache_holds_what_the_encoder_gives_on_lerobot_frames(dataset, tmp_path) -> None:
@@ -104,7 +106,15 @@ def test_state_action_copies_and_stats(dataset, tmp_path) -> None:
 def test_demo_cache_in_bfloat16(dataset, demo_checkpoint, tmp_path) -> None:
     out = tmp_path / "cache"
     build_cache(
-        CacheRequest(dataset, "demo", out, checkpoint=demo_checkpoint, dtype="bfloat16", batch_size=7, progress=False)
+        CacheRequest(
+            dataset,
+            "demo",
+            out,
+            checkpoint=demo_checkpoint,
+            dtype="bfloat16",
+            batch_size=7,
+            progress=False,
+        )
     )
     cache = LatentCache(out)
     encoder = build_encoder("demo", demo_checkpoint)
@@ -172,7 +182,9 @@ def test_cli_errors_are_one_line(dataset, tmp_path, capsys) -> None:
     assert "is not a demo encoder or demo policy checkpoint" in err
     err = _cli_error([*base, "--encoder", "pixels", "--state-key", "observation.stat"], capsys)
     assert "no feature 'observation.stat'" in err
-    err = _cli_error(["cache-latents", str(tmp_path), "--encoder", "pixels", "--output", "x"], capsys)
+    err = _cli_error(
+        ["cache-latents", str(tmp_path), "--encoder", "pixels", "--output", "x"], capsys
+    )
     assert "is not a LeRobot v3 dataset" in err
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("mine")

@@ -16,12 +16,16 @@ from dataset_factory import make_lerobot_dataset
 from frtc_data.cache.build import SLOW_ENV, CacheRequest, build_cache
 from frtc_data.cache.format import read_manifest
 from frtc_data.cache.store import PROGRESS_DIR
+from frtc_data.cli.main import main
 from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
 
 pytestmark = pytest.mark.integration
 
 FRONT, WRIST = "observation.images.front", "observation.images.wrist"
 LENGTHS = (8, 6, 9, 7, 8, 5)
+# CPU convolutions may round differently with another thread count, so every run here
+# (reference, killed, resumed, sharded) uses one thread per process, as torchrun does.
+THREADS = {"OMP_NUM_THREADS": "1"}
 
 
 @pytest.fixture(scope="module")
@@ -35,14 +39,23 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     net = DemoEncoderNet(DemoEncoderConfig(cameras=[FRONT, WRIST], widths=[8, 16, 16], dim=16))
     checkpoint = save_demo_encoder(net, base / "enc")
     reference = base / "reference"
-    build_cache(
-        CacheRequest(dataset, "demo", reference, checkpoint=checkpoint, batch_size=4, progress=False)
-    )
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the thread count of the subprocesses (see THREADS)
+    try:
+        build_cache(
+            CacheRequest(
+                dataset, "demo", reference, checkpoint=checkpoint, batch_size=4, progress=False
+            )
+        )
+    finally:
+        torch.set_num_threads(threads)
     return dataset, checkpoint, reference
 
 
 def _tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 def _args(dataset: Path, checkpoint: Path, out: Path) -> list[str]:
@@ -67,11 +80,12 @@ def _markers(out: Path) -> list[Path]:
     return sorted((out / PROGRESS_DIR).glob("episode-*.npz"))
 
 
-def test_sigkilled_run_resumes_to_identical_bytes(setup, tmp_path) -> None:
+def test_sigkilled_run_resumes_to_identical_bytes(setup, tmp_path, capsys) -> None:
     dataset, checkpoint, reference = setup
     out = tmp_path / "cache"
     command = [sys.executable, "-m", "frtc_data.cli.main", *_args(dataset, checkpoint, out)]
-    slow_env = {**os.environ, SLOW_ENV: "1.0"}
+    env = {**os.environ, **THREADS}
+    slow_env = {**env, SLOW_ENV: "0.5"}
     proc = subprocess.Popen(command, env=slow_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 90
     while len(_markers(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
@@ -82,15 +96,11 @@ def test_sigkilled_run_resumes_to_identical_bytes(setup, tmp_path) -> None:
     done = len(_markers(out))
     assert 2 <= done < len(LENGTHS)
     assert not read_manifest(out).is_complete
-    info = subprocess.run(
-        [sys.executable, "-m", "frtc_data.cli.main", "cache-info", str(out)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert f"episodes   {done}/{len(LENGTHS)} complete" in info.stdout and "INCOMPLETE" in info.stdout
+    assert main(["cache-info", str(out)]) == 0
+    info = capsys.readouterr().out
+    assert f"episodes   {done}/{len(LENGTHS)} complete" in info and "INCOMPLETE" in info
 
-    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
     assert rerun.returncode == 0, rerun.stderr
     assert f"encoded {len(LENGTHS) - done} episodes" in rerun.stdout
     assert f"{done} of {len(LENGTHS)} were already complete" in rerun.stdout
@@ -111,7 +121,7 @@ def test_torchrun_two_processes_equal_one(setup, tmp_path) -> None:
         "frtc_data.cli.main",
         *_args(dataset, checkpoint, out),
     ]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, **THREADS}
     run = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
     # both ranks encoded a share of the episodes

@@ -187,3 +187,223 @@ def test_images_pick_latest_at_or_before_and_keep_rgb(tmp_path: Path) -> None:
     stream = next(s for s in report["episodes"][0]["streams"] if s["topic"] == "/cam")
     assert stream["clock"] == "header"
     assert stream["skew_ms"]["median"] == pytest.approx(-40, abs=0.01)
+
+
+def state_action_mapping(**extra: Any) -> dict[str, Any]:
+    return {
+        "fps": 10,
+        "features": {
+            "observation.state": [{"topic": "/follower", "field": "position"}],
+            "action": [{"topic": "/leader", "field": "position"}],
+        },
+        **extra,
+    }
+
+
+def gappy(t0: int, n: int = 30, gap: range = range(10, 18)) -> list[tuple]:
+    """Follower at 10 Hz with samples ``gap`` missing; leader at 100 Hz throughout."""
+    follower = [s for k, s in enumerate(arm_stream("/follower", t0, 100 * MS, n)) if k not in gap]
+    return follower + arm_stream("/leader", t0, 10 * MS, 10 * (n - 1) + 1)
+
+
+def test_stale_hold_keeps_latest_and_counts(tmp_path: Path) -> None:
+    report, out = run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(max_age=0.25))
+    ds = load(out)
+    assert ds.meta.total_frames == 30
+    # ticks at k*100 ms; samples 10..17 missing -> ticks 10..17 hold sample 9.
+    assert [int(ds[f]["observation.state"][0]) for f in range(8, 20)] == [
+        8,
+        9,
+        9,
+        9,
+        9,
+        9,
+        9,
+        9,
+        9,
+        9,
+        18,
+        19,
+    ]
+    ep = report["episodes"][0]
+    follower = next(s for s in ep["streams"] if s["topic"] == "/follower")
+    assert follower["stale_ticks"] == 6  # ticks 12..17 are > 250 ms after sample 9
+    assert ep["stale_ticks"] == 6
+
+
+def test_stale_drop_episode_keeps_the_good_input(tmp_path: Path) -> None:
+    good = arm_stream("/follower", 0, 100 * MS, 30) + arm_stream("/leader", 0, 10 * MS, 291)
+    report, out = run(
+        tmp_path,
+        {"bad.bag": gappy(0), "good.bag": good},
+        state_action_mapping(on_stale="drop_episode"),
+    )
+    ds = load(out)
+    assert ds.meta.total_episodes == 1 and ds.meta.total_frames == 30
+    assert report["dropped_episodes"][0]["input"].endswith("bad.bag")
+    assert "stale" in report["dropped_episodes"][0]["reason"]
+    bad_topics = report["inputs"][0]["topics"]
+    assert (
+        bad_topics["/follower"]["unused"]["dropped_episodes"] == bad_topics["/follower"]["messages"]
+    )
+
+
+def test_stale_error_names_stream_and_leaves_nothing(tmp_path: Path) -> None:
+    with pytest.raises(FrtcUserError, match=r"stale ticks in observation.state\[0\] <- /follower"):
+        run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(on_stale="error"))
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir()] == []
+
+
+def test_every_episode_dropped_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(FrtcUserError, match="no episode was written.*stale"):
+        run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(on_stale="drop_episode"))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_split_on_marker_with_task_texts(tmp_path: Path) -> None:
+    t0 = 10_000 * MS
+    items = arm_stream("/follower", t0, 10 * MS, 300) + arm_stream("/leader", t0, 10 * MS, 300)
+    # markers without a header (std_msgs/String): placed by the streams' capture-log offset (0 here)
+    items += [
+        ("/marker", STRING, t0 + s * MS, {"data": f"task {i}"})
+        for i, s in enumerate([500, 1500, 2200])
+    ]
+    report, out = run(
+        tmp_path,
+        {"a.bag": items},
+        state_action_mapping(episodes={"split_on": "/marker", "task_field": "data"}),
+    )
+    ds = load(out)
+    assert ds.meta.total_episodes == 3
+    frames = [e["frames"] for e in report["episodes"]]
+    assert frames == [10, 7, 8]  # [0.5, 1.5), [1.5, 2.2), [2.2, 2.99]
+    first = [int(ds[i]["observation.state"][0]) for i in (0, 10, 17)]
+    assert first == [50, 150, 220]  # each episode's first tick sits on its marker
+    tasks = [ds[i]["task"] for i in (0, 10, 17)]
+    assert tasks == ["task 0", "task 1", "task 2"]
+    acc = report["inputs"][0]["topics"]["/follower"]
+    assert acc["unused"]["before_first_tick"] == 50  # before the first marker
+    assert acc["messages"] == acc["used"] + sum(acc["unused"].values())
+
+
+def test_out_of_order_and_duplicate_stamps(tmp_path: Path) -> None:
+    t0 = 5_000 * MS
+    follower = arm_stream("/follower", t0, 100 * MS, 20)
+    follower[5], follower[6] = follower[6], follower[5]  # logged swapped (stamps out of log order)
+    follower = [
+        (t, m, log + (MS if i in (5, 6) else 0), p) for i, (t, m, log, p) in enumerate(follower)
+    ]
+    dup = ("/follower", JOINTS, t0 + 1_000 * MS + 1, joint_msg(t0 + 1_000 * MS, [99, 99]))  # same stamp as 10
+    items = [*follower, dup, *arm_stream("/leader", t0, 10 * MS, 191)]
+    report, out = run(tmp_path, {"a.bag": items}, state_action_mapping())
+    ds = load(out)
+    values = [int(ds[f]["observation.state"][0]) for f in range(ds.meta.total_frames)]
+    assert values[4:8] == [4, 5, 6, 7]  # sample k at tick k despite the swapped log order
+    assert values[10] == 99  # duplicate stamp: the one logged last wins
+    acc = report["inputs"][0]["topics"]["/follower"]
+    assert acc["messages"] == 21 and acc["used"] == 20 and acc["unused"]["superseded"] == 1
+
+
+def test_action_from_state_shift(tmp_path: Path) -> None:
+    items = arm_stream("/follower", 0, 100 * MS, 20)
+    mapping = {
+        "fps": 10,
+        "features": {
+            "observation.state": [{"topic": "/follower", "field": "position"}],
+            "action": {"from": "observation.state", "shift": 2},
+        },
+    }
+    report, out = run(tmp_path, {"a.bag": items}, mapping)
+    ds = load(out)
+    assert ds.meta.total_frames == 18 == report["episodes"][0]["frames"]
+    for f in (0, 9, 17):
+        assert int(ds[f]["observation.state"][0]) == f
+        assert int(ds[f]["action"][0]) == f + 2
+    assert ds.meta.features["action"]["names"] == ds.meta.features["observation.state"]["names"]
+
+
+def test_latched_topic_holds_and_does_not_bound_the_end(tmp_path: Path) -> None:
+    items = arm_stream("/follower", 0, 100 * MS, 20)
+    items.append(("/scene", "std_msgs/msg/Float64MultiArray", 300 * MS, {"data": [7.0, 8.0]}))
+    mapping = {
+        "fps": 10,
+        "features": {
+            "observation.state": [
+                {"topic": "/follower", "field": "position"},
+                {"topic": "/scene", "field": "data", "latched": True},
+            ]
+        },
+    }
+    report, out = run(tmp_path, {"a.bag": items}, mapping)
+    ds = load(out)
+    assert ds.meta.total_frames == 20  # from the follower's first sample, not the scene's
+    assert ds[0]["observation.state"].tolist() == [0, 0, 7, 8]
+    assert ds[19]["observation.state"].tolist() == [19, -19, 7, 8]
+    assert report["episodes"][0]["stale_ticks"] == 0
+
+
+def test_header_clock_falls_back_to_log_time_per_stream(tmp_path: Path) -> None:
+    items = arm_stream("/follower", 1_000 * MS, 100 * MS, 20)
+    items += [
+        (
+            "/cmd",
+            "geometry_msgs/msg/Twist",
+            1_050 * MS + k * 100 * MS,
+            {"linear": {"x": k, "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": 0}},
+        )
+        for k in range(19)
+    ]
+    mapping = {
+        "fps": 10,
+        "features": {
+            "observation.state": [{"topic": "/follower", "field": "position"}],
+            "action": [{"topic": "/cmd", "field": "linear.x"}],
+        },
+    }
+    report, out = run(tmp_path, {"a.bag": items}, mapping)
+    streams = {s["topic"]: s for s in report["episodes"][0]["streams"]}
+    assert streams["/follower"]["clock"] == "header"
+    assert streams["/cmd"]["clock"] == "log" and "no capture stamp" in streams["/cmd"]["clock_note"]
+    ds = load(out)
+    # t_start = the /cmd stream's first log time, 1.050 s: ticks 1.05, 1.15, ... s
+    assert [int(ds[f]["observation.state"][0]) for f in range(3)] == [0, 1, 2]
+    assert [int(ds[f]["action"]) for f in range(3)] == [0, 1, 2]
+    assert ds.meta.total_frames == 19
+
+
+def test_missing_topic_lists_closest(tmp_path: Path) -> None:
+    items = arm_stream("/follower/joint_states", 0, 100 * MS, 5)
+    mapping = {
+        "fps": 10,
+        "features": {
+            "observation.state": [{"topic": "/folower/joint_states", "field": "position"}]
+        },
+    }
+    with pytest.raises(
+        FrtcUserError,
+        match=r"topic '/folower/joint_states' not found in .*a.bag; closest: /follower/joint_states",
+    ):
+        run(tmp_path, {"a.bag": items}, mapping)
+
+
+def test_existing_output_needs_overwrite(tmp_path: Path) -> None:
+    items = arm_stream("/follower", 0, 100 * MS, 5)
+    mapping = {
+        "fps": 10,
+        "features": {"observation.state": [{"topic": "/follower", "field": "position"}]},
+    }
+    run(tmp_path, {"a.bag": items}, mapping)
+    with pytest.raises(FrtcUserError, match="already exists: pass --overwrite"):
+        run(tmp_path, {"a.bag": items}, mapping)
+    items2 = arm_stream("/follower", 0, 100 * MS, 8)
+    run(tmp_path, {"a.bag": items2}, mapping, overwrite=True)
+    assert load(tmp_path / "out").meta.total_frames == 8
+
+
+def test_streams_that_never_overlap_fail_clearly(tmp_path: Path) -> None:
+    items = arm_stream("/follower", 0, 100 * MS, 5) + arm_stream(
+        "/leader", 10_000 * MS, 100 * MS, 5
+    )
+    with pytest.raises(FrtcUserError, match="do not overlap in time"):
+        run(tmp_path, {"a.bag": items}, state_action_mapping())

@@ -68,7 +68,9 @@ def test_pixels_rejects_bad_use(tmp_path) -> None:
         build_encoder("pixel")
 
 
-def _net(seed: int = 0, cameras: tuple[str, ...] = (CAM, "observation.images.wrist")) -> DemoEncoderNet:
+def _net(
+    seed: int = 0, cameras: tuple[str, ...] = (CAM, "observation.images.wrist")
+) -> DemoEncoderNet:
     torch.manual_seed(seed)
     return DemoEncoderNet(DemoEncoderConfig(cameras=list(cameras), widths=[8, 16, 16], dim=24))
 
@@ -120,7 +122,11 @@ def test_demo_loads_from_a_policy_folder(tmp_path) -> None:
     folder.mkdir()
     tensors = {**net.prefixed_state_dict(), "flow.head.weight": torch.ones(3, 4)}
     save_file(tensors, str(folder / "model.safetensors"))
-    config = {"kind": "frtc-demo-policy", "chunk_size": 16, "encoder": {"cameras": [CAM, "observation.images.wrist"], "widths": [8, 16, 16], "dim": 24}}
+    config = {
+        "kind": "frtc-demo-policy",
+        "chunk_size": 16,
+        "encoder": {"cameras": [CAM, "observation.images.wrist"], "widths": [8, 16, 16], "dim": 24},
+    }
     (folder / "config.json").write_text(json.dumps(config))
     encoder = build_encoder("demo", folder)
     assert encoder.identity().weights_sha256 == net.weights_sha256()
@@ -137,7 +143,7 @@ def test_demo_refuses_wrong_checkpoints(tmp_path) -> None:
     config = json.loads((tmp_path / "enc" / "config.json").read_text())
     config["encoder"]["dim"] = 32  # weights no longer match
     (tmp_path / "enc" / "config.json").write_text(json.dumps(config))
-    with pytest.raises(FrtcUserError, match="does not match its config.json"):
+    with pytest.raises(FrtcUserError, match=r"does not match its config\.json"):
         build_encoder("demo", tmp_path / "enc")
     config["encoder"]["colour"] = 1
     (tmp_path / "enc" / "config.json").write_text(json.dumps(config))

@@ -28,12 +28,10 @@ FRAME_HW = (24, 40)
 REAL = os.environ.get("FRTC_PI05_CHECKPOINT")
 
 
-@pytest.fixture(scope="module", params=["tiny", "real"])
+@pytest.fixture(scope="module", params=["tiny", "real"] if REAL else ["tiny"])
 def checkpoint(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
     if request.param == "real":
-        if not REAL:
-            pytest.skip("set FRTC_PI05_CHECKPOINT=DIR to also test a real local pi0.5 checkpoint")
-        return Path(REAL)
+        return Path(str(REAL))
     return build_tiny_pi05(tmp_path_factory.mktemp("pi05") / "pretrained_model")
 
 
@@ -80,13 +78,19 @@ def test_encode_returns_the_tensor_lerobots_forward_computes(backend, original) 
     hook = projector.register_forward_hook(lambda _m, _i, out: seen.append(out.detach().clone()))
     frames, state, noise = make_inputs(backend, 0)
     try:
-        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise)
+        policy.predict_action_chunk(
+            pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise
+        )
     finally:
         hook.remove()
     latents = backend.encode(frames)
     assert len(seen) == len(backend.cameras)
     for cam, internal in zip(backend.cameras, seen, strict=True):
-        assert latents[cam].shape == (B, backend.encoder.grid[0] * backend.encoder.grid[1], backend.encoder.dim)
+        assert latents[cam].shape == (
+            B,
+            backend.encoder.grid[0] * backend.encoder.grid[1],
+            backend.encoder.dim,
+        )
         torch.testing.assert_close(latents[cam], internal.float(), rtol=0, atol=0)
 
 
@@ -94,7 +98,9 @@ def test_sample_with_latents_equals_predict_action_chunk(backend, original) -> N
     policy, pre, post = original
     frames, state, noise = make_inputs(backend, 1)
     reference = post(
-        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise)
+        policy.predict_action_chunk(
+            pre(lerobot_batch(frames, state, "pick up the cube")), noise=noise
+        )
     )
     chunk = backend.sample(backend.encode(frames), state, noise)
     assert chunk.shape == (B, backend.chunk_size, backend.action_dim)
@@ -132,7 +138,9 @@ def test_velocity_is_consistent_with_one_euler_step(backend) -> None:
     v = backend.velocity(noise, torch.ones(B), latents, state)
     assert v.shape == noise.shape
     one_step = backend.sample(latents, state, noise, steps=1)
-    torch.testing.assert_close(one_step, backend.from_policy_actions(noise - v), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(
+        one_step, backend.from_policy_actions(noise - v), rtol=1e-5, atol=1e-5
+    )
 
 
 def test_velocity_carries_gradients_to_latents(backend) -> None:
@@ -157,6 +165,7 @@ def test_registered_encoder_matches_policy_encode(checkpoint: Path, backend) -> 
     frames, _, _ = make_inputs(backend, 6)
     cam = backend.cameras[0]
     torch.testing.assert_close(encoder.encode(frames[cam], cam), backend.encode(frames)[cam])
+    assert not hasattr(encoder.policy.model.paligemma_with_expert, "gemma_expert")
     ident = encoder.identity()
     assert ident.name == "pi05" and len(ident.weights_sha256) == 64
     assert ident.config["grid"] == list(encoder.grid)
@@ -177,6 +186,7 @@ def test_bfloat16_runs_and_stays_close(tmp_path: Path) -> None:
     chunk = half.sample(half.encode(frames), state, noise)
     reference = full.sample(full.encode(frames), state, noise)
     assert torch.isfinite(chunk).all()
+    assert not torch.equal(chunk, reference)
     assert (chunk - reference).abs().max() < 0.25 * reference.abs().max()
 
 
@@ -195,11 +205,24 @@ def test_user_errors_name_the_problem(tmp_path: Path) -> None:
     folder = build_tiny_pi05(tmp_path / "tiny")
     with pytest.raises(FrtcUserError, match="does not exist"):
         build_policy("pi05", tmp_path / "missing")
+    with pytest.raises(FrtcUserError, match="did you mean 'tokenizer'"):
+        build_policy("pi05", folder, tokeniser="x")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(FrtcUserError, match="has no config.json"):
+    with pytest.raises(FrtcUserError, match=r"has no config\.json"):
         build_encoder("pi05", tmp_path / "empty")
     config = json.loads((folder / "config.json").read_text())
     config["type"] = "smolvla"
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(FrtcUserError, match="'smolvla' policy, not 'pi05'"):
         build_encoder("pi05", folder)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu(tmp_path: Path) -> None:
+    folder = build_tiny_pi05(tmp_path / "tiny")
+    cpu = build_policy("pi05", folder, device="cpu")
+    gpu = build_policy("pi05", folder, device="cuda", dtype="bfloat16")
+    frames, state, noise = make_inputs(cpu, 10)
+    reference = cpu.sample(cpu.encode(frames), state, noise)
+    chunk = gpu.sample(gpu.encode(frames), state, noise).cpu()
+    assert (chunk - reference).abs().max() < 0.25 * reference.abs().max()

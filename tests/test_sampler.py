@@ -105,13 +105,10 @@ def test_ranks_draw_disjoint_shards_that_cover_everything(cache: LatentCache) ->
         s = DelaySampler(cache, d_max=3, chunk_size=2, rank=rank, world_size=2)
         idx = s.indices(20000, 0)
         assert (idx.handoff % 2 == rank).all()
-        seen.append(set(zip(idx.episode.tolist(), idx.handoff.tolist(), idx.delay.tolist())))
-    everything = {
-        (e, h, d)
-        for e, n in enumerate(LENGTHS)
-        for d in (1, 2, 3)
-        for h in range(d, n)
-    }
+        seen.append(
+            set(zip(idx.episode.tolist(), idx.handoff.tolist(), idx.delay.tolist(), strict=True))
+        )
+    everything = {(e, h, d) for e, n in enumerate(LENGTHS) for d in (1, 2, 3) for h in range(d, n)}
     assert not seen[0] & seen[1]
     assert seen[0] | seen[1] == everything
 

@@ -68,7 +68,9 @@ def test_written_dataset_loads_in_lerobot_with_exact_values(tmp_path):
     for index, (ep, i) in enumerate([(0, k) for k in range(6)] + [(1, k) for k in range(4)]):
         item = ds[index]
         expected = frame(ep, i)
-        np.testing.assert_array_equal(item["observation.state"].numpy(), expected["observation.state"])
+        np.testing.assert_array_equal(
+            item["observation.state"].numpy(), expected["observation.state"]
+        )
         np.testing.assert_array_equal(item["action"].numpy(), expected["action"])
         assert item["timestamp"].item() == pytest.approx(i / FPS, abs=1e-6)  # forced onto 1/fps
         assert item["frame_index"].item() == i and item["episode_index"].item() == ep
@@ -100,22 +102,24 @@ def test_a_full_queue_waits_instead_of_dropping(tmp_path, monkeypatch):
 
 def test_a_dropped_frame_fails_the_episode_and_leaves_nothing(tmp_path):
     out = tmp_path / "ds"
-    with pytest.raises(VideoFrameCountError, match="received 4 frames for 5 rows"):
-        with DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink:
-            encoder = sink._encoder()
-            assert encoder is not None
-            original = encoder.feed_frame
-            calls = {"n": 0}
+    with (
+        pytest.raises(VideoFrameCountError, match="received 4 frames for 5 rows"),
+        DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink,
+    ):
+        encoder = sink._encoder()
+        assert encoder is not None
+        original = encoder.feed_frame
+        calls = {"n": 0}
 
-            def drop_third(key, image):  # what LeRobot's feed_frame does with a full queue
-                calls["n"] += 1
-                if not (key == "observation.images.front" and calls["n"] == 5):
-                    original(key, image)
+        def drop_one(key, image):  # what LeRobot's own feed_frame does with a full queue
+            calls["n"] += 1
+            if not (key == "observation.images.front" and calls["n"] == 5):
+                original(key, image)
 
-            encoder.feed_frame = drop_third  # type: ignore[method-assign]
-            for i in range(5):
-                sink.add_frame(frame(0, i), task="t")
-            sink.save_episode()
+        encoder.feed_frame = drop_one  # type: ignore[method-assign]
+        for i in range(5):
+            sink.add_frame(frame(0, i), task="t")
+        sink.save_episode()
     assert not out.exists() and leftovers(tmp_path) == []
 
 
@@ -139,7 +143,10 @@ def test_disk_check_catches_a_video_shorter_than_its_rows(tmp_path):
 
 def test_an_exception_inside_the_sink_leaves_nothing(tmp_path):
     out = tmp_path / "ds"
-    with pytest.raises(KeyError), DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink:
+    with (
+        pytest.raises(KeyError),
+        DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink,
+    ):
         sink.add_frame(frame(0, 0), task="t")
         sink.save_episode()
         sink.add_frame(frame(1, 0), task="t")
@@ -149,16 +156,17 @@ def test_an_exception_inside_the_sink_leaves_nothing(tmp_path):
 
 def test_existing_output_is_refused_without_overwrite(tmp_path):
     out = write(tmp_path / "ds", lengths=(3,))
-    with pytest.raises(FrtcUserError, match="already exists.*--overwrite"):
+    with pytest.raises(FrtcUserError, match=r"already exists.*--overwrite"):
         DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES)
     assert load(out).meta.total_episodes == 1
 
 
 def test_overwrite_replaces_and_a_failed_overwrite_keeps_the_old_dataset(tmp_path):
     out = write(tmp_path / "ds", lengths=(3,))
-    with pytest.raises(RuntimeError), DatasetSink(
-        out, fps=FPS, robot_type="r", features=FEATURES, overwrite=True
-    ) as sink:
+    with (
+        pytest.raises(RuntimeError),
+        DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES, overwrite=True) as sink,
+    ):
         sink.add_frame(frame(0, 0), task="t")
         raise RuntimeError("interrupted")
     assert len(load(out)) == 3
@@ -193,9 +201,11 @@ def test_discarded_episode_is_not_written(tmp_path):
 
 def test_no_episode_is_a_user_error_and_leaves_nothing(tmp_path):
     out = tmp_path / "ds"
-    with pytest.raises(FrtcUserError, match="no episode was written"):
-        with DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink:
-            assert sink.save_episode() == 0
+    with (
+        pytest.raises(FrtcUserError, match="no episode was written"),
+        DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink,
+    ):
+        assert sink.save_episode() == 0
     assert not out.exists() and leftovers(tmp_path) == []
 
 

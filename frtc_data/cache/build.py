@@ -24,6 +24,7 @@ from frtc_data.errors import FrtcUserError
 
 # testing aid: sleep this many seconds after each completed episode (to interrupt a real run)
 SLOW_ENV = "FRTC_DEBUG_SLOW_EPISODE_S"
+_FLOAT16_MAX = 65504.0
 
 
 @dataclass
@@ -165,14 +166,15 @@ def _probe(
 
 def to_storage(latents: torch.Tensor, dtype: str) -> np.ndarray:
     """float32 ``[B, T, D]`` (any device) -> storage array (float16, or bfloat16 bits as uint16)."""
+    peak = float(latents.abs().amax())  # NaN stays NaN and fails both checks
     if dtype == "float16":
-        cast = latents.to(torch.float16)
-        if not bool(torch.isfinite(cast).all()):
+        if not peak <= _FLOAT16_MAX:
             raise FrtcUserError(
-                "latents are not finite in float16 (overflow or NaN): use --dtype bfloat16"
+                f"latents reach {peak:g}, beyond float16 (max {_FLOAT16_MAX:g}) or NaN: "
+                "use --dtype bfloat16"
             )
-        return cast.cpu().numpy()
-    if not bool(torch.isfinite(latents).all()):
+        return latents.to(torch.float16).cpu().numpy()
+    if not peak < float("inf"):
         raise FrtcUserError("the encoder produced non-finite latents (NaN or inf)")
     return latents.to(torch.bfloat16).view(torch.int16).cpu().numpy().view(np.uint16)
 
@@ -233,5 +235,4 @@ def _encode_one(
     frames = batch.frames.to(device, non_blocking=True)
     values = to_storage(encoder.encode(frames, batch.camera), dtype)  # synchronises
     pool.give(batch.buffer)
-    store.write(batch.camera, batch.row, values)
-
+    store.write(batch.episode.index, batch.camera, batch.row, values)

@@ -214,11 +214,11 @@ class LatentCache:
         ``encoder``: the identity of the encoder the latents will be used with.
         """
         rebuild = "rebuild it with 'frtc-data cache-latents' or point at the matching cache"
-        if dataset_fingerprint is not None and dataset_fingerprint != self.manifest.dataset_fingerprint:
+        built = self.manifest.dataset_fingerprint
+        if dataset_fingerprint is not None and dataset_fingerprint != built:
             raise FrtcUserError(
                 f"latent cache {self.root} was built from a different dataset (fingerprint "
-                f"{self.manifest.dataset_fingerprint[:15]}…, dataset has {dataset_fingerprint[:15]}…): "
-                f"{rebuild}"
+                f"{built[:15]}…, dataset has {dataset_fingerprint[:15]}…): {rebuild}"
             )
         if encoder is not None:
             mine = json.loads(json.dumps(asdict(self.manifest.encoder)))

@@ -77,7 +77,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"frames     {summary['frames_complete']}/{summary['frames']}",
         f"status     {state}",
         f"state/act  {summary['state_dim']} / {summary['action_dim']} dims",
-        f"on disk    {_size(summary['bytes_on_disk'])} (apparent {_size(summary['bytes_apparent'])})",
+        f"on disk    {_size(summary['bytes_on_disk'])} "
+        f"(apparent {_size(summary['bytes_apparent'])})",
     ]
     for cam in summary["cameras"]:
         gh, gw = cam["grid"]

@@ -122,8 +122,8 @@ class DatasetSource:
         return int(np.prod(shape))
 
     def read_columns(self, keys: list[str]) -> dict[str, np.ndarray]:
-        """Columns over all frames in dataset order: vectors ``[N, dim]`` float32, scalars ``[N]``."""
-        files = sorted({p for p in (self.root / "data").glob("*/*.parquet")})
+        """Columns of every frame in dataset order: vectors ``[N, dim]`` float32, else ``[N]``."""
+        files = sorted((self.root / "data").glob("*/*.parquet"))
         if not files:
             raise FrtcUserError(f"dataset {self.root} has no data parquet files under data/")
         wanted = [*keys, "index"]

@@ -6,9 +6,10 @@ Life of a cache:
    full disk fails here with a clear error and never as a crash mid-run); state, action,
    episode and frame indices are copied; ``manifest.json`` is written last with no
    complete episodes.
-2. Latents are written episode by episode. When all cameras of an episode are on disk the
-   memmaps are flushed and ``.progress/episode-<index>.npz`` (its latent moments) is
-   renamed into place: that file is the episode's completion marker. Ranks of a sharded
+2. Latents are written episode by episode (``pwrite``). When all cameras of an episode are
+   written, ``.progress/episode-<index>.npz`` (its latent moments) is renamed into place:
+   that file is the episode's completion marker. Written data sits in the page cache, so
+   a killed process loses nothing it wrote (a power cut may: rebuild then). Ranks of a sharded
    run write disjoint rows and their own markers.
 3. ``finalize`` (once, after every episode): combines the moments in episode order into
    ``stats.json``, records every episode as complete in the manifest and removes
@@ -32,8 +33,8 @@ from frtc_data.cache.format import (
     MANIFEST,
     STATS,
     CacheManifest,
-    bfloat16_bits_to_float32,
     EpisodeSpan,
+    bfloat16_bits_to_float32,
     latent_path,
     read_manifest,
     storage_dtype,
@@ -72,7 +73,9 @@ def manifest_differences(existing: CacheManifest, wanted: CacheManifest) -> list
         "state_dim": "state width",
         "action_dim": "action width",
     }
-    return [label for key, label in checks.items() if _normalised(old[key]) != _normalised(new[key])]
+    return [
+        label for key, label in checks.items() if _normalised(old[key]) != _normalised(new[key])
+    ]
 
 
 def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Columns]) -> bool:
@@ -117,8 +120,9 @@ def _create(root: Path, manifest: CacheManifest, columns: Columns) -> None:
     needed += sum(a.nbytes for a in columns.values())
     free = shutil.disk_usage(root).free
     if needed > free:
-        raise disk_full_error(root, OSError(errno.ENOSPC, f"needs {needed / 1e9:.2f} GB, "
-                                            f"{free / 1e9:.2f} GB free"))
+        raise disk_full_error(
+            root, OSError(errno.ENOSPC, f"needs {needed / 1e9:.2f} GB, {free / 1e9:.2f} GB free")
+        )
     for path, (shape, dtype) in shapes.items():
         array = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
         del array
@@ -150,36 +154,47 @@ def completed_episodes(root: Path) -> set[int]:
 
 
 class CacheStore:
-    """Writable memmaps of an existing (created) cache."""
+    """Writes latent rows of an existing (created) cache with ``pwrite`` (no page faults)."""
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
-        self.latents = {
-            c.key: np.load(latent_path(self.root, c.key), mmap_mode="r+")
-            for c in self.manifest.cameras
-        }
+        self._files: dict[str, tuple[int, int, int]] = {}  # camera -> (fd, offset, row bytes)
+        for cam in self.manifest.cameras:
+            path = latent_path(self.root, cam.key)
+            layout = np.load(path, mmap_mode="r")
+            offset, row_bytes = int(layout.offset), int(layout.strides[0])
+            del layout
+            self._files[cam.key] = (os.open(path, os.O_RDWR), offset, row_bytes)
+        self._moments: dict[tuple[int, str], Moments] = {}  # (episode, camera) -> so far
+        self._dims = {c.key: (c.dim, c.dtype) for c in self.manifest.cameras}
         (self.root / PROGRESS_DIR).mkdir(exist_ok=True)
 
-    def write(self, camera: str, row: int, values: np.ndarray) -> None:
-        """Store ``values`` ``[B, T, D]`` (storage dtype) at rows ``[row, row + B)``."""
-        self.latents[camera][row : row + values.shape[0]] = values
+    def write(self, episode: int, camera: str, row: int, values: np.ndarray) -> None:
+        """Store ``values`` ``[B, T, D]`` (storage dtype) at rows ``[row, row + B)`` of
+        ``camera`` and add them to the episode's latent moments (batches in row order)."""
+        fd, offset, row_bytes = self._files[camera]
+        data = np.ascontiguousarray(values)
+        view = memoryview(data).cast("B")
+        position = offset + row * row_bytes
+        while view:
+            written = os.pwrite(fd, view, position)
+            view, position = view[written:], position + written
+        dim, dtype = self._dims[camera]
+        decoded = bfloat16_bits_to_float32(data) if dtype == "bfloat16" else data
+        part = Moments.of(decoded.reshape(-1, dim))
+        key = (episode, camera)
+        self._moments[key] = self._moments[key].merge(part) if key in self._moments else part
 
     def mark_complete(self, episode: EpisodeSpan) -> None:
-        """Flush the episode's rows and write its completion marker (atomically)."""
+        """Write the episode's completion marker (its latent moments), atomically."""
         arrays: dict[str, np.ndarray] = {}
-        rows = slice(episode.start, episode.start + episode.length)
         for cam in self.manifest.cameras:
-            memmap = self.latents[cam.key]
-            memmap.flush()
-            values = np.asarray(memmap[rows])
-            if cam.dtype == "bfloat16":
-                values = bfloat16_bits_to_float32(values)
-            arrays.update(Moments.of(values.reshape(-1, cam.dim)).to_arrays(cam.key))
+            arrays.update(self._moments.pop((episode.index, cam.key)).to_arrays(cam.key))
         marker = self.root / PROGRESS_DIR / f"episode-{episode.index:06d}.npz"
         tmp = marker.with_suffix(".tmp")
         with tmp.open("wb") as handle:
-            np.savez(handle, **arrays)
+            np.savez(handle, allow_pickle=False, **arrays)
         tmp.replace(marker)
 
     def finalize(self) -> None:
@@ -205,7 +220,7 @@ class CacheStore:
         shutil.rmtree(progress)
 
     def close(self) -> None:
-        """Flush and drop the memmaps."""
-        for memmap in self.latents.values():
-            memmap.flush()
-        self.latents.clear()
+        """Close the files."""
+        for fd, _, _ in self._files.values():
+            os.close(fd)
+        self._files.clear()

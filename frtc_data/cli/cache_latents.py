@@ -24,12 +24,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", type=Path, help="LeRobot v3 dataset root folder")
     parser.add_argument("--encoder", required=True, help=f"one of {', '.join(encoder_names())}")
     parser.add_argument("--checkpoint", type=Path, help="encoder/policy weights folder")
-    parser.add_argument("--output", required=True, type=Path, help="cache folder (resumed if present)")
+    parser.add_argument(
+        "--output", required=True, type=Path, help="cache folder (resumed if present)"
+    )
     parser.add_argument(
         "--cameras", nargs="+", help="camera keys or short names (default: every RGB video camera)"
     )
     parser.add_argument("--batch-size", type=int, default=64, help="frames per encoder call")
-    parser.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda, cuda:N")
+    parser.add_argument(
+        "--device", default="auto", help="auto (CUDA if present), cpu, cuda, cuda:N"
+    )
     parser.add_argument("--dtype", default="float16", choices=["float16", "bfloat16"])
     parser.add_argument(
         "--option",

@@ -23,6 +23,8 @@ import os
 import queue
 import shutil
 import tempfile
+import threading
+from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -31,7 +33,9 @@ import av
 import datasets
 import numpy as np
 import pandas as pd
-from lerobot.configs import DepthEncoderConfig, RGBEncoderConfig
+from lerobot.configs import DepthEncoderConfig, RGBEncoderConfig, VideoEncoderConfig
+from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
+from lerobot.datasets.depth_utils import quantize_depth
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
@@ -41,6 +45,8 @@ logger = logging.getLogger(__name__)
 
 QUEUE_FRAMES = 16
 """Frames buffered per camera ahead of its encoder thread (memory: 16 x H x W x 3 bytes)."""
+STATS_ALL, STATS_STRIDE = 10, 10
+"""Image statistics use frames 0..9 of each episode, then every 10th."""
 
 _PARTIAL = ".partial-"
 
@@ -61,14 +67,118 @@ def video_feature(height: int, width: int, *, depth: bool = False) -> dict[str, 
     return feature
 
 
+class _CameraThread(threading.Thread):
+    """Encode one camera's frames from a queue into an MP4, as LeRobot's encoder thread does.
+
+    Same container, codec options, timestamps (``pts = i`` at ``1/fps``) and result protocol
+    (``("ok", stats)`` or ``("error", message)`` on ``results``), with less work per frame:
+    frames go to PyAV as arrays (no PIL round trip) and image statistics come from a sample
+    of frames (the first ``STATS_ALL`` and then every ``STATS_STRIDE``-th), as LeRobot's
+    non-streaming writer also samples frames for its image statistics.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        fps: int,
+        config: VideoEncoderConfig,
+        frames: queue.Queue,
+        results: queue.Queue,
+        stop: threading.Event,
+        threads: int | None,
+    ) -> None:
+        super().__init__(daemon=True, name=f"frtc-encode-{path.stem}")
+        self.path, self.fps, self.config, self.threads = path, fps, config, threads
+        self.frames, self.results, self.stop = frames, results, stop
+        self.depth = isinstance(config, DepthEncoderConfig)
+
+    def run(self) -> None:
+        try:
+            self.results.put(("ok", self._encode_all()))
+        except Exception as exc:
+            logger.error("video encoder for %s failed: %s", self.path.name, exc)
+            self.results.put(("error", str(exc)))
+
+    def _encode_all(self) -> dict | None:
+        container: Any = None
+        stream: Any = None
+        stats, sampled, count = RunningQuantileStats(), 0, 0
+        try:
+            while not self.stop.is_set():
+                try:
+                    image = self.frames.get(timeout=0.5)
+                except queue.Empty:
+                    continue
+                if image is None:  # end of episode: flush
+                    break
+                if container is None:
+                    container, stream = self._open(image.shape[0], image.shape[1])
+                frame = self._video_frame(image)
+                frame.pts, frame.time_base = count, Fraction(1, self.fps)
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+                if count < STATS_ALL or count % STATS_STRIDE == 0:
+                    chw = auto_downsample_height_width(image.transpose(2, 0, 1))
+                    stats.update(chw.transpose(1, 2, 0).reshape(-1, chw.shape[0]))
+                    sampled += 1
+                count += 1
+            if stream is not None and not self.stop.is_set():
+                for packet in stream.encode():
+                    container.mux(packet)
+        finally:
+            if container is not None:
+                container.close()
+        return stats.get_statistics() if sampled >= 2 else None
+
+    def _open(self, height: int, width: int) -> tuple[Any, Any]:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        container = av.open(str(self.path), "w")
+        options = self.config.get_codec_options(self.threads, as_strings=True)
+        stream = container.add_stream(self.config.vcodec, self.fps, options=options)
+        stream.pix_fmt = self.config.pix_fmt
+        stream.width, stream.height = width, height
+        stream.time_base = Fraction(1, self.fps)
+        return container, stream
+
+    def _video_frame(self, image: np.ndarray) -> av.VideoFrame:
+        if not self.depth:
+            return av.VideoFrame.from_ndarray(image, format="rgb24")
+        cfg = self.config
+        assert isinstance(cfg, DepthEncoderConfig)
+        frame = quantize_depth(
+            image,
+            depth_min=cfg.depth_min,
+            depth_max=cfg.depth_max,
+            shift=cfg.shift,
+            use_log=cfg.use_log,
+            video_backend=cfg.video_backend,
+        )
+        assert isinstance(frame, av.VideoFrame)
+        return frame
+
+
 class _BlockingEncoder(StreamingVideoEncoder):
-    """LeRobot's streaming encoder, but a full queue waits instead of dropping the frame."""
+    """LeRobot's streaming encoder with a full queue that waits instead of dropping the frame,
+    and :class:`_CameraThread` in place of LeRobot's per-camera thread."""
 
     _POLL_S = 0.5
+    _episode_active: bool
+    _INTERNALS = (
+        "_frame_queues",
+        "_result_queues",
+        "_threads",
+        "_stop_events",
+        "_video_paths",
+        "_dropped_frames",
+        "_episode_active",
+        "_rgb_encoder",
+        "_depth_encoder",
+        "_encoder_threads",
+    )
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        for name in ("_frame_queues", "_threads", "_result_queues", "_episode_active"):
+        for name in self._INTERNALS:
             if not hasattr(self, name):  # guard against a LeRobot that changed its internals
                 raise RuntimeError(f"LeRobot's StreamingVideoEncoder has no {name}; pin 0.6.1")
         self.frames_fed: dict[str, int] = {}
@@ -76,7 +186,25 @@ class _BlockingEncoder(StreamingVideoEncoder):
     def start_episode(
         self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None
     ) -> None:
-        super().start_episode(video_keys, temp_dir, depth_video_keys)
+        """Start one encoder thread per camera (LeRobot's bookkeeping, frtc's threads)."""
+        if self._episode_active:
+            self.cancel_episode()
+        self._dropped_frames.clear()
+        depth = set(depth_video_keys or ())
+        for key in video_keys:
+            path = Path(tempfile.mkdtemp(dir=temp_dir)) / f"{key.replace('/', '_')}_streaming.mp4"
+            frames: queue.Queue = queue.Queue(maxsize=self.queue_maxsize)
+            results: queue.Queue = queue.Queue(maxsize=1)
+            stop = threading.Event()
+            config = self._depth_encoder if key in depth else self._rgb_encoder
+            thread = _CameraThread(
+                path, self.fps, config, frames, results, stop, self._encoder_threads
+            )
+            thread.start()
+            self._frame_queues[key], self._result_queues[key] = frames, results
+            self._threads[key], self._stop_events[key] = thread, stop
+            self._video_paths[key] = path
+        self._episode_active = True
         self.frames_fed = dict.fromkeys(video_keys, 0)
 
     def feed_frame(self, video_key: str, image: np.ndarray) -> None:

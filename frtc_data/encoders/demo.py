@@ -60,7 +60,11 @@ class DemoEncoderConfig:
             raise FrtcUserError("demo encoder config: 'cameras' must name at least one camera")
         if len(set(self.cameras)) != len(self.cameras):
             raise FrtcUserError(f"demo encoder config: duplicate cameras in {self.cameras}")
-        if len(self.image_size) != 2 or len(self.grid) != 2 or min(*self.grid, *self.image_size) < 1:
+        if (
+            len(self.image_size) != 2
+            or len(self.grid) != 2
+            or min(*self.grid, *self.image_size) < 1
+        ):
             raise FrtcUserError(
                 f"demo encoder config: image_size {self.image_size} and grid {self.grid} must be "
                 "two positive integers each"
@@ -114,6 +118,9 @@ class _CameraNet(nn.Module):
 
 class DemoEncoderNet(nn.Module):
     """Trainable per-camera conv encoders: uint8 ``[B, H, W, 3]`` -> ``[B, T, D]``."""
+
+    mean: torch.Tensor  # [1, 3, 1, 1] buffer
+    std: torch.Tensor  # [1, 3, 1, 1] buffer
 
     def __init__(self, config: DemoEncoderConfig) -> None:
         super().__init__()
@@ -188,13 +195,16 @@ def load_demo_encoder(folder: str | Path) -> DemoEncoderNet:
         raise FrtcUserError(f"{config_path} is not valid JSON config ({err})") from err
     if not isinstance(section, dict):
         raise FrtcUserError(
-            f"{config_path} has no '{CONFIG_KEY}' section: it is not a demo encoder/policy checkpoint"
+            f"{config_path} has no '{CONFIG_KEY}' section: it is not a demo encoder or demo "
+            "policy checkpoint"
         )
     net = DemoEncoderNet(DemoEncoderConfig.from_json(section))
     try:
         tensors = load_file(str(weights_path))
     except (SafetensorError, OSError) as err:
-        raise FrtcUserError(f"{weights_path} cannot be read ({err}): the checkpoint is corrupt") from err
+        raise FrtcUserError(
+            f"{weights_path} cannot be read ({err}): the checkpoint is corrupt"
+        ) from err
     own = {k[len(PREFIX) :]: v for k, v in tensors.items() if k.startswith(PREFIX)}
     missing = sorted(set(net.state_dict()) - set(own))
     if missing:

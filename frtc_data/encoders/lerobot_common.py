@@ -19,11 +19,11 @@ import json
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, did_you_mean
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -177,15 +177,14 @@ def install_latent_slot(module: torch.nn.Module, dtype: torch.dtype) -> LatentSl
     current = module.__dict__.get("embed_image")
     if isinstance(current, LatentSlot):
         return current
-    slot = LatentSlot(module.embed_image, dtype)
+    embed_image = cast(Callable[[torch.Tensor], torch.Tensor], module.embed_image)
+    slot = LatentSlot(embed_image, dtype)
     object.__setattr__(module, "embed_image", slot)
     return slot
 
 
 def check_latents(latents: dict[str, torch.Tensor], cameras: list[str]) -> None:
     """Every policy camera present, each ``[B, T, D]`` with one batch size."""
-    from frtc_data.errors import did_you_mean
-
     for camera in cameras:
         if camera not in latents:
             raise FrtcUserError(
@@ -196,6 +195,25 @@ def check_latents(latents: dict[str, torch.Tensor], cameras: list[str]) -> None:
     if len(sizes) != 1 or any(latents[c].ndim != 3 for c in cameras):
         shapes = {c: tuple(latents[c].shape) for c in cameras}
         raise FrtcUserError(f"latents must be [B, T, D] with one batch size, got {shapes}")
+
+
+def drop_submodules(root: torch.nn.Module, paths: list[str]) -> None:
+    """Delete the dotted submodules ``paths`` of ``root`` (frees what an encoder never runs)."""
+    for path in paths:
+        parent_path, _, name = path.rpartition(".")
+        parent = root.get_submodule(parent_path) if parent_path else root
+        if hasattr(parent, name):
+            delattr(parent, name)
+
+
+def reject_options(backend: str, unknown: dict[str, Any], known: list[str]) -> None:
+    """User error for builder options a backend does not take."""
+    if unknown:
+        name = sorted(unknown)[0]
+        raise FrtcUserError(
+            f"the {backend} backend has no option '{name}'{did_you_mean(name, known)}; "
+            f"its options are {', '.join(known)}"
+        )
 
 
 # --- tiny pi0.5 models (tests, demos) -------------------------------------------------
@@ -220,7 +238,11 @@ def pi05_construction(spec: dict[str, Any] | None) -> Iterator[None]:
         return
     from lerobot.policies.pi05 import modeling_pi05 as mod
 
-    saved = (mod.get_gemma_config, mod.PaliGemmaForConditionalGenerationWithPiGemma, mod.PiGemmaForCausalLM)
+    saved = (
+        mod.get_gemma_config,
+        mod.PaliGemmaForConditionalGenerationWithPiGemma,
+        mod.PiGemmaForCausalLM,
+    )
     vlm_cls, expert_cls = saved[1], saved[2]
     vocab, vision = int(spec["vocab_size"]), spec["vision"]
 
@@ -247,4 +269,8 @@ def pi05_construction(spec: dict[str, Any] | None) -> Iterator[None]:
     try:
         yield
     finally:
-        (mod.get_gemma_config, mod.PaliGemmaForConditionalGenerationWithPiGemma, mod.PiGemmaForCausalLM) = saved
+        (
+            mod.get_gemma_config,
+            mod.PaliGemmaForConditionalGenerationWithPiGemma,
+            mod.PiGemmaForCausalLM,
+        ) = saved

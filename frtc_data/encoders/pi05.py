@@ -19,10 +19,12 @@ from frtc_data.encoders.lerobot_common import (
     WEIGHTS_FILE,
     LatentSlot,
     check_checkpoint_dir,
+    drop_submodules,
     frames_to_images,
     install_latent_slot,
     load_policy_config,
     pi05_construction,
+    reject_options,
     resolve_device,
     resolve_dtype,
     tiny_spec,
@@ -32,6 +34,12 @@ from frtc_data.encoders.smolvla import policy_cameras
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 POLICY_TYPE = "pi05"
+# what the encoder never runs (dropped by the registered builder to save memory)
+NOT_VISION = [
+    "model.paligemma_with_expert.paligemma.model.language_model",
+    "model.paligemma_with_expert.paligemma.lm_head",
+    "model.paligemma_with_expert.gemma_expert",
+]
 
 
 def load_pi05_policy(
@@ -132,10 +140,17 @@ class Pi05Encoder:
 @register_encoder(POLICY_TYPE)
 def build_pi05_encoder(
     checkpoint: Path | None,
-    device: torch.device | str | None = None,
+    device: torch.device | str = "cpu",
     dtype: str | None = None,
+    **unknown: Any,
 ) -> Pi05Encoder:
-    """The ``pi05`` encoder of a local LeRobot pi0.5 checkpoint folder."""
+    """The ``pi05`` encoder of a local LeRobot pi0.5 checkpoint folder.
+
+    Loads on ``device`` (CPU by default; ``.to()`` moves it), then keeps only SigLIP and
+    the projector. Option ``dtype``: float32 | bfloat16 (the vision path stays float32).
+    """
+    reject_options("pi05 encoder", unknown, ["device", "dtype"])
     policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
+    drop_submodules(policy, NOT_VISION)
     assert checkpoint is not None  # checked by load_pi05_policy
     return Pi05Encoder(policy, Path(checkpoint).expanduser(), dtype=dtype)

@@ -54,7 +54,7 @@ class PixelsEncoder:
         del camera  # the same transform for every camera
         check_frames(frames)
         gh, gw, p = self.grid[0], self.grid[1], self.patch
-        images = frames.to(self.device).permute(0, 3, 1, 2).float()  # [B, 3, H, W]
+        images = frames.to(self.device).float().permute(0, 3, 1, 2)  # [B, 3, H, W]
         small = F.interpolate(images, size=(gh * p, gw * p), mode="area") / 255.0
         b = small.shape[0]
         # [B, 3, gh, p, gw, p] -> [B, gh, gw, p(y), p(x), 3] -> [B, T, p*p*3]
@@ -91,4 +91,6 @@ def build_pixels(checkpoint: Path | None = None, **options: Any) -> PixelsEncode
     grid_pair = (grid, grid) if isinstance(grid, int) else tuple(grid)
     if len(grid_pair) != 2:
         raise FrtcUserError(f"pixels encoder: grid must be one or two integers, got {grid}")
-    return PixelsEncoder(grid=(int(grid_pair[0]), int(grid_pair[1])), patch=int(options.get("patch", 4)))
+    return PixelsEncoder(
+        grid=(int(grid_pair[0]), int(grid_pair[1])), patch=int(options.get("patch", 4))
+    )

@@ -18,9 +18,11 @@ from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_common import (
     LatentSlot,
     check_checkpoint_dir,
+    drop_submodules,
     frames_to_images,
     install_latent_slot,
     load_policy_config,
+    reject_options,
     resolve_device,
     resolve_dtype,
     weights_digest,
@@ -30,6 +32,12 @@ from frtc_data.errors import FrtcUserError, did_you_mean
 POLICY_TYPE = "smolvla"
 VLM_SUBDIR = "vlm"  # optional local copy of the VLM config/processor/tokenizer in a checkpoint
 EMPTY_CAMERA = "empty_camera_"
+# what the encoder never runs (dropped by the registered builder to save memory)
+NOT_VISION = [
+    "model.vlm_with_expert.vlm.model.text_model",
+    "model.vlm_with_expert.vlm.lm_head",
+    "model.vlm_with_expert.lm_expert",
+]
 
 
 def resolve_vlm(config: Any, checkpoint: Path, vlm: str | Path | None) -> str:
@@ -152,11 +160,18 @@ class SmolVLAEncoder:
 @register_encoder(POLICY_TYPE)
 def build_smolvla_encoder(
     checkpoint: Path | None,
-    device: torch.device | str | None = None,
+    device: torch.device | str = "cpu",
     dtype: str | None = None,
     vlm: str | Path | None = None,
+    **unknown: Any,
 ) -> SmolVLAEncoder:
-    """The ``smolvla`` encoder of a local LeRobot SmolVLA checkpoint folder."""
+    """The ``smolvla`` encoder of a local LeRobot SmolVLA checkpoint folder.
+
+    Loads on ``device`` (CPU by default; ``.to()`` moves it), then keeps only the vision
+    model and connector. Options: ``dtype`` (float32 | bfloat16), ``vlm`` (local VLM folder).
+    """
+    reject_options("smolvla encoder", unknown, ["device", "dtype", "vlm"])
     policy = load_smolvla_policy(checkpoint, device=device, dtype=dtype, vlm=vlm)
+    drop_submodules(policy, NOT_VISION)
     assert checkpoint is not None  # checked by load_smolvla_policy
     return SmolVLAEncoder(policy, Path(checkpoint).expanduser(), dtype=dtype)

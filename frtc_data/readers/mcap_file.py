@@ -9,10 +9,10 @@ same channels and blocks.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from functools import partial
 from io import BytesIO
 from pathlib import Path
 from typing import BinaryIO
@@ -38,8 +38,11 @@ _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END = 2, 3
 _RUN_BYTES = 4 << 20  # unchunked messages are read in runs of about this size
 
 
-class _Corrupt(Exception):
+class _CorruptError(Exception):
     """A record does not parse."""
+
+
+_SCAN_ERRORS = (_CorruptError, McapError, struct.error, EOFError, ValueError, RuntimeError)
 
 
 @dataclass
@@ -49,6 +52,7 @@ class _BlockInfo:
     pos: int
     end: int
     chunk: bool
+    partial: bool = False  # salvage: the file ends inside this chunk
     start_ns: int = -1
     end_ns: int = -1
     channels: set[int] | None = field(default_factory=set)
@@ -61,46 +65,60 @@ class _BlockInfo:
             self.channels.add(channel)
 
 
-def _decompress_chunk(body: bytes) -> bytes:
-    """The records of a Chunk record body, decompressed."""
+def _decompress_chunk(body: bytes, *, partial: bool = False) -> bytes:
+    """The records of a Chunk record body, decompressed.
+
+    ``partial``: the body is cut off; return what decompresses of it.
+    """
     _start, _end, size, _crc, comp_len = _CHUNK_HEAD(body, 0)
     compression = body[32 : 32 + comp_len]
     (rec_len,) = _U64(body, 32 + comp_len)
     records = body[40 + comp_len : 40 + comp_len + rec_len]
-    if len(records) != rec_len:
-        raise _Corrupt("chunk records run past the chunk")
+    if len(records) != rec_len and not partial:
+        raise _CorruptError("chunk records run past the chunk")
     if compression == b"":
         return records
     if compression == b"zstd":
+        if partial:
+            return zstandard.ZstdDecompressor().decompressobj().decompress(records)
         return zstandard.ZstdDecompressor().decompress(records, max_output_size=size)
     if compression == b"lz4":
+        if partial:
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(records))
         return bytes(lz4.frame.decompress(records))
-    raise _Corrupt(f"unsupported chunk compression {compression.decode(errors='replace')!r}")
+    raise _CorruptError(f"unsupported chunk compression {compression.decode(errors='replace')!r}")
 
 
-def _records(buf: bytes) -> Iterator[tuple[int, int, int]]:
-    """(opcode, body start, body end) of each record in ``buf``."""
+def _records(buf: bytes, *, partial: bool = False) -> Iterator[tuple[int, int, int]]:
+    """(opcode, body start, body end) of each record in ``buf``.
+
+    ``partial``: ``buf`` is cut off; stop quietly at the first incomplete record.
+    """
     pos, size = 0, len(buf)
     while pos + 9 <= size:
         op = buf[pos]
         (length,) = _U64(buf, pos + 1)
         end = pos + 9 + length
         if end > size:
-            raise _Corrupt("a record runs past its container")
+            if partial:
+                return
+            raise _CorruptError("a record runs past its container")
         yield op, pos + 9, end
         pos = end
 
 
-def _message_entries(buf: bytes, base: int, order: int, wanted: dict[int, int]) -> list[Entry]:
+def _message_entries(
+    buf: bytes, order: int, wanted: dict[int, int], *, partial: bool = False
+) -> list[Entry]:
     """Sorted entries of the channels in ``wanted`` (channel id -> key) in ``buf``."""
     view = memoryview(buf)
     out: list[Entry] = []
-    for op, start, end in _records(buf):
+    for op, start, end in _records(buf, partial=partial):
         if op == _OP_MESSAGE:
             key = wanted.get(_U16(buf, start)[0])
             if key is not None:
                 (log_time,) = _U64(buf, start + 6)
-                out.append((log_time, order, base + start, key, view[start + 22 : end]))
+                out.append((log_time, order, start, key, view[start + 22 : end]))
     out.sort(key=_sort_key)
     return out
 
@@ -198,6 +216,8 @@ class McapFile:
                 break
             if end > self._size:
                 stop = f"the file ends inside the record at byte {pos}"
+                if op == _OP_CHUNK:
+                    self._scan_partial_chunk(pos)
                 break
             try:
                 body = self._read(pos + 9, length)
@@ -216,7 +236,7 @@ class McapFile:
                     self._blocks.append(block)
                 else:
                     self._define(op, body)
-            except (_Corrupt, McapError, struct.error, EOFError, ValueError, RuntimeError) as err:
+            except _SCAN_ERRORS as err:
                 stop = f"the record at byte {pos} is unreadable ({err})"
                 break
             pos = end
@@ -234,8 +254,18 @@ class McapFile:
                 last_good_log_time_ns=self._range[1] if self._range else None,
             )
 
-    def _scan_records(self, block: _BlockInfo, buf: bytes) -> None:
-        for op, start, end in _records(buf):
+    def _scan_partial_chunk(self, pos: int) -> None:
+        """Salvage the complete messages at the start of a chunk the file cuts."""
+        try:
+            body = self._read(pos + 9, self._size - pos - 9)
+            block = _BlockInfo(pos, self._size, True, partial=True)
+            self._scan_records(block, _decompress_chunk(body, partial=True), partial=True)
+        except _SCAN_ERRORS:
+            return
+        self._blocks.append(block)
+
+    def _scan_records(self, block: _BlockInfo, buf: bytes, *, partial: bool = False) -> None:
+        for op, start, end in _records(buf, partial=partial):
             if op == _OP_MESSAGE:
                 self._count(block, buf, start)
             else:
@@ -287,7 +317,7 @@ class McapFile:
                 keys=None
                 if info.channels is None
                 else frozenset(key_of[c] for c in info.channels if c in key_of),
-                load=partial(self._load, info, wanted),
+                load=functools.partial(self._load, info, wanted),
             )
             for info in self._blocks
         ]
@@ -297,16 +327,17 @@ class McapFile:
         order = self._order_base | info.pos
         try:
             if not info.chunk:
-                return _message_entries(self._read(info.pos, info.end - info.pos), 0, order, wanted)
+                return _message_entries(self._read(info.pos, info.end - info.pos), order, wanted)
             head = self._read(info.pos, 9)
             (length,) = _U64(head, 1)
             if head[0] != _OP_CHUNK:
-                raise _Corrupt(f"no chunk at byte {info.pos}")
+                raise _CorruptError(f"no chunk at byte {info.pos}")
             body = self._read(info.pos + 9, length)
-            if len(body) != length:
-                raise _Corrupt("the file ends inside the chunk")
-            return _message_entries(_decompress_chunk(body), 0, order, wanted)
-        except (_Corrupt, struct.error, zstandard.ZstdError, RuntimeError, ValueError) as err:
+            if len(body) != length and not info.partial:
+                raise _CorruptError("the file ends inside the chunk")
+            records = _decompress_chunk(body, partial=info.partial)
+            return _message_entries(records, order, wanted, partial=info.partial)
+        except (_CorruptError, struct.error, zstandard.ZstdError, RuntimeError, ValueError) as err:
             raise RecordingError(
                 f"{self.path} is corrupt: the chunk at byte {info.pos} is unreadable ({err})"
             ) from err

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 from frtc_data.errors import FrtcUserError, did_you_mean
 from frtc_data.readers.base import Message, SalvageInfo, TopicInfo
@@ -130,7 +130,7 @@ class MergedRecording:
             channel.key = key
         self._routes = _routes(channels, TypeResolver(msg_dirs))
         self._channels = channels
-        self.salvage = _combined_salvage([s.salvage for s in self._sources])
+        self.salvage = self._combined_salvage()
 
     def topics(self) -> dict[str, TopicInfo]:
         """All topics, by name (a topic split over files or connections is one entry)."""
@@ -168,10 +168,26 @@ class MergedRecording:
         streams = [s.entries(keys) for s in self._sources]
         merged = streams[0] if len(streams) == 1 else heapq.merge(*streams)
         routes = self._routes
+        yielded = 0
         for log_time, _order, _pos, key, raw in merged:
             route = routes[key]
             yield Message(route.topic, route.msgtype, log_time, raw, route.decoder)
-        self.salvage = _combined_salvage([s.salvage for s in self._sources])
+            yielded += 1
+        self.salvage = self._combined_salvage()
+        if self.salvage.damaged and topics is None:
+            self.salvage.messages_recovered = yielded
+
+    def _combined_salvage(self) -> SalvageInfo:
+        """One :class:`SalvageInfo` over all sources (counts cover the intact files too)."""
+        parts = [s.salvage for s in self._sources]
+        if not any(p.damaged for p in parts):
+            return SalvageInfo()
+        return SalvageInfo(
+            damaged=True,
+            detail="; ".join(p.detail for p in parts if p.detail),
+            messages_recovered=sum(ch.count for ch in self._channels),
+            last_good_log_time_ns=self.end_ns(),
+        )
 
     def _keys(self, topics: Collection[str] | None) -> frozenset[int]:
         if topics is None:
@@ -227,34 +243,3 @@ def _route(channel: Channel, resolver: TypeResolver) -> _Route:
         return _Route(topic, msgtype, json_decoder(topic, msgtype, text), True)
     why = f"message encoding {encoding!r} is not supported (cdr, ros1, protobuf, json are)"
     return _Route(topic, msgtype, missing_decoder(msgtype, topic, why), False)
-
-
-def _combined_salvage(parts: list[SalvageInfo]) -> SalvageInfo:
-    if len(parts) == 1:
-        return parts[0]
-    lasts = [p.last_good_log_time_ns for p in parts if p.last_good_log_time_ns is not None]
-    return SalvageInfo(
-        damaged=any(p.damaged for p in parts),
-        detail="; ".join(p.detail for p in parts if p.detail),
-        messages_recovered=sum(p.messages_recovered for p in parts),
-        last_good_log_time_ns=max(lasts) if lasts else None,
-    )
-
-
-def salvage_info(damaged: bool, detail: str, counts: Iterable[int], end: int | None) -> Any:
-    """A :class:`SalvageInfo` from a scan (helper for sources)."""
-    return SalvageInfo(damaged, detail, sum(counts), end if damaged else None)
-
-
-@dataclass
-class TimeRange:
-    """Running min/max of log times (helper for scans)."""
-
-    start: int | None = None
-    end: int | None = None
-    counts: dict[int, int] = field(default_factory=dict)
-
-    def add(self, start: int, end: int) -> None:
-        """Widen the range to cover ``[start, end]``."""
-        self.start = start if self.start is None else min(self.start, start)
-        self.end = end if self.end is None else max(self.end, end)

@@ -36,8 +36,10 @@ _BASE64_DATA_SCHEMAS = frozenset(
 def protobuf_decoder(topic: str, name: str, data: bytes) -> Decoder | None:
     """A decoder for protobuf channel ``topic`` with schema ``name`` (None if unusable)."""
     try:
-        inner = ProtobufDecoderFactory().decoder_for("protobuf", Schema(1, name, "protobuf", data))
-    except Exception:  # noqa: BLE001 - any broken descriptor set means "no definition"
+        inner = ProtobufDecoderFactory().decoder_for(
+            "protobuf", Schema(id=1, name=name, encoding="protobuf", data=data)
+        )
+    except Exception:  # any broken descriptor set means "no definition"
         return None
     if inner is None:
         return None

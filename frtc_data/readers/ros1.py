@@ -9,10 +9,10 @@ are ROS1-serialised and decode through rosbags (see :mod:`frtc_data.readers.type
 from __future__ import annotations
 
 import bz2
+import functools
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import BinaryIO
 
@@ -29,12 +29,15 @@ _TIME = struct.Struct("<II").unpack_from
 _OP_MSG, _OP_BAG_HEADER, _OP_INDEX, _OP_CHUNK, _OP_CHUNK_INFO, _OP_CONNECTION = 2, 3, 4, 5, 6, 7
 
 
-class _ShortRead(Exception):
+class _ShortReadError(Exception):
     """The file ends inside a record."""
 
 
-class _Corrupt(Exception):
+class _CorruptError(Exception):
     """A record does not parse."""
+
+
+_RECORD_ERRORS = (_CorruptError, KeyError, struct.error, OSError, RuntimeError, ValueError)
 
 
 @dataclass
@@ -43,6 +46,7 @@ class _ChunkInfo:
     start_ns: int
     end_ns: int
     counts: dict[int, int]
+    partial: bool = False  # salvage: the file ends inside this chunk
 
 
 def _fields(buf: bytes, start: int, end: int) -> dict[bytes, bytes]:
@@ -51,12 +55,12 @@ def _fields(buf: bytes, start: int, end: int) -> dict[bytes, bytes]:
     pos = start
     while pos < end:
         if pos + 4 > end:
-            raise _Corrupt("header field length runs past the header")
+            raise _CorruptError("header field length runs past the header")
         (size,) = _U32(buf, pos)
         pos += 4
         name, sep, value = buf[pos : pos + size].partition(b"=")
         if not sep or pos + size > end:
-            raise _Corrupt("header field does not parse")
+            raise _CorruptError("header field does not parse")
         out[name] = value
         pos += size
     return out
@@ -65,7 +69,7 @@ def _fields(buf: bytes, start: int, end: int) -> dict[bytes, bytes]:
 def _op(fields: dict[bytes, bytes]) -> int:
     op = fields.get(b"op")
     if not op:
-        raise _Corrupt("record without op")
+        raise _CorruptError("record without op")
     return op[0]
 
 
@@ -74,14 +78,17 @@ def _time_ns(value: bytes) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
-def _decompress(compression: bytes, data: bytes) -> bytes:
+def _decompress(compression: bytes, data: bytes, *, partial: bool = False) -> bytes:
+    """Chunk records; ``partial``: ``data`` is cut off, return what decompresses of it."""
     if compression == b"none":
         return data
     if compression == b"lz4":
+        if partial:
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
         return bytes(lz4.frame.decompress(data))
     if compression == b"bz2":
-        return bz2.decompress(data)
-    raise _Corrupt(f"unsupported chunk compression {compression.decode(errors='replace')!r}")
+        return bz2.BZ2Decompressor().decompress(data) if partial else bz2.decompress(data)
+    raise _CorruptError(f"unsupported chunk compression {compression.decode(errors='replace')!r}")
 
 
 class Ros1Bag:
@@ -115,14 +122,14 @@ class Ros1Bag:
         self._file.seek(pos)
         data = self._file.read(size)
         if len(data) != size:
-            raise _ShortRead(pos)
+            raise _ShortReadError(pos)
         return data
 
     def _record(self, pos: int) -> tuple[dict[bytes, bytes], int, int]:
         """The record at ``pos``: (header fields, data position, data length)."""
         (hlen,) = _U32(self._read(pos, 4), 0)
         if hlen > self._size:
-            raise _Corrupt(f"record header at byte {pos} claims {hlen} bytes")
+            raise _CorruptError(f"record header at byte {pos} claims {hlen} bytes")
         head = self._read(pos + 4, hlen + 4)
         fields = _fields(head, 0, hlen)
         (dlen,) = _U32(head, hlen)
@@ -134,11 +141,11 @@ class Ros1Bag:
         try:
             fields, data_pos, dlen = self._record(len(MAGIC))
             if _op(fields) != _OP_BAG_HEADER:
-                raise _Corrupt("first record is not the bag header")
+                raise _CorruptError("first record is not the bag header")
             index_pos = _U64(fields[b"index_pos"], 0)[0]
             conn_count = _U32(fields[b"conn_count"], 0)[0]
             chunk_count = _U32(fields[b"chunk_count"], 0)[0]
-        except (_ShortRead, _Corrupt, KeyError, struct.error) as err:
+        except (_ShortReadError, _CorruptError, KeyError, struct.error) as err:
             raise RecordingError(f"{self.path} has a damaged bag header ({err})") from err
         first_record = data_pos + dlen
         problem = ""
@@ -149,9 +156,9 @@ class Ros1Bag:
         else:
             try:
                 self._read_index(index_pos, conn_count, chunk_count)
-            except _ShortRead:
+            except _ShortReadError:
                 problem = f"is cut off inside its index ({self._size} bytes)"
-            except (_Corrupt, KeyError, struct.error) as err:
+            except (_CorruptError, KeyError, struct.error) as err:
                 raise RecordingError(f"{self.path} has a corrupt index ({err})") from err
         if not problem:
             return
@@ -166,18 +173,18 @@ class Ros1Bag:
         for _ in range(conn_count):
             fields, data_pos, dlen = self._record(pos)
             if _op(fields) != _OP_CONNECTION:
-                raise _Corrupt(f"expected a connection record at byte {pos}")
+                raise _CorruptError(f"expected a connection record at byte {pos}")
             self._add_connection(fields, self._read(data_pos, dlen))
             pos = data_pos + dlen
         for _ in range(chunk_count):
             fields, data_pos, dlen = self._record(pos)
             if _op(fields) != _OP_CHUNK_INFO:
-                raise _Corrupt(f"expected a chunk info record at byte {pos}")
+                raise _CorruptError(f"expected a chunk info record at byte {pos}")
             data = self._read(data_pos, dlen)
             counts = {_U32(data, i)[0]: _U32(data, i + 4)[0] for i in range(0, dlen - 7, 8)}
             chunk_pos = _U64(fields[b"chunk_pos"], 0)[0]
             if chunk_pos >= self._size:
-                raise _ShortRead(chunk_pos)
+                raise _ShortReadError(chunk_pos)
             start, end = _time_ns(fields[b"start_time"]), _time_ns(fields[b"end_time"])
             self._chunks.append(_ChunkInfo(chunk_pos, start, end, counts))
             pos = data_pos + dlen
@@ -197,38 +204,41 @@ class Ros1Bag:
         )
 
     def _scan(self, pos: int, problem: str) -> None:
-        """Salvage: walk the records from ``pos``, keeping every complete chunk."""
+        """Salvage: walk the records from ``pos``, keeping every chunk that reads."""
         stop = ""
         while pos < self._size and not stop:
             try:
                 fields, data_pos, dlen = self._record(pos)
                 op = _op(fields)
-                if data_pos + dlen > self._size:
-                    raise _ShortRead(pos)
+                cut = data_pos + dlen > self._size
                 if op == _OP_CHUNK:
-                    data = _decompress(fields.get(b"compression", b""), self._read(data_pos, dlen))
-                    self._chunks.append(self._scan_chunk(pos, data))
-                elif op == _OP_CONNECTION:
+                    size = self._size - data_pos if cut else dlen
+                    raw = self._read(data_pos, size)
+                    data = _decompress(fields.get(b"compression", b""), raw, partial=cut)
+                    self._chunks.append(self._scan_chunk(pos, data, partial=cut))
+                elif op == _OP_CONNECTION and not cut:
                     self._add_connection(fields, self._read(data_pos, dlen))
-            except _ShortRead:
+                if cut:
+                    raise _ShortReadError(pos)
+                pos = data_pos + dlen
+            except _ShortReadError:
                 stop = f"the file ends inside the record at byte {pos}"
-            except (_Corrupt, KeyError, struct.error, OSError, RuntimeError, ValueError) as err:
+            except _RECORD_ERRORS as err:
                 stop = f"the record at byte {pos} is unreadable ({err})"
-            pos = data_pos + dlen if not stop else pos
         total = sum(sum(c.counts.values()) for c in self._chunks)
         ends = [c.end_ns for c in self._chunks if c.counts]
         self.salvage = SalvageInfo(
             damaged=True,
             detail=f"{self.path.name} {problem}; {stop or 'scanned to the end'}; "
-            f"recovered {len(self._chunks)} chunks, {total} messages",
+            f"recovered {total} messages",
             messages_recovered=total,
             last_good_log_time_ns=max(ends) if ends else None,
         )
 
-    def _scan_chunk(self, pos: int, data: bytes) -> _ChunkInfo:
+    def _scan_chunk(self, pos: int, data: bytes, *, partial: bool) -> _ChunkInfo:
         counts: dict[int, int] = {}
         start, end = -1, -1
-        for op, fields, data_pos, dlen in _records(data):
+        for op, fields, data_pos, dlen in _records(data, partial=partial):
             if op == _OP_MSG:
                 conn = _U32(fields[b"conn"], 0)[0]
                 counts[conn] = counts.get(conn, 0) + 1
@@ -237,7 +247,7 @@ class Ros1Bag:
                 end = max(end, t)
             elif op == _OP_CONNECTION:
                 self._add_connection(fields, data[data_pos : data_pos + dlen])
-        return _ChunkInfo(pos, max(start, 0), max(end, 0), counts)
+        return _ChunkInfo(pos, max(start, 0), max(end, 0), counts, partial)
 
     # -- reading -------------------------------------------------------------------
 
@@ -259,22 +269,25 @@ class Ros1Bag:
                 start_ns=chunk.start_ns,
                 order=self._order_base | chunk.pos,
                 keys=frozenset(key_of[c] for c in chunk.counts if c in key_of),
-                load=partial(self._load, chunk.pos, key_of),
+                load=functools.partial(self._load, chunk, key_of),
             )
             for chunk in self._chunks
             if chunk.counts
         ]
         return merge_blocks(blocks, keys)
 
-    def _load(self, pos: int, key_of: dict[int, int], keys: frozenset[int]) -> list[Entry]:
+    def _load(self, chunk: _ChunkInfo, key_of: dict[int, int], keys: frozenset[int]) -> list[Entry]:
+        pos = chunk.pos
         try:
             fields, data_pos, dlen = self._record(pos)
             if _op(fields) != _OP_CHUNK:
-                raise _Corrupt(f"no chunk at byte {pos}")
-            data = _decompress(fields.get(b"compression", b""), self._read(data_pos, dlen))
+                raise _CorruptError(f"no chunk at byte {pos}")
+            size = min(dlen, self._size - data_pos) if chunk.partial else dlen
+            raw = self._read(data_pos, size)
+            data = _decompress(fields.get(b"compression", b""), raw, partial=chunk.partial)
             wanted = {conn: key for conn, key in key_of.items() if key in keys}
-            return _chunk_entries(data, self._order_base | pos, wanted)
-        except (_ShortRead, _Corrupt, KeyError, struct.error, OSError, RuntimeError) as err:
+            return _chunk_entries(data, self._order_base | pos, wanted, partial=chunk.partial)
+        except (_ShortReadError, *_RECORD_ERRORS) as err:
             raise RecordingError(
                 f"{self.path} is corrupt: the chunk at byte {pos} is unreadable ({err})"
             ) from err
@@ -284,27 +297,34 @@ class Ros1Bag:
         self._file.close()
 
 
-def _records(data: bytes) -> Iterator[tuple[int, dict[bytes, bytes], int, int]]:
-    """Records inside a decompressed chunk: (op, header fields, data pos, data length)."""
+def _records(
+    data: bytes, *, partial: bool = False
+) -> Iterator[tuple[int, dict[bytes, bytes], int, int]]:
+    """Records inside a decompressed chunk: (op, header fields, data pos, data length).
+
+    ``partial``: the chunk is cut off; stop quietly at the first incomplete record.
+    """
     pos, size = 0, len(data)
     while pos + 4 <= size:
         (hlen,) = _U32(data, pos)
         hend = pos + 4 + hlen
-        if hend + 4 > size:
-            raise _Corrupt("a record runs past the end of its chunk")
-        fields = _fields(data, pos + 4, hend)
-        (dlen,) = _U32(data, hend)
+        dlen = _U32(data, hend)[0] if hend + 4 <= size else size
         if hend + 4 + dlen > size:
-            raise _Corrupt("a record runs past the end of its chunk")
+            if partial:
+                return
+            raise _CorruptError("a record runs past the end of its chunk")
+        fields = _fields(data, pos + 4, hend)
         yield _op(fields), fields, hend + 4, dlen
         pos = hend + 4 + dlen
 
 
-def _chunk_entries(data: bytes, order: int, wanted: dict[int, int]) -> list[Entry]:
+def _chunk_entries(
+    data: bytes, order: int, wanted: dict[int, int], *, partial: bool = False
+) -> list[Entry]:
     """Sorted entries of the connections in ``wanted`` (conn id -> channel key)."""
     view = memoryview(data)
     out: list[Entry] = []
-    for op, fields, data_pos, dlen in _records(data):
+    for op, fields, data_pos, dlen in _records(data, partial=partial):
         if op != _OP_MSG:
             continue
         key = wanted.get(_U32(fields[b"conn"], 0)[0])

@@ -10,8 +10,10 @@ rows that still read are used.
 
 from __future__ import annotations
 
+import shutil
 import sqlite3
 import struct
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from urllib.request import pathname2url
@@ -64,14 +66,35 @@ class Sqlite3File:
                 f"{path} is cut off ({size} of {declared} bytes); pass --salvage to read "
                 "the rows that are still intact"
             )
-        uri = f"file:{pathname2url(str(path.resolve()))}?mode=ro&immutable=1"
+        self._scratch: Path | None = None
+        target = path
+        if self._cut and declared is not None:
+            target = self._padded_copy(declared)
+        uri = f"file:{pathname2url(str(target.resolve()))}?mode=ro&immutable=1"
         self._db = sqlite3.connect(uri, uri=True, check_same_thread=False)
         try:
             self.channels, self._by_id = self._read_topics()
             self._range = self._read_counts()
         except sqlite3.DatabaseError as err:
-            self._db.close()
+            self.close()
+            if self._cut:
+                raise RecordingError(
+                    f"{path} is cut off before its topic table ends; nothing can be salvaged"
+                ) from err
             raise RecordingError(f"{path} is not a readable rosbag2 sqlite3 file ({err})") from err
+
+    def _padded_copy(self, declared: int) -> Path:
+        """Salvage: a temporary copy zero-padded to the size its header declares.
+
+        sqlite refuses a file shorter than its page count; padded, the intact pages read
+        and the missing ones fail only when a query reaches them.
+        """
+        self._scratch = Path(tempfile.mkdtemp(prefix="frtc-salvage-"))
+        target = self._scratch / self.path.name
+        with self.path.open("rb") as src, target.open("wb") as dst:
+            shutil.copyfileobj(src, dst)
+            dst.truncate(declared)
+        return target
 
     def _read_topics(self) -> tuple[list[Channel], dict[int, Channel]]:
         tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master")}
@@ -79,7 +102,9 @@ class Sqlite3File:
             raise RecordingError(f"{self.path} is an sqlite file but not a rosbag2 bag")
         definitions: dict[str, tuple[str, str]] = {}
         if "message_definitions" in tables:
-            query = "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+            query = (
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+            )
             for msgtype, encoding, text in self._db.execute(query):
                 definitions.setdefault(msgtype, (encoding, text))
         by_id: dict[int, Channel] = {}
@@ -99,7 +124,10 @@ class Sqlite3File:
     def _read_counts(self) -> tuple[int, int] | None:
         if self._salvage_mode:
             return self._scan_rows()
-        query = "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id"
+        query = (
+            "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) "
+            "FROM messages GROUP BY topic_id"
+        )
         starts, ends = [], []
         for tid, count, start, end in self._db.execute(query):
             if tid in self._by_id:
@@ -118,6 +146,9 @@ class Sqlite3File:
             for rid, stamp, tid in self._db.execute(
                 "SELECT id, timestamp, topic_id FROM messages ORDER BY id"
             ):
+                if rid is None or stamp is None or tid is None:
+                    problem = f"rows after id {ids[-1] if ids else 0} are zeroed"
+                    break
                 ids.append(rid)
                 stamps.append(stamp)
                 topics.append(tid)
@@ -170,7 +201,9 @@ class Sqlite3File:
             mask = np.isin(topics, tids)
             return ids[mask], stamps[mask], topics[mask]
         marks = ",".join("?" * len(tids))
-        query = f"SELECT id, timestamp, topic_id FROM messages WHERE topic_id IN ({marks}) ORDER BY id"
+        query = (
+            f"SELECT id, timestamp, topic_id FROM messages WHERE topic_id IN ({marks}) ORDER BY id"
+        )
         try:
             rows = np.array(self._db.execute(query, tids).fetchall(), dtype=np.int64).reshape(-1, 3)
         except sqlite3.DatabaseError as err:
@@ -196,10 +229,17 @@ class Sqlite3File:
         for i in np.lexsort((ids, stamps)):
             row = self._db.execute("SELECT data FROM messages WHERE id = ?", (int(ids[i]),))
             (data,) = row.fetchone()
-            yield int(stamps[i]), order, int(ids[i]), key_of[int(tids[i])], (
-                unpack(data) if unpack else data
+            yield (
+                int(stamps[i]),
+                order,
+                int(ids[i]),
+                key_of[int(tids[i])],
+                (unpack(data) if unpack else data),
             )
 
     def close(self) -> None:
-        """Close the database."""
+        """Close the database (and drop a salvage copy)."""
         self._db.close()
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None

@@ -5,11 +5,11 @@ encoding (``cdr`` starts from the latest ROS2 store, ``ros1`` from ROS1 Noetic).
 definitions a recording carries win over every other source, because they are what its
 bytes were written with; user ``.msg`` files fill the gaps and may replace stock types.
 
-``--msg-dir`` layout: every ``*.msg`` below the folder (recursively) defines
-``<pkg>/msg/<Type>``, where ``<Type>`` is the file stem and ``<pkg>`` is the nearest
-parent folder not named ``msg``. So both ``DIR/<pkg>/msg/<Type>.msg`` (a ROS workspace)
-and ``DIR/<pkg>/<Type>.msg`` work; a file directly in ``DIR`` takes ``DIR``'s name as
-its package.
+``--msg-dir`` layout: every ``*.msg`` below the folder (recursively) defines one type
+named after the file. In ``<pkg>/msg/<Type>.msg`` (a ROS workspace) it is
+``<pkg>/msg/<Type>``; in ``<pkg>/srv/`` or ``<pkg>/action/`` it is ``<pkg>/srv/<Type>``
+(e.g. service event types such as ``AddTwoInts_Event``); a flat ``<pkg>/<Type>.msg``
+is ``<pkg>/msg/<Type>``. The package is always the name of the folder above.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from frtc_data.errors import FrtcUserError, RecordingError
 ROS_ENCODINGS = ("cdr", "ros1")
 _BASE_STORES = {"cdr": Stores.LATEST, "ros1": Stores.ROS1_NOETIC}
 _SECTION = "=" * 80 + "\n"
+_KINDS = ("msg", "srv", "action")
 
 Decoder = Callable[[bytes | memoryview], Any]
 
@@ -41,8 +42,9 @@ def load_msg_dirs(msg_dirs: Iterable[str | Path]) -> dict[str, str]:
         if not root.is_dir():
             raise FrtcUserError(f"--msg-dir {root}: not a folder of .msg files")
         for file in sorted(root.rglob("*.msg")):
-            parent = file.parent.parent if file.parent.name == "msg" else file.parent
-            found.setdefault(f"{parent.name}/msg/{file.stem}", file.read_text(encoding="utf-8"))
+            kind = file.parent.name if file.parent.name in _KINDS else "msg"
+            package = file.parent.parent if file.parent.name in _KINDS else file.parent
+            found.setdefault(f"{package.name}/{kind}/{file.stem}", file.read_text("utf-8"))
     return found
 
 
@@ -147,7 +149,7 @@ def missing_decoder(msgtype: str, topic: str, reason: str = "") -> Decoder:
             f"stock ROS types or --msg-dir; pass --msg-dir DIR holding {pkg}/msg/{name}.msg"
         )
 
-    def decode(raw: bytes | memoryview) -> Any:
+    def decode(_raw: bytes | memoryview) -> Any:
         raise FrtcUserError(text)
 
     return decode
@@ -182,9 +184,11 @@ def _complete(store: Typestore, name: str, seen: set[str]) -> bool:
     if entry is None:
         return False
     seen.add(name)
-    for _field, (nodetype, detail) in entry[1]:
+    for _field, desc in entry[1]:
+        nodetype: Any = desc[0]
+        detail: Any = desc[1]
         if nodetype in (Nodetype.ARRAY, Nodetype.SEQUENCE):
-            nodetype, detail = detail[0]
+            nodetype, detail = detail[0][0], detail[0][1]
         if nodetype == Nodetype.NAME and not _complete(store, str(detail), seen):
             return False
     return True

@@ -44,11 +44,18 @@ class Container(Protocol):
 
 
 class Rosbag1Container:
-    """A ROS 1 bag (v2.0) through rosbags' writer; ``compression`` None, lz4 or bz2."""
+    """A ROS 1 bag (v2.0) through rosbags' writer; ``compression`` None, lz4 or bz2.
 
-    def __init__(self, path: Path, types: RosTypes, compression: str | None) -> None:
+    ``chunk_size`` None keeps rosbags' 1 MiB chunks.
+    """
+
+    def __init__(
+        self, path: Path, types: RosTypes, compression: str | None, chunk_size: int | None
+    ) -> None:
         self.types = types
         self.writer = Bag1Writer(path)
+        if chunk_size is not None:
+            self.writer.chunk_threshold = chunk_size  # bytes of a chunk before it is written
         if compression is not None:
             self.writer.set_compression(Bag1Writer.CompressionFormat[compression.upper()])
         self.writer.open()

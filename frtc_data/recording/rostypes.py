@@ -155,11 +155,11 @@ class RosTypes:
         def build(value: Any, path: str) -> Any:
             if isinstance(value, cls):
                 return value
+            if value is None:
+                value = {}
             if is_time and not isinstance(value, Mapping):
                 sec, nanosec = stamp_parts(value)
                 return cls(sec, nanosec)
-            if value is None:
-                value = {}
             if not isinstance(value, Mapping):
                 raise FrtcUserError(
                     f"field {path!r} must be a dict of {msgtype} fields, got {type(value).__name__}"

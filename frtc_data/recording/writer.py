@@ -29,7 +29,9 @@ from frtc_data.recording.json_codec import JsonCodecs
 from frtc_data.recording.protobuf_codec import ProtobufCodecs
 from frtc_data.recording.rostypes import RosTypes, normalize_msgtype
 
-DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024  # bytes per MCAP chunk before it is compressed and flushed
+MCAP_CHUNK_SIZE = (
+    4 * 1024 * 1024
+)  # default bytes per MCAP chunk before it is compressed and flushed
 _MCAP_PROFILES = {"mcap": "ros2", "mcap-ros1": "ros1", "mcap-protobuf": "", "mcap-json": ""}
 
 
@@ -51,6 +53,8 @@ class RecordingWriter:
     ``path`` must not exist (a file for ``ros1``/``mcap*``, a folder for ``ros2*``).
     ``compression``: ``"auto"`` (the format's default: zstd chunks for MCAP, none for
     bags), ``None``, or one the format takes (ros1: lz4/bz2; mcap*: zstd/lz4).
+    ``chunk_size``: bytes buffered per chunk before it goes to disk (None: 4 MiB for MCAP,
+    rosbags' 1 MiB for ros1; rosbags fixes it at 1 MiB for the ros2 formats).
     """
 
     def __init__(
@@ -59,7 +63,7 @@ class RecordingWriter:
         fmt: str,
         *,
         compression: str | None = "auto",
-        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        chunk_size: int | None = None,
     ) -> None:
         self.path = Path(path)
         self.info = _format_info(fmt)
@@ -76,6 +80,7 @@ class RecordingWriter:
         self.codecs = _codec_factory(fmt, self.types)
         self.container = _open_container(self.path, fmt, self.types, compression, chunk_size)
         self._channels: dict[str, _Channel] = {}
+        self._codecs: dict[str, TopicCodec] = {}
         self._names: dict[str, str] = {}
         self._closed = False
 
@@ -90,19 +95,23 @@ class RecordingWriter:
 
     def write(self, topic: str, msgtype: str, log_time_ns: int, msg: Any) -> None:
         """Append one message (a nested dict of fields) at ``log_time_ns`` (int, >= 0)."""
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._add_topic(topic, msgtype)
-        elif msgtype != channel.msgtype and self._name(msgtype) != channel.msgtype:
-            raise FrtcUserError(
-                f"topic {topic!r} was first written as {channel.msgtype}, not {msgtype}: "
-                "one topic carries one message type"
-            )
         if not isinstance(log_time_ns, int) or log_time_ns < 0:
             raise FrtcUserError(
                 f"log time {log_time_ns!r} on {topic!r} must be a non-negative int of nanoseconds"
             )
-        data = channel.codec.encode(msg)
+        channel = self._channels.get(topic)
+        if channel is None:
+            name, codec = self._codec(topic, msgtype)
+            data = codec.encode(msg)  # a bad first message registers no channel
+            channel = _Channel(name, codec, self.container.add_channel(topic, name, codec))
+            self._channels[topic] = channel
+        else:
+            if msgtype != channel.msgtype and self._name(msgtype) != channel.msgtype:
+                raise FrtcUserError(
+                    f"topic {topic!r} was first written as {channel.msgtype}, not {msgtype}: "
+                    "one topic carries one message type"
+                )
+            data = channel.codec.encode(msg)
         self.container.write(channel.handle, log_time_ns, data)
         channel.count += 1
 
@@ -151,17 +160,18 @@ class RecordingWriter:
             self._names[msgtype] = name
         return name
 
-    def _add_topic(self, topic: str, msgtype: str) -> _Channel:
+    def _codec(self, topic: str, msgtype: str) -> tuple[str, TopicCodec]:
+        """The normalised type name and codec of a new topic's type."""
         if not isinstance(topic, str) or not topic:
             raise FrtcUserError(f"topic {topic!r} must be a non-empty string")
         if self._closed:
             raise FrtcUserError(f"{self.path} is already closed; open a new RecordingWriter")
         name = self.types.require(self._name(msgtype))
-        codec = self.codecs.codec(name)
-        handle = self.container.add_channel(topic, name, codec)
-        channel = _Channel(name, codec, handle)
-        self._channels[topic] = channel
-        return channel
+        codec = self._codecs.get(name)
+        if codec is None:
+            codec = self.codecs.codec(name)
+            self._codecs[name] = codec
+        return name, codec
 
 
 def _format_info(fmt: str) -> FormatInfo:
@@ -194,12 +204,14 @@ def _codec_factory(fmt: str, types: RosTypes) -> CodecFactory:
 
 
 def _open_container(
-    path: Path, fmt: str, types: RosTypes, compression: str | None, chunk_size: int
+    path: Path, fmt: str, types: RosTypes, compression: str | None, chunk_size: int | None
 ) -> Container:
+    if chunk_size is not None and chunk_size < 1:
+        raise FrtcUserError(f"chunk_size must be a positive number of bytes, got {chunk_size}")
     if fmt == "ros1":
-        return Rosbag1Container(path, types, compression)
+        return Rosbag1Container(path, types, compression, chunk_size)
     if fmt == "ros2":
         return Rosbag2Container(path, types, "mcap")
     if fmt == "ros2-sqlite3":
         return Rosbag2Container(path, types, "sqlite3")
-    return McapContainer(path, _MCAP_PROFILES[fmt], compression, chunk_size)
+    return McapContainer(path, _MCAP_PROFILES[fmt], compression, chunk_size or MCAP_CHUNK_SIZE)

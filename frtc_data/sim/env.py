@@ -60,7 +60,9 @@ class SimConfig:
             raise FrtcUserError(f"image size {height}x{width} is outside 8..2048 pixels")
         unknown = [c for c in self.cameras if c not in scene.CAMERA_NAMES]
         if unknown:
-            raise FrtcUserError(f"unknown camera {unknown[0]!r}; the scene has {scene.CAMERA_NAMES}")
+            raise FrtcUserError(
+                f"unknown camera {unknown[0]!r}; the scene has {scene.CAMERA_NAMES}"
+            )
 
     @property
     def substeps(self) -> int:
@@ -134,7 +136,15 @@ class SimEnv:
         data.ctrl[:] = q0
         puck_x, puck_y, yaw, goal_x, goal_y = vector[5:10]
         p = self._puck_qpos
-        data.qpos[p : p + 7] = [puck_x, puck_y, scene.PUCK_Z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        data.qpos[p : p + 7] = [
+            puck_x,
+            puck_y,
+            scene.PUCK_Z,
+            np.cos(yaw / 2),
+            0,
+            0,
+            np.sin(yaw / 2),
+        ]
         data.mocap_pos[self._goal_mocap] = [goal_x, goal_y, 0.0006]
         mujoco.mj_forward(model, data)
         self._initial_state = vector
@@ -144,7 +154,9 @@ class SimEnv:
         self._joint_sample = data.qpos[self._arm_qpos].copy()
         return self.observe()
 
-    def step(self, action: np.ndarray, on_joint_sample: JointSampleHook | None = None) -> Observation:
+    def step(
+        self, action: np.ndarray, on_joint_sample: JointSampleHook | None = None
+    ) -> Observation:
         """Hold joint targets ``action`` ``[4]`` for one control period and observe.
 
         ``on_joint_sample(t_ns)`` runs at every follower joint sample inside the period (the
@@ -280,7 +292,7 @@ class SimEnv:
         self._initial_state = state.initial_state.copy()
 
     def fork(self, render: bool = False) -> SimEnv:
-        """A new environment in exactly this state (e.g. for an oracle); rendering off by default."""
+        """A new environment in exactly this state (e.g. for an oracle); no rendering by default."""
         config = SimConfig(**{**self.config.__dict__, "render": render})
         twin = SimEnv(config)
         twin.set_state(self.get_state())
@@ -290,8 +302,14 @@ class SimEnv:
 def sample_initial_state(rng: np.random.Generator) -> np.ndarray:
     """Draw a scene ``[len(INITIAL_STATE_NAMES)]``: puck and goal apart, values float32-exact."""
     while True:
-        puck = rng.uniform([scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]], [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]])
-        goal = rng.uniform([scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]], [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]])
+        puck = rng.uniform(
+            [scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]],
+            [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]],
+        )
+        goal = rng.uniform(
+            [scene.WORKSPACE_X[0], scene.WORKSPACE_Y[0]],
+            [scene.WORKSPACE_X[1], scene.WORKSPACE_Y[1]],
+        )
         if scene.MIN_SEPARATION <= np.linalg.norm(goal - puck) <= scene.MAX_SEPARATION:
             break
     yaw = rng.uniform(-np.pi, np.pi)

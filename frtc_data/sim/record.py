@@ -21,20 +21,28 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import json
+import multiprocessing
+import shutil
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
+from frtc_data.errors import FrtcUserError
 from frtc_data.recording import FORMAT_INFO, RecordingWriter, time_ns_to_stamp
 from frtc_data.sim import scene
 from frtc_data.sim.env import INITIAL_STATE_NAMES, Observation, SimConfig, SimEnv
 from frtc_data.sim.rollout import EpisodeSeeds, teleop_rollout
 from frtc_data.sim.teleop import ScriptedTeleop
 
-CAMERA_TOPICS = {camera: f"/cam_{camera}/color/image_raw/compressed" for camera in scene.CAMERA_NAMES}
+CAMERA_TOPICS = {
+    camera: f"/cam_{camera}/color/image_raw/compressed" for camera in scene.CAMERA_NAMES
+}
 FOLLOWER_TOPIC = "/follower/joint_states"
 LEADER_TOPIC = "/leader/joint_states"
 SUCCESS_TOPIC = "/sim/success"
@@ -43,6 +51,7 @@ IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
 JOINT_TYPE = "sensor_msgs/msg/JointState"
 BASE_TIME_NS = 1_767_225_600 * 10**9  # 2026-01-01 00:00 UTC: episode i starts i * 10 min later
 JPEG_QUALITY = 90
+SUMMARY_FILE = "record_sim.json"
 
 
 @dataclass(frozen=True)
@@ -84,17 +93,27 @@ def record_episode(path: Path, fmt: str, seed: int, index: int, config: SimConfi
         def on_tick(obs: Observation) -> None:
             stamp = start_ns + round(obs.step * 1e9 / config.fps)
             for camera, image in obs.images.items():
-                queue.push(CAMERA_TOPICS[camera], IMAGE_TYPE, stamp, "camera", _image_msg(stamp, camera, image))
+                queue.push(
+                    CAMERA_TOPICS[camera],
+                    IMAGE_TYPE,
+                    stamp,
+                    "camera",
+                    _image_msg(stamp, camera, image),
+                )
             queue.push(SUCCESS_TOPIC, "std_msgs/msg/Bool", stamp, "none", {"data": obs.success})
 
-        result = teleop_rollout(env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick)
+        result = teleop_rollout(
+            env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick
+        )
         queue.flush()
         return EpisodeRecord(
             index=index,
             path=str(path),
             frames=result.steps + 1,
             success=result.success,
-            success_time_s=None if result.success_step is None else result.success_step / config.fps,
+            success_time_s=None
+            if result.success_step is None
+            else result.success_step / config.fps,
             duration_s=result.steps / config.fps,
             initial_state=[float(v) for v in env.initial_state],
             messages=writer.counts,
@@ -112,10 +131,22 @@ class _LogQueue:
 
     def publish_initial_state(self, start_ns: int, vector: np.ndarray) -> None:
         """The episode's initial scene (a latched topic), logged at the episode's start."""
-        layout = {"dim": [{"label": ",".join(INITIAL_STATE_NAMES), "size": len(vector), "stride": len(vector)}], "data_offset": 0}
-        self._writer.write(INITIAL_STATE_TOPIC, "std_msgs/msg/Float64MultiArray", start_ns, {"layout": layout, "data": np.asarray(vector, dtype=np.float64)})
+        layout = {
+            "dim": [
+                {"label": ",".join(INITIAL_STATE_NAMES), "size": len(vector), "stride": len(vector)}
+            ],
+            "data_offset": 0,
+        }
+        self._writer.write(
+            INITIAL_STATE_TOPIC,
+            "std_msgs/msg/Float64MultiArray",
+            start_ns,
+            {"layout": layout, "data": np.asarray(vector, dtype=np.float64)},
+        )
 
-    def push(self, topic: str, msgtype: str, capture_ns: int, kind: str, msg: dict[str, Any]) -> None:
+    def push(
+        self, topic: str, msgtype: str, capture_ns: int, kind: str, msg: dict[str, Any]
+    ) -> None:
         """Queue ``msg`` captured at ``capture_ns``; write everything already received."""
         log_ns = capture_ns + self._latency_ns(kind)
         heapq.heappush(self._heap, (log_ns, next(self._order), topic, msgtype, msg))
@@ -168,10 +199,16 @@ def _image_msg(stamp_ns: int, camera: str, rgb: np.ndarray) -> dict[str, Any]:
     ok, jpeg = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise RuntimeError(f"JPEG encoding of the {camera} camera failed")
-    return {"header": _header(stamp_ns, f"cam_{camera}_optical"), "format": "jpeg", "data": jpeg.reshape(-1)}
+    return {
+        "header": _header(stamp_ns, f"cam_{camera}_optical"),
+        "format": "jpeg",
+        "data": jpeg.reshape(-1),
+    }
 
 
-def summary_dict(records: list[EpisodeRecord], *, seed: int, fmt: str, config: SimConfig) -> dict[str, Any]:
+def summary_dict(
+    records: list[EpisodeRecord], *, seed: int, fmt: str, config: SimConfig
+) -> dict[str, Any]:
     """The run's ``record_sim.json`` content."""
     return {
         "seed": seed,
@@ -182,3 +219,57 @@ def summary_dict(records: list[EpisodeRecord], *, seed: int, fmt: str, config: S
         "initial_state_names": list(INITIAL_STATE_NAMES),
         "episodes": [asdict(r) for r in records],
     }
+
+
+def record_run(
+    output: Path,
+    episodes: int,
+    *,
+    fmt: str = "mcap",
+    seed: int = 0,
+    config: SimConfig | None = None,
+    workers: int = 1,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> list[EpisodeRecord]:
+    """Record ``episodes`` episodes into ``output`` and write ``output/record_sim.json``."""
+    config = config or SimConfig()
+    _prepare_output(output, overwrite)
+    jobs = [(episode_path(output, fmt, i), fmt, seed, i, config) for i in range(episodes)]
+    records: list[EpisodeRecord] = []
+    with tqdm(total=episodes, desc="record-sim", unit="ep", disable=not progress) as bar:
+        if workers <= 1:
+            for job in jobs:
+                records.append(record_episode(*job))
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+                for record in pool.map(_record_job, jobs):
+                    records.append(record)
+                    bar.update()
+    summary = summary_dict(records, seed=seed, fmt=fmt, config=config)
+    (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+    return records
+
+
+def _record_job(job: tuple[Path, str, int, int, SimConfig]) -> EpisodeRecord:
+    return record_episode(*job)
+
+
+def _prepare_output(output: Path, overwrite: bool) -> None:
+    """Create ``output``; earlier record-sim outputs there are an error unless ``overwrite``."""
+    if output.exists() and not output.is_dir():
+        raise FrtcUserError(f"--output {output} is a file: give a folder")
+    old = [*output.glob("episode_*"), *output.glob(SUMMARY_FILE)] if output.is_dir() else []
+    if old and not overwrite:
+        raise FrtcUserError(
+            f"{output} already holds recordings ({old[0].name}, ...): pass --overwrite to replace "
+            "them or choose another --output"
+        )
+    for path in old:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    output.mkdir(parents=True, exist_ok=True)

@@ -56,7 +56,9 @@ def teleop_rollout(
     on_sample: SampleHook | None = None,
     on_tick: TickHook | None = None,
 ) -> RolloutResult:
-    """Drive ``env`` (just reset; ``first`` is what reset returned) with ``teleop`` until success plus a tail, or a time-out.
+    """Drive ``env`` with ``teleop`` until success plus a tail, or a time-out.
+
+    ``env`` was just reset and ``first`` is what that reset returned.
 
     ``stale_seconds`` > 0 makes the operator act on observations that old (a delay probe).
     Episodes end on a tick where the control and joint clocks coincide, so every stream of a

@@ -70,7 +70,8 @@ class ScriptedTeleop:
         if length > lead:
             step *= lead / length
         tremor = np.sum(
-            style.tremor_amp * np.sin(2 * np.pi * style.tremor_freq[:, None] * t_s + style.tremor_phase),
+            style.tremor_amp
+            * np.sin(2 * np.pi * style.tremor_freq[:, None] * t_s + style.tremor_phase),
             axis=0,
         )
         jitter = self._rng.normal(0.0, style.jitter, size=2)

@@ -34,9 +34,9 @@ from frtc_data.testing.teleop_images import (
     DEPTH_KINDS,
     IMAGE_KINDS,
     MAX_INDEX,
+    ROS_ONLY_KINDS,
+    FrameRenderer,
     check_camera,
-    encode_frame,
-    render_pattern,
 )
 
 NS = 1_000_000_000
@@ -51,15 +51,20 @@ class CameraSpec:
     width: int = 64
     kind: str = "jpeg"
     topic: str | None = None  # default /<name>/image_raw[/compressed] or /<name>/depth/image_raw
+    texture: int = 0  # grey levels (0..40) of drifting noise: realistic JPEG sizes
 
     def __post_init__(self) -> None:
         check_camera(self.kind, self.height, self.width)
+        if not 0 <= self.texture <= 40:
+            raise FrtcUserError(f"camera {self.name!r}: texture must be within 0..40")
 
     @property
     def resolved_topic(self) -> str:
         """The topic the camera publishes on."""
         if self.topic:
             return self.topic
+        if self.kind == "compressed_depth":
+            return f"/{self.name}/depth/image_raw/compressedDepth"
         if self.kind in DEPTH_KINDS:
             return f"/{self.name}/depth/image_raw"
         suffix = "/compressed" if self.kind in ("jpeg", "png") else ""
@@ -329,9 +334,8 @@ def build_truth(spec: TeleopSpec, fmt: str, path: Path) -> TeleopTruth:
     streams: dict[str, StreamTruth] = {}
     for cam in spec.cameras:
         header, log, sample = _sample_times(spec, spec.camera_hz, rng)
-        msgtype = "sensor_msgs/msg/CompressedImage" if cam.kind in ("jpeg", "png") else (
-            "sensor_msgs/msg/Image"
-        )  # fmt: skip
+        compressed = cam.kind in ("jpeg", "png", "compressed_depth")
+        msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
         streams[cam.resolved_topic] = StreamTruth(
             cam.resolved_topic, msgtype, "camera", header, log, sample
         )
@@ -366,11 +370,17 @@ def _events(truth: TeleopTruth) -> Iterator[tuple[StreamTruth, int]]:
 
 def write_teleop_recording(path: str | Path, fmt: str, spec: TeleopSpec) -> TeleopTruth:
     """Write a synthetic teleop recording of ``spec`` to ``path`` in ``fmt``; return its truth."""
+    ros_only = [c.name for c in spec.cameras if c.kind in ROS_ONLY_KINDS]
+    if ros_only and fmt in ("mcap-protobuf", "mcap-json"):
+        raise FrtcUserError(f"cameras {ros_only} (compressed_depth) exist only in the ROS formats")
     truth = build_truth(spec, fmt, Path(path))
-    cameras = {c.resolved_topic: c for c in spec.cameras}
+    renderers = {
+        c.resolved_topic: (c, FrameRenderer(c.height, c.width, c.kind, c.texture))
+        for c in spec.cameras
+    }
     with RecordingWriter(path, fmt) as writer:
         for stream, i in _events(truth):
-            msg = _message(stream, i, cameras)
+            msg = _message(stream, i, renderers)
             writer.write(stream.topic, stream.msgtype, int(stream.log_ns[i]), msg)
     return truth
 
@@ -380,7 +390,9 @@ def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
     return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id}
 
 
-def _message(stream: StreamTruth, i: int, cameras: dict[str, CameraSpec]) -> dict[str, Any]:
+def _message(
+    stream: StreamTruth, i: int, renderers: dict[str, tuple[CameraSpec, FrameRenderer]]
+) -> dict[str, Any]:
     if stream.kind == "marker":
         return {"data": stream.texts[i]}
     if stream.kind == "arm":
@@ -393,9 +405,8 @@ def _message(stream: StreamTruth, i: int, cameras: dict[str, CameraSpec]) -> dic
             "velocity": stream.velocity[i],
             "effort": stream.effort[i],
         }
-    cam = cameras[stream.topic]
-    rgb = render_pattern(int(stream.sample[i]), cam.height, cam.width)
-    _, fields = encode_frame(rgb, cam.kind)
+    cam, render = renderers[stream.topic]
+    _, fields = render(int(stream.sample[i]))
     return {"header": _header(stream.header_ns[i], f"{cam.name}_optical"), **fields}
 
 

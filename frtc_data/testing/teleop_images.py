@@ -11,8 +11,9 @@ A bit cell is grey ``HIGH`` (208) for 1 and ``LOW`` (48) for 0. Bits and referen
 grey, so they read the same in RGB or BGR, after JPEG, chroma subsampling (YUV 4:2:2),
 demosaicing, mono conversion or depth encoding; :func:`decode_sample_index` thresholds
 each cell's centre halfway between the two references. The RED/GREEN/BLUE cells check
-colour order (:func:`patch_colour`). Depth frames (``16UC1`` in mm, ``32FC1`` in m) map
-grey ``g`` to ``300 + 10·g`` mm.
+colour order (:func:`patch_colour`). Depth frames (``16UC1`` in mm, ``32FC1`` in m,
+``compressed_depth``: a ROS compressedDepth PNG of 16UC1 mm) map grey ``g`` to
+``300 + 10·g`` mm.
 """
 
 from __future__ import annotations
@@ -38,8 +39,11 @@ RAW_KINDS = (
     "rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16", "uyvy", "yuyv",
     "bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8",
 )  # fmt: skip
-DEPTH_KINDS = ("16UC1", "32FC1")
+DEPTH_KINDS = ("16UC1", "32FC1", "compressed_depth")
 IMAGE_KINDS = COMPRESSED_KINDS + RAW_KINDS + DEPTH_KINDS
+ROS_ONLY_KINDS = ("compressed_depth",)  # no Foxglove schema: not in mcap-protobuf / mcap-json
+# compressed_depth_image_transport's config header: int32 format (1 = PNG), float32 depthParam[2].
+_COMPRESSED_DEPTH_HEADER = np.array([1], "<i4").tobytes() + np.zeros(2, "<f4").tobytes()
 _EVEN_KINDS = ("uyvy", "yuyv", "bayer_rggb8", "bayer_bggr8", "bayer_gbrg8", "bayer_grbg8")
 MIN_SIZE = (16, 24)  # (height, width): cells of at least 4 x 4 pixels
 
@@ -77,19 +81,85 @@ def _cell(height: int, width: int, row: int, col: int, inner: bool = False) -> t
     return slice(y0, y1), slice(x0, x1)
 
 
-def render_pattern(index: int, height: int, width: int) -> np.ndarray:
-    """The RGB frame of sample ``index``: uint8 ``[height, width, 3]``."""
-    img = np.empty((height, width, 3), dtype=np.uint8)
+@lru_cache(maxsize=16)
+def _base(height: int, width: int, bgr: bool) -> np.ndarray:
+    """The frame with every bit 0 (colour cells, references, LOW bit cells); read-only."""
+    img = np.full((height, width, 3), LOW, dtype=np.uint8)
     for name, (r, c) in COLOUR_CELLS.items():
-        img[_cell(height, width, r, c)] = COLOURS[name]
+        colour = COLOURS[name]
+        img[_cell(height, width, r, c)] = colour[::-1] if bgr else colour
     for r, c in _REFS_HIGH:
         img[_cell(height, width, r, c)] = HIGH
-    for r, c in _REFS_LOW:
-        img[_cell(height, width, r, c)] = LOW
-    for bit, value in enumerate(_bits(index)):
-        r, c = divmod(GRID_COLS + bit, GRID_COLS)
-        img[_cell(height, width, r, c)] = HIGH if value else LOW
+    img.flags.writeable = False
     return img
+
+
+@lru_cache(maxsize=16)
+def _texture(height: int, width: int, amplitude: int) -> np.ndarray:
+    """Smooth seeded noise in ``[0, 2·amplitude]``, ``[H, W + 64, 3]`` uint8; read-only."""
+    rng = np.random.default_rng(height * 7919 + width)
+    white = rng.normal(0.0, 1.0, (height, width + 64, 3)).astype(np.float32)
+    noise = np.asarray(cv2.GaussianBlur(white, (0, 0), 1.5), dtype=np.float32)
+    noise *= amplitude / max(float(np.abs(noise).max()), 1e-6)
+    out = np.clip(np.round(noise + amplitude), 0, 2 * amplitude).astype(np.uint8)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=16)
+def _constant(height: int, width: int, value: int) -> np.ndarray:
+    """A read-only uint8 ``[H, W, 3]`` frame of one value (cv2 scalars are slow here)."""
+    out = np.full((height, width, 3), value, dtype=np.uint8)
+    out.flags.writeable = False
+    return out
+
+
+def _paint(out: np.ndarray, index: int, texture: int, bgr: bool) -> np.ndarray:
+    """Draw sample ``index`` into ``out`` (uint8 ``[H, W, 3]``, RGB or BGR) in place."""
+    height, width = out.shape[:2]
+    np.copyto(out, _base(height, width, bgr))
+    for bit, value in enumerate(_bits(index)):
+        if value:
+            r, c = divmod(GRID_COLS + bit, GRID_COLS)
+            out[_cell(height, width, r, c)] = HIGH
+    if texture:
+        if not 0 < texture <= 40:
+            raise FrtcUserError(f"texture {texture} must be within 0..40 grey levels")
+        shift = index % 64
+        noise = _texture(height, width, int(texture))
+        cv2.add(out, noise[:, shift : shift + width], dst=out)
+        cv2.subtract(out, _constant(height, width, int(texture)), dst=out)
+    return out
+
+
+def render_pattern(index: int, height: int, width: int, texture: int = 0) -> np.ndarray:
+    """The RGB frame of sample ``index``: uint8 ``[height, width, 3]``.
+
+    ``texture`` (grey levels, 0..40) overlays smooth noise that drifts 1 px per sample, so
+    JPEG sizes and video encoding costs look like a real camera's; decoding is unaffected.
+    """
+    return _paint(np.empty((height, width, 3), np.uint8), index, texture, bgr=False)
+
+
+class FrameRenderer:
+    """One camera's frames as ROS message fields, drawn into a reused buffer.
+
+    The returned fields may reference that buffer: serialise them before the next call
+    (``RecordingWriter.write`` does).
+    """
+
+    def __init__(self, height: int, width: int, kind: str, texture: int = 0) -> None:
+        check_camera(kind, height, width)
+        self.kind, self.texture = kind, texture
+        self.bgr = kind in COMPRESSED_KINDS  # JPEG/PNG are encoded from BGR
+        self.buffer = np.empty((height, width, 3), np.uint8)
+
+    def __call__(self, index: int) -> tuple[str, dict[str, Any]]:
+        """(message type, fields without header) of sample ``index``."""
+        frame = _paint(self.buffer, index, self.texture, self.bgr)
+        if self.bgr:
+            return _compressed(frame, self.kind)
+        return encode_frame(frame, self.kind)
 
 
 def decode_sample_index(image: np.ndarray) -> int:
@@ -136,15 +206,35 @@ def depth_mm_from_grey(grey: np.ndarray) -> np.ndarray:
 def encode_frame(rgb: np.ndarray, kind: str) -> tuple[str, dict[str, Any]]:
     """ROS message type and fields (no header) of an RGB frame in image ``kind``."""
     if kind in COMPRESSED_KINDS:
-        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-        params = (
-            [cv2.IMWRITE_JPEG_QUALITY, 90] if kind == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
-        )
-        ok, buf = cv2.imencode(".jpg" if kind == "jpeg" else ".png", bgr, params)
-        if not ok:
-            raise RuntimeError(f"OpenCV could not encode a {kind} frame")
-        compressed = {"format": f"rgb8; {kind} compressed bgr8", "data": buf.reshape(-1)}
-        return "sensor_msgs/msg/CompressedImage", compressed
+        return _compressed(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), kind)
+    if kind == "compressed_depth":
+        return _compressed_depth(rgb)
+    return _raw(rgb, kind)
+
+
+def _compressed(bgr: np.ndarray, kind: str) -> tuple[str, dict[str, Any]]:
+    """CompressedImage fields of a BGR frame (the ROS ``format`` string names the layout)."""
+    if kind == "jpeg":
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    else:
+        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode a {kind} frame")
+    fields = {"format": f"rgb8; {kind} compressed bgr8", "data": buf.reshape(-1)}
+    return "sensor_msgs/msg/CompressedImage", fields
+
+
+def _compressed_depth(rgb: np.ndarray) -> tuple[str, dict[str, Any]]:
+    """CompressedImage fields of a ROS compressedDepth PNG (16UC1 millimetres)."""
+    ok, png = cv2.imencode(".png", _raw_pixels(rgb, "16UC1"), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a 16-bit PNG")
+    data = np.frombuffer(_COMPRESSED_DEPTH_HEADER + png.tobytes(), np.uint8)
+    return "sensor_msgs/msg/CompressedImage", {"format": "16UC1; compressedDepth png", "data": data}
+
+
+def _raw(rgb: np.ndarray, kind: str) -> tuple[str, dict[str, Any]]:
+    """Image fields of an RGB frame in a raw encoding."""
     pixels = _raw_pixels(rgb, kind)
     height, width = rgb.shape[:2]
     fields: dict[str, Any] = {

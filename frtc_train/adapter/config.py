@@ -45,7 +45,9 @@ class AdapterConfig:
     opm: bool = True  # False: z_hat = z_stale (ablation)
 
     def __post_init__(self) -> None:
-        self.cameras = [c if isinstance(c, CameraLayout) else CameraLayout(**c) for c in self.cameras]
+        self.cameras = [
+            c if isinstance(c, CameraLayout) else CameraLayout(**c) for c in self.cameras
+        ]
         if not self.cameras:
             raise FrtcUserError("adapter config: 'cameras' is empty; list at least one camera")
         for cam in self.cameras:
@@ -82,7 +84,9 @@ class AdapterConfig:
     def build_rollforward(self) -> RollForward:
         """The declared roll-forward for this state/action layout."""
         options = {k: v for k, v in self.rollforward.items() if k != "mode"}
-        return build_rollforward(self.rollforward["mode"], self.state_dim, self.action_dim, **options)
+        return build_rollforward(
+            self.rollforward["mode"], self.state_dim, self.action_dim, **options
+        )
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able dict."""
@@ -94,7 +98,9 @@ class AdapterConfig:
         names = {f.name for f in fields(cls)}
         for key in data:
             if key not in names:
-                raise FrtcUserError(f"adapter config: unknown key '{key}'{did_you_mean(key, names)}")
+                raise FrtcUserError(
+                    f"adapter config: unknown key '{key}'{did_you_mean(key, names)}"
+                )
         return cls(**data)
 
     @classmethod

@@ -8,7 +8,6 @@ are buffers inside the weights. An untrained adapter is the identity:
 from __future__ import annotations
 
 import json
-import os
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,7 +62,9 @@ class FutureRTCAdapter(nn.Module):
         self.norm = Normalizer(len(c.cameras), c.dim, c.state_dim, c.action_dim, tangent)
         if stats is not None:
             self.norm.load_stats(stats, c.camera_keys)
-        self.scm = StateCorrection(c.state_dim, tangent, c.scm_hidden, c.scm_layers) if c.scm else None
+        self.scm = (
+            StateCorrection(c.state_dim, tangent, c.scm_hidden, c.scm_layers) if c.scm else None
+        )
         self.motion: MotionEncoder | None = None
         self.opm: ObservationPrediction | None = None
         if c.opm:
@@ -117,15 +118,19 @@ class FutureRTCAdapter(nn.Module):
         """Run the OPM per group of cameras sharing a grid (stacked along the batch)."""
         assert self.opm is not None
         groups: dict[tuple[int, int], list[int]] = defaultdict(list)
-        for i, cam in enumerate(self.config.cameras):
-            groups[(cam.grid[0], cam.grid[1])].append(i)
+        for i, layout in enumerate(self.config.cameras):
+            groups[(layout.grid[0], layout.grid[1])].append(i)
         out: dict[str, Latents] = {"z_hat": {}, "alpha": {}, "beta": {}, "flow": {}}
         b = cond.shape[0]
         for grid, ids in groups.items():
             keys = [self.config.cameras[i].key for i in ids]
             z = torch.cat([z_stale[k] for k in keys])
-            z_n = torch.cat([self.norm.latent(z_stale[k], i) for k, i in zip(keys, ids)])
-            z0_n = torch.cat([self.norm.latent(z_init[k], i) for k, i in zip(keys, ids)])
+            z_n = torch.cat(
+                [self.norm.latent(z_stale[k], i) for k, i in zip(keys, ids, strict=True)]
+            )
+            z0_n = torch.cat(
+                [self.norm.latent(z_init[k], i) for k, i in zip(keys, ids, strict=True)]
+            )
             cam = torch.tensor(ids, device=z.device).repeat_interleave(b)
             std = self.norm.latent_std[cam]
             res = self.opm(z, z_n, z0_n, std, cam, cond.repeat(len(ids), 1), grid)
@@ -180,11 +185,13 @@ class FutureRTCAdapter(nn.Module):
         if have >= d_max:
             return actions[:, :d_max], mask[:, :d_max]
         extra = d_max - have
-        actions = torch.cat([actions, actions.new_zeros(actions.shape[0], extra, actions.shape[2])], 1)
+        actions = torch.cat(
+            [actions, actions.new_zeros(actions.shape[0], extra, actions.shape[2])], 1
+        )
         return actions, torch.cat([mask, mask.new_zeros(mask.shape[0], extra)], 1)
 
     def save_pretrained(self, directory: str | Path) -> Path:
-        """Write ``adapter_config.json`` and ``adapter.safetensors`` atomically; return the folder."""
+        """Write ``adapter_config.json`` + ``adapter.safetensors`` atomically; return the folder."""
         folder = Path(directory)
         folder.mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": FORMAT_VERSION, "config": self.config.to_json()}
@@ -193,8 +200,8 @@ class FutureRTCAdapter(nn.Module):
         save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
         tmp_config = folder / (CONFIG_FILE + ".tmp")
         tmp_config.write_text(json.dumps(meta, indent=2) + "\n")
-        os.replace(tmp_weights, folder / WEIGHTS_FILE)
-        os.replace(tmp_config, folder / CONFIG_FILE)
+        tmp_weights.replace(folder / WEIGHTS_FILE)
+        tmp_config.replace(folder / CONFIG_FILE)
         return folder
 
     @classmethod
@@ -212,7 +219,9 @@ class FutureRTCAdapter(nn.Module):
         try:
             meta = json.loads(config_path.read_text())
         except json.JSONDecodeError as err:
-            raise FrtcUserError(f"{config_path} is corrupt ({err}); export the adapter again") from err
+            raise FrtcUserError(
+                f"{config_path} is corrupt ({err}); export the adapter again"
+            ) from err
         if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
             raise FrtcUserError(
                 f"{config_path} is not a version-{FORMAT_VERSION} {FORMAT} config; export it again"
@@ -222,11 +231,13 @@ class FutureRTCAdapter(nn.Module):
             weights = load_file(str(weights_path), device=str(map_location))
         except (SafetensorError, OSError) as err:
             raise FrtcUserError(f"{weights_path} cannot be read ({err}); export it again") from err
-        missing, unexpected = adapter.load_state_dict(weights, strict=False)
-        if missing or unexpected:
-            names = (missing or unexpected)[:3]
+        expected = {k: tuple(v.shape) for k, v in adapter.state_dict().items()}
+        got = {k: tuple(v.shape) for k, v in weights.items()}
+        if expected != got:
+            wrong = sorted(k for k in expected.keys() | got.keys() if expected.get(k) != got.get(k))
             raise FrtcUserError(
-                f"{weights_path} does not match its config (missing {len(missing)}, unexpected "
-                f"{len(unexpected)} tensors, e.g. {names}); export the adapter again"
+                f"{weights_path} does not match its config ({len(wrong)} tensors missing or of "
+                f"another shape, e.g. {wrong[:3]}); export the adapter again"
             )
+        adapter.load_state_dict(weights)
         return adapter.to(map_location)

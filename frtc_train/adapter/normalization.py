@@ -89,6 +89,13 @@ class Normalizer(nn.Module):
     """Buffers ``latent_mean/std [n_cam, D]``, ``state_mean/std [S]``, ``action_scale [A]``,
     ``residual_scale [S']``; identity until :meth:`load_stats`."""
 
+    latent_mean: torch.Tensor
+    latent_std: torch.Tensor
+    state_mean: torch.Tensor
+    state_std: torch.Tensor
+    action_scale: torch.Tensor
+    residual_scale: torch.Tensor
+
     def __init__(self, n_cameras: int, dim: int, state_dim: int, action_dim: int, tangent_dim: int):
         super().__init__()
         self.register_buffer("latent_mean", torch.zeros(n_cameras, dim))

@@ -75,8 +75,9 @@ class ObservationPrediction(nn.Module):
         self.cond = nn.Sequential(nn.Linear(cond_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden))
         self.film = nn.Linear(hidden, 2 * hidden)
         self.fuse = nn.Sequential(*[ConvBlock(hidden) for _ in range(fuse_blocks)])
+        flow_out = nn.Conv2d(hidden // 2, 3, 1)
         self.flow_head = nn.Sequential(
-            nn.Conv2d(hidden, hidden // 2, 3, padding=1), nn.GELU(), nn.Conv2d(hidden // 2, 3, 1)
+            nn.Conv2d(hidden, hidden // 2, 3, padding=1), nn.GELU(), flow_out
         )
         self.diff_proj = nn.Linear(dim, synth_dim)
         self.init_proj = nn.Linear(dim, synth_dim)
@@ -84,9 +85,8 @@ class ObservationPrediction(nn.Module):
             nn.Conv2d(hidden + 2 * synth_dim, hidden, 3, padding=1), nn.GELU()
         )
         self.synth_head = nn.Linear(hidden, dim + 1)
-        for head in (self.flow_head[-1], self.synth_head):
-            nn.init.zeros_(head.weight)
-            nn.init.zeros_(head.bias)
+        for param in (*flow_out.parameters(), *self.synth_head.parameters()):
+            nn.init.zeros_(param)
 
     def forward(
         self,

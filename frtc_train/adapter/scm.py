@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 
@@ -16,7 +18,7 @@ class StateCorrection(nn.Module):
         super().__init__()
         widths = [state_dim + 1] + [hidden] * max(layers - 1, 0)
         blocks: list[nn.Module] = []
-        for a, b in zip(widths[:-1], widths[1:], strict=True):
+        for a, b in itertools.pairwise(widths):
             blocks += [nn.Linear(a, b), nn.GELU()]
         self.body = nn.Sequential(*blocks)
         self.head = nn.Linear(widths[-1], tangent_dim)

@@ -17,7 +17,9 @@ def count_parameters(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
-def example_inputs(config: AdapterConfig, batch: int = 1, delay: int | None = None) -> dict[str, Any]:
+def example_inputs(
+    config: AdapterConfig, batch: int = 1, delay: int | None = None
+) -> dict[str, Any]:
     """Random inputs of the right shapes (a sampler batch without targets)."""
     d = config.d_max if delay is None else delay
     gen = torch.Generator().manual_seed(0)

@@ -19,7 +19,7 @@ def _axis(pos: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor, tor
 
 
 def warp(z: torch.Tensor, flow: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
-    """Sample ``z [N, T, C]`` at ``p - flow``: ``flow [N, T, 2]`` = (dx, dy) in tokens -> ``[N, T, C]``.
+    """Sample ``z [N, T, C]`` at ``p - flow`` (``flow [N, T, 2]``: dx, dy in tokens): ``[N, T, C]``.
 
     Content at token ``p - flow`` moves to ``p``: a flow of (+1, 0) shifts the image right.
     """

@@ -86,7 +86,9 @@ class LeRobotVLABackend(ABC):
         from lerobot.lerobot_types import TransitionKey
 
         if chunk.shape[-1] != self.action_dim:
-            raise FrtcUserError(f"actions have {chunk.shape[-1]} dims, the policy {self.action_dim}")
+            raise FrtcUserError(
+                f"actions have {chunk.shape[-1]} dims, the policy {self.action_dim}"
+            )
         normed = self._normalizer({TransitionKey.ACTION: chunk.float()})[TransitionKey.ACTION]
         pad = self.policy_action_dim - self.action_dim
         return torch.nn.functional.pad(normed, (0, pad))
@@ -166,13 +168,9 @@ class LeRobotVLABackend(ABC):
         """Check inputs, run the checkpoint's preprocessor, build the prefix cache."""
         check_latents(latents, self.cameras)
         if state.ndim != 2 or state.shape[1] != self.state_dim:
-            raise FrtcUserError(
-                f"state must be [B, {self.state_dim}], got {tuple(state.shape)}"
-            )
+            raise FrtcUserError(f"state must be [B, {self.state_dim}], got {tuple(state.shape)}")
         batch_size = state.shape[0]
-        batch = self.preprocessor(
-            {STATE_KEY: state.float(), "task": self._tasks(task, batch_size)}
-        )
+        batch = self.preprocessor({STATE_KEY: state.float(), "task": self._tasks(task, batch_size)})
         images, masks = self._image_inputs(latents, batch_size)
         return self.prefix(images, masks, batch)
 

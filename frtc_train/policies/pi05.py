@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import load_processors
+from frtc_data.encoders.lerobot_common import load_processors, reject_options
 from frtc_data.encoders.pi05 import Pi05Encoder, load_pi05_policy
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import register_policy
@@ -67,12 +67,14 @@ def build_pi05_policy(
     dtype: str | None = None,
     tokenizer: str | Path | None = None,
     task: str = "",
+    **unknown: Any,
 ) -> Pi05Backend:
     """Load a local pi0.5 checkpoint folder as a frozen policy.
 
     ``tokenizer``: local folder of the prompt tokenizer (PaliGemma's) when the one the
     checkpoint names is not in HF_HOME; ``task``: default instruction.
     """
+    reject_options("pi05 policy", unknown, ["device", "dtype", "tokenizer", "task"])
     policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
     if policy.config.use_relative_actions:
         raise FrtcUserError(
@@ -87,7 +89,7 @@ def build_pi05_policy(
             raise FrtcUserError(f"tokenizer folder '{folder}' does not exist")
         overrides = {"tokenizer_processor": {"tokenizer_name": str(folder.resolve())}}
     hint = "; pass tokenizer=DIR (a local copy of the prompt tokenizer)"
-    device = next(policy.parameters()).device
-    pre, post = load_processors(policy.config, path, device, overrides, hint=hint)
+    model_device = next(policy.parameters()).device
+    pre, post = load_processors(policy.config, path, model_device, overrides, hint=hint)
     encoder = Pi05Encoder(policy, path, dtype=dtype)
     return Pi05Backend(encoder, pre, post, task=task)

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import load_processors
+from frtc_data.encoders.lerobot_common import load_processors, reject_options
 from frtc_data.encoders.smolvla import SmolVLAEncoder, load_smolvla_policy
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import register_policy
@@ -64,12 +64,14 @@ def build_smolvla_policy(
     dtype: str | None = None,
     vlm: str | Path | None = None,
     task: str = "",
+    **unknown: Any,
 ) -> SmolVLABackend:
     """Load a local SmolVLA checkpoint folder as a frozen policy.
 
     ``vlm``: local folder with the VLM's config/processor/tokenizer when the checkpoint's
     ``vlm_model_name`` is a hub id; ``task``: default instruction.
     """
+    reject_options("smolvla policy", unknown, ["device", "dtype", "vlm", "task"])
     policy = load_smolvla_policy(checkpoint, device=device, dtype=dtype, vlm=vlm)
     if policy.config.adapt_to_pi_aloha:
         raise FrtcUserError(
@@ -79,7 +81,7 @@ def build_smolvla_policy(
     path = Path(checkpoint).expanduser()
     tokenizer = {"tokenizer_processor": {"tokenizer_name": policy.config.vlm_model_name}}
     hint = "; pass vlm=DIR (a folder with the VLM's tokenizer)"
-    device = next(policy.parameters()).device
-    pre, post = load_processors(policy.config, path, device, tokenizer, hint=hint)
+    model_device = next(policy.parameters()).device
+    pre, post = load_processors(policy.config, path, model_device, tokenizer, hint=hint)
     encoder = SmolVLAEncoder(policy, path, dtype=dtype)
     return SmolVLABackend(encoder, pre, post, task=task)

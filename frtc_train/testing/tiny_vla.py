@@ -109,15 +109,13 @@ def save_checkpoint(policy: Any, pre: Any, post: Any, folder: Path) -> Path:
 
 def write_tiny_smolvlm(folder: Path) -> Any:
     """A tiny SmolVLM config, processor and tokenizer in ``folder``; returns the tokenizer."""
-    from transformers import (
-        SmolVLMConfig,
-        SmolVLMImageProcessor,
-        SmolVLMProcessor,
-        SmolVLMVideoProcessor,
-    )
+    from transformers import SmolVLMConfig, SmolVLMImageProcessor, SmolVLMProcessor
+    from transformers.models.smolvlm.video_processing_smolvlm import SmolVLMVideoProcessor
 
     specials = ["<pad>", "<|endoftext|>", *SMOLVLM_SPECIALS.values()]
-    tokenizer = byte_tokenizer(specials, pad_token="<pad>", eos_token="<|endoftext|>", **SMOLVLM_SPECIALS)
+    tokenizer = byte_tokenizer(
+        specials, pad_token="<pad>", eos_token="<|endoftext|>", **SMOLVLM_SPECIALS
+    )
     text = {
         "model_type": "llama",
         "hidden_size": 32,
@@ -139,13 +137,20 @@ def write_tiny_smolvlm(folder: Path) -> Any:
         "patch_size": 4,
     }
     image_token = tokenizer.convert_tokens_to_ids(SMOLVLM_SPECIALS["image_token"])
-    config = SmolVLMConfig(
-        text_config=text, vision_config=vision, scale_factor=2, image_token_id=image_token, pad_token_id=0
-    )
+    fields: dict[str, Any] = {
+        "text_config": text,
+        "vision_config": vision,
+        "scale_factor": 2,
+        "image_token_id": image_token,
+        "pad_token_id": 0,
+    }
+    config = SmolVLMConfig(**fields)
     config.save_pretrained(folder)
     size = {"longest_edge": IMAGE_SIZE}
     processor = SmolVLMProcessor(
-        image_processor=SmolVLMImageProcessor(do_image_splitting=False, max_image_size=size, size=size),
+        image_processor=SmolVLMImageProcessor(
+            do_image_splitting=False, max_image_size=size, size=size
+        ),
         tokenizer=tokenizer,
         video_processor=SmolVLMVideoProcessor(),
         image_seq_len=16,
@@ -198,6 +203,18 @@ def build_tiny_smolvla(
     return save_checkpoint(policy, pre, post, folder)
 
 
+def _gemma(width: int) -> dict[str, int]:
+    """A 2-layer Gemma of ``width`` with 8 heads of 4 (one key/value head)."""
+    return {
+        "width": width,
+        "depth": 2,
+        "mlp_dim": 2 * width,
+        "num_heads": 8,
+        "num_kv_heads": 1,
+        "head_dim": 4,
+    }
+
+
 def pi05_tiny_spec(vocab_size: int) -> dict[str, Any]:
     """Sizes of the tiny pi0.5 (8 heads: LeRobot's attention reshape requires them)."""
     return {
@@ -210,10 +227,7 @@ def pi05_tiny_spec(vocab_size: int) -> dict[str, Any]:
             "num_attention_heads": 2,
             "patch_size": 8,
         },
-        "gemma": {
-            "gemma_2b": {"width": 32, "depth": 2, "mlp_dim": 64, "num_heads": 8, "num_kv_heads": 1, "head_dim": 4},
-            "gemma_300m": {"width": 16, "depth": 2, "mlp_dim": 32, "num_heads": 8, "num_kv_heads": 1, "head_dim": 4},
-        },
+        "gemma": {"gemma_2b": _gemma(32), "gemma_300m": _gemma(16)},
     }
 
 
@@ -247,7 +261,9 @@ def build_tiny_pi05(
     folder = Path(folder)
     tokenizer_dir = folder / "tokenizer"
     tokenizer_dir.mkdir(parents=True, exist_ok=True)
-    tokenizer = byte_tokenizer(["<pad>", "<eos>", "<bos>"], pad_token="<pad>", eos_token="<eos>", bos_token="<bos>")
+    tokenizer = byte_tokenizer(
+        ["<pad>", "<eos>", "<bos>"], pad_token="<pad>", eos_token="<eos>", bos_token="<bos>"
+    )
     tokenizer.save_pretrained(tokenizer_dir)
     spec = pi05_tiny_spec(len(tokenizer))
     config = PI05Config(
@@ -266,13 +282,13 @@ def build_tiny_pi05(
         policy = PI05Policy(config)
     jitter_(policy, jitter, seed)
     original = processor_pi05.TokenizerProcessorStep
-    processor_pi05.TokenizerProcessorStep = _with_tokenizer(original, tokenizer_dir)  # type: ignore[misc]
+    processor_pi05.TokenizerProcessorStep = _with_tokenizer(original, tokenizer_dir)
     try:
         pre, post = processor_pi05.make_pi05_pre_post_processors(
             config, random_stats(state_dim, action_dim, seed)
         )
     finally:
-        processor_pi05.TokenizerProcessorStep = original  # type: ignore[misc]
+        processor_pi05.TokenizerProcessorStep = original
     save_checkpoint(policy, pre, post, folder)
     (folder / TINY_SPEC_FILE).write_text(json.dumps(spec, indent=2))
     return folder

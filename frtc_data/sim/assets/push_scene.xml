@@ -32,7 +32,7 @@
           rgba="0.45 0.35 0.25 1"/>
     <geom name="column" type="cylinder" pos="0 0 0.16" size="0.035 0.16" class="arm_visual"/>
 
-    <camera name="scene" pos="0.6 -0.34 0.42" xyaxes="0.697 0.717 0 -0.468 0.455 0.758" fovy="45"/>
+    <camera name="scene" pos="0.6 -0.12 0.48" xyaxes="0.324 0.946 0 -0.749 0.257 0.611" fovy="48"/>
 
     <body name="link1" pos="0 0 0.33" gravcomp="1">
       <joint name="shoulder" type="hinge" axis="0 0 1" range="-2.4 2.4"/>

@@ -1,0 +1,1 @@
+"""frtc benchmarks: ``python -m benchmarks.run [names...]`` (never run by the tests)."""

@@ -1,0 +1,182 @@
+"""Benchmark ``frtc-data cache-latents`` against encoder-only passes and the naive loop.
+
+Dataset: the test factory's synthetic LeRobot v3 dataset (``tests/dataset_factory.py``,
+written by LeRobot's own writer, h264 video): two 96x96 cameras at 10 fps, 12 episodes of
+60 frames (``--quick``: 4 x 30). For each encoder (``demo`` with its default config and
+random weights, ``pixels``) one process measures, on the same frames:
+
+- ``cache``: :func:`frtc_data.cache.build.build_cache` (what the verb runs): camera
+  frames/s of its decode + encode + write loop, and of the whole call (setup included);
+- ``encoder_only``: the same batches (per episode, ``--batch-size`` 64) already decoded
+  in memory, through ``encoder.encode`` alone. ``cache / encoder_only`` is the figure of
+  merit (target >= 0.9: decoding hidden behind compute);
+- ``decode_only``: sequential decoding alone (the other bound of the pipeline);
+- ``naive``: random ``LeRobotDataset`` items decoded and encoded one at a time (a sample
+  of items), the loop a user would otherwise write. ``cache / naive`` is the speed-up.
+
+Each timed pass runs twice and the best is kept (the machine is shared). Run:
+``python -m benchmarks.run cache`` (``--quick`` to try a change).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.run import is_quick
+
+CAMERAS = {"front": (96, 96), "wrist": (96, 96)}
+BATCH = 64
+NAIVE_ITEMS = 120
+REPEATS = 2
+
+
+def _factory() -> Any:
+    """The test-suite dataset factory, loaded from its file."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "dataset_factory.py"
+    spec = importlib.util.spec_from_file_location("frtc_dataset_factory", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _decode_all(source: Any) -> tuple[dict[str, list[torch.Tensor]], float]:
+    """Per camera, one uint8 tensor per episode; and the seconds it took."""
+    from frtc_data.video import VideoDecoders
+
+    decoders = VideoDecoders()
+    started = time.perf_counter()
+    frames: dict[str, list[torch.Tensor]] = {k: [] for k in source.camera_keys}
+    for episode in source.episodes:
+        for key in source.camera_keys:
+            span = episode.videos[key]
+            decoded = decoders.episode(key, span.path, span.from_ts, episode.length, source.fps)
+            frames[key].append(torch.from_numpy(np.stack(list(decoded))))
+    seconds = time.perf_counter() - started
+    decoders.close()
+    return frames, seconds
+
+
+def _encoder_only(encoder: Any, frames: dict[str, list[torch.Tensor]]) -> float:
+    """Seconds to encode every frame in the cache's batches (per episode, BATCH at most)."""
+    started = time.perf_counter()
+    for key, episodes in frames.items():
+        for episode in episodes:
+            for first in range(0, len(episode), BATCH):
+                encoder.encode(episode[first : first + BATCH], key)
+    return time.perf_counter() - started
+
+
+def _naive(dataset: Path, encoder: Any, items: int) -> tuple[float, int]:
+    """(seconds, camera frames) for random LeRobotDataset items encoded one by one."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("frtc/bench", root=dataset, video_backend="pyav", return_uint8=True)
+    keys = ds.meta.video_keys
+    order = np.random.default_rng(0).permutation(len(ds))[:items]
+    started = time.perf_counter()
+    for index in order:
+        item = ds[int(index)]
+        for key in keys:
+            encoder.encode(item[key].permute(1, 2, 0)[None], key)
+    return time.perf_counter() - started, len(order) * len(keys)
+
+
+def _encoder(name: str, workdir: Path, cameras: list[str]) -> tuple[Any, Path | None]:
+    from frtc_data.encoders.base import build_encoder
+    from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
+
+    if name == "pixels":
+        return build_encoder("pixels"), None
+    torch.manual_seed(0)
+    checkpoint = save_demo_encoder(
+        DemoEncoderNet(DemoEncoderConfig(cameras=cameras)), workdir / "enc"
+    )
+    return build_encoder("demo", checkpoint), checkpoint
+
+
+def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict[str, Any]:
+    from frtc_data.cache.build import CacheRequest, build_cache
+
+    encoder, checkpoint = _encoder(name, workdir, source.camera_keys)
+    frames, decode_s = _decode_all(source)
+    total = sum(len(e) for eps in frames.values() for e in eps)
+    loop_fps, run_fps, encode_fps = 0.0, 0.0, 0.0
+    for repeat in range(REPEATS):
+        encode_fps = max(encode_fps, total / _encoder_only(encoder, frames))
+        out = workdir / f"cache-{name}-{repeat}"
+        request = CacheRequest(
+            dataset,
+            name,
+            out,
+            checkpoint=checkpoint,
+            batch_size=BATCH,
+            device="cpu",
+            progress=False,
+        )
+        report = build_cache(request)
+        assert report.frames_encoded == total
+        loop_fps = max(loop_fps, report.frames_per_second)
+        run_fps = max(run_fps, total / report.seconds)
+    naive_s, naive_frames = _naive(dataset, encoder, NAIVE_ITEMS)
+    naive_fps = naive_frames / naive_s
+    return {
+        "camera_frames": total,
+        "cache_fps": round(loop_fps, 1),
+        "cache_run_fps": round(run_fps, 1),
+        "encoder_only_fps": round(encode_fps, 1),
+        "decode_only_fps": round(total / decode_s, 1),
+        "naive_fps": round(naive_fps, 1),
+        "cache_vs_encoder_only": round(loop_fps / encode_fps, 3),
+        "cache_vs_naive": round(loop_fps / naive_fps, 1),
+    }
+
+
+def main() -> dict[str, Any]:
+    """Run the benchmark, print a summary and return the figures."""
+    from frtc_data.cache.source import DatasetSource
+
+    episodes, length = (4, 30) if is_quick() else (12, 60)
+    figures: dict[str, Any] = {
+        "episodes": episodes,
+        "frames_per_episode": length,
+        "cameras": len(CAMERAS),
+        "frame_size": "96x96",
+        "batch_size": BATCH,
+        "torch_threads": torch.get_num_threads(),
+    }
+    with tempfile.TemporaryDirectory(prefix="frtc-bench-cache-") as tmp:
+        workdir = Path(tmp)
+        dataset = _factory().make_lerobot_dataset(
+            workdir / "ds", episode_lengths=[length] * episodes, cameras=CAMERAS, fps=10
+        )
+        source = DatasetSource(dataset)
+        results = {
+            name: _bench_encoder(name, dataset, workdir, source) for name in ("demo", "pixels")
+        }
+        for name, result in results.items():
+            for key, value in result.items():
+                figures[f"{name}.{key}"] = value
+    print(
+        f"cache-latents on {episodes}x{length} frames x {len(CAMERAS)} cameras (96x96), "
+        f"batch {BATCH}, {figures['torch_threads']} torch threads"
+    )
+    for name, r in results.items():
+        print(
+            f"  {name:<7} cache {r['cache_fps']:>8.1f} frames/s | encoder-only "
+            f"{r['encoder_only_fps']:>8.1f} | decode-only {r['decode_only_fps']:>8.1f} | naive "
+            f"{r['naive_fps']:>7.1f} | cache/encoder-only {r['cache_vs_encoder_only']:.2f} | "
+            f"cache/naive {r['cache_vs_naive']:.1f}x"
+        )
+    return figures
+
+
+if __name__ == "__main__":
+    main()

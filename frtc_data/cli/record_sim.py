@@ -1,0 +1,67 @@
+"""``frtc-data record-sim``: record scripted-teleop episodes of the built-in MuJoCo scene."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+HELP = "record scripted teleop episodes of the built-in MuJoCo push scene as rig recordings"
+EXAMPLE = "frtc-data record-sim --episodes 20 --output rec/sim --format mcap --seed 0 --workers 2"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the verb's arguments."""
+    from frtc_data.recording import RECORDING_FORMATS
+
+    parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    parser.add_argument("--output", type=Path, required=True, help="folder for the recordings")
+    parser.add_argument(
+        "--format", default="mcap", choices=RECORDING_FORMATS, help="recording format (mcap)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed (episode i: (seed, i))")
+    parser.add_argument(
+        "--size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"), help="camera size"
+    )
+    parser.add_argument("--fps", type=int, default=30, help="control and camera rate (30)")
+    parser.add_argument("--workers", type=int, default=1, help="episodes recorded in parallel")
+    parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record, write ``record_sim.json``, print a summary."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.sim.env import SimConfig
+    from frtc_data.sim.record import SUMMARY_FILE, record_run
+
+    if args.episodes < 1:
+        raise FrtcUserError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.workers < 1:
+        raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    config = SimConfig(fps=args.fps, image_size=(args.size[0], args.size[1]))
+    started = time.perf_counter()
+    records = record_run(
+        args.output,
+        args.episodes,
+        fmt=args.format,
+        seed=args.seed,
+        config=config,
+        workers=args.workers,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
+    if not args.quiet:
+        seconds = time.perf_counter() - started
+        frames = sum(r.frames for r in records)
+        ok = sum(r.success for r in records)
+        print(
+            f"recorded {len(records)} episodes ({frames} frames, {args.format}) to {args.output} "
+            f"in {seconds:.1f} s; teleop succeeded in {ok}/{len(records)}; see "
+            f"{args.output / SUMMARY_FILE}"
+        )
+        print(
+            f"next: frtc-data convert {args.output}/episode_* --preset frtc-sim "
+            f"--output data/sim{'' if args.fps == 30 else '  (with a --mapping setting fps)'}"
+        )
+    return 0

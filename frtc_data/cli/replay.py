@@ -1,0 +1,49 @@
+"""``frtc-data replay``: replay a converted sim dataset's actions and compare its states."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+HELP = "replay a converted frtc-sim dataset in MuJoCo and report follower-state errors"
+EXAMPLE = "frtc-data replay data/sim --episodes 0 1 2 --report replay.json"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the verb's arguments."""
+    parser.add_argument("dataset", type=Path, metavar="DATASET", help="LeRobot dataset folder")
+    parser.add_argument(
+        "--episodes", type=int, nargs="+", metavar="E", help="episode indices (default: all)"
+    )
+    parser.add_argument("--report", type=Path, help="write per-episode results (JSON) here")
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        help="exit 1 when a state error exceeds this or a recorded success is not reproduced",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="episodes replayed in parallel")
+    parser.add_argument("--quiet", action="store_true", help="print the summary line only")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay, print one line per episode and the summary, optionally check a tolerance."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.sim.replay import format_episode, format_summary, replay_dataset
+
+    if args.workers < 1:
+        raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
+    if not args.quiet:
+        for result in results:
+            print(format_episode(result))
+    print(format_summary(results))
+    if args.report is not None:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        payload = {"dataset": str(args.dataset), "episodes": [r.to_dict() for r in results]}
+        args.report.write_text(json.dumps(payload, indent=1) + "\n")
+    if args.tolerance is None:
+        return 0
+    too_large = any(float(r.max_error.max()) > args.tolerance for r in results)
+    lost = any(r.success_reproduced is False for r in results)
+    return 1 if too_large or lost else 0

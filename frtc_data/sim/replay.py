@@ -1,0 +1,233 @@
+"""Replay a converted dataset in the scene and compare the follower's states with the dataset's.
+
+Each episode is reset to its ``sim.initial_state``; its actions are executed at the dataset's
+fps (action ``f`` held from frame ``f`` to ``f + 1``) and the replayed follower state at every
+frame is compared with ``observation.state``. A correctly converted dataset reproduces its states
+to float32 precision; a misaligned one (actions shifted against states) does not.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.sim import scene
+from frtc_data.sim.env import SimConfig, SimEnv
+
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+INITIAL_STATE_KEY = "sim.initial_state"
+SUCCESS_KEY = "sim.success"
+JOINT_UNITS = ("rad", "rad", "m", "rad")
+
+
+@dataclass(frozen=True)
+class EpisodeData:
+    """The columns of one episode that replay needs."""
+
+    index: int
+    states: np.ndarray  # [T, 4] float32
+    actions: np.ndarray  # [T, 4] float32
+    initial_state: np.ndarray  # [len(INITIAL_STATE_NAMES)]
+    success: np.ndarray | None  # [T] bool, None when the dataset has no sim.success
+
+
+@dataclass(frozen=True)
+class EpisodeReplay:
+    """Replay outcome of one episode: per-joint state errors and the success comparison."""
+
+    index: int
+    frames: int
+    max_error: np.ndarray  # [4] per joint, dataset units
+    mean_error: np.ndarray  # [4]
+    recorded_success: bool | None
+    replayed_success: bool
+
+    @property
+    def success_reproduced(self) -> bool | None:
+        """Whether the replay ends as the recording did (None: nothing recorded)."""
+        if self.recorded_success is None:
+            return None
+        return self.recorded_success == self.replayed_success
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return {
+            "episode_index": self.index,
+            "frames": self.frames,
+            "max_error": dict(zip(scene.JOINT_NAMES, self.max_error.tolist(), strict=True)),
+            "mean_error": dict(zip(scene.JOINT_NAMES, self.mean_error.tolist(), strict=True)),
+            "recorded_success": self.recorded_success,
+            "replayed_success": self.replayed_success,
+            "success_reproduced": self.success_reproduced,
+        }
+
+
+def dataset_fps(root: Path) -> int:
+    """The dataset's fps from ``meta/info.json``."""
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise FrtcUserError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    info = json.loads(info_path.read_text())
+    features = info.get("features", {})
+    if INITIAL_STATE_KEY not in features:
+        raise FrtcUserError(
+            f"{root} has no '{INITIAL_STATE_KEY}' feature: replay needs datasets converted from "
+            "frtc-data record-sim recordings with --preset frtc-sim"
+        )
+    for key in (STATE_KEY, ACTION_KEY):
+        shape = features.get(key, {}).get("shape")
+        if shape != [len(scene.JOINT_NAMES)]:
+            raise FrtcUserError(
+                f"{root}: '{key}' has shape {shape}; the sim arm has {len(scene.JOINT_NAMES)} "
+                "joints"
+            )
+    return int(info["fps"])
+
+
+def load_episodes(root: Path, episodes: list[int] | None = None) -> list[EpisodeData]:
+    """Read the replay columns of ``episodes`` (default: all) straight from the parquet files."""
+    files = sorted((root / "data").glob("*/*.parquet"))
+    if not files:
+        raise FrtcUserError(f"{root} has no data/*/*.parquet files: is the dataset finalized?")
+    columns = ["episode_index", "frame_index", STATE_KEY, ACTION_KEY, INITIAL_STATE_KEY]
+    has_success = SUCCESS_KEY in pq.read_schema(files[0]).names
+    table = pq.read_table(files, columns=[*columns, SUCCESS_KEY] if has_success else columns)
+    episode_col = table.column("episode_index").to_numpy()
+    available = sorted({int(e) for e in np.unique(episode_col)})
+    wanted = available if episodes is None else episodes
+    missing = [e for e in wanted if e not in available]
+    if missing:
+        raise FrtcUserError(
+            f"episode {missing[0]} is not in {root} (it has episodes "
+            f"{available[0]}..{available[-1]}, {len(available)} in all)"
+        )
+    frame_col = table.column("frame_index").to_numpy()
+    return [_episode(table, e, episode_col, frame_col, has_success) for e in wanted]
+
+
+def _episode(
+    table: pa.Table,
+    index: int,
+    episode_col: np.ndarray,
+    frame_col: np.ndarray,
+    has_success: bool,
+) -> EpisodeData:
+    rows = np.flatnonzero(episode_col == index)
+    rows = rows[np.argsort(frame_col[rows], kind="stable")]
+
+    def column(key: str) -> np.ndarray:
+        return np.stack(table.column(key).take(rows).to_numpy(zero_copy_only=False)).astype(
+            np.float32
+        )
+
+    success = None
+    if has_success:
+        success = column(SUCCESS_KEY).reshape(len(rows), -1)[:, 0] > 0.5
+    return EpisodeData(
+        index=index,
+        states=column(STATE_KEY),
+        actions=column(ACTION_KEY),
+        initial_state=column(INITIAL_STATE_KEY)[0].astype(np.float64),
+        success=success,
+    )
+
+
+def replay_episode(env: SimEnv, episode: EpisodeData) -> EpisodeReplay:
+    """Reset ``env`` to the episode's initial state, execute its actions, compare the states."""
+    obs = env.reset(initial_state=episode.initial_state)
+    frames = len(episode.states)
+    replayed = np.empty((frames, len(scene.JOINT_NAMES)), dtype=np.float64)
+    replayed[0] = obs.state
+    success = obs.success
+    for f in range(frames - 1):
+        obs = env.step(episode.actions[f].astype(np.float64))
+        replayed[f + 1] = obs.state
+        success = success or obs.success
+    error = np.abs(replayed.astype(np.float32) - episode.states).astype(np.float64)
+    recorded = None if episode.success is None else bool(episode.success.any())
+    return EpisodeReplay(
+        index=episode.index,
+        frames=frames,
+        max_error=error.max(axis=0),
+        mean_error=error.mean(axis=0),
+        recorded_success=recorded,
+        replayed_success=bool(success),
+    )
+
+
+def replay_dataset(
+    root: Path, episodes: list[int] | None = None, *, workers: int = 1
+) -> list[EpisodeReplay]:
+    """Replay ``episodes`` (default: all) of the dataset at ``root``, in episode order.
+
+    ``workers`` > 1 splits the episodes over that many processes.
+    """
+    fps = dataset_fps(root)
+    data = load_episodes(root, episodes)
+    if workers <= 1 or len(data) < 2:
+        return _replay_all(fps, data)
+    parts = [data[i::workers] for i in range(min(workers, len(data)))]
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=len(parts), mp_context=context) as pool:
+        done = [r for part in pool.map(_replay_all, [fps] * len(parts), parts) for r in part]
+    order = {episode.index: i for i, episode in enumerate(data)}
+    return sorted(done, key=lambda r: order[r.index])
+
+
+def _replay_all(fps: int, data: list[EpisodeData]) -> list[EpisodeReplay]:
+    with SimEnv(SimConfig(fps=fps, render=False)) as env:
+        return [replay_episode(env, episode) for episode in data]
+
+
+def format_episode(result: EpisodeReplay) -> str:
+    """One line per episode: frames, per-joint max/mean error, success comparison."""
+    joints = ", ".join(
+        f"{name} {mx:.2g}/{mean:.2g} {unit}"
+        for name, mx, mean, unit in zip(
+            scene.JOINT_NAMES, result.max_error, result.mean_error, JOINT_UNITS, strict=True
+        )
+    )
+    if result.recorded_success is None:
+        outcome = f"success replayed {_yes(result.replayed_success)} (none recorded)"
+    else:
+        mark = "reproduced" if result.success_reproduced else "NOT reproduced"
+        outcome = (
+            f"success recorded {_yes(result.recorded_success)}, replayed "
+            f"{_yes(result.replayed_success)}: {mark}"
+        )
+    return (
+        f"episode {result.index}: {result.frames} frames, state error max/mean {joints}; {outcome}"
+    )
+
+
+def format_summary(results: list[EpisodeReplay]) -> str:
+    """The summary line over all replayed episodes."""
+    worst = np.max([r.max_error for r in results], axis=0)
+    mean = np.average([r.mean_error for r in results], axis=0, weights=[r.frames for r in results])
+    joint = int(np.argmax(worst))
+    compared = [r for r in results if r.success_reproduced is not None]
+    reproduced = sum(1 for r in compared if r.success_reproduced)
+    successes = sum(1 for r in results if r.replayed_success)
+    outcome = (
+        f"success reproduced in {reproduced}/{len(compared)}"
+        if compared
+        else "no recorded success to compare"
+    )
+    return (
+        f"replayed {len(results)} episodes ({sum(r.frames for r in results)} frames): "
+        f"max state error {worst[joint]:.3g} {JOINT_UNITS[joint]} ({scene.JOINT_NAMES[joint]}), "
+        f"mean {float(mean.mean()):.3g}; {outcome}; {successes}/{len(results)} replays succeed"
+    )
+
+
+def _yes(flag: bool) -> str:
+    return "yes" if flag else "no"

@@ -1,0 +1,125 @@
+"""Field extraction from decoded messages: paths, geometry flattening, names, select, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from frtc_data.convert.fields import Extractor
+from frtc_data.errors import MappingError
+
+T = get_typestore(Stores.ROS2_HUMBLE).types
+
+
+def header(sec: int = 1) -> object:
+    return T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0), frame_id="w"
+    )
+
+
+def vec(x: float, y: float, z: float, kind: str = "Vector3") -> object:
+    return T[f"geometry_msgs/msg/{kind}"](x=x, y=y, z=z)
+
+
+def pose() -> object:
+    quat = T["geometry_msgs/msg/Quaternion"](x=0.1, y=0.2, z=0.3, w=0.9)
+    return T["geometry_msgs/msg/Pose"](position=vec(1, 2, 3, "Point"), orientation=quat)
+
+
+def twist() -> object:
+    return T["geometry_msgs/msg/Twist"](linear=vec(4, 5, 6), angular=vec(7, 8, 9))
+
+
+def odometry() -> object:
+    cov = np.zeros(36)
+    return T["nav_msgs/msg/Odometry"](
+        header=header(),
+        child_frame_id="base",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(), covariance=cov),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist(), covariance=cov),
+    )
+
+
+def extract(
+    msg: object, fields: tuple[str, ...] = (), select=None
+) -> tuple[list[float], list[str]]:
+    ex = Extractor("/t", fields, select)
+    values = ex.extract(msg)
+    assert values.dtype == np.float32
+    return [round(float(v), 4) for v in values], ex.names
+
+
+def test_pose_point_quaternion_twist_flatten() -> None:
+    assert extract(pose())[0] == [1, 2, 3, 0.1, 0.2, 0.3, 0.9]
+    assert extract(pose(), ("position",)) == ([1, 2, 3], ["position.x", "position.y", "position.z"])
+    assert extract(pose(), ("orientation",))[0] == [0.1, 0.2, 0.3, 0.9]
+    assert extract(twist())[0] == [4, 5, 6, 7, 8, 9]
+
+
+def test_stamped_and_with_covariance_unwrap() -> None:
+    stamped = T["geometry_msgs/msg/PoseStamped"](header=header(), pose=pose())
+    assert extract(stamped)[0] == [1, 2, 3, 0.1, 0.2, 0.3, 0.9]
+    odom = odometry()
+    assert extract(odom, ("pose",))[0] == [
+        1,
+        2,
+        3,
+        0.1,
+        0.2,
+        0.3,
+        0.9,
+    ]  # PoseWithCovariance -> Pose
+    assert extract(odom, ("pose.pose",))[0] == extract(odom, ("pose",))[0]
+    assert extract(odom, ("twist.twist",))[0] == [4, 5, 6, 7, 8, 9]
+    assert len(extract(odom, ("pose.covariance",))[0]) == 36
+    with pytest.raises(MappingError, match="pick numeric ones"):
+        extract(odom)  # pose and twist: ambiguous
+
+
+def test_joint_state_names_select_by_index_and_name() -> None:
+    js = T["sensor_msgs/msg/JointState"](
+        header=header(), name=["a", "b", "c"], position=np.array([1.0, 2.0, 3.0]),
+        velocity=np.array([4.0, 5.0, 6.0]), effort=np.zeros(0),
+    )  # fmt: skip
+    assert extract(js, ("position",)) == ([1, 2, 3], ["a", "b", "c"])
+    assert extract(js, ("position",), (2, 0)) == ([3, 1], ["c", "a"])
+    assert extract(js, ("position",), ("b",)) == ([2], ["b"])
+    assert extract(js, ("position", "velocity"), (-1,)) == ([6], ["c.velocity"])
+    with pytest.raises(MappingError, match="out of range"):
+        extract(js, ("position",), (3,))
+    with pytest.raises(MappingError, match="did you mean 'b'"):
+        extract(js, ("position",), ("bb",))
+
+
+def test_dicts_bools_ints_and_lists_of_paths() -> None:
+    msg = {
+        "x": 1,
+        "flag": True,
+        "n": np.uint8(7),
+        "arr": [1.5, 2.5],
+        "inner": {"linear": {"x": 1, "y": 2, "z": 3}, "angular": {"x": 0, "y": 0, "z": 1}},
+    }
+    assert extract(msg, ("x", "flag", "n", "arr")) == (
+        [1, 1, 7, 1.5, 2.5],
+        ["x", "flag", "n", "arr[0]", "arr[1]"],
+    )
+    assert extract(msg, ("inner",))[0] == [1, 2, 3, 0, 0, 1]
+    assert extract(msg, ("inner.linear.z",)) == ([3], ["inner.linear.z"])
+
+
+def test_errors_name_the_field_and_suggest() -> None:
+    with pytest.raises(MappingError, match=r"has no field 'positon' \(did you mean 'position'"):
+        extract(pose(), ("positon",))
+    with pytest.raises(MappingError, match="text"):
+        extract({"s": "hello"}, ("s",))
+    ex = Extractor("/t", ("arr",), None)
+    ex.extract({"arr": [1, 2]})
+    with pytest.raises(MappingError, match="changed size from 2 to 3"):
+        ex.extract({"arr": [1, 2, 3]})
+
+
+def test_list_of_messages_flattens_in_order() -> None:
+    msg = {"points": [{"x": 1, "y": 2, "z": 3}, {"x": 4, "y": 5, "z": 6}]}
+    values, names = extract(msg, ("points",))
+    assert values == [1, 2, 3, 4, 5, 6] and names[3] == "points[1].x"

@@ -1,0 +1,125 @@
+"""SimEnv: determinism, exact forks and resets, follower lag, cameras that show the scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.sim import INITIAL_STATE_NAMES, JOINT_NAMES, SimConfig, SimEnv
+from frtc_data.sim.env import HOME
+
+WIGGLE = np.array([[-0.6, 1.6, 0.0, 0.4], [-0.9, 1.9, 0.03, -0.3], [-0.7, 1.4, 0.01, 0.2]])
+
+
+def _drive(env: SimEnv, steps: int) -> np.ndarray:
+    """Step through a fixed action pattern; return the states ``[steps, 4]``."""
+    return np.stack([env.step(WIGGLE[k % len(WIGGLE)]).state for k in range(steps)])
+
+
+@pytest.fixture
+def env() -> SimEnv:
+    with SimEnv(SimConfig(render=False)) as sim:
+        yield sim
+
+
+def test_same_seed_same_scene_and_trajectory(env: SimEnv) -> None:
+    env.reset(seed=5)
+    first, scene_a = _drive(env, 40), env.initial_state
+    env.reset(seed=5)
+    second = _drive(env, 40)
+    np.testing.assert_array_equal(first, second)
+    env.reset(seed=6)
+    assert not np.array_equal(env.initial_state, scene_a)
+
+
+def test_reset_from_initial_state_is_exact(env: SimEnv) -> None:
+    env.reset(seed=11)
+    vector = env.initial_state
+    assert vector.shape == (len(INITIAL_STATE_NAMES),)
+    np.testing.assert_array_equal(vector, vector.astype(np.float32))  # survives a float32 dataset
+    reference = _drive(env, 30)
+    env.reset(seed=99)
+    env.reset(initial_state=vector.astype(np.float32))
+    np.testing.assert_array_equal(_drive(env, 30), reference)
+
+
+def test_fork_continues_bit_identically(env: SimEnv) -> None:
+    env.reset(seed=2)
+    _drive(env, 17)
+    twin = env.fork()
+    try:
+        np.testing.assert_array_equal(_drive(twin, 25), _drive(env, 25))
+        np.testing.assert_array_equal(twin.object_xy(), env.object_xy())
+    finally:
+        twin.close()
+
+
+def test_set_state_rewinds(env: SimEnv) -> None:
+    env.reset(seed=3)
+    _drive(env, 5)
+    snapshot = env.get_state()
+    ahead = _drive(env, 12)
+    env.set_state(snapshot)
+    np.testing.assert_array_equal(_drive(env, 12), ahead)
+
+
+def test_follower_lags_its_commands(env: SimEnv) -> None:
+    obs = env.reset(seed=0)
+    target = obs.state + np.array([0.4, -0.4, 0.0, 0.0])
+    after_one = env.step(target).state
+    assert np.abs(after_one - target)[:2].min() > 0.15  # one 33 ms step covers well under half
+    for _ in range(45):
+        settled = env.step(target).state
+    np.testing.assert_allclose(settled[:2], target[:2], atol=0.02)
+
+
+def test_state_is_joints_only_and_steps_count_time(env: SimEnv) -> None:
+    obs = env.reset(seed=0)
+    assert obs.state.shape == (len(JOINT_NAMES),) and obs.step == 0 and obs.time_ns == 0
+    np.testing.assert_allclose(obs.state, HOME, atol=1e-6)
+    obs = env.step(obs.state)
+    assert obs.step == 1 and obs.time_ns == 1_000_000_000 // 30
+    assert obs.images == {}
+
+
+def test_scene_angles_are_radians(env: SimEnv) -> None:
+    shoulder = env.model.joint("shoulder")
+    np.testing.assert_allclose(shoulder.range, [-2.4, 2.4])
+
+
+def test_bad_configs_and_states_are_user_errors() -> None:
+    with pytest.raises(FrtcUserError, match="multiple"):
+        SimConfig(fps=7)
+    with pytest.raises(FrtcUserError, match="camera"):
+        SimConfig(cameras=("top",))
+    with SimEnv(SimConfig(render=False)) as sim:
+        with pytest.raises(FrtcUserError, match="10 finite values"):
+            sim.reset(initial_state=np.zeros(3))
+        bad_version = sim.initial_state
+        bad_version[0] = 7.0
+        with pytest.raises(FrtcUserError, match="version"):
+            sim.reset(initial_state=bad_version)
+        with pytest.raises(ValueError, match="4 finite"):
+            sim.step(np.zeros(3))
+
+
+def _red_centroid(image: np.ndarray) -> np.ndarray:
+    red = (image[..., 0] > 150) & (image[..., 1] < 70) & (image[..., 2] < 70)
+    assert red.sum() >= 4, "the puck is not visible"
+    return np.argwhere(red).mean(axis=0)
+
+
+def test_cameras_show_the_puck_and_goal_and_follow_it() -> None:
+    with SimEnv(SimConfig(image_size=(96, 96))) as sim:
+        obs = sim.reset(seed=1)
+        assert set(obs.images) == {"scene", "wrist"}
+        scene_img = obs.images["scene"]
+        assert scene_img.shape == (96, 96, 3) and scene_img.dtype == np.uint8
+        green = (scene_img[..., 1] > 140) & (scene_img[..., 0] < 90) & (scene_img[..., 2] < 100)
+        assert green.sum() >= 10, "the goal is not visible"
+        before = _red_centroid(scene_img)
+        moved = sim.initial_state
+        moved[5] += 0.08  # puck x: 8 cm further from the arm
+        after = _red_centroid(sim.reset(initial_state=moved).images["scene"])
+        assert np.linalg.norm(after - before) > 3.0  # pixels

@@ -1,0 +1,89 @@
+"""The scripted teleoperator: deterministic, driven by observable state, and it succeeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frtc_data.sim import EpisodeSeeds, ScriptedTeleop, SimConfig, SimEnv, scene, teleop_rollout
+from frtc_data.sim.teleop import LIFT_HIGH, plan_push
+
+
+def _rollout(env: SimEnv, seed: int, index: int, **kwargs: float) -> tuple[object, np.ndarray]:
+    seeds = EpisodeSeeds.derive(seed, index)
+    first = env.reset(seed=seeds.scene)
+    commands: list[np.ndarray] = []
+    result = teleop_rollout(
+        env,
+        ScriptedTeleop(seeds.teleop),
+        first,
+        on_sample=lambda t, c: commands.append(c),
+        **kwargs,
+    )
+    return result, np.stack(commands)
+
+
+@pytest.fixture
+def env() -> SimEnv:
+    with SimEnv(SimConfig(render=False)) as sim:
+        yield sim
+
+
+def test_teleop_is_deterministic_given_the_seed(env: SimEnv) -> None:
+    result_a, commands_a = _rollout(env, 3, 0)
+    result_b, commands_b = _rollout(env, 3, 0)
+    assert result_a == result_b
+    np.testing.assert_array_equal(commands_a, commands_b)
+    _, commands_c = _rollout(env, 4, 0)
+    assert commands_c.shape != commands_a.shape or not np.array_equal(commands_c, commands_a)
+
+
+def test_commands_are_float32_exact_joint_targets(env: SimEnv) -> None:
+    _, commands = _rollout(env, 0, 1)
+    assert commands.shape[1] == len(scene.JOINT_NAMES)
+    np.testing.assert_array_equal(commands, commands.astype(np.float32))
+    assert np.all(commands[:, 2] >= 0.0) and np.all(commands[:, 2] <= 0.12)
+
+
+def test_plan_is_a_function_of_the_observable_scene() -> None:
+    puck, goal = np.array([0.28, 0.0]), np.array([0.28, 0.15])
+    behind = scene.inverse_kinematics(np.array([0.28, -0.047]), np.pi / 2, 0.0, np.zeros(4))
+    target, lift, yaw, may_move = plan_push(behind, puck, goal)
+    assert lift == 0.0 and may_move and yaw == pytest.approx(np.pi / 2)
+    assert target[1] > -0.047  # pushing: heads towards the goal
+    in_front = scene.inverse_kinematics(np.array([0.28, 0.06]), np.pi / 2, 0.0, np.zeros(4))
+    target, lift, _, may_move = plan_push(in_front, puck, goal)
+    assert lift == LIFT_HIGH and not may_move  # on the wrong side: lift before crossing over
+    assert target[1] < puck[1]
+    again = plan_push(in_front, puck, goal)
+    np.testing.assert_array_equal(again[0], target)
+
+
+def test_inverse_kinematics_round_trips() -> None:
+    for xy in ([0.3, 0.1], [0.2, -0.15], [0.36, 0.0]):
+        q = scene.inverse_kinematics(np.array(xy), 0.3, 0.02, np.zeros(4))
+        np.testing.assert_allclose(scene.tool_xy(q), xy, atol=1e-9)
+        assert scene.paddle_yaw(q) % np.pi == pytest.approx(0.3 % np.pi)
+
+
+def test_operators_differ_between_episodes() -> None:
+    leads = {ScriptedTeleop(EpisodeSeeds.derive(0, i).teleop).style.lead for i in range(8)}
+    assert len(leads) == 8 and max(leads) - min(leads) > 0.004
+
+
+@pytest.mark.integration
+def test_teleop_succeeds_in_at_least_95_percent(env: SimEnv) -> None:
+    results = [_rollout(env, 0, i)[0] for i in range(40)]
+    successes = sum(r.success for r in results)  # type: ignore[attr-defined]
+    assert successes >= 38, f"{successes}/40 teleop episodes succeeded"
+
+
+@pytest.mark.integration
+def test_stale_observations_slow_the_operator_down(env: SimEnv) -> None:
+    fresh = [_rollout(env, 1, i)[0] for i in range(6)]
+    stale = [_rollout(env, 1, i, stale_seconds=0.2)[0] for i in range(6)]
+
+    def mean_time(results: list) -> float:
+        return float(np.mean([r.success_step or r.steps for r in results]))
+
+    assert mean_time(stale) > 1.5 * mean_time(fresh)
