@@ -96,6 +96,8 @@ def run_converter(recording: Path, mapping: Path, output: Path) -> dict[str, Any
         "process_wall_s": round(wall, 2),
         "timesteps_per_s": ticks / child["convert_s"],
         "peak_rss_mb": usage.ru_maxrss / 1024.0,  # Linux: kilobytes
+        "process_cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+        "cpu_ms_per_timestep": 1000.0 * child["convert_cpu_s"] / ticks,
     }
 
 
@@ -140,19 +142,32 @@ def bare_limit(jpegs: dict[str, list[bytes]], folder: Path) -> dict[str, Any]:
         threading.Thread(target=pipeline, args=(frames, folder / f"bare_{i}.mp4"))
         for i, frames in enumerate(jpegs.values())
     ]
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     ticks = min(len(f) for f in jpegs.values())
     return {
         "ticks": ticks,
         "wall_s": round(wall, 3),
         "timesteps_per_s": ticks / wall,
+        "cpu_ms_per_timestep": 1000.0 * cpu / ticks,
         "jpeg_decode_frames_per_s_one_thread": len(first) / decode_one_s,
         "mean_jpeg_bytes": float(np.mean([len(d) for d in first])),
+    }
+
+
+def _mean_limit(before: dict[str, Any], after: dict[str, Any], ticks: int) -> dict[str, Any]:
+    """The limit's figures averaged over its two runs, rates rescaled to ``ticks``."""
+    keys = ("timesteps_per_s", "cpu_ms_per_timestep", "jpeg_decode_frames_per_s_one_thread")
+    mean = {k: (before[k] + after[k]) / 2 for k in keys}
+    return {
+        **mean,
+        "ticks": ticks,
+        "runs": [before, after],
+        "mean_jpeg_bytes": before["mean_jpeg_bytes"],
     }
 
 
@@ -193,8 +208,12 @@ def main() -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="frtc-bench-convert-") as tmp:
         folder = Path(tmp)
         rec, mapping, write_s = write_recording(folder, duration)
-        convert = run_converter(rec, mapping, folder / "out")
-        limit = bare_limit(camera_jpegs(rec, convert["ticks"]), folder)
+        jpegs = camera_jpegs(rec, int(duration * 30))
+        before = bare_limit(jpegs, folder)  # the limit is measured around the converter run,
+        convert = run_converter(rec, mapping, folder / "out")  # so a busy machine hits both
+        after = bare_limit(jpegs, folder)
+        limit = _mean_limit(before, after, convert["ticks"])
+        del jpegs
         long_rec, long_mapping, long_write_s = write_recording(folder, duration * LONG_FACTOR)
         rec.unlink()
         long = run_converter(long_rec, long_mapping, folder / "out_long")
@@ -204,6 +223,9 @@ def main() -> dict[str, Any]:
         "convert_timesteps_per_s": round(convert["timesteps_per_s"], 2),
         "limit_timesteps_per_s": round(limit["timesteps_per_s"], 2),
         "convert_over_limit": round(convert["timesteps_per_s"] / limit["timesteps_per_s"], 3),
+        "convert_over_limit_cpu": round(
+            limit["cpu_ms_per_timestep"] / convert["cpu_ms_per_timestep"], 3
+        ),
         "peak_rss_mb": round(convert["peak_rss_mb"], 1),
         "peak_rss_mb_5x": round(long["peak_rss_mb"], 1),
         "rss_5x_over_1x": round(long["peak_rss_mb"] / convert["peak_rss_mb"], 3),
@@ -228,7 +250,9 @@ def _summary(f: dict[str, Any]) -> str:
             f"({c['ticks']} ticks in {c['convert_s']:.1f} s; imports {c['import_s']:.1f} s)",
             f"  decode+encode      {lim['timesteps_per_s']:8.2f} timesteps/s (the limit; "
             f"JPEG decode alone {lim['jpeg_decode_frames_per_s_one_thread']:.0f} frames/s)",
-            f"  convert / limit    {f['convert_over_limit']:8.3f}   (target >= 0.8)",
+            f"  convert / limit    {f['convert_over_limit']:8.3f}   (target >= 0.8); by CPU time "
+            f"{f['convert_over_limit_cpu']:.3f} ({lim['cpu_ms_per_timestep']:.1f} vs "
+            f"{c['cpu_ms_per_timestep']:.1f} ms CPU per timestep)",
             f"  peak RSS           {f['peak_rss_mb']:8.1f} MB; {LONG_FACTOR}x longer "
             f"{f['peak_rss_mb_5x']:.1f} MB, ratio {f['rss_5x_over_1x']:.3f} (target <= 1.5)",
         ]
@@ -242,11 +266,14 @@ def _child(recording: str, mapping: str, output: str, report: str, timing: str) 
     from frtc_data.cli.main import main as frtc_data_main
 
     import_s = time.perf_counter() - started
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     argv = ["convert", recording, "--mapping", mapping, "--output", output]
     code = frtc_data_main([*argv, "--report", report, "--quiet"])
     convert_s = time.perf_counter() - started
-    Path(timing).write_text(json.dumps({"convert_s": convert_s, "import_s": import_s}))
+    cpu_s = time.process_time() - cpu_started
+    Path(timing).write_text(
+        json.dumps({"convert_s": convert_s, "import_s": import_s, "convert_cpu_s": cpu_s})
+    )
     return code
 
 

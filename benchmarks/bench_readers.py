@@ -63,11 +63,11 @@ def _reference(path: Path, decode: bool) -> int:
             if decode:
                 return sum(1 for _ in reader.iter_decoded_messages(log_time_order=True))
             return sum(1 for _ in reader.iter_messages(log_time_order=True))
-    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as bag:
         n = 0
-        for connection, _, raw in reader.messages():
+        for connection, _, raw in bag.messages():
             if decode:
-                reader.deserialize(raw, connection.msgtype)
+                bag.deserialize(raw, connection.msgtype)
             n += 1
         return n
 

@@ -14,7 +14,7 @@ settings). Figures, all measured in this process:
   is generous: it skips video seeks and uses the cheapest encoder.
 - ``scaling``: the sampler on a 10x larger cache: tuples/s relative to the base cache and
   the growth of anonymous resident memory (``RssAnon``; memmapped file pages are the page
-  cache, not the process's memory) over 30 batches.
+  cache, not the process's memory) over 3 x 30 batches.
 """
 
 from __future__ import annotations
@@ -148,10 +148,12 @@ def scaling(small: LatentCache, large: LatentCache, batches: int) -> dict[str, f
         sampler = DelaySampler(cache, d_max=D_MAX, chunk_size=CHUNK, seed=1)
         sampler.batch(BATCH)
         before = _rss_anon_kib()
-        start = time.perf_counter()
-        for _ in range(batches):
-            sampler.batch(BATCH)
-        out[f"{name}_tuples_per_s"] = batches * BATCH / (time.perf_counter() - start)
+
+        def run(sampler: DelaySampler = sampler) -> None:
+            for _ in range(batches):
+                sampler.batch(BATCH)
+
+        out[f"{name}_tuples_per_s"] = batches * BATCH / _best(run)
         out[f"{name}_rss_anon_growth_mib"] = (_rss_anon_kib() - before) / 1024
         out[f"{name}_cache_gib"] = sum(p.stat().st_size for p in cache.root.rglob("*.npy")) / 2**30
     out["large_over_base_tuples"] = out["large_tuples_per_s"] / out["base_tuples_per_s"]

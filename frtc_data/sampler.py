@@ -13,6 +13,7 @@ numpy fancy indexing on the memmaps; bfloat16 latents are decoded.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,58 @@ class TupleIndex:
     committed_mask: np.ndarray
     chunk_rows: np.ndarray
     chunk_pad: np.ndarray
+
+
+class BufferPool:
+    """Output arrays reused once nothing refers to them any more.
+
+    A fresh 100 MB batch costs more in page faults than the gather itself; an array whose
+    only owner is the pool (no tensor or view of it is alive) is handed out again.
+    """
+
+    def __init__(self, per_shape: int = 3) -> None:
+        self.per_shape = per_shape
+        self._arrays: dict[tuple[Any, ...], list[np.ndarray]] = {}
+
+    def get(self, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
+        """An uninitialised array of ``shape``/``dtype`` that no live tensor shares."""
+        pool = self._arrays.setdefault((shape, dtype.str), [])
+        for arr in pool:
+            if sys.getrefcount(arr) <= 3:  # the pool's list, ``arr`` and the call itself
+                return arr
+        arr = np.empty(shape, dtype)
+        if len(pool) < self.per_shape:
+            pool.append(arr)
+        return arr
+
+
+def decode_rows(
+    memmap: np.ndarray,
+    rows: np.ndarray,
+    dest: np.ndarray,
+    *,
+    bf16: bool,
+    scratch: dict[tuple[Any, ...], np.ndarray],
+    block: int = 4,
+) -> None:
+    """``dest[i] = float32(memmap[rows[i]])`` in cache-sized blocks (gather + decode fused).
+
+    ``memmap`` holds float16 or bfloat16 bits (uint16); ``dest`` is float32 ``[n, T, D]``.
+    """
+    key = (block, *memmap.shape[1:], memmap.dtype.str)
+    if key not in scratch:
+        scratch[key] = np.empty((block, *memmap.shape[1:]), memmap.dtype)
+    buf = scratch[key]
+    for lo in range(0, rows.size, block):
+        part = rows[lo : lo + block]
+        tmp = buf[: part.size]
+        np.take(memmap, part, axis=0, out=tmp, mode="clip")  # "clip": unbuffered
+        src = (
+            torch.from_numpy(tmp.view(np.int16)).view(torch.bfloat16)
+            if bf16
+            else torch.from_numpy(tmp)
+        )
+        torch.from_numpy(dest[lo : lo + part.size]).copy_(src)  # vectorised upcast
 
 
 def _positive(name: str, value: int) -> int:
@@ -98,6 +151,8 @@ class DelaySampler:
             self.cache.camera(key)  # raises a clear error for an unknown camera
         self._set_episodes(episodes)
         self._build_tables()
+        self._pool = BufferPool()
+        self._scratch: dict[tuple[Any, ...], np.ndarray] = {}
         self.epoch = 0
         self.step = 0
 
@@ -168,13 +223,17 @@ class DelaySampler:
         )  # fmt: skip
 
     def _latents(self, key: str, rows: np.ndarray) -> torch.Tensor:
-        """Gather ``rows`` of one camera: ``[n] -> [n, T, D]`` torch."""
-        raw = self.cache.latents[key][rows]
-        if self.cache.camera(key).dtype == "bfloat16":
-            out = torch.from_numpy(raw.view(np.int16)).view(torch.bfloat16)
-        else:
-            out = torch.from_numpy(raw)
-        return out.float() if self.latent_output == "float32" else out
+        """Gather ``rows`` of one camera: ``[n] -> [n, T, D]`` torch (see class doc)."""
+        memmap = self.cache.latents[key]
+        bf16 = self.cache.camera(key).dtype == "bfloat16"
+        if self.latent_output == "native":
+            raw = self._pool.get((rows.size, *memmap.shape[1:]), memmap.dtype)
+            np.take(memmap, rows, axis=0, out=raw, mode="clip")
+            out = torch.from_numpy(raw.view(np.int16) if bf16 else raw)
+            return out.view(torch.bfloat16) if bf16 else out
+        dest = self._pool.get((rows.size, *memmap.shape[1:]), np.dtype(np.float32))
+        decode_rows(memmap, rows, dest, bf16=bf16, scratch=self._scratch)
+        return torch.from_numpy(dest)
 
     def gather(self, index: TupleIndex) -> dict[str, Any]:
         """Read the rows of ``index`` from the memmaps into a batch dict (see class doc)."""

@@ -31,19 +31,26 @@ CASES = [
 ]
 
 
-def _convert(
-    conformance_dir: Path, tmp_path: Path, mapping: str, rec: str
-) -> tuple[dict, LeRobotDataset]:
-    out = tmp_path / "ds"
-    spec = load_mapping(conformance_dir / "mappings" / f"{mapping}.yaml")
-    report = convert([conformance_dir / rec], spec, out, ConvertOptions(progress=False))
-    return report, LeRobotDataset("frtc/conformance", root=out, video_backend="pyav")
+@pytest.fixture(scope="module")
+def converted(conformance_dir: Path, tmp_path_factory: pytest.TempPathFactory):
+    """Convert each (mapping, recording) once per module: ``get(mapping, rec) -> (report, ds)``."""
+    done: dict[tuple[str, str], tuple[dict, LeRobotDataset]] = {}
+
+    def get(mapping: str, rec: str) -> tuple[dict, LeRobotDataset]:
+        if (mapping, rec) not in done:
+            out = tmp_path_factory.mktemp(mapping) / "ds"
+            spec = load_mapping(conformance_dir / "mappings" / f"{mapping}.yaml")
+            report = convert([conformance_dir / rec], spec, out, ConvertOptions(progress=False))
+            ds = LeRobotDataset("frtc/conformance", root=out, video_backend="pyav")
+            done[(mapping, rec)] = (report, ds)
+        return done[(mapping, rec)]
+
+    return get
 
 
 @pytest.mark.parametrize(("mapping", "rec", "state", "action", "fps", "seconds", "frames"), CASES)
 def test_conformance_mapping_converts(
-    conformance_dir: Path,
-    tmp_path: Path,
+    converted,
     mapping: str,
     rec: str,
     state: int,
@@ -52,7 +59,7 @@ def test_conformance_mapping_converts(
     seconds: float | None,
     frames: int | None,
 ) -> None:
-    report, ds = _convert(conformance_dir, tmp_path, mapping, rec)
+    report, ds = converted(mapping, rec)
     assert ds.fps == fps
     assert tuple(ds.meta.features["observation.state"]["shape"]) == (state,)
     assert tuple(ds.meta.features["action"]["shape"]) == (action,)
@@ -69,15 +76,15 @@ def test_conformance_mapping_converts(
         assert acc["messages"] == acc["used"] + sum(acc["unused"].values())
 
 
-def test_nav2_reports_the_header_log_skew(conformance_dir: Path, tmp_path: Path) -> None:
-    report, _ = _convert(conformance_dir, tmp_path, "nav2_odom", "evo/nav2_turtlebot.mcap")
+def test_nav2_reports_the_header_log_skew(converted) -> None:
+    report, _ = converted("nav2_odom", "evo/nav2_turtlebot.mcap")
     stream = report["episodes"][0]["streams"][0]
     assert stream["clock"] == "header"
     assert abs(abs(stream["skew_ms"]["median"]) / 1e3 - 1.78e9) < 0.01e9
 
 
-def test_pr2_bayer_is_demosaiced_without_colour_cast(conformance_dir: Path, tmp_path: Path) -> None:
-    _, ds = _convert(conformance_dir, tmp_path, "pr2_stereo_bayer", "jsk/test-button-light.bag")
+def test_pr2_bayer_is_demosaiced_without_colour_cast(converted) -> None:
+    _, ds = converted("pr2_stereo_bayer", "jsk/test-button-light.bag")
     assert tuple(ds.meta.features["observation.images.left"]["shape"]) == (480, 640, 3)
     rgb = ds[5]["observation.images.left"].numpy().reshape(3, -1).mean(axis=1)
     red, green, blue = rgb

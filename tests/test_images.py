@@ -268,6 +268,15 @@ def test_compressed_depth_32fc1_inverse_depth_quantisation():
     assert np.all(np.abs(out.astype(float) - expected) <= 0.01 * expected + 1)
 
 
+def test_png_compressed_16uc1_stays_depth():
+    depth = np.array([[0, 700, 1500], [65535, 3, 4000]], np.uint16)
+    msg = ros_compressed(encode(".png", depth), "16UC1; png compressed mono16")
+    assert is_depth_image(COMPRESSED, msg)
+    out = decode_image(COMPRESSED, msg)
+    assert out.dtype == np.uint16
+    np.testing.assert_array_equal(out, depth)
+
+
 def test_compressed_depth_without_png_is_a_user_error():
     msg = ros_compressed(b"\x00" * 40, "16UC1; compressedDepth")
     with pytest.raises(FrtcUserError, match="compressedDepth"):

@@ -28,11 +28,14 @@ FRAME_HW = (24, 40)
 REAL = os.environ.get("FRTC_PI05_CHECKPOINT")
 
 
-@pytest.fixture(scope="module", params=["tiny", "real"] if REAL else ["tiny"])
-def checkpoint(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if request.param == "real":
-        return Path(str(REAL))
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return build_tiny_pi05(tmp_path_factory.mktemp("pi05") / "pretrained_model")
+
+
+@pytest.fixture(scope="module", params=["tiny", "real"] if REAL else ["tiny"])
+def checkpoint(request: pytest.FixtureRequest, tiny: Path) -> Path:
+    return Path(str(REAL)) if request.param == "real" else tiny
 
 
 @pytest.fixture(scope="module")
@@ -171,17 +174,15 @@ def test_registered_encoder_matches_policy_encode(checkpoint: Path, backend) -> 
     assert ident.config["grid"] == list(encoder.grid)
 
 
-def test_tiny_model_has_the_documented_layout(tmp_path: Path) -> None:
-    folder = build_tiny_pi05(tmp_path / "tiny")
-    encoder = build_encoder("pi05", folder, device="cpu")
+def test_tiny_model_has_the_documented_layout(tiny: Path) -> None:
+    encoder = build_encoder("pi05", tiny, device="cpu")
     assert encoder.grid == (4, 4) and encoder.dim == 32
     assert encoder.cameras == list(DEFAULT_CAMERAS)
 
 
-def test_bfloat16_runs_and_stays_close(tmp_path: Path) -> None:
-    folder = build_tiny_pi05(tmp_path / "tiny")
-    full = build_policy("pi05", folder, device="cpu")
-    half = build_policy("pi05", folder, device="cpu", dtype="bfloat16")
+def test_bfloat16_runs_and_stays_close(tiny: Path) -> None:
+    full = build_policy("pi05", tiny, device="cpu")
+    half = build_policy("pi05", tiny, device="cpu", dtype="bfloat16")
     frames, state, noise = make_inputs(full, 8)
     chunk = half.sample(half.encode(frames), state, noise)
     reference = full.sample(full.encode(frames), state, noise)
@@ -218,11 +219,32 @@ def test_user_errors_name_the_problem(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_cuda_matches_cpu(tmp_path: Path) -> None:
-    folder = build_tiny_pi05(tmp_path / "tiny")
-    cpu = build_policy("pi05", folder, device="cpu")
-    gpu = build_policy("pi05", folder, device="cuda", dtype="bfloat16")
+def test_cuda_matches_cpu(tiny: Path) -> None:
+    cpu = build_policy("pi05", tiny, device="cpu")
+    gpu = build_policy("pi05", tiny, device="cuda", dtype="bfloat16")
     frames, state, noise = make_inputs(cpu, 10)
     reference = cpu.sample(cpu.encode(frames), state, noise)
     chunk = gpu.sample(gpu.encode(frames), state, noise).cpu()
     assert (chunk - reference).abs().max() < 0.25 * reference.abs().max()
+
+
+def test_empty_cameras_are_filled_as_lerobot_does(tmp_path: Path) -> None:
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+
+    folder = build_tiny_pi05(tmp_path / "tiny", cameras=DEFAULT_CAMERAS[:1])
+    config = json.loads((folder / "config.json").read_text())
+    config["empty_cameras"] = 1
+    (folder / "config.json").write_text(json.dumps(config))
+    backend = build_policy("pi05", folder, device="cpu", task="stack")
+    assert backend.cameras == list(DEFAULT_CAMERAS[:1])
+    with pi05_construction(tiny_spec(folder)):
+        policy = PI05Policy.from_pretrained(folder)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
+    frames, state, noise = make_inputs(backend, 11)
+    reference = post(
+        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "stack")), noise=noise)
+    )
+    torch.testing.assert_close(
+        backend.sample(backend.encode(frames), state, noise), reference, rtol=1e-5, atol=1e-5
+    )

@@ -244,9 +244,9 @@ def test_msg_dir_supplies_missing_service_event_types(
 
 
 def test_unknown_topic_names_the_closest(conformance_dir: Path) -> None:
-    with open_recording(conformance_dir / "evo/nav2_turtlebot.mcap") as rec:
-        with pytest.raises(FrtcUserError, match="did you mean '/odom'"):
-            list(rec.messages(["/odm"]))
+    path = conformance_dir / "evo/nav2_turtlebot.mcap"
+    with open_recording(path) as rec, pytest.raises(FrtcUserError, match="did you mean '/odom'"):
+        list(rec.messages(["/odm"]))
 
 
 def test_no_messages_bag_is_empty_not_an_error(conformance_dir: Path) -> None:

@@ -100,14 +100,14 @@ def test_missing_path_and_empty_folder(tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match="does not exist"):
         open_recording(tmp_path / "nope.mcap")
     (tmp_path / "bag").mkdir()
-    with pytest.raises(RecordingError, match="no metadata.yaml and no .db3 or .mcap"):
+    with pytest.raises(RecordingError, match=r"no metadata\.yaml and no \.db3 or \.mcap"):
         open_recording(tmp_path / "bag")
 
 
 def test_old_bag_version_is_named(tmp_path: Path) -> None:
     path = tmp_path / "old.bag"
     path.write_bytes(b"#ROSBAG V1.2\n" + b"\0" * 64)
-    with pytest.raises(RecordingError, match="V1.2"):
+    with pytest.raises(RecordingError, match=r"V1\.2"):
         open_recording(path)
 
 
@@ -117,9 +117,11 @@ def test_corrupt_chunk_is_a_recording_error(conformance_dir: Path, tmp_path: Pat
     data[6000:6400] = b"\xa5" * 400
     path = tmp_path / "corrupt.bag"
     path.write_bytes(bytes(data))
-    with open_recording(path) as rec:
-        with pytest.raises(RecordingError, match="corrupt: the chunk at byte"):
-            list(rec.messages())
+    with (
+        open_recording(path) as rec,
+        pytest.raises(RecordingError, match="corrupt: the chunk at byte"),
+    ):
+        list(rec.messages())
 
 
 def test_corrupt_mcap_summary(conformance_dir: Path, tmp_path: Path) -> None:
@@ -139,5 +141,15 @@ def test_metadata_listing_a_missing_file(conformance_dir: Path, tmp_path: Path) 
     shutil.copytree(conformance_dir / "rosbag2/mcap_wbag", folder)
     (folder / "wbag_2.mcap").chmod(0o644)
     (folder / "wbag_2.mcap").unlink()
-    with pytest.raises(RecordingError, match="wbag_2.mcap, which is missing"):
+    with pytest.raises(RecordingError, match=r"wbag_2\.mcap, which is missing"):
         open_recording(folder)
+
+
+def test_sqlite_file_that_is_not_a_bag(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "other.db3"
+    with sqlite3.connect(path) as conn:
+        conn.execute("CREATE TABLE things (id INTEGER PRIMARY KEY)")
+    with pytest.raises(RecordingError, match="not a rosbag2 bag"):
+        open_recording(path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -138,7 +139,7 @@ def test_msg_dir_layouts(tmp_path: Path, layout: str) -> None:
     bag = _custom_bag_without_definitions(tmp_path)
     with open_recording(bag) as rec:
         assert not rec.topics()["/gripper"].definition_found
-        with pytest.raises(FrtcUserError, match="rig_msgs/msg/Gripper.*--msg-dir"):
+        with pytest.raises(FrtcUserError, match=r"rig_msgs/msg/Gripper.*--msg-dir"):
             next(iter(rec.messages())).decode()
     msg_file = tmp_path / "defs" / layout
     msg_file.parent.mkdir(parents=True)
@@ -153,3 +154,45 @@ def test_msg_dir_must_exist(tmp_path: Path) -> None:
     bag = _custom_bag_without_definitions(tmp_path)
     with pytest.raises(FrtcUserError, match="--msg-dir"):
         open_recording(bag, msg_dirs=[tmp_path / "missing"])
+
+
+@pytest.mark.parametrize("with_index", [True, False])
+def test_sqlite_rows_out_of_time_order(tmp_path: Path, with_index: bool) -> None:
+    """Rows stored out of log-time order still stream sorted (ties in row order)."""
+    bag = tmp_path / "shuffled"
+    stamps = [50, 10, 30, 10, 40, 20, 30, 60]
+    with RecordingWriter(bag, "ros2-sqlite3") as writer:
+        for i in range(len(stamps)):
+            writer.write("/s", "std_msgs/msg/String", 1 + i, {"data": f"m{i}"})
+    db = next(bag.glob("*.db3"))
+    with sqlite3.connect(db) as conn:
+        for row_id, stamp in enumerate(stamps, start=1):
+            conn.execute("UPDATE messages SET timestamp = ? WHERE id = ?", (stamp, row_id))
+        if not with_index:
+            conn.execute("DROP INDEX IF EXISTS timestamp_idx")
+    with open_recording(bag) as rec:
+        got = [(m.log_time_ns, m.decode().data) for m in rec.messages()]
+        assert (rec.start_ns(), rec.end_ns()) == (10, 60)
+    expected = sorted(((t, f"m{i}") for i, t in enumerate(stamps)), key=lambda x: x[0])
+    assert got == expected
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3", "mcap"])
+def test_memory_stays_bounded(tmp_path: Path, fmt: str) -> None:
+    """Streaming 12.8 MB of payloads holds a few chunks, not the recording."""
+    path = recording_path(tmp_path, fmt)
+    payload = np.random.default_rng(0).integers(0, 256, 64 * 1024, dtype=np.uint8)
+    with RecordingWriter(path, fmt, chunk_size=256 * 1024) as writer:
+        for i in range(200):
+            stamp = {"sec": 1, "nanosec": i}
+            msg = {"header": {"stamp": stamp, "frame_id": "c"}, "format": "jpeg", "data": payload}
+            writer.write("/cam", "sensor_msgs/msg/CompressedImage", 1000 + i, msg)
+    tracemalloc.start()
+    try:
+        with open_recording(path) as rec:
+            count = sum(len(m.raw) for m in rec.messages())
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert count >= 200 * 64 * 1024
+    assert peak < 3 * 1024 * 1024, f"peak {peak / 1e6:.1f} MB while streaming 12.8 MB"

@@ -24,7 +24,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.recording import RECORDING_FORMATS, RecordingWriter
 
 T0 = 1_700_000_000_000_000_000
-CUSTOM_MSG = "float64 level\nstring label\nint32[3] counts\n"
+CUSTOM_MSG = "float64 level\nstring label\nint32[3] counts\ntime seen\n"
 IMAGE = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
 
 
@@ -66,7 +66,7 @@ def _messages() -> list[tuple[str, str, int, dict[str, Any]]]:
                 "header": header, "twist": {"linear": {"x": 0.1 * i}, "angular": {"z": -0.5}},
             }),
             ("/custom", "my_pkg/msg/Level", log, {
-                "level": 0.75 + i, "label": "lvl", "counts": [i, 2, 3],
+                "level": 0.75 + i, "label": "lvl", "counts": [i, 2, 3], "seen": stamp,
             }),
         ]  # fmt: skip
     return out
@@ -197,6 +197,17 @@ def _check_message(topic: str, msg: dict[str, Any], got: Any, fmt: str) -> None:
         assert _get(got, "level") == msg["level"]
         assert _get(got, "label") == "lvl"
         assert list(_get(got, "counts")) == msg["counts"]
+        assert _time_ns(_get(got, "seen")) == msg["seen"]
+
+
+def _time_ns(value: Any) -> int:
+    """A time field in any format's layout (ROS 2, genpy ROS 1, protobuf, JSON) -> ns."""
+    if isinstance(value, dict):
+        return value["sec"] * 10**9 + value["nsec"]
+    for sec, nsec in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos")):
+        if hasattr(value, sec):
+            return getattr(value, sec) * 10**9 + getattr(value, nsec)
+    raise AssertionError(f"not a time: {value!r}")
 
 
 def _bytes(value: Any, fmt: str) -> bytes:
@@ -307,6 +318,8 @@ def test_errors_name_the_problem(tmp_path: Path) -> None:
         with pytest.raises(FrtcUserError, match="must be a float64"):
             writer.write("/f", "std_msgs/msg/Float64", 3, {"data": "high"})
     assert writer.counts == {"/s": 1}
+    with pytest.raises(FrtcUserError, match="already closed"):
+        writer.write("/s", "std_msgs/msg/String", 9, {"data": "late"})
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
@@ -318,10 +331,10 @@ def test_exception_inside_with_removes_partial_output(tmp_path: Path, fmt: str) 
     assert not path.exists()
 
 
-def test_ros1_style_type_names_and_int_stamps_are_accepted(tmp_path: Path) -> None:
+def test_ros1_style_type_names_numpy_log_times_and_int_stamps_are_accepted(tmp_path: Path) -> None:
     path = tmp_path / "r.bag"
     with RecordingWriter(path, "ros1") as writer:
-        writer.write("/j", "sensor_msgs/JointState", 5, {"header": {"stamp": T0 + 7}})
+        writer.write("/j", "sensor_msgs/JointState", np.int64(5), {"header": {"stamp": T0 + 7}})
     ((topic, msgtype, log, msg),) = _read(path, "ros1")
     assert (topic, msgtype, log) == ("/j", "sensor_msgs/msg/JointState", 5)
     assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == T0 + 7

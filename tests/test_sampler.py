@@ -156,3 +156,15 @@ def test_worker_dataset_reproduces_the_sampler_stream(cache: LatentCache) -> Non
     assert len(got) == 5
     for step, frames in enumerate(got, start=1):
         assert torch.equal(frames, ref.draw(4, step)["frame_index"])
+
+
+def test_reused_buffers_never_overwrite_a_live_batch(cache: LatentCache) -> None:
+    sampler = DelaySampler(cache, d_max=3, chunk_size=2, seed=9)
+    kept = [sampler.batch(16) for _ in range(6)]  # more live batches than the pool holds
+    for step, batch in enumerate(kept):
+        again = sampler.draw(16, step)
+        assert torch.equal(batch["z_stale"][CAM], again["z_stale"][CAM])
+        assert torch.equal(batch["z_init"][CAM], again["z_init"][CAM])
+    first = sampler.batch(16)["z_future"][CAM].clone()
+    del kept
+    assert torch.equal(sampler.draw(16, 6)["z_future"][CAM], first)

@@ -123,3 +123,37 @@ def test_cameras_show_the_puck_and_goal_and_follow_it() -> None:
         moved[5] += 0.08  # puck x: 8 cm further from the arm
         after = _red_centroid(sim.reset(initial_state=moved).images["scene"])
         assert np.linalg.norm(after - before) > 3.0  # pixels
+
+
+def test_as_frame_uses_the_dataset_keys() -> None:
+    with SimEnv(SimConfig(image_size=(16, 16))) as sim:
+        frame = sim.reset(seed=0).as_frame()
+    assert set(frame) == {
+        "observation.state",
+        "observation.images.scene",
+        "observation.images.wrist",
+    }
+    assert frame["observation.state"].dtype == np.float32
+
+
+def test_jpeg_observations_match_what_the_recorder_stores() -> None:
+    with SimEnv(SimConfig()) as raw, SimEnv(SimConfig(jpeg_quality=90)) as jpeg:
+        a = raw.reset(seed=4).images["wrist"].astype(int)
+        b = jpeg.reset(seed=4).images["wrist"].astype(int)
+    assert a.shape == b.shape and 0 < np.abs(a - b).mean() < 4
+
+
+def test_success_needs_the_puck_held_in_the_goal() -> None:
+    config = SimConfig(render=False, hold_time_s=0.2)
+    with SimEnv(config) as sim:
+        vector = sim.initial_state
+        vector[8:10] = vector[5:7] + np.array(
+            [0.01, 0.0]
+        )  # goal 1 cm from the puck: already inside
+        sim.reset(initial_state=vector)
+        hold = sim.initial_state[1:5]
+        flags = [sim.step(hold).success for _ in range(config.hold_steps)]
+    assert flags[-1] and not any(flags[:-1])
+    with SimEnv(SimConfig(render=False, success_radius=0.005)) as strict:
+        strict.reset(initial_state=vector)
+        assert not any(strict.step(hold).success for _ in range(30))

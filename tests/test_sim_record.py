@@ -138,3 +138,28 @@ def test_cli_records_and_refuses_to_overwrite(
     assert len(err) == 1 and "--overwrite" in err[0]
     assert frtc_data(["record-sim", "--episodes", "0", "--output", str(out)]) == 2
     assert frtc_data([*argv, "--size", "2", "2"]) == 2
+
+
+@pytest.mark.integration
+def test_broken_gl_backend_is_one_line_and_physics_still_works(tmp_path: Path) -> None:
+    import ctypes.util
+    import os
+    import subprocess
+    import sys
+
+    if ctypes.util.find_library("OSMesa") is not None:
+        pytest.skip("OSMesa is installed here: no broken backend to try")
+    env = {**os.environ, "MUJOCO_GL": "osmesa"}
+    env.pop("PYOPENGL_PLATFORM", None)
+    script = (
+        "import sys\n"
+        "from frtc_data.cli.main import main\n"
+        "from frtc_data.sim import SimConfig, SimEnv\n"
+        "SimEnv(SimConfig(render=False)).reset(seed=0)\n"
+        f"sys.exit(main(['record-sim', '--episodes', '1', '--output', {str(tmp_path)!r}]))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert "MUJOCO_GL='osmesa'" in lines[-1] and "Traceback" not in done.stderr
+    assert not list(tmp_path.glob("episode_*"))

@@ -271,3 +271,25 @@ def test_cache_latents_with_smolvla_feeds_the_policy(tmp_path: Path) -> None:
     torch.testing.assert_close(
         from_cache, policy.sample({front: expected[:3]}, state, noise), rtol=0.02, atol=0.02
     )
+
+
+def test_empty_cameras_are_filled_as_lerobot_does(tiny: Path, tmp_path: Path) -> None:
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+    folder = tmp_path / "with-empty"
+    shutil.copytree(tiny, folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["empty_cameras"] = 1
+    (folder / "config.json").write_text(json.dumps(config))
+    backend = build_policy("smolvla", folder, device="cpu", task="stack")
+    assert backend.cameras == list(DEFAULT_CAMERAS)
+    policy = SmolVLAPolicy.from_pretrained(folder)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
+    frames, state, noise = make_inputs(backend, 11)
+    reference = post(
+        policy.predict_action_chunk(pre(lerobot_batch(frames, state, "stack")), noise=noise)
+    )
+    torch.testing.assert_close(
+        backend.sample(backend.encode(frames), state, noise), reference, rtol=1e-5, atol=1e-5
+    )

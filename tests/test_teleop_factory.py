@@ -171,6 +171,11 @@ def test_truth_timing_follows_the_spec() -> None:
         lag = stream.log_ns - stream.header_ns - 0.02 * NS
         assert lag.min() >= 0 and lag.max() <= 0.004 * NS
         assert np.all(np.diff(stream.log_ns) >= 0)
+    late = build_truth(standard_spec(camera_extra_skew_s=0.03), "mcap", Path("unused.mcap"))
+    cam_late = late["/front/image_raw/compressed"]
+    assert (cam_late.log_ns - cam_late.header_ns).min() >= 0.035 * NS
+    joints = late["/follower/joint_states"]
+    assert (joints.log_ns - joints.header_ns).max() <= 0.007 * NS
     leader = truth["/leader/joint_states"]
     assert leader.position is not None and leader.position.shape == (100, 6)
     assert arm.joint_names[0] == "follower_joint_0"
@@ -316,3 +321,13 @@ def test_same_content_in_every_format(tmp_path: Path, fmt: str) -> None:
         else:
             decoded = [decode_sample_index(_frame(r[3], fmt, kinds[topic])) for r in rows]
             assert decoded == stream.sample.tolist(), topic
+
+
+def test_threaded_rendering_writes_the_same_bytes(tmp_path: Path) -> None:
+    cameras = (CameraSpec("a", 48, 64, "jpeg"), CameraSpec("b", 48, 64, "rgb8"),
+               CameraSpec("c", 48, 64, "png", texture=10))  # fmt: skip
+    spec = standard_spec(duration_s=0.5, cameras=cameras, duplicates=1, out_of_order=1)
+    one = write_teleop_recording(tmp_path / "one.mcap", "mcap", spec, workers=1)
+    three = write_teleop_recording(tmp_path / "three.mcap", "mcap", spec, workers=3)
+    assert one.message_count == three.message_count > 0
+    assert (tmp_path / "one.mcap").read_bytes() == (tmp_path / "three.mcap").read_bytes()

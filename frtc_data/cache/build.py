@@ -96,6 +96,7 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     if not ranks.is_main:
         prepare_output(root, manifest, lambda: {})  # validates; rank 0 created it
     done = completed_episodes(root)
+    distributed.barrier(ranks)  # every rank has read the same markers before any writes more
     pending = [e for e in source.episodes if e.index not in done]
     mine = distributed.shard(pending, ranks)
     frames, loop_started = 0, time.perf_counter()

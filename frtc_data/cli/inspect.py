@@ -21,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         dest="msg_dirs",
+        metavar="DIR",
         help="folder of .msg definitions for types the recording lacks (repeatable)",
     )
     parser.add_argument("--json", action="store_true", help="print machine-readable JSON")

@@ -178,9 +178,17 @@ class Extractor:
         self.names: list[str] = []
         self._index: np.ndarray | None = None
         self._width: int | None = None
+        self._leaves: list[_Leaf] | None = None  # compiled from the first message
 
     def extract(self, payload: Any) -> np.ndarray:
         """The source's flat float32 vector ``[n]`` of one message."""
+        if self._leaves is not None:
+            fast = _read_leaves(payload, self._leaves, self._width or 0)
+            if fast is not None:
+                return fast if self._index is None else fast[self._index]
+        return self._extract_slow(payload)
+
+    def _extract_slow(self, payload: Any) -> np.ndarray:
         paths = self.fields or ("",)
         parts = []
         for path in paths:
@@ -198,6 +206,7 @@ class Extractor:
 
     def _first(self, payload: Any, values: np.ndarray, names: list[str]) -> None:
         self._width = int(values.size)
+        self._leaves = _compile(payload, self.fields)
         names = _joint_names(payload, self.fields, values.size) or names
         if self.select is None:
             self.names = names
@@ -236,3 +245,74 @@ def _joint_names(payload: Any, fields: tuple[str, ...], size: int) -> list[str] 
         suffix = f".{leaf}" if len(fields) > 1 else ""
         names.extend(f"{n}{suffix}" for n in joint)
     return names if len(names) == size else None
+
+
+_Leaf = tuple[tuple[str, ...], int]  # (attribute path, size; 0 = a scalar)
+
+
+def _compile(payload: Any, fields: tuple[str, ...]) -> list[_Leaf] | None:
+    """The scalar/array leaves a message's fields flatten to, or None when not compilable."""
+    leaves: list[_Leaf] = []
+    for path in fields or ("",):
+        parts = tuple(p for p in path.split(".") if p)
+        value = payload
+        for part in parts:
+            value = get_member(value, part)
+        if not _leaves_of(value, parts, leaves):
+            return None
+    return leaves
+
+
+def _leaves_of(value: Any, parts: tuple[str, ...], out: list[_Leaf]) -> bool:
+    """Append the leaves of ``value`` (mirrors :func:`flatten`); False for lists of messages."""
+    if isinstance(value, bool | int | float | np.number | np.bool_):
+        out.append((parts, 0))
+        return True
+    if isinstance(value, np.ndarray | bytes | bytearray | list | tuple):
+        items = value if isinstance(value, np.ndarray | bytes | bytearray) else np.asarray(value)
+        if isinstance(items, np.ndarray) and items.dtype.kind not in "biuf":
+            return False
+        out.append((parts, len(items) if not isinstance(items, np.ndarray) else int(items.size)))
+        return out[-1][1] > 0
+    if not (isinstance(value, dict) or _is_message(value)):
+        return False
+    inner = _unwrap(value)
+    if inner is not None:
+        return _leaves_of(inner[1], (*parts, inner[0]), out)
+    for required, members in _GEOMETRY:
+        if all(get_member(value, m) is not None for m in required):
+            return all(_leaves_of(get_member(value, m), (*parts, m), out) for m in members)
+    axes = _XYZW if get_member(value, "w") is not None else _XYZ
+    if all(isinstance(get_member(value, a), int | float | np.number) for a in axes):
+        out.extend(((*parts, a), 0) for a in axes)
+        return True
+    return False
+
+
+def _read_leaves(payload: Any, leaves: list[_Leaf], width: int) -> np.ndarray | None:
+    """Fast extraction along compiled leaves -> float32 ``[width]``; None if the shape changed."""
+    out = np.empty(width, dtype=np.float32)
+    pos = 0
+    for parts, size in leaves:
+        value = payload
+        for part in parts:
+            value = value.get(part) if isinstance(value, dict) else getattr(value, part, None)
+        if size == 0:
+            if not isinstance(value, bool | int | float | np.number | np.bool_):
+                return None
+            out[pos] = value
+            pos += 1
+            continue
+        if isinstance(value, bytes | bytearray):
+            arr = np.frombuffer(value, dtype=np.uint8)
+        elif isinstance(value, np.ndarray):
+            arr = value.reshape(-1)
+        elif isinstance(value, list | tuple):
+            arr = np.asarray(value)
+        else:
+            return None
+        if arr.size != size or arr.dtype.kind not in "biuf":
+            return None
+        out[pos : pos + size] = arr
+        pos += size
+    return out if pos == width else None

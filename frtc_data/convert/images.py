@@ -109,8 +109,7 @@ def decode_image(
 def is_depth_image(msgtype: str, payload: Any) -> bool:
     """True when ``decode_image`` returns depth for this message (reads no pixels)."""
     if _type_kind(msgtype) == "compressed":
-        fmt = str(_get(payload, "format") or "").lower()
-        return "compresseddepth" in fmt
+        return _compressed_is_depth(str(_get(payload, "format") or ""))
     return _raw_spec(payload).depth
 
 
@@ -148,6 +147,11 @@ def _decode_compressed(payload: Any) -> np.ndarray:
     data = _bytes_of(payload)
     if "compresseddepth" in fmt.lower():
         return _decode_compressed_depth(data, fmt)
+    if _compressed_is_depth(fmt):  # image_transport "compressed" PNG of a 16UC1 image
+        depth = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
+            raise FrtcUserError(f"CompressedImage {fmt!r} is not a 16-bit 1-channel PNG")
+        return depth
     image = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if _is_jpeg(data) else None
     if image is None and (bytes(data[:8]) == _PNG_MAGIC or _is_webp(data)):
         image = _decode_png_like(data)
@@ -157,6 +161,12 @@ def _decode_compressed(payload: Any) -> np.ndarray:
             f"not a valid JPEG/PNG/WebP); supported: {supported_encodings()}"
         )
     return image
+
+
+def _compressed_is_depth(fmt: str) -> bool:
+    """``compressedDepth`` payloads, and ``"16UC1; png compressed ..."`` (depth kept as PNG)."""
+    lowered = fmt.lower()
+    return "compresseddepth" in lowered or lowered.split(";")[0].strip() == "16uc1"
 
 
 def _decode_png_like(data: np.ndarray) -> np.ndarray | None:

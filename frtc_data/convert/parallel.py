@@ -12,11 +12,14 @@ from __future__ import annotations
 import multiprocessing
 import shutil
 import tempfile
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from tqdm._monitor import TMonitor
 
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.pipeline import NoEpisodesError, convert_sequential
@@ -35,7 +38,7 @@ def convert_parallel(
     try:
         child = replace(options, workers=1, overwrite=False, progress=False)
         parts = [tmp / f"part-{i:05d}" for i in range(len(inputs))]
-        context = multiprocessing.get_context("spawn")
+        context = _context()
         with ProcessPoolExecutor(max_workers=options.workers, mp_context=context) as pool:
             jobs = [
                 pool.submit(_convert_one, path, mapping, part, child)
@@ -56,6 +59,25 @@ def convert_parallel(
             }
         )
     return combine(str(output), mapping, sections)
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """How workers start: forked from this process while it runs a single thread (no import
+    cost; forking a multi-threaded process is unsafe), else from a fork server that imports
+    the converter once, else spawned."""
+    methods = multiprocessing.get_all_start_methods()
+    others = [
+        t
+        for t in threading.enumerate()
+        if t is not threading.main_thread() and not isinstance(t, TMonitor)  # tqdm's, idle
+    ]
+    if "fork" in methods and not others:
+        return multiprocessing.get_context("fork")
+    if "forkserver" not in methods:
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["frtc_data.convert.pipeline"])
+    return context
 
 
 def _convert_one(path: Path, mapping: MappingSpec, part: Path, options: Any) -> dict[str, Any]:

@@ -5,10 +5,12 @@
 output and renames it into place at the end; a failed or interrupted run leaves nothing at
 the output (an old dataset there survives until the new one is complete).
 
-Video is encoded while frames arrive (LeRobot's streaming encoder, one thread per camera).
-LeRobot's own ``feed_frame`` drops a frame, with only a warning, when a camera's queue is
-full; the sink's encoder blocks instead, and every video's frame count is checked against
-its data rows after each episode and again on disk at :meth:`DatasetSink.finalize`.
+Video is encoded while frames arrive: LeRobot's streaming encoder (``streaming_encoding=True``)
+with two changes. LeRobot's ``feed_frame`` drops a frame, with only a warning, when a
+camera's queue is full; the sink's waits instead. Its per-camera thread is replaced by a
+leaner one with the same output (no PIL round trip; image statistics from a sample of
+frames). Every video's frame count is checked against its data rows after each episode and
+again on disk at :meth:`DatasetSink.finalize`; a mismatch raises :class:`VideoFrameCountError`.
 
 Timestamps are LeRobot's: frame ``i`` of an episode gets ``i / fps`` exactly, whatever the
 caller's clock, so frames must already be resampled onto the ``fps`` grid.
@@ -423,7 +425,11 @@ class DatasetSink:
 
     def _conform(self, key: str, ft: dict, value: np.ndarray) -> np.ndarray:
         if ft["dtype"] != "video":
-            return value
+            return (
+                value
+                if ft["dtype"] in ("string", "image")
+                else value.astype(ft["dtype"], copy=False)
+            )
         shape = tuple(ft["shape"])
         if value.ndim == 2 and shape[2] == 1:
             value = value[:, :, None]

@@ -84,7 +84,8 @@ def load_smolvla_policy(
             "pass vlm=DIR (a folder with its config, processor and tokenizer)"
         ) from err
     except RuntimeError as err:
-        raise FrtcUserError(f"checkpoint '{path}' does not match its config: {err}") from err
+        reason = str(err).replace("\n", " ")[:300]
+        raise FrtcUserError(f"checkpoint '{path}' does not match its config: {reason}") from err
     policy.model.vlm_with_expert.vlm.to(resolve_dtype(dtype))
     policy.eval().requires_grad_(False)
     return policy

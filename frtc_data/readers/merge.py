@@ -46,6 +46,7 @@ class Channel:
     schema: bytes = b""
     count: int = 0
     key: int = -1
+    digest: str = ""  # ROS1 md5sum of the definition, when the container gives one
 
 
 @dataclass(frozen=True)
@@ -221,7 +222,9 @@ def _routes(channels: list[Channel], resolver: TypeResolver) -> list[_Route]:
     for channel in channels:
         if channel.encoding in ROS_ENCODINGS:
             text = channel.schema.decode("utf-8", errors="replace")
-            resolver.add(channel.encoding, channel.msgtype, channel.schema_encoding, text)
+            resolver.add(
+                channel.encoding, channel.msgtype, channel.schema_encoding, text, channel.digest
+            )
     return [_route(channel, resolver) for channel in channels]
 
 

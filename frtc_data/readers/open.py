@@ -10,7 +10,7 @@ Containers (``detect_container``):
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from frtc_data.errors import FrtcUserError, RecordingError
@@ -56,20 +56,41 @@ def open_recording(
     """
     path = _bag_path(Path(path))
     container = detect_container(path)
-    dirs = tuple(msg_dirs)
+    opener = _open_folder if path.is_dir() else READERS[container]
     try:
-        if path.is_dir():
-            return open_bag_folder(path, msg_dirs=dirs, salvage=salvage)
-        if container == "ros1":
-            return MergedRecording(path, container, [ros1.Ros1Bag(path, salvage=salvage)], dirs)
-        if container == "mcap":
-            source = mcap_file.McapFile(path, salvage=salvage)
-            detail = f"profile {source.profile}" if source.profile else "no profile"
-            return MergedRecording(path, container, [source], dirs, detail=detail)
-        bare = sqlite.Sqlite3File(path, salvage=salvage)
-        return MergedRecording(path, container, [bare], dirs, detail="bare .db3 file")
+        return opener(path, tuple(msg_dirs), salvage)
     except PermissionError as err:
         raise FrtcUserError(f"cannot read {path}: permission denied") from err
+
+
+Opener = Callable[[Path, tuple[str | Path, ...], bool], MergedRecording]
+
+
+def _open_folder(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:
+    return open_bag_folder(path, msg_dirs=dirs, salvage=salvage)
+
+
+def _open_bag(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:
+    return MergedRecording(path, "ros1", [ros1.Ros1Bag(path, salvage=salvage)], dirs)
+
+
+def _open_mcap(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:
+    source = mcap_file.McapFile(path, salvage=salvage)
+    detail = f"profile {source.profile}" if source.profile else "no profile"
+    return MergedRecording(path, "mcap", [source], dirs, detail=detail)
+
+
+def _open_db3(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:
+    source = sqlite.Sqlite3File(path, salvage=salvage)
+    return MergedRecording(path, "rosbag2-sqlite3", [source], dirs, detail="bare .db3 file")
+
+
+READERS: dict[str, Opener] = {
+    "ros1": _open_bag,
+    "mcap": _open_mcap,
+    "rosbag2-sqlite3": _open_db3,  # a bare .db3 file (folders go through open_bag_folder)
+}
+"""Single-file readers by container name."""
 
 
 def _bag_path(path: Path) -> Path:

@@ -201,6 +201,7 @@ class Ros1Bag:
             encoding="ros1",
             schema_encoding="ros1msg",
             schema=info.get(b"message_definition", b""),
+            digest=info.get(b"md5sum", b"").decode(errors="replace"),
         )
 
     def _scan(self, pos: int, problem: str) -> None:

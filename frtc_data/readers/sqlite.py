@@ -25,7 +25,6 @@ from frtc_data.readers.base import SalvageInfo
 from frtc_data.readers.merge import FILE_ORDER_SHIFT, Channel, Entry
 
 MAGIC = b"SQLite format 3\x00"
-_BATCH = 256
 
 
 def _declared_size(path: Path) -> int | None:
@@ -82,6 +81,9 @@ class Sqlite3File:
                     f"{path} is cut off before its topic table ends; nothing can be salvaged"
                 ) from err
             raise RecordingError(f"{path} is not a readable rosbag2 sqlite3 file ({err})") from err
+        except BaseException:
+            self.close()
+            raise
 
     def _padded_copy(self, declared: int) -> Path:
         """Salvage: a temporary copy zero-padded to the size its header declares.
@@ -180,13 +182,15 @@ class Sqlite3File:
         key_of = {tid: ch.key for tid, ch in self._by_id.items() if ch.key in keys}
         if not key_of:
             return
-        ids, stamps, tids = self._index(list(key_of))
-        if len(ids) == 0:
-            return
-        in_order = bool(np.all(np.diff(stamps) >= 0))
         try:
-            if in_order:
-                yield from self._stream(key_of, int(ids[-1]))
+            if self._rows is None and self._time_index_sorts(len(key_of)):
+                yield from self._stream(key_of, None, "timestamp, id")
+                return
+            ids, stamps, tids = self._index(list(key_of))
+            if len(ids) == 0:
+                return
+            if bool(np.all(np.diff(stamps) >= 0)):
+                yield from self._stream(key_of, int(ids[-1]), "id")
             else:
                 yield from self._fetch(key_of, ids, stamps, tids)
         except sqlite3.DatabaseError as err:
@@ -210,17 +214,29 @@ class Sqlite3File:
             raise RecordingError(f"{self.path} is corrupt ({err})") from err
         return rows[:, 0], rows[:, 1], rows[:, 2]
 
-    def _stream(self, key_of: dict[int, int], last_id: int) -> Iterator[Entry]:
-        marks = ",".join("?" * len(key_of))
-        cursor = self._db.execute(
+    def _time_index_sorts(self, topics: int) -> bool:
+        """Whether sqlite orders by (timestamp, id) through an index, without sorting blobs."""
+        query = self._stream_query(topics, None, "timestamp, id")
+        plan = self._db.execute(f"EXPLAIN QUERY PLAN {query}", [0] * topics).fetchall()
+        details = " ".join(str(row[-1]) for row in plan)
+        return "USING INDEX" in details and "TEMP B-TREE" not in details
+
+    @staticmethod
+    def _stream_query(topics: int, last_id: int | None, order: str) -> str:
+        marks = ",".join("?" * topics)
+        upto = " AND id <= ?" if last_id is not None else ""
+        return (
             "SELECT id, timestamp, topic_id, data FROM messages "
-            f"WHERE topic_id IN ({marks}) AND id <= ? ORDER BY id",
-            [*key_of, last_id],
+            f"WHERE topic_id IN ({marks}){upto} ORDER BY {order}"
         )
+
+    def _stream(self, key_of: dict[int, int], last_id: int | None, sort: str) -> Iterator[Entry]:
+        """Rows sorted by ``sort`` (``id`` when already time-sorted, or ``timestamp, id``)."""
+        params = [*key_of] if last_id is None else [*key_of, last_id]
+        cursor = self._db.execute(self._stream_query(len(key_of), last_id, sort), params)
         order, unpack = self._order, self._decompress
-        while rows := cursor.fetchmany(_BATCH):
-            for rid, stamp, tid, data in rows:
-                yield stamp, order, rid, key_of[tid], unpack(data) if unpack else data
+        for rid, stamp, tid, data in cursor:  # row by row: payloads may be megabytes
+            yield stamp, order, rid, key_of[tid], unpack(data) if unpack else data
 
     def _fetch(
         self, key_of: dict[int, int], ids: np.ndarray, stamps: np.ndarray, tids: np.ndarray

@@ -14,6 +14,7 @@ is ``<pkg>/msg/<Type>``. The package is always the name of the folder above.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ ROS_ENCODINGS = ("cdr", "ros1")
 _BASE_STORES = {"cdr": Stores.LATEST, "ros1": Stores.ROS1_NOETIC}
 _SECTION = "=" * 80 + "\n"
 _KINDS = ("msg", "srv", "action")
+_COPY_BELOW = 1 << 16
 
 Decoder = Callable[[bytes | memoryview], Any]
 
@@ -78,12 +80,21 @@ class TypeResolver:
         self._recorded: dict[str, dict[str, Any]] = {enc: {} for enc in ROS_ENCODINGS}
         self._stores: dict[str, Typestore] = {}
 
-    def add(self, encoding: str, msgtype: str, schema_encoding: str, text: str) -> None:
-        """Remember a definition carried by the recording (first one of a name wins)."""
-        if encoding not in self._recorded or self._stores:
+    def add(
+        self, encoding: str, msgtype: str, schema_encoding: str, text: str, digest: str = ""
+    ) -> None:
+        """Remember a definition carried by the recording (first one of a name wins).
+
+        ``digest`` is a ROS1 connection's md5sum: when it equals the stock type's, the
+        definitions are the same and parsing the text is skipped.
+        """
+        recorded = self._recorded.get(encoding)
+        if recorded is None or self._stores or normalize_msgtype(msgtype) in recorded:
+            return
+        if digest and encoding == "ros1" and digest == _stock_md5(normalize_msgtype(msgtype)):
             return
         for name, tree in parse_definition(msgtype, schema_encoding, text).items():
-            self._recorded[encoding].setdefault(name, tree)
+            recorded.setdefault(name, tree)
 
     def _store(self, encoding: str, *, recorded: bool = True) -> Typestore:
         name = encoding if recorded else f"{encoding}:stock"
@@ -119,6 +130,8 @@ class TypeResolver:
         ]
 
         def decode(raw: bytes | memoryview) -> Any:
+            if len(raw) < _COPY_BELOW and isinstance(raw, memoryview):
+                raw = raw.tobytes()  # small payloads deserialise faster from bytes
             try:
                 return funcs[0](raw, name)
             except SerdeError as err:
@@ -153,6 +166,25 @@ def missing_decoder(msgtype: str, topic: str, reason: str = "") -> Decoder:
         raise FrtcUserError(text)
 
     return decode
+
+
+@functools.cache
+def _stock_md5(name: str) -> str:
+    """md5sum of the stock ROS1 Noetic definition of ``name`` ("" when not stock)."""
+    store = _stock_ros1()
+    if name not in store.fielddefs:
+        return ""
+    try:
+        return store.generate_msgdef(name, ros_version=1)[1]
+    except (KeyError, TypesysError):
+        return ""
+
+
+@functools.cache
+def _stock_ros1() -> Typestore:
+    from rosbags.typesys import get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC)
 
 
 def _build_store(encoding: str, recorded: dict[str, Any], user: dict[str, str]) -> Typestore:

@@ -16,6 +16,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
+
 from frtc_data.errors import FrtcUserError, did_you_mean
 from frtc_data.recording.codec import CodecFactory, RosCodecs, TopicCodec
 from frtc_data.recording.containers import (
@@ -95,7 +97,11 @@ class RecordingWriter:
 
     def write(self, topic: str, msgtype: str, log_time_ns: int, msg: Any) -> None:
         """Append one message (a nested dict of fields) at ``log_time_ns`` (int, >= 0)."""
-        if not isinstance(log_time_ns, int) or log_time_ns < 0:
+        if self._closed:
+            raise FrtcUserError(f"{self.path} is already closed; open a new RecordingWriter")
+        if isinstance(log_time_ns, np.integer):
+            log_time_ns = int(log_time_ns)
+        if not isinstance(log_time_ns, int) or isinstance(log_time_ns, bool) or log_time_ns < 0:
             raise FrtcUserError(
                 f"log time {log_time_ns!r} on {topic!r} must be a non-negative int of nanoseconds"
             )
@@ -164,8 +170,6 @@ class RecordingWriter:
         """The normalised type name and codec of a new topic's type."""
         if not isinstance(topic, str) or not topic:
             raise FrtcUserError(f"topic {topic!r} must be a non-empty string")
-        if self._closed:
-            raise FrtcUserError(f"{self.path} is already closed; open a new RecordingWriter")
         name = self.types.require(self._name(msgtype))
         codec = self._codecs.get(name)
         if codec is None:

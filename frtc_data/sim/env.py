@@ -11,13 +11,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
-from frtc_data.sim.gl import gl_error
+from frtc_data.sim.gl import gl_error, import_mujoco
 
-import mujoco  # isort: skip
+import_mujoco()  # chooses the GL backend (or disables rendering) before the plain import below
+import mujoco  # noqa: E402  # isort: skip
 
 INITIAL_STATE_VERSION = 1.0
 INITIAL_STATE_NAMES: tuple[str, ...] = (
@@ -31,6 +33,7 @@ INITIAL_STATE_NAMES: tuple[str, ...] = (
 )
 HOME = np.array([-1.1, 2.3, 0.07, 0.0])  # retracted arm, paddle lifted, radians / metres
 
+DATASET_KEYS = {"state": "observation.state", "image": "observation.images.", "action": "action"}
 JointSampleHook = Callable[[int], None]  # called with the sample's time in ns since reset
 
 
@@ -45,6 +48,8 @@ class SimConfig:
     cameras: tuple[str, ...] = scene.CAMERA_NAMES  # which cameras render() returns
     render: bool = True  # reset()/step() return images
     hold_time_s: float = 0.5  # puck in goal this long = success
+    success_radius: float = scene.SUCCESS_RADIUS  # metres, puck centre to goal centre
+    jpeg_quality: int | None = None  # observe through a JPEG round trip, as the recorder stores
 
     def __post_init__(self) -> None:
         for name in ("fps", "joint_hz", "physics_hz"):
@@ -58,6 +63,8 @@ class SimConfig:
         height, width = self.image_size
         if not (8 <= height <= 2048 and 8 <= width <= 2048):
             raise FrtcUserError(f"image size {height}x{width} is outside 8..2048 pixels")
+        if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
+            raise FrtcUserError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         unknown = [c for c in self.cameras if c not in scene.CAMERA_NAMES]
         if unknown:
             raise FrtcUserError(
@@ -84,6 +91,16 @@ class Observation:
     time_ns: int  # simulated time since reset
     step: int  # control steps since reset
     success: bool  # the puck has stayed in the goal for hold_time_s
+
+    def as_frame(self) -> dict[str, np.ndarray]:
+        """The observation under the dataset's feature keys (``--preset frtc-sim``).
+
+        ``observation.state`` float32 ``[4]``; ``observation.images.<camera>`` uint8 ``[H, W, 3]``.
+        """
+        frame = {DATASET_KEYS["state"]: self.state.astype(np.float32)}
+        for camera, image in self.images.items():
+            frame[DATASET_KEYS["image"] + camera] = image
+        return frame
 
 
 @dataclass(frozen=True)
@@ -179,7 +196,9 @@ class SimEnv:
 
     def _update_success(self) -> None:
         distance = float(np.linalg.norm(self.object_xy() - self.goal_xy()))
-        self._in_goal_steps = self._in_goal_steps + 1 if distance < scene.SUCCESS_RADIUS else 0
+        self._in_goal_steps = (
+            self._in_goal_steps + 1 if distance < self.config.success_radius else 0
+        )
         if self._in_goal_steps >= self.config.hold_steps:
             self._success = True
 
@@ -242,6 +261,8 @@ class SimEnv:
         for camera in self.config.cameras:
             renderer.update_scene(self.data, camera=camera)
             frames[camera] = renderer.render()
+        if self.config.jpeg_quality is not None:
+            frames = {k: jpeg_round_trip(v, self.config.jpeg_quality) for k, v in frames.items()}
         return frames
 
     def _ensure_renderer(self) -> mujoco.Renderer:
@@ -297,6 +318,22 @@ class SimEnv:
         twin = SimEnv(config)
         twin.set_state(self.get_state())
         return twin
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """JPEG bytes (uint8 ``[n]``) of an RGB uint8 ``[H, W, 3]`` image."""
+    ok, data = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return data.reshape(-1)
+
+
+def jpeg_round_trip(rgb: np.ndarray, quality: int) -> np.ndarray:
+    """``rgb`` after JPEG encoding and decoding (what a recording's camera stream holds)."""
+    decoded = cv2.imdecode(encode_jpeg(rgb, quality), cv2.IMREAD_COLOR_RGB)
+    if decoded is None:
+        raise RuntimeError("JPEG decoding failed")
+    return decoded
 
 
 def sample_initial_state(rng: np.random.Generator) -> np.ndarray:

@@ -25,18 +25,17 @@ import json
 import multiprocessing
 import shutil
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from frtc_data.errors import FrtcUserError
 from frtc_data.recording import FORMAT_INFO, RecordingWriter, time_ns_to_stamp
 from frtc_data.sim import scene
-from frtc_data.sim.env import INITIAL_STATE_NAMES, Observation, SimConfig, SimEnv
+from frtc_data.sim.env import INITIAL_STATE_NAMES, Observation, SimConfig, SimEnv, encode_jpeg
 from frtc_data.sim.rollout import EpisodeSeeds, teleop_rollout
 from frtc_data.sim.teleop import ScriptedTeleop
 
@@ -78,6 +77,7 @@ def episode_path(output: Path, fmt: str, index: int) -> Path:
 
 def record_episode(path: Path, fmt: str, seed: int, index: int, config: SimConfig) -> EpisodeRecord:
     """Run episode ``index`` of a run seeded ``seed`` and write it to ``path`` as ``fmt``."""
+    config = replace(config, render=True, jpeg_quality=None)  # raw frames, encoded once below
     seeds = EpisodeSeeds.derive(seed, index)
     start_ns = BASE_TIME_NS + index * 600 * 10**9
     with SimEnv(config) as env, RecordingWriter(path, fmt) as writer:
@@ -196,9 +196,7 @@ def _follower_msg(env: SimEnv, stamp_ns: int) -> dict[str, Any]:
 
 
 def _image_msg(stamp_ns: int, camera: str, rgb: np.ndarray) -> dict[str, Any]:
-    ok, jpeg = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    if not ok:
-        raise RuntimeError(f"JPEG encoding of the {camera} camera failed")
+    jpeg = encode_jpeg(rgb, JPEG_QUALITY)
     return {
         "header": _header(stamp_ns, f"cam_{camera}_optical"),
         "format": "jpeg",

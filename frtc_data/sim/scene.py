@@ -12,9 +12,10 @@ from importlib import resources
 
 import numpy as np
 
-from frtc_data.sim import gl  # noqa: F401  (selects MUJOCO_GL before mujoco is imported)
+from frtc_data.sim.gl import import_mujoco
 
-import mujoco  # isort: skip
+import_mujoco()  # chooses the GL backend (or disables rendering) before the plain import below
+import mujoco  # noqa: E402  # isort: skip
 
 JOINT_NAMES: tuple[str, ...] = ("shoulder", "elbow", "lift", "wrist")
 CAMERA_NAMES: tuple[str, ...] = ("scene", "wrist")

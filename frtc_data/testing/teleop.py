@@ -8,10 +8,11 @@ A recording has cameras (``CameraSpec``: any of ``IMAGE_KINDS``) at ``camera_hz`
 (``ArmSpec``: ``sensor_msgs/JointState``) at ``joint_hz``; action arms are leaders, state
 arms followers that track their leader ``follower_lag_s`` late. Each stream starts at a
 seeded phase within its first period. Header (capture) stamps are exact; the log time of a
-message is ``header + header_log_skew_s + U[0, log_jitter_s]`` (kept non-decreasing per
-stream). Options add out-of-order capture stamps (adjacent samples written swapped),
-duplicate messages (written twice, same stamps and values) and episode markers
-(``std_msgs/String`` on ``marker_topic``, data = the task of the episode it starts).
+message is ``header + header_log_skew_s (+ camera_extra_skew_s for cameras) +
+U[0, log_jitter_s]`` (kept non-decreasing per stream). Options add out-of-order capture
+stamps (adjacent samples written swapped), duplicate messages (written twice, same stamps
+and values) and episode markers (``std_msgs/String`` on ``marker_topic``, data = the task
+of the episode it starts).
 Messages are written in log-time order. The content is the same in every format.
 
 Camera frames code their sample index (see :mod:`frtc_data.testing.teleop_images`):
@@ -21,7 +22,10 @@ colour order.
 
 from __future__ import annotations
 
+import threading
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +44,7 @@ from frtc_data.testing.teleop_images import (
 )
 
 NS = 1_000_000_000
+COMPRESSED_OUTPUT = ("jpeg", "png", "compressed_depth")  # kinds whose bytes are fresh arrays
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,7 @@ class TeleopSpec:
     follower_lag_s: float = 0.05  # a state arm is its leader this much later
     log_jitter_s: float = 0.0  # log time = header + skew + U[0, jitter]
     header_log_skew_s: float = 0.0  # constant offset of log time after the header stamp
+    camera_extra_skew_s: float = 0.0  # cameras only, on top (transport latency of images)
     marker_topic: str = "/episode_marker"
     episode_starts_s: tuple[float, ...] = ()  # seconds after start_s: a marker each
     out_of_order: int = 0  # per sensor stream: adjacent samples written swapped
@@ -118,7 +124,8 @@ class TeleopSpec:
     def __post_init__(self) -> None:
         if self.duration_s <= 0 or self.camera_hz <= 0 or self.joint_hz <= 0:
             raise FrtcUserError("duration_s, camera_hz and joint_hz must be positive")
-        if self.log_jitter_s < 0 or self.header_log_skew_s + self.start_s < 0:
+        skews = (self.header_log_skew_s, self.header_log_skew_s + self.camera_extra_skew_s)
+        if self.log_jitter_s < 0 or self.start_s + min(skews) < 0:
             raise FrtcUserError("log_jitter_s must be >= 0 and log times must stay positive")
         topics = [c.resolved_topic for c in self.cameras] + [a.resolved_topic for a in self.arms]
         if len(set(topics)) != len(topics):
@@ -298,7 +305,7 @@ def joint_trajectory(
 
 
 def _sample_times(
-    spec: TeleopSpec, hz: float, rng: np.random.Generator
+    spec: TeleopSpec, hz: float, rng: np.random.Generator, skew_s: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(header_ns, log_ns, sample) of one sensor stream in write order."""
     period_ns = NS / hz
@@ -307,7 +314,7 @@ def _sample_times(
     start_ns = round(spec.start_s * NS) + phase_ns
     header: np.ndarray = start_ns + np.round(np.arange(count) * period_ns).astype(np.int64)
     jitter = rng.integers(0, round(spec.log_jitter_s * NS) + 1, size=count)
-    log: np.ndarray = np.maximum.accumulate(header + round(spec.header_log_skew_s * NS) + jitter)
+    log: np.ndarray = np.maximum.accumulate(header + round(skew_s * NS) + jitter)
     sample: np.ndarray = np.arange(count, dtype=np.int64)
     swaps = _pick(rng, count - 1, spec.out_of_order, spacing=2)
     for k in swaps:  # write k+1 before k: capture stamps go backwards once
@@ -333,14 +340,15 @@ def build_truth(spec: TeleopSpec, fmt: str, path: Path) -> TeleopTruth:
     rng = np.random.default_rng(spec.seed)
     streams: dict[str, StreamTruth] = {}
     for cam in spec.cameras:
-        header, log, sample = _sample_times(spec, spec.camera_hz, rng)
+        skew = spec.header_log_skew_s + spec.camera_extra_skew_s
+        header, log, sample = _sample_times(spec, spec.camera_hz, rng, skew)
         compressed = cam.kind in ("jpeg", "png", "compressed_depth")
         msgtype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
         streams[cam.resolved_topic] = StreamTruth(
             cam.resolved_topic, msgtype, "camera", header, log, sample
         )
     for arm in spec.arms:
-        header, log, sample = _sample_times(spec, spec.joint_hz, rng)
+        header, log, sample = _sample_times(spec, spec.joint_hz, rng, spec.header_log_skew_s)
         position, velocity, effort = joint_trajectory(spec, arm, header)
         names = [f"{arm.name}_joint_{q}" for q in range(arm.joints)]
         streams[arm.resolved_topic] = StreamTruth(
@@ -368,21 +376,65 @@ def _events(truth: TeleopTruth) -> Iterator[tuple[StreamTruth, int]]:
         yield streams[owner[e]], int(within[e])
 
 
-def write_teleop_recording(path: str | Path, fmt: str, spec: TeleopSpec) -> TeleopTruth:
-    """Write a synthetic teleop recording of ``spec`` to ``path`` in ``fmt``; return its truth."""
+def write_teleop_recording(
+    path: str | Path, fmt: str, spec: TeleopSpec, *, workers: int = 2
+) -> TeleopTruth:
+    """Write a synthetic teleop recording of ``spec`` to ``path`` in ``fmt``; return its truth.
+
+    ``workers`` threads render and compress JPEG/PNG frames ahead of the writer (OpenCV
+    releases the GIL); the output is the same for any ``workers``.
+    """
     ros_only = [c.name for c in spec.cameras if c.kind in ROS_ONLY_KINDS]
     if ros_only and fmt in ("mcap-protobuf", "mcap-json"):
         raise FrtcUserError(f"cameras {ros_only} (compressed_depth) exist only in the ROS formats")
     truth = build_truth(spec, fmt, Path(path))
-    renderers = {
+    with RecordingWriter(path, fmt) as writer:
+        for stream, i, msg in _messages(truth, workers):
+            writer.write(stream.topic, stream.msgtype, int(stream.log_ns[i]), msg)
+    return truth
+
+
+Renderers = dict[str, tuple[CameraSpec, FrameRenderer]]
+
+
+def _renderers(spec: TeleopSpec) -> Renderers:
+    return {
         c.resolved_topic: (c, FrameRenderer(c.height, c.width, c.kind, c.texture))
         for c in spec.cameras
     }
-    with RecordingWriter(path, fmt) as writer:
+
+
+def _messages(truth: TeleopTruth, workers: int) -> Iterator[tuple[StreamTruth, int, Any]]:
+    """(stream, index, message dict) in write order; compressed frames made ahead in threads.
+
+    Raw frames reference their renderer's reused buffer, so they are made on this thread
+    just before they are written.
+    """
+    main = _renderers(truth.spec)
+    if workers <= 1:
         for stream, i in _events(truth):
-            msg = _message(stream, i, renderers)
-            writer.write(stream.topic, stream.msgtype, int(stream.log_ns[i]), msg)
-    return truth
+            yield stream, i, _message(stream, i, main)
+        return
+    local = threading.local()
+
+    def make(stream: StreamTruth, i: int) -> dict[str, Any]:
+        if not hasattr(local, "renderers"):
+            local.renderers = _renderers(truth.spec)
+        return _message(stream, i, local.renderers)
+
+    ahead = {c.resolved_topic for c in truth.spec.cameras if c.kind in COMPRESSED_OUTPUT}
+    pending: deque[tuple[StreamTruth, int, Future[dict[str, Any]] | None]] = deque()
+    with ThreadPoolExecutor(workers) as pool:
+        for stream, i in _events(truth):
+            pending.append(
+                (stream, i, pool.submit(make, stream, i) if stream.topic in ahead else None)
+            )
+            while len(pending) > 4 * workers or (pending and pending[0][2] is None):
+                head, k, future = pending.popleft()
+                yield head, k, _message(head, k, main) if future is None else future.result()
+        while pending:
+            head, k, future = pending.popleft()
+            yield head, k, _message(head, k, main) if future is None else future.result()
 
 
 def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
@@ -390,9 +442,7 @@ def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
     return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id}
 
 
-def _message(
-    stream: StreamTruth, i: int, renderers: dict[str, tuple[CameraSpec, FrameRenderer]]
-) -> dict[str, Any]:
+def _message(stream: StreamTruth, i: int, renderers: Renderers) -> dict[str, Any]:
     if stream.kind == "marker":
         return {"data": stream.texts[i]}
     if stream.kind == "arm":

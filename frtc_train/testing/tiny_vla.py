@@ -92,6 +92,8 @@ def features(cameras: Sequence[str], image_shape: tuple[int, int, int], s: int, 
 
 def jitter_(module: torch.nn.Module, std: float, seed: int) -> None:
     """Add Gaussian noise to every parameter in place (deterministic in ``seed``)."""
+    if std == 0:
+        return
     gen = torch.Generator().manual_seed(seed)
     with torch.no_grad():
         for param in module.parameters():
@@ -107,56 +109,90 @@ def save_checkpoint(policy: Any, pre: Any, post: Any, folder: Path) -> Path:
     return folder
 
 
-def write_tiny_smolvlm(folder: Path) -> Any:
-    """A tiny SmolVLM config, processor and tokenizer in ``folder``; returns the tokenizer."""
+# SmolVLM sizes: "tiny" for tests; "smolvlm2-500m" has SmolVLM2-500M's shapes (random
+# weights, ~0.4 B parameters) for benchmarks: 512 px input, latents 64 x 960.
+SMOLVLM_SHAPES: dict[str, dict[str, Any]] = {
+    "tiny": {
+        "text": {
+            "hidden_size": 32,
+            "intermediate_size": 64,
+            "num_hidden_layers": 2,
+            "num_attention_heads": 4,
+            "num_key_value_heads": 2,
+            "head_dim": 8,
+        },
+        "vision": {
+            "hidden_size": 16,
+            "intermediate_size": 32,
+            "num_hidden_layers": 1,
+            "num_attention_heads": 2,
+            "image_size": IMAGE_SIZE,
+            "patch_size": 4,
+        },
+        "scale_factor": 2,
+    },
+    "smolvlm2-500m": {
+        "text": {
+            "hidden_size": 960,
+            "intermediate_size": 2560,
+            "num_hidden_layers": 16,
+            "num_attention_heads": 15,
+            "num_key_value_heads": 5,
+            "head_dim": 64,
+        },
+        "vision": {
+            "hidden_size": 768,
+            "intermediate_size": 3072,
+            "num_hidden_layers": 12,
+            "num_attention_heads": 12,
+            "image_size": 512,
+            "patch_size": 16,
+        },
+        "scale_factor": 4,
+    },
+}
+
+
+def write_tiny_smolvlm(folder: Path, shape: str = "tiny") -> int:
+    """A SmolVLM config, processor and tokenizer of ``shape`` in ``folder``; returns its
+    input image size."""
     from transformers import SmolVLMConfig, SmolVLMImageProcessor, SmolVLMProcessor
     from transformers.models.smolvlm.video_processing_smolvlm import SmolVLMVideoProcessor
 
+    sizes = SMOLVLM_SHAPES[shape]
     specials = ["<pad>", "<|endoftext|>", *SMOLVLM_SPECIALS.values()]
     tokenizer = byte_tokenizer(
         specials, pad_token="<pad>", eos_token="<|endoftext|>", **SMOLVLM_SPECIALS
     )
     text = {
         "model_type": "llama",
-        "hidden_size": 32,
-        "intermediate_size": 64,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 4,
-        "num_key_value_heads": 2,
-        "head_dim": 8,
+        **sizes["text"],
         "vocab_size": len(tokenizer),
         "pad_token_id": 0,
-        "max_position_embeddings": 512,
+        "max_position_embeddings": 2048,
     }
-    vision = {
-        "hidden_size": 16,
-        "intermediate_size": 32,
-        "num_hidden_layers": 1,
-        "num_attention_heads": 2,
-        "image_size": IMAGE_SIZE,
-        "patch_size": 4,
-    }
+    vision, scale = sizes["vision"], sizes["scale_factor"]
     image_token = tokenizer.convert_tokens_to_ids(SMOLVLM_SPECIALS["image_token"])
     fields: dict[str, Any] = {
         "text_config": text,
         "vision_config": vision,
-        "scale_factor": 2,
+        "scale_factor": scale,
         "image_token_id": image_token,
         "pad_token_id": 0,
     }
-    config = SmolVLMConfig(**fields)
-    config.save_pretrained(folder)
-    size = {"longest_edge": IMAGE_SIZE}
+    SmolVLMConfig(**fields).save_pretrained(folder)
+    image_size = int(vision["image_size"])
+    size = {"longest_edge": image_size}
     processor = SmolVLMProcessor(
         image_processor=SmolVLMImageProcessor(
             do_image_splitting=False, max_image_size=size, size=size
         ),
         tokenizer=tokenizer,
         video_processor=SmolVLMVideoProcessor(),
-        image_seq_len=16,
+        image_seq_len=(image_size // vision["patch_size"] // scale) ** 2,
     )
     processor.save_pretrained(folder)
-    return tokenizer
+    return image_size
 
 
 def build_tiny_smolvla(
@@ -170,9 +206,11 @@ def build_tiny_smolvla(
     num_steps: int = 4,
     seed: int = 0,
     jitter: float = 0.05,
+    vlm_shape: str = "tiny",
 ) -> Path:
-    """Write a tiny random SmolVLA checkpoint folder (grid 4 x 4, D = 32); return it.
+    """Write a random SmolVLA checkpoint folder; return it.
 
+    ``vlm_shape="tiny"``: grid 4 x 4, D = 32; ``"smolvlm2-500m"``: grid 8 x 8, D = 960.
     ``max_state_dim`` / ``max_action_dim`` are 8, so raw states and actions are padded.
     """
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
@@ -182,11 +220,11 @@ def build_tiny_smolvla(
     folder = Path(folder)
     vlm = folder / "vlm"
     vlm.mkdir(parents=True, exist_ok=True)
-    write_tiny_smolvlm(vlm)
+    image_size = write_tiny_smolvlm(vlm, vlm_shape)
     config = SmolVLAConfig(
         vlm_model_name=str(vlm.resolve()),
         load_vlm_weights=False,
-        resize_imgs_with_padding=(IMAGE_SIZE, IMAGE_SIZE),
+        resize_imgs_with_padding=(image_size, image_size),
         chunk_size=chunk_size,
         n_action_steps=chunk_size,
         max_state_dim=8,

@@ -1,0 +1,82 @@
+"""The sections of a ``kind: adapter`` recipe: data, adapter, loss, policy, eval."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from frtc_data.errors import MappingError
+from frtc_train.losses import LossWeights
+
+
+@dataclass
+class AdapterDataConfig:
+    """Where the tuples come from (a latent cache) and how delays are drawn."""
+
+    cache: str  # latent cache folder written by 'frtc-data cache-latents'
+    d_max: int = 10  # largest delay d in control steps; every step draws d ~ U[1, d_max]
+    chunk_size: int = 50  # H of the future chunk a[h..h+H-1] (the frozen policy's chunk size)
+    cameras: list[str] | None = None  # camera keys in the policy's order; None: the cache's
+    eval_episodes: int | list[int] = 1  # held-out episodes: a count (the last N) or indices
+
+    def __post_init__(self) -> None:
+        if self.d_max < 1 or self.chunk_size < 1:
+            raise MappingError(
+                f"data.d_max ({self.d_max}) and data.chunk_size ({self.chunk_size}) must be >= 1"
+            )
+        if isinstance(self.eval_episodes, int) and self.eval_episodes < 0:
+            raise MappingError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
+
+
+@dataclass
+class AdapterModelConfig:
+    """Roll-forward and widths of the adapter (shapes come from the cache manifest)."""
+
+    rollforward: dict[str, Any] = field(default_factory=lambda: {"mode": "delta"})  # mode+dims
+    hidden: int = 256  # OPM conditioning width C
+    motion_dim: int = 128  # width of the temporal self-attention over committed actions
+    motion_layers: int = 2  # self-attention layers
+    motion_heads: int = 4  # attention heads (must divide motion_dim)
+    synth_dim: int = 128  # width of the synthesis branch's latent projections
+    fuse_blocks: int = 2  # residual 3x3 conv blocks on the conditioning feature
+    scm_hidden: int = 256  # State Correction MLP width
+    scm_layers: int = 3  # State Correction MLP depth (linear layers)
+    scm: bool = True  # False: s_hat = roll-forward s~ (ablation)
+    opm: bool = True  # False: z_hat = z_stale (ablation)
+
+
+@dataclass
+class FrozenPolicyConfig:
+    """The frozen policy whose one-step estimate L_policy compares (DESIGN.md "Losses")."""
+
+    backend: str | None = None  # demo | smolvla | pi05; None: no policy (set loss.policy: 0)
+    checkpoint: str | None = None  # local checkpoint folder of that backend
+    options: dict[str, Any] = field(default_factory=dict)  # backend options (e.g. task, vlm)
+
+    def __post_init__(self) -> None:
+        if self.backend is not None and not self.checkpoint:
+            raise MappingError(f"policy.checkpoint is required for policy.backend {self.backend}")
+
+
+@dataclass
+class AdapterEvalConfig:
+    """The held-out evaluation (the same tuples every time: fixed seed)."""
+
+    batches: int = 8  # batches drawn from the held-out episodes per evaluation
+    batch_size: int = 64  # tuples per batch
+    seed: int = 1234  # seed of the held-out tuples
+
+    def __post_init__(self) -> None:
+        if self.batches < 1 or self.batch_size < 1:
+            raise MappingError("eval.batches and eval.batch_size must be >= 1")
+
+
+@dataclass
+class AdapterTaskOptions:
+    """Top-level sections of a ``kind: adapter`` recipe."""
+
+    data: AdapterDataConfig  # latent cache, d_max, chunk size, held-out split
+    adapter: AdapterModelConfig = field(default_factory=AdapterModelConfig)  # model widths
+    loss: LossWeights = field(default_factory=LossWeights)  # term weights (0 switches off)
+    policy: FrozenPolicyConfig = field(default_factory=FrozenPolicyConfig)  # for L_policy
+    eval: AdapterEvalConfig = field(default_factory=AdapterEvalConfig)  # held-out evaluation

@@ -1,0 +1,73 @@
+"""Load a recipe YAML (+ ``key=value`` overrides) into a typed :class:`Recipe`; save it back."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from frtc_train.recipe.overrides import apply_overrides
+from frtc_train.recipe.schema import COMMON_KEYS, Recipe
+from frtc_train.recipe.typed import RecipeError, build, field_names, to_data, unknown_key_error
+from frtc_train.trainer.task import get_task_kind
+
+RESOLVED_FILE = "recipe.yaml"
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """The mapping stored in a recipe file."""
+    file = Path(path)
+    if not file.is_file():
+        raise RecipeError(f"recipe {file} does not exist; pass a recipe YAML (see recipes/)")
+    try:
+        data = yaml.safe_load(file.read_text())
+    except yaml.YAMLError as err:
+        raise RecipeError(f"recipe {file} is not valid YAML: {err}".splitlines()[0]) from err
+    if not isinstance(data, dict):
+        raise RecipeError(f"recipe {file} must be a mapping of sections (kind, output_dir, ...)")
+    return data
+
+
+def recipe_from_data(data: dict[str, Any]) -> Recipe:
+    """Validate a recipe mapping: shared sections plus the sections of its ``kind``."""
+    if "kind" not in data:
+        raise RecipeError("missing required key 'kind' (adapter or policy)")
+    if not isinstance(data["kind"], str):
+        raise RecipeError(f"'kind' must be a string, got {data['kind']!r}")
+    kind = get_task_kind(data["kind"])
+    own = field_names(kind.options)
+    valid = [*COMMON_KEYS, *own]
+    for key in data:
+        if key not in valid:
+            raise unknown_key_error(str(key), "", valid)
+    recipe = build(Recipe, {k: v for k, v in data.items() if k in COMMON_KEYS})
+    recipe.task = build(kind.options, {k: v for k, v in data.items() if k in own})
+    return recipe
+
+
+def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
+    """Read, override and validate a recipe; errors name the file and the dotted key."""
+    data = apply_overrides(read_yaml(path), overrides)
+    try:
+        return recipe_from_data(data)
+    except RecipeError as err:
+        raise RecipeError(f"recipe {path}: {err}") from err
+
+
+def recipe_to_data(recipe: Recipe) -> dict[str, Any]:
+    """The resolved recipe as one flat mapping (what ``recipe.yaml`` in a run folder holds)."""
+    common = {k: to_data(getattr(recipe, k)) for k in COMMON_KEYS}
+    return {**common, **to_data(recipe.task)}
+
+
+def save_recipe(recipe: Recipe, folder: str | Path) -> Path:
+    """Write the resolved recipe to ``folder/recipe.yaml`` atomically; return the path."""
+    path = Path(folder) / RESOLVED_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".yaml.tmp")
+    header = "# Resolved recipe of this run (defaults and overrides applied); re-run with it.\n"
+    tmp.write_text(header + yaml.safe_dump(recipe_to_data(recipe), sort_keys=False))
+    tmp.replace(path)
+    return path

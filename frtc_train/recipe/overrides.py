@@ -1,0 +1,46 @@
+"""``key=value`` command-line overrides: dotted keys, YAML-typed values."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import yaml
+
+from frtc_train.recipe.typed import RecipeError
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"optim.lr=1e-4"`` -> ``(["optim", "lr"], 0.0001)`` (the value is parsed as YAML)."""
+    key, sep, raw = text.partition("=")
+    parts = key.strip().split(".")
+    if not sep or not all(parts):
+        raise RecipeError(
+            f"override '{text}' is not key=value (e.g. optim.lr=1e-4 or data.cache=/path)"
+        )
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as err:
+        raise RecipeError(f"override '{text}': the value is not valid YAML ({err})") from err
+    return parts, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """A copy of the recipe mapping ``data`` with every ``key=value`` applied in order."""
+    out = copy.deepcopy(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = out
+        for depth, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                prefix = ".".join(parts[: depth + 1])
+                raise RecipeError(
+                    f"override '{text}': '{prefix}' is a value ({child!r}), not a section"
+                )
+            node = child
+        node[parts[-1]] = value
+    return out

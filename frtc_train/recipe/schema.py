@@ -1,0 +1,88 @@
+"""The typed recipe: sections shared by every kind (run, train, optim).
+
+The kind's own sections (``data``, ``adapter``, ``loss``, ``policy``, ``eval`` for kind
+``adapter``) sit at the top level of the YAML too; their schema is the options dataclass that
+the kind registered (:mod:`frtc_train.trainer.task`) and lands in :attr:`Recipe.task`.
+Defaults are the paper's (Adam, lr 3e-4 cosine to 1e-6 with warmup, batch 128, 200k steps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from frtc_data.errors import MappingError
+
+
+def _at_least(owner: str, name: str, value: float, low: float) -> None:
+    if value < low:
+        raise MappingError(f"{owner}.{name} must be >= {low:g}, got {value:g}")
+
+
+@dataclass
+class TrainConfig:
+    """How long and how often: steps, batch, clipping, logging, checkpoints, evaluation."""
+
+    steps: int = 200_000  # optimisation steps in total (the paper: 200k); the schedule spans them
+    batch_size: int = 128  # global batch, split evenly across torchrun ranks (the paper: 128)
+    grad_clip: float = 1.0  # max global gradient norm; 0 disables clipping
+    log_every: int = 50  # steps between JSONL / TensorBoard rows
+    checkpoint_every: int = 5000  # steps between checkpoints (one is always written at the end)
+    keep_checkpoints: int = 3  # newest checkpoints kept on disk; 0 keeps every one
+    eval_every: int = 5000  # steps between held-out evaluations (and at the end); 0 disables
+    num_workers: int = 2  # data-loading worker processes per rank; 0 loads in the training loop
+    stop_at: int | None = None  # end this run after this step (resume continues); None: steps
+    progress: bool = True  # tqdm progress bar on rank 0
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "checkpoint_every"):
+            _at_least("train", name, getattr(self, name), 1)
+        for name in ("grad_clip", "keep_checkpoints", "eval_every", "num_workers"):
+            _at_least("train", name, getattr(self, name), 0)
+        if self.stop_at is not None:
+            _at_least("train", "stop_at", self.stop_at, 1)
+
+
+@dataclass
+class OptimConfig:
+    """Optimiser and learning-rate schedule (linear warmup, then cosine to ``final_lr``)."""
+
+    name: Literal["adam", "adamw"] = "adam"  # torch.optim.Adam or AdamW
+    lr: float = 3e-4  # peak learning rate (the paper: 3e-4)
+    final_lr: float = 1e-6  # learning rate at the last step (the paper: 1e-6)
+    warmup_steps: int = 1000  # linear warmup from 0 over this many steps
+    schedule: Literal["cosine", "constant"] = "cosine"  # decay after warmup
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])  # Adam betas
+    eps: float = 1e-8  # Adam epsilon
+    weight_decay: float = 0.0  # L2 (adam) or decoupled (adamw) weight decay
+
+    def __post_init__(self) -> None:
+        _at_least("optim", "lr", self.lr, 0)
+        _at_least("optim", "final_lr", self.final_lr, 0)
+        _at_least("optim", "warmup_steps", self.warmup_steps, 0)
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise MappingError(f"optim.betas must be two numbers in [0, 1), got {self.betas}")
+
+
+@dataclass
+class Recipe:
+    """A resolved recipe: shared sections plus the kind's options in :attr:`task`."""
+
+    kind: str  # which task trains: adapter | policy
+    output_dir: str  # run folder: recipe.yaml, logs, checkpoints/, the exported model/
+    seed: int = 0  # seeds data order, initialisation and loss noise
+    resume: str = "auto"  # auto: continue from the newest checkpoint; never; or a checkpoint dir
+    device: str = "auto"  # auto (cuda when available, else cpu), cpu, cuda, cuda:1, ...
+    precision: Literal["auto", "fp32", "bf16"] = "auto"  # auto: bf16 autocast on CUDA, else fp32
+    train: TrainConfig = field(default_factory=TrainConfig)  # steps, batch, logging, checkpoints
+    optim: OptimConfig = field(default_factory=OptimConfig)  # optimiser and schedule
+    task: Any = None  # the kind's options (filled by the loader; not a YAML key)
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise MappingError(f"seed must be >= 0, got {self.seed}")
+        if not self.output_dir:
+            raise MappingError("output_dir is empty; name the run folder")
+
+
+COMMON_KEYS = ("kind", "output_dir", "seed", "resume", "device", "precision", "train", "optim")

@@ -1,0 +1,1 @@
+"""The one trainer of ``frtc-train``: loop, checkpoints, DDP, logs, and the task kinds."""

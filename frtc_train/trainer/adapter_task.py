@@ -1,0 +1,218 @@
+"""Kind ``adapter``: latent cache + DelaySampler + FutureRTCAdapter + losses (+ frozen policy)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+from frtc_data.cache.format import LatentCache
+from frtc_data.errors import FrtcUserError
+from frtc_data.sampler import DelaySampler
+from frtc_data.sampler_dataset import DelayBatches
+from frtc_train.adapter import FutureRTCAdapter
+from frtc_train.losses import LossWeights, adapter_loss
+from frtc_train.policies.base import FrozenPolicy, build_policy
+from frtc_train.recipe.adapter import AdapterTaskOptions, FrozenPolicyConfig
+from frtc_train.trainer.evaluation import DelayMetrics
+from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
+
+
+def split_episodes(cache: LatentCache, held_out: int | list[int]) -> tuple[list[int], list[int]]:
+    """``(train, eval)`` episode indices: ``held_out`` is a count (the last N) or a list."""
+    episodes = [e.index for e in cache.manifest.episodes]
+    if isinstance(held_out, int):
+        if held_out >= len(episodes):
+            raise FrtcUserError(
+                f"data.eval_episodes={held_out} leaves no training episode (the cache has "
+                f"{len(episodes)}); hold out fewer"
+            )
+        chosen = episodes[len(episodes) - held_out :] if held_out else []
+    else:
+        missing = sorted(set(held_out) - set(episodes))
+        if missing:
+            raise FrtcUserError(
+                f"data.eval_episodes names episode {missing[0]}, which the cache "
+                f"{cache.root} does not have (it has {len(episodes)} episodes)"
+            )
+        chosen = list(held_out)
+    train = [e for e in episodes if e not in set(chosen)]
+    if not train:
+        raise FrtcUserError("data.eval_episodes holds out every episode; keep some for training")
+    return train, chosen
+
+
+def step_seed(seed: int, rank: int, step: int) -> int:
+    """A 63-bit seed for the loss noise of one step (the same on resume)."""
+    return int(np.random.SeedSequence([seed, rank, step]).generate_state(2, np.uint64)[0] >> 1)
+
+
+def load_frozen_policy(config: FrozenPolicyConfig, device: torch.device) -> FrozenPolicy | None:
+    """The frozen policy of ``L_policy`` (None without a backend)."""
+    if config.backend is None:
+        return None
+    options = dict(config.options)
+    options.setdefault("device", str(device))
+    assert config.checkpoint is not None
+    return build_policy(config.backend, Path(config.checkpoint).expanduser(), **options)
+
+
+class AdapterTask:
+    """Trains a :class:`FutureRTCAdapter` on delay-augmented tuples of a latent cache."""
+
+    def __init__(
+        self,
+        adapter: FutureRTCAdapter,
+        sampler: DelaySampler,
+        *,
+        batch_size: int,
+        weights: LossWeights,
+        policy: FrozenPolicy | None = None,
+        eval_sampler: DelaySampler | None = None,
+        eval_batches: int = 8,
+        eval_batch_size: int = 64,
+        num_workers: int = 0,
+        device: torch.device | None = None,
+    ) -> None:
+        self.model: nn.Module = adapter
+        self.adapter = adapter
+        self.sampler = sampler
+        self.batch_size = batch_size
+        self.weights = weights
+        self.policy = policy
+        self.eval_sampler = eval_sampler
+        self.eval_batches, self.eval_batch_size = eval_batches, eval_batch_size
+        self.num_workers = num_workers
+        self.device = device or torch.device("cpu")
+        self._loader: Any = None
+
+    def batches(self, start_step: int) -> Iterator[Batch]:
+        """Batch ``n`` is ``sampler.draw(batch_size, n)`` (workers when ``num_workers > 0``)."""
+        if self.num_workers == 0:
+            return (self.sampler.draw(self.batch_size, n) for n in _count(start_step))
+        s = self.sampler
+        dataset = DelayBatches(
+            s.cache.root, batch_size=self.batch_size, d_max=s.d_max, chunk_size=s.chunk_size,
+            epoch=s.epoch, start_step=start_step, episodes=s.episodes, seed=s.seed,
+            rank=s.rank, world_size=s.world_size, cameras=s.cameras,
+        )  # fmt: skip
+        self._loader = DataLoader(
+            dataset, batch_size=None, num_workers=self.num_workers,
+            pin_memory=self.device.type == "cuda", prefetch_factor=4, persistent_workers=False,
+        )  # fmt: skip
+        return iter(self._loader)
+
+    def loss(self, forward: nn.Module, batch: Batch, step: int) -> dict[str, torch.Tensor]:
+        """``adapter_loss`` of one batch; the L_policy noise is seeded by ``(seed, rank, step)``."""
+        self.sampler.step = step + 1
+        out = forward(
+            batch["z_stale"], batch["z_init"], batch["s_stale"], batch["actions_committed"],
+            batch["committed_mask"], batch["delay"],
+        )  # fmt: skip
+        generator = None
+        if self.policy is not None and self.weights.policy > 0:
+            generator = torch.Generator().manual_seed(
+                step_seed(self.sampler.seed, self.sampler.rank, step)
+            )
+        return adapter_loss(self.adapter, out, batch, self.weights, self.policy, generator)
+
+    @torch.no_grad()
+    def evaluate(self, step: int) -> list[dict[str, Any]]:
+        """Per-delay held-out errors of ``z_hat`` vs ``z_stale`` and ``s_hat`` vs ``s~``.
+
+        The same held-out tuples at every ``step`` (fixed seed, batches ``0..n-1``).
+        """
+        del step
+        if self.eval_sampler is None:
+            return []
+        metrics = DelayMetrics(self.adapter.config.d_max)
+        for n in range(self.eval_batches):
+            batch = to_device(self.eval_sampler.draw(self.eval_batch_size, n, 0), self.device)
+            metrics.add(self.adapter, self.adapter.predict(batch), batch)
+        return metrics.rows()
+
+    def export(self, folder: Path) -> None:
+        """``FutureRTCAdapter.save_pretrained(folder)``."""
+        self.adapter.save_pretrained(folder)
+
+    def state_dict(self) -> dict[str, Any]:
+        """The training sampler's position."""
+        return {"sampler": self.sampler.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue the sampler stream (saved by rank 0; this rank keeps its own shard)."""
+        self.sampler.load_state_dict({**state["sampler"], "rank": self.sampler.rank})
+
+    def close(self) -> None:
+        """Drop the data loader (its workers exit)."""
+        self._loader = None
+
+
+def _count(start: int) -> Iterator[int]:
+    n = start
+    while True:
+        yield n
+        n += 1
+
+
+@register_task("adapter", AdapterTaskOptions)
+def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> AdapterTask:
+    """Open the cache, split episodes, build the adapter, samplers and frozen policy."""
+    data = options.data
+    cache = LatentCache(Path(data.cache).expanduser())
+    train_eps, eval_eps = split_episodes(cache, data.eval_episodes)
+    cameras = data.cameras or cache.cameras
+    model = asdict(options.adapter)
+    rollforward = model.pop("rollforward")
+    adapter = FutureRTCAdapter.for_cache(
+        cache, d_max=data.d_max, rollforward=rollforward, cameras=cameras, episodes=train_eps,
+        **model,
+    )  # fmt: skip
+    policy = load_frozen_policy(options.policy, context.device)
+    _check_policy(policy, options, cameras)
+    sampler = DelaySampler(
+        cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=train_eps,
+        seed=context.seed, rank=context.rank, world_size=context.world_size, cameras=cameras,
+    )  # fmt: skip
+    eval_sampler = None
+    if eval_eps:
+        eval_sampler = DelaySampler(
+            cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=eval_eps,
+            seed=options.eval.seed, cameras=cameras,
+        )  # fmt: skip
+    return AdapterTask(
+        adapter, sampler, batch_size=context.batch_size, weights=options.loss, policy=policy,
+        eval_sampler=eval_sampler, eval_batches=options.eval.batches,
+        eval_batch_size=options.eval.batch_size, num_workers=context.num_workers,
+        device=context.device,
+    )  # fmt: skip
+
+
+def _check_policy(
+    policy: FrozenPolicy | None, options: AdapterTaskOptions, cameras: list[str]
+) -> None:
+    """The frozen policy must exist for L_policy and agree with the data layout."""
+    if policy is None:
+        if options.loss.policy > 0:
+            raise FrtcUserError(
+                f"loss.policy is {options.loss.policy} but no frozen policy is configured; set "
+                "policy.backend and policy.checkpoint, or loss.policy=0"
+            )
+        return
+    missing = [c for c in policy.cameras if c not in cameras]
+    if missing:
+        raise FrtcUserError(
+            f"the frozen policy needs camera '{missing[0]}', which the adapter does not predict "
+            f"(data.cameras: {', '.join(cameras)}); add it to data.cameras"
+        )
+    if policy.chunk_size != options.data.chunk_size:
+        raise FrtcUserError(
+            f"data.chunk_size is {options.data.chunk_size} but the frozen policy's chunk size is "
+            f"{policy.chunk_size}; set data.chunk_size={policy.chunk_size}"
+        )

@@ -1,0 +1,274 @@
+"""The trainer: setup / train / save / cleanup around one task (any recipe kind)."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.recipe.loader import recipe_to_data, save_recipe
+from frtc_train.recipe.schema import Recipe
+from frtc_train.trainer import checkpoint, distributed
+from frtc_train.trainer.logs import RunLogger
+from frtc_train.trainer.optim import build_optimizer, lr_at, set_lr
+from frtc_train.trainer.task import Batch, Task, TaskContext, get_task_kind, to_device
+
+CHECKPOINT_DIR = "checkpoints"
+EXPORT_DIR = "model"
+RESUME_IGNORED = ("resume", "device", "train.steps", "train.stop_at", "train.progress",
+                  "train.num_workers", "train.log_every", "train.eval_every",
+                  "train.checkpoint_every", "train.keep_checkpoints")  # fmt: skip
+
+
+def train_step(
+    forward: nn.Module,
+    task: Task,
+    batch: Batch,
+    step: int,
+    optimizer: torch.optim.Optimizer,
+    *,
+    grad_clip: float,
+    autocast: contextlib.AbstractContextManager[Any],
+) -> dict[str, torch.Tensor]:
+    """One optimisation step; returns the detached loss terms (and ``grad_norm``)."""
+    optimizer.zero_grad(set_to_none=True)
+    with autocast:
+        terms = task.loss(forward, batch, step)
+    terms["loss"].backward()
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    if grad_clip > 0:
+        terms["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, grad_clip)
+    optimizer.step()
+    return {k: v.detach().float() for k, v in terms.items()}
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            out.update(_flatten(value, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
+def changed_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Dotted recipe keys whose values differ (ignoring those resume may change)."""
+    a, b = _flatten(old), _flatten(new)
+    keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    return [k for k in keys if k not in RESUME_IGNORED]
+
+
+class Window:
+    """Timing and loss sums between two log rows."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+        self.steps = 0
+        self.data_s = 0.0
+        self.sums: dict[str, torch.Tensor] = {}
+
+    def add(self, terms: dict[str, torch.Tensor], data_s: float) -> None:
+        """Account one step."""
+        self.steps += 1
+        self.data_s += data_s
+        for key, value in terms.items():
+            self.sums[key] = self.sums[key] + value if key in self.sums else value.clone()
+
+    def summary(self) -> dict[str, float]:
+        """Mean loss terms, it/s and the share of wall time spent waiting for data."""
+        wall = max(time.perf_counter() - self.start, 1e-9)
+        out = {k: float(v) / self.steps for k, v in self.sums.items()}
+        out.update(it_s=self.steps / wall, data_wait=self.data_s / wall)
+        return out
+
+
+class Trainer:
+    """Trains the task of a recipe; single process or one rank of a torchrun job."""
+
+    def __init__(self, recipe: Recipe) -> None:
+        self.recipe = recipe
+        self.out = Path(recipe.output_dir)
+        self.ckpt_root = self.out / CHECKPOINT_DIR
+        self.info = distributed.from_environment()
+        self.step = 0
+        self.device = torch.device("cpu")
+        self.task: Task | None = None
+        self.logger: RunLogger | None = None
+
+    # -- setup ---------------------------------------------------------------------------
+    def setup(self) -> None:
+        """Process group, device, task, optimiser, resume, logs."""
+        r, info = self.recipe, self.info
+        self.device = distributed.resolve_device(r.device, info)
+        distributed.init(info, self.device)
+        if r.train.batch_size % info.world_size:
+            raise FrtcUserError(
+                f"train.batch_size {r.train.batch_size} does not split evenly across "
+                f"{info.world_size} ranks; make it a multiple of the number of processes"
+            )
+        resume_from = self._resume_target()
+        torch.manual_seed(r.seed)
+        context = TaskContext(
+            device=self.device, rank=info.rank, world_size=info.world_size, seed=r.seed,
+            batch_size=r.train.batch_size // info.world_size,
+            num_workers=r.train.num_workers, output_dir=self.out,
+        )  # fmt: skip
+        kind = get_task_kind(r.kind)
+        self.task = kind.builder(r.task, context)
+        self.model = self.task.model.to(self.device)
+        self.optimizer = build_optimizer(self.model.parameters(), r.optim)
+        if resume_from is not None:
+            self._resume(resume_from)
+        if info.is_main:
+            save_recipe(r, self.out)
+        self.forward = distributed.wrap(self.model, info, self.device)
+        self.logger = RunLogger(self.out, total=self._stop(), start=self.step,
+                                enabled=info.is_main, progress=r.train.progress)  # fmt: skip
+        if resume_from is not None:
+            self.logger.message(f"resumed from {resume_from} at step {self.step}")
+
+    def _resume_target(self) -> Path | None:
+        """The checkpoint to continue from, or None to start fresh."""
+        mode = self.recipe.resume
+        if mode == "auto":
+            return checkpoint.latest_checkpoint(self.ckpt_root)
+        if mode == "never":
+            if checkpoint.list_checkpoints(self.ckpt_root):
+                raise FrtcUserError(
+                    f"{self.out} already holds checkpoints; set resume=auto to continue it or "
+                    "choose another output_dir"
+                )
+            return None
+        target = Path(mode)
+        checkpoint.read_state(target)  # a clear error when it is not a checkpoint
+        return target
+
+    def _resume(self, folder: Path) -> None:
+        assert self.task is not None
+        state = checkpoint.load_checkpoint(
+            folder, model=self.model, optimizer=self.optimizer, task=self.task,
+            info=self.info, device=self.device,
+        )  # fmt: skip
+        self.step = int(state["step"])
+        changed = changed_keys(state.get("recipe", {}), recipe_to_data(self.recipe))
+        if changed and self.info.is_main:
+            print(f"frtc-train: note: the recipe changed since {folder.name}: {', '.join(changed)}")
+
+    def _stop(self) -> int:
+        train = self.recipe.train
+        return min(train.stop_at or train.steps, train.steps)
+
+    def _autocast(self) -> contextlib.AbstractContextManager[Any]:
+        precision = self.recipe.precision
+        if precision == "auto":
+            precision = "bf16" if self.device.type == "cuda" else "fp32"
+        if precision == "bf16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    # -- train ---------------------------------------------------------------------------
+    def train(self) -> None:
+        """Run steps ``self.step .. stop``, logging, evaluating and checkpointing."""
+        assert self.task is not None and self.logger is not None
+        train, stop = self.recipe.train, self._stop()
+        batches: Iterator[Batch] = iter(self.task.batches(self.step))
+        window, saved, evaluated = Window(), self.step, self.step
+        self.model.train()
+        while self.step < stop:
+            t0 = time.perf_counter()
+            batch = to_device(next(batches), self.device)
+            data_s = time.perf_counter() - t0
+            set_lr(self.optimizer, lr_at(self.step, train.steps, self.recipe.optim))
+            terms = train_step(self.forward, self.task, batch, self.step, self.optimizer,
+                               grad_clip=train.grad_clip, autocast=self._autocast())  # fmt: skip
+            self.step += 1
+            window.add(terms, data_s)
+            self.logger.advance()
+            if self.step % train.log_every == 0 or self.step == stop:
+                self._log(window)
+                window = Window()
+            if train.eval_every and self.step % train.eval_every == 0:
+                self.evaluate()
+                evaluated = self.step
+            if self.step % train.checkpoint_every == 0 and self.step < stop:
+                self.save()
+                saved = self.step
+        if train.eval_every and evaluated != self.step:
+            self.evaluate()
+        if saved != self.step or not checkpoint.list_checkpoints(self.ckpt_root):
+            self.save()
+        self.export()
+
+    def _log(self, window: Window) -> None:
+        assert self.logger is not None
+        values = distributed.mean_over_ranks(window.summary(), self.info, self.device)
+        values["lr"] = float(self.optimizer.param_groups[0]["lr"])
+        self.logger.train(self.step, values)
+
+    def evaluate(self) -> None:
+        """Held-out evaluation on rank 0 (the others wait)."""
+        assert self.task is not None and self.logger is not None
+        if self.info.is_main:
+            self.model.eval()
+            with self._autocast():
+                rows = self.task.evaluate(self.step)
+            self.model.train()
+            self.logger.evaluation(self.step, rows)
+        distributed.barrier(self.info)
+
+    # -- save ----------------------------------------------------------------------------
+    def save(self) -> Path:
+        """Checkpoint the current step atomically and prune old checkpoints."""
+        assert self.task is not None
+        extra = {"recipe": recipe_to_data(self.recipe), "total_steps": self.recipe.train.steps}
+        folder = checkpoint.save_checkpoint(
+            self.ckpt_root, self.step, model=self.model, optimizer=self.optimizer,
+            task=self.task, info=self.info, device=self.device, extra=extra,
+        )  # fmt: skip
+        if self.info.is_main:
+            checkpoint.prune(self.ckpt_root, self.recipe.train.keep_checkpoints)
+        return folder
+
+    def export(self) -> Path:
+        """Write the final user-loadable model to ``output_dir/model`` (rank 0)."""
+        assert self.task is not None
+        final = self.out / EXPORT_DIR
+        if self.info.is_main:
+            tmp = self.out / (EXPORT_DIR + ".tmp")
+            shutil.rmtree(tmp, ignore_errors=True)
+            self.task.export(tmp)
+            shutil.rmtree(final, ignore_errors=True)
+            tmp.replace(final)
+            assert self.logger is not None
+            self.logger.message(f"step {self.step}: model exported to {final}")
+        distributed.barrier(self.info)
+        return final
+
+    # -- cleanup -------------------------------------------------------------------------
+    def cleanup(self) -> None:
+        """Close logs, data workers and the process group."""
+        if self.logger is not None:
+            self.logger.close()
+        if self.task is not None:
+            self.task.close()
+        distributed.cleanup(self.info)
+
+
+def run(recipe: Recipe) -> Path:
+    """Train ``recipe`` to its end (or ``train.stop_at``); return the output folder."""
+    trainer = Trainer(recipe)
+    try:
+        trainer.setup()
+        trainer.train()
+    finally:
+        trainer.cleanup()
+    return trainer.out

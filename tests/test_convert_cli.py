@@ -1,0 +1,180 @@
+"""``frtc-data convert`` as users run it: one-line errors with exit 2, salvage, workers, merging."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from frtc_data.cli.main import main
+from frtc_data.convert.parallel import merge_datasets
+from frtc_data.testing.teleop import (
+    ArmSpec,
+    CameraSpec,
+    TeleopSpec,
+    recording_path,
+    teleop_mapping,
+    write_teleop_recording,
+)
+
+SMALL = TeleopSpec(
+    duration_s=1.0,
+    cameras=(CameraSpec("front", 48, 64, "jpeg"),),
+    arms=(ArmSpec("follower", 3, "state"), ArmSpec("leader", 3, "action")),
+)
+
+
+def recording(
+    tmp_path: Path, fmt: str = "ros1", stem: str = "rec", **spec: object
+) -> tuple[Path, Path]:
+    """A small teleop recording and its mapping file."""
+    s = TeleopSpec(**{**SMALL.__dict__, **spec})
+    path = recording_path(tmp_path, fmt, stem)
+    write_teleop_recording(path, fmt, s)
+    mapping = tmp_path / "mapping.yaml"
+    mapping.write_text(yaml.safe_dump(teleop_mapping(s, fps=10)))
+    return path, mapping
+
+
+def cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
+    code = main(["convert", *map(str, args), "--quiet"])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(code: int, err: str, *needles: str) -> None:
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.startswith("frtc-data: error:")]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_bad_mapping_key_names_path_and_nearest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path)
+    data = yaml.safe_load(mapping.read_text())
+    data["features"]["action"][0]["feild"] = data["features"]["action"][0].pop("field")
+    mapping.write_text(yaml.safe_dump(data))
+    code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "features.action[0].feild", "did you mean 'field'")
+
+
+def test_missing_topic_existing_output_and_debug(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path)
+    data = yaml.safe_load(mapping.read_text())
+    data["features"]["observation.state"][0]["topic"] = "/folower/joint_states"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    code, _, err = cli(capsys, rec, "--mapping", bad, "--output", tmp_path / "out")
+    one_line_error(
+        code, err, "'/folower/joint_states' not found", "closest: /follower/joint_states"
+    )
+    assert not (tmp_path / "out").exists()
+    code = main(
+        ["convert", str(rec), "--mapping", str(bad), "--output", str(tmp_path / "o"), "--debug"]
+    )
+    assert code == 2 and "Traceback" in capsys.readouterr().err
+
+    report = tmp_path / "r.json"
+    code = main(["convert", str(rec), "--mapping", str(mapping), "--output", str(tmp_path / "out"),
+                 "--report", str(report)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 0 and "1 episodes" in out
+    assert json.loads(report.read_text())["totals"]["episodes"] == 1
+    code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "already exists", "--overwrite")
+    code, _, _ = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out", "--overwrite")
+    assert code == 0
+
+
+def test_empty_and_truncated_input_suggest_salvage(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path, duration_s=2.0)
+    empty = tmp_path / "empty.bag"
+    empty.write_bytes(b"")
+    code, _, err = cli(capsys, empty, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "empty.bag")
+
+    cut = tmp_path / "cut.bag"
+    data = rec.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    code, _, err = cli(capsys, cut, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "--salvage")
+    assert not (tmp_path / "out").exists()
+
+    report = tmp_path / "r.json"
+    code, _, _ = cli(
+        capsys,
+        cut,
+        "--mapping",
+        mapping,
+        "--output",
+        tmp_path / "out",
+        "--salvage",
+        "--report",
+        report,
+    )
+    assert code == 0
+    r = json.loads(report.read_text())
+    salvage = r["inputs"][0]["salvage"]
+    assert salvage["damaged"] and salvage["messages_recovered"] > 0
+    assert 0 < r["totals"]["frames"] < 20  # a prefix of the 2 s recording at 10 fps
+
+
+@pytest.mark.integration
+def test_installed_entry_point_exits_2_with_one_line(tmp_path: Path) -> None:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    bin_dir = Path(sys.executable).parent
+    proc = subprocess.run(
+        [bin_dir / "frtc-data", "convert", tmp_path / "nope.bag", "--preset", "aloha",
+         "--output", tmp_path / "o"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("frtc-data: error:")
+    assert "nope.bag" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _rows(ds: LeRobotDataset) -> np.ndarray:
+    return np.stack([ds[i]["observation.state"].numpy() for i in range(ds.meta.total_frames)])
+
+
+@pytest.mark.integration
+def test_workers_equal_sequential_and_merge_of_two_datasets(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    a, mapping = recording(tmp_path, "mcap", "a", seed=1)
+    b, _ = recording(tmp_path, "ros1", "b", seed=2)
+    assert cli(capsys, a, b, "--mapping", mapping, "--output", tmp_path / "seq")[0] == 0
+    assert (
+        cli(capsys, a, b, "--mapping", mapping, "--output", tmp_path / "par", "--workers", "2")[0]
+        == 0
+    )
+    seq = LeRobotDataset("frtc/seq", root=tmp_path / "seq", video_backend="pyav")
+    par = LeRobotDataset("frtc/par", root=tmp_path / "par", video_backend="pyav")
+    assert par.meta.total_episodes == seq.meta.total_episodes == 2
+    np.testing.assert_array_equal(_rows(par), _rows(seq))
+    assert par[par.meta.total_frames - 1]["episode_index"] == 1
+
+    # fleets: convert disjoint sets separately, then merge with LeRobot's aggregate tool
+    assert cli(capsys, a, "--mapping", mapping, "--output", tmp_path / "one")[0] == 0
+    assert cli(capsys, b, "--mapping", mapping, "--output", tmp_path / "two")[0] == 0
+    merged = merge_datasets([tmp_path / "one", tmp_path / "two"], tmp_path / "merged")
+    ds = LeRobotDataset("frtc/merged", root=merged, video_backend="pyav")
+    assert ds.meta.total_episodes == 2 and ds.meta.total_frames == seq.meta.total_frames
+    np.testing.assert_array_equal(_rows(ds), _rows(seq))
+    frame = ds[ds.meta.total_frames - 1]["observation.images.front"]
+    assert tuple(frame.shape) == (3, 48, 64)
