@@ -72,17 +72,18 @@ def main() -> dict[str, Any]:
         params = count_parameters(adapter)
         latency = measure_latency_ms(adapter, example_inputs(adapter.config, 1), repeats)
         train = _train_tuples_per_s(adapter.train(), steps)
-        result[name] = {
-            "params": params,
-            "params_over_budget": params / shape["budget"],
-            "params_over_paper": params / shape["paper_params"],
-            "latency_ms_batch1": latency,
-            "paper_latency_ms_rtx4090": shape["paper_ms"],
-            "train_tuples_per_s_batch8": train,
-        }
+        result.update({
+            f"{name}_params": params,
+            f"{name}_params_over_budget": params / shape["budget"],
+            f"{name}_params_over_paper": params / shape["paper_params"],
+            f"{name}_latency_ms_batch1": latency,
+            f"{name}_paper_latency_ms_rtx4090": shape["paper_ms"],
+            f"{name}_train_tuples_per_s_batch8": train,
+        })  # fmt: skip
         print(
-            f"adapter {name:>7}: {params / 1e6:.2f} M params ({params / shape['budget']:.2f} of "
-            f"the {shape['budget'] / 1e6:.0f} M budget, paper +{shape['paper_params'] / 1e6:.2f} M); "
+            f"adapter {name:>7}: {params / 1e6:.2f} M params ({params / shape['budget']:.2f} "
+            f"of the {shape['budget'] / 1e6:.0f} M budget, paper "
+            f"+{shape['paper_params'] / 1e6:.2f} M); "
             f"forward {latency:.1f} ms at batch 1 on CPU (paper {shape['paper_ms']} ms on a 4090); "
             f"training {train:.1f} tuples/s at batch 8"
         )

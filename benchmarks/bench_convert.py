@@ -188,7 +188,7 @@ class _BareEncoder:
         self.pts = 0
 
     def encode(self, rgb: Any) -> None:
-        frame = self.av.VideoFrame.from_ndarray(rgb, format="rgb24")
+        frame = self.av.VideoFrame.from_numpy_buffer(rgb, format="rgb24")  # no copy
         frame.pts = self.pts
         self.pts += 1
         for packet in self.stream.encode(frame):

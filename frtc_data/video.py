@@ -81,7 +81,13 @@ class VideoFileDecoder:
         self._position(from_ts, tolerance)
         wanted = 0
         while wanted < length:
-            frame = self._next()
+            try:
+                frame = self._next()
+            except av.FFmpegError as err:
+                raise FrtcUserError(
+                    f"video {self.path} is corrupt near {from_ts + wanted / fps:.4f} s ({err}): "
+                    "re-convert the dataset"
+                ) from err
             if frame is None:
                 break
             offset = self._time(frame) - from_ts

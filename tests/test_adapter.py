@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -212,3 +213,56 @@ def test_adapter_learns_to_transport_latents(tmp_path: Path, one_thread: None) -
         trained = obs_loss(adapter, adapter.predict(held), held).item()
     print(f"held-out L_obs: stale {stale:.4f}, trained {trained:.4f}")
     assert trained < 0.5 * stale, (trained, stale)
+
+
+GOLDEN = Path(__file__).parent / "golden" / "adapter"
+
+
+def _golden_adapter() -> FutureRTCAdapter:
+    """The small adapter whose export and outputs are committed under tests/golden/adapter."""
+    cams = [{"key": "front", "grid": [2, 3], "dim": 8}, {"key": "wrist", "grid": [3, 3], "dim": 8}]
+    rf = {"mode": "delta_pose", "rotation": "axis_angle", "frame": "world",
+          "position_state": [0, 1, 2], "position_action": [0, 1, 2],
+          "rotation_state": [3, 4, 5], "rotation_action": [3, 4, 5],
+          "gripper_state": [6], "gripper_action": [6]}  # fmt: skip
+    config = AdapterConfig(cameras=cams, state_dim=7, action_dim=7, d_max=4, rollforward=rf,
+                           **SMALL)  # fmt: skip
+    torch.manual_seed(0)
+    adapter = FutureRTCAdapter(config)
+    with torch.no_grad():
+        for p in adapter.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    return adapter
+
+
+def test_golden_adapter_output() -> None:
+    """A committed export must load and reproduce its committed outputs.
+
+    Regenerate (after an intended change of the architecture or format) with
+    ``FRTC_REGENERATE_GOLDEN=1 pytest tests/test_adapter.py -k golden``.
+    """
+    from safetensors.torch import load_file, save_file
+
+    if os.environ.get("FRTC_REGENERATE_GOLDEN") == "1":
+        adapter = _golden_adapter()
+        adapter.save_pretrained(GOLDEN)
+        inputs = example_inputs(adapter.config, batch=3, delay=3)
+        inputs["actions_committed"] = 0.2 * inputs["actions_committed"]
+        out = adapter.predict(inputs)
+        flat = {f"in.{k}": v for k, v in inputs.items() if not isinstance(v, dict)}
+        flat.update({f"in.z_stale.{k}": v for k, v in inputs["z_stale"].items()})
+        flat.update({f"in.z_init.{k}": v for k, v in inputs["z_init"].items()})
+        flat.update({f"out.z_hat.{k}": v for k, v in out.z_hat.items()})
+        flat["out.s_hat"] = out.s_hat
+        save_file({k: v.contiguous() for k, v in flat.items()}, str(GOLDEN / "io.safetensors"))
+    adapter = FutureRTCAdapter.from_pretrained(GOLDEN)
+    io = load_file(str(GOLDEN / "io.safetensors"))
+    keys = adapter.config.camera_keys
+    out = adapter(
+        {k: io[f"in.z_stale.{k}"] for k in keys}, {k: io[f"in.z_init.{k}"] for k in keys},
+        io["in.s_stale"], io["in.actions_committed"], io["in.committed_mask"], io["in.delay"],
+    )  # fmt: skip
+    for k in keys:
+        torch.testing.assert_close(out.z_hat[k], io[f"out.z_hat.{k}"], rtol=1e-5, atol=1e-5)
+        assert (io[f"out.z_hat.{k}"] - io[f"in.z_stale.{k}"]).abs().max() > 1e-2  # not identity
+    torch.testing.assert_close(out.s_hat, io["out.s_hat"], rtol=1e-5, atol=1e-5)

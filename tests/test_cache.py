@@ -216,3 +216,48 @@ def test_cache_info(dataset, tmp_path, capsys) -> None:
     summary = json.loads(capsys.readouterr().out)
     assert summary["complete"] and summary["bytes_on_disk"] > 36 * 64 * 48 * 2
     assert read_manifest(out).cameras[0].key == WRIST
+
+
+def test_shards_are_contiguous_balanced_and_cover_every_episode() -> None:
+    from frtc_data.cache.distributed import Ranks, shard
+    from frtc_data.cache.source import SourceEpisode
+
+    lengths = [10, 30, 5, 5, 20, 10, 20]
+    episodes = [SourceEpisode(i, sum(lengths[:i]), n, {}) for i, n in enumerate(lengths)]
+    parts = [[e.index for e in shard(episodes, Ranks(r, 3, r))] for r in range(3)]
+    assert parts == [[0, 1], [2, 3, 4], [5, 6]]
+    assert [e.index for e in shard(episodes, Ranks(0, 1, 0))] == list(range(7))
+
+
+def test_crash_before_finalising_is_finished_by_a_rerun(dataset, tmp_path, monkeypatch) -> None:
+    from frtc_data.cache.store import PROGRESS_DIR, CacheStore
+
+    reference = tmp_path / "reference"
+    build_cache(CacheRequest(dataset, "pixels", reference, progress=False))
+
+    def crash(self: CacheStore) -> None:
+        raise RuntimeError("killed")
+
+    out = tmp_path / "cache"
+    with monkeypatch.context() as patch:
+        patch.setattr(CacheStore, "finalize", crash)
+        with pytest.raises(RuntimeError, match="killed"):
+            build_cache(CacheRequest(dataset, "pixels", out, progress=False))
+    assert len(list((out / PROGRESS_DIR).glob("episode-*.npz"))) == 3
+    with pytest.raises(FrtcUserError, match="is incomplete"):
+        LatentCache(out)
+    report = build_cache(CacheRequest(dataset, "pixels", out, progress=False))
+    assert report.episodes_encoded == 0 and report.episodes_skipped == 3
+    assert _tree(out) == _tree(reference)
+
+
+def test_truncated_video_is_a_clear_error(dataset, tmp_path, capsys) -> None:
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy)
+    video = next(copy.glob("videos/observation.images.front/**/*.mp4"))
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+    argv = ["cache-latents", str(copy), "--encoder", "pixels", "--output", str(tmp_path / "c")]
+    err = _cli_error([*argv, "--no-progress"], capsys)
+    assert str(video) in err and "re-convert the dataset" in err

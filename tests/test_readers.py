@@ -87,6 +87,7 @@ def test_same_messages_as_mcap_reader(conformance_dir: Path, name: str) -> None:
 def test_unsorted_chunks_come_out_in_time_order(conformance_dir: Path) -> None:
     with open_recording(conformance_dir / "rosbagjs/example-unsorted-chunks.bag") as rec:
         times = [m.log_time_ns for m in rec.messages()]
+        assert rec.detail.endswith("chunks out of time order")
     assert len(times) == 3
     assert times == sorted(times)
 
@@ -246,7 +247,7 @@ def test_msg_dir_supplies_missing_service_event_types(
 def test_unknown_topic_names_the_closest(conformance_dir: Path) -> None:
     path = conformance_dir / "evo/nav2_turtlebot.mcap"
     with open_recording(path) as rec, pytest.raises(FrtcUserError, match="did you mean '/odom'"):
-        list(rec.messages(["/odm"]))
+        rec.messages(["/odm"])  # raises on the call, before iterating
 
 
 def test_no_messages_bag_is_empty_not_an_error(conformance_dir: Path) -> None:

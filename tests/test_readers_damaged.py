@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import sqlite3
 from collections import Counter
 from pathlib import Path
 
@@ -146,8 +147,6 @@ def test_metadata_listing_a_missing_file(conformance_dir: Path, tmp_path: Path) 
 
 
 def test_sqlite_file_that_is_not_a_bag(tmp_path: Path) -> None:
-    import sqlite3
-
     path = tmp_path / "other.db3"
     with sqlite3.connect(path) as conn:
         conn.execute("CREATE TABLE things (id INTEGER PRIMARY KEY)")

@@ -48,15 +48,28 @@ def test_commands_are_float32_exact_joint_targets(env: SimEnv) -> None:
 def test_plan_is_a_function_of_the_observable_scene() -> None:
     puck, goal = np.array([0.28, 0.0]), np.array([0.28, 0.15])
     behind = scene.inverse_kinematics(np.array([0.28, -0.047]), np.pi / 2, 0.0, np.zeros(4))
-    target, lift, yaw, may_move = plan_push(behind, puck, goal)
-    assert lift == 0.0 and may_move and yaw == pytest.approx(np.pi / 2)
-    assert target[1] > -0.047  # pushing: heads towards the goal
+    target, lift, yaw, move = plan_push(behind, puck, goal)
+    assert lift == 0.0 and move == 1.0 and yaw == pytest.approx(np.pi / 2)
+    np.testing.assert_allclose(target, [0.28, -0.047 + 0.03], atol=1e-9)  # pushes goalwards
     in_front = scene.inverse_kinematics(np.array([0.28, 0.06]), np.pi / 2, 0.0, np.zeros(4))
-    target, lift, _, may_move = plan_push(in_front, puck, goal)
-    assert lift == LIFT_HIGH and not may_move  # on the wrong side: lift before crossing over
-    assert target[1] < puck[1]
+    target, lift, _, move = plan_push(in_front, puck, goal)
+    assert lift == LIFT_HIGH and move == 0.0  # on the wrong side: lift before crossing over
+    assert target[1] < 0.06
     again = plan_push(in_front, puck, goal)
     np.testing.assert_array_equal(again[0], target)
+
+
+def test_plan_changes_continuously_with_the_state() -> None:
+    puck, goal = np.array([0.28, 0.0]), np.array([0.28, 0.15])
+    previous = None
+    for y in np.linspace(-0.12, 0.0, 400):  # the tool slides up to the puck and into it
+        for lift in (0.0, 0.02):
+            q = scene.inverse_kinematics(np.array([0.28, y]), np.pi / 2, lift, np.zeros(4))
+            target, _, _, _ = plan_push(q, puck, goal)
+            if previous is not None and lift == 0.0:
+                assert np.linalg.norm(target - previous) < 0.004  # no jumps between neighbours
+            if lift == 0.0:
+                previous = target
 
 
 def test_inverse_kinematics_round_trips() -> None:
@@ -87,3 +100,12 @@ def test_stale_observations_slow_the_operator_down(env: SimEnv) -> None:
         return float(np.mean([r.success_step or r.steps for r in results]))
 
     assert mean_time(stale) > 1.5 * mean_time(fresh)
+
+
+def test_leader_moves_like_a_hand(env: SimEnv) -> None:
+    for index in range(4):
+        _, commands = _rollout(env, 5, index)
+        tool = np.array([scene.tool_xy(q) for q in commands])
+        speed = np.linalg.norm(np.diff(tool, axis=0), axis=1) / 0.01  # 100 Hz commands
+        assert speed.max() < 2.0, f"episode {index}: the leader jumps at {speed.max():.1f} m/s"
+        assert 0.05 < np.median(speed) < 0.5

@@ -15,7 +15,13 @@ from tqdm import tqdm
 
 from frtc_data.cache import distributed
 from frtc_data.cache.fingerprint import dataset_fingerprint
-from frtc_data.cache.format import LATENT_DTYPES, CacheManifest, CameraSpec, EpisodeSpan
+from frtc_data.cache.format import (
+    LATENT_DTYPES,
+    CacheManifest,
+    CameraSpec,
+    EpisodeSpan,
+    read_manifest,
+)
 from frtc_data.cache.pipeline import BufferPool, FrameBatch, Prefetcher, episode_batches
 from frtc_data.cache.source import DatasetSource
 from frtc_data.cache.store import CacheStore, completed_episodes, disk_full_error, prepare_output
@@ -104,8 +110,8 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
         frames = _encode(root, mine, cameras, source.fps, encoder, device, request, ranks)
     loop_seconds = time.perf_counter() - loop_started
     distributed.barrier(ranks)
-    if ranks.is_main and pending:
-        CacheStore(root).finalize()
+    if ranks.is_main and not read_manifest(root).is_complete:
+        CacheStore(root).finalize()  # also when a kill came after the last episode's marker
     distributed.barrier(ranks)
     return CacheReport(
         output=root,

@@ -147,7 +147,8 @@ def read_manifest(root: Path) -> CacheManifest:
     path = Path(root) / MANIFEST
     if not path.is_file():
         raise FrtcUserError(
-            f"{root} is not a latent cache (no {MANIFEST}): build one with 'frtc-data cache-latents'"
+            f"{root} is not a latent cache (no {MANIFEST}): build one with "
+            "'frtc-data cache-latents'"
         )
     try:
         data = json.loads(path.read_text())
@@ -203,7 +204,9 @@ class LatentCache:
         for cam in self.manifest.cameras:
             if cam.key == key:
                 return cam
-        raise FrtcUserError(f"camera '{key}' is not in the cache (it has: {', '.join(self.cameras)})")
+        raise FrtcUserError(
+            f"camera '{key}' is not in the cache (it has: {', '.join(self.cameras)})"
+        )
 
     def require_match(
         self, *, dataset_fingerprint: str | None = None, encoder: EncoderIdentity | None = None

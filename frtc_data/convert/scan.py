@@ -6,6 +6,8 @@ decoding happens in pass 2 and only for the samples the grid selects.
 
 from __future__ import annotations
 
+import struct
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,7 +19,7 @@ from frtc_data.convert.grid import StreamTimes
 from frtc_data.convert.images import decode_image
 from frtc_data.convert.mapping import MappingSpec, Source
 from frtc_data.errors import MappingError, closest
-from frtc_data.readers.base import Recording, capture_stamp_ns
+from frtc_data.readers.base import Message, Recording, capture_stamp_ns
 
 IMAGE_TYPES = ("Image", "CompressedImage", "RawImage")
 
@@ -49,8 +51,8 @@ class TopicScan:
     name: str  # the recording's topic name (may differ by a leading '/')
     msgtype: str
     image: bool
-    log_ns: list[int] = field(default_factory=list)
-    capture_ns: list[int] = field(default_factory=list)  # 0 where a message has no stamp
+    log_ns: array = field(default_factory=lambda: array("q"))  # int64 per message
+    capture_ns: array = field(default_factory=lambda: array("q"))  # 0 where a message has none
     times: StreamTimes | None = None  # the clock the grid uses, after finish()
     clock: str = "log"  # "header" or "log" (what ``times`` holds)
     clock_note: str = ""  # why the clock differs from the mapping's, if it does
@@ -157,19 +159,24 @@ def scan_recording(
     for ref in refs:
         by_topic.setdefault(names[ref.source.topic], []).append(ref)
     extractors = {r: Extractor(r.source.topic, r.source.fields, r.source.select) for r in refs}
-    rows: dict[SourceRef, list[np.ndarray]] = {r: [] for r in refs}
+    rows = {r: _Rows() for r in refs}
     images: dict[SourceRef, ImageInfo] = {}
     scans = {n: topics[t] for t, n in names.items()}
     split = mapping.episodes
     split_name = names[split.split_on] if split is not None else None
     need_decode = mapping.clock == "header"
+    raw_stamps = {n: _RawStamp(info[n].encoding) for n in scans if scans[n].image}
     pending = 0
     for msg in rec.messages(list(scans)):
         scan = scans[msg.topic]
         scan.log_ns.append(msg.log_time_ns)
         users = by_topic.get(msg.topic, ())
-        payload = msg.decode() if (need_decode or not scan.image) else None
-        scan.capture_ns.append(0 if payload is None else capture_stamp_ns(payload) or 0)
+        if scan.image and need_decode:
+            scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg))
+            payload = None
+        else:
+            payload = msg.decode() if (need_decode or not scan.image) else None
+            scan.capture_ns.append(0 if payload is None else capture_stamp_ns(payload) or 0)
         for ref in users:
             if scan.image:
                 if ref not in images:
@@ -189,14 +196,67 @@ def scan_recording(
     if split is not None:
         _align_marker(topics[split.split_on], [topics[r.source.topic] for r in refs])
     values = {
-        r: SourceValues(
-            np.stack(rows[r]) if rows[r] else np.zeros((0, 0), np.float32), extractors[r].names
-        )
+        r: SourceValues(rows[r].array(), extractors[r].names)
         for r in refs
         if not topics[r.source.topic].image
     }
     _check_sources(mapping, topics, refs)
     return Scan(topics, values, images, _salvage_dict(rec))
+
+
+class _Rows:
+    """Rows of one source's values, appended into a doubling float32 buffer (no per-row objects)."""
+
+    def __init__(self) -> None:
+        self._buf = np.zeros((0, 0), dtype=np.float32)
+        self._n = 0
+
+    def append(self, row: np.ndarray) -> None:
+        if self._n == self._buf.shape[0]:
+            grown = np.zeros((max(64, 2 * self._n), row.size), dtype=np.float32)
+            if self._n:
+                grown[: self._n] = self._buf[: self._n]
+            self._buf = grown
+        self._buf[self._n] = row
+        self._n += 1
+
+    def array(self) -> np.ndarray:
+        """float32 ``[n, dim]``."""
+        return self._buf[: self._n].copy()
+
+
+class _RawStamp:
+    """Header stamps of image messages read from their serialised bytes (no deserialising).
+
+    ROS1 and CDR ``Image``/``CompressedImage`` begin with ``std_msgs/Header``, whose stamp sits
+    at bytes 4..12 (after ROS1's ``seq`` or CDR's encapsulation header). The first message of
+    a topic is decoded as well and the fast path is kept only if both agree.
+    """
+
+    def __init__(self, encoding: str) -> None:
+        self.encoding = encoding
+        self.fast: bool | None = None if encoding in ("cdr", "ros1") else False
+
+    def stamp(self, msg: Message) -> int:
+        """The message's capture stamp in ns (0 when it has none)."""
+        if self.fast:
+            return _stamp_from_bytes(msg.raw, self.encoding)
+        decoded = capture_stamp_ns(msg.decode()) or 0
+        if self.fast is None:
+            try:
+                self.fast = _stamp_from_bytes(msg.raw, self.encoding) == decoded and decoded != 0
+            except struct.error:
+                self.fast = False
+        return decoded
+
+
+def _stamp_from_bytes(raw: bytes | memoryview, encoding: str) -> int:
+    if encoding == "ros1":
+        sec, nsec = struct.unpack_from("<II", raw, 4)
+    else:  # CDR: byte 1 of the encapsulation header is 1 (or 3) for little endian
+        order = "<" if raw[1] & 1 else ">"
+        sec, nsec = struct.unpack_from(f"{order}iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 def _align_marker(marker: TopicScan, streams: list[TopicScan]) -> None:

@@ -144,7 +144,10 @@ class _CameraThread(threading.Thread):
 
     def _video_frame(self, image: np.ndarray) -> av.VideoFrame:
         if not self.depth:
-            return av.VideoFrame.from_ndarray(image, format="rgb24")
+            try:  # wraps the array, no copy; the encoder converts it to its pixel format
+                return av.VideoFrame.from_numpy_buffer(image, format="rgb24")
+            except ValueError:  # rows not contiguous
+                return av.VideoFrame.from_ndarray(image, format="rgb24")
         cfg = self.config
         assert isinstance(cfg, DepthEncoderConfig)
         frame = quantize_depth(
@@ -214,14 +217,13 @@ class _BlockingEncoder(StreamingVideoEncoder):
         if not self._episode_active:
             raise RuntimeError("No active episode. Call start_episode() first.")
         frames, thread = self._frame_queues[video_key], self._threads[video_key]
-        item = np.array(image, copy=True)
         while True:
             if not thread.is_alive():
                 raise RuntimeError(
                     f"video encoder for {video_key} stopped: {self._error(video_key)}"
                 )
             try:
-                frames.put(item, timeout=self._POLL_S)
+                frames.put(image, timeout=self._POLL_S)
                 break
             except queue.Full:
                 continue
@@ -275,7 +277,9 @@ class DatasetSink:
             progress bars).
 
     ``add_frame`` frames: ``{feature: array}`` for every feature; cameras ``uint8 [H, W, 3]``,
-    depth ``uint16 [H, W]`` or ``[H, W, 1]``, vectors ``[n]`` of the feature's dtype.
+    depth ``uint16 [H, W]`` or ``[H, W, 1]``, vectors ``[n]`` (cast to the feature's dtype).
+    Camera arrays are queued to the encoders without a copy: do not modify them afterwards
+    (passing the same array for several frames is fine).
     """
 
     def __init__(

@@ -164,8 +164,14 @@ class MergedRecording:
         return max(ends) if ends else None
 
     def messages(self, topics: Collection[str] | None = None) -> Iterator[Message]:
-        """Messages of ``topics`` (all when None) in log-time order, stable for ties."""
+        """Messages of ``topics`` (all when None) in log-time order, stable for ties.
+
+        An unknown topic raises at once (with the closest names), before any reading.
+        """
         keys = self._keys(topics)
+        return self._stream(keys, everything=topics is None)
+
+    def _stream(self, keys: frozenset[int], *, everything: bool) -> Iterator[Message]:
         streams = [s.entries(keys) for s in self._sources]
         merged = streams[0] if len(streams) == 1 else heapq.merge(*streams)
         routes = self._routes
@@ -175,7 +181,7 @@ class MergedRecording:
             yield Message(route.topic, route.msgtype, log_time, raw, route.decoder)
             yielded += 1
         self.salvage = self._combined_salvage()
-        if self.salvage.damaged and topics is None:
+        if self.salvage.damaged and everything:
             self.salvage.messages_recovered = yielded
 
     def _combined_salvage(self) -> SalvageInfo:

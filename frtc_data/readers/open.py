@@ -71,7 +71,8 @@ def _open_folder(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> Mer
 
 
 def _open_bag(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:
-    return MergedRecording(path, "ros1", [ros1.Ros1Bag(path, salvage=salvage)], dirs)
+    bag = ros1.Ros1Bag(path, salvage=salvage)
+    return MergedRecording(path, "ros1", [bag], dirs, detail=bag.describe())
 
 
 def _open_mcap(path: Path, dirs: tuple[str | Path, ...], salvage: bool) -> MergedRecording:

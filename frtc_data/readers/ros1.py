@@ -250,6 +250,19 @@ class Ros1Bag:
                 self._add_connection(fields, data[data_pos : data_pos + dlen])
         return _ChunkInfo(pos, max(start, 0), max(end, 0), counts, partial)
 
+    def describe(self) -> str:
+        """One line for ``inspect``: chunk count, compression, whether chunks are unsorted."""
+        if not self._chunks:
+            return "no chunks"
+        try:
+            fields, _, _ = self._record(self._chunks[0].pos)
+            compression = fields.get(b"compression", b"?").decode(errors="replace")
+        except (_ShortReadError, *_RECORD_ERRORS):
+            compression = "?"
+        starts = [c.start_ns for c in self._chunks]
+        order = ", chunks out of time order" if starts != sorted(starts) else ""
+        return f"{len(self._chunks)} chunks, {compression}{order}"
+
     # -- reading -------------------------------------------------------------------
 
     def start_ns(self) -> int | None:

@@ -67,7 +67,7 @@ def teleop_rollout(
     cfg = env.config
     align = cfg.fps // math.gcd(cfg.fps, cfg.joint_hz)  # ticks between coinciding instants
     lag = round(stale_seconds * cfg.joint_hz)
-    history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    history: list[tuple[np.ndarray, ...]] = []
     command = np.zeros(4)
 
     def sample(t_ns: int) -> None:

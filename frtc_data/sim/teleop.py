@@ -5,7 +5,9 @@ and the goal are) plus exogenous, seeded imperfections: a per-episode speed, smo
 small jitter and a few hesitations. Given the seed it is fully deterministic.
 
 Pushing strategy: go behind the puck (lifting over it when the way crosses it), turn the paddle
-to face the goal, push along the puck→goal line, slow down near the goal, then back off.
+to face the goal, push along the puck→goal line, slow down near the goal, then back off. The
+moves are blended continuously by how well the paddle sits behind the puck, so the command has
+no jumps where the strategy changes its mind (leader speed stays under ~1.3 m/s).
 """
 
 from __future__ import annotations
@@ -18,8 +20,11 @@ from frtc_data.sim import scene
 
 CONTACT = scene.PUCK_RADIUS + scene.PADDLE_HALF_THICKNESS + 0.002  # tool axis to puck centre
 LIFT_HIGH = 0.05  # metres: clears the puck
+PUSH_LATERAL = 0.022  # metres off the puck->goal line the paddle still pushes straight
 CLEARANCE = scene.PUCK_RADIUS + 0.045  # the paddle's half length plus a margin
 DONE_RADIUS = 0.012  # puck this close to the goal centre: stop pushing
+LIFT_LEAD = 0.02  # metres the leader's lift runs ahead of the follower's at most
+WRIST_LEAD = 0.3  # radians the leader's wrist runs ahead of the follower's at most
 
 
 @dataclass(frozen=True)
@@ -60,15 +65,16 @@ class ScriptedTeleop:
     def command(
         self, t_s: float, follower: np.ndarray, puck_xy: np.ndarray, goal_xy: np.ndarray
     ) -> np.ndarray:
-        """The leader's joint targets at time ``t_s`` for follower joints ``[4]``."""
+        """The leader's joint targets at time ``t_s`` for follower joints ``[4]``.
+
+        The leader runs ahead of the follower by at most ``style.lead`` (which sets the speed);
+        tremor, jitter and hesitations are functions of time and the seed only.
+        """
         tool = scene.tool_xy(follower)
-        target_xy, lift, yaw, may_move = plan_push(follower, puck_xy, goal_xy)
+        target_xy, lift, yaw, move = plan_push(follower, puck_xy, goal_xy, self.style.lead)
         style = self.style
-        step = target_xy - tool
-        length = float(np.linalg.norm(step))
-        lead = style.lead * (0.0 if self._hesitating(t_s) or not may_move else 1.0)
-        if length > lead:
-            step *= lead / length
+        willing = self._willingness(t_s)
+        step = _capped(target_xy - tool, style.lead * willing * move)
         tremor = np.sum(
             style.tremor_amp
             * np.sin(2 * np.pi * style.tremor_freq[:, None] * t_s + style.tremor_phase),
@@ -76,22 +82,36 @@ class ScriptedTeleop:
         )
         jitter = self._rng.normal(0.0, style.jitter, size=2)
         xy = tool + step + tremor + jitter
-        lift_cmd = float(np.clip(follower[2] + np.clip(lift - follower[2], -0.03, 0.03), 0.0, 0.12))
+        lift_step = float(np.clip(lift - follower[2], -LIFT_LEAD, LIFT_LEAD)) * willing
+        lift_cmd = float(np.clip(follower[2] + lift_step, 0.0, 0.12))
         q = scene.inverse_kinematics(xy, yaw, lift_cmd, follower)
-        wrist_step = np.clip(q[3] - follower[3], -0.5, 0.5)
-        q[3] = follower[3] + wrist_step
+        q[3] = follower[3] + np.clip(q[3] - follower[3], -WRIST_LEAD, WRIST_LEAD) * willing
         return q.astype(np.float32).astype(np.float64)
 
-    def _hesitating(self, t_s: float) -> bool:
-        return any(start <= t_s < start + length for start, length in self.style.hesitations)
+    def _willingness(self, t_s: float) -> float:
+        """1 normally; dips smoothly to 0 in the middle of a hesitation."""
+        for start, length in self.style.hesitations:
+            if start <= t_s < start + length:
+                return float(1.0 - np.sin(np.pi * (t_s - start) / length) ** 2)
+        return 1.0
+
+
+def _capped(step: np.ndarray, limit: float) -> np.ndarray:
+    """``step`` ``[2]`` scaled down to length ``limit`` if longer."""
+    length = float(np.linalg.norm(step))
+    return step * (limit / length) if length > limit else step
 
 
 def plan_push(
-    follower: np.ndarray, puck: np.ndarray, goal: np.ndarray
-) -> tuple[np.ndarray, float, float, bool]:
-    """Where the tool should head next: ``(target_xy [2], lift, paddle_yaw, may_move_xy)``.
+    follower: np.ndarray, puck: np.ndarray, goal: np.ndarray, reach: float = 0.03
+) -> tuple[np.ndarray, float, float, float]:
+    """Where the tool should head next: ``(target_xy [2], lift, paddle_yaw, move)``.
 
-    A pure function of the follower joints ``[4]``, the puck and the goal (``[2]`` each).
+    A pure, continuous function of the follower joints ``[4]``, the puck and the goal (``[2]``
+    each): the moves "push along the puck->goal line", "go behind the puck (lifting over it when
+    the way crosses it)" and "back off" (puck in the goal), each at most ``reach`` metres long,
+    are blended by how well the paddle sits behind the puck. ``move`` in [0, 1] scales the
+    horizontal motion (0 while lifting clear of the puck).
     """
     tool, lift = scene.tool_xy(follower), float(follower[2])
     to_goal = goal - puck
@@ -101,18 +121,33 @@ def plan_push(
     rel = tool - puck
     along = float(rel @ u)
     lateral = abs(float(rel[0] * u[1] - rel[1] * u[0]))
+    facing = _ramp(abs(_half_turn(scene.paddle_yaw(follower) - yaw)), 0.4, 0.25)
+    pushing = (
+        _ramp(along, -0.07, -0.06)
+        * _ramp(along, -0.022, -0.03)
+        * _ramp(lateral, PUSH_LATERAL + 0.004, PUSH_LATERAL - 0.004)
+        * facing
+        * _ramp(lift, 0.024, 0.006)
+    )
+    advance = distance * float(np.clip(distance / 0.06, 0.35, 1.0))
+    push_to = puck - u * CONTACT + u * advance  # on the puck->goal line
     behind = puck - u * (CONTACT + 0.012)
-    if distance < DONE_RADIUS:
-        return puck - u * (CONTACT + 0.03), 0.0, yaw, True
-    facing = abs(_half_turn(scene.paddle_yaw(follower) - yaw)) < 0.35
-    if -0.062 < along < -0.028 and lateral < 0.01 and facing and lift < 0.012:
-        speed = float(np.clip(distance / 0.06, 0.35, 1.0))
-        return tool + (goal - u * CONTACT - tool) * speed, 0.0, yaw, True
-    crossing = _segment_distance(puck, tool, behind) < CLEARANCE
-    near_behind = float(np.linalg.norm(tool - behind)) < 0.012
-    if (crossing and not near_behind) or (near_behind and not facing):
-        return behind, LIFT_HIGH, yaw, lift > LIFT_HIGH - 0.015
-    return behind, 0.0, yaw, True
+    near = _ramp(float(np.linalg.norm(tool - behind)), 0.016, 0.008)
+    crossing = _ramp(_segment_distance(puck, tool, behind), CLEARANCE, CLEARANCE - 0.01)
+    need_lift = max(crossing * (1.0 - near), near * (1.0 - facing))
+    clear = _ramp(lift, LIFT_HIGH - 0.025, LIFT_HIGH - 0.015)
+    move = pushing + (1.0 - pushing) * (1.0 - need_lift * (1.0 - clear))
+    step = pushing * _capped(push_to - tool, reach) + (1 - pushing) * _capped(behind - tool, reach)
+    lift_to = (1.0 - pushing) * need_lift * LIFT_HIGH
+    done = _ramp(distance, DONE_RADIUS + 0.006, DONE_RADIUS)  # in the goal: back off, stay low
+    back_off = _capped(puck - u * (CONTACT + 0.03) - tool, reach)
+    target = tool + done * back_off + (1 - done) * step
+    return target, (1 - done) * lift_to, yaw, max(move, done)
+
+
+def _ramp(x: float, zero_at: float, one_at: float) -> float:
+    """0 at ``zero_at``, 1 at ``one_at``, linear in between, clipped (either direction)."""
+    return float(np.clip((x - zero_at) / (one_at - zero_at), 0.0, 1.0))
 
 
 def _half_turn(angle: float) -> float:

@@ -104,13 +104,19 @@ class FutureRTCAdapter(nn.Module):
     def correct_state(
         self, s_stale: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor, ratio: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(s~, s_delta, s_hat)`` for ``[B, S]`` stale states and committed actions."""
-        s_tilde = self.rollforward.roll(s_stale, actions, mask)
+        """``(s~, s_delta, s_hat)`` for ``[B, S]`` stale states and committed actions.
+
+        Rotation maths always runs in float32, also under autocast.
+        """
+        exact = torch.autocast(s_stale.device.type, enabled=False)
+        with exact:
+            s_tilde = self.rollforward.roll(s_stale.float(), actions.float(), mask)
         if self.scm is None:
             zero = s_tilde.new_zeros(s_tilde.shape[0], self.rollforward.tangent_dim)
             return s_tilde, zero, s_tilde
-        s_delta = self.scm(self.norm.state(s_tilde), ratio) * self.norm.residual_scale
-        return s_tilde, s_delta, self.rollforward.oplus(s_tilde, s_delta)
+        s_delta = self.scm(self.norm.state(s_tilde), ratio).float() * self.norm.residual_scale
+        with exact:
+            return s_tilde, s_delta, self.rollforward.oplus(s_tilde, s_delta)
 
     def _predict_latents(
         self, z_stale: Latents, z_init: Latents, cond: torch.Tensor
@@ -198,6 +204,7 @@ class FutureRTCAdapter(nn.Module):
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         tmp_weights = folder / (WEIGHTS_FILE + ".tmp")
         save_file(tensors, str(tmp_weights), metadata={"format": FORMAT})
+        tmp_weights.chmod(0o644)  # safetensors creates owner-only files; exports are shared
         tmp_config = folder / (CONFIG_FILE + ".tmp")
         tmp_config.write_text(json.dumps(meta, indent=2) + "\n")
         tmp_weights.replace(folder / WEIGHTS_FILE)

@@ -25,6 +25,7 @@ def warp(z: torch.Tensor, flow: torch.Tensor, grid: tuple[int, int]) -> torch.Te
     """
     gh, gw = grid
     n, t, c = z.shape
+    flow = flow.float()  # positions in float32 even under autocast
     ys, xs = torch.meshgrid(
         torch.arange(gh, device=z.device, dtype=flow.dtype),
         torch.arange(gw, device=z.device, dtype=flow.dtype),

@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from frtc_train.recipe.overrides import apply_overrides
+from frtc_train.recipe.overrides import apply_overrides, load_yaml
 from frtc_train.recipe.schema import COMMON_KEYS, Recipe
 from frtc_train.recipe.typed import RecipeError, build, field_names, to_data, unknown_key_error
 from frtc_train.trainer.task import get_task_kind
@@ -22,7 +22,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not file.is_file():
         raise RecipeError(f"recipe {file} does not exist; pass a recipe YAML (see recipes/)")
     try:
-        data = yaml.safe_load(file.read_text())
+        data = load_yaml(file.read_text())
     except yaml.YAMLError as err:
         raise RecipeError(f"recipe {file} is not valid YAML: {err}".splitlines()[0]) from err
     if not isinstance(data, dict):

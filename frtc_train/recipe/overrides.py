@@ -3,12 +3,29 @@
 from __future__ import annotations
 
 import copy
+import re
 from collections.abc import Sequence
 from typing import Any
 
 import yaml
 
 from frtc_train.recipe.typed import RecipeError
+
+
+class RecipeLoader(yaml.SafeLoader):
+    """YAML 1.1 safe loader that also reads ``1e-4`` (no dot) as a float, as users write it."""
+
+
+RecipeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str) -> object:
+    """Parse recipe YAML text with :class:`RecipeLoader`."""
+    return yaml.load(text, Loader=RecipeLoader)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -20,7 +37,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
             f"override '{text}' is not key=value (e.g. optim.lr=1e-4 or data.cache=/path)"
         )
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError as err:
         raise RecipeError(f"override '{text}': the value is not valid YAML ({err})") from err
     return parts, value

@@ -1,0 +1,125 @@
+"""``frtc-train evaluate-policy CHECKPOINT``: closed-loop synchronous success rate in the scene."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
+EXAMPLE = "frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2"
+DEFAULT_SEED = 12345  # differs from record-sim's default 0, so the scenes are not training ones
+
+_WORKER: dict[str, Any] = {}  # per-process policy and settings (filled by the pool initializer)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """CHECKPOINT, episodes, workers, seed, execution and scene options."""
+    parser.add_argument("checkpoint", type=Path, help="policy checkpoint folder")
+    parser.add_argument("--backend", default="demo", help="policy backend (demo)")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes to run (50)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument(
+        "--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
+    )
+    parser.add_argument("--execute", type=int, default=8, help="actions executed per chunk (8)")
+    parser.add_argument(
+        "--delay", type=int, default=0, help="inference steps the robot holds per chunk (0)"
+    )
+    parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
+    parser.add_argument("--max-seconds", type=float, default=15.0, help="episode time-out (15)")
+    parser.add_argument(
+        "--size", type=int, nargs=2, default=None, metavar=("H", "W"),
+        help="camera size (default: the policy's training frames)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--jpeg-quality", type=int, default=90,
+        help="observe through a JPEG round trip like the recordings (90; 0: raw frames)",
+    )  # fmt: skip
+    parser.add_argument("--report", type=Path, default=None, help="write per-episode JSON here")
+    parser.add_argument("--quiet", action="store_true", help="only the summary line")
+
+
+def _init_worker(backend: str, checkpoint: str, settings: dict[str, Any]) -> None:
+    import torch
+
+    from frtc_train.policies.base import build_policy
+
+    torch.set_num_threads(1)
+    _WORKER["policy"] = build_policy(backend, checkpoint)
+    _WORKER["settings"] = settings
+
+
+def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
+    from frtc_data.sim import SimConfig
+    from frtc_train.rollout import RolloutConfig, evaluate_episodes
+
+    s = _WORKER["settings"]
+    outcomes = evaluate_episodes(
+        _WORKER["policy"], indices, seed=s["seed"], config=RolloutConfig(**s["rollout"]),
+        sim=SimConfig(**s["sim"]), steps=s["steps"],
+    )  # fmt: skip
+    return [o.to_dict() for o in outcomes]
+
+
+def _settings(args: argparse.Namespace, frame_size: list[int] | None) -> dict[str, Any]:
+    from frtc_data.errors import FrtcUserError
+    from frtc_train.rollout import RolloutConfig
+
+    if args.episodes < 1 or args.workers < 1:
+        raise FrtcUserError("--episodes and --workers must be at least 1")
+    rollout = RolloutConfig(execute=args.execute, delay=args.delay, max_seconds=args.max_seconds)
+    size = tuple(args.size or frame_size or (96, 96))
+    quality = args.jpeg_quality or None
+    sim = {"image_size": size, "jpeg_quality": quality}
+    return {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout), "sim": sim}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
+    from frtc_train.rollout import wilson_interval
+
+    _init_worker(args.backend, str(args.checkpoint), {})
+    policy = _WORKER["policy"]
+    settings = _settings(args, getattr(policy, "frame_size", None))
+    _WORKER["settings"] = settings
+    started = time.perf_counter()
+    shards = [list(range(args.episodes))[w :: args.workers] for w in range(args.workers)]
+    if args.workers == 1:
+        rows = _run_indices(shards[0])
+    else:
+        context = multiprocessing.get_context("spawn")
+        init = (args.backend, str(args.checkpoint), settings)
+        with ProcessPoolExecutor(args.workers, mp_context=context, initializer=_init_worker,
+                                 initargs=init) as pool:  # fmt: skip
+            rows = [row for part in pool.map(_run_indices, shards) for row in part]
+    rows.sort(key=lambda r: r["index"])
+    wall = time.perf_counter() - started
+    if not args.quiet:
+        for r in rows:
+            verdict = f"success at step {r['success_step']}" if r["success"] else "failed"
+            print(f"episode {r['index']}: {verdict}, {r['steps']} steps, {r['chunks']} chunks, "
+                  f"puck {100 * r['final_distance']:.1f} cm from the goal")  # fmt: skip
+    wins = sum(r["success"] for r in rows)
+    low, high = wilson_interval(wins, len(rows))
+    times = [r["success_step"] for r in rows if r["success"]]
+    mean_steps = sum(times) / len(times) if times else float("nan")
+    summary = {
+        "checkpoint": str(args.checkpoint), "mode": "sync", "episodes": len(rows),
+        "successes": wins, "success_rate": wins / len(rows), "ci95": [low, high],
+        "mean_success_step": mean_steps, "wall_s": wall, **settings,
+    }  # fmt: skip
+    print(
+        f"sync success {wins}/{len(rows)} = {100 * wins / len(rows):.1f} % "
+        f"(95 % CI {100 * low:.1f}-{100 * high:.1f} %), mean steps to success {mean_steps:.0f}, "
+        f"K={args.execute}, d={args.delay}, seed {args.seed}, {wall:.0f} s"
+    )
+    if args.report is not None:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps({"summary": summary, "episodes": rows}, indent=1) + "\n")
+    return 0
