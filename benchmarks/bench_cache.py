@@ -10,17 +10,22 @@ random weights, ``pixels``) one process measures, on the same frames:
 - ``encoder_only``: the same batches (per episode, ``--batch-size`` 64) already decoded
   in memory, through ``encoder.encode`` alone. ``cache / encoder_only`` is the figure of
   merit (target >= 0.9: decoding hidden behind compute);
-- ``decode_only``: sequential decoding alone (the other bound of the pipeline);
+- ``decode_only``: sequential decoding alone (the other bound of the pipeline;
+  ``cache_vs_slower_stage`` compares with the slower of the two stages: for ``pixels`` the
+  encoder is nearly free and decoding is the limit);
 - ``naive``: random ``LeRobotDataset`` items decoded and encoded one at a time (a sample
   of items), the loop a user would otherwise write. ``cache / naive`` is the speed-up.
 
-Each timed pass runs twice and the best is kept (the machine is shared). Run:
+Encoder-only and cache passes alternate three times; frames/s are the best pass and
+``cache_vs_encoder_only`` is the median of the three adjacent-pair ratios (robust to a
+shared machine's load, reported as ``load_average_1min``). Run:
 ``python -m benchmarks.run cache`` (``--quick`` to try a change).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -34,7 +39,7 @@ from benchmarks.run import is_quick
 CAMERAS = {"front": (96, 96), "wrist": (96, 96)}
 BATCH = 64
 NAIVE_ITEMS = 120
-REPEATS = 2
+REPEATS = 3
 
 
 def _factory() -> Any:
@@ -108,9 +113,9 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
     encoder, checkpoint = _encoder(name, workdir, source.camera_keys)
     frames, decode_s = _decode_all(source)
     total = sum(len(e) for eps in frames.values() for e in eps)
-    loop_fps, run_fps, encode_fps = 0.0, 0.0, 0.0
+    loop_fps, run_fps, encode_fps, ratios = 0.0, 0.0, 0.0, []
     for repeat in range(REPEATS):
-        encode_fps = max(encode_fps, total / _encoder_only(encoder, frames))
+        pass_encode_fps = total / _encoder_only(encoder, frames)
         out = workdir / f"cache-{name}-{repeat}"
         request = CacheRequest(
             dataset,
@@ -123,6 +128,8 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
         )
         report = build_cache(request)
         assert report.frames_encoded == total
+        ratios.append(report.frames_per_second / pass_encode_fps)  # adjacent passes: same load
+        encode_fps = max(encode_fps, pass_encode_fps)
         loop_fps = max(loop_fps, report.frames_per_second)
         run_fps = max(run_fps, total / report.seconds)
     naive_s, naive_frames = _naive(dataset, encoder, NAIVE_ITEMS)
@@ -134,8 +141,10 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
         "encoder_only_fps": round(encode_fps, 1),
         "decode_only_fps": round(total / decode_s, 1),
         "naive_fps": round(naive_fps, 1),
-        "cache_vs_encoder_only": round(loop_fps / encode_fps, 3),
+        "cache_vs_encoder_only": round(float(np.median(ratios)), 3),
         "cache_vs_naive": round(loop_fps / naive_fps, 1),
+        # the slower stage bounds an overlapped pipeline: min(encoder-only, decode-only)
+        "cache_vs_slower_stage": round(loop_fps / min(encode_fps, total / decode_s), 3),
     }
 
 
@@ -151,6 +160,7 @@ def main() -> dict[str, Any]:
         "frame_size": "96x96",
         "batch_size": BATCH,
         "torch_threads": torch.get_num_threads(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
     with tempfile.TemporaryDirectory(prefix="frtc-bench-cache-") as tmp:
         workdir = Path(tmp)
@@ -166,7 +176,8 @@ def main() -> dict[str, Any]:
                 figures[f"{name}.{key}"] = value
     print(
         f"cache-latents on {episodes}x{length} frames x {len(CAMERAS)} cameras (96x96), "
-        f"batch {BATCH}, {figures['torch_threads']} torch threads"
+        f"batch {BATCH}, {figures['torch_threads']} torch threads, 1-min load average "
+        f"{figures['load_average_1min']} at the start"
     )
     for name, r in results.items():
         print(

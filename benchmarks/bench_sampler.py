@@ -14,12 +14,16 @@ settings). Figures, all measured in this process:
   is generous: it skips video seeks and uses the cheapest encoder.
 - ``scaling``: the sampler on a 10x larger cache: tuples/s relative to the base cache and
   the growth of anonymous resident memory (``RssAnon``; memmapped file pages are the page
-  cache, not the process's memory) over 3 x 30 batches.
+  cache, not the process's memory) over 3 x 30 batches; and, after evicting the cache's
+  files from the page cache (``posix_fadvise(DONTNEED)``), cold tuples/s against a cold raw
+  gather of the same rows (the disk's random-read limit).
 """
 
 from __future__ import annotations
 
+import gc
 import importlib.util
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -160,6 +164,46 @@ def scaling(small: LatentCache, large: LatentCache, batches: int) -> dict[str, f
     return out
 
 
+def _evict(root: Path) -> None:
+    """Drop the cache's files from the page cache (fsync first: dirty pages stay cached)."""
+    for path in root.rglob("*.npy"):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
+
+
+def cold(root: Path, batches: int) -> dict[str, float]:
+    """Sampler vs raw gather, each from a freshly evicted page cache and on its own rows.
+
+    Different rows (other seeds) for the two runs, raw first: a disk cache below the VM
+    then cannot favour the sampler.
+    """
+    gc.collect()
+    _evict(root)
+    cache = LatentCache(root)
+    other = DelaySampler(cache, d_max=D_MAX, chunk_size=CHUNK, seed=3)
+    index = [other.indices(BATCH, s) for s in range(batches)]
+    start = time.perf_counter()
+    nbytes = sum(_raw_gather(cache, i) for i in index)
+    t_raw = time.perf_counter() - start
+    del cache, other
+    gc.collect()
+    _evict(root)
+    sampler = DelaySampler(LatentCache(root), d_max=D_MAX, chunk_size=CHUNK, seed=2)
+    start = time.perf_counter()
+    for _ in range(batches):
+        sampler.batch(BATCH)
+    t_sampler = time.perf_counter() - start
+    return {
+        "cold_sampler_tuples_per_s": batches * BATCH / t_sampler,
+        "cold_raw_gather_mbps": nbytes / t_raw / 1e6,
+        "cold_over_raw": t_raw / t_sampler,
+    }
+
+
 def main() -> dict[str, Any]:
     """Run all three measurements; print and return the figures."""
     frames = 400 if is_quick() else 2000
@@ -173,6 +217,9 @@ def main() -> dict[str, Any]:
         item_rate = per_item_tuples_per_s(pixels, 100 if is_quick() else 300)
         large = _cache(Path(tmp) / "large", frames * 10, SMOLVLA)
         scale = scaling(base, large, 30 if not is_quick() else 5)
+        root = large.root
+        del large
+        scale.update(cold(root, 10 if not is_quick() else 3))
     result: dict[str, Any] = {
         **gather,
         "pixels_sampler_tuples_per_s": pix_rate,
@@ -200,6 +247,11 @@ def main() -> dict[str, Any]:
         f"tuples/s ({scale['large_over_base_tuples']:.2f}x base); RssAnon growth "
         f"{scale['base_rss_anon_growth_mib']:.1f} MiB base, "
         f"{scale['large_rss_anon_growth_mib']:.1f} MiB large"
+    )
+    print(
+        f"  10x cache, cold page cache: {scale['cold_sampler_tuples_per_s']:.0f} tuples/s, "
+        f"{scale['cold_over_raw']:.2f}x a cold raw gather of the same rows "
+        f"({scale['cold_raw_gather_mbps']:.0f} MB/s: the disk's random-read rate here)"
     )
     return result
 

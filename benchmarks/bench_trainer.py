@@ -93,13 +93,16 @@ def _compute_only(cache: Path, out: Path, steps: int) -> float:
 
 def main() -> dict[str, Any]:
     """Run the benchmark; print and return the figures."""
-    steps = 20 if is_quick() else 80
+    steps = 20 if is_quick() else 60
     episodes = 10 if is_quick() else 40
     with tempfile.TemporaryDirectory(prefix="frtc-bench-trainer-") as tmp:
         root = Path(tmp)
-        cache = _factory().write_latent_cache(root / "cache", [120] * episodes, cameras=CAMERAS,
-                                              state_dim=4, action_dim=4, values="tiled")  # fmt: skip
+        cache = _factory().write_latent_cache(
+            root / "cache", [120] * episodes, cameras=CAMERAS, state_dim=4, action_dim=4,
+            values="tiled",
+        )  # fmt: skip
         torch.manual_seed(0)
+        torch.set_num_threads(1)  # a shared 2-core machine: one compute thread, one loader
         inline = _loop(cache, root / "inline", steps, 0)
         workers = _loop(cache, root / "workers", steps, 1)
         ceiling = _compute_only(cache, root / "compute", steps)

@@ -168,7 +168,7 @@ def replay_puck(
     out = np.zeros((state.shape[0], 2), dtype=np.float32)
     env = SimEnv(SimConfig(fps=round(fps), render=False))
     try:
-        for start, length in zip(starts.tolist(), lengths.tolist()):
+        for start, length in zip(starts.tolist(), lengths.tolist(), strict=True):
             obs = env.reset(initial_state=initial[start].astype(np.float64))
             worst = 0.0
             for f in range(length):

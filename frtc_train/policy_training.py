@@ -153,7 +153,7 @@ def make_batch(
     rng: np.random.Generator,
     size: int,
 ) -> Batch:
-    """``size`` random frames of ``frames`` with chunks, noise, tau and aux targets (CPU tensors)."""
+    """``size`` random frames of ``frames``: images, state, chunk, noise, tau, aux (CPU tensors)."""
     t = rng.choice(frames, size=size)
     images = {}
     for camera in data.cameras:

@@ -81,7 +81,9 @@ class PolicyPlanner:
         self.policy = policy
         self.steps = steps
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.noise_dim = int(policy.to_policy_actions(torch.zeros(1, 1, policy.action_dim)).shape[-1])
+        self.noise_dim = int(
+            policy.to_policy_actions(torch.zeros(1, 1, policy.action_dim)).shape[-1]
+        )
 
     @torch.no_grad()
     def __call__(self, obs: Observation) -> np.ndarray:

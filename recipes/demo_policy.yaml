@@ -1,11 +1,15 @@
-# The demo flow-matching policy for the simulated push scene (kind policy; CPU, ~15 minutes).
+# The demo flow-matching policy for the simulated push scene (kind policy; 2 CPU cores, ~15 min).
 #
 # Launch:  frtc-train recipes/demo_policy.yaml
-# Assumes: the simulated dataset exists (frtc-data record-sim, then frtc-data convert
-#          --preset frtc-sim, see recipes/demo_adapter.yaml); the exported policy folder is
-#          outputs/demo_policy/model (what demo_adapter.yaml and cache-latents --encoder demo use).
-# The sections of kind `policy` (dataset, model, loss) are defined by the demo-policy task
-# (frtc_train/policy_training.py, docs/demo_policy.md); this file is the trainer's placeholder.
+#          frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2
+# Assumes: the simulated dataset at outputs/sim_data, recorded and converted with
+#            frtc-data record-sim --episodes 400 --output outputs/sim_rec --workers 2
+#            frtc-data convert outputs/sim_rec/episode_* --preset frtc-sim --output outputs/sim_data
+#          (400 episodes, ~35k frames, decoded into ~2 GB of memory at 96x96). The auxiliary
+#          targets (goal and puck positions) come from the dataset's sim.initial_state and a
+#          replay of its actions; set data.aux=[] for a dataset that is not a sim recording.
+#          The exported policy folder is outputs/demo_policy/model (what demo_adapter.yaml and
+#          `cache-latents --encoder demo` use). See docs/demo_policy.md.
 kind: policy
 output_dir: outputs/demo_policy
 seed: 0
@@ -19,11 +23,37 @@ train:
   log_every: 25
   checkpoint_every: 500
   keep_checkpoints: 2
-  eval_every: 0
+  eval_every: 1000
   num_workers: 0
 optim:
   name: adam
-  lr: 3.0e-4
-  final_lr: 1.0e-6
+  lr: 1.0e-3
+  final_lr: 1.0e-5
   warmup_steps: 100
   schedule: cosine
+data:
+  dataset: outputs/sim_data
+  cameras: [scene, wrist]
+  aux: [goal, puck]
+  eval_episodes: 10
+  max_episodes: null
+  shift: 4
+model:
+  chunk_size: 16
+  relative: true
+  image_size: [64, 64]
+  grid: [8, 8]
+  dim: 64
+  widths: [32, 64, 128]
+  keypoints: 32
+  pooled: 32
+  context: 256
+  hidden: 512
+  depth: 3
+  num_steps: 10
+loss:
+  aux: 1.0
+eval:
+  batches: 4
+  batch_size: 64
+  seed: 1234

@@ -266,3 +266,17 @@ def test_golden_adapter_output() -> None:
         torch.testing.assert_close(out.z_hat[k], io[f"out.z_hat.{k}"], rtol=1e-5, atol=1e-5)
         assert (io[f"out.z_hat.{k}"] - io[f"in.z_stale.{k}"]).abs().max() > 1e-2  # not identity
     torch.testing.assert_close(out.s_hat, io["out.s_hat"], rtol=1e-5, atol=1e-5)
+
+
+def test_native_latents_and_autocast(cache: LatentCache) -> None:
+    """Half-precision batches and bf16 autocast still give float32 roll-forward and output."""
+    adapter = _adapter(cache)
+    batch = DelaySampler(cache, d_max=4, chunk_size=2, latent_output="native").batch(4)
+    assert batch["z_stale"]["wrist"].dtype == torch.bfloat16
+    out = adapter.predict(batch)
+    assert out.z_hat["wrist"].dtype == torch.float32
+    assert torch.equal(out.z_hat["wrist"], batch["z_stale"]["wrist"].float())
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        cast = adapter.predict(batch)
+    assert cast.s_tilde.dtype == torch.float32
+    assert torch.equal(cast.s_tilde, out.s_tilde)

@@ -182,6 +182,11 @@ def test_cli_errors_are_one_line(dataset, tmp_path, capsys) -> None:
     assert "is not a demo encoder or demo policy checkpoint" in err
     err = _cli_error([*base, "--encoder", "pixels", "--state-key", "observation.stat"], capsys)
     assert "no feature 'observation.stat'" in err
+    if not torch.cuda.is_available():
+        err = _cli_error([*base, "--encoder", "pixels", "--device", "cuda"], capsys)
+        assert "no CUDA device is available" in err
+    err = _cli_error([*base, "--encoder", "pixels", "--device", "gpu0"], capsys)
+    assert "is not a device" in err
     err = _cli_error(
         ["cache-latents", str(tmp_path), "--encoder", "pixels", "--output", "x"], capsys
     )
@@ -261,3 +266,31 @@ def test_truncated_video_is_a_clear_error(dataset, tmp_path, capsys) -> None:
     argv = ["cache-latents", str(copy), "--encoder", "pixels", "--output", str(tmp_path / "c")]
     err = _cli_error([*argv, "--no-progress"], capsys)
     assert str(video) in err and "re-convert the dataset" in err
+
+
+def _batches(count: int | None, fail_after: int | None = None):
+    from frtc_data.cache.pipeline import FrameBatch
+    from frtc_data.cache.source import SourceEpisode
+
+    episode = SourceEpisode(0, 0, 1, {})
+    n = 0
+    while count is None or n < count:
+        if fail_after is not None and n == fail_after:
+            raise FrtcUserError("video x.mp4 is corrupt")
+        yield FrameBatch(episode, FRONT, n, 1, torch.zeros(1, 2, 2, 3, dtype=torch.uint8), False)
+        n += 1
+
+
+def test_prefetcher_hands_over_errors_and_stops_when_abandoned() -> None:
+    from frtc_data.cache.pipeline import Prefetcher
+
+    assert [b.row for b in Prefetcher(_batches(5))] == [0, 1, 2, 3, 4]
+    got = []
+    with pytest.raises(FrtcUserError, match="corrupt"):
+        for batch in Prefetcher(_batches(None, fail_after=3)):
+            got.append(batch.row)
+    assert got == [0, 1, 2]
+    endless = Prefetcher(_batches(None), depth=2)
+    next(iter(endless))
+    endless.close()
+    assert not endless._thread.is_alive()

@@ -99,7 +99,7 @@ def test_missing_topic_existing_output_and_debug(
     assert code == 0
 
 
-def test_empty_and_truncated_input_suggest_salvage(
+def test_empty_corrupt_and_truncated_inputs(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     rec, mapping = recording(tmp_path, duration_s=2.0)
@@ -107,6 +107,11 @@ def test_empty_and_truncated_input_suggest_salvage(
     empty.write_bytes(b"")
     code, _, err = cli(capsys, empty, "--mapping", mapping, "--output", tmp_path / "out")
     one_line_error(code, err, "empty.bag")
+
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(bytes(range(256)) * 40)
+    code, _, err = cli(capsys, garbage, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "garbage.mcap")
 
     cut = tmp_path / "cut.bag"
     data = rec.read_bytes()

@@ -256,7 +256,7 @@ def test_stale_error_names_stream_and_leaves_nothing(tmp_path: Path) -> None:
 
 
 def test_every_episode_dropped_is_an_error(tmp_path: Path) -> None:
-    with pytest.raises(FrtcUserError, match="no episode was written.*stale"):
+    with pytest.raises(FrtcUserError, match=r"no episode was written.*stale"):
         run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(on_stale="drop_episode"))
     assert list(tmp_path.iterdir()) == []
 
@@ -294,7 +294,8 @@ def test_out_of_order_and_duplicate_stamps(tmp_path: Path) -> None:
     follower = [
         (t, m, log + (MS if i in (5, 6) else 0), p) for i, (t, m, log, p) in enumerate(follower)
     ]
-    dup = ("/follower", JOINTS, t0 + 1_000 * MS + 1, joint_msg(t0 + 1_000 * MS, [99, 99]))  # same stamp as 10
+    # a second message with sample 10's stamp, logged just after it
+    dup = ("/follower", JOINTS, t0 + 1_000 * MS + 1, joint_msg(t0 + 1_000 * MS, [99, 99]))
     items = [*follower, dup, *arm_stream("/leader", t0, 10 * MS, 191)]
     report, out = run(tmp_path, {"a.bag": items}, state_action_mapping())
     ds = load(out)
@@ -382,7 +383,7 @@ def test_missing_topic_lists_closest(tmp_path: Path) -> None:
     }
     with pytest.raises(
         FrtcUserError,
-        match=r"topic '/folower/joint_states' not found in .*a.bag; closest: /follower/joint_states",
+        match=r"'/folower/joint_states' not found in .*a.bag; closest: /follower/joint_states",
     ):
         run(tmp_path, {"a.bag": items}, mapping)
 
@@ -407,3 +408,34 @@ def test_streams_that_never_overlap_fail_clearly(tmp_path: Path) -> None:
     )
     with pytest.raises(FrtcUserError, match="do not overlap in time"):
         run(tmp_path, {"a.bag": items}, state_action_mapping())
+
+
+def test_pass_two_decodes_only_selected_images_with_a_bounded_buffer(tmp_path: Path) -> None:
+    # a 30 Hz camera on a 5 fps grid, with its stamps out of log order in places
+    highs = []
+    for seconds in (2, 8):
+        t0 = 1_000 * MS
+        period = 33_333_333
+        cam = [
+            (
+                "/cam",
+                IMG,
+                t0 + k * period + (60 * MS if k % 7 == 3 else 0),
+                image_msg(t0 + k * period, k % 32, 16),
+            )
+            for k in range(30 * seconds)
+        ]
+        items = cam + arm_stream("/follower", t0, 10 * MS, 100 * seconds)
+        mapping = {
+            "fps": 5,
+            "features": {
+                "observation.images.front": {"topic": "/cam"},
+                "observation.state": [{"topic": "/follower", "field": "position"}],
+            },
+        }
+        report, _ = run(tmp_path / str(seconds), {"a.bag": items}, mapping)
+        stats = report["inputs"][0]
+        frames = report["episodes"][0]["frames"]
+        assert stats["decoded_images"] == frames  # one distinct sample per tick at 5 of 30 Hz
+        highs.append(stats["max_buffered_images"])
+    assert highs[1] == highs[0] <= 4  # the buffer does not grow with the recording

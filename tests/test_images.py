@@ -137,9 +137,10 @@ def test_foxglove_json_compressed_image_with_base64_data():
 def test_raw_colour_encodings_are_exact_with_row_padding(encoding, convert, pad):
     src = CARD if convert is None else cv2.cvtColor(CARD, convert)
     step = src.shape[1] * src.shape[2] + pad
-    out = decode_image(IMAGE, ros_image(src, encoding, step=step))
+    msg = ros_image(src, encoding, step=step)
+    out = decode_image(IMAGE, msg)
     np.testing.assert_array_equal(out, CARD)
-    assert out.flags.c_contiguous
+    assert out.flags.c_contiguous and not np.shares_memory(out, msg.data)
 
 
 @pytest.mark.parametrize("big", [False, True])
@@ -370,7 +371,7 @@ def test_bad_resize_is_a_user_error():
 def test_unknown_encoding_names_it_and_lists_the_supported_ones():
     msg = ros_image(CARD, "rgb8")
     msg.encoding = "nv12"
-    with pytest.raises(FrtcUserError, match=r"'nv12'.*supported.*bayer_bggr8.*rgb8"):
+    with pytest.raises(FrtcUserError, match=r"'nv12'.*supported.*16UC1.*bayer_bggr8.*rgb8"):
         decode_image(IMAGE, msg)
 
 

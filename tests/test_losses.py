@@ -208,3 +208,26 @@ def test_state_correction_learns_a_systematic_lag(tmp_path: Path) -> None:
         opt.step()
     after = state_loss(adapter, adapter.predict(held), held).item()
     assert after < 0.05 * before, (before, after)
+
+
+@pytest.mark.integration
+def test_policy_loss_through_lerobot_smolvla(tmp_path: Path) -> None:
+    """L_policy through a tiny real LeRobot SmolVLA backend (frtc_train.testing.tiny_vla)."""
+    from frtc_train.policies.base import build_policy
+    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+
+    folder = build_tiny_smolvla(tmp_path / "smolvla", state_dim=6, action_dim=5, chunk_size=8)
+    policy = build_policy("smolvla", folder, device="cpu", task="push the block")
+    cams = dict.fromkeys(DEFAULT_CAMERAS, ((4, 4), 32, "float16"))
+    cache = LatentCache(write_latent_cache(tmp_path / "c", [12, 12], cameras=cams, state_dim=6,
+                                           action_dim=5, values="random"))  # fmt: skip
+    adapter = FutureRTCAdapter.for_cache(cache, d_max=3, rollforward={"mode": "delta"}, **SMALL)
+    batch = DelaySampler(cache, d_max=3, chunk_size=8, seed=1).batch(4)
+    out = adapter.predict(batch)
+    out.z_hat, out.s_hat = batch["z_future"], batch["s_future"]
+    assert policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(0)) == 0.0
+    out = _perturbed(adapter).predict(batch)
+    loss = policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(0))
+    assert loss.item() > 0
+    loss.backward()
+    assert adapter.opm is not None and adapter.opm.synth_head.weight.grad.abs().sum() > 0

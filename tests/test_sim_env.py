@@ -157,3 +157,21 @@ def test_success_needs_the_puck_held_in_the_goal() -> None:
     with SimEnv(SimConfig(render=False, success_radius=0.005)) as strict:
         strict.reset(initial_state=vector)
         assert not any(strict.step(hold).success for _ in range(30))
+
+
+def test_wrist_camera_sees_the_puck_while_pushing() -> None:
+    from frtc_data.sim import EpisodeSeeds, Observation, ScriptedTeleop, teleop_rollout
+
+    seen: list[int] = []
+    with SimEnv(SimConfig(image_size=(48, 48))) as sim:
+        seeds = EpisodeSeeds.derive(0, 0)
+        first = sim.reset(seed=seeds.scene)
+
+        def on_tick(obs: Observation) -> None:
+            wrist = obs.images["wrist"]
+            red = (wrist[..., 0] > 150) & (wrist[..., 1] < 70) & (wrist[..., 2] < 70)
+            seen.append(int(red.sum()))
+
+        result = teleop_rollout(sim, ScriptedTeleop(seeds.teleop), first, on_tick=on_tick)
+    assert result.success
+    assert min(seen[-10:]) >= 20  # at the end the puck sits in front of the paddle

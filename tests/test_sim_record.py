@@ -163,3 +163,14 @@ def test_broken_gl_backend_is_one_line_and_physics_still_works(tmp_path: Path) -
     lines = done.stderr.strip().splitlines()
     assert "MUJOCO_GL='osmesa'" in lines[-1] and "Traceback" not in done.stderr
     assert not list(tmp_path.glob("episode_*"))
+
+
+@pytest.mark.integration
+def test_parallel_recording_equals_serial(tmp_path: Path) -> None:
+    from frtc_data.sim.record import record_run
+
+    serial = record_run(tmp_path / "a", 2, seed=3, config=SMALL, progress=False)
+    parallel = record_run(tmp_path / "b", 2, seed=3, config=SMALL, workers=2, progress=False)
+    assert [r.initial_state for r in serial] == [r.initial_state for r in parallel]
+    for a, b in zip(serial, parallel, strict=True):
+        assert Path(a.path).read_bytes() == Path(b.path).read_bytes()

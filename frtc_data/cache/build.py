@@ -23,7 +23,7 @@ from frtc_data.cache.format import (
     read_manifest,
 )
 from frtc_data.cache.pipeline import BufferPool, FrameBatch, Prefetcher, episode_batches
-from frtc_data.cache.source import DatasetSource
+from frtc_data.cache.source import DatasetSource, SourceEpisode
 from frtc_data.cache.store import CacheStore, completed_episodes, disk_full_error, prepare_output
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
 from frtc_data.errors import FrtcUserError
@@ -145,8 +145,18 @@ def _manifest(
 
 def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarray]:
     """The copied columns, by cache file name."""
-    cols = source.read_columns([request.state_key, request.action_key, "episode_index"])
+    keys = [request.state_key, request.action_key, "episode_index", "frame_index"]
+    cols = source.read_columns(keys)
     frame_index = np.concatenate([np.arange(e.length) for e in source.episodes])
+    episode_index = np.concatenate([np.full(e.length, e.index) for e in source.episodes])
+    if not (
+        np.array_equal(cols["frame_index"], frame_index)
+        and np.array_equal(cols["episode_index"], episode_index)
+    ):
+        raise FrtcUserError(
+            f"dataset {source.root}: the episode_index/frame_index columns disagree with the "
+            "episodes metadata; the dataset is corrupt (re-convert it)"
+        )
     return {
         "state.npy": cols[request.state_key].astype(np.float32),
         "action.npy": cols[request.action_key].astype(np.float32),
@@ -161,7 +171,8 @@ def _probe(
     """Run the encoder once on a blank frame of ``key`` to learn (and check) its output."""
     height, width = (int(v) for v in source.features[key]["shape"][:2])
     blank = torch.zeros((1, height, width, 3), dtype=torch.uint8, device=device)
-    out = encoder.encode(blank, key)
+    with torch.inference_mode():
+        out = encoder.encode(blank, key)
     gh, gw = encoder.grid
     if tuple(out.shape) != (1, gh * gw, encoder.dim):
         raise FrtcUserError(
@@ -188,7 +199,7 @@ def to_storage(latents: torch.Tensor, dtype: str) -> np.ndarray:
 
 def _encode(
     root: Path,
-    episodes: list,
+    episodes: list[SourceEpisode],
     cameras: list[str],
     fps: float,
     encoder: FrozenEncoder,
@@ -240,6 +251,7 @@ def _encode_one(
 ) -> None:
     """Encode one batch (one transfer to ``device``) and write its rows."""
     frames = batch.frames.to(device, non_blocking=True)
-    values = to_storage(encoder.encode(frames, batch.camera), dtype)  # synchronises
+    with torch.inference_mode():
+        values = to_storage(encoder.encode(frames, batch.camera), dtype)  # synchronises
     pool.give(batch.buffer)
     store.write(batch.episode.index, batch.camera, batch.row, values)

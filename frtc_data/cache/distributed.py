@@ -10,6 +10,7 @@ import torch
 import torch.distributed as dist
 
 from frtc_data.cache.source import SourceEpisode
+from frtc_data.errors import FrtcUserError
 
 # ranks wait for the slowest one at the final barrier: allow long shards
 _BARRIER_TIMEOUT = timedelta(hours=48)
@@ -72,7 +73,16 @@ def rank_device(device: str, ranks: Ranks) -> torch.device:
     """The compute device of this rank: ``auto`` picks CUDA when present; ranks get their GPU."""
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    chosen = torch.device(device)
+    try:
+        chosen = torch.device(device)
+    except RuntimeError as err:
+        raise FrtcUserError(
+            f"--device {device} is not a device (use auto, cpu, cuda, cuda:N)"
+        ) from err
+    if chosen.type == "cuda" and not torch.cuda.is_available():
+        raise FrtcUserError(
+            f"--device {device}: no CUDA device is available here; use --device cpu"
+        )
     if chosen.type == "cuda" and chosen.index is None and ranks.world > 1:
         chosen = torch.device("cuda", ranks.local_rank)
     return chosen

@@ -155,6 +155,16 @@ def _join(label: str, part: str) -> str:
     return f"{label}.{part}" if label else part
 
 
+def _is_sequence(value: Any) -> bool:
+    """A list-like container that is not a message (e.g. protobuf repeated fields)."""
+    return (
+        hasattr(value, "__len__")
+        and hasattr(value, "__getitem__")
+        and not isinstance(value, str | dict)
+        and not _is_message(value)
+    )
+
+
 def _is_message(value: Any) -> bool:
     return (
         hasattr(value, "DESCRIPTOR")
@@ -268,8 +278,10 @@ def _leaves_of(value: Any, parts: tuple[str, ...], out: list[_Leaf]) -> bool:
     if isinstance(value, bool | int | float | np.number | np.bool_):
         out.append((parts, 0))
         return True
-    if isinstance(value, np.ndarray | bytes | bytearray | list | tuple):
-        items = value if isinstance(value, np.ndarray | bytes | bytearray) else np.asarray(value)
+    if isinstance(value, np.ndarray | bytes | bytearray | list | tuple) or _is_sequence(value):
+        items = (
+            value if isinstance(value, np.ndarray | bytes | bytearray) else np.asarray(list(value))
+        )
         if isinstance(items, np.ndarray) and items.dtype.kind not in "biuf":
             return False
         out.append((parts, len(items) if not isinstance(items, np.ndarray) else int(items.size)))
@@ -307,8 +319,8 @@ def _read_leaves(payload: Any, leaves: list[_Leaf], width: int) -> np.ndarray | 
             arr = np.frombuffer(value, dtype=np.uint8)
         elif isinstance(value, np.ndarray):
             arr = value.reshape(-1)
-        elif isinstance(value, list | tuple):
-            arr = np.asarray(value)
+        elif isinstance(value, list | tuple) or _is_sequence(value):
+            arr = np.asarray(list(value))
         else:
             return None
         if arr.size != size or arr.dtype.kind not in "biuf":

@@ -97,13 +97,16 @@ def decode_image(
             neighbour (averaging would invent depths between an object and an invalid 0).
 
     Returns:
-        RGB ``uint8 [H, W, 3]`` or depth ``uint16 [H, W]`` (millimetres), C-contiguous.
+        RGB ``uint8 [H, W, 3]`` or depth ``uint16 [H, W]`` (millimetres), C-contiguous and
+        owning its memory (never a view of the message's buffer).
     """
     kind = _type_kind(msgtype)
     image = _decode_compressed(payload) if kind == "compressed" else _decode_raw(payload)
     if resize is not None:
         image = resize_image(image, resize)
-    return np.ascontiguousarray(image)
+    if image.base is not None or not image.flags.c_contiguous:
+        image = np.array(image, order="C")
+    return image
 
 
 def is_depth_image(msgtype: str, payload: Any) -> bool:
@@ -126,8 +129,13 @@ def supported_encodings() -> str:
     """A one-line list of everything :func:`decode_image` accepts (for error messages)."""
     return (
         f"CompressedImage formats {', '.join(COMPRESSED_FORMATS)}; "
-        f"Image/RawImage encodings {', '.join(sorted(RAW_ENCODINGS))}"
+        f"Image/RawImage encodings {', '.join(sorted(_display(e) for e in RAW_ENCODINGS))}"
     )
+
+
+def _display(encoding: str) -> str:
+    """ROS spelling of a lower-cased encoding key (``16uc1`` -> ``16UC1``)."""
+    return encoding.upper() if encoding[0].isdigit() else encoding
 
 
 def _type_kind(msgtype: str) -> str:

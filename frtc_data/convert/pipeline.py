@@ -34,6 +34,9 @@ class NoEpisodesError(FrtcUserError):
         super().__init__(message)
         self.report = report
 
+    def __reduce__(self) -> tuple[type, tuple[str, dict[str, Any]]]:
+        return (type(self), (str(self), self.report))
+
 
 @dataclass(frozen=True)
 class ConvertOptions:
@@ -105,8 +108,8 @@ def convert_sequential(
                     check_same_features(features or {}, these, inputs[0], path)
                 frames = sum(e.frames for e in plan.episodes if not e.dropped)
                 with _bar(options, frames, f"write {path.name}", "frame") as bar:
-                    write_input(rec, scan, plan, mapping, sink, bar.update)
-                parts.append(input_report(str(path), scan, plan, mapping))
+                    stats = write_input(rec, scan, plan, mapping, sink, bar.update)
+                parts.append(input_report(str(path), scan, plan, mapping, stats))
         assert sink is not None
         report = combine(str(output), mapping, parts)
         if sink.episodes_written == 0:

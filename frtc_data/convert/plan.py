@@ -40,8 +40,8 @@ class EpisodePlan:
         return int(self.ticks.size)
 
     @property
-    def duration_s(self) -> float:
-        """Frames / fps is the dataset's duration; this is first to last tick in seconds."""
+    def span_s(self) -> float:
+        """First to last tick in seconds (the dataset's duration is ``frames / fps``)."""
         return float((self.ticks[-1] - self.ticks[0]) / NS) if self.ticks.size else 0.0
 
 

@@ -3,12 +3,15 @@
 JSON shape (``--report``)::
 
     {"output": str, "fps": int, "robot_type": str, "clock": "header" | "log",
-     "episodes": [{"index", "input", "position", "task", "frames", "duration_s", "start_ns",
-                   "stale_ticks", "streams": [{"feature", "topic", "msgtype", "clock",
-                   "clock_note", "samples", "rate_hz", "skew_ms", "stale_ticks", "used"}]}],
+     "on_stale": str,
+     "episodes": [{"index", "input", "position", "task", "frames", "duration_s", "span_s",
+                   "start_ns", "stale_ticks",
+                   "streams": [{"feature", "topic", "msgtype", "latched", "clock", "clock_note",
+                                "samples", "rate_hz", "skew_ms", "stale_ticks", "used"}]}],
      "dropped_episodes": [{"input", "position", "frames", "reason"}],
-     "inputs": [{"path", "salvage", "topics": {topic: {"messages", "used", "unused": {...}}}}],
-     "totals": {"episodes", "frames", "messages", "used", "unused"}}
+     "inputs": [{"path", "salvage", "decoded_images", "max_buffered_images",
+                 "topics": {topic: {"messages", "used", "unused": {...}}}}],
+     "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused"}}
 
 For every input and mapped topic ``messages == used + sum(unused.values())``. ``unused``
 counts, by where the message's stamp falls: ``superseded`` (inside an episode, but a newer
@@ -30,8 +33,15 @@ from frtc_data.convert.plan import EpisodePlan, InputPlan
 from frtc_data.convert.scan import Scan, TopicScan, source_refs
 
 
-def input_report(path: str, scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, Any]:
-    """Per-input section: episodes (unnumbered), dropped episodes, message accounting."""
+def input_report(
+    path: str,
+    scan: Scan,
+    plan: InputPlan,
+    mapping: MappingSpec,
+    stats: dict[str, int] | None = None,
+) -> dict[str, Any]:
+    """Per-input section: episodes (unnumbered), dropped episodes, message accounting;
+    ``stats`` are pass 2's counters (decoded images, reorder-buffer high-water mark)."""
     episodes = [_episode(path, e, scan, mapping) for e in plan.episodes if not e.dropped]
     dropped = [
         {"input": path, "position": e.position, "frames": e.frames, "reason": e.dropped}
@@ -44,6 +54,7 @@ def input_report(path: str, scan: Scan, plan: InputPlan, mapping: MappingSpec) -
         "input": {
             "path": path,
             "salvage": scan.salvage,
+            **(stats or {}),
             "topics": _accounting(scan, plan, mapping),
         },
     }
@@ -143,6 +154,7 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
         "task": e.task,
         "frames": e.frames,
         "duration_s": round(e.frames / mapping.fps, 6),
+        "span_s": round(e.span_s, 6),
         "start_ns": int(e.ticks[0]),
         "stale_ticks": e.stale_any,
         "streams": streams,

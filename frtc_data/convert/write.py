@@ -46,8 +46,12 @@ def write_input(
     mapping: MappingSpec,
     sink: DatasetSink,
     progress: Callable[[int], None] | None = None,
-) -> None:
-    """Write every kept episode of one input into ``sink`` (one LeRobot episode each)."""
+) -> dict[str, int]:
+    """Write every kept episode of one input into ``sink`` (one LeRobot episode each).
+
+    Returns ``{"decoded_images", "max_buffered_images"}``: image samples decoded, and the most
+    decoded samples held at once (the reorder buffer's high-water mark).
+    """
     kept = [e for e in plan.episodes if not e.dropped]
     columns = [numeric_columns(e, mapping, scan) for e in kept]
     cameras = _cameras(kept, mapping, scan)
@@ -57,8 +61,8 @@ def write_input(
     if not cameras:
         for _ in range(total):
             writer.write({})
-        return
-    _stream_images(rec, scan, cameras, writer, total)
+        return {"decoded_images": 0, "max_buffered_images": 0}
+    return _stream_images(rec, scan, cameras, writer, total)
 
 
 class _TickWriter:
@@ -110,13 +114,14 @@ def _cameras(kept: list[EpisodePlan], mapping: MappingSpec, scan: Scan) -> list[
 
 def _stream_images(
     rec: Recording, scan: Scan, cameras: list[_Camera], writer: _TickWriter, total: int
-) -> None:
+) -> dict[str, int]:
     by_topic: dict[str, list[_Camera]] = {}
     for cam in cameras:
         by_topic.setdefault(cam.topic, []).append(cam)
     msgtypes = {t.name: t.msgtype for t in scan.topics.values()}
     counters = dict.fromkeys(by_topic, 0)
     buffer: dict[tuple[str, int], Future[np.ndarray]] = {}
+    decoded = high = 0
     with ThreadPoolExecutor(max_workers=min(4, 2 * len(cameras))) as pool:
         for msg in rec.messages(list(by_topic)):
             sample = counters[msg.topic]
@@ -127,6 +132,8 @@ def _stream_images(
                     buffer[(cam.feature, sample)] = pool.submit(
                         _decode, msgtypes[msg.topic], msg, resize
                     )
+                    decoded += 1
+            high = max(high, len(buffer))
             _drain(writer, cameras, buffer, total, final=False)
             if writer.tick == total:
                 break
@@ -136,6 +143,7 @@ def _stream_images(
             f"{rec.path}: the second pass found fewer image messages than the first "
             f"({writer.tick} of {total} frames written); the recording changed or is damaged"
         )
+    return {"decoded_images": decoded, "max_buffered_images": high}
 
 
 def _decode(msgtype: str, msg: object, resize: tuple[int, int] | None) -> np.ndarray:

@@ -6,7 +6,7 @@ image topic never builds pixel arrays it does not need.
 
 Decoded payloads are attribute objects (rosbags dataclasses, mcap-ros decoded
 messages, protobuf messages) or, for JSON channels, ``dict``s; field access in the
-converter goes through :func:`frtc_data.readers.fields.get_field`, which handles both.
+converter goes through :mod:`frtc_data.convert.fields`, which handles both.
 """
 
 from __future__ import annotations

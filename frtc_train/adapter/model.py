@@ -157,10 +157,12 @@ class FutureRTCAdapter(nn.Module):
         """Latents per camera ``[B, T, D]``, ``s_stale [B, S]``, committed ``actions
         [B, d_max, A]`` with ``mask [B, d_max]``, ``delay [B]`` -> :class:`AdapterOutput`."""
         actions, mask = self._pad_committed(actions, mask)
-        ratio = delay.to(s_stale.dtype) / self.config.d_max
+        keys = self.config.camera_keys
+        z_stale = {k: z_stale[k].float() for k in keys}  # half-precision batches upcast here
+        z_init = {k: z_init[k].float() for k in keys}
+        ratio = delay.float() / self.config.d_max
         s_tilde, s_delta, s_hat = self.correct_state(s_stale, actions, mask, ratio)
         if self.opm is None or self.motion is None:
-            keys = self.config.camera_keys
             z_hat = {k: z_stale[k] for k in keys}
             gates = {k: z_stale[k].new_zeros(z_stale[k].shape[:2]) for k in keys}
             flows = {k: z_stale[k].new_zeros(*z_stale[k].shape[:2], 2) for k in keys}

@@ -162,7 +162,9 @@ class FlowHead(nn.Module):
 
     def context(self, latents: Latents, state_norm: torch.Tensor) -> torch.Tensor:
         """Latents per camera ``[B, T, D]`` and normalised state ``[B, S]`` -> ``[B, C]``."""
-        parts = [readout(latents[c]) for c, readout in zip(self.cameras, self.readouts)]
+        parts = [
+            readout(latents[c]) for c, readout in zip(self.cameras, self.readouts, strict=True)
+        ]
         return self.context_net(torch.cat([*parts, state_norm.float()], dim=-1))
 
     def velocity(self, x_rel: torch.Tensor, tau: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
@@ -381,7 +383,9 @@ def _read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
-        raise FrtcUserError(f"{path} cannot be read as JSON ({err}): the checkpoint is corrupt")
+        raise FrtcUserError(
+            f"{path} cannot be read as JSON ({err}): the checkpoint is corrupt"
+        ) from err
     if not isinstance(data, dict):
         raise FrtcUserError(f"{path} must hold a JSON object: the checkpoint is corrupt")
     return data
@@ -393,14 +397,15 @@ def load_demo_policy_net(folder: str | Path) -> DemoPolicyNet:
     files = [root / CONFIG_FILE, root / WEIGHTS_FILE, root / STATS_FILE]
     if not all(f.is_file() for f in files):
         raise FrtcUserError(
-            f"{root} is not a demo policy checkpoint (expected {', '.join(f.name for f in files)}): "
-            "pass the 'model' folder of a 'frtc-train recipes/demo_policy.yaml' run"
+            f"{root} is not a demo policy checkpoint (expected "
+            f"{', '.join(f.name for f in files)}): pass the 'model' folder of a "
+            "'frtc-train recipes/demo_policy.yaml' run"
         )
     config = _read_json(files[0])
     if config.get("kind") != KIND or POLICY_KEY not in config:
         raise FrtcUserError(
-            f"{files[0]} is not a demo policy config (kind {config.get('kind')!r}); an encoder-only "
-            "folder cannot act"
+            f"{files[0]} is not a demo policy config (kind {config.get('kind')!r}); an "
+            "encoder-only folder cannot act"
         )
     net = DemoPolicyNet(
         DemoEncoderConfig.from_json(config["encoder"]),
@@ -414,13 +419,17 @@ def load_demo_policy_net(folder: str | Path) -> DemoPolicyNet:
     try:
         tensors = load_file(str(files[1]))
     except (SafetensorError, OSError) as err:
-        raise FrtcUserError(f"{files[1]} cannot be read ({err}): the checkpoint is corrupt")
+        raise FrtcUserError(
+            f"{files[1]} cannot be read ({err}): the checkpoint is corrupt"
+        ) from err
     _load_part(net.encoder, tensors, PREFIX, files[1])
     _load_part(net.head, tensors, HEAD_PREFIX, files[1])
     return net
 
 
-def _load_part(module: nn.Module, tensors: dict[str, torch.Tensor], prefix: str, path: Path) -> None:
+def _load_part(
+    module: nn.Module, tensors: dict[str, torch.Tensor], prefix: str, path: Path
+) -> None:
     own = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
     try:
         module.load_state_dict(own, strict=True)

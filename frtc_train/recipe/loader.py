@@ -38,6 +38,9 @@ def recipe_from_data(data: dict[str, Any]) -> Recipe:
         raise RecipeError(f"'kind' must be a string, got {data['kind']!r}")
     kind = get_task_kind(data["kind"])
     own = field_names(kind.options)
+    clash = sorted(set(own) & set(COMMON_KEYS))
+    if clash:
+        raise RecipeError(f"recipe kind '{kind.name}' redefines the shared section(s) {clash}")
     valid = [*COMMON_KEYS, *own]
     for key in data:
         if key not in valid:

@@ -125,6 +125,11 @@ class Trainer:
         kind = get_task_kind(r.kind)
         self.task = kind.builder(r.task, context)
         self.model = self.task.model.to(self.device)
+        if not any(p.requires_grad for p in self.model.parameters()):
+            raise FrtcUserError(
+                f"the {r.kind} recipe has nothing to train (no trainable parameters); switch a "
+                "module on (e.g. adapter.scm=true)"
+            )
         self.optimizer = build_optimizer(self.model.parameters(), r.optim)
         if resume_from is not None:
             self._resume(resume_from)

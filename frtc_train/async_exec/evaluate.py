@@ -1,0 +1,211 @@
+"""Modes x delays x episodes in the MuJoCo scene, in one process or a pool of workers.
+
+Every (mode, delay) runs the same episodes: episode ``i`` starts from the scene drawn from
+``evaluation_scene(seed, i)`` and its runtime's flow noise is seeded with
+``evaluation_scene(seed + 1, i)`` (as ``frtc-train evaluate-policy`` does), so modes differ
+only in what they condition on and execute.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+from collections import defaultdict
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.sim import SimConfig, SimEnv
+from frtc_train.adapter import FutureRTCAdapter
+from frtc_train.async_exec.loop import LoopConfig, run_episode
+from frtc_train.async_exec.metrics import aggregate, episode_summary
+from frtc_train.async_exec.modes import ExecMode, resolve_modes
+from frtc_train.async_exec.oracle import Oracle
+from frtc_train.policies.base import FrozenPolicy, build_policy
+from frtc_train.rollout import evaluation_scene
+from frtc_train.runtime import FutureRTCRuntime
+
+Progress = Callable[[int, int], None]  # (done, total)
+
+
+@dataclass
+class ValidationSettings:
+    """What to run (JSON-able; recorded in results.json)."""
+
+    policy_backend: str  # frozen policy backend (demo, smolvla, pi05)
+    policy_dir: str  # its local checkpoint folder
+    adapter_dir: str | None  # exported adapter folder (None: modes without an adapter only)
+    modes: list[str]  # execution modes (see frtc_train.async_exec.modes)
+    delays: list[int]  # d values in control steps
+    episodes: int = 50  # episodes per (mode, delay)
+    execute: int = 8  # K actions executed per chunk
+    seed: int = 12345  # scene seed (evaluate-policy's default: not the training scenes)
+    steps: int | None = None  # Euler steps (None: the policy's default)
+    max_seconds: float = 15.0  # episode time-out (simulated seconds)
+    image_size: list[int] = field(default_factory=lambda: [96, 96])  # camera [H, W]
+    jpeg_quality: int | None = 90  # observe through a JPEG round trip like the recordings
+    te_decay: float = 0.01  # temporal-ensembling weight decay m (ACT's default)
+    rtc_beta: float = 5.0  # RTC guidance-weight clip (Black et al.'s default)
+    measure_errors: bool = True  # latent/state error against the oracle for predicting modes
+    window: int = 4  # steps either side of a chunk boundary in the kinematics profile
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1 or not self.delays or not self.modes:
+            raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
+        bad = [d for d in self.delays if d < 0 or d > self.execute]
+        if bad:
+            raise FrtcUserError(
+                f"delay {bad[0]} is outside 0..K={self.execute}: the next chunk must be requested "
+                "within the current window (raise --execute or lower --delays)"
+            )
+
+
+class Validator:
+    """Runs single episodes for one process: a policy, an adapter, a scene and an oracle."""
+
+    def __init__(
+        self, policy: FrozenPolicy, adapter: FutureRTCAdapter | None, settings: ValidationSettings
+    ) -> None:
+        self.policy, self.adapter, self.settings = policy, adapter, settings
+        sim = SimConfig(
+            image_size=(int(settings.image_size[0]), int(settings.image_size[1])),
+            jpeg_quality=settings.jpeg_quality, render=False,
+        )  # fmt: skip
+        self.env = SimEnv(sim)
+        self.oracle: Oracle | None = None
+        self.modes = {m.name: m for m in resolve_modes(settings.modes)}
+
+    def runtime(self, mode: ExecMode, delay: int) -> FutureRTCRuntime:
+        """The runtime that serves ``mode`` at ``delay`` (raises on impossible settings)."""
+        s = self.settings
+        if (mode.needs_adapter or mode.runtime == "vlash") and self.adapter is None:
+            raise FrtcUserError(f"mode {mode.name} needs an adapter; pass an adapter CHECKPOINT")
+        adapter = self.adapter if mode.needs_adapter else None
+        rollforward = self.adapter.rollforward if self.adapter is not None else None
+        return FutureRTCRuntime(
+            self.policy, adapter, execute=s.execute, delay=delay, mode=mode.runtime,
+            steps=s.steps, rtc_beta=s.rtc_beta, rollforward=rollforward,
+        )  # fmt: skip
+
+    def run(self, mode_name: str, delay: int, index: int) -> dict[str, Any]:
+        """One episode's summary row."""
+        s, mode = self.settings, self.modes[mode_name]
+        first = self.env.reset(seed=evaluation_scene(s.seed, index))
+        loop = LoopConfig(
+            delay=delay, execute=s.execute, max_steps=math.ceil(s.max_seconds * self.env.config.fps),
+            measure_errors=s.measure_errors, te_decay=s.te_decay,
+        )  # fmt: skip
+        if self.oracle is None and (mode.needs_oracle or (mode.predicts and s.measure_errors)):
+            self.oracle = Oracle(self.env)
+        trace = run_episode(
+            self.env, first, self.runtime(mode, delay), mode, loop, index=index,
+            noise_seed=evaluation_scene(s.seed + 1, index), oracle=self.oracle,
+        )  # fmt: skip
+        return episode_summary(trace, self.env.config.fps, s.window)
+
+    def check(self) -> None:
+        """Build every (mode, delay) runtime once so that bad settings fail before any episode."""
+        for mode in self.modes.values():
+            for delay in self.settings.delays:
+                self.runtime(mode, delay)
+
+    def close(self) -> None:
+        """Release the GL contexts."""
+        self.env.close()
+        if self.oracle is not None:
+            self.oracle.close()
+
+
+def load_models(settings: ValidationSettings) -> tuple[FrozenPolicy, FutureRTCAdapter | None]:
+    """The frozen policy and the exported adapter (CPU)."""
+    policy = build_policy(settings.policy_backend, Path(settings.policy_dir))
+    adapter = None
+    if settings.adapter_dir is not None:
+        adapter = FutureRTCAdapter.from_pretrained(settings.adapter_dir)
+    return policy, adapter
+
+
+_WORKER: dict[str, Validator] = {}
+
+
+def _init_worker(settings: dict[str, Any]) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    config = ValidationSettings(**settings)
+    _WORKER["validator"] = Validator(*load_models(config), config)
+
+
+def _run_task(task: tuple[str, int, int]) -> dict[str, Any]:
+    return _WORKER["validator"].run(*task)
+
+
+def run_validation(
+    settings: ValidationSettings,
+    *,
+    workers: int = 1,
+    models: tuple[FrozenPolicy, FutureRTCAdapter | None] | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes"}``.
+
+    ``models`` reuses an already loaded policy and adapter in this process (``workers == 1``).
+    """
+    if workers < 1:
+        raise FrtcUserError(f"--workers must be >= 1, got {workers}")
+    validator = Validator(*(models or load_models(settings)), settings)
+    validator.check()
+    tasks = [
+        (m, d, i) for m in settings.modes for d in settings.delays for i in range(settings.episodes)
+    ]
+    episodes: list[dict[str, Any]] = []
+    try:
+        if workers == 1:
+            for n, task in enumerate(tasks, 1):
+                episodes.append(validator.run(*task))
+                if progress is not None:
+                    progress(n, len(tasks))
+        else:
+            episodes = _run_pool(settings, tasks, workers, progress)
+    finally:
+        validator.close()
+    return summarize(settings, episodes)
+
+
+def _run_pool(
+    settings: ValidationSettings,
+    tasks: list[tuple[str, int, int]],
+    workers: int,
+    progress: Progress | None,
+) -> list[dict[str, Any]]:
+    context = multiprocessing.get_context("spawn")
+    out = []
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_init_worker, initargs=(asdict(settings),)
+    ) as pool:
+        futures = [pool.submit(_run_task, task) for task in tasks]
+        for n, future in enumerate(as_completed(futures), 1):
+            out.append(future.result())
+            if progress is not None:
+                progress(n, len(tasks))
+    return out
+
+
+def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Group episode rows by (mode, delay) in the settings' order and aggregate them."""
+    fps = SimConfig().fps
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for row in sorted(episodes, key=lambda r: r["index"]):
+        groups[(row["mode"], row["delay"])].append(row)
+    rows = [
+        aggregate(groups[(m, d)], fps)
+        for m in settings.modes
+        for d in settings.delays
+        if groups[(m, d)]
+    ]
+    light = [{k: v for k, v in r.items() if k not in ("kinematics", "profile")} for r in episodes]
+    light.sort(key=lambda r: (settings.modes.index(r["mode"]), r["delay"], r["index"]))
+    return {"settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light}

@@ -1,0 +1,178 @@
+"""Validation outputs: results.json, results.csv, results.md and PNG plots.
+
+``results.json`` holds the settings, one row per (mode, delay) (success rate with its 95 %
+Wilson interval, steps and time to success, boundary/inside kinematics, oracle errors, the
+boundary profile) and one light row per episode. ``results.csv`` is the rows without the
+profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
+``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from frtc_train.async_exec.metrics import ORDERS
+
+CSV_FIELDS = [
+    "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
+    "mean_steps", "mean_stall_steps", "steps_to_success", "time_to_success_s",
+    *(f"{n}_{w}" for n in ORDERS for w in ("boundary", "inside")),
+    "latent_error", "state_error",
+]  # fmt: skip
+MISALIGNMENT_PREFIXES = ("stale_obs/", "true_obs/")
+
+
+def write_outputs(results: dict[str, Any], folder: Path) -> dict[str, Path]:
+    """Write every output into ``folder``; return name -> path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "json": folder / "results.json", "csv": folder / "results.csv",
+        "markdown": folder / "results.md", "success_plot": folder / "success_vs_delay.png",
+        "kinematics_plot": folder / "kinematics.png",
+    }  # fmt: skip
+    paths["json"].write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
+    with paths["csv"].open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        for row in results["rows"]:
+            writer.writerow({k: "" if row.get(k) is None else row[k] for k in CSV_FIELDS})
+    paths["markdown"].write_text(markdown(results))
+    plot_success(results, paths["success_plot"])
+    plot_kinematics(results, paths["kinematics_plot"])
+    return paths
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.0f}"
+
+
+def _num(x: float | None, digits: int = 3) -> str:
+    return "–" if x is None else f"{x:.{digits}g}"
+
+
+def _split(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    mis = [r for r in rows if r["mode"].startswith(MISALIGNMENT_PREFIXES)]
+    return [r for r in rows if r not in mis], mis
+
+
+def markdown(results: dict[str, Any]) -> str:
+    """Success per mode and delay, details at the largest delay, the misalignment table."""
+    main, mis = _split(results["rows"])
+    s = results["settings"]
+    lines = [
+        "# Asynchronous execution in the MuJoCo scene",
+        "",
+        f"{s['episodes']} episodes per cell, K = {s['execute']}, seed {s['seed']}, policy "
+        f"{s['policy_backend']} ({s['policy_dir']}), adapter {s['adapter_dir']}.",
+        "",
+    ]
+    if main:
+        lines += _success_table(main, "Success rate % [95 % Wilson interval] by delay d")
+        lines += [""] + _detail_table(main)
+    if mis:
+        lines += [""] + _success_table(mis, "Misalignment analysis: success % by delay d")
+    return "\n".join(lines) + "\n"
+
+
+def _success_table(rows: list[dict[str, Any]], title: str) -> list[str]:
+    delays = sorted({r["delay"] for r in rows})
+    modes = list(dict.fromkeys(r["mode"] for r in rows))
+    cell = {(r["mode"], r["delay"]): r for r in rows}
+    out = [f"## {title}", "", "| mode | " + " | ".join(f"d={d}" for d in delays) + " |"]
+    out.append("|---|" + "---|" * len(delays))
+    for m in modes:
+        cells = []
+        for d in delays:
+            r = cell.get((m, d))
+            cells.append(
+                "" if r is None
+                else f"{_pct(r['success_rate'])} [{_pct(r['ci95_low'])}–{_pct(r['ci95_high'])}]"
+            )  # fmt: skip
+        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _detail_table(rows: list[dict[str, Any]]) -> list[str]:
+    d = max(r["delay"] for r in rows)
+    out = [
+        f"## Details at d = {d} (kinematics: mean norm, raw action units per s^n; boundary / inside)",
+        "",
+        "| mode | success % | steps to success | time to success (s) | velocity | acceleration "
+        "| jerk | latent MSE vs oracle | state error vs oracle |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in (r for r in rows if r["delay"] == d):
+        kin = [f"{_num(r[f'{n}_boundary'])} / {_num(r[f'{n}_inside'])}" for n in ORDERS]
+        out.append(
+            f"| {r['mode']} | {_pct(r['success_rate'])} | {_num(r['steps_to_success'])} | "
+            f"{_num(r['time_to_success_s'])} | " + " | ".join(kin) + f" | "
+            f"{_num(r['latent_error'])} | {_num(r['state_error'])} |"
+        )
+    return out
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_success(results: dict[str, Any], path: Path) -> None:
+    """Success rate vs delay, one line per mode, Wilson intervals as error bars."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    main, _ = _split(results["rows"])
+    for mode in dict.fromkeys(r["mode"] for r in main):
+        rows = sorted((r for r in main if r["mode"] == mode), key=lambda r: r["delay"])
+        x = [r["delay"] for r in rows]
+        y = [100 * r["success_rate"] for r in rows]
+        err = [
+            [100 * (r["success_rate"] - r["ci95_low"]) for r in rows],
+            [100 * (r["ci95_high"] - r["success_rate"]) for r in rows],
+        ]
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=mode)
+    ax.set_xlabel("inference delay d (control steps)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_kinematics(results: dict[str, Any], path: Path) -> None:
+    """Mean |velocity| and |acceleration| around chunk boundaries per mode, one column per delay."""
+    plt = _pyplot()
+    main, _ = _split(results["rows"])
+    delays = sorted({r["delay"] for r in main}) or [0]
+    fig, axes = plt.subplots(2, len(delays), figsize=(4 * len(delays), 6), squeeze=False)
+    window = int(results["settings"]["window"])
+    offsets = list(range(-window, window + 1))
+    for col, d in enumerate(delays):
+        for row, name in enumerate(("velocity", "acceleration")):
+            ax = axes[row][col]
+            for r in (r for r in main if r["delay"] == d):
+                values = [math.nan if v is None else v for v in r["profile"][name]]
+                ax.plot(offsets, values, marker=".", label=r["mode"])
+            ax.axvline(0, color="grey", lw=0.8, ls="--")
+            ax.set_title(f"{name}, d = {d}", fontsize=9)
+            ax.set_xlabel("steps from chunk boundary")
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,143 @@
+"""``frtc-train validate CHECKPOINT``: asynchronous execution modes x delays in the MuJoCo scene."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HELP = "compare asynchronous execution modes (sync, naive, FutureRTC, oracle, TE, RTC, ...) in MuJoCo"
+EXAMPLE = (
+    "frtc-train validate outputs/demo_adapter --delays 2 4 6 8 --episodes 50 --workers 2 "
+    "--policy outputs/demo_policy/model"
+)
+DEFAULT_SEED = 12345  # evaluate-policy's default: not the scenes record-sim trains on
+RECIPE_FILE = "recipe.yaml"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """CHECKPOINT, delays, episodes, modes, workers, policy, output and loop options."""
+    from frtc_train.async_exec.modes import MODES
+
+    parser.add_argument(
+        "checkpoint", type=Path,
+        help="exported adapter folder, or the adapter training run folder holding model/",
+    )  # fmt: skip
+    parser.add_argument("--delays", type=int, nargs="+", default=[2, 4, 6, 8],
+                        help="inference delays d in control steps (2 4 6 8)")  # fmt: skip
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per mode and delay (50)")
+    parser.add_argument(
+        "--modes", nargs="+", default=None, metavar="MODE",
+        help=f"execution modes (default: all of {' '.join(MODES)})",
+    )  # fmt: skip
+    parser.add_argument("--analysis", choices=["misalignment"], default=None,
+                        help="misalignment: the 4 stale/true observation x state pairs under "
+                        "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument("--policy", type=Path, default=None,
+                        help="frozen policy checkpoint (default: the run's recipe.yaml policy)")  # fmt: skip
+    parser.add_argument("--backend", default=None, help="policy backend (default: recipe's, demo)")
+    parser.add_argument("--output", type=Path, default=None,
+                        help="output folder (default: validation/ next to the adapter)")  # fmt: skip
+    parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})")
+    parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
+    parser.add_argument("--max-seconds", type=float, default=15.0, help="episode time-out (15)")
+    parser.add_argument("--size", type=int, nargs=2, default=None, metavar=("H", "W"),
+                        help="camera size (default: the policy's training frames)")  # fmt: skip
+    parser.add_argument("--jpeg-quality", type=int, default=90,
+                        help="observe through a JPEG round trip like the recordings (90; 0: raw)")  # fmt: skip
+    parser.add_argument("--te-decay", type=float, default=0.01, help="TE weight decay m (0.01)")
+    parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
+    parser.add_argument("--no-errors", action="store_true",
+                        help="skip the oracle look-ahead that measures latent/state errors")  # fmt: skip
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def resolve_adapter(path: Path) -> tuple[Path, Path | None]:
+    """``(adapter folder, run folder or None)`` from an adapter folder or a run folder."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_train.adapter.model import CONFIG_FILE
+
+    for candidate in (path, path / "model"):
+        if (candidate / CONFIG_FILE).is_file():
+            runs = (candidate.parent, candidate.parent.parent.parent)  # run/model, .../step_N/model
+            run = next((p for p in runs if (p / RECIPE_FILE).is_file()), None)
+            return candidate, run
+    raise FrtcUserError(
+        f"{path} holds no exported adapter ({CONFIG_FILE}); pass the adapter folder or the "
+        "training run folder (its model/ is the export)"
+    )
+
+
+def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Path]:
+    """``(backend, checkpoint)`` from ``--policy``/``--backend`` or the run's recipe.yaml."""
+    import yaml
+
+    from frtc_data.errors import FrtcUserError
+
+    recipe: dict[str, Any] = {}
+    if run is not None:
+        loaded = yaml.safe_load((run / RECIPE_FILE).read_text()) or {}
+        recipe = loaded.get("policy") or {}
+    backend = args.backend or recipe.get("backend") or "demo"
+    checkpoint = args.policy or (Path(recipe["checkpoint"]) if recipe.get("checkpoint") else None)
+    if checkpoint is None:
+        raise FrtcUserError("no frozen policy: pass --policy DIR (the policy the adapter serves)")
+    if not checkpoint.exists():
+        raise FrtcUserError(f"policy checkpoint {checkpoint} does not exist; pass --policy DIR")
+    return backend, checkpoint
+
+
+def _progress(quiet: bool) -> Any:
+    started = time.perf_counter()
+    last = [0.0]
+
+    def report(done: int, total: int) -> None:
+        now = time.perf_counter()
+        if quiet or (now - last[0] < 5.0 and done < total):
+            return
+        last[0] = now
+        print(f"validate: {done}/{total} episodes, {now - started:.0f} s", file=sys.stderr)
+
+    return report
+
+
+def run(args: argparse.Namespace) -> int:
+    """Resolve models, run every (mode, delay, episode), write and print the results."""
+    import torch
+
+    from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
+    from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
+    from frtc_train.async_exec.report import write_outputs
+
+    torch.set_num_threads(1)  # tiny per-step inference: threads only contend
+    adapter_dir, run_dir = resolve_adapter(args.checkpoint)
+    backend, policy_dir = resolve_policy(args, run_dir)
+    modes = list(args.modes) if args.modes else ([] if args.analysis else list(DEFAULT_MODES))
+    if args.analysis == "misalignment":
+        modes += [m for m in misalignment_modes() if m not in modes]
+    resolve_modes(modes)
+    settings = ValidationSettings(
+        policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=str(adapter_dir),
+        modes=modes, delays=list(args.delays), episodes=args.episodes, execute=args.execute,
+        seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
+        jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
+        measure_errors=not args.no_errors,
+    )  # fmt: skip
+    models = load_models(settings)
+    size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
+    settings.image_size = [int(size[0]), int(size[1])]
+    started = time.perf_counter()
+    results = run_validation(
+        settings, workers=args.workers, models=models if args.workers == 1 else None,
+        progress=_progress(args.quiet),
+    )  # fmt: skip
+    results["wall_s"] = time.perf_counter() - started
+    output = args.output or adapter_dir.parent / "validation"
+    paths = write_outputs(results, output)
+    print(paths["markdown"].read_text())
+    print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")
+    return 0
