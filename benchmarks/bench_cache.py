@@ -13,6 +13,10 @@ random weights, ``pixels``) one process measures, on the same frames:
 - ``decode_only``: sequential decoding alone (the other bound of the pipeline;
   ``cache_vs_slower_stage`` compares with the slower of the two stages: for ``pixels`` the
   encoder is nearly free and decoding is the limit);
+- ``encoder_share_of_cache_cpu``: the encoder-only pass's process CPU time over the cache
+  loop's (all threads): the part of the loop's work that is encoding, independent of the
+  machine's load. On a CPU-only machine whose cores the encoder already fills, this bounds
+  ``cache / encoder_only``; with the encoder on a GPU, decoding overlaps for real;
 - ``naive``: random ``LeRobotDataset`` items decoded and encoded one at a time (a sample
   of items), the loop a user would otherwise write. ``cache / naive`` is the speed-up.
 
@@ -69,14 +73,14 @@ def _decode_all(source: Any) -> tuple[dict[str, list[torch.Tensor]], float]:
     return frames, seconds
 
 
-def _encoder_only(encoder: Any, frames: dict[str, list[torch.Tensor]]) -> float:
-    """Seconds to encode every frame in the cache's batches (per episode, BATCH at most)."""
-    started = time.perf_counter()
+def _encoder_only(encoder: Any, frames: dict[str, list[torch.Tensor]]) -> tuple[float, float]:
+    """(wall, process CPU) seconds to encode every frame in the cache's batches."""
+    started, cpu = time.perf_counter(), time.process_time()
     for key, episodes in frames.items():
         for episode in episodes:
             for first in range(0, len(episode), BATCH):
                 encoder.encode(episode[first : first + BATCH], key)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, time.process_time() - cpu
 
 
 def _naive(dataset: Path, encoder: Any, items: int) -> tuple[float, int]:
@@ -113,9 +117,10 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
     encoder, checkpoint = _encoder(name, workdir, source.camera_keys)
     frames, decode_s = _decode_all(source)
     total = sum(len(e) for eps in frames.values() for e in eps)
-    loop_fps, run_fps, encode_fps, ratios = 0.0, 0.0, 0.0, []
+    loop_fps, run_fps, encode_fps, ratios, cpu_ratios = 0.0, 0.0, 0.0, [], []
     for repeat in range(REPEATS):
-        pass_encode_fps = total / _encoder_only(encoder, frames)
+        encode_wall, encode_cpu = _encoder_only(encoder, frames)
+        pass_encode_fps = total / encode_wall
         out = workdir / f"cache-{name}-{repeat}"
         request = CacheRequest(
             dataset,
@@ -129,6 +134,7 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
         report = build_cache(request)
         assert report.frames_encoded == total
         ratios.append(report.frames_per_second / pass_encode_fps)  # adjacent passes: same load
+        cpu_ratios.append(encode_cpu / report.encode_cpu_seconds)
         encode_fps = max(encode_fps, pass_encode_fps)
         loop_fps = max(loop_fps, report.frames_per_second)
         run_fps = max(run_fps, total / report.seconds)
@@ -142,6 +148,8 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
         "decode_only_fps": round(total / decode_s, 1),
         "naive_fps": round(naive_fps, 1),
         "cache_vs_encoder_only": round(float(np.median(ratios)), 3),
+        # share of the cache loop's CPU time that is encoder work (load-independent)
+        "encoder_share_of_cache_cpu": round(float(np.median(cpu_ratios)), 3),
         "cache_vs_naive": round(loop_fps / naive_fps, 1),
         # the slower stage bounds an overlapped pipeline: min(encoder-only, decode-only)
         "cache_vs_slower_stage": round(loop_fps / min(encode_fps, total / decode_s), 3),

@@ -16,7 +16,7 @@ settings). Figures, all measured in this process:
   the growth of anonymous resident memory (``RssAnon``; memmapped file pages are the page
   cache, not the process's memory) over 3 x 30 batches; and, after evicting the cache's
   files from the page cache (``posix_fadvise(DONTNEED)``), cold tuples/s against a cold raw
-  gather of the same rows (the disk's random-read limit).
+  gather of as many rows drawn alike (the disk's random-read limit).
 """
 
 from __future__ import annotations
@@ -250,7 +250,7 @@ def main() -> dict[str, Any]:
     )
     print(
         f"  10x cache, cold page cache: {scale['cold_sampler_tuples_per_s']:.0f} tuples/s, "
-        f"{scale['cold_over_raw']:.2f}x a cold raw gather of the same rows "
+        f"{scale['cold_over_raw']:.2f}x a cold raw gather of as many rows "
         f"({scale['cold_raw_gather_mbps']:.0f} MB/s: the disk's random-read rate here)"
     )
     return result

@@ -91,7 +91,7 @@ class FutureRTCRuntime:
             raise FrtcUserError(f"unknown runtime mode '{mode}'; choose one of {RUNTIME_MODES}")
         self.policy, self.adapter, self.mode = policy, adapter, mode
         self.execute, self.delay = int(execute), int(delay)
-        self.steps = int(steps or getattr(policy, "num_steps", 10))
+        self.steps = int(steps or getattr(policy, "num_steps", None) or 10)
         self.rtc_beta = float(rtc_beta)
         self.rollforward = rollforward or (adapter.rollforward if adapter is not None else None)
         self.device = _device_of(policy)
@@ -230,6 +230,4 @@ class FutureRTCRuntime:
         target_t = torch.from_numpy(target)[None].to(self.device)
         weights = prefix_weights(h, committed.shape[0], previous.shape[0])
         flow_target = self.policy.to_policy_actions(target_t)
-        return rtc_sample(
-            self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta
-        )
+        return rtc_sample(self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta)

@@ -24,3 +24,11 @@ def conformance_dir() -> Path:
     if not CONFORMANCE.is_dir():
         pytest.skip(f"conformance recordings not found at {CONFORMANCE}")
     return CONFORMANCE
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _single_torch_thread() -> None:
+    """Tiny test models run far faster on one thread than contending for two shared cores."""
+    import torch
+
+    torch.set_num_threads(1)

@@ -19,6 +19,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from frtc_data.convert.mapping import parse_mapping
 from frtc_data.convert.pipeline import ConvertOptions, convert
+from frtc_data.convert.write import MAX_IN_FLIGHT
 from frtc_data.errors import FrtcUserError
 from frtc_data.readers.base import Message, SalvageInfo, TopicInfo
 
@@ -421,7 +422,7 @@ def test_pass_two_decodes_only_selected_images_with_a_bounded_buffer(tmp_path: P
                 "/cam",
                 IMG,
                 t0 + k * period + (60 * MS if k % 7 == 3 else 0),
-                image_msg(t0 + k * period, k % 32, 16),
+                image_msg(t0 + k * period, k % 32),
             )
             for k in range(30 * seconds)
         ]
@@ -438,4 +439,17 @@ def test_pass_two_decodes_only_selected_images_with_a_bounded_buffer(tmp_path: P
         frames = report["episodes"][0]["frames"]
         assert stats["decoded_images"] == frames  # one distinct sample per tick at 5 of 30 Hz
         highs.append(stats["max_buffered_images"])
-    assert highs[1] == highs[0] <= 4  # the buffer does not grow with the recording
+    # decodes run at most MAX_IN_FLIGHT ahead, plus the out-of-order sample: not the length
+    assert max(highs) <= MAX_IN_FLIGHT + 2, highs
+
+
+def test_too_narrow_camera_is_a_clear_error_not_a_crash(tmp_path: Path) -> None:
+    # SVT-AV1 (LeRobot's default) dies with SIGFPE on frames narrower than ~26 px
+    cam = [
+        ("/cam", IMG, 1_000 * MS + k * 100 * MS, image_msg(1_000 * MS + k * 100 * MS, k, 16))
+        for k in range(5)
+    ]
+    mapping = {"fps": 10, "features": {"observation.images.front": {"topic": "/cam"}}}
+    with pytest.raises(FrtcUserError, match=r"16 px wide.*resize: \[16, 32\]"):
+        run(tmp_path, {"a.bag": cam}, mapping)
+    assert list(tmp_path.iterdir()) == []

@@ -204,3 +204,11 @@ def test_info_prints_parameters_and_latency(
     assert f"parameters  {expected:,}" in printed
     assert "latency" in printed and "ms per forward" in printed
     assert "observation.images.front 2x3x8" in printed
+
+
+def test_bf16_autocast_trains(cache: Path, tmp_path: Path) -> None:
+    """precision=bf16 (what CUDA runs use by default) trains and logs finite losses."""
+    out = tmp_path / "run"
+    assert cli(cache, out, "train.steps=1", "precision=bf16") == 0
+    row = rows(out / "train.jsonl")[-1]
+    assert row["loss"] is not None and 0 < row["loss"] < 100

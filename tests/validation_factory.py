@@ -56,3 +56,42 @@ def write_models(root: Path, chunk_size: int = 12, d_max: int = 8) -> tuple[Path
     policy_dir = save_demo_policy(tiny_policy_net(chunk_size), root / "policy")
     adapter_dir = identity_adapter(d_max).save_pretrained(root / "run" / "model")
     return policy_dir, adapter_dir
+
+
+class RecordingPolicy:
+    """A frozen policy that forwards to another and records every chunk it returns.
+
+    ``chunks`` holds raw ``[H, A]`` chunks (from ``sample`` and from RTC's guided sampler,
+    which ends in ``from_policy_actions``); ``states`` the state each ``sample`` was given.
+    """
+
+    def __init__(self, inner: DemoPolicy) -> None:
+        self.inner = inner
+        self.cameras = inner.cameras
+        self.chunk_size, self.action_dim, self.state_dim = (
+            inner.chunk_size, inner.action_dim, inner.state_dim,
+        )  # fmt: skip
+        self.num_steps = inner.num_steps
+        self.device = inner.device
+        self.chunks: list[torch.Tensor] = []
+        self.states: list[torch.Tensor] = []
+
+    def encode(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.inner.encode(images)
+
+    def velocity(self, x_tau, tau, latents, state):  # type: ignore[no-untyped-def]
+        return self.inner.velocity(x_tau, tau, latents, state)
+
+    def sample(self, latents, state, noise, steps=None):  # type: ignore[no-untyped-def]
+        chunk = self.inner.sample(latents, state, noise, steps)
+        self.states.append(state[0].clone())
+        self.chunks.append(chunk[0].clone())
+        return chunk
+
+    def to_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        return self.inner.to_policy_actions(chunk)
+
+    def from_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        out = self.inner.from_policy_actions(chunk)
+        self.chunks.append(out[0].clone())
+        return out

@@ -62,6 +62,7 @@ class CacheReport:
     frames_encoded: int  # camera frames (images) encoded by this rank
     seconds: float  # wall-clock time of the whole run
     encode_seconds: float  # wall-clock time of the decode + encode loop
+    encode_cpu_seconds: float  # CPU time of this process (all threads) in that loop
 
     @property
     def frames_per_second(self) -> float:
@@ -105,10 +106,11 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     distributed.barrier(ranks)  # every rank has read the same markers before any writes more
     pending = [e for e in source.episodes if e.index not in done]
     mine = distributed.shard(pending, ranks)
-    frames, loop_started = 0, time.perf_counter()
+    frames, loop_started, loop_cpu = 0, time.perf_counter(), time.process_time()
     if mine:
         frames = _encode(root, mine, cameras, source.fps, encoder, device, request, ranks)
     loop_seconds = time.perf_counter() - loop_started
+    loop_cpu = time.process_time() - loop_cpu
     distributed.barrier(ranks)
     if ranks.is_main and not read_manifest(root).is_complete:
         CacheStore(root).finalize()  # also when a kill came after the last episode's marker
@@ -121,6 +123,7 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
         frames_encoded=frames,
         seconds=time.perf_counter() - started,
         encode_seconds=loop_seconds,
+        encode_cpu_seconds=loop_cpu,
     )
 
 

@@ -95,6 +95,8 @@ def convert_sequential(
                 apply_stale_policy(plan, mapping, str(path))
                 these = lerobot_features(mapping, scan)
                 if sink is None:
+                    if "rgb_encoder" not in options.sink_args:
+                        check_video_sizes(these)
                     features = these
                     sink = DatasetSink(
                         output,
@@ -147,6 +149,23 @@ def _bar(options: ConvertOptions, total: int, desc: str, unit: str) -> tqdm:
     return tqdm(
         total=total, desc=desc, unit=unit, disable=None if options.progress else True, leave=False
     )
+
+
+MIN_AV1_WIDTH = 32
+"""Narrower colour frames crash LeRobot's default encoder (SVT-AV1 dies below ~26 px)."""
+
+
+def check_video_sizes(features: dict[str, Any]) -> None:
+    """Refuse colour cameras too narrow for the default AV1 encoder (it would crash the run)."""
+    for key, ft in features.items():
+        if ft["dtype"] != "video":
+            continue
+        h, w, c = tuple(ft["shape"])
+        if c == 3 and w < MIN_AV1_WIDTH:
+            raise MappingError(
+                f"camera {key} is {w} px wide; the AV1 video encoder needs at least "
+                f"{MIN_AV1_WIDTH}: set resize: [{h}, {MIN_AV1_WIDTH}] (or wider) for it"
+            )
 
 
 def check_same_features(

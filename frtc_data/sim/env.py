@@ -9,7 +9,7 @@ reads). Images: ``uint8 [H, W, 3]`` RGB per camera. The puck and goal poses are 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -314,7 +314,7 @@ class SimEnv:
 
     def fork(self, render: bool = False) -> SimEnv:
         """A new environment in exactly this state (e.g. for an oracle); no rendering by default."""
-        config = SimConfig(**{**self.config.__dict__, "render": render})
+        config = replace(self.config, render=render)
         twin = SimEnv(config)
         twin.set_state(self.get_state())
         return twin

@@ -94,8 +94,9 @@ class Validator:
         """One episode's summary row."""
         s, mode = self.settings, self.modes[mode_name]
         first = self.env.reset(seed=evaluation_scene(s.seed, index))
+        max_steps = math.ceil(s.max_seconds * self.env.config.fps)
         loop = LoopConfig(
-            delay=delay, execute=s.execute, max_steps=math.ceil(s.max_seconds * self.env.config.fps),
+            delay=delay, execute=s.execute, max_steps=max_steps,
             measure_errors=s.measure_errors, te_decay=s.te_decay,
         )  # fmt: skip
         if self.oracle is None and (mode.needs_oracle or (mode.predicts and s.measure_errors)):

@@ -227,6 +227,6 @@ def ensemble_action(received: list[tuple[int, np.ndarray]], step: int, decay: fl
     are dropped from the list.
     """
     received[:] = [(s, c) for s, c in received if step - s < len(c)]
-    rows = [c[step - s] for s, c in received if 0 <= step - s]
+    rows = [c[step - s] for s, c in received if step - s >= 0]
     weights = np.exp(-decay * np.arange(len(rows)))
     return np.sum(np.asarray(rows) * weights[:, None], axis=0) / weights.sum()

@@ -64,7 +64,7 @@ def misalignment_modes() -> dict[str, ExecMode]:
         for obs in ("stale", "true"):
             for state in ("stale", "true"):
                 name = f"{obs}_obs/{state}_state/{execute}"
-                out[name] = ExecMode(name, runtime, obs, state)  # type: ignore[arg-type]
+                out[name] = ExecMode(name, runtime, obs, state)
     return out
 
 
@@ -75,8 +75,7 @@ def resolve_modes(names: list[str]) -> list[ExecMode]:
     for name in names:
         if name not in known:
             raise FrtcUserError(
-                f"unknown mode '{name}'{did_you_mean(name, MODES)}; choose from "
-                f"{', '.join(MODES)}"
+                f"unknown mode '{name}'{did_you_mean(name, MODES)}; choose from {', '.join(MODES)}"
             )
         out.append(known[name])
     return out

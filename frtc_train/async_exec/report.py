@@ -78,9 +78,9 @@ def markdown(results: dict[str, Any]) -> str:
     ]
     if main:
         lines += _success_table(main, "Success rate % [95 % Wilson interval] by delay d")
-        lines += [""] + _detail_table(main)
+        lines += ["", *_detail_table(main)]
     if mis:
-        lines += [""] + _success_table(mis, "Misalignment analysis: success % by delay d")
+        lines += ["", *_success_table(mis, "Misalignment analysis: success % by delay d")]
     return "\n".join(lines) + "\n"
 
 
@@ -105,7 +105,8 @@ def _success_table(rows: list[dict[str, Any]], title: str) -> list[str]:
 def _detail_table(rows: list[dict[str, Any]]) -> list[str]:
     d = max(r["delay"] for r in rows)
     out = [
-        f"## Details at d = {d} (kinematics: mean norm, raw action units per s^n; boundary / inside)",
+        f"## Details at d = {d} (kinematics: mean norm in raw action units / s^n, "
+        "boundary / inside)",
         "",
         "| mode | success % | steps to success | time to success (s) | velocity | acceleration "
         "| jerk | latent MSE vs oracle | state error vs oracle |",
@@ -134,7 +135,8 @@ def plot_success(results: dict[str, Any], path: Path) -> None:
     """Success rate vs delay, one line per mode, Wilson intervals as error bars."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    main, _ = _split(results["rows"])
+    main, mis = _split(results["rows"])
+    main = main or mis  # a misalignment-only run plots its eight pairs
     for mode in dict.fromkeys(r["mode"] for r in main):
         rows = sorted((r for r in main if r["mode"] == mode), key=lambda r: r["delay"])
         x = [r["delay"] for r in rows]
@@ -157,7 +159,8 @@ def plot_success(results: dict[str, Any], path: Path) -> None:
 def plot_kinematics(results: dict[str, Any], path: Path) -> None:
     """Mean |velocity| and |acceleration| around chunk boundaries per mode, one column per delay."""
     plt = _pyplot()
-    main, _ = _split(results["rows"])
+    main, mis = _split(results["rows"])
+    main = main or mis
     delays = sorted({r["delay"] for r in main}) or [0]
     fig, axes = plt.subplots(2, len(delays), figsize=(4 * len(delays), 6), squeeze=False)
     window = int(results["settings"]["window"])

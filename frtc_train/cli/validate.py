@@ -8,7 +8,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-HELP = "compare asynchronous execution modes (sync, naive, FutureRTC, oracle, TE, RTC, ...) in MuJoCo"
+HELP = (
+    "compare asynchronous execution modes (sync, naive, FutureRTC, oracle, TE, RTC, ...) in MuJoCo"
+)
 EXAMPLE = (
     "frtc-train validate outputs/demo_adapter --delays 2 4 6 8 --episodes 50 --workers 2 "
     "--policy outputs/demo_policy/model"
@@ -22,37 +24,73 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from frtc_train.async_exec.modes import MODES
 
     parser.add_argument(
-        "checkpoint", type=Path,
+        "checkpoint",
+        type=Path,
         help="exported adapter folder, or the adapter training run folder holding model/",
-    )  # fmt: skip
-    parser.add_argument("--delays", type=int, nargs="+", default=[2, 4, 6, 8],
-                        help="inference delays d in control steps (2 4 6 8)")  # fmt: skip
+    )
+    parser.add_argument(
+        "--delays",
+        type=int,
+        nargs="+",
+        default=[2, 4, 6, 8],
+        help="inference delays d in control steps (2 4 6 8)",
+    )
     parser.add_argument("--episodes", type=int, default=50, help="episodes per mode and delay (50)")
     parser.add_argument(
-        "--modes", nargs="+", default=None, metavar="MODE",
+        "--modes",
+        nargs="+",
+        default=None,
+        metavar="MODE",
         help=f"execution modes (default: all of {' '.join(MODES)})",
-    )  # fmt: skip
-    parser.add_argument("--analysis", choices=["misalignment"], default=None,
-                        help="misalignment: the 4 stale/true observation x state pairs under "
-                        "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)")  # fmt: skip
+    )
+    parser.add_argument(
+        "--analysis",
+        choices=["misalignment"],
+        default=None,
+        help="misalignment: the 4 stale/true observation x state pairs under "
+        "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)",
+    )
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
-    parser.add_argument("--policy", type=Path, default=None,
-                        help="frozen policy checkpoint (default: the run's recipe.yaml policy)")  # fmt: skip
+    parser.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        help="frozen policy checkpoint (default: the run's recipe.yaml policy)",
+    )
     parser.add_argument("--backend", default=None, help="policy backend (default: recipe's, demo)")
-    parser.add_argument("--output", type=Path, default=None,
-                        help="output folder (default: validation/ next to the adapter)")  # fmt: skip
+    parser.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help="output folder (default: validation/ next to the adapter)",
+    )
     parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})")
+    parser.add_argument(
+        "--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
+    )
     parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
     parser.add_argument("--max-seconds", type=float, default=15.0, help="episode time-out (15)")
-    parser.add_argument("--size", type=int, nargs=2, default=None, metavar=("H", "W"),
-                        help="camera size (default: the policy's training frames)")  # fmt: skip
-    parser.add_argument("--jpeg-quality", type=int, default=90,
-                        help="observe through a JPEG round trip like the recordings (90; 0: raw)")  # fmt: skip
+    parser.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("H", "W"),
+        help="camera size (default: the policy's training frames)",
+    )
+    parser.add_argument(
+        "--jpeg-quality",
+        type=int,
+        default=90,
+        help="observe through a JPEG round trip like the recordings (90; 0: raw)",
+    )
     parser.add_argument("--te-decay", type=float, default=0.01, help="TE weight decay m (0.01)")
     parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
-    parser.add_argument("--no-errors", action="store_true",
-                        help="skip the oracle look-ahead that measures latent/state errors")  # fmt: skip
+    parser.add_argument(
+        "--no-errors",
+        action="store_true",
+        help="skip the oracle look-ahead that measures latent/state errors",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 

@@ -108,6 +108,9 @@ class Trainer:
     def setup(self) -> None:
         """Process group, device, task, optimiser, resume, logs."""
         r, info = self.recipe, self.info
+        # Denormal floats (tiny gate weights after a few hundred steps) make CPU kernels up to
+        # 6x slower; flush them to zero while training (restored in cleanup).
+        torch.set_flush_denormal(True)
         self.device = distributed.resolve_device(r.device, info)
         distributed.init(info, self.device)
         if r.train.batch_size % info.world_size:
@@ -266,6 +269,7 @@ class Trainer:
         if self.task is not None:
             self.task.close()
         distributed.cleanup(self.info)
+        torch.set_flush_denormal(False)
 
 
 def run(recipe: Recipe) -> Path:

@@ -1,0 +1,168 @@
+"""FutureRTCRuntime: conditioning per mode, execution-time alignment, RTC guidance, errors."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from validation_factory import CAMERAS, identity_adapter, tiny_policy
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.async_exec.rtc import guidance_weight, prefix_weights, rtc_sample
+from frtc_train.runtime import FutureRTCRuntime
+
+H, K = 12, 4
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return tiny_policy(chunk_size=H)
+
+
+def _obs(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    images = {c: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for c in CAMERAS}
+    state = np.array([-1.1, 2.3, 0.07, 0.0])
+    return images, state
+
+
+def _committed(d: int) -> np.ndarray:
+    return np.array([[-1.0 + 0.01 * i, 2.2, 0.05, 0.1 * i] for i in range(d)])
+
+
+def _chunk(policy, mode: str, d: int = 3, adapter=None, seed: int = 7, **kw):
+    runtime = FutureRTCRuntime(policy, adapter, execute=K, delay=d, mode=mode, **kw)
+    images, state = _obs()
+    runtime.reset(images, seed=seed)
+    return runtime.next_chunk(images, state, _committed(d))
+
+
+def test_naive_async_drops_the_first_d_actions_of_the_same_chunk(policy):
+    stale = _chunk(policy, "stale")
+    naive = _chunk(policy, "naive_async")
+    assert stale.actions.shape == (H, 4) and naive.shift == 3
+    np.testing.assert_array_equal(naive.actions, stale.actions[3:])
+
+
+def test_vlash_conditions_on_the_absolute_roll_forward(policy):
+    plan = _chunk(policy, "vlash", adapter=identity_adapter())
+    np.testing.assert_allclose(plan.state, _committed(3)[-1], atol=1e-6)
+    stale = _chunk(policy, "stale")
+    np.testing.assert_allclose(stale.state, _obs()[1], atol=1e-6)
+
+
+def test_identity_adapter_makes_futurertc_and_scm_equal_vlash(policy):
+    adapter = identity_adapter()
+    vlash = _chunk(policy, "vlash", adapter=adapter)
+    for mode in ("scm", "futurertc"):
+        plan = _chunk(policy, mode, adapter=adapter)
+        np.testing.assert_allclose(plan.actions, vlash.actions, atol=1e-5)
+        np.testing.assert_allclose(plan.state, vlash.state, atol=1e-6)
+
+
+def test_futurertc_feeds_the_adapters_latent_to_the_policy(policy):
+    adapter = identity_adapter()
+    with torch.no_grad():
+        for p in adapter.opm.parameters():  # leave the identity: every head non-zero
+            p.add_(0.05 * torch.randn_like(p))
+    images, _ = _obs()
+    plan = _chunk(policy, "futurertc", adapter=adapter)
+    runtime = FutureRTCRuntime(policy, adapter, execute=K, delay=3, mode="futurertc")
+    stale = runtime.encode(images)
+    gap = max(float((plan.latents[c] - stale[c]).abs().max()) for c in CAMERAS)
+    assert gap > 1e-4
+    scm = _chunk(policy, "scm", adapter=adapter)
+    for c in CAMERAS:
+        torch.testing.assert_close(scm.latents[c], stale[c])
+
+
+def test_no_committed_actions_means_the_observation_is_used_as_is(policy):
+    runtime = FutureRTCRuntime(policy, identity_adapter(), execute=K, delay=0, mode="futurertc")
+    images, state = _obs()
+    runtime.reset(images, seed=1)
+    plan = runtime.next_chunk(images, state, np.zeros((0, 4)))
+    assert plan.actions.shape == (H, 4) and plan.shift == 0
+    np.testing.assert_allclose(plan.state, state, atol=1e-6)
+
+
+def test_same_seed_same_chunk_and_the_noise_advances(policy):
+    runtime = FutureRTCRuntime(policy, None, execute=K, delay=2, mode="stale")
+    images, state = _obs()
+    runtime.reset(images, seed=3)
+    first = runtime.next_chunk(images, state, _committed(2)).actions
+    second = runtime.next_chunk(images, state, _committed(2)).actions
+    runtime.reset(images, seed=3)
+    again = runtime.next_chunk(images, state, _committed(2)).actions
+    np.testing.assert_array_equal(first, again)
+    assert not np.allclose(first, second)
+
+
+def test_rtc_pulls_the_chunk_front_onto_the_committed_actions(policy):
+    d = 3
+    free = _chunk(policy, "naive_async", d=d)
+    runtime = FutureRTCRuntime(policy, None, execute=K, delay=d, mode="rtc", steps=10)
+    images, state = _obs()
+    runtime.reset(images, seed=7)
+    committed = _committed(d)
+    guided = runtime.next_chunk(images, state, committed, pending=np.repeat(committed[-1:], 4, 0))
+    assert guided.actions.shape == (H - d, 4) and guided.shift == d
+    # RTC's chunk starts at step g: its first row after the committed prefix continues them
+    free_gap = np.abs(free.actions[0] - committed[-1]).max()
+    guided_gap = np.abs(guided.actions[0] - committed[-1]).max()
+    assert guided_gap < 0.5 * free_gap
+
+
+def test_rtc_with_zero_weights_is_plain_sampling(policy):
+    images, _ = _obs()
+    runtime = FutureRTCRuntime(policy, None, execute=K, delay=2, mode="stale")
+    latents = runtime.encode(images)
+    state = torch.tensor([[-1.1, 2.3, 0.07, 0.0]])
+    noise = torch.randn(1, H, 4, generator=torch.Generator().manual_seed(0))
+    plain = policy.sample(latents, state, noise, 3)
+    target = torch.zeros(1, H, 4)
+    guided = rtc_sample(policy, latents, state, noise, 3, target, torch.zeros(H))
+    torch.testing.assert_close(guided, plain, atol=1e-5, rtol=1e-5)
+
+
+def test_prefix_weights_are_one_then_decay_then_zero():
+    w = prefix_weights(10, 3, 7).tolist()
+    assert w[:3] == [1.0, 1.0, 1.0]
+    assert w[7:] == [0.0, 0.0, 0.0]
+    assert all(a > b > 0 for a, b in itertools.pairwise(w[3:7]))
+    assert w[3] < 1.0
+    assert guidance_weight(1.0, 5.0) == 5.0
+    assert guidance_weight(0.5, 5.0) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(
+    ("mode", "adapter", "delay", "message"),
+    [
+        ("futurertc", False, 2, "needs an adapter"),
+        ("naive_async", False, 9, "executes A[9:13]"),
+        ("scm", True, 9, "above the adapter's d_max"),
+        ("bogus", False, 2, "unknown runtime mode"),
+    ],
+)
+def test_impossible_settings_fail_with_one_clear_line(policy, mode, adapter, delay, message):
+    with pytest.raises(FrtcUserError, match=message.replace("[", r"\[")):
+        FutureRTCRuntime(
+            policy, identity_adapter(d_max=8) if adapter else None, execute=K, delay=delay,
+            mode=mode,
+        )  # fmt: skip
+
+
+def test_missing_camera_is_named(policy):
+    runtime = FutureRTCRuntime(policy, None, execute=K, delay=1, mode="stale")
+    images, state = _obs()
+    with pytest.raises(FrtcUserError, match=r"observation\.images\.wrist"):
+        runtime.next_chunk({CAMERAS[0]: images[CAMERAS[0]]}, state, _committed(1))

@@ -1,0 +1,141 @@
+"""``frtc-train validate``: every output written, the misalignment analysis, user errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from validation_factory import write_models
+
+from frtc_train.cli.main import main
+
+FAST = ["--episodes", "1", "--max-seconds", "0.6", "--execute", "4", "--quiet"]
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    return write_models(tmp_path_factory.mktemp("models"))
+
+
+def _validate(*argv: str) -> int:
+    return main(["validate", *argv])
+
+
+def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
+    policy, adapter = models
+    out = tmp_path / "out"
+    modes = ["sync", "naive_async", "futurertc", "oracle", "te", "rtc"]
+    status = _validate(
+        str(adapter), "--policy", str(policy), "--delays", "1", "3", "--modes", *modes,
+        "--output", str(out), *FAST,
+    )  # fmt: skip
+    assert status == 0
+    results = json.loads((out / "results.json").read_text())
+    assert [(r["mode"], r["delay"]) for r in results["rows"]] == [
+        (m, d) for m in modes for d in (1, 3)
+    ]
+    assert len(results["episodes"]) == 12
+    assert results["settings"]["image_size"] == [32, 32]  # the policy's training frames
+    sync = next(r for r in results["rows"] if r["mode"] == "sync" and r["delay"] == 3)
+    assert sync["mean_stall_steps"] > 0
+    futurertc = next(r for r in results["rows"] if r["mode"] == "futurertc")
+    assert futurertc["latent_error"] is not None and futurertc["state_error"] is not None
+    with (out / "results.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 12 and rows[0]["mode"] == "sync" and "velocity_boundary" in rows[0]
+    table = (out / "results.md").read_text()
+    assert "| futurertc |" in table and "d=3" in table
+    for name in ("success_vs_delay.png", "kinematics.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| oracle |" in capsys.readouterr().out
+
+
+def test_same_seed_gives_the_same_results(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        args = ["--policy", str(policy), "--delays", "2", "--modes", "stale", "rtc"]
+        assert _validate(str(adapter), *args, "--output", str(out), *FAST) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"]
+
+
+def test_misalignment_analysis_runs_the_eight_pairs(models, tmp_path):
+    policy, adapter = models
+    out = tmp_path / "mis"
+    status = _validate(
+        str(adapter), "--policy", str(policy), "--delays", "2", "--analysis", "misalignment",
+        "--output", str(out), "--no-errors", *FAST,
+    )  # fmt: skip
+    assert status == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    names = {r["mode"] for r in rows}
+    assert len(rows) == 8 and "true_obs/stale_state/A[d:d+K]" in names
+    assert "Misalignment analysis" in (out / "results.md").read_text()
+
+
+def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(models, tmp_path):
+    policy, adapter = models
+    run = adapter.parent
+    recipe = {"kind": "adapter", "policy": {"backend": "demo", "checkpoint": str(policy)}}
+    (run / "recipe.yaml").write_text(yaml.safe_dump(recipe))
+    try:
+        assert _validate(str(run), "--delays", "1", "--modes", "stale", *FAST) == 0
+        assert (run / "validation" / "results.json").is_file()
+    finally:
+        (run / "recipe.yaml").unlink()
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--delays", "6"], "delay 6 is outside 0..K=4"),
+        (["--modes", "futurrtc"], "did you mean 'futurertc'"),
+        (["--delays", "1", "--policy", "/nonexistent/policy"], "does not exist"),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, message):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), *FAST, "--output", str(tmp_path), *extra]
+    assert _validate(*argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_a_folder_without_an_adapter_is_refused(tmp_path, capsys):
+    assert _validate(str(tmp_path), "--policy", str(tmp_path)) == 2
+    assert "holds no exported adapter" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_workers_give_the_same_results_as_one_process(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        args = ["--policy", str(policy), "--delays", "2", "--modes", "futurertc", "te"]
+        argv = [str(adapter), *args, "--workers", workers, "--output", str(out), *FAST]
+        assert _validate(*argv) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"]
+    assert outs[0]["episodes"] == outs[1]["episodes"]
+
+
+def test_recipe_path_helper_points_at_model_folder(models):
+    from frtc_train.cli.validate import resolve_adapter
+
+    _, adapter = models
+    assert resolve_adapter(adapter.parent)[0] == adapter
+    assert resolve_adapter(Path(adapter))[0] == adapter
