@@ -31,6 +31,9 @@ format:
 bench:  ## benchmarks (never in CI): ratios against a same-process baseline
 	$(BIN)/python -m benchmarks.run
 
+demo:  ## the main job: record simulated teleop episodes -> convert -> replay, print the summary
+	$(BIN)/python -m frtc_data.sim.demo outputs/sim-demo --episodes 6
+
 sample:  ## convert a synthetic teleop recording that frtc generates itself
 	$(BIN)/python -m frtc_data.testing.sample outputs/sample
 

@@ -96,7 +96,7 @@ class FutureRTCRuntime:
         self.rollforward = rollforward or (adapter.rollforward if adapter is not None else None)
         self.device = _device_of(policy)
         if adapter is not None:
-            adapter.eval().requires_grad_(False)
+            adapter.to(self.device).eval().requires_grad_(False)
         self._check()
         probe = policy.to_policy_actions(torch.zeros(1, policy.chunk_size, policy.action_dim))
         self.noise_dim = int(probe.shape[-1])

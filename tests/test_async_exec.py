@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 from validation_factory import RecordingPolicy, identity_adapter, tiny_policy
 
 from frtc_data.sim import SimConfig, SimEnv
@@ -15,14 +14,6 @@ from frtc_train.async_exec.oracle import Oracle
 from frtc_train.runtime import FutureRTCRuntime
 
 H, K, STEPS = 12, 4, 22
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

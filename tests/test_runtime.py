@@ -16,14 +16,6 @@ from frtc_train.runtime import FutureRTCRuntime
 H, K = 12, 4
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def policy():
     return tiny_policy(chunk_size=H)

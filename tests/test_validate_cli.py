@@ -7,20 +7,12 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 import yaml
 from validation_factory import write_models
 
 from frtc_train.cli.main import main
 
 FAST = ["--episodes", "1", "--max-seconds", "0.6", "--execute", "4", "--quiet"]
-
-
-@pytest.fixture(autouse=True)
-def _restore_threads():
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

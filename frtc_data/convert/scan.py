@@ -155,6 +155,7 @@ def scan_recording(
         for t, n in names.items()
     }
     refs = source_refs(mapping)
+    _check_sources(mapping, topics, refs)
     by_topic: dict[str, list[SourceRef]] = {}
     for ref in refs:
         by_topic.setdefault(names[ref.source.topic], []).append(ref)
@@ -171,12 +172,12 @@ def scan_recording(
         scan = scans[msg.topic]
         scan.log_ns.append(msg.log_time_ns)
         users = by_topic.get(msg.topic, ())
-        if scan.image and need_decode:
-            scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg))
+        if scan.image:  # pixels stay undecoded; the stamp comes from the raw bytes if it can
             payload = None
+            scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg) if need_decode else 0)
         else:
-            payload = msg.decode() if (need_decode or not scan.image) else None
-            scan.capture_ns.append(0 if payload is None else capture_stamp_ns(payload) or 0)
+            payload = msg.decode()
+            scan.capture_ns.append(capture_stamp_ns(payload) or 0)
         for ref in users:
             if scan.image:
                 if ref not in images:
@@ -200,7 +201,6 @@ def scan_recording(
         for r in refs
         if not topics[r.source.topic].image
     }
-    _check_sources(mapping, topics, refs)
     return Scan(topics, values, images, _salvage_dict(rec))
 
 
