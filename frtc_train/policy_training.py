@@ -43,7 +43,7 @@ class PolicyDataConfig:
     aux: list[str] = field(default_factory=lambda: ["goal", "puck"])  # sim targets; [] for none
     eval_episodes: int = 10  # the last N episodes are held out for evaluation
     max_episodes: int | None = None  # use only the first N episodes (None: all)
-    shift: int = 4  # random image shift augmentation, pixels (0: off)
+    shift: int = 0  # random image shift augmentation, pixels (0: off)
 
     def __post_init__(self) -> None:
         if self.eval_episodes < 0 or self.shift < 0:

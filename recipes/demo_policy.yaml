@@ -37,7 +37,7 @@ data:
   aux: [goal, puck]
   eval_episodes: 10
   max_episodes: null
-  shift: 4
+  shift: 0
 model:
   chunk_size: 16
   relative: true

@@ -108,3 +108,37 @@ def test_resize_and_split_on_markers(tmp_path: Path) -> None:
             for i in range(episode["frames"])
         ]
         assert [decode_sample_index(f) for f in frames] == cam.sample[cam.select(ticks)].tolist()
+
+
+def test_aloha_preset_on_the_cobot_magic_layout(tmp_path: Path) -> None:
+    from frtc_data.presets import resolve_mapping
+    from frtc_data.testing.teleop import ArmSpec, CameraSpec, TeleopSpec
+
+    cams = tuple(
+        CameraSpec(n, 48, 64, "rgb8", topic=f"/camera_{n}/color/image_raw") for n in ("f", "l", "r")
+    )
+    arms = tuple(
+        ArmSpec(
+            f"{role}_{side}",
+            7,
+            "state" if role == "puppet" else "action",
+            topic=f"/{role}/joint_{side}",
+        )
+        for role in ("puppet", "master")
+        for side in ("left", "right")
+    )
+    spec = TeleopSpec(duration_s=1.0, cameras=cams, arms=arms)
+    path = recording_path(tmp_path, "ros1")
+    truth = write_teleop_recording(path, "ros1", spec)
+    out = tmp_path / "ds"
+    convert([path], resolve_mapping(None, "aloha"), out, ConvertOptions(progress=False))
+    ds = LeRobotDataset("frtc/aloha", root=out, video_backend="pyav")
+    assert ds.meta.robot_type == "aloha" and ds.fps == 30
+    assert tuple(ds.meta.features["observation.state"]["shape"]) == (14,)
+    assert tuple(ds.meta.features["action"]["shape"]) == (14,)
+    topics = [c.resolved_topic for c in cams] + [a.resolved_topic for a in arms]
+    ticks = truth.tick_grid(30, topics)
+    assert ds.meta.total_frames == ticks.size
+    front = truth["/camera_f/color/image_raw"]
+    got = [decode_sample_index(f) for f in frames_of(ds, "observation.images.cam_high")]
+    assert got == front.sample[front.select(ticks)].tolist()

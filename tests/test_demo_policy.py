@@ -78,7 +78,8 @@ def _random_policy_net(cameras: list[str], seed: int = 0) -> DemoPolicyNet:
     encoder = DemoEncoderConfig(cameras=cameras, image_size=[16, 16], grid=[4, 4], dim=8,
                                 widths=[8, 8])  # fmt: skip
     config = DemoPolicyConfig(state_dim=4, action_dim=4, chunk_size=6, keypoints=4, pooled=4,
-                              context=16, hidden=32, depth=2, num_steps=5, frame_size=[32, 32])  # fmt: skip
+                              context=16, hidden=32, depth=2, num_steps=5,
+                              frame_size=[32, 32])  # fmt: skip
     stats = {
         "state_mean": torch.tensor([0.1, 0.2, 0.0, -0.1]),
         "state_std": torch.tensor([0.5, 0.6, 0.02, 0.9]),
@@ -238,7 +239,7 @@ def test_bad_checkpoints_and_configs_are_user_errors(tmp_path: Path) -> None:
 def test_unknown_aux_target_is_a_user_error(tiny_dataset: Path) -> None:
     with pytest.raises(FrtcUserError, match="unknown auxiliary target 'gaol'"):
         load_policy_data(tiny_dataset, aux=["gaol"])
-    with pytest.raises(FrtcUserError, match="sim.initial_state"):
+    with pytest.raises(FrtcUserError, match=r"sim\.initial_state"):
         load_policy_data(tiny_dataset, aux=["goal"])
 
 
@@ -266,7 +267,7 @@ def test_sync_rollout_holds_during_inference_and_replans_every_k_steps() -> None
     assert out.steps == 30 and out.chunks == 5 and not out.success
     assert calls == [0, 6, 12, 18, 24]
     assert np.array_equal(actions[0], start) and np.array_equal(actions[1], start)
-    assert np.allclose(actions[2], start + [0.05, 0, 0, 0])
+    assert np.allclose(actions[2], start + np.array([0.05, 0, 0, 0]))
     assert np.array_equal(actions[6], actions[5])  # the hold repeats the last target
 
 

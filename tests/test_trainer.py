@@ -212,3 +212,45 @@ def test_bf16_autocast_trains(cache: Path, tmp_path: Path) -> None:
     assert cli(cache, out, "train.steps=1", "precision=bf16") == 0
     row = rows(out / "train.jsonl")[-1]
     assert row["loss"] is not None and 0 < row["loss"] < 100
+
+
+def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
+    """kind adapter with L_policy through the real demo policy (loaded by the registry)."""
+    demo = pytest.importorskip("frtc_train.policies.demo")
+    from frtc_data.encoders.demo import DemoEncoderConfig
+
+    cams = {"observation.images.scene": ((2, 2), 8, "float16"),
+            "observation.images.wrist": ((2, 2), 8, "float16")}  # fmt: skip
+    cache = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=cams, state_dim=4,
+                               action_dim=4, values="random", seed=5)  # fmt: skip
+    torch.manual_seed(0)
+    net = demo.DemoPolicyNet(
+        DemoEncoderConfig(cameras=list(cams), image_size=[16, 16], grid=[2, 2], dim=8,
+                          widths=[8]),
+        demo.DemoPolicyConfig(state_dim=4, action_dim=4, chunk_size=4, keypoints=4, pooled=4,
+                              context=16, hidden=16, depth=1, time_dim=8),
+    )  # fmt: skip
+    folder = demo.save_demo_policy(net, tmp_path / "policy")
+    policy = ["policy.backend=demo", f"policy.checkpoint={folder}", "loss.policy=10"]
+    assert cli(cache, tmp_path / "run", *policy, "train.steps=2") == 0
+    row = rows(tmp_path / "run" / "train.jsonl")[-1]
+    assert row["policy"] > 0 and row["loss"] > row["state"] + row["obs"]
+    with pytest.raises(FrtcUserError, match=r"set data\.chunk_size=4"):
+        run(load_recipe(DEBUG, [f"data.cache={cache}", f"output_dir={tmp_path / 'bad'}",
+                                *policy, "data.chunk_size=6"]))  # fmt: skip
+
+
+def test_native_latents_become_the_same_float32_batch(cache: Path) -> None:
+    """On CUDA batches carry 16-bit latents; on the device they equal the float32 path."""
+    from frtc_data.sampler import DelaySampler
+    from frtc_train.trainer.adapter_task import float_latents
+
+    kw = {"d_max": 4, "chunk_size": 4, "seed": 2}
+    wide = DelaySampler(cache, **kw).draw(8, 3)
+    native = DelaySampler(cache, latent_output="native", **kw).draw(8, 3)
+    assert native["z_stale"]["observation.images.wrist"].dtype == torch.bfloat16
+    native = float_latents(native)
+    for key in ("z_stale", "z_future", "z_init"):
+        for cam, value in wide[key].items():
+            assert native[key][cam].dtype == torch.float32
+            assert torch.equal(native[key][cam], value)

@@ -101,16 +101,18 @@ class AdapterTask:
             s.cache.root, batch_size=self.batch_size, d_max=s.d_max, chunk_size=s.chunk_size,
             epoch=s.epoch, start_step=start_step, episodes=s.episodes, seed=s.seed,
             rank=s.rank, world_size=s.world_size, cameras=s.cameras,
+            latent_output=s.latent_output,
         )  # fmt: skip
         self._loader = DataLoader(
             dataset, batch_size=None, num_workers=self.num_workers,
-            pin_memory=self.device.type == "cuda", prefetch_factor=4, persistent_workers=False,
+            pin_memory=self.device.type == "cuda", prefetch_factor=2, persistent_workers=False,
         )  # fmt: skip
         return iter(self._loader)
 
     def loss(self, forward: nn.Module, batch: Batch, step: int) -> dict[str, torch.Tensor]:
         """``adapter_loss`` of one batch; the L_policy noise is seeded by ``(seed, rank, step)``."""
         self.sampler.step = step + 1
+        batch = float_latents(batch)
         out = forward(
             batch["z_stale"], batch["z_init"], batch["s_stale"], batch["actions_committed"],
             batch["committed_mask"], batch["delay"],
@@ -133,7 +135,8 @@ class AdapterTask:
             return []
         metrics = DelayMetrics(self.adapter.config.d_max)
         for n in range(self.eval_batches):
-            batch = to_device(self.eval_sampler.draw(self.eval_batch_size, n, 0), self.device)
+            drawn = self.eval_sampler.draw(self.eval_batch_size, n, 0)
+            batch = float_latents(to_device(drawn, self.device))
             metrics.add(self.adapter, self.adapter.predict(batch), batch)
         return metrics.rows()
 
@@ -152,6 +155,13 @@ class AdapterTask:
     def close(self) -> None:
         """Drop the data loader (its workers exit)."""
         self._loader = None
+
+
+def float_latents(batch: Batch) -> Batch:
+    """Latents stored as float16/bfloat16 (``latent_output="native"``) -> float32, in place."""
+    for key in ("z_stale", "z_future", "z_init"):
+        batch[key] = {k: v.float() for k, v in batch[key].items()}
+    return batch
 
 
 def _count(start: int) -> Iterator[int]:
@@ -176,15 +186,18 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)
+    # on CUDA, latents travel in their stored 16-bit dtype and become float32 on the device
+    latent_output = "native" if context.device.type == "cuda" else "float32"
     sampler = DelaySampler(
         cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=train_eps,
         seed=context.seed, rank=context.rank, world_size=context.world_size, cameras=cameras,
+        latent_output=latent_output,
     )  # fmt: skip
     eval_sampler = None
     if eval_eps:
         eval_sampler = DelaySampler(
             cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=eval_eps,
-            seed=options.eval.seed, cameras=cameras,
+            seed=options.eval.seed, cameras=cameras, latent_output=latent_output,
         )  # fmt: skip
     return AdapterTask(
         adapter, sampler, batch_size=context.batch_size, weights=options.loss, policy=policy,
