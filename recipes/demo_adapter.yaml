@@ -25,7 +25,7 @@ train:
   checkpoint_every: 500
   keep_checkpoints: 2
   eval_every: 500
-  num_workers: 1
+  num_workers: 0
 optim:
   name: adam
   lr: 3.0e-4

@@ -131,3 +131,17 @@ def test_recipe_path_helper_points_at_model_folder(models):
     _, adapter = models
     assert resolve_adapter(adapter.parent)[0] == adapter
     assert resolve_adapter(Path(adapter))[0] == adapter
+
+
+def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
+    policy, adapter = models
+    out = tmp_path / "cmp"
+    argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--compare",
+            f"no_lpolicy={adapter}", "--output", str(out), "--no-errors", *FAST]  # fmt: skip
+    assert _validate(*argv) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    names = [r["mode"] for r in rows]
+    assert names[names.index("futurertc") + 1] == "futurertc[no_lpolicy]"
+    same = [r for r in rows if r["mode"].startswith("futurertc")]
+    assert same[0]["success_rate"] == same[1]["success_rate"]  # the same adapter twice
+    assert same[0]["velocity_boundary"] == same[1]["velocity_boundary"]

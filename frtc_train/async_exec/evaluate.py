@@ -29,6 +29,7 @@ from frtc_train.rollout import evaluation_scene
 from frtc_train.runtime import FutureRTCRuntime
 
 Progress = Callable[[int, int], None]  # (done, total)
+Adapters = dict[str, FutureRTCAdapter]  # "" -> the main adapter, label -> a compared one
 
 
 @dataclass
@@ -51,6 +52,7 @@ class ValidationSettings:
     rtc_beta: float = 5.0  # RTC guidance-weight clip (Black et al.'s default)
     measure_errors: bool = True  # latent/state error against the oracle for predicting modes
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
+    compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
@@ -64,27 +66,32 @@ class ValidationSettings:
 
 
 class Validator:
-    """Runs single episodes for one process: a policy, an adapter, a scene and an oracle."""
+    """Runs single episodes for one process: a policy, adapters, a scene and an oracle.
+
+    ``adapters`` maps ``""`` to the main adapter and each ``--compare`` label to its adapter.
+    """
 
     def __init__(
-        self, policy: FrozenPolicy, adapter: FutureRTCAdapter | None, settings: ValidationSettings
+        self, policy: FrozenPolicy, adapters: Adapters, settings: ValidationSettings
     ) -> None:
-        self.policy, self.adapter, self.settings = policy, adapter, settings
+        self.policy, self.adapters, self.settings = policy, adapters, settings
         sim = SimConfig(
             image_size=(int(settings.image_size[0]), int(settings.image_size[1])),
             jpeg_quality=settings.jpeg_quality, render=False,
         )  # fmt: skip
         self.env = SimEnv(sim)
         self.oracle: Oracle | None = None
-        self.modes = {m.name: m for m in resolve_modes(settings.modes)}
+        labels = tuple(settings.compare)
+        self.modes = {m.name: m for m in resolve_modes(settings.modes, labels)}
 
     def runtime(self, mode: ExecMode, delay: int) -> FutureRTCRuntime:
         """The runtime that serves ``mode`` at ``delay`` (raises on impossible settings)."""
         s = self.settings
-        if (mode.needs_adapter or mode.runtime == "vlash") and self.adapter is None:
+        main = self.adapters.get("")
+        if (mode.needs_adapter or mode.runtime == "vlash") and mode.adapter not in self.adapters:
             raise FrtcUserError(f"mode {mode.name} needs an adapter; pass an adapter CHECKPOINT")
-        adapter = self.adapter if mode.needs_adapter else None
-        rollforward = self.adapter.rollforward if self.adapter is not None else None
+        adapter = self.adapters[mode.adapter] if mode.needs_adapter else None
+        rollforward = main.rollforward if main is not None else None
         return FutureRTCRuntime(
             self.policy, adapter, execute=s.execute, delay=delay, mode=mode.runtime,
             steps=s.steps, rtc_beta=s.rtc_beta, rollforward=rollforward,
@@ -120,13 +127,12 @@ class Validator:
             self.oracle.close()
 
 
-def load_models(settings: ValidationSettings) -> tuple[FrozenPolicy, FutureRTCAdapter | None]:
-    """The frozen policy and the exported adapter (CPU)."""
+def load_models(settings: ValidationSettings) -> tuple[FrozenPolicy, Adapters]:
+    """The frozen policy and the exported adapters (CPU): ``""`` the main one, then labels."""
     policy = build_policy(settings.policy_backend, Path(settings.policy_dir))
-    adapter = None
-    if settings.adapter_dir is not None:
-        adapter = FutureRTCAdapter.from_pretrained(settings.adapter_dir)
-    return policy, adapter
+    folders = {"": settings.adapter_dir, **settings.compare}
+    adapters = {k: FutureRTCAdapter.from_pretrained(v) for k, v in folders.items() if v}
+    return policy, adapters
 
 
 _WORKER: dict[str, Validator] = {}
@@ -148,7 +154,7 @@ def run_validation(
     settings: ValidationSettings,
     *,
     workers: int = 1,
-    models: tuple[FrozenPolicy, FutureRTCAdapter | None] | None = None,
+    models: tuple[FrozenPolicy, Adapters] | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes"}``.

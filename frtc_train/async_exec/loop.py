@@ -210,7 +210,8 @@ def _run_async(episode: _Episode, infer: _Inference, config: LoopConfig, ensembl
                 upcoming = infer(current[k:k], None)
             assert upcoming is not None
             current, pos, new_segment = upcoming.actions, 0, True
-            received.append((episode.step, current))
+            if ensemble:
+                received.append((episode.step, current))
         if pos == k - d and d > 0:
             upcoming = infer(current[k - d : k], current[k:])
         action = current[pos]

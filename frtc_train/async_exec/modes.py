@@ -27,6 +27,7 @@ class ExecMode:
     stall: bool = False  # the robot holds still for d steps per chunk (sync)
     ensemble: bool = False  # temporal ensembling of overlapping chunks (te)
     predicts: bool = False  # report latent/state error of its conditioning against the oracle
+    adapter: str = ""  # which adapter serves it: "" the main one, else a --compare label
 
     @property
     def needs_oracle(self) -> bool:
@@ -68,9 +69,24 @@ def misalignment_modes() -> dict[str, ExecMode]:
     return out
 
 
-def resolve_modes(names: list[str]) -> list[ExecMode]:
-    """Modes by name, in the given order; an unknown name says the nearest valid one."""
+def compared_modes(label: str) -> dict[str, ExecMode]:
+    """``futurertc[label]`` and ``scm[label]``: those modes served by another adapter."""
+    return {
+        f"{m}[{label}]": ExecMode(
+            f"{m}[{label}]", m, "stale", "stale", predicts=True, adapter=label
+        )
+        for m in ("futurertc", "scm")
+    }
+
+
+def resolve_modes(names: list[str], labels: tuple[str, ...] = ()) -> list[ExecMode]:
+    """Modes by name, in the given order; an unknown name says the nearest valid one.
+
+    ``labels`` name the extra adapters that ``futurertc[label]`` / ``scm[label]`` may use.
+    """
     known = {**MODES, **misalignment_modes()}
+    for label in labels:
+        known.update(compared_modes(label))
     out = []
     for name in names:
         if name not in known:

@@ -50,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="misalignment: the 4 stale/true observation x state pairs under "
         "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)",
     )
+    parser.add_argument(
+        "--compare",
+        action="append",
+        default=[],
+        metavar="LABEL=DIR",
+        help="another adapter (e.g. trained without L_policy); adds futurertc[LABEL] (repeatable)",
+    )
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
     parser.add_argument(
         "--policy",
@@ -129,6 +136,19 @@ def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Pat
     return backend, checkpoint
 
 
+def parse_compare(items: list[str]) -> dict[str, str]:
+    """``["LABEL=DIR", ...]`` -> ``{label: adapter folder}`` (each folder checked)."""
+    from frtc_data.errors import FrtcUserError
+
+    out = {}
+    for item in items:
+        label, sep, folder = item.partition("=")
+        if not sep or not label or not folder or "[" in label or "]" in label:
+            raise FrtcUserError(f"--compare {item!r} must be LABEL=DIR (a plain label)")
+        out[label] = str(resolve_adapter(Path(folder))[0])
+    return out
+
+
 def _progress(quiet: bool) -> Any:
     started = time.perf_counter()
     last = [0.0]
@@ -154,16 +174,20 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
     adapter_dir, run_dir = resolve_adapter(args.checkpoint)
     backend, policy_dir = resolve_policy(args, run_dir)
+    compare = parse_compare(args.compare)
     modes = list(args.modes) if args.modes else ([] if args.analysis else list(DEFAULT_MODES))
+    if not args.modes and "futurertc" in modes:
+        at = modes.index("futurertc") + 1
+        modes[at:at] = [f"futurertc[{label}]" for label in compare]
     if args.analysis == "misalignment":
         modes += [m for m in misalignment_modes() if m not in modes]
-    resolve_modes(modes)
+    resolve_modes(modes, tuple(compare))
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=str(adapter_dir),
         modes=modes, delays=list(args.delays), episodes=args.episodes, execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
-        measure_errors=not args.no_errors,
+        measure_errors=not args.no_errors, compare=compare,
     )  # fmt: skip
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]

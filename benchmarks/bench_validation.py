@@ -1,0 +1,98 @@
+"""Benchmark the asynchronous-execution loop of ``frtc-train validate``.
+
+Figures are control steps per CPU second of this process, which does not depend on other load.
+They use a demo-size policy and adapter: the demo recipes' widths, untrained. An untrained
+policy never succeeds, so every episode runs to its time-out.
+
+- ``sync_rollout``: the baseline, ``frtc_train.rollout.run_sync_episode`` with a
+  ``PolicyPlanner`` (one chunk per K steps, cameras rendered every step).
+- ``<mode>``: ``run_episode`` for ``naive_async``, ``futurertc`` (adapter + oracle look-ahead
+  for its errors), ``oracle`` and ``rtc`` at d = 4. Each comes with its ratio to the baseline.
+
+Run: ``python -m benchmarks.run validation`` (``--quick`` for a small size).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+
+from benchmarks.run import is_quick
+from frtc_data.encoders.demo import DemoEncoderConfig
+from frtc_data.sim import SimConfig, SimEnv
+from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+from frtc_train.async_exec.loop import LoopConfig, run_episode
+from frtc_train.async_exec.modes import MODES
+from frtc_train.async_exec.oracle import Oracle
+from frtc_train.policies.demo import DemoPolicy, DemoPolicyConfig, DemoPolicyNet
+from frtc_train.rollout import PolicyPlanner, RolloutConfig, run_sync_episode
+from frtc_train.runtime import FutureRTCRuntime
+
+CAMERAS = ["observation.images.scene", "observation.images.wrist"]
+K, D = 8, 4
+
+
+def _models() -> tuple[DemoPolicy, FutureRTCAdapter]:
+    torch.manual_seed(0)
+    encoder = DemoEncoderConfig(cameras=CAMERAS, image_size=[64, 64], grid=[8, 8], dim=64)
+    policy = DemoPolicy(DemoPolicyNet(encoder, DemoPolicyConfig(state_dim=4, action_dim=4)))
+    config = AdapterConfig(
+        cameras=[CameraLayout(key=c, grid=[8, 8], dim=64) for c in CAMERAS], state_dim=4,
+        action_dim=4, d_max=8, rollforward={"mode": "absolute"}, hidden=64, motion_dim=64,
+        synth_dim=32, fuse_blocks=1, scm_hidden=64,
+    )  # fmt: skip
+    return policy, FutureRTCAdapter(config)
+
+
+def _cpu_rate(run: Any, episodes: int) -> float:
+    start = time.process_time()
+    steps = sum(run(i) for i in range(episodes))
+    return steps / (time.process_time() - start)
+
+
+def main() -> dict[str, Any]:
+    """Steps per CPU second of the sync baseline and of each asynchronous mode."""
+    torch.set_num_threads(1)
+    episodes, seconds = (1, 3.0) if is_quick() else (3, 15.0)
+    policy, adapter = _models()
+    sim = SimConfig(image_size=(96, 96), jpeg_quality=90)
+    figures: dict[str, Any] = {"episodes": episodes, "seconds": seconds, "K": K, "d": D}
+    with SimEnv(sim) as env:
+
+        def sync(i: int) -> int:
+            first = env.reset(seed=i)
+            planner = PolicyPlanner(policy, seed=i)
+            config = RolloutConfig(execute=K, delay=D, max_seconds=seconds)
+            return run_sync_episode(env, planner, first, config).steps
+
+        figures["sync_rollout"] = _cpu_rate(sync, episodes)
+    quiet = SimEnv(SimConfig(image_size=(96, 96), jpeg_quality=90, render=False))
+    oracle = Oracle(quiet)
+    for name in ("naive_async", "futurertc", "oracle", "rtc"):
+        mode = MODES[name]
+
+        def asynchronous(i: int, mode: Any = mode) -> int:
+            runtime = FutureRTCRuntime(
+                policy, adapter if mode.needs_adapter else None, execute=K, delay=D,
+                mode=mode.runtime, rollforward=adapter.rollforward,
+            )  # fmt: skip
+            loop = LoopConfig(delay=D, execute=K, max_steps=round(seconds * sim.fps))
+            first = quiet.reset(seed=i)
+            return run_episode(quiet, first, runtime, mode, loop, oracle=oracle).steps
+
+        rate = _cpu_rate(asynchronous, episodes)
+        figures[name] = rate
+        figures[f"{name}_vs_sync"] = rate / figures["sync_rollout"]
+    quiet.close()
+    oracle.close()
+    print(f"validation loop, steps per CPU second (K={K}, d={D}, {episodes} episodes):")
+    print(f"  sync_rollout (baseline)  {figures['sync_rollout']:8.0f}")
+    for name in ("naive_async", "futurertc", "oracle", "rtc"):
+        print(f"  {name:<24} {figures[name]:8.0f}   x{figures[f'{name}_vs_sync']:.2f}")
+    return figures
+
+
+if __name__ == "__main__":
+    main()
