@@ -105,7 +105,7 @@ def camera_jpegs(recording: Path, limit: int) -> dict[str, list[bytes]]:
     """The first ``limit`` JPEG payloads of each camera, read with frtc's reader (untimed)."""
     from frtc_data.readers.open import open_recording
 
-    topics = [f"/{name}/image_raw/compressed" for name in CAMERAS]
+    topics = [camera.resolved_topic for camera in bench_spec(1.0).cameras]
     out: dict[str, list[bytes]] = {t: [] for t in topics}
     with open_recording(recording) as rec:
         for msg in rec.messages(topics):

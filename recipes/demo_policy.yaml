@@ -17,13 +17,13 @@ resume: auto
 device: auto
 precision: fp32
 train:
-  steps: 3000
-  batch_size: 64
+  steps: 1500
+  batch_size: 32
   grad_clip: 1.0
   log_every: 25
-  checkpoint_every: 500
+  checkpoint_every: 250
   keep_checkpoints: 2
-  eval_every: 1000
+  eval_every: 500
   num_workers: 0
 optim:
   name: adam
@@ -44,7 +44,7 @@ model:
   image_size: [64, 64]
   grid: [8, 8]
   dim: 64
-  widths: [32, 64, 128]
+  widths: [16, 32, 64]
   keypoints: 32
   pooled: 32
   context: 256

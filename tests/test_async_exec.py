@@ -205,3 +205,27 @@ def test_kinematics_separate_boundary_jumps_from_smooth_motion():
     assert summary["successes"] == 1 and summary["time_to_success_s"] == pytest.approx(0.6)
     assert 0.0 < summary["ci95_low"] < 0.5 < summary["ci95_high"] < 1.0
     assert summary["profile"]["velocity"][2] == pytest.approx(np.linalg.norm([16.0] * 4))
+
+
+def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
+    """Two implementations of synchronous execution agree episode for episode."""
+    from frtc_train.async_exec.evaluate import ValidationSettings, run_validation
+    from frtc_train.rollout import RolloutConfig, evaluate_episodes
+
+    policy = tiny_policy(chunk_size=H)
+    sim = SimConfig(image_size=(32, 32), jpeg_quality=90)
+    reference = evaluate_episodes(
+        policy, [0, 1], seed=7, config=RolloutConfig(execute=K, delay=3, max_seconds=1.0), sim=sim
+    )
+    settings = ValidationSettings(
+        policy_backend="demo", policy_dir="unused", adapter_dir=None, modes=["sync"], delays=[3],
+        episodes=2, execute=K, seed=7, max_seconds=1.0, image_size=[32, 32],
+    )  # fmt: skip
+    episodes = run_validation(settings, models=(policy, {}))["episodes"]
+    for ref, ours in zip(reference, episodes, strict=True):
+        assert (ours["steps"], ours["success"], ours["chunks"]) == (
+            ref.steps,
+            ref.success,
+            ref.chunks,
+        )
+        assert ours["final_distance"] == ref.final_distance

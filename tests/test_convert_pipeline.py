@@ -439,8 +439,10 @@ def test_pass_two_decodes_only_selected_images_with_a_bounded_buffer(tmp_path: P
         frames = report["episodes"][0]["frames"]
         assert stats["decoded_images"] == frames  # one distinct sample per tick at 5 of 30 Hz
         highs.append(stats["max_buffered_images"])
-    # decodes run at most MAX_IN_FLIGHT ahead, plus the out-of-order sample: not the length
-    assert max(highs) <= MAX_IN_FLIGHT + 2, highs
+    # decodes run at most MAX_IN_FLIGHT ahead, plus finished decodes waiting behind the
+    # out-of-order sample (how many depends on thread timing): bounded, not the length
+    assert max(highs) <= 2 * MAX_IN_FLIGHT + 2, highs
+    assert highs[1] < 30 * 8 / 6 / 2, highs  # far below the 8 s run's 40 decoded frames
 
 
 def test_too_narrow_camera_is_a_clear_error_not_a_crash(tmp_path: Path) -> None:

@@ -213,3 +213,34 @@ def test_lerobot_server_example(policy, tmp_path, monkeypatch):
     assert second[0].get_timestep() == K + d
     sent = np.stack([a.get_action().numpy() for a in first])
     np.testing.assert_allclose(seen[1], sent[K - d : K], atol=1e-6)  # timesteps K..K+d-1
+
+
+@pytest.mark.integration
+def test_runtime_drives_a_lerobot_smolvla_backend(tmp_path):
+    """The same runtime serves LeRobot SmolVLA through frtc's backend (tiny random model)."""
+    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+    from frtc_train.policies.base import build_policy
+    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+
+    folder = build_tiny_smolvla(tmp_path / "smolvla", chunk_size=8, state_dim=6, action_dim=5)
+    vla = build_policy("smolvla", folder, device="cpu", task="push the puck")
+    layout = [CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS]
+    config = AdapterConfig(
+        cameras=layout, state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16,
+        motion_layers=1, motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
+        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
+    )  # fmt: skip
+    adapter = FutureRTCAdapter(config)
+    rng = np.random.default_rng(0)
+    images = {c: rng.integers(0, 255, (24, 40, 3), dtype=np.uint8) for c in DEFAULT_CAMERAS}
+    state = rng.normal(size=6)
+    committed = rng.normal(size=(2, 5))
+    plans = {}
+    for mode in ("stale", "naive_async", "futurertc", "rtc"):
+        runtime = FutureRTCRuntime(vla, adapter, execute=4, delay=2, mode=mode, rtc_beta=5.0)
+        runtime.reset(images, seed=5)
+        plans[mode] = runtime.next_chunk(images, state, committed)
+    assert plans["stale"].actions.shape == (8, 5) and plans["rtc"].actions.shape == (6, 5)
+    np.testing.assert_allclose(plans["naive_async"].actions, plans["stale"].actions[2:], atol=1e-5)
+    np.testing.assert_allclose(plans["futurertc"].state[:5], committed[-1], atol=1e-5)
+    assert not np.allclose(plans["rtc"].actions, plans["naive_async"].actions)

@@ -82,6 +82,9 @@ def test_written_dataset_loads_in_lerobot_with_exact_values(tmp_path):
         depth = item["observation.images.depth"].numpy()  # [1, H, W] float32 mm
         assert depth.shape == (1, H, W)
         assert abs(depth[0, H // 2, W // 2] - (1000 + 100 * i)) < 5  # 12-bit log quantisation
+    stats = ds.meta.stats["observation.images.front"]  # per channel, in [0, 1]
+    mean_red = (6 * 50 + 4 * 30) / 10 / 255  # R = 20 i over frames 0..5 and 0..3
+    assert np.asarray(stats["mean"]).reshape(3)[0] == pytest.approx(mean_red, abs=1e-4)
     assert leftovers(tmp_path) == []
 
 
@@ -141,16 +144,18 @@ def test_disk_check_catches_a_video_shorter_than_its_rows(tmp_path):
         check_video_files(out)
 
 
-def test_an_exception_inside_the_sink_leaves_nothing(tmp_path):
+@pytest.mark.parametrize("error", [KeyError, KeyboardInterrupt])
+def test_an_exception_or_ctrl_c_inside_the_sink_leaves_nothing(tmp_path, error):
     out = tmp_path / "ds"
     with (
-        pytest.raises(KeyError),
+        pytest.raises(error),
         DatasetSink(out, fps=FPS, robot_type="r", features=FEATURES) as sink,
     ):
-        sink.add_frame(frame(0, 0), task="t")
+        for i in range(3):
+            sink.add_frame(frame(0, i), task="t")
         sink.save_episode()
         sink.add_frame(frame(1, 0), task="t")
-        raise KeyError("boom")
+        raise error("boom")
     assert not out.exists() and leftovers(tmp_path) == []
 
 

@@ -207,9 +207,12 @@ def test_info_prints_parameters_and_latency(
 
 
 def test_bf16_autocast_trains(cache: Path, tmp_path: Path) -> None:
-    """precision=bf16 (what CUDA runs use by default) trains and logs finite losses."""
+    """precision=bf16 (CUDA's default) trains; short camera names; the progress bar."""
     out = tmp_path / "run"
-    assert cli(cache, out, "train.steps=1", "precision=bf16") == 0
+    assert cli(cache, out, "train.steps=1", "precision=bf16", "train.progress=true",
+               "data.cameras=[wrist, observation.images.front]") == 0  # fmt: skip
+    adapter = FutureRTCAdapter.from_pretrained(out / "model")
+    assert adapter.config.camera_keys == ["observation.images.wrist", "observation.images.front"]
     row = rows(out / "train.jsonl")[-1]
     assert row["loss"] is not None and 0 < row["loss"] < 100
 

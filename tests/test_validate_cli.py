@@ -145,3 +145,15 @@ def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
     same = [r for r in rows if r["mode"].startswith("futurertc")]
     assert same[0]["success_rate"] == same[1]["success_rate"]  # the same adapter twice
     assert same[0]["velocity_boundary"] == same[1]["velocity_boundary"]
+
+
+def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
+    from validation_factory import tiny_policy_net
+
+    from frtc_train.policies.demo import save_demo_policy
+
+    net = tiny_policy_net(cameras=["observation.images.front"])
+    policy = save_demo_policy(net, tmp_path / "policy")
+    _, adapter = write_models(tmp_path / "m")
+    assert _validate(str(adapter), "--policy", str(policy), "--delays", "1", *FAST) == 2
+    assert "does not fit the MuJoCo scene" in capsys.readouterr().err

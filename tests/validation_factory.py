@@ -21,10 +21,13 @@ GRID = [4, 4]
 DIM = 16
 
 
-def tiny_policy_net(chunk_size: int = 12, seed: int = 0) -> DemoPolicyNet:
+def tiny_policy_net(
+    chunk_size: int = 12, seed: int = 0, cameras: list[str] | None = None
+) -> DemoPolicyNet:
     """An untrained toy demo policy over the sim's 4 joints (actions near the current joints)."""
     torch.manual_seed(seed)
-    encoder = DemoEncoderConfig(cameras=CAMERAS, image_size=FRAME, grid=GRID, dim=DIM, widths=[8])
+    keys = cameras or CAMERAS
+    encoder = DemoEncoderConfig(cameras=keys, image_size=FRAME, grid=GRID, dim=DIM, widths=[8])
     config = DemoPolicyConfig(
         state_dim=4, action_dim=4, chunk_size=chunk_size, keypoints=4, pooled=4, context=16,
         hidden=32, depth=1, time_dim=8, num_steps=3, frame_size=FRAME,

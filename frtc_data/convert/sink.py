@@ -168,18 +168,9 @@ class _BlockingEncoder(StreamingVideoEncoder):
 
     _POLL_S = 0.5
     _episode_active: bool
-    _INTERNALS = (
-        "_frame_queues",
-        "_result_queues",
-        "_threads",
-        "_stop_events",
-        "_video_paths",
-        "_dropped_frames",
-        "_episode_active",
-        "_rgb_encoder",
-        "_depth_encoder",
-        "_encoder_threads",
-    )
+    _INTERNALS: tuple[str, ...] = ("_frame_queues", "_result_queues", "_threads")
+    _INTERNALS += ("_stop_events", "_video_paths", "_dropped_frames", "_episode_active")
+    _INTERNALS += ("_rgb_encoder", "_depth_encoder", "_encoder_threads")  # LeRobot's, relied on
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)

@@ -18,14 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import SimConfig, SimEnv
+from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.async_exec.loop import LoopConfig, run_episode
 from frtc_train.async_exec.metrics import aggregate, episode_summary
 from frtc_train.async_exec.modes import ExecMode, resolve_modes
 from frtc_train.async_exec.oracle import Oracle
 from frtc_train.policies.base import FrozenPolicy, build_policy
-from frtc_train.rollout import evaluation_scene
+from frtc_train.rollout import evaluation_scene, sim_camera
 from frtc_train.runtime import FutureRTCRuntime
 
 Progress = Callable[[int, int], None]  # (done, total)
@@ -115,7 +115,16 @@ class Validator:
         return episode_summary(trace, self.env.config.fps, s.window)
 
     def check(self) -> None:
-        """Build every (mode, delay) runtime once so that bad settings fail before any episode."""
+        """Fail before any episode: the policy must fit the scene, every runtime must build."""
+        p, joints = self.policy, len(JOINT_NAMES)
+        missing = [k for k in p.cameras if sim_camera(k) not in CAMERA_NAMES]
+        if missing or p.action_dim != joints or p.state_dim != joints:
+            raise FrtcUserError(
+                f"the policy (cameras {', '.join(p.cameras)}; state {p.state_dim}, action "
+                f"{p.action_dim}) does not fit the MuJoCo scene (cameras "
+                f"{', '.join(CAMERA_NAMES)}; {joints} joints): validate a policy trained on the "
+                "simulated dataset"
+            )
         for mode in self.modes.values():
             for delay in self.settings.delays:
                 self.runtime(mode, delay)

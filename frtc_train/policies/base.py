@@ -38,7 +38,7 @@ class FrozenPolicy(Protocol):
     def velocity(
         self, x_tau: torch.Tensor, tau: torch.Tensor, latents: Latents, state: torch.Tensor
     ) -> torch.Tensor:
-        """Flow field at one tau: ``x_tau [B, H, A'], tau [B], state [B, S]`` -> ``v [B, H, A']``."""
+        """Flow field at one tau: ``x_tau [B, H, A'], tau [B], state [B, S]`` -> ``[B, H, A']``."""
         ...
 
     def sample(

@@ -48,6 +48,17 @@ def split_episodes(cache: LatentCache, held_out: int | list[int]) -> tuple[list[
     return train, chosen
 
 
+def camera_key(cache: LatentCache, name: str) -> str:
+    """A cache camera key from a key or a short name (``front`` -> ``observation.images.front``)."""
+    if name in cache.cameras:
+        return name
+    matches = [k for k in cache.cameras if k.rsplit(".", 1)[-1] == name]
+    if len(matches) == 1:
+        return matches[0]
+    cache.camera(name)  # raises the cache's clear error (lists its cameras)
+    raise FrtcUserError(f"camera '{name}' matches several cache cameras: {', '.join(matches)}")
+
+
 def step_seed(seed: int, rank: int, step: int) -> int:
     """A 63-bit seed for the loss noise of one step (the same on resume)."""
     return int(np.random.SeedSequence([seed, rank, step]).generate_state(2, np.uint64)[0] >> 1)
@@ -177,7 +188,7 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     data = options.data
     cache = LatentCache(Path(data.cache).expanduser())
     train_eps, eval_eps = split_episodes(cache, data.eval_episodes)
-    cameras = data.cameras or cache.cameras
+    cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else cache.cameras
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")
     adapter = FutureRTCAdapter.for_cache(
