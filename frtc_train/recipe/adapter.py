@@ -16,7 +16,7 @@ class AdapterDataConfig:
     cache: str  # latent cache folder written by 'frtc-data cache-latents'
     d_max: int = 10  # largest delay d in control steps; every step draws d ~ U[1, d_max]
     chunk_size: int = 50  # H of the future chunk a[h..h+H-1] (the frozen policy's chunk size)
-    cameras: list[str] | None = None  # camera keys in the policy's order; None: the cache's
+    cameras: list[str] | None = None  # camera keys or short names, policy order; None: cache's
     eval_episodes: int | list[int] = 1  # held-out episodes: a count (the last N) or indices
 
     def __post_init__(self) -> None:
