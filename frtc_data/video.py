@@ -6,6 +6,14 @@ frames are the ones with presentation times ``from_timestamp + k / fps`` (``k`` 
 (``frame.pts * stream.time_base``). :class:`VideoFileDecoder` keeps one file open and
 decodes forward: reading episodes in file order never seeks, and a jump seeks once to the
 keyframe before the episode.
+
+Decoding is cheap per frame (96x96 h264: about 0.05 ms of one core), so its fixed costs
+matter: by default a file is decoded on the calling thread only (``threads=1``; codec
+threads would compete with an encoder for the same cores), and one
+:class:`~av.video.reformatter.VideoReformatter` per file converts every frame to rgb24
+(PyAV's ``to_ndarray`` builds a new one, with a new scaler context, per frame). Frames are
+yielded as zero-copy views of the converted frame, bit-identical to
+``frame.to_ndarray(format="rgb24")``.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from pathlib import Path
 
 import av
 import numpy as np
+from av.video.reformatter import VideoReformatter
 
 from frtc_data.errors import FrtcUserError
 
@@ -25,7 +34,9 @@ _SEEK_AHEAD_S = 2.0
 class VideoFileDecoder:
     """Forward decoder of one video file, shared by the episodes stored in it."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, threads: int = 1) -> None:
+        """Open ``path``; ``threads`` > 1 lets the codec decode with that many threads
+        (0: FFmpeg's choice, one per core)."""
         self.path = Path(path)
         try:
             self._container = av.open(str(self.path))
@@ -34,7 +45,12 @@ class VideoFileDecoder:
                 f"cannot open video {self.path} ({err}): is the dataset complete?"
             ) from err
         self._stream = self._container.streams.video[0]
-        self._stream.thread_type = "AUTO"
+        if threads == 1:
+            self._stream.thread_count = 1
+        else:
+            self._stream.thread_type = "AUTO"
+            self._stream.thread_count = max(threads, 0)
+        self._rgb = VideoReformatter()
         if self._stream.time_base is None:
             raise FrtcUserError(f"video {self.path} has no time base: the file is corrupt")
         self._time_base = self._stream.time_base
@@ -44,6 +60,13 @@ class VideoFileDecoder:
     def close(self) -> None:
         """Release the file."""
         self._container.close()
+
+    def _rgb_view(self, frame: av.VideoFrame) -> np.ndarray:
+        """uint8 ``[H, W, 3]`` view of ``frame`` converted to rgb24 (row padding skipped)."""
+        rgb = self._rgb.reformat(frame, format="rgb24")
+        plane = rgb.planes[0]
+        shape, strides = (rgb.height, rgb.width, 3), (plane.line_size, 3, 1)
+        return np.ndarray(shape, np.uint8, buffer=memoryview(plane), strides=strides)
 
     def _time(self, frame: av.VideoFrame) -> float:
         return float(frame.pts * self._time_base)
@@ -105,7 +128,7 @@ class VideoFileDecoder:
                     f"(frame {wanted} of the episode starting at {from_ts:.4f} s): the video is "
                     "missing frames; re-encode or re-convert the dataset"
                 )
-            yield frame.to_ndarray(format="rgb24")
+            yield self._rgb_view(frame)
             wanted += 1
         if wanted < length:
             raise FrtcUserError(
@@ -117,7 +140,8 @@ class VideoFileDecoder:
 class VideoDecoders:
     """One :class:`VideoFileDecoder` per open file (a camera moves on file by file)."""
 
-    def __init__(self) -> None:
+    def __init__(self, threads: int = 1) -> None:
+        self.threads = threads  # codec threads per file (see VideoFileDecoder)
         self._open: dict[str, VideoFileDecoder] = {}  # camera -> decoder of its current file
 
     def episode(
@@ -128,7 +152,7 @@ class VideoDecoders:
         if decoder is None or decoder.path != path:
             if decoder is not None:
                 decoder.close()
-            decoder = self._open[camera] = VideoFileDecoder(path)
+            decoder = self._open[camera] = VideoFileDecoder(path, self.threads)
         return decoder.episode(from_ts, length, fps)
 
     def close(self) -> None:

@@ -229,3 +229,25 @@ def test_bad_video_feature_shape_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="expected colour"):
         DatasetSink(tmp_path / "ds", fps=FPS, robot_type="r", features=features)
     assert leftovers(tmp_path) == []
+
+
+def test_skipping_the_no_op_image_embedding_writes_the_same_parquet(tmp_path, monkeypatch):
+    """With no image columns, skipping LeRobot's ``embed_images`` pass leaves the data
+    files byte for byte what LeRobot's own pass writes (and ``embed_images`` is restored)."""
+    import lerobot.datasets.dataset_writer as lerobot_writer
+    from lerobot.datasets.dataset_writer import DatasetWriter
+
+    original = lerobot_writer.embed_images
+    fast = write(tmp_path / "fast", lengths=(6, 4, 5))
+    assert lerobot_writer.embed_images is original
+    monkeypatch.setattr(
+        sink_module._SinkWriter, "_save_episode_data", DatasetWriter._save_episode_data
+    )
+    slow = write(tmp_path / "slow", lengths=(6, 4, 5))
+    files = sorted(p.relative_to(fast) for p in (fast / "data").rglob("*.parquet"))
+    assert files and files == sorted(
+        p.relative_to(slow) for p in (slow / "data").rglob("*.parquet")
+    )
+    import shutil; shutil.copytree(fast, "/tmp/p1/fast", dirs_exist_ok=True); shutil.copytree(slow, "/tmp/p1/slow", dirs_exist_ok=True)
+    for rel in files:
+        assert (fast / rel).read_bytes() == (slow / rel).read_bytes()

@@ -22,7 +22,13 @@ from frtc_data.cache.format import (
     EpisodeSpan,
     read_manifest,
 )
-from frtc_data.cache.pipeline import BufferPool, FrameBatch, Prefetcher, episode_batches
+from frtc_data.cache.pipeline import (
+    BufferPool,
+    FrameBatch,
+    Prefetcher,
+    core_budget,
+    episode_batches,
+)
 from frtc_data.cache.source import DatasetSource, SourceEpisode
 from frtc_data.cache.store import CacheStore, completed_episodes, disk_full_error, prepare_output
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
@@ -108,7 +114,10 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     mine = distributed.shard(pending, ranks)
     frames, loop_started, loop_cpu = 0, time.perf_counter(), time.process_time()
     if mine:
-        frames = _encode(root, mine, cameras, source.fps, encoder, device, request, ranks)
+        with core_budget(device) as decode_threads:
+            frames = _encode(
+                root, mine, cameras, source.fps, encoder, device, request, ranks, decode_threads
+            )
     loop_seconds = time.perf_counter() - loop_started
     loop_cpu = time.process_time() - loop_cpu
     distributed.barrier(ranks)
@@ -209,13 +218,16 @@ def _encode(
     device: torch.device,
     request: CacheRequest,
     ranks: distributed.Ranks,
+    decode_threads: int,
 ) -> int:
     """Encode this rank's episodes into the cache; returns the camera frames encoded."""
     store = CacheStore(root)
     rows = {e.index: e.start for e in store.manifest.episodes}
     spans = {e.index: e for e in store.manifest.episodes}
     pool = BufferPool(pin=device.type == "cuda")
-    batches = episode_batches(episodes, cameras, rows, fps, request.batch_size, pool)
+    batches = episode_batches(
+        episodes, cameras, rows, fps, request.batch_size, pool, decode_threads
+    )
     prefetch = Prefetcher(batches)
     total = sum(e.length for e in episodes) * len(cameras)
     bar = tqdm(

@@ -8,11 +8,14 @@ asynchronous transfer per batch.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from frtc_data.cache.source import SourceEpisode
@@ -58,6 +61,27 @@ class BufferPool:
             self._free.setdefault(tuple(buffer.shape), []).append(buffer)
 
 
+@contextmanager
+def core_budget(device: torch.device) -> Iterator[int]:
+    """Split the cores between the encoder and the decode thread; yields the codec threads.
+
+    A CPU encoder gets one core fewer than it would use (``torch.set_num_threads``, restored
+    on exit) and the decoder one thread: on a core it would otherwise steal from an intra-op
+    thread, stalling that thread's whole parallel region. A CUDA encoder leaves the cores to
+    the decoder (FFmpeg's thread count).
+    """
+    if device.type != "cpu":
+        yield 0
+        return
+    before = torch.get_num_threads()
+    cores = len(os.sched_getaffinity(0))
+    torch.set_num_threads(max(1, min(before, cores - 1)))
+    try:
+        yield 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def episode_batches(
     episodes: list[SourceEpisode],
     cameras: list[str],
@@ -65,29 +89,35 @@ def episode_batches(
     fps: float,
     batch_size: int,
     pool: BufferPool,
+    decode_threads: int = 1,
 ) -> Iterator[FrameBatch]:
     """Decode ``episodes`` in order, camera by camera, as batches of at most ``batch_size``.
 
-    ``rows`` maps an episode index to its first cache row.
+    ``rows`` maps an episode index to its first cache row; ``decode_threads`` is the codec's
+    thread count (:class:`~frtc_data.video.VideoFileDecoder`). Frames are copied once,
+    from the decoder's rgb24 frame into the batch buffer, by numpy (a torch copy of a large
+    frame would start intra-op threads on this thread too).
     """
-    decoders = VideoDecoders()
+    decoders = VideoDecoders(decode_threads)
     try:
         for episode in episodes:
             for cam_pos, camera in enumerate(cameras):
                 span = episode.videos[camera]
                 buffer: torch.Tensor | None = None
+                rows_np: np.ndarray | None = None  # numpy view of ``buffer``
                 filled, first = 0, 0
                 frames = decoders.episode(camera, span.path, span.from_ts, episode.length, fps)
                 for frame in frames:
-                    if buffer is None:
+                    if buffer is None or rows_np is None:
                         buffer = pool.take((batch_size, *frame.shape))
-                    buffer[filled] = torch.from_numpy(frame)
+                        rows_np = buffer.numpy()
+                    rows_np[filled] = frame
                     filled += 1
                     if filled == batch_size or first + filled == episode.length:
                         last = first + filled == episode.length and cam_pos == len(cameras) - 1
                         row = rows[episode.index] + first
                         yield FrameBatch(episode, camera, row, filled, buffer, last)
-                        first, filled, buffer = first + filled, 0, None
+                        first, filled, buffer, rows_np = first + filled, 0, None, None
     finally:
         decoders.close()
 

@@ -18,6 +18,7 @@ caller's clock, so frames must already be resampled onto the ``fps`` grid.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -26,6 +27,7 @@ import queue
 import shutil
 import tempfile
 import threading
+from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
@@ -35,9 +37,13 @@ import av
 import datasets
 import numpy as np
 import pandas as pd
+from datasets.features.features import require_storage_embed
 from lerobot.configs import DepthEncoderConfig, RGBEncoderConfig, VideoEncoderConfig
+from lerobot.datasets import dataset_writer
 from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
+from lerobot.datasets.dataset_writer import DatasetWriter
 from lerobot.datasets.depth_utils import quantize_depth
+from lerobot.datasets.feature_utils import get_hf_features_from_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.video_utils import StreamingVideoEncoder
 
@@ -228,8 +234,50 @@ class _BlockingEncoder(StreamingVideoEncoder):
         return str(message) if status == "error" else "exited early"
 
 
+class _SinkWriter(DatasetWriter):
+    """LeRobot's episode writer without its image-embedding pass where it has nothing to do.
+
+    ``save_episode`` runs ``embed_images`` over the episode's table, one row at a time (a few
+    ms per frame), and that pass changes nothing unless a column holds ``datasets`` Image
+    (or other storage-embedded) values. Without such columns it is skipped; with them
+    LeRobot's code runs unchanged.
+    """
+
+    def _save_episode_data(self, episode_buffer: dict) -> dict:
+        features = get_hf_features_from_features(self._meta.features)
+        if any(require_storage_embed(ft) for ft in features.values()):
+            return super()._save_episode_data(episode_buffer)
+        with _embedding_skipped():
+            return super()._save_episode_data(episode_buffer)
+
+
+@contextlib.contextmanager
+def _embedding_skipped() -> Iterator[None]:
+    """Within the block, LeRobot's writer module sees ``embed_images`` as the identity."""
+    original = getattr(dataset_writer, "embed_images", None)
+    if original is None:  # guard against a LeRobot that changed its internals
+        raise RuntimeError("LeRobot's dataset_writer has no embed_images; pin 0.6.1")
+    dataset_writer.embed_images = _unchanged
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
+
+
+def _unchanged(dataset: datasets.Dataset) -> datasets.Dataset:
+    return dataset
+
+
 class _SinkDataset(LeRobotDataset):
-    """``LeRobotDataset`` whose streaming encoder never drops frames."""
+    """``LeRobotDataset`` whose streaming encoder never drops frames and whose writer skips
+    the no-op image embedding (:class:`_SinkWriter`)."""
+
+    @classmethod
+    def create(cls, *args: Any, **kwargs: Any) -> _SinkDataset:
+        dataset = super().create(*args, **kwargs)
+        if type(dataset.writer) is DatasetWriter:  # same object, one method more
+            dataset.writer.__class__ = _SinkWriter
+        return dataset
 
     @staticmethod
     def _build_streaming_encoder(

@@ -18,7 +18,7 @@ from frtc_train.demo.stage import Stage
 
 @dataclass
 class StageResult:
-    """How one stage went: ``status`` is ``reused``, ``ran``, ``resumed``, ``failed``, ``skipped``."""
+    """How one stage went; ``status`` is ``reused``, ``ran``, ``resumed`` or ``failed``."""
 
     name: str
     title: str
@@ -27,7 +27,7 @@ class StageResult:
     reason: str
 
 
-class PipelineStopped(FrtcUserError):
+class StageFailedError(FrtcUserError):
     """A stage could not run or failed; earlier stages stay finished and are reused next time."""
 
 
@@ -37,7 +37,7 @@ def run_pipeline(
     rerun: Sequence[str] = (),
     out: TextIO | None = None,
 ) -> list[StageResult]:
-    """Run ``stages`` under ``root``; raises :class:`PipelineStopped` when one fails."""
+    """Run ``stages`` under ``root``; raises :class:`StageFailedError` when one fails."""
     stream = out or sys.stdout
     names = [s.name for s in stages]
     unknown = [n for n in rerun if n not in names]
@@ -55,10 +55,10 @@ def run_pipeline(
         _say(stream, f"{tag}: {_verb(decision)} ({decision.reason})\n    $ {stage.command}")
         try:
             seconds = _execute(stage, root, decision)
-        except PipelineStopped as err:
+        except StageFailedError as err:
             _say(stream, f"{tag}: FAILED")
             results.append(StageResult(stage.name, stage.title, "failed", 0.0, str(err)))
-            raise PipelineStopped(f"{err} ({_after(results)})") from None
+            raise StageFailedError(f"{err} ({_after(results)})") from None
         status = "resumed" if decision.action == "resume" else "ran"
         _say(stream, f"{tag}: done in {_duration(seconds)}")
         results.append(StageResult(stage.name, stage.title, status, seconds, decision.reason))
@@ -69,7 +69,7 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
     """Run one stage (after cleaning its old outputs unless resuming); its wall time."""
     missing = [m for m in stage.requires if importlib.util.find_spec(m) is None]
     if missing:
-        raise PipelineStopped(
+        raise StageFailedError(
             f"stage '{stage.name}' ({stage.title}) is not available in this checkout: "
             f"module {missing[0]} is missing"
         )
@@ -85,13 +85,13 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
     started = time.perf_counter()
     status = stage.run()
     if status != 0:
-        raise PipelineStopped(
+        raise StageFailedError(
             f"stage '{stage.name}' ({stage.title}) exited with status {status}; "
             f"its command was: {stage.command}"
         )
     absent = [p for p in stage.outputs if not p.exists()]
     if absent:
-        raise PipelineStopped(f"stage '{stage.name}' finished but did not write {absent[0]}")
+        raise StageFailedError(f"stage '{stage.name}' finished but did not write {absent[0]}")
     finish_marker(root, marker)
     return time.perf_counter() - started
 
@@ -100,7 +100,7 @@ def _remove(path: Path, root: Path) -> None:
     """Delete a stage output, refusing anything outside the pipeline's folder."""
     resolved, base = path.resolve(), root.resolve()
     if resolved == base or base not in resolved.parents:
-        raise PipelineStopped(f"refusing to delete {path}: it is not inside {root}")
+        raise StageFailedError(f"refusing to delete {path}: it is not inside {root}")
     if resolved.is_dir():
         shutil.rmtree(resolved)
     elif resolved.exists():

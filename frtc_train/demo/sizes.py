@@ -32,7 +32,7 @@ FULL = DemoSize(
     image_size=(64, 64),
     workers=2,
     policy=["train.steps=3000"],
-    adapter=["train.steps=2000", "train.num_workers=0"],
+    adapter=["train.steps=1500", "train.num_workers=0"],
     validate=["--delays", "2", "4", "6", "8", "--episodes", "20", "--execute", "8"],
 )
 

@@ -1,0 +1,91 @@
+"""``python -m frtc_train.demo [--quick] [--output DIR]``: the whole FutureRTC path, end to end.
+
+record simulated teleop episodes -> convert -> train the demo policy -> cache latents ->
+train the adapter -> validate in MuJoCo -> print the table and where the plots are.
+Finished stages are reused when the demo runs again (see ``frtc_train.demo.reuse``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+from frtc_data.errors import FrtcUserError
+
+PROG = "python -m frtc_train.demo"
+DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
+STAGE_NAMES = ("record", "convert", "policy", "cache", "adapter", "validate")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The demo's options."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=f"example:\n  {PROG} --quick --output outputs/demo-quick",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="toy size: the same path in a few minutes"
+    )
+    parser.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help="demo folder (default outputs/demo, or outputs/demo-quick with --quick)",
+    )
+    parser.add_argument(
+        "--rerun",
+        nargs="+",
+        default=[],
+        choices=STAGE_NAMES,
+        metavar="STAGE",
+        help=f"run these stages again even if finished ({', '.join(STAGE_NAMES)})",
+    )
+    parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (auto)")
+    parser.add_argument("--quiet", action="store_true", help="no per-stage progress bars")
+    parser.add_argument("--plan", action="store_true", help="show what would run, run nothing")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the stages for the chosen size, run them, print the summary."""
+    from frtc_train.demo.pipeline import run_pipeline
+    from frtc_train.demo.reuse import plan
+    from frtc_train.demo.sizes import get_size
+    from frtc_train.demo.stages import build_stages
+    from frtc_train.demo.summary import format_summary, write_summary
+
+    size = get_size("quick" if args.quick else "full")
+    root: Path = (args.output or DEFAULT_OUTPUT[size.name]).absolute()
+    stages = build_stages(size, root, device=args.device, quiet=args.quiet)
+    if args.plan:
+        for number, d in enumerate(plan(stages, root, args.rerun), start=1):
+            print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
+        return 0
+    root.mkdir(parents=True, exist_ok=True)
+    print(f"frtc demo ({size.name} size) in {root}", flush=True)
+    results = run_pipeline(stages, root, rerun=args.rerun)
+    print(format_summary(root, write_summary(root, size.name, results)))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; a user error or a failed stage ends with one line and exit status 2."""
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    try:
+        return run(args)
+    except FrtcUserError as err:
+        if args.debug or os.environ.get("FRTC_DEBUG") == "1":
+            traceback.print_exc()
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; finished stages are reused next time", file=sys.stderr)
+        return 130

@@ -1,0 +1,237 @@
+"""The demo's six stages, each a call of a public ``frtc-data`` / ``frtc-train`` verb.
+
+Layout of the demo folder ``ROOT``::
+
+    recordings/        record-sim output (one .mcap per episode, record_sim.json)
+    dataset/           LeRobot v3 dataset (convert --preset frtc-sim)
+    convert_report.json
+    policy/            demo policy training run (model/ is the frozen policy)
+    cache/             latent cache of the policy's encoder
+    adapter/           adapter training run (model/ is the exported adapter)
+    validation/        results.json, results.csv, results.md, *.png
+    stages/<name>.json stage markers (see frtc_train.demo.reuse)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.demo.sizes import DemoSize
+from frtc_train.demo.stage import Stage
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+POLICY_RECIPE = "demo_policy.yaml"
+ADAPTER_RECIPE = "demo_adapter.yaml"
+RECORD_SEED = 0
+
+
+@dataclass(frozen=True)
+class DemoPaths:
+    """Where each stage of the demo in ``root`` writes."""
+
+    root: Path
+
+    @property
+    def recordings(self) -> Path:
+        return self.root / "recordings"
+
+    @property
+    def dataset(self) -> Path:
+        return self.root / "dataset"
+
+    @property
+    def convert_report(self) -> Path:
+        return self.root / "convert_report.json"
+
+    @property
+    def policy(self) -> Path:
+        return self.root / "policy"
+
+    @property
+    def cache(self) -> Path:
+        return self.root / "cache"
+
+    @property
+    def adapter(self) -> Path:
+        return self.root / "adapter"
+
+    @property
+    def validation(self) -> Path:
+        return self.root / "validation"
+
+
+def build_stages(
+    size: DemoSize, root: Path, *, device: str = "auto", quiet: bool = False
+) -> list[Stage]:
+    """record -> convert -> policy -> cache -> adapter -> validate for ``size`` under ``root``."""
+    p = DemoPaths(root)
+    return [
+        _record(size, p, quiet),
+        _convert(size, p, quiet),
+        _policy(size, p, device, quiet),
+        _cache(p, device, quiet),
+        _adapter(size, p, device, quiet),
+        _validate(size, p, quiet),
+    ]
+
+
+def _record(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
+    argv = ["record-sim", "--episodes", str(size.episodes), "--output", str(p.recordings)]
+    argv += ["--size", *map(str, size.image_size), "--seed", str(RECORD_SEED)]
+    argv += ["--workers", str(size.workers), "--overwrite"]
+    return Stage(
+        name="record", title="record simulated teleop episodes",
+        run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
+        config=_config(p, argv), outputs=(p.recordings / "record_sim.json",),
+        clean=(p.recordings,), requires=("frtc_data.cli.record_sim", "frtc_data.sim"),
+    )  # fmt: skip
+
+
+def _convert(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
+    tail = ["--preset", "frtc-sim", "--output", str(p.dataset), "--report", str(p.convert_report)]
+    tail += ["--workers", str(size.workers)]
+
+    def run() -> int:
+        # convert's own summary has a block per episode: print one line instead
+        inputs = sorted(str(path) for path in p.recordings.glob("episode_*"))
+        status = _frtc_data(lambda: ["convert", *inputs, *tail, "--quiet"])()
+        if status == 0 and not quiet:
+            print(_convert_line(p.convert_report), flush=True)
+        return status
+
+    shown = ["convert", str(p.recordings / "episode_*"), *tail]
+    return Stage(
+        name="convert", title="convert the recordings to a LeRobot dataset",
+        run=run, command=_show("frtc-data", shown), config=_config(p, shown),
+        outputs=(p.dataset / "meta" / "info.json", p.convert_report),
+        clean=(p.dataset, p.convert_report), upstream=("record",),
+        requires=("frtc_data.cli.convert",),
+    )  # fmt: skip
+
+
+def _policy(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
+    recipe = _recipe(POLICY_RECIPE)
+    argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
+    argv += [f"device={device}", *size.policy]
+    return Stage(
+        name="policy", title="train the demo policy",
+        run=_frtc_train(lambda: argv + _flag(quiet, "train.progress=false")),
+        command=_show("frtc-train", argv),
+        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("convert",),
+        resumable=True, requires=("frtc_train.policy_training", "frtc_train.policies.demo"),
+    )  # fmt: skip
+
+
+def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
+    argv = ["cache-latents", str(p.dataset), "--encoder", "demo"]
+    argv += ["--checkpoint", str(p.policy / "model"), "--output", str(p.cache)]
+    argv += ["--device", device]
+    return Stage(
+        name="cache", title="cache the policy encoder's latents",
+        run=_frtc_data(lambda: argv + _flag(quiet, "--no-progress")),
+        command=_show("frtc-data", argv), config=_config(p, argv),
+        outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
+        upstream=("convert", "policy"), resumable=True,
+        requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
+    )  # fmt: skip
+
+
+def _adapter(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
+    recipe = _recipe(ADAPTER_RECIPE)
+    argv = [str(recipe), f"output_dir={p.adapter}", f"data.cache={p.cache}"]
+    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *size.adapter]
+    return Stage(
+        name="adapter", title="train the FutureRTC adapter",
+        run=_frtc_train(lambda: argv + _flag(quiet, "train.progress=false")),
+        command=_show("frtc-train", argv),
+        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        outputs=(p.adapter / "model" / "adapter_config.json",), clean=(p.adapter,),
+        upstream=("cache", "policy"), resumable=True,
+        requires=("frtc_train.trainer", "frtc_train.adapter"),
+    )  # fmt: skip
+
+
+def _validate(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
+    argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
+    argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
+    return Stage(
+        name="validate", title="validate asynchronous execution in MuJoCo",
+        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
+        command=_show("frtc-train", argv), config=_config(p, argv),
+        outputs=(p.validation / "results.json", p.validation / "results.md"),
+        clean=(p.validation,), upstream=("adapter", "policy"),
+        requires=("frtc_train.cli.validate", "frtc_train.async_exec"),
+    )  # fmt: skip
+
+
+def _convert_line(report_path: Path) -> str:
+    """One line from convert's report: episodes, frames, stale ticks, dropped episodes."""
+    report = json.loads(report_path.read_text())
+    episodes = report.get("episodes", [])
+    frames = sum(int(e.get("frames", 0)) for e in episodes)
+    stale = sum(int(e.get("stale_ticks", 0)) for e in episodes)
+    dropped = len(report.get("dropped_episodes", []) or [])
+    return (
+        f"converted {len(episodes)} episodes ({frames} frames at {report.get('fps')} fps), "
+        f"{stale} stale ticks, {dropped} dropped; report {report_path}"
+    )
+
+
+def _frtc_data(argv: Callable[[], list[str]]) -> Callable[[], int]:
+    def run() -> int:
+        from frtc_data.cli.main import main
+
+        return main(argv())
+
+    return run
+
+
+def _frtc_train(argv: Callable[[], list[str]]) -> Callable[[], int]:
+    def run() -> int:
+        from frtc_train.cli.main import main
+
+        return main(argv())
+
+    return run
+
+
+def _flag(on: bool, flag: str) -> list[str]:
+    return [flag] if on else []
+
+
+def _show(program: str, argv: list[str]) -> str:
+    return " ".join([program, *argv])
+
+
+def _config(p: DemoPaths, argv: list[str]) -> dict[str, object]:
+    """The command line with the demo folder written as ``$DEMO`` (moving it keeps reuse),
+    without what does not change the result (``--workers N``, ``--overwrite``)."""
+    root, kept, skip = str(p.root), [], False
+    for arg in argv:
+        if skip or arg == "--overwrite":
+            skip = False
+            continue
+        if arg == "--workers":
+            skip = True
+            continue
+        kept.append(arg.replace(root, "$DEMO"))
+    return {"argv": kept}
+
+
+def _recipe(name: str) -> Path:
+    path = RECIPES / name
+    if not path.is_file():
+        raise FrtcUserError(
+            f"recipe {path} not found: run the demo from a frtc source checkout (recipes/)"
+        )
+    return path
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()

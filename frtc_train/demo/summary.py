@@ -1,0 +1,81 @@
+"""The demo's closing print: stage times, the validation table, where the plots are.
+
+Also writes ``ROOT/demo.json`` (the same facts, machine-readable) for the notebooks.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from frtc_train.demo.pipeline import StageResult
+from frtc_train.demo.stages import DemoPaths
+
+SUMMARY_FILE = "demo.json"
+PLOTS = ("success_vs_delay.png", "kinematics.png")
+NOTEBOOKS = (
+    "01_dataset.ipynb",
+    "02_latent_cache.ipynb",
+    "03_adapter_gates.ipynb",
+    "04_async_kinematics.ipynb",
+)
+
+
+def headline(results: dict[str, Any]) -> str:
+    """One line: success of the key modes at the largest delay, from ``results.json``."""
+    rows = results.get("rows", [])
+    if not rows:
+        return "validation produced no rows"
+    d = max(int(r["delay"]) for r in rows)
+    by_mode = {r["mode"]: r for r in rows if int(r["delay"]) == d}
+    parts = [
+        f"{mode} {100 * by_mode[mode]['success_rate']:.0f} %"
+        for mode in ("sync", "naive_async", "stale", "futurertc", "oracle")
+        if mode in by_mode
+    ]
+    n = by_mode[next(iter(by_mode))].get("episodes")
+    episodes = f" over {n} episodes" if n else ""
+    return f"success at d = {d}{episodes}: " + ", ".join(parts)
+
+
+def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[str, Any]:
+    """Write ``ROOT/demo.json`` and return it."""
+    p = DemoPaths(root)
+    summary = {
+        "size": size,
+        "root": str(root),
+        "stages": [asdict(s) for s in stages],
+        "paths": {
+            "recordings": str(p.recordings), "dataset": str(p.dataset),
+            "policy": str(p.policy / "model"), "cache": str(p.cache),
+            "adapter": str(p.adapter / "model"), "validation": str(p.validation),
+        },
+        "plots": [str(p.validation / name) for name in PLOTS if (p.validation / name).is_file()],
+        "total_seconds": sum(s.seconds for s in stages if s.status != "reused"),
+    }  # fmt: skip
+    (root / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def format_summary(root: Path, summary: dict[str, Any]) -> str:
+    """The text printed at the end of a successful demo."""
+    p = DemoPaths(root)
+    lines = ["", "== stages"]
+    for s in summary["stages"]:
+        lines.append(f"  {s['name']:<9} {s['status']:<8} {s['seconds']:7.0f} s  {s['title']}")
+    lines.append(f"  this run: {summary['total_seconds']:.0f} s (reused stages not counted)")
+    table = p.validation / "results.md"
+    if table.is_file():
+        lines += ["", table.read_text().rstrip()]
+    results = p.validation / "results.json"
+    if results.is_file():
+        lines += ["", headline(json.loads(results.read_text()))]
+    lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"]]
+    lines += [
+        f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}",
+        f"notebooks: FRTC_DEMO_DIR={root} jupyter lab notebooks/  ({', '.join(NOTEBOOKS)})",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,207 @@
+"""The demo pipeline: stage reuse and invalidation (fast), and the quick demo end to end (slow)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixture)
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.demo.cli import main as demo_main
+from frtc_train.demo.pipeline import StageFailedError, run_pipeline
+from frtc_train.demo.reuse import fingerprint, marker_path, plan, read_marker
+from frtc_train.demo.sizes import QUICK
+from frtc_train.demo.stage import Stage
+from frtc_train.demo.stages import build_stages
+from frtc_train.demo.summary import headline
+
+
+class Chain:
+    """Three toy stages a -> b -> c that write files and count their executions."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.calls: list[str] = []
+        self.fail: set[str] = set()
+        self.settings = {"a": 1, "b": 1, "c": 1}
+
+    def stages(self, resumable: bool = False) -> list[Stage]:
+        return [
+            self._stage(n, up, resumable) for n, up in (("a", ()), ("b", ("a",)), ("c", ("b",)))
+        ]
+
+    def _stage(self, name: str, upstream: tuple[str, ...], resumable: bool) -> Stage:
+        return Stage(
+            name=name, title=f"stage {name}", run=self._runner(name), command=f"make {name}",
+            config={"setting": self.settings[name]}, outputs=(self.root / name / "out.txt",),
+            clean=(self.root / name,), upstream=upstream, resumable=resumable,
+        )  # fmt: skip
+
+    def _runner(self, name: str):
+        def run() -> int:
+            self.calls.append(name)
+            if name in self.fail:
+                return 3
+            folder = self.root / name
+            folder.mkdir(parents=True, exist_ok=True)
+            previous = (folder / "out.txt").read_text() if (folder / "out.txt").exists() else ""
+            (folder / "out.txt").write_text(previous + f"{name}={self.settings[name]}\n")
+            return 0
+
+        return run
+
+    def run(self, rerun: tuple[str, ...] = (), resumable: bool = False) -> list[str]:
+        """Run the chain; the statuses in order."""
+        results = run_pipeline(self.stages(resumable), self.root, rerun=rerun, out=_Sink())
+        return [r.status for r in results]
+
+
+class _Sink:
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_second_run_reuses_every_finished_stage(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    assert chain.run() == ["ran", "ran", "ran"]
+    assert chain.run() == ["reused", "reused", "reused"]
+    assert chain.calls == ["a", "b", "c"]
+    marker = read_marker(tmp_path, "b")
+    assert marker is not None and marker.status == "done"
+    assert marker.upstream_runs == {"a": read_marker(tmp_path, "a").run_id}  # type: ignore[union-attr]
+
+
+def test_a_changed_stage_reruns_itself_and_everything_downstream(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    chain.run()
+    chain.settings["b"] = 2
+    assert chain.run() == ["reused", "ran", "ran"]
+    assert chain.calls == ["a", "b", "c", "b", "c"]
+    # a fresh run cleans the stage's old output first
+    assert (tmp_path / "b" / "out.txt").read_text() == "b=2\n"
+
+
+def test_a_missing_output_or_a_rerun_request_invalidates_downstream(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    chain.run()
+    (tmp_path / "a" / "out.txt").unlink()
+    assert chain.run() == ["ran", "ran", "ran"]
+    assert chain.run(rerun=("b",)) == ["reused", "ran", "ran"]
+
+
+def test_an_upstream_rerun_with_the_same_settings_still_invalidates(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    chain.run()
+    chain.run(rerun=("a",))
+    decisions = plan(chain.stages(), tmp_path)
+    assert [d.action for d in decisions] == ["reuse", "reuse", "reuse"]
+    # a marker pointing at an older run of its upstream is stale
+    path = marker_path(tmp_path, "a")
+    data = json.loads(path.read_text())
+    data["run_id"] = "another-run"
+    path.write_text(json.dumps(data))
+    assert [d.action for d in plan(chain.stages(), tmp_path)] == ["reuse", "run", "run"]
+    assert "upstream stage 'a' changed" in plan(chain.stages(), tmp_path)[1].reason
+
+
+def test_a_failed_stage_stops_the_pipeline_and_keeps_earlier_stages(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    chain.fail = {"b"}
+    with pytest.raises(StageFailedError, match=r"stage 'b' \(stage b\) exited with status 3"):
+        chain.run()
+    assert chain.calls == ["a", "b"]
+    chain.fail = set()
+    assert chain.run() == ["reused", "ran", "ran"]
+
+
+def test_an_interrupted_resumable_stage_continues_in_place(tmp_path: Path) -> None:
+    chain = Chain(tmp_path)
+    chain.fail = {"b"}
+    with pytest.raises(StageFailedError):
+        chain.run(resumable=True)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "out.txt").write_text("partial\n")
+    chain.fail = set()
+    assert chain.run(resumable=True) == ["reused", "resumed", "ran"]
+    assert (tmp_path / "b" / "out.txt").read_text() == "partial\nb=1\n"  # not cleaned
+
+
+def test_a_stage_whose_code_is_missing_stops_with_a_clear_message(tmp_path: Path) -> None:
+    stage = Stage(
+        name="validate", title="validate", run=lambda: 0, command="x", config={},
+        outputs=(tmp_path / "v",), requires=("frtc_train.no_such_module",),
+    )  # fmt: skip
+    with pytest.raises(StageFailedError, match=r"module frtc_train\.no_such_module is missing"):
+        run_pipeline([stage], tmp_path, out=_Sink())
+
+
+def test_cleaning_refuses_paths_outside_the_demo_folder(tmp_path: Path) -> None:
+    outside = tmp_path / "precious"
+    outside.mkdir()
+    stage = Stage(
+        name="s", title="s", run=lambda: 0, command="x", config={}, outputs=(),
+        clean=(outside,),
+    )  # fmt: skip
+    with pytest.raises(StageFailedError, match="refusing to delete"):
+        run_pipeline([stage], tmp_path / "demo", out=_Sink())
+    assert outside.is_dir()
+
+
+def test_unknown_rerun_stage_is_a_user_error(tmp_path: Path) -> None:
+    with pytest.raises(FrtcUserError, match="unknown stage 'x'"):
+        run_pipeline(Chain(tmp_path).stages(), tmp_path, rerun=("x",), out=_Sink())
+
+
+def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path: Path) -> None:
+    stages = build_stages(QUICK, tmp_path / "one")
+    assert [s.name for s in stages] == ["record", "convert", "policy", "cache", "adapter",
+                                        "validate"]  # fmt: skip
+    assert stages[1].upstream == ("record",) and set(stages[5].upstream) == {"adapter", "policy"}
+    assert stages[2].command.startswith("frtc-train ") and "demo_policy.yaml" in stages[2].command
+    assert stages[3].command.startswith("frtc-data cache-latents ")
+    moved = build_stages(replace(QUICK, workers=3), tmp_path / "two", quiet=True)
+    for a, b in zip(stages, moved, strict=True):
+        assert fingerprint(a.name, a.config) == fingerprint(b.name, b.config)
+    assert "recipe_sha256" in stages[2].config and "recipe_sha256" in stages[4].config
+
+
+def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
+    rows = [
+        {"mode": "sync", "delay": 2, "success_rate": 1.0, "episodes": 4},
+        {"mode": "sync", "delay": 8, "success_rate": 0.75, "episodes": 4},
+        {"mode": "futurertc", "delay": 8, "success_rate": 0.5, "episodes": 4},
+        {"mode": "te", "delay": 8, "success_rate": 0.25, "episodes": 4},
+    ]
+    assert headline({"rows": rows}) == "success at d = 8 over 4 episodes: sync 75 %, futurertc 50 %"
+
+
+def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) -> None:
+    assert demo_main(["--quick", "--output", str(tmp_path / "d"), "--plan"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "[1/6] record: run (not run yet)" and len(lines) == 6
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.slow
+def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) -> None:  # noqa: F811
+    root, first = quick_demo
+    assert [s["name"] for s in first["stages"]] == ["record", "convert", "policy", "cache",
+                                                    "adapter", "validate"]  # fmt: skip
+    assert all(s["status"] in ("ran", "reused") for s in first["stages"])
+    results = json.loads((root / "validation" / "results.json").read_text())
+    modes = {r["mode"] for r in results["rows"]}
+    assert {"sync", "naive_async", "futurertc", "oracle"} <= modes
+    assert {int(r["delay"]) for r in results["rows"]} == {2, 4}
+    assert all(Path(p).stat().st_size > 0 for p in first["plots"]) and len(first["plots"]) == 2
+    capsys.readouterr()
+    again = run_quick_demo(root)
+    assert [s["status"] for s in again["stages"]] == ["reused"] * 6
+    printed = capsys.readouterr().out
+    assert "| futurertc |" in printed and "kinematics.png" in printed
+    assert "success at d = 4" in printed
