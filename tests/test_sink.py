@@ -232,9 +232,13 @@ def test_bad_video_feature_shape_is_rejected(tmp_path):
 
 
 def test_skipping_the_no_op_image_embedding_writes_the_same_parquet(tmp_path, monkeypatch):
-    """With no image columns, skipping LeRobot's ``embed_images`` pass leaves the data
-    files byte for byte what LeRobot's own pass writes (and ``embed_images`` is restored)."""
+    """With no image columns, skipping LeRobot's ``embed_images`` pass writes the data files
+    LeRobot's own pass writes: same rows, row groups and features; only the ``datasets``
+    fingerprint that ``Dataset.map`` stamps into the schema metadata is absent."""
+    import json
+
     import lerobot.datasets.dataset_writer as lerobot_writer
+    import pyarrow.parquet as pq
     from lerobot.datasets.dataset_writer import DatasetWriter
 
     original = lerobot_writer.embed_images
@@ -245,9 +249,11 @@ def test_skipping_the_no_op_image_embedding_writes_the_same_parquet(tmp_path, mo
     )
     slow = write(tmp_path / "slow", lengths=(6, 4, 5))
     files = sorted(p.relative_to(fast) for p in (fast / "data").rglob("*.parquet"))
-    assert files and files == sorted(
-        p.relative_to(slow) for p in (slow / "data").rglob("*.parquet")
-    )
-    import shutil; shutil.copytree(fast, "/tmp/p1/fast", dirs_exist_ok=True); shutil.copytree(slow, "/tmp/p1/slow", dirs_exist_ok=True)
+    assert files == sorted(p.relative_to(slow) for p in (slow / "data").rglob("*.parquet"))
     for rel in files:
-        assert (fast / rel).read_bytes() == (slow / rel).read_bytes()
+        got, want = pq.ParquetFile(fast / rel), pq.ParquetFile(slow / rel)
+        assert got.read().equals(want.read())
+        assert got.metadata.num_row_groups == want.metadata.num_row_groups == 3
+        meta = json.loads(want.schema_arrow.metadata[b"huggingface"])
+        meta.pop("fingerprint")
+        assert json.loads(got.schema_arrow.metadata[b"huggingface"]) == meta

@@ -23,6 +23,7 @@ from frtc_data.cache.format import (
     read_manifest,
 )
 from frtc_data.cache.pipeline import (
+    BackgroundWriter,
     BufferPool,
     FrameBatch,
     Prefetcher,
@@ -240,16 +241,21 @@ def _encode(
     )
     slow = float(os.environ.get(SLOW_ENV, "0") or 0)
     frames = 0
+    writer = BackgroundWriter(store)
     try:
         for batch in prefetch:
-            _encode_one(store, encoder, batch, device, request.dtype, pool)
+            values = _encode_one(encoder, batch, device, request.dtype, pool)
+            writer.write(batch.episode.index, batch.camera, batch.row, values)
             frames += batch.count
             bar.update(batch.count)
             if batch.episode_done:
-                store.mark_complete(spans[batch.episode.index])
+                writer.mark_complete(spans[batch.episode.index])
                 if slow:
+                    writer.flush()  # the marker is on disk while this run sleeps
                     time.sleep(slow)
+        writer.flush()
     finally:
+        writer.close()
         prefetch.close()
         bar.close()
         store.close()
@@ -257,16 +263,15 @@ def _encode(
 
 
 def _encode_one(
-    store: CacheStore,
     encoder: FrozenEncoder,
     batch: FrameBatch,
     device: torch.device,
     dtype: str,
     pool: BufferPool,
-) -> None:
-    """Encode one batch (one transfer to ``device``) and write its rows."""
+) -> np.ndarray:
+    """Encode one batch (one transfer to ``device``); its rows in the storage dtype."""
     frames = batch.frames.to(device, non_blocking=True)
     with torch.inference_mode():
         values = to_storage(encoder.encode(frames, batch.camera), dtype)  # synchronises
     pool.give(batch.buffer)
-    store.write(batch.episode.index, batch.camera, batch.row, values)
+    return values

@@ -1,4 +1,4 @@
-"""Decode-ahead: a thread decodes episodes into frame batches while the encoder runs.
+"""Decode-ahead and write-behind: threads decode batches and store latents while the encoder runs.
 
 Batches never span two episodes, so the batches of an episode are the same whatever the
 run's sharding or resume point (and so are the latents computed from them). Buffers are
@@ -11,14 +11,16 @@ from __future__ import annotations
 import os
 import queue
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from frtc_data.cache.format import EpisodeSpan
 from frtc_data.cache.source import SourceEpisode
+from frtc_data.cache.store import CacheStore
 from frtc_data.video import VideoDecoders
 
 
@@ -175,3 +177,61 @@ class Prefetcher:
         close = getattr(self._batches, "close", None)
         if close is not None and not self._thread.is_alive():
             close()
+
+
+class BackgroundWriter:
+    """Stores rows and completion markers in a thread, in the order they were submitted.
+
+    ``CacheStore.write`` (``pwrite`` plus the rows' latent moments in numpy, which releases
+    the GIL) then overlaps with the next encoder call. A marker is written only after every
+    row submitted before it, so a killed run never marks an episode it did not store. An
+    error in the thread (a full disk) is raised in the caller at its next call or
+    :meth:`flush`.
+    """
+
+    def __init__(self, store: CacheStore, depth: int = 4) -> None:
+        self._store = store
+        self._queue: queue.Queue[Callable[[], None] | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="frtc-write", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._queue.get()
+            try:
+                if job is None:
+                    return
+                if self._error is None:  # after a failure the rest is skipped
+                    job()
+            except BaseException as err:  # raised in the caller
+                self._error = err
+            finally:
+                self._queue.task_done()
+
+    def _submit(self, job: Callable[[], None]) -> None:
+        self._raise()
+        self._queue.put(job)
+
+    def write(self, episode: int, camera: str, row: int, values: np.ndarray) -> None:
+        """Queue ``store.write(episode, camera, row, values)`` (``values`` ``[B, T, D]``)."""
+        self._submit(lambda: self._store.write(episode, camera, row, values))
+
+    def mark_complete(self, episode: EpisodeSpan) -> None:
+        """Queue the episode's completion marker (after its rows)."""
+        self._submit(lambda: self._store.mark_complete(episode))
+
+    def flush(self) -> None:
+        """Wait until everything queued is stored; raise the thread's error if any."""
+        self._queue.join()
+        self._raise()
+
+    def close(self) -> None:
+        """Store what is queued and stop the thread (errors are left to :meth:`flush`)."""
+        self._queue.put(None)
+        self._thread.join()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error

@@ -24,7 +24,7 @@ from frtc_data.convert.sink import DatasetSink
 from frtc_data.errors import RecordingError
 from frtc_data.readers.base import Recording
 
-MAX_IN_FLIGHT = 8
+MAX_IN_FLIGHT = int(__import__("os").environ.get("P1_INFLIGHT", "8"))
 """Decodes allowed to run ahead of the tick being written."""
 
 

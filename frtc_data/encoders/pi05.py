@@ -13,14 +13,11 @@ from typing import Any
 
 import torch
 
-from frtc_data.cache.format import EncoderIdentity
 from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_common import (
     WEIGHTS_FILE,
-    LatentSlot,
     check_checkpoint_dir,
     drop_submodules,
-    frames_to_images,
     install_latent_slot,
     load_policy_config,
     pi05_construction,
@@ -28,10 +25,10 @@ from frtc_data.encoders.lerobot_common import (
     resolve_device,
     resolve_dtype,
     tiny_spec,
-    weights_digest,
 )
+from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
 from frtc_data.encoders.smolvla import policy_cameras
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.errors import FrtcUserError
 
 POLICY_TYPE = "pi05"
 # what the encoder never runs (dropped by the registered builder to save memory)
@@ -74,67 +71,32 @@ def load_pi05_policy(
     return policy
 
 
-class Pi05Encoder:
+class Pi05Encoder(LeRobotVisionEncoder):
     """Frozen pi0.5 vision path of a loaded ``PI05Policy``: uint8 frames -> ``[B, T, D]``."""
 
     name = POLICY_TYPE
+    label = "pi0.5"
 
     def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        self.policy = policy
-        self.checkpoint = checkpoint
-        self.dtype_name = dtype or "float32"
-        paligemma = policy.model.paligemma_with_expert.paligemma
-        vision = paligemma.config.vision_config
+        super().__init__(policy, checkpoint, policy_cameras(policy.config), dtype)
+        vision = policy.model.paligemma_with_expert.paligemma.config.vision_config
         side = vision.image_size // vision.patch_size
-        self.grid: tuple[int, int] = (side, side)
-        self.dim: int = int(vision.projection_dim)
-        self.cameras = policy_cameras(policy.config)
+        self.grid = (side, side)
+        self.dim = int(vision.projection_dim)
         # embed_image returns the dtype of its (float32) input images
-        self.slot: LatentSlot = install_latent_slot(
-            policy.model.paligemma_with_expert, torch.float32
-        )
-        self._digest: str | None = None
+        self.slot = install_latent_slot(policy.model.paligemma_with_expert, torch.float32)
 
-    @property
-    def device(self) -> torch.device:
-        """Where the model's parameters live."""
-        return next(self.policy.parameters()).device
-
-    def identity(self) -> EncoderIdentity:
-        """Name, vision config and the checkpoint weights' sha256."""
-        if self._digest is None:
-            self._digest = weights_digest(self.checkpoint)
+    def _vision_config(self) -> dict[str, Any]:
         vision = self.policy.model.paligemma_with_expert.paligemma.config.vision_config
-        config = {
-            "policy_type": POLICY_TYPE,
+        return {
             "vision_config": vision.to_dict(),
             "image_resolution": list(self.policy.config.image_resolution),
-            "dtype": self.dtype_name,
-            "grid": list(self.grid),
-            "dim": self.dim,
         }
-        return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
 
-    def check_camera(self, camera: str) -> None:
-        """Raise a user error for a camera the policy does not know."""
-        if camera not in self.cameras:
-            raise FrtcUserError(
-                f"camera '{camera}' is not an input of this pi0.5 checkpoint"
-                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}"
-            )
-
-    @torch.no_grad()
-    def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
-        """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]`` (SigLIP + projector)."""
-        self.check_camera(camera)
-        images = frames_to_images(frames, self.device)
+    def _prepare(self, images: torch.Tensor, camera: str) -> torch.Tensor:
+        """pi0.5's ``_preprocess_images``: resize with padding, [0, 1] -> [-1, 1]."""
         prepared, _ = self.policy._preprocess_images({camera: images})
-        return self.slot.embed_image(prepared[0]).float()
-
-    def to(self, device: torch.device | str) -> Pi05Encoder:
-        """Move the model to ``device``; returns self."""
-        self.policy.to(device)
-        return self
+        return prepared[0]
 
 
 @register_encoder(POLICY_TYPE)

@@ -13,21 +13,18 @@ from typing import Any
 
 import torch
 
-from frtc_data.cache.format import EncoderIdentity
 from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_common import (
-    LatentSlot,
     check_checkpoint_dir,
     drop_submodules,
-    frames_to_images,
     install_latent_slot,
     load_policy_config,
     reject_options,
     resolve_device,
     resolve_dtype,
-    weights_digest,
 )
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
+from frtc_data.errors import FrtcUserError
 
 POLICY_TYPE = "smolvla"
 VLM_SUBDIR = "vlm"  # optional local copy of the VLM config/processor/tokenizer in a checkpoint
@@ -96,66 +93,34 @@ def policy_cameras(config: Any) -> list[str]:
     return [key for key in config.image_features if EMPTY_CAMERA not in key]
 
 
-class SmolVLAEncoder:
+class SmolVLAEncoder(LeRobotVisionEncoder):
     """Frozen SmolVLA vision path of a loaded ``SmolVLAPolicy``: uint8 frames -> ``[B, T, D]``."""
 
     name = POLICY_TYPE
+    label = "SmolVLA"
 
     def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        self.policy = policy
-        self.checkpoint = checkpoint
-        self.dtype_name = dtype or "float32"
+        super().__init__(policy, checkpoint, policy_cameras(policy.config), dtype)
         vlm = policy.model.vlm_with_expert
         vision = vlm.config.vision_config
         side = vision.image_size // vision.patch_size // vlm.config.scale_factor
-        self.grid: tuple[int, int] = (side, side)
-        self.dim: int = int(vlm.config.text_config.hidden_size)
-        self.cameras = policy_cameras(policy.config)
+        self.grid = (side, side)
+        self.dim = int(vlm.config.text_config.hidden_size)
         connector_dtype = next(vlm.get_vlm_model().connector.parameters()).dtype
-        self.slot: LatentSlot = install_latent_slot(vlm, connector_dtype)
-        self._digest: str | None = None
+        self.slot = install_latent_slot(vlm, connector_dtype)
 
-    @property
-    def device(self) -> torch.device:
-        """Where the model's parameters live."""
-        return next(self.policy.parameters()).device
-
-    def identity(self) -> EncoderIdentity:
-        """Name, vision config and the checkpoint weights' sha256."""
-        if self._digest is None:
-            self._digest = weights_digest(self.checkpoint)
+    def _vision_config(self) -> dict[str, Any]:
         vlm = self.policy.model.vlm_with_expert
-        config = {
-            "policy_type": POLICY_TYPE,
+        return {
             "vision_config": vlm.config.vision_config.to_dict(),
             "scale_factor": int(vlm.config.scale_factor),
             "resize_imgs_with_padding": list(self.policy.config.resize_imgs_with_padding),
-            "dtype": self.dtype_name,
-            "grid": list(self.grid),
-            "dim": self.dim,
         }
-        return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
 
-    def check_camera(self, camera: str) -> None:
-        """Raise a user error for a camera the policy does not know."""
-        if camera not in self.cameras:
-            raise FrtcUserError(
-                f"camera '{camera}' is not an input of this SmolVLA checkpoint"
-                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}"
-            )
-
-    @torch.no_grad()
-    def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
-        """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]`` (vision model + connector)."""
-        self.check_camera(camera)
-        images = frames_to_images(frames, self.device)
+    def _prepare(self, images: torch.Tensor, camera: str) -> torch.Tensor:
+        """SmolVLA's ``prepare_images``: resize with padding, [0, 1] -> [-1, 1]."""
         prepared, _ = self.policy.prepare_images({camera: images})
-        return self.slot.embed_image(prepared[0]).float()
-
-    def to(self, device: torch.device | str) -> SmolVLAEncoder:
-        """Move the model to ``device``; returns self."""
-        self.policy.to(device)
-        return self
+        return prepared[0]
 
 
 @register_encoder(POLICY_TYPE)

@@ -1,0 +1,79 @@
+"""What the SmolVLA and pi0.5 encoders share: a frozen LeRobot policy's vision path.
+
+A subclass sets ``name``, ``label`` and the grid/width in ``__init__``, and implements
+``_prepare`` (the policy's own image preprocessing) and ``_vision_config`` (what the cache
+manifest records about the vision path).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from frtc_data.cache.format import EncoderIdentity
+from frtc_data.encoders.lerobot_common import LatentSlot, frames_to_images, weights_digest
+from frtc_data.errors import FrtcUserError, did_you_mean
+
+
+class LeRobotVisionEncoder:
+    """Frozen vision path of a loaded LeRobot policy: uint8 frames -> ``[B, T, D]``."""
+
+    name: str
+    label: str  # how users know the policy, for messages ("SmolVLA", "pi0.5")
+    grid: tuple[int, int]
+    dim: int
+    slot: LatentSlot
+
+    def __init__(self, policy: Any, checkpoint: Path, cameras: list[str], dtype: str | None):
+        self.policy = policy
+        self.checkpoint = checkpoint
+        self.cameras = cameras
+        self.dtype_name = dtype or "float32"
+        self._digest: str | None = None
+
+    @property
+    def device(self) -> torch.device:
+        """Where the model's parameters live."""
+        return next(self.policy.parameters()).device
+
+    def _vision_config(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _prepare(self, images: torch.Tensor, camera: str) -> torch.Tensor:
+        """float ``[B, 3, H, W]`` in [0, 1] -> the policy's preprocessed image tensor."""
+        raise NotImplementedError
+
+    def identity(self) -> EncoderIdentity:
+        """Name, vision config and the checkpoint weights' sha256."""
+        if self._digest is None:
+            self._digest = weights_digest(self.checkpoint)
+        config = {
+            "policy_type": self.name,
+            **self._vision_config(),
+            "dtype": self.dtype_name,
+            "grid": list(self.grid),
+            "dim": self.dim,
+        }
+        return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
+
+    def check_camera(self, camera: str) -> None:
+        """Raise a user error for a camera the policy does not know."""
+        if camera not in self.cameras:
+            raise FrtcUserError(
+                f"camera '{camera}' is not an input of this {self.label} checkpoint"
+                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}"
+            )
+
+    @torch.no_grad()
+    def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]``."""
+        self.check_camera(camera)
+        images = frames_to_images(frames, self.device)
+        return self.slot.embed_image(self._prepare(images, camera)).float()
+
+    def to(self, device: torch.device | str) -> LeRobotVisionEncoder:
+        """Move the model to ``device``; returns self."""
+        self.policy.to(device)
+        return self
