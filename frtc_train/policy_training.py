@@ -244,7 +244,7 @@ class PolicyTask:
 
     @torch.no_grad()
     def evaluate(self, step: int) -> list[dict[str, Any]]:
-        """Held-out flow loss, sampled-chunk error (raw units) and aux error (same batches)."""
+        """Held-out flow loss, sampled-chunk error (raw units), aux error (m) on fixed batches."""
         del step
         if len(self.eval_frames) == 0:
             return []
@@ -261,10 +261,14 @@ class PolicyTask:
             sampled = euler_sample(self.net, latents, batch["state"], batch["noise"], steps)
             terms["chunk_mae"] = (sampled - batch["chunk"]).abs().mean()
             terms["first_action_mae"] = (sampled[:, 0] - batch["chunk"][:, 0]).abs().mean()
+            if self.net.head.aux is not None and "aux" in batch:
+                ctx = self.net.context(latents, batch["state"])
+                found = self.net.head.aux(ctx) * self.net.aux_std + self.net.aux_mean
+                terms["aux_mse_m2"] = ((found - batch["aux"]) ** 2).mean()
             for key, value in terms.items():
                 sums[key] = sums.get(key, 0.0) + float(value) / cfg.batches
-        if self.net.head.aux is not None and "aux" in sums:
-            sums["aux_rmse_scaled"] = sums.pop("aux") ** 0.5
+        if "aux_mse_m2" in sums:
+            sums["aux_rmse_m"] = sums.pop("aux_mse_m2") ** 0.5
         return [{"split": "eval", "n": cfg.batches * cfg.batch_size, **sums}]
 
     def export(self, folder: Path) -> None:

@@ -1,11 +1,13 @@
 # The demo flow-matching policy for the simulated push scene (kind policy; 2 CPU cores, ~15 min).
 #
 # Launch:  frtc-train recipes/demo_policy.yaml
-#          frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2
+#          or, on a busy 2-core machine (one thread per process avoids OpenMP spin-waiting):
+#          OMP_NUM_THREADS=1 torchrun --nproc-per-node 2 -m frtc_train.cli.main recipes/demo_policy.yaml
+#          then: frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2
 # Assumes: the simulated dataset at outputs/sim_data, recorded and converted with
-#            frtc-data record-sim --episodes 400 --output outputs/sim_rec --workers 2
+#            frtc-data record-sim --episodes 400 --output outputs/sim_rec --size 64 64 --workers 2
 #            frtc-data convert outputs/sim_rec/episode_* --preset frtc-sim --output outputs/sim_data
-#          (400 episodes, ~35k frames, decoded into ~2 GB of memory at 96x96). The auxiliary
+#          (400 episodes, ~34k frames at 64x64, decoded into ~0.85 GB of memory). The auxiliary
 #          targets (goal and puck positions) come from the dataset's sim.initial_state and a
 #          replay of its actions; set data.aux=[] for a dataset that is not a sim recording.
 #          The exported policy folder is outputs/demo_policy/model (what demo_adapter.yaml and
@@ -17,13 +19,13 @@ resume: auto
 device: auto
 precision: fp32
 train:
-  steps: 1500
-  batch_size: 32
+  steps: 3000
+  batch_size: 64
   grad_clip: 1.0
   log_every: 25
-  checkpoint_every: 250
+  checkpoint_every: 1000
   keep_checkpoints: 2
-  eval_every: 500
+  eval_every: 1000
   num_workers: 0
 optim:
   name: adam

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.demo.cli import main as demo_main
 from frtc_train.demo.pipeline import StageFailedError, run_pipeline
 from frtc_train.demo.reuse import fingerprint, marker_path, plan, read_marker
-from frtc_train.demo.sizes import QUICK
+from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import build_stages
 from frtc_train.demo.summary import headline
@@ -171,6 +172,27 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     assert "recipe_sha256" in stages[2].config and "recipe_sha256" in stages[4].config
 
 
+@pytest.mark.parametrize("size", [QUICK, FULL], ids=["quick", "full"])
+def test_every_stage_command_is_accepted_by_its_cli(size, tmp_path: Path, capsys) -> None:
+    """The stage command lines parse with the real verbs; the recipe overrides resolve."""
+    from frtc_data.cli.main import VERBS as DATA_VERBS
+    from frtc_data.cli.runner import build_parser
+    from frtc_train.cli.main import VERBS as TRAIN_VERBS
+    from frtc_train.cli.main import main as frtc_train
+
+    parsers = {
+        "frtc-data": build_parser("frtc-data", "", DATA_VERBS),
+        "frtc-train": build_parser("frtc-train", "", TRAIN_VERBS),
+    }
+    for stage in build_stages(size, tmp_path):
+        program, *argv = shlex.split(stage.command)
+        if stage.name in ("policy", "adapter"):  # the trainer resolves and checks the recipe
+            assert frtc_train([*argv, "--dry-run"]) == 0, stage.command
+        else:
+            parsers[program].parse_args(argv)
+    assert "output_dir:" in capsys.readouterr().out
+
+
 def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
     rows = [
         {"mode": "sync", "delay": 2, "success_rate": 1.0, "episodes": 4},
@@ -186,6 +208,13 @@ def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) ->
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == "[1/6] record: run (not run yet)" and len(lines) == 6
     assert not (tmp_path / "d").exists()
+
+
+def test_a_folder_holding_the_other_size_is_refused(tmp_path: Path, capsys) -> None:
+    (tmp_path / "stages").mkdir()
+    (tmp_path / "stages" / "size").write_text("full\n")
+    assert demo_main(["--quick", "--output", str(tmp_path)]) == 2
+    assert "holds the 'full' demo" in capsys.readouterr().err
 
 
 @pytest.mark.slow

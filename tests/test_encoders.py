@@ -92,6 +92,21 @@ def test_demo_encoder_shapes_and_batch_independence() -> None:
         encoder.encode(frames, "side")
 
 
+@pytest.mark.parametrize("size", [(96, 96), (48, 64), (37, 50)])
+def test_demo_frozen_view_is_bit_identical_to_the_net(size: tuple[int, int]) -> None:
+    # the frozen view computes channels-last for speed; the latents (hence caches) must be
+    # exactly those of the trainable net's own forward, resized inputs included
+    frames = _frames(5, *size, seed=7)
+    reference = _net(seed=2)
+    with torch.inference_mode():
+        expected = reference(frames, CAM)
+    frozen = DemoEncoder(_net(seed=2))
+    assert frozen.identity().weights_sha256 == reference.weights_sha256()
+    with torch.inference_mode():
+        got = frozen.encode(frames, CAM)
+    assert got.dtype == torch.float32 and torch.equal(got, expected)
+
+
 def test_demo_net_trains_but_frozen_view_does_not() -> None:
     net = _net()
     loss = net(_frames(2, 96, 96), CAM).square().mean()

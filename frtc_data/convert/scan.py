@@ -16,6 +16,7 @@ import numpy as np
 
 from frtc_data.convert.fields import Extractor, get_member
 from frtc_data.convert.grid import StreamTimes
+from frtc_data.convert.heap import frozen_heap
 from frtc_data.convert.images import decode_image
 from frtc_data.convert.mapping import MappingSpec, Source
 from frtc_data.errors import MappingError, closest
@@ -148,6 +149,13 @@ def scan_recording(
     rec: Recording, mapping: MappingSpec, progress: Callable[[int], None] | None = None
 ) -> Scan:
     """Pass 1 over ``rec``: times of every mapped topic, values of numeric sources."""
+    with frozen_heap():
+        return _scan_recording(rec, mapping, progress)
+
+
+def _scan_recording(
+    rec: Recording, mapping: MappingSpec, progress: Callable[[int], None] | None
+) -> Scan:
     info = rec.topics()
     names = resolve_topics(mapping, info, str(rec.path))
     topics = {

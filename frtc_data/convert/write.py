@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from frtc_data.convert.frames import feature_refs, is_image_feature, numeric_columns
+from frtc_data.convert.heap import frozen_heap
 from frtc_data.convert.images import decode_image
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.plan import EpisodePlan, InputPlan
@@ -24,7 +25,7 @@ from frtc_data.convert.sink import DatasetSink
 from frtc_data.errors import RecordingError
 from frtc_data.readers.base import Recording
 
-MAX_IN_FLIGHT = int(__import__("os").environ.get("P1_INFLIGHT", "8"))
+MAX_IN_FLIGHT = 8
 """Decodes allowed to run ahead of the tick being written."""
 
 
@@ -52,6 +53,18 @@ def write_input(
     Returns ``{"decoded_images", "max_buffered_images"}``: image samples decoded, and the most
     decoded samples held at once (the reorder buffer's high-water mark).
     """
+    with frozen_heap():
+        return _write_input(rec, scan, plan, mapping, sink, progress)
+
+
+def _write_input(
+    rec: Recording,
+    scan: Scan,
+    plan: InputPlan,
+    mapping: MappingSpec,
+    sink: DatasetSink,
+    progress: Callable[[int], None] | None,
+) -> dict[str, int]:
     kept = [e for e in plan.episodes if not e.dropped]
     columns = [numeric_columns(e, mapping, scan) for e in kept]
     cameras = _cameras(kept, mapping, scan)

@@ -68,11 +68,26 @@ def run(args: argparse.Namespace) -> int:
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
-    root.mkdir(parents=True, exist_ok=True)
+    _claim(root, size.name)
     print(f"frtc demo ({size.name} size) in {root}", flush=True)
     results = run_pipeline(stages, root, rerun=args.rerun)
     print(format_summary(root, write_summary(root, size.name, results)))
     return 0
+
+
+def _claim(root: Path, size: str) -> None:
+    """Mark ``root`` as a demo of ``size``; refuse a folder holding the other size's demo
+    (running there would replace its finished stages)."""
+    from frtc_train.demo.reuse import MARKER_DIR
+
+    tag = root / MARKER_DIR / "size"
+    if tag.is_file() and tag.read_text().strip() != size:
+        raise FrtcUserError(
+            f"{root} holds the {tag.read_text().strip()!r} demo; running the {size!r} one there "
+            "would replace it: pass another --output (or delete the folder)"
+        )
+    tag.parent.mkdir(parents=True, exist_ok=True)
+    tag.write_text(size + "\n")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

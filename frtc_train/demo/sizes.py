@@ -59,7 +59,7 @@ QUICK = DemoSize(
         "eval.batches=1", "eval.batch_size=16",
     ],
     validate=[
-        "--delays", "2", "4", "--episodes", "2", "--execute", "4", "--max-seconds", "4",
+        "--delays", "2", "4", "--episodes", "2", "--execute", "4", "--max-seconds", "3",
     ],
 )  # fmt: skip
 
