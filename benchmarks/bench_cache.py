@@ -8,8 +8,13 @@ random weights, ``pixels``) one process measures, on the same frames:
 - ``cache``: :func:`frtc_data.cache.build.build_cache` (what the verb runs): camera
   frames/s of its decode + encode + write loop, and of the whole call (setup included);
 - ``encoder_only``: the same batches (per episode, ``--batch-size`` 64) already decoded
-  in memory, through ``encoder.encode`` alone. ``cache / encoder_only`` is the figure of
-  merit (target >= 0.9: decoding hidden behind compute);
+  in memory, through ``encoder.encode`` alone, with the process's torch threads.
+  ``cache / encoder_only`` is the figure of merit (target >= 0.9: decoding hidden behind
+  compute);
+- ``encoder_only_cache_threads``: the same, with the thread count the cache loop gives a
+  CPU encoder (one core left to decoding, :func:`frtc_data.cache.pipeline.core_budget`).
+  On a shared machine fewer threads can be faster (intra-op threads wait for each other),
+  so this is the like-for-like reference: ``cache_vs_encoder_only_cache_threads``;
 - ``decode_only``: sequential decoding alone (the other bound of the pipeline;
   ``cache_vs_slower_stage`` compares with the slower of the two stages: for ``pixels`` the
   encoder is nearly free and decoding is the limit);
@@ -20,9 +25,9 @@ random weights, ``pixels``) one process measures, on the same frames:
 - ``naive``: random ``LeRobotDataset`` items decoded and encoded one at a time (a sample
   of items), the loop a user would otherwise write. ``cache / naive`` is the speed-up.
 
-Encoder-only and cache passes alternate three times; frames/s are the best pass and
-``cache_vs_encoder_only`` is the median of the three adjacent-pair ratios (robust to a
-shared machine's load, reported as ``load_average_1min``). Run:
+Encoder-only (both thread counts) and cache passes alternate three times; frames/s are the
+best pass and the ratios are medians of the three adjacent-pass ratios (robust to a shared
+machine's load, reported as ``load_average_1min``). Run:
 ``python -m benchmarks.run cache`` (``--quick`` to try a change).
 """
 
@@ -111,16 +116,31 @@ def _encoder(name: str, workdir: Path, cameras: list[str]) -> tuple[Any, Path | 
     return build_encoder("demo", checkpoint), checkpoint
 
 
+def _cache_threads() -> int:
+    """Torch threads of a CPU encoder inside the cache loop."""
+    from frtc_data.cache.pipeline import core_budget
+
+    with core_budget(torch.device("cpu")):
+        return torch.get_num_threads()
+
+
 def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict[str, Any]:
     from frtc_data.cache.build import CacheRequest, build_cache
 
     encoder, checkpoint = _encoder(name, workdir, source.camera_keys)
     frames, decode_s = _decode_all(source)
     total = sum(len(e) for eps in frames.values() for e in eps)
-    loop_fps, run_fps, encode_fps, ratios, cpu_ratios = 0.0, 0.0, 0.0, [], []
+    threads, cache_threads = torch.get_num_threads(), _cache_threads()
+    loop_fps, run_fps = 0.0, 0.0
+    best: dict[str, float] = {"default": 0.0, "cache": 0.0}
+    ratios: dict[str, list[float]] = {"default": [], "cache": []}
+    cpu_ratios: dict[str, list[float]] = {"default": [], "cache": []}
     for repeat in range(REPEATS):
-        encode_wall, encode_cpu = _encoder_only(encoder, frames)
-        pass_encode_fps = total / encode_wall
+        passes = {}
+        for label, count in (("default", threads), ("cache", cache_threads)):
+            torch.set_num_threads(count)
+            passes[label] = _encoder_only(encoder, frames)
+        torch.set_num_threads(threads)
         out = workdir / f"cache-{name}-{repeat}"
         request = CacheRequest(
             dataset,
@@ -133,26 +153,34 @@ def _bench_encoder(name: str, dataset: Path, workdir: Path, source: Any) -> dict
         )
         report = build_cache(request)
         assert report.frames_encoded == total
-        ratios.append(report.frames_per_second / pass_encode_fps)  # adjacent passes: same load
-        cpu_ratios.append(encode_cpu / report.encode_cpu_seconds)
-        encode_fps = max(encode_fps, pass_encode_fps)
+        for label, (wall, cpu) in passes.items():
+            # adjacent passes: about the same machine load
+            ratios[label].append(report.frames_per_second * wall / total)
+            cpu_ratios[label].append(cpu / report.encode_cpu_seconds)
+            best[label] = max(best[label], total / wall)
         loop_fps = max(loop_fps, report.frames_per_second)
         run_fps = max(run_fps, total / report.seconds)
     naive_s, naive_frames = _naive(dataset, encoder, NAIVE_ITEMS)
     naive_fps = naive_frames / naive_s
+    median = {k: round(float(np.median(v)), 3) for k, v in ratios.items()}
+    cpu_median = {k: round(float(np.median(v)), 3) for k, v in cpu_ratios.items()}
     return {
         "camera_frames": total,
+        "cache_encoder_threads": cache_threads,
         "cache_fps": round(loop_fps, 1),
         "cache_run_fps": round(run_fps, 1),
-        "encoder_only_fps": round(encode_fps, 1),
+        "encoder_only_fps": round(best["default"], 1),
+        "encoder_only_cache_threads_fps": round(best["cache"], 1),
         "decode_only_fps": round(total / decode_s, 1),
         "naive_fps": round(naive_fps, 1),
-        "cache_vs_encoder_only": round(float(np.median(ratios)), 3),
-        # share of the cache loop's CPU time that is encoder work (load-independent)
-        "encoder_share_of_cache_cpu": round(float(np.median(cpu_ratios)), 3),
+        "cache_vs_encoder_only": median["default"],
+        "cache_vs_encoder_only_cache_threads": median["cache"],
+        # share of the cache loop's CPU time that is encoder work (less machine-load bound)
+        "encoder_share_of_cache_cpu": cpu_median["default"],
+        "encoder_share_of_cache_cpu_cache_threads": cpu_median["cache"],
         "cache_vs_naive": round(loop_fps / naive_fps, 1),
         # the slower stage bounds an overlapped pipeline: min(encoder-only, decode-only)
-        "cache_vs_slower_stage": round(loop_fps / min(encode_fps, total / decode_s), 3),
+        "cache_vs_slower_stage": round(loop_fps / min(best["default"], total / decode_s), 3),
     }
 
 
@@ -190,8 +218,10 @@ def main() -> dict[str, Any]:
     for name, r in results.items():
         print(
             f"  {name:<7} cache {r['cache_fps']:>8.1f} frames/s | encoder-only "
-            f"{r['encoder_only_fps']:>8.1f} | decode-only {r['decode_only_fps']:>8.1f} | naive "
-            f"{r['naive_fps']:>7.1f} | cache/encoder-only {r['cache_vs_encoder_only']:.2f} | "
+            f"{r['encoder_only_fps']:>8.1f} ({r['encoder_only_cache_threads_fps']:.1f} at "
+            f"{r['cache_encoder_threads']} thread(s)) | decode-only {r['decode_only_fps']:>8.1f} | "
+            f"naive {r['naive_fps']:>7.1f} | cache/encoder-only {r['cache_vs_encoder_only']:.2f} "
+            f"({r['cache_vs_encoder_only_cache_threads']:.2f} at the cache's threads) | "
             f"cache/naive {r['cache_vs_naive']:.1f}x"
         )
     return figures

@@ -5,7 +5,8 @@ A synthetic teleop recording (the fixture factory ``frtc_data.testing.teleop``):
 (``--quick``: 5 s), standalone MCAP (ros2 profile, zstd chunks). Measured in one run:
 
 - ``convert``: ``frtc-data convert`` in a subprocess; timesteps/s over the verb itself
-  (imports excluded, they are reported apart) and the subprocess's peak RSS.
+  (imports excluded, also the modules the verb imports on first use; they are reported
+  apart as ``import_s``) and the subprocess's peak RSS.
 - ``limit``: the same JPEG frames (the first ``ticks`` of each camera), each camera on its
   own thread as in the converter, through the bare decoder (``cv2.imdecode``) and the bare
   video encoder (PyAV with LeRobot's default settings: SVT-AV1, yuv420p, its crf/preset/gop).
@@ -265,6 +266,7 @@ def _child(recording: str, mapping: str, output: str, report: str, timing: str) 
     import frtc_data.convert.pipeline  # noqa: F401  (LeRobot, PyAV, OpenCV: not the verb's cost)
     from frtc_data.cli.main import main as frtc_data_main
 
+    _import_lazy_modules()
     import_s = time.perf_counter() - started
     started, cpu_started = time.perf_counter(), time.process_time()
     argv = ["convert", recording, "--mapping", mapping, "--output", output]
@@ -275,6 +277,23 @@ def _child(recording: str, mapping: str, output: str, report: str, timing: str) 
         json.dumps({"convert_s": convert_s, "import_s": import_s, "convert_cpu_s": cpu_s})
     )
     return code
+
+
+def _import_lazy_modules() -> None:
+    """Import what the verb imports on first use (readers, ROS type stores, every verb's
+    module for the parser): a one-off per process, counted in ``import_s``, not in the rate."""
+    import importlib
+    import importlib.util
+
+    from rosbags.typesys import Stores
+
+    from frtc_data.cli.main import VERBS
+
+    for module in ("frtc_data.readers.open", *VERBS.values()):
+        if importlib.util.find_spec(module) is not None:  # as the CLI lists its verbs
+            importlib.import_module(module)
+    for store in (Stores.ROS2_KILTED, Stores.ROS1_NOETIC):
+        importlib.import_module(f"rosbags.typesys.stores.{store.value}")
 
 
 if __name__ == "__main__":
