@@ -25,8 +25,8 @@ random weights, ``pixels``) one process measures, on the same frames:
 - ``naive``: random ``LeRobotDataset`` items decoded and encoded one at a time (a sample
   of items), the loop a user would otherwise write. ``cache / naive`` is the speed-up.
 
-Encoder-only (both thread counts) and cache passes alternate three times; frames/s are the
-best pass and the ratios are medians of the three adjacent-pass ratios (robust to a shared
+Encoder-only (both thread counts) and cache passes alternate five times; frames/s are the
+best pass and the ratios are medians of the five adjacent-pass ratios (robust to a shared
 machine's load, reported as ``load_average_1min``). Run:
 ``python -m benchmarks.run cache`` (``--quick`` to try a change).
 """
@@ -48,7 +48,7 @@ from benchmarks.run import is_quick
 CAMERAS = {"front": (96, 96), "wrist": (96, 96)}
 BATCH = 64
 NAIVE_ITEMS = 120
-REPEATS = 3
+REPEATS = 5
 
 
 def _factory() -> Any:

@@ -294,3 +294,65 @@ def test_prefetcher_hands_over_errors_and_stops_when_abandoned() -> None:
     next(iter(endless))
     endless.close()
     assert not endless._thread.is_alive()
+
+
+class _RecordingStore:
+    """Stands in for CacheStore: records calls, fails on a chosen row."""
+
+    def __init__(self, fail_row: int | None = None) -> None:
+        self.calls: list[tuple] = []
+        self.fail_row = fail_row
+
+    def write(self, episode: int, camera: str, row: int, values: np.ndarray) -> None:
+        if row == self.fail_row:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.calls.append(("write", episode, row))
+
+    def mark_complete(self, episode) -> None:
+        self.calls.append(("marker", episode))
+
+
+def test_background_writer_keeps_order_and_hands_over_errors() -> None:
+    from frtc_data.cache.pipeline import BackgroundWriter
+
+    rows = np.zeros((1, 2, 3), np.float16)
+    store = _RecordingStore()
+    writer = BackgroundWriter(store, depth=2)  # type: ignore[arg-type]
+    for row in range(5):
+        writer.write(0, FRONT, row, rows)
+    writer.mark_complete("ep0")
+    writer.flush()
+    writer.close()
+    assert store.calls == [("write", 0, r) for r in range(5)] + [("marker", "ep0")]
+
+    failing = _RecordingStore(fail_row=1)
+    writer = BackgroundWriter(failing, depth=2)  # type: ignore[arg-type]
+    with pytest.raises(OSError) as caught:
+        for row in range(50):
+            writer.write(0, FRONT, row, rows)
+        writer.mark_complete("ep0")
+        writer.flush()
+    assert caught.value.errno == errno.ENOSPC
+    writer.close()
+    # nothing after the failure is stored: above all, no marker for the unwritten episode
+    assert failing.calls == [("write", 0, 0)]
+
+
+def test_core_budget_leaves_a_core_to_decoding_and_restores_threads(dataset, tmp_path) -> None:
+    from frtc_data.cache.pipeline import core_budget
+
+    before = torch.get_num_threads()
+    cores = len(os.sched_getaffinity(0))
+    torch.set_num_threads(cores)
+    try:
+        with core_budget(torch.device("cpu")) as decode_threads:
+            assert decode_threads == 1 and torch.get_num_threads() == max(1, cores - 1)
+        assert torch.get_num_threads() == cores
+        with core_budget(torch.device("cpu"), encoder_threads=3):
+            assert torch.get_num_threads() == 3
+        with core_budget(torch.device("cuda")) as decode_threads:
+            assert decode_threads == 0 and torch.get_num_threads() == cores
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(FrtcUserError, match="--encoder-threads must be at least 1"):
+        build_cache(CacheRequest(dataset, "pixels", tmp_path / "c", encoder_threads=0))

@@ -56,6 +56,7 @@ class CacheRequest:
     state_key: str = "observation.state"
     action_key: str = "action"
     progress: bool = True  # show a progress bar (rank 0)
+    encoder_threads: int | None = None  # torch threads of a CPU encoder; None: cores - 1
 
 
 @dataclass
@@ -83,6 +84,8 @@ def build_cache(request: CacheRequest) -> CacheReport:
         raise FrtcUserError(f"--dtype {request.dtype} is not one of {', '.join(LATENT_DTYPES)}")
     if request.batch_size < 1:
         raise FrtcUserError(f"--batch-size must be at least 1, got {request.batch_size}")
+    if request.encoder_threads is not None and request.encoder_threads < 1:
+        raise FrtcUserError(f"--encoder-threads must be at least 1, got {request.encoder_threads}")
     ranks = distributed.init_ranks()
     try:
         return _build(request, ranks)
@@ -115,7 +118,7 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     mine = distributed.shard(pending, ranks)
     frames, loop_started, loop_cpu = 0, time.perf_counter(), time.process_time()
     if mine:
-        with core_budget(device) as decode_threads:
+        with core_budget(device, request.encoder_threads) as decode_threads:
             frames = _encode(
                 root, mine, cameras, source.fps, encoder, device, request, ranks, decode_threads
             )

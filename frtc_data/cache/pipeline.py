@@ -64,20 +64,21 @@ class BufferPool:
 
 
 @contextmanager
-def core_budget(device: torch.device) -> Iterator[int]:
+def core_budget(device: torch.device, encoder_threads: int | None = None) -> Iterator[int]:
     """Split the cores between the encoder and the decode thread; yields the codec threads.
 
-    A CPU encoder gets one core fewer than it would use (``torch.set_num_threads``, restored
-    on exit) and the decoder one thread: on a core it would otherwise steal from an intra-op
-    thread, stalling that thread's whole parallel region. A CUDA encoder leaves the cores to
-    the decoder (FFmpeg's thread count).
+    A CPU encoder gets ``encoder_threads`` torch threads (default: one core fewer than it
+    would use; ``torch.set_num_threads``, restored on exit) and the decoder one thread: on a
+    core it would otherwise steal from an intra-op thread, stalling that thread's whole
+    parallel region. A CUDA encoder leaves the cores to the decoder (FFmpeg's thread count).
     """
     if device.type != "cpu":
         yield 0
         return
     before = torch.get_num_threads()
-    cores = len(os.sched_getaffinity(0))
-    torch.set_num_threads(max(1, min(before, cores - 1)))
+    if encoder_threads is None:
+        encoder_threads = max(1, min(before, len(os.sched_getaffinity(0)) - 1))
+    torch.set_num_threads(encoder_threads)
     try:
         yield 1
     finally:
@@ -232,6 +233,5 @@ class BackgroundWriter:
         self._thread.join()
 
     def _raise(self) -> None:
-        if self._error is not None:
-            error, self._error = self._error, None
-            raise error
+        if self._error is not None:  # sticky: the thread skips everything after a failure
+            raise self._error

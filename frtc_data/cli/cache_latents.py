@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-key", default="observation.state", help="state feature")
     parser.add_argument("--action-key", default="action", help="action feature")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument(
+        "--encoder-threads",
+        type=int,
+        help="torch threads of a CPU encoder (default: cores - 1, one core decodes)",
+    )
 
 
 def parse_options(items: list[str]) -> dict[str, Any]:
@@ -78,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         state_key=args.state_key,
         action_key=args.action_key,
         progress=not args.no_progress,
+        encoder_threads=args.encoder_threads,
     )
     report = build_cache(request)
     if report.episodes_skipped == report.episodes_total:

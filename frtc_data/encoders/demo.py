@@ -225,15 +225,18 @@ class DemoEncoder:
 
     The view stores the net's conv weights channels-last (in place): the frames arrive
     ``[B, H, W, 3]``, so the normalised images are already channels-last and the convs
-    skip a layout conversion per layer (about 25 % faster on CPU). The latents are
-    bit-identical to the net's own forward (tested).
+    skip a layout conversion (a few percent faster on CPU). The latents are bit-identical
+    to the net's own forward (tested).
     """
 
     name = "demo"
 
     def __init__(self, net: DemoEncoderNet) -> None:
         self._sha256 = net.weights_sha256()
-        self.net = net.eval().requires_grad_(False).to(memory_format=torch.channels_last)
+        self.net = net.eval().requires_grad_(False)
+        for param in self.net.parameters():
+            if param.dim() == 4:  # conv weights
+                param.data = param.data.contiguous(memory_format=torch.channels_last)
         self.grid = net.grid
         self.dim = int(net.config.dim)
 
