@@ -26,7 +26,8 @@ from frtc_data.errors import RecordingError
 from frtc_data.readers.base import Recording
 
 MAX_IN_FLIGHT = 8
-"""Decodes allowed to run ahead of the tick being written."""
+"""Decodes allowed to run ahead of the tick being written (one decode thread each: on a
+busy machine more runnable decode threads keep the video encoders fed)."""
 
 
 @dataclass
@@ -135,7 +136,7 @@ def _stream_images(
     counters = dict.fromkeys(by_topic, 0)
     buffer: dict[tuple[str, int], Future[np.ndarray]] = {}
     decoded = high = 0
-    with ThreadPoolExecutor(max_workers=min(4, 2 * len(cameras))) as pool:
+    with ThreadPoolExecutor(max_workers=MAX_IN_FLIGHT) as pool:
         for msg in rec.messages(list(by_topic)):
             sample = counters[msg.topic]
             counters[msg.topic] += 1
