@@ -5,7 +5,7 @@
 # Assumes: the demo policy was trained with `frtc-train recipes/demo_policy.yaml` (its exported
 #          folder is outputs/demo_policy/model) and the simulated dataset was cached with that
 #          policy's encoder:
-#            frtc-data record-sim --episodes 60 --output outputs/sim_rec
+#            frtc-data record-sim --episodes 400 --size 64 64 --workers 2 --output outputs/sim_rec
 #            frtc-data convert outputs/sim_rec/episode_* --preset frtc-sim --output outputs/sim_data
 #            frtc-data cache-latents outputs/sim_data --encoder demo \
 #              --checkpoint outputs/demo_policy/model --output outputs/sim_cache

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import torch
 
 from frtc_data.cache.format import EncoderIdentity
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.registry import LazyRegistry
 
 
 class FrozenEncoder(Protocol):
@@ -38,42 +38,29 @@ class FrozenEncoder(Protocol):
 
 
 EncoderBuilder = Callable[..., FrozenEncoder]
-_ENCODERS: dict[str, EncoderBuilder] = {}
 # modules that register encoders when imported (kept lazy: heavy backends import LeRobot)
-_ENCODER_MODULES = {
-    "pixels": "frtc_data.encoders.pixels",
-    "demo": "frtc_data.encoders.demo",
-    "smolvla": "frtc_data.encoders.smolvla",
-    "pi05": "frtc_data.encoders.pi05",
-}
+ENCODERS: LazyRegistry[EncoderBuilder] = LazyRegistry(
+    "encoder",
+    {
+        "pixels": "frtc_data.encoders.pixels",
+        "demo": "frtc_data.encoders.demo",
+        "smolvla": "frtc_data.encoders.smolvla",
+        "pi05": "frtc_data.encoders.pi05",
+    },
+)
 
 
 def register_encoder(name: str) -> Callable[[EncoderBuilder], EncoderBuilder]:
     """Decorator registering ``builder(checkpoint: Path | None, **options)`` under ``name``."""
-
-    def wrap(builder: EncoderBuilder) -> EncoderBuilder:
-        _ENCODERS[name] = builder
-        return builder
-
-    return wrap
+    return ENCODERS.register(name)
 
 
 def encoder_names() -> list[str]:
     """All known encoder names."""
-    return sorted(_ENCODER_MODULES)
+    return ENCODERS.names()
 
 
 def build_encoder(name: str, checkpoint: str | Path | None = None, **options: Any) -> FrozenEncoder:
     """Build the encoder registered as ``name`` (importing its module on first use)."""
-    if name not in _ENCODERS:
-        module = _ENCODER_MODULES.get(name)
-        if module is None:
-            raise FrtcUserError(
-                f"unknown encoder '{name}'{did_you_mean(name, _ENCODER_MODULES)}; "
-                f"choose one of {', '.join(encoder_names())}"
-            )
-        import importlib
-
-        importlib.import_module(module)
     ckpt = Path(checkpoint) if checkpoint is not None else None
-    return _ENCODERS[name](ckpt, **options)
+    return ENCODERS.get(name)(ckpt, **options)

@@ -18,7 +18,7 @@ from typing import Any, Protocol
 
 import torch
 
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.registry import LazyRegistry
 
 Latents = dict[str, torch.Tensor]  # camera key -> [B, T, D]
 
@@ -57,39 +57,26 @@ class FrozenPolicy(Protocol):
 
 
 PolicyBuilder = Callable[..., FrozenPolicy]
-_POLICIES: dict[str, PolicyBuilder] = {}
-_POLICY_MODULES = {
-    "demo": "frtc_train.policies.demo",
-    "smolvla": "frtc_train.policies.smolvla",
-    "pi05": "frtc_train.policies.pi05",
-}
+POLICIES: LazyRegistry[PolicyBuilder] = LazyRegistry(
+    "policy backend",
+    {
+        "demo": "frtc_train.policies.demo",
+        "smolvla": "frtc_train.policies.smolvla",
+        "pi05": "frtc_train.policies.pi05",
+    },
+)
 
 
 def register_policy(name: str) -> Callable[[PolicyBuilder], PolicyBuilder]:
     """Decorator registering ``builder(checkpoint: Path, **options)`` under ``name``."""
-
-    def wrap(builder: PolicyBuilder) -> PolicyBuilder:
-        _POLICIES[name] = builder
-        return builder
-
-    return wrap
+    return POLICIES.register(name)
 
 
 def policy_names() -> list[str]:
     """All known policy backends."""
-    return sorted(_POLICY_MODULES)
+    return POLICIES.names()
 
 
 def build_policy(name: str, checkpoint: str | Path, **options: Any) -> FrozenPolicy:
     """Load the frozen policy ``name`` from a local checkpoint folder."""
-    if name not in _POLICIES:
-        module = _POLICY_MODULES.get(name)
-        if module is None:
-            raise FrtcUserError(
-                f"unknown policy backend '{name}'{did_you_mean(name, _POLICY_MODULES)}; "
-                f"choose one of {', '.join(policy_names())}"
-            )
-        import importlib
-
-        importlib.import_module(module)
-    return _POLICIES[name](Path(checkpoint), **options)
+    return POLICIES.get(name)(Path(checkpoint), **options)

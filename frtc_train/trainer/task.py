@@ -9,7 +9,6 @@ policy).
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.registry import LazyRegistry
 
 Batch = dict[str, Any]  # tensors, or dicts of tensors (per camera)
 
@@ -99,14 +98,14 @@ class TaskKind:
     builder: TaskBuilder
 
 
-_KINDS: dict[str, TaskKind] = {}
+_KINDS: LazyRegistry[TaskKind] = LazyRegistry("recipe kind", TASK_MODULES)
 
 
 def register_task(name: str, options: type) -> Callable[[TaskBuilder], TaskBuilder]:
     """Decorator registering ``builder(options, context) -> Task`` for recipe kind ``name``."""
 
     def wrap(builder: TaskBuilder) -> TaskBuilder:
-        _KINDS[name] = TaskKind(name, options, builder)
+        _KINDS.register(name)(TaskKind(name, options, builder))
         return builder
 
     return wrap
@@ -114,24 +113,9 @@ def register_task(name: str, options: type) -> Callable[[TaskBuilder], TaskBuild
 
 def task_kinds() -> list[str]:
     """All recipe kinds."""
-    return sorted(TASK_MODULES)
+    return _KINDS.names()
 
 
 def get_task_kind(name: str) -> TaskKind:
     """The registered kind ``name`` (importing its module on first use)."""
-    if name not in _KINDS:
-        module = TASK_MODULES.get(name)
-        if module is None:
-            raise FrtcUserError(
-                f"unknown recipe kind '{name}'{did_you_mean(name, TASK_MODULES)}; "
-                f"choose one of {', '.join(task_kinds())}"
-            )
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            raise FrtcUserError(
-                f"recipe kind '{name}' is not available in this install ({module} is missing)"
-            ) from err
-        if name not in _KINDS:
-            raise FrtcUserError(f"{module} does not register the recipe kind '{name}'")
-    return _KINDS[name]
+    return _KINDS.get(name)
