@@ -51,7 +51,8 @@ adapter:
 loss:
   state: 1.0
   obs: 1.0
-  policy: 10.0
+  policy: 1.0   # the paper's lambda is 10; on this small scene 10 trades latent error at
+                # delays 1-2 for policy agreement (docs/decisions.md, "demo adapter lambda")
 policy:
   backend: demo
   checkpoint: outputs/demo_policy/model
