@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import itertools
 from pathlib import Path
 
@@ -121,8 +120,6 @@ def test_every_shipped_recipe_validates(path: Path) -> None:
     assert first.startswith("#"), "a recipe opens with a comment"
     assert "frtc-train" in text.split("\nkind:")[0], "the header gives the launch command"
     kind = yaml.safe_load(text)["kind"]
-    if kind == "policy" and importlib.util.find_spec("frtc_train.policy_training") is None:
-        pytest.skip("the demo policy task (frtc_train.policy_training) is not installed yet")
     recipe = load_recipe(path)
     assert recipe.kind == kind
 

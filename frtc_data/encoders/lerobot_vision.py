@@ -7,6 +7,7 @@ manifest records about the vision path).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ from frtc_data.encoders.lerobot_common import LatentSlot, frames_to_images, weig
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 
-class LeRobotVisionEncoder:
+class LeRobotVisionEncoder(ABC):
     """Frozen vision path of a loaded LeRobot policy: uint8 frames -> ``[B, T, D]``."""
 
     name: str
@@ -38,12 +39,13 @@ class LeRobotVisionEncoder:
         """Where the model's parameters live."""
         return next(self.policy.parameters()).device
 
+    @abstractmethod
     def _vision_config(self) -> dict[str, Any]:
-        raise NotImplementedError
+        """What the cache manifest records about the vision path."""
 
+    @abstractmethod
     def _prepare(self, images: torch.Tensor, camera: str) -> torch.Tensor:
         """float ``[B, 3, H, W]`` in [0, 1] -> the policy's preprocessed image tensor."""
-        raise NotImplementedError
 
     def identity(self) -> EncoderIdentity:
         """Name, vision config and the checkpoint weights' sha256."""
