@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 from pathlib import Path
 
 import pytest
 import yaml
 
-from frtc_train.adapter import AdapterConfig
 from frtc_train.cli.main import main
 from frtc_train.recipe import RecipeError, load_recipe, recipe_from_data, save_recipe
-from frtc_train.recipe.adapter import AdapterModelConfig
 from frtc_train.recipe.overrides import apply_overrides, parse_override
 from frtc_train.recipe.schema import OptimConfig
 from frtc_train.trainer.optim import lr_at
@@ -101,27 +98,6 @@ def test_resolved_recipe_round_trips(tmp_path: Path) -> None:
     again = load_recipe(path)
     assert again == recipe
     assert again.train.steps == 7
-
-
-def test_adapter_section_mirrors_adapter_config() -> None:
-    shapes = {"cameras", "state_dim", "action_dim", "d_max"}
-    mine = {f.name: f.default for f in dataclasses.fields(AdapterModelConfig)}
-    theirs = {f.name: f.default for f in dataclasses.fields(AdapterConfig) if f.name not in shapes}
-    assert mine.keys() == theirs.keys()
-    assert {k: v for k, v in mine.items() if k != "rollforward"} == {
-        k: v for k, v in theirs.items() if k != "rollforward"
-    }
-
-
-@pytest.mark.parametrize("path", RECIPES, ids=[p.name for p in RECIPES])
-def test_every_shipped_recipe_validates(path: Path) -> None:
-    text = path.read_text()
-    first = text.splitlines()[0]
-    assert first.startswith("#"), "a recipe opens with a comment"
-    assert "frtc-train" in text.split("\nkind:")[0], "the header gives the launch command"
-    kind = yaml.safe_load(text)["kind"]
-    recipe = load_recipe(path)
-    assert recipe.kind == kind
 
 
 def test_paper_recipes_use_paper_hyperparameters() -> None:

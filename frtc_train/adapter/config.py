@@ -25,13 +25,9 @@ class CameraLayout:
 
 
 @dataclass
-class AdapterConfig:
-    """Shapes, roll-forward and widths of a :class:`FutureRTCAdapter`."""
+class AdapterWidths:
+    """Roll-forward, widths and ablation switches: what a recipe's ``adapter:`` section sets."""
 
-    cameras: list[CameraLayout]  # every camera the policy sees, in policy order
-    state_dim: int  # S (raw state width)
-    action_dim: int  # A (raw action width)
-    d_max: int  # largest delay the adapter is trained for
     rollforward: dict[str, Any] = field(default_factory=lambda: {"mode": "delta"})  # mode+options
     hidden: int = 256  # OPM conditioning width C
     motion_dim: int = 128  # width of the temporal self-attention over committed actions
@@ -43,6 +39,16 @@ class AdapterConfig:
     scm_layers: int = 3  # State Correction MLP depth (linear layers)
     scm: bool = True  # False: s_hat = roll-forward s~ (ablation)
     opm: bool = True  # False: z_hat = z_stale (ablation)
+
+
+@dataclass(kw_only=True)
+class AdapterConfig(AdapterWidths):
+    """Shapes (from the cache), roll-forward and widths of a :class:`FutureRTCAdapter`."""
+
+    cameras: list[CameraLayout]  # every camera the policy sees, in policy order
+    state_dim: int  # S (raw state width)
+    action_dim: int  # A (raw action width)
+    d_max: int  # largest delay the adapter is trained for
 
     def __post_init__(self) -> None:
         self.cameras = [

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from frtc_data.errors import MappingError
+from frtc_train.adapter.config import AdapterWidths
 from frtc_train.losses import LossWeights
 
 
@@ -26,23 +27,6 @@ class AdapterDataConfig:
             )
         if isinstance(self.eval_episodes, int) and self.eval_episodes < 0:
             raise MappingError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
-
-
-@dataclass
-class AdapterModelConfig:
-    """Roll-forward and widths of the adapter (shapes come from the cache manifest)."""
-
-    rollforward: dict[str, Any] = field(default_factory=lambda: {"mode": "delta"})  # mode+dims
-    hidden: int = 256  # OPM conditioning width C
-    motion_dim: int = 128  # width of the temporal self-attention over committed actions
-    motion_layers: int = 2  # self-attention layers
-    motion_heads: int = 4  # attention heads (must divide motion_dim)
-    synth_dim: int = 128  # width of the synthesis branch's latent projections
-    fuse_blocks: int = 2  # residual 3x3 conv blocks on the conditioning feature
-    scm_hidden: int = 256  # State Correction MLP width
-    scm_layers: int = 3  # State Correction MLP depth (linear layers)
-    scm: bool = True  # False: s_hat = roll-forward s~ (ablation)
-    opm: bool = True  # False: z_hat = z_stale (ablation)
 
 
 @dataclass
@@ -76,7 +60,7 @@ class AdapterTaskOptions:
     """Top-level sections of a ``kind: adapter`` recipe."""
 
     data: AdapterDataConfig  # latent cache, d_max, chunk size, held-out split
-    adapter: AdapterModelConfig = field(default_factory=AdapterModelConfig)  # model widths
+    adapter: AdapterWidths = field(default_factory=AdapterWidths)  # model widths
     loss: LossWeights = field(default_factory=LossWeights)  # term weights (0 switches off)
     policy: FrozenPolicyConfig = field(default_factory=FrozenPolicyConfig)  # for L_policy
     eval: AdapterEvalConfig = field(default_factory=AdapterEvalConfig)  # held-out evaluation
