@@ -100,6 +100,17 @@ def test_resolved_recipe_round_trips(tmp_path: Path) -> None:
     assert again.train.steps == 7
 
 
+@pytest.mark.parametrize("path", RECIPES, ids=[p.name for p in RECIPES])
+def test_every_shipped_recipe_validates(path: Path) -> None:
+    text = path.read_text()
+    first = text.splitlines()[0]
+    assert first.startswith("#"), "a recipe opens with a comment"
+    assert "frtc-train" in text.split("\nkind:")[0], "the header gives the launch command"
+    kind = yaml.safe_load(text)["kind"]
+    recipe = load_recipe(path)
+    assert recipe.kind == kind
+
+
 def test_paper_recipes_use_paper_hyperparameters() -> None:
     for name in ("smolvla_adapter.yaml", "pi05_adapter.yaml"):
         recipe = load_recipe(DEBUG.parent / name)
