@@ -59,3 +59,8 @@ policy:
 eval:
   batches: 8
   batch_size: 64
+validate:   # after training: closed-loop asynchronous execution in MuJoCo (frtc-train validate)
+  delays: [2, 4, 6, 8]
+  episodes: 50
+  workers: 2
+  execute: 8

@@ -162,8 +162,11 @@ def test_unknown_rerun_stage_is_a_user_error(tmp_path: Path) -> None:
 def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path: Path) -> None:
     stages = build_stages(QUICK, tmp_path / "one")
     assert [s.name for s in stages] == ["record", "convert", "policy", "cache", "adapter",
-                                        "validate"]  # fmt: skip
-    assert stages[1].upstream == ("record",) and set(stages[5].upstream) == {"adapter", "policy"}
+                                        "ablation", "validate"]  # fmt: skip
+    assert stages[1].upstream == ("record",)
+    assert set(stages[6].upstream) == {"adapter", "ablation", "policy"}
+    assert "loss.policy=0" in stages[5].command and "loss.policy=0" not in stages[4].command
+    assert "--compare no_lpolicy=" in stages[6].command
     assert stages[2].command.startswith("frtc-train ") and "demo_policy.yaml" in stages[2].command
     assert stages[3].command.startswith("frtc-data cache-latents ")
     moved = build_stages(replace(QUICK, workers=3), tmp_path / "two", quiet=True)
@@ -186,7 +189,7 @@ def test_every_stage_command_is_accepted_by_its_cli(size, tmp_path: Path, capsys
     }
     for stage in build_stages(size, tmp_path):
         program, *argv = shlex.split(stage.command)
-        if stage.name in ("policy", "adapter"):  # the trainer resolves and checks the recipe
+        if stage.name in ("policy", "adapter", "ablation"):  # the trainer resolves and checks the recipe
             assert frtc_train([*argv, "--dry-run"]) == 0, stage.command
         else:
             parsers[program].parse_args(argv)
@@ -206,7 +209,7 @@ def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
 def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) -> None:
     assert demo_main(["--quick", "--output", str(tmp_path / "d"), "--plan"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "[1/6] record: run (not run yet)" and len(lines) == 6
+    assert lines[0] == "[1/7] record: run (not run yet)" and len(lines) == 7
     assert not (tmp_path / "d").exists()
 
 
@@ -221,16 +224,16 @@ def test_a_folder_holding_the_other_size_is_refused(tmp_path: Path, capsys) -> N
 def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) -> None:  # noqa: F811
     root, first = quick_demo
     assert [s["name"] for s in first["stages"]] == ["record", "convert", "policy", "cache",
-                                                    "adapter", "validate"]  # fmt: skip
+                                                    "adapter", "ablation", "validate"]  # fmt: skip
     assert all(s["status"] in ("ran", "reused") for s in first["stages"])
     results = json.loads((root / "validation" / "results.json").read_text())
     modes = {r["mode"] for r in results["rows"]}
-    assert {"sync", "naive_async", "futurertc", "oracle"} <= modes
+    assert {"sync", "naive_async", "futurertc", "futurertc[no_lpolicy]", "oracle"} <= modes
     assert {int(r["delay"]) for r in results["rows"]} == {2, 4}
     assert all(Path(p).stat().st_size > 0 for p in first["plots"]) and len(first["plots"]) == 2
     capsys.readouterr()
     again = run_quick_demo(root)
-    assert [s["status"] for s in again["stages"]] == ["reused"] * 6
+    assert [s["status"] for s in again["stages"]] == ["reused"] * 7
     printed = capsys.readouterr().out
     assert "| futurertc |" in printed and "kinematics.png" in printed
     assert "success at d = 4" in printed

@@ -157,3 +157,57 @@ def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
     _, adapter = write_models(tmp_path / "m")
     assert _validate(str(adapter), "--policy", str(policy), "--delays", "1", *FAST) == 2
     assert "does not fit the MuJoCo scene" in capsys.readouterr().err
+
+
+DEBUG_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+SECTION = ["validate.delays=[2]", "validate.episodes=1", "validate.max_seconds=0.6",
+           "validate.execute=4", "validate.modes=[stale,futurertc]"]  # fmt: skip
+
+
+def test_recipe_validate_section_validates_the_run_after_training(models, tmp_path, capsys):
+    from frtc_train.cli.train import validate_after_training
+    from frtc_train.recipe import load_recipe
+
+    policy, adapter = models
+    policy_keys = ["policy.backend=demo", f"policy.checkpoint={policy}"]
+    recipe = load_recipe(DEBUG_RECIPE, [*SECTION, *policy_keys])
+    assert recipe.task.validate.delays == [2] and recipe.task.validate.episodes == 1
+    out = tmp_path / "validation"
+    recipe.task.validate.output = str(out)
+    assert validate_after_training(recipe, adapter.parent) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [(r["mode"], r["delay"]) for r in rows] == [("stale", 2), ("futurertc", 2)]
+    assert "frtc-train validate" in capsys.readouterr().out
+    recipe.task.validate.enabled = False
+    (out / "results.json").unlink()
+    assert validate_after_training(recipe, adapter.parent) == 0
+    assert not (out / "results.json").exists()
+
+
+def test_recipe_validate_section_is_skipped_before_the_last_step(models, tmp_path):
+    from frtc_train.cli.train import validate_after_training
+    from frtc_train.recipe import load_recipe
+
+    policy, adapter = models
+    out = tmp_path / "v"
+    overrides = [*SECTION, "policy.backend=demo", f"policy.checkpoint={policy}",
+                 "train.stop_at=2", f"validate.output={out}"]  # fmt: skip
+    assert validate_after_training(load_recipe(DEBUG_RECIPE, overrides), adapter.parent) == 0
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (SECTION, "set policy.backend and policy.checkpoint"),
+        (["validate.episodes=0", "policy.backend=demo", "policy.checkpoint=x"], "validate.episodes"),
+        (["validate.analysis=misalign", "policy.backend=demo", "policy.checkpoint=x"], "analysis"),
+        (["validate.delayz=[2]"], "did you mean 'validate.delays'"),
+    ],
+)
+def test_recipe_validate_section_errors_name_the_key(overrides, message):
+    from frtc_train.recipe import RecipeError, load_recipe
+
+    with pytest.raises(RecipeError, match="validate") as err:
+        load_recipe(DEBUG_RECIPE, overrides)
+    assert message in str(err.value)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import yaml
 
-from frtc_train.recipe import load_recipe, recipe_to_data
+from frtc_train.recipe import Recipe, load_recipe, recipe_to_data
 
 HELP = "train an adapter or the demo policy from a recipe (key=value overrides)"
 EXAMPLE = "frtc-train recipes/debug.yaml data.cache=outputs/cache train.steps=4"
@@ -33,4 +34,24 @@ def run(args: argparse.Namespace) -> int:
 
     out = train(recipe)
     print(f"frtc-train: done; run folder {out}")
-    return 0
+    return validate_after_training(recipe, out)
+
+
+def validate_after_training(recipe: Recipe, run_dir: Path) -> int:
+    """Run the recipe's ``validate:`` section on rank 0 (0 when there is none)."""
+    from frtc_train.trainer.distributed import from_environment
+
+    section = getattr(recipe.task, "validate", None)
+    if section is None or not section.enabled or not from_environment().is_main:
+        return 0
+    stop_at = recipe.train.stop_at
+    if stop_at is not None and stop_at < recipe.train.steps:
+        print(f"frtc-train: stopped at step {stop_at} of {recipe.train.steps}; not validating yet")
+        return 0
+    from frtc_train.cli.main import main
+    from frtc_train.recipe.validate import validate_argv
+
+    policy = recipe.task.policy
+    argv = validate_argv(section, run_dir, policy.backend, policy.checkpoint)
+    print(f"frtc-train: validating (recipe validate: section): frtc-train validate {' '.join(argv)}")
+    return main(["validate", *argv])

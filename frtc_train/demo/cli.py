@@ -18,7 +18,7 @@ from frtc_data.errors import FrtcUserError
 
 PROG = "python -m frtc_train.demo"
 DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
-STAGE_NAMES = ("record", "convert", "policy", "cache", "adapter", "validate")
+STAGE_NAMES = ("record", "convert", "policy", "cache", "adapter", "ablation", "validate")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,6 +8,7 @@ Layout of the demo folder ``ROOT``::
     policy/            demo policy training run (model/ is the frozen policy)
     cache/             latent cache of the policy's encoder
     adapter/           adapter training run (model/ is the exported adapter)
+    ablation/          the same adapter trained without L_policy (the ablation's +OPM row)
     validation/        results.json, results.csv, results.md, *.png
     stages/<name>.json stage markers (see frtc_train.demo.reuse)
 """
@@ -28,6 +29,7 @@ RECIPES = Path(__file__).resolve().parents[2] / "recipes"
 POLICY_RECIPE = "demo_policy.yaml"
 ADAPTER_RECIPE = "demo_adapter.yaml"
 RECORD_SEED = 0
+ABLATION_LABEL = "no_lpolicy"  # validate's futurertc[no_lpolicy] row: the adapter without L_policy
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,10 @@ class DemoPaths:
         return self.root / "adapter"
 
     @property
+    def ablation(self) -> Path:
+        return self.root / "ablation"
+
+    @property
     def validation(self) -> Path:
         return self.root / "validation"
 
@@ -68,7 +74,7 @@ class DemoPaths:
 def build_stages(
     size: DemoSize, root: Path, *, device: str = "auto", quiet: bool = False
 ) -> list[Stage]:
-    """record -> convert -> policy -> cache -> adapter -> validate for ``size`` under ``root``."""
+    """record -> convert -> policy -> cache -> adapter -> ablation -> validate under ``root``."""
     p = DemoPaths(root)
     return [
         _record(size, p, quiet),
@@ -76,6 +82,7 @@ def build_stages(
         _policy(size, p, device, quiet),
         _cache(p, device, quiet),
         _adapter(size, p, device, quiet),
+        _adapter(size, p, device, quiet, ablation=True),
         _validate(size, p, quiet),
     ]
 
@@ -142,16 +149,23 @@ def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
     )  # fmt: skip
 
 
-def _adapter(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
+def _adapter(
+    size: DemoSize, p: DemoPaths, device: str, quiet: bool, ablation: bool = False
+) -> Stage:
+    """The adapter (``ablation``: the same recipe with ``loss.policy=0``, the +OPM row)."""
     recipe = _recipe(ADAPTER_RECIPE)
-    argv = [str(recipe), f"output_dir={p.adapter}", f"data.cache={p.cache}"]
+    out = p.ablation if ablation else p.adapter
+    argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
     argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *size.adapter]
+    argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
+    argv += ["loss.policy=0"] if ablation else []
+    title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
     return Stage(
-        name="adapter", title="train the FutureRTC adapter",
+        name="ablation" if ablation else "adapter", title=title,
         run=_frtc_train(lambda: argv + _flag(quiet, "train.progress=false")),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
-        outputs=(p.adapter / "model" / "adapter_config.json",), clean=(p.adapter,),
+        outputs=(out / "model" / "adapter_config.json",), clean=(out,),
         upstream=("cache", "policy"), resumable=True,
         requires=("frtc_train.trainer", "frtc_train.adapter"),
     )  # fmt: skip
@@ -159,13 +173,14 @@ def _adapter(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
 
 def _validate(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
     argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
+    argv += ["--compare", f"{ABLATION_LABEL}={p.ablation}"]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
     return Stage(
         name="validate", title="validate asynchronous execution in MuJoCo",
         run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
         command=_show("frtc-train", argv), config=_config(p, argv),
         outputs=(p.validation / "results.json", p.validation / "results.md"),
-        clean=(p.validation,), upstream=("adapter", "policy"),
+        clean=(p.validation,), upstream=("adapter", "ablation", "policy"),
         requires=("frtc_train.cli.validate", "frtc_train.async_exec"),
     )  # fmt: skip
 

@@ -51,7 +51,8 @@ def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[
         "paths": {
             "recordings": str(p.recordings), "dataset": str(p.dataset),
             "policy": str(p.policy / "model"), "cache": str(p.cache),
-            "adapter": str(p.adapter / "model"), "validation": str(p.validation),
+            "adapter": str(p.adapter / "model"), "ablation": str(p.ablation / "model"),
+            "validation": str(p.validation),
         },
         "plots": [str(p.validation / name) for name in PLOTS if (p.validation / name).is_file()],
         "total_seconds": sum(s.seconds for s in stages if s.status != "reused"),

@@ -1,4 +1,4 @@
-"""The sections of a ``kind: adapter`` recipe: data, adapter, loss, policy, eval."""
+"""The sections of a ``kind: adapter`` recipe: data, adapter, loss, policy, eval, validate."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from typing import Any
 from frtc_data.errors import MappingError
 from frtc_train.adapter.config import AdapterWidths
 from frtc_train.losses import LossWeights
+from frtc_train.recipe.validate import ValidateConfig
 
 
 @dataclass
@@ -64,3 +65,11 @@ class AdapterTaskOptions:
     loss: LossWeights = field(default_factory=LossWeights)  # term weights (0 switches off)
     policy: FrozenPolicyConfig = field(default_factory=FrozenPolicyConfig)  # for L_policy
     eval: AdapterEvalConfig = field(default_factory=AdapterEvalConfig)  # held-out evaluation
+    validate: ValidateConfig | None = None  # closed-loop validation after training (optional)
+
+    def __post_init__(self) -> None:
+        if self.validate is not None and self.validate.enabled and not self.policy.checkpoint:
+            raise MappingError(
+                "the validate: section runs the frozen policy in MuJoCo: set policy.backend and "
+                "policy.checkpoint, or remove validate: (or set validate.enabled: false)"
+            )

@@ -112,6 +112,9 @@ def _convert_union(options: tuple[Any, ...], value: Any, path: str) -> Any:
             return convert(option, value, path)
         except RecipeError as err:
             errors.append(err)
+    sections = [o for o in options if dataclasses.is_dataclass(o) and isinstance(value, dict)]
+    if sections and len(errors) == 1:  # a mapping for the one section type: its own error
+        raise errors[0]
     structured = [e for e in errors if "unknown key" in str(e) or "missing required" in str(e)]
     if structured:
         raise structured[0]

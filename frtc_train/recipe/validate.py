@@ -1,0 +1,68 @@
+"""The optional ``validate:`` section of a ``kind: adapter`` recipe: validate after training.
+
+Its keys are the options of ``frtc-train validate`` (``docs/validation.md``); when the section is
+present (and ``enabled``), rank 0 runs the validation on the exported adapter once training has
+finished, writing into ``output`` (default: ``validation/`` in the run folder).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from frtc_data.errors import MappingError
+
+ANALYSES = ("misalignment",)
+
+
+@dataclass
+class ValidateConfig:
+    """``frtc-train validate`` options; the frozen policy is the recipe's ``policy`` section."""
+
+    enabled: bool = True  # false keeps the section but skips the validation
+    delays: list[int] = field(default_factory=lambda: [2, 4, 6, 8])  # inference delays d (steps)
+    episodes: int = 50  # episodes per mode and delay
+    modes: list[str] | None = None  # execution modes; None: all (see frtc-train validate --help)
+    analysis: str | None = None  # "misalignment": also the stale/true obs x state table
+    compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
+    workers: int = 1  # parallel rollout processes
+    execute: int = 8  # actions K executed per chunk
+    seed: int = 12345  # scene seed (every mode sees the same initial states)
+    max_seconds: float = 15.0  # episode time-out, simulated seconds
+    output: str | None = None  # results folder; None: <output_dir>/validation
+
+    def __post_init__(self) -> None:
+        if not self.delays or any(d < 0 for d in self.delays):
+            raise MappingError(f"validate.delays must be delays >= 0, got {self.delays}")
+        for name in ("episodes", "workers", "execute"):
+            if getattr(self, name) < 1:
+                raise MappingError(f"validate.{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_seconds <= 0:
+            raise MappingError(f"validate.max_seconds must be > 0, got {self.max_seconds}")
+        if self.analysis is not None and self.analysis not in ANALYSES:
+            raise MappingError(
+                f"validate.analysis must be one of {', '.join(ANALYSES)} or null, "
+                f"got {self.analysis!r}"
+            )
+
+
+def validate_argv(
+    config: ValidateConfig, run_dir: str | Path, backend: str | None, checkpoint: str | None
+) -> list[str]:
+    """The ``frtc-train validate`` command line (without the verb) this section describes."""
+    run = Path(run_dir)
+    argv = [str(run), "--delays", *map(str, config.delays), "--episodes", str(config.episodes)]
+    argv += ["--workers", str(config.workers), "--execute", str(config.execute)]
+    argv += ["--seed", str(config.seed), "--max-seconds", f"{config.max_seconds:g}"]
+    argv += ["--output", str(config.output or run / "validation")]
+    if config.modes:
+        argv += ["--modes", *config.modes]
+    if config.analysis:
+        argv += ["--analysis", config.analysis]
+    for label, folder in config.compare.items():
+        argv += ["--compare", f"{label}={folder}"]
+    if backend:
+        argv += ["--backend", backend]
+    if checkpoint:
+        argv += ["--policy", checkpoint]
+    return argv
