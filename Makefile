@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast lint format typecheck bench demo demo-quick demo-full sample clean
+.PHONY: setup test test-fast lint format typecheck bench demo demo-quick demo-full demo-sim sample clean
 
 setup:  ## create .venv with python3.12 and install frtc (editable, dev extra)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
@@ -31,14 +31,16 @@ format:
 bench:  ## benchmarks (never in CI): ratios against a same-process baseline
 	$(BIN)/python -m benchmarks.run
 
-demo:  ## the main job: record simulated teleop episodes -> convert -> replay, print the summary
-	$(BIN)/python -m frtc_data.sim.demo outputs/sim-demo --episodes 6
+demo:  ## the main job: record -> convert -> train policy -> cache -> train adapter -> validate (~30 min on 2 cores; reuses finished stages)
+	$(BIN)/python -m frtc_train.demo --output outputs/demo
+
+demo-full: demo  ## the same as demo
 
 demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ... train ... validate
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick
 
-demo-full:  ## the whole FutureRTC path at full size (long on 2 CPU cores; reuses finished stages)
-	$(BIN)/python -m frtc_train.demo --output outputs/demo
+demo-sim:  ## the simulated rig alone (under a minute): record 6 teleop episodes -> convert -> replay
+	$(BIN)/python -m frtc_data.sim.demo outputs/sim-demo --episodes 6
 
 sample:  ## convert a synthetic teleop recording that frtc generates itself
 	$(BIN)/python -m frtc_data.testing.sample outputs/sample

@@ -1,4 +1,5 @@
-# The demo flow-matching policy for the simulated push scene (kind policy; 2 CPU cores, ~15 min).
+# The demo flow-matching policy for the simulated push scene (kind policy; 2 CPU cores, ~15 min
+# with torchrun: 10k steps at ~11.5 steps/s; 96.7 % synchronous success over 3 x 50 episodes).
 #
 # Launch:  frtc-train recipes/demo_policy.yaml
 #          or, on a busy 2-core machine (one thread per process avoids OpenMP spin-waiting):
@@ -19,13 +20,13 @@ resume: auto
 device: auto
 precision: fp32
 train:
-  steps: 3000
+  steps: 10000
   batch_size: 64
   grad_clip: 1.0
   log_every: 25
-  checkpoint_every: 1000
+  checkpoint_every: 2500
   keep_checkpoints: 2
-  eval_every: 1000
+  eval_every: 2500
   num_workers: 0
 optim:
   name: adam

@@ -189,7 +189,7 @@ def test_every_stage_command_is_accepted_by_its_cli(size, tmp_path: Path, capsys
     }
     for stage in build_stages(size, tmp_path):
         program, *argv = shlex.split(stage.command)
-        if stage.name in ("policy", "adapter", "ablation"):  # the trainer resolves and checks the recipe
+        if stage.name in ("policy", "adapter", "ablation"):  # the trainer checks the recipe
             assert frtc_train([*argv, "--dry-run"]) == 0, stage.command
         else:
             parsers[program].parse_args(argv)
@@ -237,3 +237,20 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
     printed = capsys.readouterr().out
     assert "| futurertc |" in printed and "kinematics.png" in printed
     assert "success at d = 4" in printed
+
+
+@pytest.mark.integration
+def test_trainer_stages_use_one_single_threaded_rank_per_worker_on_a_cpu(tmp_path: Path) -> None:
+    from latent_cache_factory import write_latent_cache
+
+    from frtc_train.demo.stages import _trainer
+
+    cams = {"observation.images.front": ((2, 3), 8, "float16")}
+    cache = write_latent_cache(tmp_path / "cache", [12, 10, 9, 11], cameras=cams, values="random")
+    out = tmp_path / "run"
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+    argv = [str(recipe), f"data.cache={cache}", f"output_dir={out}", "train.steps=2"]
+    assert _trainer(lambda: argv, 2, "cpu")() == 0
+    state = json.loads(next((out / "checkpoints").glob("step_*/trainer_state.json")).read_text())
+    assert state["world_size"] == 2
+    assert (out / "model" / "adapter_config.json").is_file()

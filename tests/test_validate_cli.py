@@ -160,6 +160,7 @@ def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
 
 
 DEBUG_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+POLICY = ["policy.backend=demo", "policy.checkpoint=x"]
 SECTION = ["validate.delays=[2]", "validate.episodes=1", "validate.max_seconds=0.6",
            "validate.execute=4", "validate.modes=[stale,futurertc]"]  # fmt: skip
 
@@ -200,8 +201,8 @@ def test_recipe_validate_section_is_skipped_before_the_last_step(models, tmp_pat
     ("overrides", "message"),
     [
         (SECTION, "set policy.backend and policy.checkpoint"),
-        (["validate.episodes=0", "policy.backend=demo", "policy.checkpoint=x"], "validate.episodes"),
-        (["validate.analysis=misalign", "policy.backend=demo", "policy.checkpoint=x"], "analysis"),
+        (["validate.episodes=0", *POLICY], "validate.episodes"),
+        (["validate.analysis=misalign", *POLICY], "analysis"),
         (["validate.delayz=[2]"], "did you mean 'validate.delays'"),
     ],
 )

@@ -53,5 +53,5 @@ def validate_after_training(recipe: Recipe, run_dir: Path) -> int:
 
     policy = recipe.task.policy
     argv = validate_argv(section, run_dir, policy.backend, policy.checkpoint)
-    print(f"frtc-train: validating (recipe validate: section): frtc-train validate {' '.join(argv)}")
+    print(f"frtc-train: the recipe's validate: section runs: frtc-train validate {' '.join(argv)}")
     return main(["validate", *argv])

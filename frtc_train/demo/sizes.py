@@ -28,12 +28,12 @@ class DemoSize:
 
 FULL = DemoSize(
     name="full",
-    episodes=300,
+    episodes=400,
     image_size=(64, 64),
     workers=2,
-    policy=["train.steps=3000"],
+    policy=[],  # recipes/demo_policy.yaml as shipped (10k steps)
     adapter=["train.steps=1500", "train.num_workers=0"],
-    validate=["--delays", "2", "4", "6", "8", "--episodes", "20", "--execute", "8"],
+    validate=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
 )
 
 # Toy size: every stage runs, on 8 short episodes, in a few minutes on 2 busy cores. Chunk size

@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,7 +130,7 @@ def _policy(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
     argv += [f"device={device}", *size.policy]
     return Stage(
         name="policy", title="train the demo policy",
-        run=_frtc_train(lambda: argv + _flag(quiet, "train.progress=false")),
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
         outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("convert",),
@@ -162,7 +165,7 @@ def _adapter(
     title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
     return Stage(
         name="ablation" if ablation else "adapter", title=title,
-        run=_frtc_train(lambda: argv + _flag(quiet, "train.progress=false")),
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
         outputs=(out / "model" / "adapter_config.json",), clean=(out,),
@@ -214,6 +217,32 @@ def _frtc_train(argv: Callable[[], list[str]]) -> Callable[[], int]:
         return main(argv())
 
     return run
+
+
+def _trainer(argv: Callable[[], list[str]], workers: int, device: str) -> Callable[[], int]:
+    """``frtc-train`` in this process, or, on a CPU-only machine with ``workers`` > 1, under
+    torchrun with one single-threaded rank per worker (on a few cores that trains ~1.5x faster
+    than one process using every core: no OpenMP spin-waiting)."""
+    if workers < 2 or not _cpu_only(device):
+        return _frtc_train(argv)
+
+    def run() -> int:
+        command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+        command += ["--nproc-per-node", str(workers), "-m", "frtc_train.cli.main", *argv()]
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        return subprocess.run(command, env=env, check=False).returncode
+
+    return run
+
+
+def _cpu_only(device: str) -> bool:
+    if device == "cpu":
+        return True
+    if device != "auto":
+        return False
+    import torch
+
+    return not torch.cuda.is_available()
 
 
 def _flag(on: bool, flag: str) -> list[str]:
