@@ -183,3 +183,42 @@ def test_workers_equal_sequential_and_merge_of_two_datasets(
     np.testing.assert_array_equal(_rows(ds), _rows(seq))
     frame = ds[ds.meta.total_frames - 1]["observation.images.front"]
     assert tuple(frame.shape) == (3, 48, 64)
+
+
+@pytest.mark.integration
+def test_workers_shard_inputs_in_order_and_report_like_a_sequential_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    paths = [recording(tmp_path, "mcap", f"r{i}", seed=i)[0] for i in range(3)]
+    mapping = tmp_path / "mapping.yaml"
+    reports = {}
+    for name, extra in (("seq", []), ("par", ["--workers", "2"])):
+        report = tmp_path / f"{name}.json"
+        argv = [*paths, "--mapping", mapping, "--output", tmp_path / name, "--report", report]
+        assert cli(capsys, *argv, *extra)[0] == 0
+        reports[name] = json.loads(report.read_text())
+    seq = LeRobotDataset("frtc/seq", root=tmp_path / "seq", video_backend="pyav")
+    par = LeRobotDataset("frtc/par", root=tmp_path / "par", video_backend="pyav")
+    assert par.meta.total_episodes == 3
+    np.testing.assert_array_equal(_rows(par), _rows(seq))
+    for key in ("episodes", "dropped_episodes", "totals"):
+        assert reports["par"][key] == reports["seq"][key]
+    assert [i["path"] for i in reports["par"]["inputs"]] == [str(p) for p in paths]
+
+
+def test_contiguous_shards_keep_order_and_balance_bytes(tmp_path: Path) -> None:
+    from frtc_data.convert.parallel import contiguous_shards
+
+    paths = []
+    for i, size in enumerate([10, 10, 10, 10, 100, 10, 10]):
+        paths.append(tmp_path / f"{i}.bag")
+        paths[-1].write_bytes(b"x" * size)
+    names = lambda shards: [[p.stem for p in s] for s in shards]  # noqa: E731
+    assert names(contiguous_shards(paths, 2)) == [["0", "1", "2", "3"], ["4", "5", "6"]]
+    assert names(contiguous_shards(paths, 1)) == [[p.stem for p in paths]]
+    assert names(contiguous_shards(paths, 9)) == [[p.stem] for p in paths]  # never empty
+    folder = tmp_path / "bag2"  # a rosbag2 folder counts its files
+    folder.mkdir()
+    (folder / "a.db3").write_bytes(b"x" * 200)
+    shards = contiguous_shards([paths[0], folder, paths[1], paths[2]], 2)
+    assert names(shards) == [["0", "bag2"], ["1", "2"]]

@@ -1,19 +1,24 @@
 """``--workers N``: convert inputs in parallel processes, then merge with LeRobot's own tool.
 
-Each input becomes its own temporary dataset (a child process runs the sequential converter on
-it); :func:`lerobot.datasets.aggregate.aggregate_datasets` then merges them, in input order,
+The inputs are cut, in order, into ``N`` contiguous shards of about equal size on disk; each
+shard becomes one temporary dataset (a child process runs the sequential converter on it) and
+:func:`lerobot.datasets.aggregate.aggregate_datasets` merges the ``N`` datasets, in input order,
 into a temporary folder that is renamed into place. The result has the same episodes, frames
-and report as a sequential run. The same merge serves fleets of recordings converted on
-different machines: :func:`merge_datasets`.
+and report as a sequential run. (One dataset per input would make the merge copy every
+episode's video separately: on 400 short episodes that took longer than converting them.)
+The same merge serves fleets of recordings converted on different machines:
+:func:`merge_datasets`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import multiprocessing
 import shutil
 import tempfile
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -37,28 +42,57 @@ def convert_parallel(
     tmp = Path(tempfile.mkdtemp(prefix=f".{output.name}.parts-", dir=output.parent))
     try:
         child = replace(options, workers=1, overwrite=False, progress=False)
-        parts = [tmp / f"part-{i:05d}" for i in range(len(inputs))]
+        shards = contiguous_shards([Path(p) for p in inputs], options.workers)
+        parts = [tmp / f"part-{i:05d}" for i in range(len(shards))]
         context = _context()
-        with ProcessPoolExecutor(max_workers=options.workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=len(shards), mp_context=context) as pool:
             jobs = [
-                pool.submit(_convert_one, path, mapping, part, child)
-                for path, part in zip(inputs, parts, strict=True)
+                pool.submit(_convert_shard, shard, mapping, part, child)
+                for shard, part in zip(shards, parts, strict=True)
             ]
             reports = [job.result() for job in jobs]
         written = [p for p, r in zip(parts, reports, strict=True) if r["totals"]["episodes"]]
         merge_datasets(written, output, overwrite=options.overwrite)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    sections = []
-    for report in reports:
-        sections.append(
-            {
-                "episodes": report["episodes"],
-                "dropped_episodes": report["dropped_episodes"],
-                "input": report["inputs"][0],
-            }
-        )
-    return combine(str(output), mapping, sections)
+    return combine(str(output), mapping, reports)
+
+
+def contiguous_shards(inputs: Sequence[Path], count: int) -> list[list[Path]]:
+    """``inputs`` cut in order into ``min(count, len(inputs))`` non-empty runs of about equal
+    bytes (each cut falls at the input boundary nearest to an equal share)."""
+    sizes = [max(_size_on_disk(p), 1) for p in inputs]
+    count = max(1, min(count, len(inputs)))
+    total = sum(sizes)
+    ends = [sum(sizes[: i + 1]) for i in range(len(sizes))]  # bytes up to and with input i
+    cuts, start = [], 0  # cut k: the first input of shard k + 1
+    for k in range(1, count):
+        due = total * k / count
+        lowest, highest = start + 1, len(inputs) - (count - k)  # leave an input for each shard
+        cut = min(range(lowest, highest + 1), key=lambda c: abs(ends[c - 1] - due))
+        cuts.append(cut)
+        start = cut
+    bounds = [0, *cuts, len(inputs)]
+    return [list(inputs[a:b]) for a, b in itertools.pairwise(bounds)]
+
+
+@contextlib.contextmanager
+def _quiet_ffmpeg() -> Iterator[None]:
+    """FFmpeg's own log lines below ERROR are dropped while the block runs."""
+    import av.logging
+
+    before = av.logging.get_level()
+    av.logging.set_level(av.logging.ERROR)
+    try:
+        yield
+    finally:
+        av.logging.set_level(before)
+
+
+def _size_on_disk(path: Path) -> int:
+    if path.is_dir():
+        return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+    return path.stat().st_size if path.exists() else 0
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -80,9 +114,11 @@ def _context() -> multiprocessing.context.BaseContext:
     return context
 
 
-def _convert_one(path: Path, mapping: MappingSpec, part: Path, options: Any) -> dict[str, Any]:
+def _convert_shard(
+    paths: list[Path], mapping: MappingSpec, part: Path, options: Any
+) -> dict[str, Any]:
     try:
-        return convert_sequential([path], mapping, part, options)
+        return convert_sequential(paths, mapping, part, options)
     except NoEpisodesError as err:
         return err.report
 
@@ -119,12 +155,13 @@ def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = Fal
     try:
         merged = tmp / "dataset"
         try:
-            aggregate_datasets(
-                repo_ids=[f"frtc/part{i}" for i in range(len(parts))],
-                aggr_repo_id="frtc/merged",
-                roots=[Path(p) for p in parts],
-                aggr_root=merged,
-            )
+            with _quiet_ffmpeg():  # its mp4 muxer logs a line per file it rewrites
+                aggregate_datasets(
+                    repo_ids=[f"frtc/part{i}" for i in range(len(parts))],
+                    aggr_repo_id="frtc/merged",
+                    roots=[Path(p) for p in parts],
+                    aggr_root=merged,
+                )
         except ValueError as err:
             raise FrtcUserError(f"cannot merge datasets: {str(err)[:300]}") from err
         if output.exists():

@@ -61,11 +61,15 @@ def input_report(
 
 
 def combine(output: str, mapping: MappingSpec, parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """Merge per-input sections (in input order) and number the episodes."""
+    """Merge sections (in input order) and number the episodes.
+
+    A section is one input's (``"input"``) or a whole report of several (``"inputs"``).
+    """
     episodes = [e for p in parts for e in p["episodes"]]
     for index, episode in enumerate(episodes):
         episode["index"] = index
-    topics = [t for p in parts for t in p["input"]["topics"].values()]
+    inputs = [i for p in parts for i in (p["inputs"] if "inputs" in p else [p["input"]])]
+    topics = [t for i in inputs for t in i["topics"].values()]
     return {
         "output": output,
         "fps": mapping.fps,
@@ -74,7 +78,7 @@ def combine(output: str, mapping: MappingSpec, parts: list[dict[str, Any]]) -> d
         "on_stale": mapping.on_stale,
         "episodes": episodes,
         "dropped_episodes": [d for p in parts for d in p["dropped_episodes"]],
-        "inputs": [p["input"] for p in parts],
+        "inputs": inputs,
         "totals": {
             "episodes": len(episodes),
             "frames": sum(e["frames"] for e in episodes),
