@@ -254,3 +254,27 @@ def test_trainer_stages_use_one_single_threaded_rank_per_worker_on_a_cpu(tmp_pat
     state = json.loads(next((out / "checkpoints").glob("step_*/trainer_state.json")).read_text())
     assert state["world_size"] == 2
     assert (out / "model" / "adapter_config.json").is_file()
+
+
+def _row(mode: str, success: float, accel: float | None = None, delay: int = 8) -> dict:
+    return {"mode": mode, "delay": delay, "success_rate": success, "acceleration_boundary": accel}
+
+
+def test_target_checks_read_the_largest_delay() -> None:
+    from frtc_train.demo.targets import check_targets, format_checks
+
+    rows = [
+        _row("sync", 0.5, delay=2), _row("sync", 0.94, 50.0), _row("naive_async", 0.60, 400.0),
+        _row("stale", 0.70, 250.0),
+        _row("scm", 0.78, 150.0), _row("futurertc[no_lpolicy]", 0.84, 120.0),
+        _row("futurertc", 0.90, 100.0), _row("oracle", 0.92, 110.0), _row("rtc", 0.5, 90.0),
+    ]  # fmt: skip
+    checks = check_targets(rows)
+    assert [c.holds for c in checks] == [True, True, True, True, True, False]
+    assert "rtc 90, futurertc 100" in checks[-1].figures  # rtc is smoother here
+    rows[1]["success_rate"] = 0.79  # sync below 90 % and naive no longer 20 points below
+    rows[4]["success_rate"] = 0.95  # scm above +OPM breaks the ablation order
+    held = [c.holds for c in check_targets(rows)]
+    assert held[:2] == [False, False] and held[4] is False
+    text = format_checks(check_targets([r for r in rows if r["mode"] != "oracle"]))
+    assert "[missing] futurertc within 5 points of oracle" in text

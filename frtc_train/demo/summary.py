@@ -13,6 +13,7 @@ from typing import Any
 
 from frtc_train.demo.pipeline import StageResult
 from frtc_train.demo.stages import DemoPaths
+from frtc_train.demo.targets import check_targets, format_checks
 
 SUMMARY_FILE = "demo.json"
 PLOTS = ("success_vs_delay.png", "kinematics.png")
@@ -73,7 +74,12 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
         lines += ["", table.read_text().rstrip()]
     results = p.validation / "results.json"
     if results.is_file():
-        lines += ["", headline(json.loads(results.read_text()))]
+        rows = json.loads(results.read_text()).get("rows", [])
+        lines += ["", headline({"rows": rows})]
+        checks = check_targets(rows)
+        if checks:
+            lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
+            lines += [format_checks(checks)]
     lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"]]
     lines += [
         f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}",
