@@ -186,4 +186,5 @@ def wilson_interval(successes: int, total: int, z: float = 1.959964) -> tuple[fl
     denom = 1 + z * z / total
     centre = (p + z * z / (2 * total)) / denom
     half = z * math.sqrt(p * (1 - p) / total + z * z / (4 * total * total)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the interval contains p exactly (rounding would put 1.0 just outside at k = n)
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))

@@ -48,6 +48,8 @@ adapter:
   fuse_blocks: 1
   scm_hidden: 64
   scm_layers: 3
+  scm_context: true   # the SCM also sees s[g] and the last command increment: the sim's follower
+                      # lags its leader-arm targets (docs/decisions.md, "State correction context")
 loss:
   state: 1.0
   obs: 1.0

@@ -280,3 +280,36 @@ def test_native_latents_and_autocast(cache: LatentCache) -> None:
         cast = adapter.predict(batch)
     assert cast.s_tilde.dtype == torch.float32
     assert torch.equal(cast.s_tilde, out.s_tilde)
+
+
+def _absolute_adapter(cache: LatentCache, **options: object) -> FutureRTCAdapter:
+    rf = {"mode": "absolute", "state_dims": [0, 1, 2], "action_dims": [0, 1, 2]}
+    return FutureRTCAdapter.for_cache(cache, d_max=4, rollforward=rf, **{**SMALL, **options})
+
+
+def test_scm_context_lets_the_correction_see_the_stale_state_and_command_speed(
+    cache: LatentCache, tmp_path: Path
+) -> None:
+    """Absolute targets: s~ ignores s[g] on the mapped dims. The paper's SCM cannot tell two
+    stale states apart; with ``scm_context`` it can, and it sees the last command increment."""
+    batch = DelaySampler(cache, d_max=4, chunk_size=2, seed=3).batch(8)
+    moved = dict(batch, s_stale=batch["s_stale"] + 0.5 * torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    for context in (False, True):
+        adapter = _absolute_adapter(cache, scm_context=context)
+        assert adapter.scm is not None
+        with torch.no_grad():
+            for p in adapter.scm.parameters():
+                p.add_(0.1 * torch.randn_like(p))
+        a, b = adapter.predict(batch), adapter.predict(moved)
+        assert torch.equal(a.s_tilde[:, :3], b.s_tilde[:, :3])  # the roll-forward ignores s[g]
+        differs = not torch.allclose(a.s_hat[:, :3], b.s_hat[:, :3])
+        assert differs is context
+    again = FutureRTCAdapter.from_pretrained(adapter.save_pretrained(tmp_path / "ctx"))
+    assert again.config.scm_context and torch.equal(again.predict(batch).s_hat, a.s_hat)
+    faster = batch["actions_committed"].clone()
+    faster[:, 1] += 0.3  # a different last increment (rows with d >= 2) changes the correction
+    changed = adapter.predict(dict(batch, actions_committed=faster))
+    rows = (batch["delay"] == 2) | (batch["delay"] == 3)  # a[1] is a[h-1] or a[h-2] there
+    assert rows.any()  # the seeded batch has such rows
+    assert not torch.allclose(changed.s_hat[rows] - changed.s_tilde[rows],
+                              a.s_hat[rows] - a.s_tilde[rows])  # fmt: skip

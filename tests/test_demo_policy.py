@@ -276,6 +276,8 @@ def test_wilson_interval() -> None:
     assert low == pytest.approx(0.7864, abs=1e-3) and high == pytest.approx(0.9565, abs=1e-3)
     assert wilson_interval(0, 10)[0] == 0.0
     assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    for n in (7, 50, 100):  # the interval contains the rate exactly, also at 0 % and 100 %
+        assert wilson_interval(n, n)[1] >= 1.0 and wilson_interval(0, n)[0] <= 0.0
 
 
 def test_evaluate_policy_runs_short_episodes(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

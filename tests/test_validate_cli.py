@@ -212,3 +212,15 @@ def test_recipe_validate_section_errors_name_the_key(overrides, message):
     with pytest.raises(RecipeError, match="validate") as err:
         load_recipe(DEBUG_RECIPE, overrides)
     assert message in str(err.value)
+
+
+def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
+    from frtc_train.async_exec.report import plot_success
+
+    rows = [
+        {"mode": "oracle", "delay": d, "success_rate": 1.0, "ci95_low": 0.93,
+         "ci95_high": 0.9999999999999999} for d in (2, 4)
+    ] + [{"mode": "naive_async", "delay": 4, "success_rate": 0.0, "ci95_low": 1e-17,
+          "ci95_high": 0.07}]  # fmt: skip
+    plot_success({"rows": rows}, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"

@@ -38,6 +38,7 @@ class AdapterWidths:
     scm_hidden: int = 256  # State Correction MLP width
     scm_layers: int = 3  # State Correction MLP depth (linear layers)
     scm: bool = True  # False: s_hat = roll-forward s~ (ablation)
+    scm_context: bool = False  # True: the SCM also sees s[g], s~ (-) s[g] and a[h-1] - a[h-2]
     opm: bool = True  # False: z_hat = z_stale (ablation)
 
 

@@ -24,7 +24,9 @@ from frtc_train.adapter.config import AdapterConfig
 from frtc_train.adapter.motion import MotionEncoder, physical_features
 from frtc_train.adapter.normalization import AdapterStats, Normalizer, stats_from_cache
 from frtc_train.adapter.opm import ObservationPrediction
-from frtc_train.adapter.scm import StateCorrection
+from frtc_train.adapter.scm import StateCorrection, context_width
+
+Mask = torch.Tensor  # bool [B, d_max]: True for the d committed actions
 
 Latents = dict[str, torch.Tensor]
 CONFIG_FILE = "adapter_config.json"
@@ -62,8 +64,11 @@ class FutureRTCAdapter(nn.Module):
         self.norm = Normalizer(len(c.cameras), c.dim, c.state_dim, c.action_dim, tangent)
         if stats is not None:
             self.norm.load_stats(stats, c.camera_keys)
+        context = context_width(c.state_dim, tangent, c.action_dim) if c.scm_context else 0
         self.scm = (
-            StateCorrection(c.state_dim, tangent, c.scm_hidden, c.scm_layers) if c.scm else None
+            StateCorrection(c.state_dim, tangent, c.scm_hidden, c.scm_layers, context)
+            if c.scm
+            else None
         )
         self.motion: MotionEncoder | None = None
         self.opm: ObservationPrediction | None = None
@@ -114,9 +119,26 @@ class FutureRTCAdapter(nn.Module):
         if self.scm is None:
             zero = s_tilde.new_zeros(s_tilde.shape[0], self.rollforward.tangent_dim)
             return s_tilde, zero, s_tilde
-        s_delta = self.scm(self.norm.state(s_tilde), ratio).float() * self.norm.residual_scale
+        context = self._scm_context(s_stale, s_tilde, actions, mask) if self.scm.context else None
+        s_delta = self.scm(self.norm.state(s_tilde), ratio, context).float()
+        s_delta = s_delta * self.norm.residual_scale
         with exact:
             return s_tilde, s_delta, self.rollforward.oplus(s_tilde, s_delta)
+
+    def _scm_context(
+        self, s_stale: torch.Tensor, s_tilde: torch.Tensor, actions: torch.Tensor, mask: Mask
+    ) -> torch.Tensor:
+        """``[norm s[g], (s~ (-) s[g]) / residual scale, (a[h-1] - a[h-2]) / action scale, flag]``
+        ``[B, S + S' + A + 1]`` (the increment and flag are zero when ``d = 1``)."""
+        s_stale = s_stale.float()
+        moved = self.rollforward.ominus(s_tilde, s_stale) / self.norm.residual_scale
+        count = mask.long().sum(1)
+        rows = torch.arange(actions.shape[0], device=actions.device)
+        last = actions[rows, torch.clamp(count - 1, min=0)].float()
+        before = actions[rows, torch.clamp(count - 2, min=0)].float()
+        has = (count >= 2).float()[:, None]
+        step = (last - before) * has / self.norm.action_scale
+        return torch.cat([self.norm.state(s_stale), moved, step, has], dim=-1)
 
     def _predict_latents(
         self, z_stale: Latents, z_init: Latents, cond: torch.Tensor

@@ -141,9 +141,9 @@ def plot_success(results: dict[str, Any], path: Path) -> None:
         rows = sorted((r for r in main if r["mode"] == mode), key=lambda r: r["delay"])
         x = [r["delay"] for r in rows]
         y = [100 * r["success_rate"] for r in rows]
-        err = [
-            [100 * (r["success_rate"] - r["ci95_low"]) for r in rows],
-            [100 * (r["ci95_high"] - r["success_rate"]) for r in rows],
+        err = [  # clipped: at 0 % or 100 % the Wilson bound equals the rate up to rounding
+            [max(0.0, 100 * (r["success_rate"] - r["ci95_low"])) for r in rows],
+            [max(0.0, 100 * (r["ci95_high"] - r["success_rate"])) for r in rows],
         ]
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=mode)
     ax.set_xlabel("inference delay d (control steps)")
