@@ -18,6 +18,7 @@ yielded as zero-copy views of the converted frame, bit-identical to
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +30,22 @@ from frtc_data.errors import FrtcUserError
 
 # a request this far ahead of the decoder's position seeks instead of decoding through
 _SEEK_AHEAD_S = 2.0
+
+
+@contextlib.contextmanager
+def quiet_ffmpeg() -> Iterator[None]:
+    """Drop FFmpeg's own log lines below ERROR while the block runs (LeRobot's video writer
+    has FFmpeg print a line for every mp4 file it rewrites)."""
+    import av.logging
+
+    before = av.logging.get_level()
+    av.logging.set_level(av.logging.ERROR)
+    av.logging.set_libav_level(av.logging.ERROR)  # LeRobot restores FFmpeg's own callback
+    try:
+        yield
+    finally:
+        av.logging.set_libav_level(av.logging.INFO)  # FFmpeg's default level
+        av.logging.set_level(before)
 
 
 class VideoFileDecoder:

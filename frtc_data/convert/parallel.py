@@ -12,13 +12,12 @@ The same merge serves fleets of recordings converted on different machines:
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import multiprocessing
 import shutil
 import tempfile
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -30,6 +29,7 @@ from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.pipeline import NoEpisodesError, convert_sequential
 from frtc_data.convert.report import combine
 from frtc_data.errors import FrtcUserError
+from frtc_data.video import quiet_ffmpeg
 
 
 def convert_parallel(
@@ -74,19 +74,6 @@ def contiguous_shards(inputs: Sequence[Path], count: int) -> list[list[Path]]:
         start = cut
     bounds = [0, *cuts, len(inputs)]
     return [list(inputs[a:b]) for a, b in itertools.pairwise(bounds)]
-
-
-@contextlib.contextmanager
-def _quiet_ffmpeg() -> Iterator[None]:
-    """FFmpeg's own log lines below ERROR are dropped while the block runs."""
-    import av.logging
-
-    before = av.logging.get_level()
-    av.logging.set_level(av.logging.ERROR)
-    try:
-        yield
-    finally:
-        av.logging.set_level(before)
 
 
 def _size_on_disk(path: Path) -> int:
@@ -155,7 +142,7 @@ def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = Fal
     try:
         merged = tmp / "dataset"
         try:
-            with _quiet_ffmpeg():  # its mp4 muxer logs a line per file it rewrites
+            with quiet_ffmpeg():  # its mp4 muxer logs a line per file it rewrites
                 aggregate_datasets(
                     repo_ids=[f"frtc/part{i}" for i in range(len(parts))],
                     aggr_repo_id="frtc/merged",

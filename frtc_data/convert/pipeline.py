@@ -25,6 +25,7 @@ from frtc_data.convert.scan import scan_recording
 from frtc_data.convert.sink import DatasetSink
 from frtc_data.convert.write import write_input
 from frtc_data.errors import FrtcUserError, MappingError
+from frtc_data.video import quiet_ffmpeg
 
 
 class NoEpisodesError(FrtcUserError):
@@ -84,6 +85,13 @@ def convert_sequential(
     inputs: Sequence[Path], mapping: MappingSpec, output: Path, options: ConvertOptions
 ) -> dict[str, Any]:
     """Convert ``inputs`` one after the other into one dataset."""
+    with quiet_ffmpeg():
+        return _convert_sequential(inputs, mapping, output, options)
+
+
+def _convert_sequential(
+    inputs: Sequence[Path], mapping: MappingSpec, output: Path, options: ConvertOptions
+) -> dict[str, Any]:
     parts: list[dict[str, Any]] = []
     sink: DatasetSink | None = None
     features: dict[str, Any] | None = None
