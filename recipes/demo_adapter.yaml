@@ -11,6 +11,8 @@
 #              --checkpoint outputs/demo_policy/model --output outputs/sim_cache
 #          Actions are absolute leader-arm joint targets of the 4 follower joints (absolute
 #          roll-forward); the demo policy's chunk is H = 16 actions.
+# After training, the validate: section below runs `frtc-train validate` on the export (all nine
+# modes x delays 2 4 6 8 x 50 episodes, ~4.5 min on 2 cores); validate.enabled=false skips it.
 kind: adapter
 output_dir: outputs/demo_adapter
 seed: 0
