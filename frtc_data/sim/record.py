@@ -24,6 +24,7 @@ import itertools
 import json
 import multiprocessing
 import shutil
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -36,7 +37,13 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.recording import FORMAT_INFO, RecordingWriter, time_ns_to_stamp
 from frtc_data.sim import scene
 from frtc_data.sim.env import INITIAL_STATE_NAMES, Observation, SimConfig, SimEnv, encode_jpeg
-from frtc_data.sim.rollout import EpisodeSeeds, teleop_rollout
+from frtc_data.sim.rollout import (
+    EpisodeSeeds,
+    RolloutResult,
+    SampleHook,
+    TickHook,
+    teleop_rollout,
+)
 from frtc_data.sim.teleop import ScriptedTeleop
 
 CAMERA_TOPICS = {
@@ -75,8 +82,33 @@ def episode_path(output: Path, fmt: str, index: int) -> Path:
     return output / f"episode_{index:06d}{'.bag' if fmt == 'ros1' else '.mcap'}"
 
 
-def record_episode(path: Path, fmt: str, seed: int, index: int, config: SimConfig) -> EpisodeRecord:
-    """Run episode ``index`` of a run seeded ``seed`` and write it to ``path`` as ``fmt``."""
+Driver = Callable[[SimEnv, Observation, EpisodeSeeds, SampleHook, TickHook], RolloutResult]
+"""Drives one episode from its reset: ``(env, first, seeds, on_sample, on_tick) -> result``.
+
+``on_sample(t_ns, command)`` must run at every follower joint sample with the command the arm
+holds from the next control step on (the leader stream), ``on_tick(obs)`` at every tick."""
+
+
+def teleop_driver(
+    env: SimEnv, first: Observation, seeds: EpisodeSeeds, on_sample: SampleHook, on_tick: TickHook
+) -> RolloutResult:
+    """The scripted teleoperator (what ``record-sim`` records)."""
+    teleop = ScriptedTeleop(seeds.teleop)
+    return teleop_rollout(env, teleop, first, on_sample=on_sample, on_tick=on_tick)
+
+
+def record_episode(
+    path: Path,
+    fmt: str,
+    seed: int,
+    index: int,
+    config: SimConfig,
+    driver: Driver | None = None,
+) -> EpisodeRecord:
+    """Run episode ``index`` of a run seeded ``seed`` and write it to ``path`` as ``fmt``.
+
+    ``driver`` moves the arm (default: the scripted teleoperator, :func:`teleop_driver`).
+    """
     config = replace(config, render=True, jpeg_quality=None)  # raw frames, encoded once below
     seeds = EpisodeSeeds.derive(seed, index)
     start_ns = BASE_TIME_NS + index * 600 * 10**9
@@ -102,9 +134,7 @@ def record_episode(path: Path, fmt: str, seed: int, index: int, config: SimConfi
                 )
             queue.push(SUCCESS_TOPIC, "std_msgs/msg/Bool", stamp, "none", {"data": obs.success})
 
-        result = teleop_rollout(
-            env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick
-        )
+        result = (driver or teleop_driver)(env, first, seeds, on_sample, on_tick)
         queue.flush()
         return EpisodeRecord(
             index=index,
@@ -229,13 +259,18 @@ def record_run(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    driver: Driver | None = None,
+    label: str = "record-sim",
 ) -> list[EpisodeRecord]:
-    """Record ``episodes`` episodes into ``output`` and write ``output/record_sim.json``."""
+    """Record ``episodes`` episodes into ``output`` and write ``output/record_sim.json``.
+
+    ``driver`` (picklable when ``workers`` > 1) moves the arm; default: the scripted teleop.
+    """
     config = config or SimConfig()
     _prepare_output(output, overwrite)
-    jobs = [(episode_path(output, fmt, i), fmt, seed, i, config) for i in range(episodes)]
+    jobs = [(episode_path(output, fmt, i), fmt, seed, i, config, driver) for i in range(episodes)]
     records: list[EpisodeRecord] = []
-    with tqdm(total=episodes, desc="record-sim", unit="ep", disable=not progress) as bar:
+    with tqdm(total=episodes, desc=label, unit="ep", disable=not progress) as bar:
         if workers <= 1:
             for job in jobs:
                 records.append(record_episode(*job))
@@ -251,7 +286,7 @@ def record_run(
     return records
 
 
-def _record_job(job: tuple[Path, str, int, int, SimConfig]) -> EpisodeRecord:
+def _record_job(job: tuple[Path, str, int, int, SimConfig, Driver | None]) -> EpisodeRecord:
     return record_episode(*job)
 
 

@@ -13,6 +13,7 @@ VERBS = {
     "info": "frtc_train.cli.info",
     "evaluate-policy": "frtc_train.cli.evaluate_policy",
     "validate": "frtc_train.cli.validate",
+    "record-rollouts": "frtc_train.cli.record_rollouts",
 }
 
 

@@ -1,0 +1,59 @@
+"""``frtc-train record-rollouts POLICY``: record the policy's own asynchronous rollouts."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "record the frozen policy's asynchronous rollouts in MuJoCo, laid out like record-sim"
+EXAMPLE = (
+    "frtc-train record-rollouts outputs/demo/policy/model --episodes 100 --output "
+    "outputs/rollouts --workers 2"
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """POLICY, episodes, output, delays, execution and recording options."""
+    parser.add_argument("policy", type=Path, help="frozen policy checkpoint folder")
+    parser.add_argument("--episodes", type=int, required=True, help="episodes to record")
+    parser.add_argument("--output", type=Path, required=True, help="output folder")
+    parser.add_argument("--backend", default="demo", help="policy backend (demo)")
+    parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
+    parser.add_argument(
+        "--delays", type=int, nargs=2, default=[1, 8], metavar=("D_MIN", "D_MAX"),
+        help="inference delay d drawn per chunk from [D_MIN, D_MAX] (1 8; D_MAX <= K)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--seed", type=int, default=1, help="scene seed (1; record-sim's teleop scenes use 0)"
+    )
+    parser.add_argument(
+        "--size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),
+        help="camera size (64 64: the demo policy's frames)",
+    )  # fmt: skip
+    parser.add_argument("--format", default="mcap", help="recording format (mcap)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record, then print one summary line."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_train.policy_rollouts import record_rollouts
+
+    if args.episodes < 1 or args.workers < 1:
+        raise FrtcUserError("--episodes and --workers must be at least 1")
+    records = record_rollouts(
+        args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
+        delays=(args.delays[0], args.delays[1]), seed=args.seed,
+        image_size=(args.size[0], args.size[1]), fmt=args.format, workers=args.workers,
+        overwrite=args.overwrite, progress=not args.quiet,
+    )  # fmt: skip
+    wins = sum(r.success for r in records)
+    frames = sum(r.frames for r in records)
+    print(
+        f"recorded {len(records)} policy rollouts ({frames} frames) to {args.output}; "
+        f"the policy succeeded in {wins}/{len(records)}; convert them with "
+        f"frtc-data convert {args.output}/episode_* --preset frtc-sim"
+    )
+    return 0

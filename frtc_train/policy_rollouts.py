@@ -1,0 +1,150 @@
+"""Record the frozen policy's own asynchronous rollouts in the simulated scene, like teleop data.
+
+``frtc-train record-rollouts POLICY --episodes N --output DIR`` writes episodes with exactly the
+topic layout of ``frtc-data record-sim`` (cameras, follower and leader joint streams, success,
+initial state), but the leader stream carries the actions the robot executed while the policy
+ran asynchronously: chunks of ``K`` actions, each computed from the observation of ``d`` steps
+before its first action, with ``d`` drawn per chunk from ``[d_min, d_max]`` (the ``stale`` mode
+of ``frtc-train validate``). Converted and cached next to the teleop episodes, they give the
+adapter training tuples whose committed actions are the policy's own chunks, the inputs it sees
+when deployed (DAgger-style data; ``docs/validation.md``, "Closed-loop rollouts").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+from frtc_data.sim.env import DATASET_KEYS, Observation, SimEnv, jpeg_round_trip
+from frtc_data.sim.rollout import EpisodeSeeds, RolloutResult, SampleHook, TickHook
+
+MAX_SECONDS = 15.0  # the teleop recorder's and the validation's episode time-out
+TAIL_SECONDS = 0.3  # recorded after success, as the teleop recorder does
+JPEG_QUALITY = 90  # the policy sees frames through the recordings' JPEG round trip
+
+
+@dataclass
+class PolicyDriver:
+    """A picklable episode driver (:data:`frtc_data.sim.record.Driver`) running the policy.
+
+    The policy is loaded once per process, on first use.
+    """
+
+    policy_dir: str
+    backend: str = "demo"
+    execute: int = 8  # K actions per chunk
+    delays: tuple[int, int] = (1, 8)  # d is drawn uniformly from [d_min, d_max] per chunk
+    seed: int = 0
+    _runtime: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        low, high = int(self.delays[0]), int(self.delays[1])
+        if not 1 <= low <= high <= self.execute:
+            raise FrtcUserError(
+                f"delays {low}..{high} must satisfy 1 <= d_min <= d_max <= K = {self.execute} "
+                "(a chunk must still be running when the next observation is taken)"
+            )
+        self.delays = (low, high)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_runtime": None}
+
+    def runtime(self) -> Any:
+        """The ``stale``-mode :class:`~frtc_train.runtime.FutureRTCRuntime` of this process."""
+        if self._runtime is None:
+            import torch
+
+            from frtc_train.policies.base import build_policy
+            from frtc_train.runtime import FutureRTCRuntime
+
+            torch.set_num_threads(1)
+            policy = build_policy(self.backend, self.policy_dir, device="cpu")
+            self._runtime = FutureRTCRuntime(
+                policy, None, execute=self.execute, delay=self.delays[1], mode="stale"
+            )
+        return self._runtime
+
+    def __call__(
+        self,
+        env: SimEnv,
+        first: Observation,
+        seeds: EpisodeSeeds,
+        on_sample: SampleHook,
+        on_tick: TickHook,
+    ) -> RolloutResult:
+        """Run one asynchronous episode; every executed action goes to the leader stream."""
+        runtime = self.runtime()
+        rng = np.random.default_rng([self.seed, seeds.teleop])
+        runtime.reset(_policy_images(first), seed=int(rng.integers(2**31)))
+        k, action_dim = self.execute, runtime.policy.action_dim
+        plan = list(_chunk(runtime, first, np.zeros((0, action_dim)), k))
+        delay = int(rng.integers(self.delays[0], self.delays[1] + 1))
+        following = [plan[0]]  # the action of the next control step (what the leader shows)
+
+        def sample(t_ns: int) -> None:
+            on_sample(t_ns, following[0])
+
+        sample(0)
+        on_tick(first)
+        fps = env.config.fps
+        max_steps, tail = round(MAX_SECONDS * fps), round(TAIL_SECONDS * fps)
+        end, success_step, step, obs = max_steps, None, 0, first
+        while step < end:
+            if len(plan) == delay:  # the observation of g = h - d: the next chunk starts at h
+                plan += list(_chunk(runtime, obs, np.asarray(plan), k))
+                delay = int(rng.integers(self.delays[0], self.delays[1] + 1))
+            action = plan.pop(0)
+            following[0] = plan[0]
+            obs = env.step(action, on_joint_sample=sample)
+            step += 1
+            on_tick(obs)
+            if obs.success and success_step is None:
+                success_step = step
+                end = min(max_steps, step + tail)
+        return RolloutResult(step, success_step is not None, success_step)
+
+
+def _policy_images(obs: Observation) -> dict[str, np.ndarray]:
+    """Camera frames under the dataset keys, through the recordings' JPEG round trip."""
+    prefix = DATASET_KEYS["image"]
+    return {prefix + c: jpeg_round_trip(image, JPEG_QUALITY) for c, image in obs.images.items()}
+
+
+def _chunk(runtime: Any, obs: Observation, committed: np.ndarray, k: int) -> np.ndarray:
+    """The first ``k`` actions ``[k, A]`` of the chunk planned from ``obs``."""
+    plan = runtime.next_chunk(_policy_images(obs), obs.state, committed)
+    return np.asarray(plan.actions[:k], dtype=np.float32).astype(np.float64)
+
+
+def record_rollouts(
+    policy_dir: Path,
+    output: Path,
+    episodes: int,
+    *,
+    backend: str = "demo",
+    execute: int = 8,
+    delays: tuple[int, int] = (1, 8),
+    seed: int = 1,
+    image_size: tuple[int, int] = (64, 64),
+    fmt: str = "mcap",
+    workers: int = 1,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> list[Any]:
+    """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included)."""
+    from frtc_data.sim.env import SimConfig
+    from frtc_data.sim.record import record_run
+
+    if not Path(policy_dir).is_dir():
+        raise FrtcUserError(f"policy checkpoint {policy_dir} is not a folder")
+    driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed)
+    driver.runtime()  # fail early on a wrong checkpoint, before any episode is written
+    return record_run(
+        output, episodes, fmt=fmt, seed=seed, config=SimConfig(image_size=image_size),
+        workers=workers, overwrite=overwrite, progress=progress, driver=driver,
+        label="record-rollouts",
+    )  # fmt: skip
