@@ -44,10 +44,11 @@ def _check_dims(name: str, dims: Sequence[int], size: int, what: str) -> list[in
     return out
 
 
-def _last_action(actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """The last real committed action per row: ``[B, d_max, A], [B, d_max] -> [B, A]``."""
-    last = torch.clamp(mask.long().sum(1) - 1, min=0)
-    return actions[torch.arange(actions.shape[0], device=actions.device), last]
+def committed_action(actions: torch.Tensor, mask: torch.Tensor, back: int = 0) -> torch.Tensor:
+    """The committed action ``a[h-1-back]`` per row (clamped to the first one when ``d <= back``):
+    ``[B, d_max, A], [B, d_max] -> [B, A]``."""
+    index = torch.clamp(mask.long().sum(1) - 1 - back, min=0)
+    return actions[torch.arange(actions.shape[0], device=actions.device), index]
 
 
 class RollForward:
@@ -129,7 +130,9 @@ class AbsoluteRollForward(_Mapped):
 
     def roll(self, state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         out = state.clone()
-        out[:, self.state_dims] = _last_action(actions, mask)[:, self.action_dims].to(state.dtype)
+        out[:, self.state_dims] = committed_action(actions, mask)[:, self.action_dims].to(
+            state.dtype
+        )
         return out
 
 
@@ -238,7 +241,7 @@ class DeltaPoseRollForward(RollForward):
         moved = (actions[..., self.position_action] * weight).sum(1)
         out[:, self.position_state] = state[:, self.position_state] + moved.to(state.dtype)
         if self.gripper_state:
-            last = _last_action(actions, mask)[:, self.gripper_action]
+            last = committed_action(actions, mask)[:, self.gripper_action]
             out[:, self.gripper_state] = last.to(state.dtype)
         steps = rotations.to_matrix(
             actions[..., self.rotation_action], self.rotation, euler=self.euler,

@@ -25,6 +25,7 @@ from frtc_train.adapter.motion import MotionEncoder, physical_features
 from frtc_train.adapter.normalization import AdapterStats, Normalizer, stats_from_cache
 from frtc_train.adapter.opm import ObservationPrediction
 from frtc_train.adapter.scm import StateCorrection, context_width
+from frtc_train.rollforward import committed_action
 
 Mask = torch.Tensor  # bool [B, d_max]: True for the d committed actions
 
@@ -132,11 +133,9 @@ class FutureRTCAdapter(nn.Module):
         ``[B, S + S' + A + 1]`` (the increment and flag are zero when ``d = 1``)."""
         s_stale = s_stale.float()
         moved = self.rollforward.ominus(s_tilde, s_stale) / self.norm.residual_scale
-        count = mask.long().sum(1)
-        rows = torch.arange(actions.shape[0], device=actions.device)
-        last = actions[rows, torch.clamp(count - 1, min=0)].float()
-        before = actions[rows, torch.clamp(count - 2, min=0)].float()
-        has = (count >= 2).float()[:, None]
+        last = committed_action(actions, mask).float()
+        before = committed_action(actions, mask, back=1).float()
+        has = (mask.long().sum(1) >= 2).float()[:, None]
         step = (last - before) * has / self.norm.action_scale
         return torch.cat([self.norm.state(s_stale), moved, step, has], dim=-1)
 

@@ -236,13 +236,10 @@ def _trainer(argv: Callable[[], list[str]], workers: int, device: str) -> Callab
 
 
 def _cpu_only(device: str) -> bool:
-    if device == "cpu":
-        return True
-    if device != "auto":
-        return False
-    import torch
+    """The trainer's own resolution of ``device`` (``auto``: CUDA when present) is the CPU."""
+    from frtc_train.trainer.distributed import DistInfo, resolve_device
 
-    return not torch.cuda.is_available()
+    return resolve_device(device, DistInfo()).type == "cpu"
 
 
 def _flag(on: bool, flag: str) -> list[str]:
