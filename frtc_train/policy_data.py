@@ -17,6 +17,7 @@ import numpy as np
 
 from frtc_data.cache.source import DatasetSource
 from frtc_data.errors import FrtcUserError
+from frtc_data.sim.scenes import scene_for_robot_type
 from frtc_data.video import VideoDecoders
 
 STATE_KEY = "observation.state"
@@ -41,6 +42,7 @@ class PolicyData:
     aux: np.ndarray | None  # [N, K_aux] float32 or None
     aux_names: list[str]
     fps: float
+    robot_type: str = ""  # the dataset's info.json robot_type (names a built-in scene or not)
 
     @property
     def num_frames(self) -> int:
@@ -93,14 +95,17 @@ def load_policy_data(
     frames = _decode(source, keys, episodes)
     state, action = table[STATE_KEY][rows], table[ACTION_KEY][rows]
     aux_values = None
+    robot_type = str(source.meta.robot_type or "")
     if aux:
         initial = table[INITIAL_STATE_KEY][rows]
-        aux_values = _aux_targets(aux, initial, state, action, starts, lengths, source.fps)
+        variant = scene_for_robot_type(robot_type)
+        control = variant.control if variant is not None else "absolute"
+        aux_values = _aux_targets(aux, initial, state, action, starts, lengths, source.fps, control)
     return PolicyData(
         cameras=keys, frames=frames, state=state.astype(np.float32),
         action=action.astype(np.float32), episode_start=starts, episode_length=lengths,
         episode_index=np.array([e.index for e in episodes]), aux=aux_values, aux_names=aux,
-        fps=source.fps,
+        fps=source.fps, robot_type=robot_type,
     )  # fmt: skip
 
 
@@ -137,6 +142,7 @@ def _aux_targets(
     starts: np.ndarray,
     lengths: np.ndarray,
     fps: float,
+    control: str,
 ) -> np.ndarray:
     """``[N, K_aux]`` float32: the requested targets side by side, in ``names`` order."""
     parts = []
@@ -144,7 +150,7 @@ def _aux_targets(
         if name == "goal":
             parts.append(initial[:, GOAL_SLICE].astype(np.float32))
         else:
-            parts.append(replay_puck(initial, state, action, starts, lengths, fps))
+            parts.append(replay_puck(initial, state, action, starts, lengths, fps, control))
     return np.concatenate(parts, axis=1)
 
 
@@ -155,8 +161,11 @@ def replay_puck(
     starts: np.ndarray,
     lengths: np.ndarray,
     fps: float,
+    control: str = "absolute",
 ) -> np.ndarray:
     """Puck centre ``[N, 2]`` at every frame, by replaying each episode's actions (no rendering).
+
+    ``control`` is how the actions command the arm (the dataset's scene, ``SimConfig.control``).
 
     Refuses when the replayed follower state departs from the recorded one (the dataset is
     not a faithful sim recording, so the targets would be wrong).
@@ -166,7 +175,7 @@ def replay_puck(
     if float(fps) != round(fps) or 600 % round(fps):
         raise FrtcUserError(f"puck targets need a dataset fps dividing 600, got {fps}")
     out = np.zeros((state.shape[0], 2), dtype=np.float32)
-    env = SimEnv(SimConfig(fps=round(fps), render=False))
+    env = SimEnv(SimConfig(fps=round(fps), render=False, control=control))
     try:
         for start, length in zip(starts.tolist(), lengths.tolist(), strict=True):
             obs = env.reset(initial_state=initial[start].astype(np.float64))

@@ -85,8 +85,8 @@ class PolicyDriver:
         delay = int(rng.integers(self.delays[0], self.delays[1] + 1))
         following = [plan[0]]  # the action of the next control step (what the leader shows)
 
-        def sample(t_ns: int) -> None:
-            on_sample(t_ns, following[0])
+        def sample(t_ns: int) -> None:  # the leader: absolute targets of the next action
+            on_sample(t_ns, env.target_of(following[0]))
 
         sample(0)
         on_tick(first)
@@ -130,6 +130,7 @@ def record_rollouts(
     delays: tuple[int, int] = (1, 8),
     seed: int = 1,
     image_size: tuple[int, int] = (64, 64),
+    scene: str | None = None,
     fmt: str = "mcap",
     workers: int = 1,
     overwrite: bool = False,
@@ -138,13 +139,16 @@ def record_rollouts(
     """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included)."""
     from frtc_data.sim.env import SimConfig
     from frtc_data.sim.record import record_run
+    from frtc_train.rollout import resolve_scene
 
     if not Path(policy_dir).is_dir():
         raise FrtcUserError(f"policy checkpoint {policy_dir} is not a folder")
     driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed)
-    driver.runtime()  # fail early on a wrong checkpoint, before any episode is written
+    policy = driver.runtime().policy  # fail early on a wrong checkpoint, before any episode
+    control = resolve_scene(policy, scene).control
     return record_run(
-        output, episodes, fmt=fmt, seed=seed, config=SimConfig(image_size=image_size),
+        output, episodes, fmt=fmt, seed=seed,
+        config=SimConfig(image_size=image_size, control=control),
         workers=workers, overwrite=overwrite, progress=progress, driver=driver,
         label="record-rollouts",
     )  # fmt: skip

@@ -301,6 +301,7 @@ def build_policy_net(
         pooled=model.pooled, context=model.context, hidden=model.hidden, depth=model.depth,
         aux_dim=0 if data.aux is None else int(data.aux.shape[1]), num_steps=model.num_steps,
         frame_size=[int(n) for n in data.frames[data.cameras[0]].shape[1:3]],
+        robot_type=data.robot_type or None,
     )  # fmt: skip
     return DemoPolicyNet(encoder, config, stats)
 

@@ -23,6 +23,7 @@ import torch
 
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import EpisodeSeeds, Observation, SimConfig, SimEnv
+from frtc_data.sim.scenes import DEFAULT_SCENE, SceneVariant, scene_for_robot_type, scene_variant
 from frtc_train.policies.base import FrozenPolicy
 
 CAMERA_PREFIX = "observation.images."
@@ -128,7 +129,7 @@ def run_sync_episode(
 ) -> EpisodeOutcome:
     """Run one synchronous episode from ``first`` (what ``env.reset`` returned)."""
     max_steps = math.ceil(config.max_seconds * env.config.fps)
-    obs, hold = first, first.state.copy()
+    obs, hold = first, env.config.hold_action(first.state)
     step = chunks = 0
     while step < max_steps and not obs.success:
         chunk = np.asarray(planner(obs), dtype=np.float64)
@@ -144,7 +145,7 @@ def run_sync_episode(
         for action in plan:
             obs = env.step(action)
             step += 1
-            hold = action
+            hold = env.config.hold_action(obs.state, last=action)
             if on_step is not None:
                 on_step(step, action, obs)
             if obs.success or step >= max_steps:
@@ -152,6 +153,25 @@ def run_sync_episode(
     distance = float(np.linalg.norm(env.object_xy() - env.goal_xy()))
     success_step = step if obs.success else None
     return EpisodeOutcome(index, bool(obs.success), step, success_step, chunks, distance)
+
+
+def resolve_scene(policy: object, name: str | None = None) -> SceneVariant:
+    """The built-in scene to run ``policy`` in.
+
+    ``name`` when given; else the scene the policy's training data came from (its
+    ``robot_type``, recorded by the demo policy's trainer); else ``push``. A name that
+    contradicts the training data is refused: the policy's actions mean something else there.
+    """
+    trained = scene_for_robot_type(str(getattr(policy, "robot_type", None) or ""))
+    if name is None:
+        return trained if trained is not None else scene_variant(DEFAULT_SCENE)
+    chosen = scene_variant(name)
+    if trained is not None and trained.name != chosen.name:
+        raise FrtcUserError(
+            f"the policy was trained on the '{trained.name}' scene ({trained.control} actions), "
+            f"not '{chosen.name}': drop --scene or pass --scene {trained.name}"
+        )
+    return chosen
 
 
 def evaluation_scene(seed: int, index: int) -> int:

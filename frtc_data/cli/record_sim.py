@@ -24,6 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"), help="camera size"
     )
     parser.add_argument("--fps", type=int, default=30, help="control and camera rate (30)")
+    parser.add_argument(
+        "--scene", default="push",
+        help="built-in scene (push, push-relative): the same recordings, a different preset",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="episodes recorded in parallel")
     parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -34,12 +38,16 @@ def run(args: argparse.Namespace) -> int:
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.env import SimConfig
     from frtc_data.sim.record import SUMMARY_FILE, record_run
+    from frtc_data.sim.scenes import scene_variant
 
     if args.episodes < 1:
         raise FrtcUserError(f"--episodes must be at least 1, got {args.episodes}")
     if args.workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
-    config = SimConfig(fps=args.fps, image_size=(args.size[0], args.size[1]))
+    variant = scene_variant(args.scene)
+    config = SimConfig(
+        fps=args.fps, image_size=(args.size[0], args.size[1]), control=variant.control
+    )
     started = time.perf_counter()
     records = record_run(
         args.output,
@@ -61,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             f"{args.output / SUMMARY_FILE}"
         )
         print(
-            f"next: frtc-data convert {args.output}/episode_* --preset frtc-sim "
+            f"next: frtc-data convert {args.output}/episode_* --preset {variant.preset} "
             f"--output data/sim{'' if args.fps == 30 else '  (with a --mapping setting fps)'}"
         )
     return 0

@@ -10,6 +10,7 @@ from frtc_data.convert.mapping import Feature, MappingSpec
 from frtc_data.convert.plan import EpisodePlan
 from frtc_data.convert.scan import Scan, SourceRef
 from frtc_data.convert.sink import video_feature
+from frtc_data.errors import MappingError
 
 
 def feature_refs(feature: Feature) -> list[SourceRef]:
@@ -34,12 +35,28 @@ def lerobot_features(mapping: MappingSpec, scan: Scan) -> dict[str, dict[str, An
             out[feat.key] = video_feature(info.shape[0], info.shape[1], depth=info.depth)
             continue
         names = _feature_names(feat, scan)
+        _check_relative_widths(feat, mapping, scan)
         out[feat.key] = {"dtype": "float32", "shape": (len(names),), "names": names}
     for feat in mapping.features:
         if feat.derived is not None:
             base = out[feat.derived.from_feature]
             out[feat.key] = {**base, "names": list(base["names"])}
     return out
+
+
+def _check_relative_widths(feature: Feature, mapping: MappingSpec, scan: Scan) -> None:
+    """A ``relative_to`` source must have as many values as the feature it is relative to."""
+    for ref in feature_refs(feature):
+        base_key = ref.source.relative_to
+        if base_key is None:
+            continue
+        width = len(scan.values[ref].names)
+        base = sum(len(scan.values[r].names) for r in feature_refs(mapping.feature(base_key)))
+        if base != width:
+            raise MappingError(
+                f"features.{feature.key}: relative_to '{base_key}' has {base} values but "
+                f"{ref.label} has {width}; make them match with select: [...]"
+            )
 
 
 def _feature_names(feature: Feature, scan: Scan) -> list[str]:
@@ -57,12 +74,21 @@ def numeric_columns(
     """Per numeric feature, its values at the episode's frames -> float32 ``[F, n]``."""
     lo, _ = episode.pad
     count = episode.frames
-    full: dict[str, np.ndarray] = {}
+    parts: dict[str, list[np.ndarray]] = {}  # per feature read from sources: [G, n_i] each
     for feat in mapping.features:
-        if feat.derived is not None or is_image_feature(feat, scan):
-            continue
-        parts = [scan.values[ref].values[episode.picks[ref]] for ref in feature_refs(feat)]
-        full[feat.key] = np.concatenate(parts, axis=1).astype(np.float32, copy=False)
+        if feat.derived is None and not is_image_feature(feat, scan):
+            parts[feat.key] = [
+                scan.values[ref].values[episode.picks[ref]].astype(np.float64)
+                for ref in feature_refs(feat)
+            ]
+    full: dict[str, np.ndarray] = {}
+    for key, values in parts.items():
+        sources = mapping.feature(key).sources
+        relative = [
+            v if s.relative_to is None else v - np.concatenate(parts[s.relative_to], axis=1)
+            for s, v in zip(sources, values, strict=True)
+        ]  # relative_to: the difference in float64, before the dataset's float32 rounding
+        full[key] = np.concatenate(relative, axis=1).astype(np.float32)
     cols = {key: grid_values[lo : lo + count] for key, grid_values in full.items()}
     for feat in mapping.features:
         if feat.derived is not None:

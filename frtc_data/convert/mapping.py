@@ -14,6 +14,8 @@ Shape (issue 2; extended, never changed)::
       observation.state: [{topic: /follower/joint_states, field: position}]
       action: [{topic: /leader/joint_states, field: position, select: [0, 1, 2]}]
       # or, for rigs without a leader arm: action: {from: observation.state, shift: 1}
+      # or relative actions (leader minus follower at the same tick, LeRobot's "relative"):
+      # action: [{topic: /leader/joint_states, field: position, relative_to: observation.state}]
 
 Every key is checked when the file is loaded: an unknown or mistyped key fails with its full
 path (``features.action[0].feild``) and the nearest valid key.
@@ -34,7 +36,7 @@ from frtc_data.errors import MappingError, did_you_mean
 CLOCKS = ("header", "log")
 ON_STALE = ("hold", "drop_episode", "error")
 TOP_KEYS = ("fps", "robot_type", "task", "clock", "max_age", "on_stale", "episodes", "features")
-SOURCE_KEYS = ("topic", "field", "select", "max_age", "resize", "latched")
+SOURCE_KEYS = ("topic", "field", "select", "max_age", "resize", "latched", "relative_to")
 DERIVED_KEYS = ("from", "shift")
 EPISODE_KEYS = ("split_on", "task_field")
 
@@ -49,6 +51,7 @@ class Source:
     max_age_s: float | None = None  # overrides the mapping's max_age for this source
     resize: tuple[int, int] | None = None  # images only: output (height, width)
     latched: bool = False  # published once (e.g. initial scene state): holds forever
+    relative_to: str | None = None  # values minus this feature's at the same tick (same width)
 
     def __post_init__(self) -> None:
         if not self.topic:
@@ -120,6 +123,9 @@ class MappingSpec:
             raise ValueError("features must name at least one feature")
         keys = [f.key for f in self.features]
         for feat in self.features:
+            for source in feat.sources:
+                if source.relative_to is not None:
+                    self._check_relative_base(feat.key, source.relative_to, keys)
             if feat.derived is None:
                 continue
             src = feat.derived.from_feature
@@ -130,6 +136,23 @@ class MappingSpec:
                 raise ValueError(
                     f"from: '{src}' is itself derived; point at a feature with sources"
                 )
+
+    def _check_relative_base(self, key: str, base_key: str, keys: list[str]) -> None:
+        """``relative_to`` must name another feature read plainly from its sources."""
+        base = next((f for f in self.features if f.key == base_key), None)
+        if base is None:
+            raise ValueError(
+                f"relative_to: '{base_key}' is not a feature{did_you_mean(base_key, keys)}"
+            )
+        if (
+            base_key == key
+            or base.derived is not None
+            or any(s.relative_to is not None for s in base.sources)
+        ):
+            raise ValueError(
+                f"relative_to: '{base_key}' must be another feature read from sources, not "
+                "derived or relative itself"
+            )
 
     @property
     def default_max_age_s(self) -> float:
@@ -271,6 +294,7 @@ def _parse_source(value: Any, ctx: _Ctx) -> Source:
     latched = raw.get("latched", False)
     if not isinstance(latched, bool):
         raise ctx.at("latched").fail(f"expected true or false, got {latched!r}")
+    relative_to = raw.get("relative_to")
     try:
         return Source(
             topic=_as_str(raw["topic"], ctx.at("topic")),
@@ -279,6 +303,9 @@ def _parse_source(value: Any, ctx: _Ctx) -> Source:
             max_age_s=_opt_seconds(raw.get("max_age"), ctx.at("max_age")),
             resize=resize,
             latched=latched,
+            relative_to=None
+            if relative_to is None
+            else _as_str(relative_to, ctx.at("relative_to")),
         )
     except ValueError as err:
         raise ctx.fail(str(err)) from err

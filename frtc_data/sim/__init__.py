@@ -21,20 +21,25 @@ from frtc_data.sim.env import (
 )
 from frtc_data.sim.rollout import EpisodeSeeds, RolloutResult, teleop_rollout
 from frtc_data.sim.scene import CAMERA_NAMES, JOINT_NAMES
+from frtc_data.sim.scenes import DEFAULT_SCENE, SCENES, SceneVariant, scene_variant
 from frtc_data.sim.teleop import ScriptedTeleop
 
 __all__ = [
     "CAMERA_NAMES",
+    "DEFAULT_SCENE",
     "INITIAL_STATE_NAMES",
     "JOINT_NAMES",
+    "SCENES",
     "EpisodeSeeds",
     "Observation",
     "RolloutResult",
+    "SceneVariant",
     "ScriptedTeleop",
     "SimConfig",
     "SimEnv",
     "SimState",
     "check_initial_state",
     "sample_initial_state",
+    "scene_variant",
     "teleop_rollout",
 ]

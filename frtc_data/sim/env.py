@@ -1,7 +1,9 @@
 """``SimEnv``: the push scene as a reusable, deterministic environment.
 
-Action: absolute joint targets ``[4]`` for the position actuators (the leader arm), ordered as
-``JOINT_NAMES`` (rad, rad, m, rad), held for one control period. State: the follower's joint
+Action ``[4]``, ordered as ``JOINT_NAMES`` (rad, rad, m, rad), held for one control period:
+with ``control="absolute"`` the joint targets of the position actuators (the leader arm); with
+``control="relative"`` the targets minus the joints the state reports at that tick (the arm
+goes to ``state + action``). State: the follower's joint
 positions ``[4]`` as its 100 Hz joint-state stream last reported them (what a real rig's policy
 reads). Images: ``uint8 [H, W, 3]`` RGB per camera. The puck and goal poses are never in the state.
 """
@@ -17,6 +19,7 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
 from frtc_data.sim.gl import gl_error, import_mujoco
+from frtc_data.sim.scenes import CONTROLS
 
 import_mujoco()  # chooses the GL backend (or disables rendering) before the plain import below
 import mujoco  # noqa: E402  # isort: skip
@@ -50,8 +53,13 @@ class SimConfig:
     hold_time_s: float = 0.5  # puck in goal this long = success
     success_radius: float = scene.SUCCESS_RADIUS  # metres, puck centre to goal centre
     jpeg_quality: int | None = None  # observe through a JPEG round trip, as the recorder stores
+    control: str = "absolute"  # "absolute" joint targets | "relative" to the reported joints
 
     def __post_init__(self) -> None:
+        if self.control not in CONTROLS:
+            raise FrtcUserError(
+                f"sim control must be one of {', '.join(CONTROLS)}, got {self.control!r}"
+            )
         for name in ("fps", "joint_hz", "physics_hz"):
             if int(getattr(self, name)) <= 0:
                 raise FrtcUserError(f"sim {name} must be positive, got {getattr(self, name)}")
@@ -75,6 +83,14 @@ class SimConfig:
     def substeps(self) -> int:
         """Physics steps per control step."""
         return self.physics_hz // self.fps
+
+    def hold_action(self, state: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:
+        """The action ``[4]`` that holds the arm still: the last absolute target ``last`` (else
+        the joints ``state`` ``[4]``), or zero relative motion."""
+        state = np.asarray(state, dtype=np.float64)
+        if self.control == "relative":
+            return np.zeros_like(state)
+        return np.asarray(last if last is not None else state, dtype=np.float64).copy()
 
     @property
     def hold_steps(self) -> int:
@@ -182,7 +198,7 @@ class SimEnv:
         target = np.asarray(action, dtype=np.float64).reshape(-1)
         if target.shape != (len(scene.JOINT_NAMES),) or not np.all(np.isfinite(target)):
             raise ValueError(f"action must be 4 finite joint targets, got {action!r}")
-        self.data.ctrl[:] = target
+        self.data.ctrl[:] = self.target_of(target)
         every = self.config.physics_hz // self.config.joint_hz
         for _ in range(self.config.substeps):
             mujoco.mj_step(self.model, self.data)
@@ -212,6 +228,16 @@ class SimEnv:
             step=self._substep // self.config.substeps,
             success=self._success,
         )
+
+    def target_of(self, action: np.ndarray) -> np.ndarray:
+        """The absolute joint targets ``[4]`` that ``action`` commands now (the leader arm)."""
+        action = np.asarray(action, dtype=np.float64)
+        return action.copy() if self.config.control == "absolute" else self._joint_sample + action
+
+    def action_for(self, target: np.ndarray) -> np.ndarray:
+        """The action ``[4]`` that commands absolute joint targets ``target`` now."""
+        target = np.asarray(target, dtype=np.float64)
+        return target.copy() if self.config.control == "absolute" else target - self._joint_sample
 
     # -- readings -------------------------------------------------------------------------
 

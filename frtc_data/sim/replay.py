@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
 from frtc_data.sim.env import SimConfig, SimEnv
+from frtc_data.sim.scenes import scene_for_robot_type
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -71,6 +72,17 @@ class EpisodeReplay:
         }
 
 
+def dataset_control(root: Path) -> str:
+    """How the dataset's actions command the arm, from ``robot_type`` in ``meta/info.json``.
+
+    ``frtc_sim_push_relative`` (``--preset frtc-sim-relative``) is ``relative``; anything else
+    replays as absolute joint targets.
+    """
+    info = json.loads((root / "meta" / "info.json").read_text())
+    variant = scene_for_robot_type(str(info.get("robot_type", "")))
+    return variant.control if variant is not None else "absolute"
+
+
 def dataset_fps(root: Path) -> int:
     """The dataset's fps from ``meta/info.json``."""
     info_path = root / "meta" / "info.json"
@@ -81,7 +93,7 @@ def dataset_fps(root: Path) -> int:
     if INITIAL_STATE_KEY not in features:
         raise FrtcUserError(
             f"{root} has no '{INITIAL_STATE_KEY}' feature: replay needs datasets converted from "
-            "frtc-data record-sim recordings with --preset frtc-sim"
+            "frtc-data record-sim recordings with --preset frtc-sim (or frtc-sim-relative)"
         )
     for key in (STATE_KEY, ACTION_KEY):
         shape = features.get(key, {}).get("shape")
@@ -172,19 +184,20 @@ def replay_dataset(
     ``workers`` > 1 splits the episodes over that many processes.
     """
     fps = dataset_fps(root)
+    config = SimConfig(fps=fps, render=False, control=dataset_control(root))
     data = load_episodes(root, episodes)
     if workers <= 1 or len(data) < 2:
-        return _replay_all(fps, data)
+        return _replay_all(config, data)
     parts = [data[i::workers] for i in range(min(workers, len(data)))]
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=len(parts), mp_context=context) as pool:
-        done = [r for part in pool.map(_replay_all, [fps] * len(parts), parts) for r in part]
+        done = [r for part in pool.map(_replay_all, [config] * len(parts), parts) for r in part]
     order = {episode.index: i for i, episode in enumerate(data)}
     return sorted(done, key=lambda r: order[r.index])
 
 
-def _replay_all(fps: int, data: list[EpisodeData]) -> list[EpisodeReplay]:
-    with SimEnv(SimConfig(fps=fps, render=False)) as env:
+def _replay_all(config: SimConfig, data: list[EpisodeData]) -> list[EpisodeReplay]:
+    with SimEnv(config) as env:
         return [replay_episode(env, episode) for episode in data]
 
 

@@ -88,7 +88,7 @@ def teleop_rollout(
     end, success_step = max_steps, None
     step = 0
     while step < end:
-        obs = env.step(command, on_joint_sample=sample)
+        obs = env.step(env.action_for(command), on_joint_sample=sample)
         step += 1
         if on_tick is not None:
             on_tick(obs)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv
+from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.async_exec.loop import LoopConfig, run_episode
 from frtc_train.async_exec.metrics import aggregate, episode_summary
@@ -53,6 +53,7 @@ class ValidationSettings:
     measure_errors: bool = True  # latent/state error against the oracle for predicting modes
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
+    scene: str = "push"  # built-in scene (frtc_data.sim.scenes): how actions command the arm
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
@@ -78,6 +79,7 @@ class Validator:
         sim = SimConfig(
             image_size=(int(settings.image_size[0]), int(settings.image_size[1])),
             jpeg_quality=settings.jpeg_quality, render=False,
+            control=scene_variant(settings.scene).control,
         )  # fmt: skip
         self.env = SimEnv(sim)
         self.oracle: Oracle | None = None

@@ -181,7 +181,8 @@ def run_episode(
 def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> None:
     """Observe, hold ``d`` steps (stall), execute ``A[0:K]``; repeat."""
     d, k = config.delay, config.execute
-    hold = episode.obs.state.copy()
+    sim = episode.env.config
+    hold = sim.hold_action(episode.obs.state)
     empty = np.zeros((0, hold.shape[0]))
     while not episode.done:
         plan = infer(empty)
@@ -194,13 +195,14 @@ def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> None:
             if episode.done:
                 return
             episode.act(action, new_segment=j == 0)
-            hold = action
+            hold = sim.hold_action(episode.obs.state, last=action)
 
 
 def _run_async(episode: _Episode, infer: _Inference, config: LoopConfig, ensemble: bool) -> None:
     """Capture ``d`` actions before the window ends, switch chunks at the window's end."""
     d, k = config.delay, config.execute
-    current = np.repeat(episode.obs.state[None].astype(np.float64), k, axis=0)  # holds
+    hold = episode.env.config.hold_action(episode.obs.state)
+    current = np.repeat(hold[None], k, axis=0)  # the first chunk's committed actions: holds
     pos, upcoming = k - d, None
     received: list[tuple[int, np.ndarray]] = []  # (handoff step, execution-aligned chunk)
     while not episode.done:

@@ -41,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--jpeg-quality", type=int, default=90,
         help="observe through a JPEG round trip like the recordings (90; 0: raw frames)",
     )  # fmt: skip
+    parser.add_argument(
+        "--scene", default=None,
+        help="built-in scene: push, push-relative (default: the policy's training scene)",
+    )  # fmt: skip
     parser.add_argument("--report", type=Path, default=None, help="write per-episode JSON here")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 
@@ -67,16 +71,18 @@ def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
     return [o.to_dict() for o in outcomes]
 
 
-def _settings(args: argparse.Namespace, frame_size: list[int] | None) -> dict[str, Any]:
+def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     from frtc_data.errors import FrtcUserError
-    from frtc_train.rollout import RolloutConfig
+    from frtc_train.rollout import RolloutConfig, resolve_scene
 
+    frame_size = getattr(policy, "frame_size", None)
     if args.episodes < 1 or args.workers < 1:
         raise FrtcUserError("--episodes and --workers must be at least 1")
     rollout = RolloutConfig(execute=args.execute, delay=args.delay, max_seconds=args.max_seconds)
     size = tuple(args.size or frame_size or (96, 96))
     quality = args.jpeg_quality or None
-    sim = {"image_size": size, "jpeg_quality": quality}
+    control = resolve_scene(policy, args.scene).control
+    sim = {"image_size": size, "jpeg_quality": quality, "control": control}
     return {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout), "sim": sim}
 
 
@@ -86,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
     _init_worker(args.backend, str(args.checkpoint), {})
     policy = _WORKER["policy"]
-    settings = _settings(args, getattr(policy, "frame_size", None))
+    settings = _settings(args, policy)
     _WORKER["settings"] = settings
     started = time.perf_counter()
     shards = [list(range(args.episodes))[w :: args.workers] for w in range(args.workers)]

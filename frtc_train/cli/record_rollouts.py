@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),
         help="camera size (64 64: the demo policy's frames)",
     )  # fmt: skip
+    parser.add_argument(
+        "--scene", default=None,
+        help="built-in scene: push, push-relative (default: the policy's training scene)",
+    )  # fmt: skip
     parser.add_argument("--format", default="mcap", help="recording format (mcap)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
     parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
@@ -46,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
-        image_size=(args.size[0], args.size[1]), fmt=args.format, workers=args.workers,
+        image_size=(args.size[0], args.size[1]), scene=args.scene, fmt=args.format,
+        workers=args.workers,
         overwrite=args.overwrite, progress=not args.quiet,
     )  # fmt: skip
     wins = sum(r.success for r in records)

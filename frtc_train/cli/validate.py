@@ -98,6 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip the oracle look-ahead that measures latent/state errors",
     )
+    parser.add_argument(
+        "--scene", default=None,
+        help="built-in scene: push, push-relative (default: the policy's training scene)",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -170,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
     from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
     from frtc_train.async_exec.report import write_outputs
+    from frtc_train.rollout import resolve_scene
 
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
     adapter_dir, run_dir = resolve_adapter(args.checkpoint)
@@ -192,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
+    settings.scene = resolve_scene(models[0], args.scene).name
     started = time.perf_counter()
     results = run_validation(
         settings, workers=args.workers, models=models if args.workers == 1 else None,

@@ -46,6 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="STAGE",
         help=f"run these stages again even if finished ({', '.join(STAGE_NAMES)})",
     )
+    parser.add_argument(
+        "--scene", default=None,
+        help="push-relative (default: FutureRTC's regime) or push (absolute targets, the "
+        "quasi-static control case)",
+    )  # fmt: skip
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (auto)")
     parser.add_argument("--quiet", action="store_true", help="no per-stage progress bars")
     parser.add_argument("--plan", action="store_true", help="show what would run, run nothing")
@@ -57,19 +62,25 @@ def run(args: argparse.Namespace) -> int:
     """Build the stages for the chosen size, run them, print the summary."""
     from frtc_train.demo.pipeline import run_pipeline
     from frtc_train.demo.reuse import plan
+    from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, get_demo_scene
     from frtc_train.demo.sizes import get_size
     from frtc_train.demo.stages import build_stages
     from frtc_train.demo.summary import format_summary, write_summary
 
     size = get_size("quick" if args.quick else "full")
-    root: Path = (args.output or DEFAULT_OUTPUT[size.name]).absolute()
-    stages = build_stages(size, root, device=args.device, quiet=args.quiet)
+    scene = args.scene or DEFAULT_DEMO_SCENE
+    get_demo_scene(scene)
+    default = DEFAULT_OUTPUT[size.name]
+    if scene != DEFAULT_DEMO_SCENE:
+        default = default.with_name(f"{default.name}-{scene}")
+    root: Path = (args.output or default).absolute()
+    stages = build_stages(size, root, device=args.device, quiet=args.quiet, scene=scene)
     if args.plan:
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
-    _claim(root, size.name)
-    print(f"frtc demo ({size.name} size) in {root}", flush=True)
+    _claim(root, f"{size.name} {scene}")
+    print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
     results = run_pipeline(stages, root, rerun=args.rerun)
     print(format_summary(root, write_summary(root, size.name, results)))
     return 0

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from frtc_data.errors import FrtcUserError
+from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, DemoScene, get_demo_scene
 from frtc_train.demo.sizes import DemoSize
 from frtc_train.demo.stage import Stage
 
@@ -75,23 +76,29 @@ class DemoPaths:
 
 
 def build_stages(
-    size: DemoSize, root: Path, *, device: str = "auto", quiet: bool = False
+    size: DemoSize,
+    root: Path,
+    *,
+    device: str = "auto",
+    quiet: bool = False,
+    scene: str = DEFAULT_DEMO_SCENE,
 ) -> list[Stage]:
     """record -> convert -> policy -> cache -> adapter -> ablation -> validate under ``root``."""
-    p = DemoPaths(root)
+    p, s = DemoPaths(root), get_demo_scene(scene)
     return [
-        _record(size, p, quiet),
-        _convert(size, p, quiet),
-        _policy(size, p, device, quiet),
+        _record(size, s, p, quiet),
+        _convert(size, s, p, quiet),
+        _policy(size, s, p, device, quiet),
         _cache(p, device, quiet),
-        _adapter(size, p, device, quiet),
-        _adapter(size, p, device, quiet, ablation=True),
-        _validate(size, p, quiet),
+        _adapter(size, s, p, device, quiet),
+        _adapter(size, s, p, device, quiet, ablation=True),
+        _validate(size, s, p, quiet),
     ]
 
 
-def _record(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
-    argv = ["record-sim", "--episodes", str(size.episodes), "--output", str(p.recordings)]
+def _record(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
+    argv = ["record-sim", "--scene", scene.name, "--episodes", str(size.episodes)]
+    argv += ["--output", str(p.recordings)]
     argv += ["--size", *map(str, size.image_size), "--seed", str(RECORD_SEED)]
     argv += ["--workers", str(size.workers), "--overwrite"]
     return Stage(
@@ -102,8 +109,9 @@ def _record(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
     )  # fmt: skip
 
 
-def _convert(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
-    tail = ["--preset", "frtc-sim", "--output", str(p.dataset), "--report", str(p.convert_report)]
+def _convert(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
+    tail = ["--preset", scene.variant.preset, "--output", str(p.dataset)]
+    tail += ["--report", str(p.convert_report)]
     tail += ["--workers", str(size.workers)]
 
     def run() -> int:
@@ -124,10 +132,10 @@ def _convert(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
     )  # fmt: skip
 
 
-def _policy(size: DemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
+def _policy(size: DemoSize, scene: DemoScene, p: DemoPaths, device: str, quiet: bool) -> Stage:
     recipe = _recipe(POLICY_RECIPE)
     argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
-    argv += [f"device={device}", *size.policy]
+    argv += [f"device={device}", *scene.policy, *size.policy]
     return Stage(
         name="policy", title="train the demo policy",
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
@@ -153,13 +161,19 @@ def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
 
 
 def _adapter(
-    size: DemoSize, p: DemoPaths, device: str, quiet: bool, ablation: bool = False
+    size: DemoSize,
+    scene: DemoScene,
+    p: DemoPaths,
+    device: str,
+    quiet: bool,
+    ablation: bool = False,
 ) -> Stage:
     """The adapter (``ablation``: the same recipe with ``loss.policy=0``, the +OPM row)."""
     recipe = _recipe(ADAPTER_RECIPE)
     out = p.ablation if ablation else p.adapter
     argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
-    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *size.adapter]
+    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}"]
+    argv += [*scene.adapter, *size.adapter]
     argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
     argv += ["loss.policy=0"] if ablation else []
     title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
@@ -174,8 +188,9 @@ def _adapter(
     )  # fmt: skip
 
 
-def _validate(size: DemoSize, p: DemoPaths, quiet: bool) -> Stage:
+def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
     argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
+    argv += ["--scene", scene.name]
     argv += ["--compare", f"{ABLATION_LABEL}={p.ablation}"]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
     return Stage(

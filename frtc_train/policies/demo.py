@@ -69,6 +69,7 @@ class DemoPolicyConfig:
     aux_dim: int = 0  # training-only auxiliary targets predicted from the context (0: none)
     num_steps: int = 10  # default Euler steps of sample()
     frame_size: list[int] | None = None  # [H, W] of the training frames (closed-loop rendering)
+    robot_type: str | None = None  # the training dataset's robot_type (which built-in scene)
 
     def __post_init__(self) -> None:
         sizes = ("state_dim", "action_dim", "chunk_size", "keypoints", "pooled", "context")
@@ -313,6 +314,7 @@ class DemoPolicy:
         self.state_dim = net.config.state_dim
         self.num_steps = net.config.num_steps
         self.frame_size = net.config.frame_size
+        self.robot_type = net.config.robot_type
 
     @property
     def device(self) -> torch.device:

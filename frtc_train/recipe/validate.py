@@ -30,6 +30,7 @@ class ValidateConfig:
     seed: int = 12345  # scene seed (every mode sees the same initial states)
     max_seconds: float = 15.0  # episode time-out, simulated seconds
     output: str | None = None  # results folder; None: <output_dir>/validation
+    scene: str | None = None  # built-in scene; None: the policy's training scene
 
     def __post_init__(self) -> None:
         if not self.delays or any(d < 0 for d in self.delays):
@@ -59,6 +60,8 @@ def validate_argv(
         argv += ["--modes", *config.modes]
     if config.analysis:
         argv += ["--analysis", config.analysis]
+    if config.scene:
+        argv += ["--scene", config.scene]
     for label, folder in config.compare.items():
         argv += ["--compare", f"{label}={folder}"]
     if backend:

@@ -1,0 +1,44 @@
+"""The demo's scenes: which built-in scene it records, and what that changes in the recipes.
+
+``push-relative`` (the default) is the scene in FutureRTC's regime: relative joint actions, so a
+chunk planned from a stale observation replays motion that already happened. ``push`` is the
+control case with absolute targets, where stale observations barely hurt (``docs/demo.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from frtc_data.sim.scenes import SceneVariant, scene_variant
+
+
+@dataclass(frozen=True)
+class DemoScene:
+    """A built-in scene and the recipe overrides it needs (on top of the size's)."""
+
+    variant: SceneVariant
+    policy: list[str] = field(default_factory=list)  # demo_policy.yaml overrides
+    adapter: list[str] = field(default_factory=list)  # demo_adapter.yaml overrides
+
+    @property
+    def name(self) -> str:
+        return self.variant.name
+
+
+DEMO_SCENES = {
+    "push": DemoScene(scene_variant("push")),
+    "push-relative": DemoScene(
+        scene_variant("push-relative"),
+        # the actions already are relative to the joints: the policy models them as they are
+        policy=["model.relative=false"],
+        # the committed actions are joint increments: roll the state forward by their sum
+        adapter=["adapter.rollforward.mode=delta"],
+    ),
+}  # fmt: skip
+DEFAULT_DEMO_SCENE = "push-relative"
+
+
+def get_demo_scene(name: str) -> DemoScene:
+    """The demo scene called ``name`` (an unknown one says the nearest)."""
+    scene_variant(name)  # the error names the built-in scenes
+    return DEMO_SCENES[name]
