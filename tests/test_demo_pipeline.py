@@ -206,6 +206,18 @@ def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
     assert headline({"rows": rows}) == "success at d = 8 over 4 episodes: sync 75 %, futurertc 50 %"
 
 
+def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Path) -> None:
+    from frtc_train.demo.summary import format_summary
+
+    assert "--videos 1" in build_stages(QUICK, tmp_path)[6].command
+    assert "--videos 3" in build_stages(FULL, tmp_path)[6].command
+    (tmp_path / "validation").mkdir()
+    results = {"rows": [], "videos": ["videos/state_0_d4.mp4"]}
+    (tmp_path / "validation" / "results.json").write_text(json.dumps(results))
+    text = format_summary(tmp_path, {"stages": [], "total_seconds": 0.0, "plots": []})
+    assert f"  {tmp_path / 'validation' / 'videos' / 'state_0_d4.mp4'}" in text.splitlines()
+
+
 def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) -> None:
     assert demo_main(["--quick", "--output", str(tmp_path / "d"), "--plan"]) == 0
     lines = capsys.readouterr().out.splitlines()

@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from validation_factory import write_models
@@ -203,6 +204,7 @@ def test_recipe_validate_section_is_skipped_before_the_last_step(models, tmp_pat
         (SECTION, "set policy.backend and policy.checkpoint"),
         (["validate.episodes=0", *POLICY], "validate.episodes"),
         (["validate.analysis=misalign", *POLICY], "analysis"),
+        (["validate.videos=-1", *POLICY], "validate.videos must be >= 0"),
         (["validate.delayz=[2]"], "did you mean 'validate.delays'"),
     ],
 )
@@ -212,6 +214,18 @@ def test_recipe_validate_section_errors_name_the_key(overrides, message):
     with pytest.raises(RecipeError, match="validate") as err:
         load_recipe(DEBUG_RECIPE, overrides)
     assert message in str(err.value)
+
+
+def test_recipe_validate_section_passes_videos_on():
+    from frtc_train.recipe import load_recipe
+    from frtc_train.recipe.validate import validate_argv
+
+    section = load_recipe(DEBUG_RECIPE, [*SECTION, *POLICY, "validate.videos=2"]).task.validate
+    argv = validate_argv(section, "run", "demo", "x")
+    assert argv[argv.index("--videos") + 1] == "2"
+    assert "--videos" not in validate_argv(
+        load_recipe(DEBUG_RECIPE, POLICY + SECTION).task.validate, "run", None, None
+    )
 
 
 def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
@@ -224,3 +238,80 @@ def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
           "ci95_high": 0.07}]  # fmt: skip
     plot_success({"rows": rows}, tmp_path / "s.png")
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+VIDEO_MODES = ["sync", "futurertc", "oracle"]
+
+
+def _decode(path: Path) -> list:
+    import av
+
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+
+
+def test_videos_put_the_modes_side_by_side_and_leave_the_rows_alone(models, tmp_path, capsys):
+    from frtc_train.async_exec.videos import TILE
+
+    policy, adapter = models
+    common = [str(adapter), "--policy", str(policy), "--delays", "1", "3", "--episodes", "2",
+              "--modes", "stale", *VIDEO_MODES, "--max-seconds", "0.6", "--execute", "4",
+              "--no-errors", "--quiet"]  # fmt: skip
+    plain, filmed = tmp_path / "plain", tmp_path / "filmed"
+    assert _validate(*common, "--output", str(plain)) == 0
+    capsys.readouterr()
+    assert _validate(*common, "--output", str(filmed), "--videos", "1") == 0
+    without = json.loads((plain / "results.json").read_text())
+    results = json.loads((filmed / "results.json").read_text())
+    assert results["rows"] == without["rows"] and results["episodes"] == without["episodes"]
+    assert without["videos"] == [] and results["videos"] == ["videos/state_0_d3.mp4"]
+    assert f"videos: {filmed / 'videos' / 'state_0_d3.mp4'}" in capsys.readouterr().out
+    steps = [e["steps"] for e in results["episodes"] if e["delay"] == 3 and e["index"] == 0
+             and e["mode"] in VIDEO_MODES]  # fmt: skip
+    assert len(steps) == len(VIDEO_MODES)  # stale is validated but not a video mode
+    frames = _decode(filmed / "videos" / "state_0_d3.mp4")
+    assert len(frames) == max(steps) + 1  # the first frame, then one per control step
+    assert frames[0].shape[1] == len(VIDEO_MODES) * TILE
+    assert frames[0].std() > 10  # the scene, not a blank canvas
+    assert not (filmed / "videos" / "state_1_d3.mp4").exists()
+
+
+def test_compose_holds_the_last_frame_and_labels_the_outcome_once_known():
+    from frtc_train.async_exec.videos import HEADER, LABEL, Clip, compose
+
+    def frames(n: int, value: int) -> list:
+        return [np.full((8, 8, 3), value + 10 * k, np.uint8) for k in range(n)]
+
+    clips = [Clip("a", frames(3, 0), 2, 30.0), Clip("b", frames(5, 100), None, 30.0)]
+    out = list(compose(clips, "d = 2", tile=16))
+    assert len(out) == 5 and out[0].shape == (HEADER + LABEL + 16, 32, 3)
+    tile_a = [f[HEADER + LABEL :, :16] for f in out]
+    assert np.all(tile_a[2] == 20) and np.all(tile_a[4] == 20)  # held after its last frame
+    assert np.all(out[4][HEADER + LABEL :, 17:] == 140)  # column 16 is the seam
+    label_a = [f[HEADER + LABEL // 2 : HEADER + LABEL, :16] for f in out]
+    assert np.array_equal(label_a[0], label_a[1]) and not np.array_equal(label_a[1], label_a[2])
+    assert clips[0].outcome == "success 0.1 s" and clips[1].outcome == "fail"
+
+
+def test_videos_need_a_validated_video_mode(models, tmp_path, capsys):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), "--delays", "1", "--modes", "stale",
+            "--videos", "1", "--output", str(tmp_path), *FAST]  # fmt: skip
+    assert _validate(*argv) == 2
+    assert "none of the video modes" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_videos_from_workers_match_one_process(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--modes", "sync",
+                "futurertc", "--videos", "1", "--workers", workers, "--output", str(out),
+                *FAST]  # fmt: skip
+        assert _validate(*argv) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"] and outs[0]["videos"] == outs[1]["videos"]
+    one, two = (_decode(tmp_path / w / "videos" / "state_0_d2.mp4") for w in ("1", "2"))
+    assert len(one) == len(two) and all(np.array_equal(a, b) for a, b in zip(one, two, strict=True))

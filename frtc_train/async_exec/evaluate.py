@@ -4,6 +4,10 @@ Every (mode, delay) runs the same episodes: episode ``i`` starts from the scene 
 ``evaluation_scene(seed, i)`` and its runtime's flow noise is seeded with
 ``evaluation_scene(seed + 1, i)`` (as ``frtc-train evaluate-policy`` does), so modes differ
 only in what they condition on and execute.
+
+With ``videos`` set, the episodes that go into the side-by-side videos (see
+:mod:`frtc_train.async_exec.videos`) also render their scene camera at every step, in whichever
+process runs them; rendering leaves the simulation as it is, so their rows do not change.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
@@ -24,6 +30,7 @@ from frtc_train.async_exec.loop import LoopConfig, run_episode
 from frtc_train.async_exec.metrics import aggregate, episode_summary
 from frtc_train.async_exec.modes import ExecMode, resolve_modes
 from frtc_train.async_exec.oracle import Oracle
+from frtc_train.async_exec.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.rollout import evaluation_scene, sim_camera
 from frtc_train.runtime import FutureRTCRuntime
@@ -54,6 +61,8 @@ class ValidationSettings:
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     scene: str = "push"  # built-in scene (frtc_data.sim.scenes): how actions command the arm
+    videos: int = 0  # side-by-side videos of the first N initial states at the largest delay
+    video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
@@ -64,6 +73,24 @@ class ValidationSettings:
                 f"delay {bad[0]} is outside 0..K={self.execute}: the next chunk must be requested "
                 "within the current window (raise --execute or lower --delays)"
             )
+        if self.videos < 0:
+            raise FrtcUserError(f"--videos must be >= 0, got {self.videos}")
+        if self.videos and not self.shown_modes():
+            raise FrtcUserError(
+                f"--videos: none of the video modes ({' '.join(self.video_modes)}) is validated; "
+                "pass --video-modes with some of --modes"
+            )
+
+    def shown_modes(self) -> list[str]:
+        """The video modes that are validated, in the order of ``video_modes``."""
+        return [m for m in self.video_modes if m in self.modes]
+
+    def video_tasks(self) -> list[Task]:
+        """The episodes that go into videos: the first ``videos`` initial states of every shown
+        mode at the largest delay."""
+        d = max(self.delays)
+        states = range(min(self.videos, self.episodes))
+        return [(m, d, i) for m in self.shown_modes() for i in states]
 
 
 class Validator:
@@ -99,8 +126,10 @@ class Validator:
             steps=s.steps, rtc_beta=s.rtc_beta, rollforward=rollforward,
         )  # fmt: skip
 
-    def run(self, mode_name: str, delay: int, index: int) -> dict[str, Any]:
-        """One episode's summary row."""
+    def run(
+        self, mode_name: str, delay: int, index: int, frames: list[np.ndarray] | None = None
+    ) -> dict[str, Any]:
+        """One episode's summary row; ``frames`` collects its scene camera at every step."""
         s, mode = self.settings, self.modes[mode_name]
         first = self.env.reset(seed=evaluation_scene(s.seed, index))
         max_steps = math.ceil(s.max_seconds * self.env.config.fps)
@@ -113,6 +142,7 @@ class Validator:
         trace = run_episode(
             self.env, first, self.runtime(mode, delay), mode, loop, index=index,
             noise_seed=evaluation_scene(s.seed + 1, index), oracle=self.oracle,
+            on_step=None if frames is None else recorder(frames),
         )  # fmt: skip
         return episode_summary(trace, self.env.config.fps, s.window)
 
@@ -157,8 +187,9 @@ def _init_worker(settings: dict[str, Any]) -> None:
     _WORKER["validator"] = Validator(*load_models(config), config)
 
 
-def _run_task(task: tuple[str, int, int]) -> dict[str, Any]:
-    return _WORKER["validator"].run(*task)
+def _run_task(task: Task, record: bool) -> tuple[dict[str, Any], list[np.ndarray] | None]:
+    frames: list[np.ndarray] | None = [] if record else None
+    return _WORKER["validator"].run(*task, frames=frames), frames
 
 
 def run_validation(
@@ -167,10 +198,12 @@ def run_validation(
     workers: int = 1,
     models: tuple[FrozenPolicy, Adapters] | None = None,
     progress: Progress | None = None,
+    clips: Clips | None = None,
 ) -> dict[str, Any]:
     """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes"}``.
 
     ``models`` reuses an already loaded policy and adapter in this process (``workers == 1``).
+    ``clips``, when given, receives the frames of ``settings.video_tasks()``.
     """
     if workers < 1:
         raise FrtcUserError(f"--workers must be >= 1, got {workers}")
@@ -179,15 +212,19 @@ def run_validation(
     tasks = [
         (m, d, i) for m in settings.modes for d in settings.delays for i in range(settings.episodes)
     ]
+    recorded = set(settings.video_tasks()) if clips is not None else set()
     episodes: list[dict[str, Any]] = []
     try:
         if workers == 1:
             for n, task in enumerate(tasks, 1):
-                episodes.append(validator.run(*task))
+                frames: list[np.ndarray] | None = [] if task in recorded else None
+                episodes.append(validator.run(*task, frames=frames))
+                if frames is not None and clips is not None:
+                    clips[task] = frames
                 if progress is not None:
                     progress(n, len(tasks))
         else:
-            episodes = _run_pool(settings, tasks, workers, progress)
+            episodes = _run_pool(settings, tasks, workers, progress, recorded, clips)
     finally:
         validator.close()
     return summarize(settings, episodes)
@@ -195,18 +232,23 @@ def run_validation(
 
 def _run_pool(
     settings: ValidationSettings,
-    tasks: list[tuple[str, int, int]],
+    tasks: list[Task],
     workers: int,
     progress: Progress | None,
+    recorded: set[Task],
+    clips: Clips | None,
 ) -> list[dict[str, Any]]:
     context = multiprocessing.get_context("spawn")
     out = []
     with ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(asdict(settings),)
     ) as pool:
-        futures = [pool.submit(_run_task, task) for task in tasks]
+        futures = {pool.submit(_run_task, task, task in recorded): task for task in tasks}
         for n, future in enumerate(as_completed(futures), 1):
-            out.append(future.result())
+            row, frames = future.result()
+            out.append(row)
+            if frames is not None and clips is not None:
+                clips[futures[future]] = frames
             if progress is not None:
                 progress(n, len(tasks))
     return out

@@ -19,6 +19,7 @@ is computed at step ``g`` from what is known at ``g`` and switched in at ``h``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,8 @@ from frtc_train.async_exec.modes import ExecMode
 from frtc_train.async_exec.oracle import Oracle
 from frtc_train.rollout import sim_camera
 from frtc_train.runtime import FutureRTCRuntime, Plan
+
+StepHook = Callable[[SimEnv], None]  # sees the env after reset and after every executed step
 
 
 @dataclass
@@ -82,10 +85,15 @@ class LoopConfig:
 class _Episode:
     """Steps the environment and records actions, states and segment starts."""
 
-    def __init__(self, env: SimEnv, first: Observation, trace: EpisodeTrace, max_steps: int):
+    def __init__(
+        self, env: SimEnv, first: Observation, trace: EpisodeTrace, max_steps: int,
+        on_step: StepHook | None = None,
+    ) -> None:  # fmt: skip
         self.env, self.trace, self.max_steps = env, trace, max_steps
-        self.obs = first
+        self.obs, self.on_step = first, on_step
         trace.states.append(first.state.copy())
+        if on_step is not None:
+            on_step(env)
 
     @property
     def step(self) -> int:
@@ -103,6 +111,8 @@ class _Episode:
         self.trace.states.append(self.obs.state.copy())
         if self.obs.success and not self.trace.success:
             self.trace.success, self.trace.success_step = True, self.step
+        if self.on_step is not None:
+            self.on_step(self.env)
 
 
 class _Inference:
@@ -164,10 +174,15 @@ def run_episode(
     index: int = 0,
     noise_seed: int = 0,
     oracle: Oracle | None = None,
+    on_step: StepHook | None = None,
 ) -> EpisodeTrace:
-    """Run one episode of ``mode`` from ``first`` (what ``env.reset`` just returned)."""
+    """Run one episode of ``mode`` from ``first`` (what ``env.reset`` just returned).
+
+    ``on_step(env)`` runs once before the first step and after every executed step (``T + 1``
+    calls), e.g. to render frames for a video; it must leave the simulation as it is.
+    """
     trace = EpisodeTrace(index=index, mode=mode.name, delay=config.delay)
-    episode = _Episode(env, first, trace, config.max_steps)
+    episode = _Episode(env, first, trace, config.max_steps, on_step)
     runtime.reset(policy_images(runtime.policy.cameras, env.render()), seed=noise_seed)
     infer = _Inference(episode, runtime, mode, config, oracle)
     if mode.stall:

@@ -5,6 +5,8 @@ Wilson interval, steps and time to success, boundary/inside kinematics, oracle e
 boundary profile) and one light row per episode. ``results.csv`` is the rows without the
 profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
 ``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
+With recorded clips, ``videos/state_<i>_d<d>.mp4`` (:mod:`frtc_train.async_exec.videos`), listed
+in ``results.json`` under ``videos`` relative to the folder.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from frtc_train.async_exec.metrics import ORDERS
+from frtc_train.async_exec.videos import VIDEO_DIR, Clips, write_videos
 
 CSV_FIELDS = [
     "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
@@ -26,9 +29,16 @@ CSV_FIELDS = [
 MISALIGNMENT_PREFIXES = ("stale_obs/", "true_obs/")
 
 
-def write_outputs(results: dict[str, Any], folder: Path) -> dict[str, Path]:
-    """Write every output into ``folder``; return name -> path."""
+def write_outputs(
+    results: dict[str, Any], folder: Path, clips: Clips | None = None
+) -> dict[str, Path]:
+    """Write every output into ``folder`` (and the videos of ``clips``); return name -> path.
+
+    Sets ``results["videos"]``: the video files relative to ``folder``.
+    """
     folder.mkdir(parents=True, exist_ok=True)
+    videos = write_videos(clips, results, folder / VIDEO_DIR) if clips else []
+    results["videos"] = [str(p.relative_to(folder)) for p in videos]
     paths = {
         "json": folder / "results.json", "csv": folder / "results.csv",
         "markdown": folder / "results.md", "success_plot": folder / "success_vs_delay.png",

@@ -22,6 +22,7 @@ RECIPE_FILE = "recipe.yaml"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """CHECKPOINT, delays, episodes, modes, workers, policy, output and loop options."""
     from frtc_train.async_exec.modes import MODES
+    from frtc_train.async_exec.videos import DEFAULT_VIDEO_MODES
 
     parser.add_argument(
         "checkpoint",
@@ -102,6 +103,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scene", default=None,
         help="built-in scene: push, push-relative (default: the policy's training scene)",
     )  # fmt: skip
+    parser.add_argument(
+        "--videos", type=int, default=0, metavar="N",
+        help="side-by-side videos of the first N initial states at the largest delay (0: none)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--video-modes", nargs="+", default=list(DEFAULT_VIDEO_MODES), metavar="MODE",
+        help=f"the modes in the videos, those validated ({' '.join(DEFAULT_VIDEO_MODES)})",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
@@ -174,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
     from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
     from frtc_train.async_exec.report import write_outputs
+    from frtc_train.async_exec.videos import Clips
     from frtc_train.rollout import resolve_scene
 
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
@@ -187,25 +197,30 @@ def run(args: argparse.Namespace) -> int:
     if args.analysis == "misalignment":
         modes += [m for m in misalignment_modes() if m not in modes]
     resolve_modes(modes, tuple(compare))
+    resolve_modes(args.video_modes, tuple(compare))
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=str(adapter_dir),
         modes=modes, delays=list(args.delays), episodes=args.episodes, execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
-        measure_errors=not args.no_errors, compare=compare,
+        measure_errors=not args.no_errors, compare=compare, videos=args.videos,
+        video_modes=list(args.video_modes),
     )  # fmt: skip
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
     settings.scene = resolve_scene(models[0], args.scene).name
     started = time.perf_counter()
+    clips: Clips = {}
     results = run_validation(
         settings, workers=args.workers, models=models if args.workers == 1 else None,
-        progress=_progress(args.quiet),
+        progress=_progress(args.quiet), clips=clips,
     )  # fmt: skip
     results["wall_s"] = time.perf_counter() - started
     output = args.output or adapter_dir.parent / "validation"
-    paths = write_outputs(results, output)
+    paths = write_outputs(results, output, clips)
     print(paths["markdown"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")
+    if results["videos"]:
+        print("videos: " + ", ".join(str(output / v) for v in results["videos"]))
     return 0

@@ -24,6 +24,7 @@ class DemoSize:
     policy: list[str] = field(default_factory=list)  # demo_policy.yaml overrides
     adapter: list[str] = field(default_factory=list)  # demo_adapter.yaml overrides
     validate: list[str] = field(default_factory=list)  # frtc-train validate options
+    videos: int = 0  # validate --videos: side-by-side mode videos of the first N initial states
 
 
 FULL = DemoSize(
@@ -34,6 +35,7 @@ FULL = DemoSize(
     policy=[],  # recipes/demo_policy.yaml as shipped (10k steps)
     adapter=["train.steps=1500", "train.num_workers=0"],
     validate=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
+    videos=3,
 )
 
 # Toy size: every stage runs, on 8 short episodes, in a few minutes on 2 busy cores. Chunk size
@@ -61,6 +63,7 @@ QUICK = DemoSize(
     validate=[
         "--delays", "2", "4", "--episodes", "2", "--execute", "4", "--max-seconds", "3",
     ],
+    videos=1,
 )  # fmt: skip
 
 SIZES = {size.name: size for size in (FULL, QUICK)}

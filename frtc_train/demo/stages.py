@@ -193,6 +193,7 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
     argv += ["--scene", scene.name]
     argv += ["--compare", f"{ABLATION_LABEL}={p.ablation}"]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
+    argv += ["--videos", str(size.videos)]
     return Stage(
         name="validate", title="validate asynchronous execution in MuJoCo",
         run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),

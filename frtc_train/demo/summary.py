@@ -73,14 +73,19 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
     if table.is_file():
         lines += ["", table.read_text().rstrip()]
     results = p.validation / "results.json"
+    videos: list[str] = []
     if results.is_file():
-        rows = json.loads(results.read_text()).get("rows", [])
+        loaded = json.loads(results.read_text())
+        rows, videos = loaded.get("rows", []), loaded.get("videos", [])
         lines += ["", headline({"rows": rows})]
         checks = check_targets(rows)
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]
     lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"]]
+    if videos:
+        lines += ["videos (the modes side by side):"]
+        lines += [f"  {p.validation / video}" for video in videos]
     lines += [
         f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}",
         f"notebooks: FRTC_DEMO_DIR={root} jupyter lab notebooks/  ({', '.join(NOTEBOOKS)})",

@@ -31,10 +31,13 @@ class ValidateConfig:
     max_seconds: float = 15.0  # episode time-out, simulated seconds
     output: str | None = None  # results folder; None: <output_dir>/validation
     scene: str | None = None  # built-in scene; None: the policy's training scene
+    videos: int = 0  # side-by-side mode videos of the first N initial states (largest delay)
 
     def __post_init__(self) -> None:
         if not self.delays or any(d < 0 for d in self.delays):
             raise MappingError(f"validate.delays must be delays >= 0, got {self.delays}")
+        if self.videos < 0:
+            raise MappingError(f"validate.videos must be >= 0, got {self.videos}")
         for name in ("episodes", "workers", "execute"):
             if getattr(self, name) < 1:
                 raise MappingError(f"validate.{name} must be >= 1, got {getattr(self, name)}")
@@ -62,6 +65,8 @@ def validate_argv(
         argv += ["--analysis", config.analysis]
     if config.scene:
         argv += ["--scene", config.scene]
+    if config.videos:
+        argv += ["--videos", str(config.videos)]
     for label, folder in config.compare.items():
         argv += ["--compare", f"{label}={folder}"]
     if backend:
