@@ -6,7 +6,10 @@ Modes, chosen by name (:func:`build_rollforward`):
     actions are absolute targets of mapped state dims: ``s~ = s[g]`` with the mapped dims
     replaced by the last committed action ``a[h-1]``.
 ``delta``
-    actions are increments of mapped state dims: ``s~ = s[g] + sum(a)`` on those dims.
+    actions are increments of mapped state dims: ``s~ = s[g] + gain * sum(a)`` on those dims.
+    ``gain`` (default 1) is a number or one per mapped dim; ``gain: auto`` fits it by least
+    squares on the training tuples (a relative joint target moves a lagging servo only part of
+    the way in one control period: frtc's push-relative arm moves 0.13-0.41 of it).
 ``delta_pose``
     end-effector position increments (summed), rotation increments (composed as rotations,
     in the world or the body frame) and an absolute gripper.
@@ -137,15 +140,60 @@ class AbsoluteRollForward(_Mapped):
 
 
 class DeltaRollForward(_Mapped):
-    """Mapped state dims add up the committed increments."""
+    """Mapped state dims add up the committed increments, times a per-dim ``gain``."""
 
     name = "delta"
 
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        state_dims: Sequence[int] | None = None,
+        action_dims: Sequence[int] | None = None,
+        gain: float | Sequence[float] = 1.0,
+    ) -> None:
+        super().__init__(state_dim, action_dim, state_dims, action_dims)
+        if isinstance(gain, str):
+            raise FrtcUserError(
+                f"rollforward delta: gain '{gain}' must be a number or a list of numbers here "
+                "('auto' is fitted when the adapter is built from a cache)"
+            )
+        gains = (
+            [float(gain)] * len(self.state_dims)
+            if isinstance(gain, int | float)
+            else list(map(float, gain))
+        )
+        if len(gains) != len(self.state_dims) or not all(g > 0 for g in gains):
+            raise FrtcUserError(
+                f"rollforward delta: gain needs one positive number per mapped dim "
+                f"({len(self.state_dims)}), got {gain!r}"
+            )
+        self.gain = gains
+
     def roll(self, state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         total = (actions[..., self.action_dims] * mask[..., None].to(actions.dtype)).sum(1)
+        gain = torch.tensor(self.gain, dtype=total.dtype, device=total.device)
         out = state.clone()
-        out[:, self.state_dims] = state[:, self.state_dims] + total.to(state.dtype)
+        out[:, self.state_dims] = state[:, self.state_dims] + (gain * total).to(state.dtype)
         return out
+
+    def options(self) -> dict[str, Any]:
+        return {**super().options(), "gain": self.gain}
+
+    def fit_gain(
+        self, s_g: torch.Tensor, s_h: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor
+    ) -> list[float]:
+        """Least-squares ``gain`` per mapped dim from tuples: ``[B, S], [B, S], [B, d, A],
+        [B, d]`` (``s_h - s_g ~ gain * sum(a)``)."""
+        total = (actions[..., self.action_dims] * mask[..., None].to(actions.dtype)).sum(1)
+        moved = (s_h - s_g)[:, self.state_dims].to(total.dtype)
+        power = (total * total).sum(0)
+        if bool((power <= 0).any()):
+            raise FrtcUserError(
+                "rollforward delta: gain auto needs committed actions that move every mapped "
+                "dim; give the gain explicitly"
+            )
+        return [float(g) for g in (moved * total).sum(0) / power]
 
 
 class DeltaPoseRollForward(RollForward):

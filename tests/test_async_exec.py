@@ -196,6 +196,7 @@ def test_kinematics_separate_boundary_jumps_from_smooth_motion():
     ramp = [np.full(4, 0.1 * t) for t in range(5)]
     jump = [np.full(4, 2.0 + 0.1 * t) for t in range(5)]
     trace.actions, trace.boundaries = ramp + jump, [0, 5]
+    trace.targets = trace.actions  # absolute control: the actions are the targets
     row = episode_summary(trace, fps=10.0, window=2)
     assert row["kinematics"]["velocity_boundary_n"] == 1
     inside = row["kinematics"]["velocity_inside_sum"] / row["kinematics"]["velocity_inside_n"]
@@ -229,3 +230,22 @@ def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
             ref.chunks,
         )
         assert ours["final_distance"] == ref.final_distance
+
+
+def test_relative_scene_kinematics_are_of_the_joint_targets_and_holds_are_zero():
+    """Under relative control the loop holds with zero actions and measures the targets."""
+    from frtc_data.sim import SimConfig, SimEnv
+    from frtc_train.async_exec.loop import LoopConfig, run_episode
+    from frtc_train.async_exec.modes import MODES
+    from frtc_train.runtime import FutureRTCRuntime
+
+    policy = tiny_policy(chunk_size=H)
+    with SimEnv(SimConfig(image_size=(32, 32), render=False, control="relative")) as env:
+        first = env.reset(seed=3)
+        runtime = FutureRTCRuntime(policy, None, execute=4, delay=2, mode="stale")
+        trace = run_episode(env, first, runtime, MODES["sync"], LoopConfig(delay=2, execute=4,
+                            max_steps=12), noise_seed=1)  # fmt: skip
+    actions, targets = trace.action_array(), trace.target_array()
+    assert not actions[:2].any()  # the first stall holds still: zero relative motion
+    states = np.asarray(trace.states[:-1], np.float32).astype(np.float64)
+    np.testing.assert_allclose(targets, states + actions.astype(np.float32), atol=1e-9)

@@ -268,25 +268,53 @@ def test_trainer_stages_use_one_single_threaded_rank_per_worker_on_a_cpu(tmp_pat
     assert (out / "model" / "adapter_config.json").is_file()
 
 
-def _row(mode: str, success: float, accel: float | None = None, delay: int = 8) -> dict:
-    return {"mode": mode, "delay": delay, "success_rate": success, "acceleration_boundary": accel}
+def _row(
+    mode: str, success: float, accel: float | None = None, delay: int = 8, time: float = 5.0
+) -> dict:
+    return {
+        "mode": mode, "delay": delay, "success_rate": success, "acceleration_boundary": accel,
+        "time_to_success_s": time,
+    }  # fmt: skip
 
 
 def test_target_checks_read_the_largest_delay() -> None:
     from frtc_train.demo.targets import check_targets, format_checks
 
     rows = [
-        _row("sync", 0.5, delay=2), _row("sync", 0.94, 50.0), _row("naive_async", 0.60, 400.0),
-        _row("stale", 0.70, 250.0),
+        _row("sync", 0.5, delay=2), _row("sync", 0.94, 50.0, time=6.0),
+        _row("naive_async", 0.60, 400.0), _row("stale", 0.70, 250.0),
         _row("scm", 0.78, 150.0), _row("futurertc[no_lpolicy]", 0.84, 120.0),
-        _row("futurertc", 0.90, 100.0), _row("oracle", 0.92, 110.0), _row("rtc", 0.5, 90.0),
+        _row("futurertc", 0.90, 100.0, time=4.0), _row("oracle", 0.92, 110.0),
+        _row("rtc", 0.5, 90.0),
     ]  # fmt: skip
     checks = check_targets(rows)
-    assert [c.holds for c in checks] == [True, True, True, True, True, False]
-    assert "rtc 90, futurertc 100" in checks[-1].figures  # rtc is smoother here
+    assert [c.holds for c in checks] == [True, True, True, True, False, True, True]
+    assert "rtc 90, futurertc 100" in checks[4].figures  # rtc is smoother here
+    assert "best alternative scm 78 %" in checks[5].figures
+    assert checks[6].figures.startswith("futurertc 4.00 s")
     rows[1]["success_rate"] = 0.79  # sync below 90 % and naive no longer 20 points below
-    rows[4]["success_rate"] = 0.95  # scm above +OPM breaks the ablation order
+    rows[4]["success_rate"] = 0.95  # scm above +OPM breaks the ablation order and beats ours
     held = [c.holds for c in check_targets(rows)]
-    assert held[:2] == [False, False] and held[4] is False
+    assert held[:2] == [False, False] and held[3] is False and held[5] is False
     text = format_checks(check_targets([r for r in rows if r["mode"] != "oracle"]))
     assert "[missing] futurertc within 5 points of oracle" in text
+
+
+def test_regime_checks_read_the_misalignment_table() -> None:
+    from frtc_train.demo.targets import misalignment_checks
+
+    table = {  # mode -> success at d = 2, 8: the paper's pattern
+        "sync": (0.96, 0.94),
+        "stale_obs/stale_state/A[0:K]": (0.90, 0.30),
+        "stale_obs/stale_state/A[d:d+K]": (0.92, 0.70),
+        "stale_obs/true_state/A[0:K]": (0.90, 0.35),
+        "true_obs/true_state/A[0:K]": (0.96, 0.96),
+    }
+    rows = [_row(m, s, delay=d) for m, pair in table.items() for d, s in zip((2, 8), pair)]
+    checks = misalignment_checks(rows)
+    assert [c.holds for c in checks] == [True, True, True, True]
+    assert "d=2 90 %" in checks[0].figures and "largest gap 2 points" in checks[2].figures
+    rows = [r for r in rows if not (r["mode"].startswith("stale_obs/true") and r["delay"] == 8)]
+    rows.append(_row("stale_obs/true_state/A[0:K]", 0.90, delay=8))  # a stale image is harmless
+    assert misalignment_checks(rows)[3].holds is False
+    assert misalignment_checks([_row("sync", 0.9)]) == []  # the analysis did not run

@@ -181,3 +181,31 @@ def test_bad_dimension_maps_are_user_errors(options: dict, message: str) -> None
 def test_delta_pose_rotation_width_is_checked() -> None:
     with pytest.raises(FrtcUserError, match="needs 4 dims for 'quaternion'"):
         build_rollforward("delta_pose", 7, 7, state_rotation="quaternion", **POSE)
+
+
+def test_delta_gain_scales_the_sum_and_is_fitted_from_tuples() -> None:
+    rf = build_rollforward("delta", 3, 2, state_dims=[0, 2], gain=[0.5, 2.0])
+    state = torch.zeros(1, 3, dtype=torch.float64)
+    actions = torch.tensor([[[1.0, 1.0], [1.0, 3.0], [9.0, 9.0]]], dtype=torch.float64)
+    mask = torch.tensor([[True, True, False]])
+    np.testing.assert_allclose(rf.roll(state, actions, mask).numpy(), [[1.0, 0.0, 8.0]])
+    assert from_json(rf.to_json()).gain == [0.5, 2.0]
+    # tuples whose states moved 0.3 x and 0.7 x the committed increments
+    rng = np.random.default_rng(0)
+    committed = torch.from_numpy(rng.normal(size=(256, 4, 2)))
+    real = torch.from_numpy(rng.random((256, 4)) < 0.7)
+    real[:, 0] = True
+    s_g = torch.from_numpy(rng.normal(size=(256, 3)))
+    total = (committed * real[..., None]).sum(1)
+    s_h = s_g.clone()
+    s_h[:, 0] += 0.3 * total[:, 0]
+    s_h[:, 2] += 0.7 * total[:, 1]
+    unit = build_rollforward("delta", 3, 2, state_dims=[0, 2])
+    np.testing.assert_allclose(unit.fit_gain(s_g, s_h, committed, real), [0.3, 0.7])
+
+
+def test_delta_gain_must_fit_the_map() -> None:
+    with pytest.raises(FrtcUserError, match="one positive number per mapped dim"):
+        build_rollforward("delta", 3, 2, state_dims=[0, 2], gain=[0.5])
+    with pytest.raises(FrtcUserError, match="'auto' is fitted when the adapter is built"):
+        build_rollforward("delta", 2, 2, gain="auto")

@@ -230,14 +230,27 @@ class SimEnv:
         )
 
     def target_of(self, action: np.ndarray) -> np.ndarray:
-        """The absolute joint targets ``[4]`` that ``action`` commands now (the leader arm)."""
+        """The absolute joint targets ``[4]`` that ``action`` commands now (the leader arm).
+
+        A relative action is a float32 command (as a dataset stores it) added to the reported
+        joints at the dataset's precision (float32), so a converted recording (leader minus
+        follower, both float32) replays bit for bit: relative control integrates every error.
+        """
         action = np.asarray(action, dtype=np.float64)
-        return action.copy() if self.config.control == "absolute" else self._joint_sample + action
+        if self.config.control == "absolute":
+            return action.copy()
+        return self._reported_joints() + _float32(action)
 
     def action_for(self, target: np.ndarray) -> np.ndarray:
         """The action ``[4]`` that commands absolute joint targets ``target`` now."""
         target = np.asarray(target, dtype=np.float64)
-        return target.copy() if self.config.control == "absolute" else target - self._joint_sample
+        if self.config.control == "absolute":
+            return target.copy()
+        return _float32(target - self._reported_joints())
+
+    def _reported_joints(self) -> np.ndarray:
+        """The newest joint sample at the dataset's precision (float32), as float64 ``[4]``."""
+        return _float32(self._joint_sample)
 
     # -- readings -------------------------------------------------------------------------
 
@@ -344,6 +357,11 @@ class SimEnv:
         twin = SimEnv(config)
         twin.set_state(self.get_state())
         return twin
+
+
+def _float32(values: np.ndarray) -> np.ndarray:
+    """``values`` rounded to float32, as float64."""
+    return np.asarray(values).astype(np.float32).astype(np.float64)
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:

@@ -22,7 +22,12 @@ from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter.config import AdapterConfig
 from frtc_train.adapter.motion import MotionEncoder, physical_features
-from frtc_train.adapter.normalization import AdapterStats, Normalizer, stats_from_cache
+from frtc_train.adapter.normalization import (
+    AdapterStats,
+    Normalizer,
+    fit_rollforward_gain,
+    stats_from_cache,
+)
 from frtc_train.adapter.opm import ObservationPrediction
 from frtc_train.adapter.scm import StateCorrection, context_width
 from frtc_train.rollforward import committed_action
@@ -93,7 +98,15 @@ class FutureRTCAdapter(nn.Module):
         episodes: list[int] | None = None,
         **options: Any,
     ) -> FutureRTCAdapter:
-        """A fresh adapter shaped after ``cache`` with its normalisation statistics."""
+        """A fresh adapter shaped after ``cache`` with its normalisation statistics.
+
+        ``rollforward: {mode: delta, gain: auto}`` fits the gain on the cache's tuples first.
+        """
+        if rollforward.get("gain") == "auto":
+            rollforward = {
+                **rollforward,
+                "gain": fit_rollforward_gain(cache, rollforward, d_max, episodes),
+            }
         config = AdapterConfig.for_cache(
             cache, d_max=d_max, rollforward=rollforward, cameras=cameras, **options
         )

@@ -16,8 +16,9 @@ import torch
 from torch import nn
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
-from frtc_train.rollforward import RollForward
+from frtc_train.rollforward import DeltaRollForward, RollForward, build_rollforward
 
 _MIN_STD = 1e-6
 
@@ -63,12 +64,7 @@ def stats_from_cache(
         rows = np.arange(0, cache.state.shape[0], max(1, cache.state.shape[0] // 256))
         sample = cache.latents_as_float32(key, rows) if "mean" not in entry else np.zeros((1, 1))
         lat_mean[key], lat_std[key] = _moments(entry, sample.reshape(-1, sample.shape[-1]))
-    sampler = DelaySampler(cache, d_max=d_max, chunk_size=1, episodes=episodes, seed=seed)
-    idx = sampler.indices(samples, step=0)
-    s_g = torch.from_numpy(np.asarray(cache.state[idx.stale_row], np.float64))
-    s_h = torch.from_numpy(np.asarray(cache.state[idx.future_row], np.float64))
-    acts = torch.from_numpy(np.asarray(cache.action[idx.committed_rows], np.float64))
-    mask = torch.from_numpy(idx.committed_mask)
+    s_g, s_h, acts, mask = sample_tuples(cache, d_max, episodes, samples, seed)
     residual = rollforward.ominus(s_h, rollforward.roll(s_g, acts, mask)).numpy()
     return AdapterStats(
         latent_mean=lat_mean,
@@ -78,6 +74,32 @@ def stats_from_cache(
         action_scale=action_std,
         residual_scale=residual.std(0),
     )
+
+
+def fit_rollforward_gain(
+    cache: LatentCache, rollforward: dict[str, Any], d_max: int, episodes: list[int] | None
+) -> list[float]:
+    """The least-squares ``gain`` of a ``delta`` roll-forward on the cache's delay tuples."""
+    options = {k: v for k, v in rollforward.items() if k not in ("mode", "gain")}
+    mode = build_rollforward(
+        rollforward["mode"], int(cache.state.shape[1]), int(cache.action.shape[1]), **options
+    )
+    if not isinstance(mode, DeltaRollForward):
+        raise FrtcUserError(f"rollforward {mode.name}: gain: auto is for the delta mode only")
+    return mode.fit_gain(*sample_tuples(cache, d_max, episodes))
+
+
+def sample_tuples(
+    cache: LatentCache, d_max: int, episodes: list[int] | None, samples: int = 4096, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(s_g [B, S], s_h [B, S], committed [B, d_max, A], mask [B, d_max])`` of ``samples``
+    delay tuples (float64, the states and actions only)."""
+    sampler = DelaySampler(cache, d_max=d_max, chunk_size=1, episodes=episodes, seed=seed)
+    idx = sampler.indices(samples, step=0)
+    s_g = torch.from_numpy(np.asarray(cache.state[idx.stale_row], np.float64))
+    s_h = torch.from_numpy(np.asarray(cache.state[idx.future_row], np.float64))
+    acts = torch.from_numpy(np.asarray(cache.action[idx.committed_rows], np.float64))
+    return s_g, s_h, acts, torch.from_numpy(idx.committed_mask)
 
 
 def _floor(std: torch.Tensor) -> torch.Tensor:

@@ -56,6 +56,7 @@ class EpisodeTrace:
     success_step: int | None = None  # step at which the scene reported success
     stall_steps: int = 0  # steps the robot held still waiting for inference (sync)
     actions: list[np.ndarray] = field(default_factory=list)  # T x [A] executed actions
+    targets: list[np.ndarray] = field(default_factory=list)  # T x [A] joint targets they commanded
     states: list[np.ndarray] = field(default_factory=list)  # T + 1 x [S] observed states
     boundaries: list[int] = field(default_factory=list)  # action indices starting a segment
     chunks: list[ChunkRecord] = field(default_factory=list)
@@ -65,6 +66,10 @@ class EpisodeTrace:
     def steps(self) -> int:
         """Control steps executed (stalls included)."""
         return len(self.actions)
+
+    def target_array(self) -> np.ndarray:
+        """``[T, A]`` absolute joint targets (the actions themselves under absolute control)."""
+        return np.asarray(self.targets, np.float64).reshape(len(self.targets), -1)
 
     def action_array(self) -> np.ndarray:
         """``[T, A]`` executed actions."""
@@ -106,6 +111,7 @@ class _Episode:
     def act(self, action: np.ndarray, new_segment: bool = False) -> None:
         if new_segment:
             self.trace.boundaries.append(self.step)
+        self.trace.targets.append(self.env.target_of(action))
         self.obs = self.env.step(action)
         self.trace.actions.append(np.asarray(action, np.float64).copy())
         self.trace.states.append(self.obs.state.copy())

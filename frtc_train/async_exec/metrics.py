@@ -1,7 +1,8 @@
 """Per-episode and per-(mode, delay) metrics of asynchronous execution.
 
-Kinematics are finite differences of the *executed* action sequence ``a [T, A]`` (raw units,
-L2 norm over the action dims): velocity ``(a[t] - a[t-1]) * fps``, acceleration and jerk the
+Kinematics are finite differences of the *executed* joint targets ``a [T, A]`` (the actions
+under absolute control, reported joints + action under relative control; raw units, L2 norm
+over the joints): velocity ``(a[t] - a[t-1]) * fps``, acceleration and jerk the
 second and third backward differences times ``fps^2`` and ``fps^3``. A difference at ``t``
 (using ``a[t-n..t]``) is *at a boundary* when that window contains a segment start ``b``
 (``t - n < b <= t``: a new chunk, or a sync hold beginning), else *inside* a chunk.
@@ -43,7 +44,7 @@ def boundary_mask(length: int, order: int, boundaries: list[int]) -> np.ndarray:
 
 def kinematic_sums(trace: EpisodeTrace, fps: float) -> dict[str, float]:
     """Sums and counts ``{<name>_{boundary,inside}_{sum,n}}`` (pooled across episodes later)."""
-    actions = trace.action_array()
+    actions = trace.target_array()
     out: dict[str, float] = {}
     for name, order in ORDERS.items():
         norms = difference_norms(actions, order, fps)
@@ -57,7 +58,7 @@ def kinematic_sums(trace: EpisodeTrace, fps: float) -> dict[str, float]:
 def boundary_profile(trace: EpisodeTrace, fps: float, window: int) -> dict[str, list[float]]:
     """Sums and counts of each profiled quantity at offsets ``-window..window`` of every
     segment start ``b > 0`` (offset ``o`` = the difference at step ``b + o``)."""
-    actions = trace.action_array()
+    actions = trace.target_array()
     out: dict[str, list[float]] = {}
     for name in PROFILED:
         order = ORDERS[name]

@@ -27,7 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "checkpoint",
         type=Path,
-        help="exported adapter folder, or the adapter training run folder holding model/",
+        nargs="?",
+        default=None,
+        help="exported adapter folder, or the adapter training run folder holding model/ "
+        "(optional: without it, --policy runs the modes that need no adapter, e.g. "
+        "--analysis misalignment)",
     )
     parser.add_argument(
         "--delays",
@@ -180,26 +184,42 @@ def run(args: argparse.Namespace) -> int:
     """Resolve models, run every (mode, delay, episode), write and print the results."""
     import torch
 
+    from frtc_data.errors import FrtcUserError
     from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
     from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
     from frtc_train.async_exec.report import write_outputs
     from frtc_train.async_exec.videos import Clips
     from frtc_train.rollout import resolve_scene
 
+    def needs_adapter(name: str) -> bool:
+        mode = resolve_modes([name], tuple(compare))[0]
+        return mode.needs_adapter or mode.runtime == "vlash"
+
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
-    adapter_dir, run_dir = resolve_adapter(args.checkpoint)
+    adapter_dir, run_dir = (
+        (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)
+    )
     backend, policy_dir = resolve_policy(args, run_dir)
     compare = parse_compare(args.compare)
-    modes = list(args.modes) if args.modes else ([] if args.analysis else list(DEFAULT_MODES))
+    defaults = [m for m in DEFAULT_MODES if adapter_dir is not None or not needs_adapter(m)]
+    modes = list(args.modes) if args.modes else ([] if args.analysis else defaults)
     if not args.modes and "futurertc" in modes:
         at = modes.index("futurertc") + 1
         modes[at:at] = [f"futurertc[{label}]" for label in compare]
     if args.analysis == "misalignment":
         modes += [m for m in misalignment_modes() if m not in modes]
+    if adapter_dir is None:
+        adapted = [m for m in modes if needs_adapter(m)]
+        if adapted:
+            raise FrtcUserError(
+                f"mode {adapted[0]} needs an adapter: pass the adapter CHECKPOINT (or drop it "
+                "from --modes)"
+            )
     resolve_modes(modes, tuple(compare))
     resolve_modes(args.video_modes, tuple(compare))
     settings = ValidationSettings(
-        policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=str(adapter_dir),
+        policy_backend=backend, policy_dir=str(policy_dir),
+        adapter_dir=None if adapter_dir is None else str(adapter_dir),
         modes=modes, delays=list(args.delays), episodes=args.episodes, execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
@@ -217,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
         progress=_progress(args.quiet), clips=clips,
     )  # fmt: skip
     results["wall_s"] = time.perf_counter() - started
-    output = args.output or adapter_dir.parent / "validation"
+    output = args.output or (adapter_dir or Path(policy_dir)).parent / "validation"
     paths = write_outputs(results, output, clips)
     print(paths["markdown"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")

@@ -31,8 +31,9 @@ DEMO_SCENES = {
         scene_variant("push-relative"),
         # the actions already are relative to the joints: the policy models them as they are
         policy=["model.relative=false"],
-        # the committed actions are joint increments: roll the state forward by their sum
-        adapter=["adapter.rollforward.mode=delta"],
+        # the committed actions are relative targets: roll the state forward by their sum times
+        # the servo gain fitted on the training tuples
+        adapter=["adapter.rollforward.mode=delta", "adapter.rollforward.gain=auto"],
     ),
 }  # fmt: skip
 DEFAULT_DEMO_SCENE = "push-relative"

@@ -1,10 +1,18 @@
 """The demo's claims about asynchronous execution, checked on ``results.json`` rows.
 
 At the largest delay: ``sync`` succeeds in >= 90 % of episodes; ``naive_async`` is at least 20
-points below it (the scene is sensitive to delay); ``futurertc`` is at least 15 points above
-``naive_async`` and within 5 points of ``oracle``; the paper's ablation order holds in success
-(``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy)); and
-``futurertc`` has the lowest boundary acceleration of the deployable asynchronous modes.
+points below it (the scene is sensitive to delay); ``futurertc`` is at least 10 points above the
+best deployable alternative and within 5 points of ``oracle``; the paper's ablation order holds
+in success (``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy));
+``futurertc`` has the lowest boundary acceleration and the shortest time to success of the
+deployable asynchronous modes, and a shorter time to success than ``sync`` (no stalls).
+
+When the misalignment analysis ran (``--analysis misalignment``), the scene's regime is checked
+as the paper's appendix table shows it: the stale pair executed from ``A[0:K]`` loses at least
+30 points from the smallest to the largest delay; for that pair ``A[d:d+K]`` beats ``A[0:K]`` at
+the largest delay; the true pair with ``A[0:K]`` stays within 5 points of ``sync`` at every
+delay; and the stale observation with the true state is at least 20 points below the true pair
+at the largest delay (the image, not only the state, goes stale).
 """
 
 from __future__ import annotations
@@ -47,8 +55,6 @@ def check_targets(rows: Sequence[dict[str, Any]]) -> list[Check]:
         Check(f"sync >= 90 % at d = {d}", _cmp(sync, 90.0), show("sync")),
         Check("naive_async >= 20 points below sync", _cmp(sync, _plus(naive, 20.0)),
               show("sync", "naive_async")),
-        Check("futurertc >= 15 points above naive_async", _cmp(ours, _plus(naive, 15.0)),
-              show("futurertc", "naive_async")),
         Check("futurertc within 5 points of oracle", _cmp(ours, _plus(oracle, -5.0)),
               show("futurertc", "oracle")),
     ]  # fmt: skip
@@ -65,7 +71,81 @@ def check_targets(rows: Sequence[dict[str, Any]]) -> list[Check]:
     )  # fmt: skip
     figures = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     checks.append(Check("futurertc has the lowest boundary acceleration", lowest, figures))
-    return checks
+    checks.append(_best_alternative(pct))
+    checks.append(_fastest(at))
+    return checks + misalignment_checks(rows)
+
+
+STALE_A0 = "stale_obs/stale_state/A[0:K]"
+STALE_AD = "stale_obs/stale_state/A[d:d+K]"
+STALE_OBS_TRUE_STATE = "stale_obs/true_state/A[0:K]"
+TRUE_A0 = "true_obs/true_state/A[0:K]"
+
+
+def _best_alternative(pct: Any) -> Check:
+    """``futurertc`` at least 10 points above every deployable alternative that ran."""
+    ours = pct("futurertc")
+    others = {m: pct(m) for m in ALTERNATIVES if pct(m) is not None}
+    if ours is None or not others:
+        return Check("futurertc >= 10 points above the best alternative", None, "")
+    best = max(others, key=others.__getitem__)
+    return Check(
+        "futurertc >= 10 points above the best alternative", _cmp(ours, others[best] + 10.0),
+        f"futurertc {_fmt(ours)} %, best alternative {best} {_fmt(others[best])} %",
+    )  # fmt: skip
+
+
+def _fastest(at: dict[str, dict[str, Any]]) -> Check:
+    """``futurertc`` reaches the goal sooner than the deployable alternatives and ``sync``."""
+    times = {
+        m: float(at[m]["time_to_success_s"])
+        for m in ("futurertc", "sync", *ALTERNATIVES)
+        if m in at
+        and at[m].get("time_to_success_s") is not None
+        and at[m]["time_to_success_s"] == at[m]["time_to_success_s"]  # not NaN
+    }
+    claim = "futurertc has the shortest time to success (alternatives and sync)"
+    if "futurertc" not in times or len(times) < 2:
+        return Check(claim, None, "")
+    holds = all(times["futurertc"] < t for m, t in times.items() if m != "futurertc")
+    figures = ", ".join(f"{m} {t:.2f} s" for m, t in sorted(times.items(), key=lambda kv: kv[1]))
+    return Check(claim, holds, figures)
+
+
+def misalignment_checks(rows: Sequence[dict[str, Any]]) -> list[Check]:
+    """The scene's regime from the misalignment rows (empty when the analysis did not run)."""
+    table: dict[str, dict[int, float]] = {}
+    for r in rows:
+        table.setdefault(r["mode"], {})[int(r["delay"])] = 100.0 * float(r["success_rate"])
+    if STALE_A0 not in table:
+        return []
+    delays = sorted(table[STALE_A0])
+    lo, hi = delays[0], delays[-1]
+
+    def at(mode: str, d: int) -> float | None:
+        return table.get(mode, {}).get(d)
+
+    def show(mode: str, *ds: int) -> str:
+        return ", ".join(f"{mode} d={d} {_fmt(at(mode, d))} %" for d in ds)
+
+    sync_gap = [
+        abs(at(TRUE_A0, d) - at("sync", d))  # type: ignore[operator]
+        for d in delays
+        if at(TRUE_A0, d) is not None and at("sync", d) is not None
+    ]
+    return [
+        Check(f"regime: the stale pair with A[0:K] falls >= 30 points from d={lo} to d={hi}",
+              _cmp(at(STALE_A0, lo), _plus(at(STALE_A0, hi), 30.0)), show(STALE_A0, lo, hi)),
+        Check(f"regime: for the stale pair A[d:d+K] beats A[0:K] at d={hi}",
+              None if at(STALE_AD, hi) is None else at(STALE_AD, hi) > at(STALE_A0, hi),  # type: ignore[operator]
+              f"{show(STALE_AD, hi)}, {show(STALE_A0, hi)}"),
+        Check("regime: the true pair with A[0:K] within 5 points of sync at every delay",
+              None if len(sync_gap) < len(delays) else max(sync_gap) <= 5.0 + 1e-9,
+              "largest gap " + (f"{max(sync_gap):.0f} points" if sync_gap else "–")),
+        Check(f"regime: stale observation + true state >= 20 points below the true pair at d={hi}",
+              _cmp(at(TRUE_A0, hi), _plus(at(STALE_OBS_TRUE_STATE, hi), 20.0)),
+              f"{show(STALE_OBS_TRUE_STATE, hi)}, {show(TRUE_A0, hi)}"),
+    ]  # fmt: skip
 
 
 def format_checks(checks: Sequence[Check]) -> str:
