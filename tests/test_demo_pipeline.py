@@ -161,18 +161,32 @@ def test_unknown_rerun_stage_is_a_user_error(tmp_path: Path) -> None:
 
 def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path: Path) -> None:
     stages = build_stages(QUICK, tmp_path / "one")
-    assert [s.name for s in stages] == ["record", "convert", "policy", "cache", "adapter",
-                                        "ablation", "validate"]  # fmt: skip
-    assert stages[1].upstream == ("record",)
-    assert set(stages[6].upstream) == {"adapter", "ablation", "policy"}
-    assert "loss.policy=0" in stages[5].command and "loss.policy=0" not in stages[4].command
-    assert "--compare no_lpolicy=" in stages[6].command
-    assert stages[2].command.startswith("frtc-train ") and "demo_policy.yaml" in stages[2].command
-    assert stages[3].command.startswith("frtc-data cache-latents ")
+    by = {s.name: s for s in stages}
+    assert list(by) == ["record", "convert", "policy", "misalignment", "cache", "adapter",
+                        "ablation", "validate"]  # fmt: skip
+    assert by["convert"].upstream == ("record",)
+    assert set(by["validate"].upstream) == {"adapter", "ablation", "policy"}
+    assert "loss.policy=0" in by["ablation"].command
+    assert "loss.policy=0" not in by["adapter"].command
+    assert "--compare no_lpolicy=" in by["validate"].command
+    assert by["policy"].command.startswith("frtc-train ")
+    assert "demo_policy.yaml" in by["policy"].command
+    assert by["cache"].command.startswith("frtc-data cache-latents ")
+    # the misalignment table needs only the frozen policy: it runs before any adapter
+    assert by["misalignment"].upstream == ("policy",)
+    assert "--analysis misalignment" in by["misalignment"].command
+    # the default scene is the relative one: its preset, relative policy actions, delta roll-forward
+    assert "--scene push-relative" in by["record"].command
+    assert "--preset frtc-sim-relative" in by["convert"].command
+    assert "model.relative=false" in by["policy"].command
+    assert "adapter.rollforward.mode=delta" in by["adapter"].command
+    push = {s.name: s for s in build_stages(QUICK, tmp_path / "push", scene="push")}
+    assert "--preset frtc-sim " in push["convert"].command
+    assert "rollforward" not in push["adapter"].command
     moved = build_stages(replace(QUICK, workers=3), tmp_path / "two", quiet=True)
     for a, b in zip(stages, moved, strict=True):
         assert fingerprint(a.name, a.config) == fingerprint(b.name, b.config)
-    assert "recipe_sha256" in stages[2].config and "recipe_sha256" in stages[4].config
+    assert "recipe_sha256" in by["policy"].config and "recipe_sha256" in by["adapter"].config
 
 
 @pytest.mark.parametrize("size", [QUICK, FULL], ids=["quick", "full"])
@@ -209,8 +223,8 @@ def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
 def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Path) -> None:
     from frtc_train.demo.summary import format_summary
 
-    assert "--videos 1" in build_stages(QUICK, tmp_path)[6].command
-    assert "--videos 3" in build_stages(FULL, tmp_path)[6].command
+    assert "--videos 1" in build_stages(QUICK, tmp_path)[-1].command
+    assert "--videos 3" in build_stages(FULL, tmp_path)[-1].command
     (tmp_path / "validation").mkdir()
     results = {"rows": [], "videos": ["videos/state_0_d4.mp4"]}
     (tmp_path / "validation" / "results.json").write_text(json.dumps(results))
@@ -221,7 +235,7 @@ def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Pat
 def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) -> None:
     assert demo_main(["--quick", "--output", str(tmp_path / "d"), "--plan"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "[1/7] record: run (not run yet)" and len(lines) == 7
+    assert lines[0] == "[1/8] record: run (not run yet)" and len(lines) == 8
     assert not (tmp_path / "d").exists()
 
 

@@ -18,7 +18,9 @@ from frtc_data.errors import FrtcUserError
 
 PROG = "python -m frtc_train.demo"
 DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
-STAGE_NAMES = ("record", "convert", "policy", "cache", "adapter", "ablation", "validate")
+STAGE_NAMES = (
+    "record", "convert", "policy", "misalignment", "cache", "adapter", "ablation", "validate",
+)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,6 +25,7 @@ class DemoSize:
     adapter: list[str] = field(default_factory=list)  # demo_adapter.yaml overrides
     validate: list[str] = field(default_factory=list)  # frtc-train validate options
     videos: int = 0  # validate --videos: side-by-side mode videos of the first N initial states
+    misalignment: list[str] = field(default_factory=list)  # validate --analysis misalignment
 
 
 FULL = DemoSize(
@@ -36,6 +37,7 @@ FULL = DemoSize(
     adapter=["train.steps=1500", "train.num_workers=0"],
     validate=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
     videos=3,
+    misalignment=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
 )
 
 # Toy size: every stage runs, on 8 short episodes, in a few minutes on 2 busy cores. Chunk size
@@ -64,6 +66,7 @@ QUICK = DemoSize(
         "--delays", "2", "4", "--episodes", "2", "--execute", "4", "--max-seconds", "3",
     ],
     videos=1,
+    misalignment=["--delays", "2", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "3"],
 )  # fmt: skip
 
 SIZES = {size.name: size for size in (FULL, QUICK)}

@@ -1,4 +1,4 @@
-"""The demo's six stages, each a call of a public ``frtc-data`` / ``frtc-train`` verb.
+"""The demo's eight stages, each a call of a public ``frtc-data`` / ``frtc-train`` verb.
 
 Layout of the demo folder ``ROOT``::
 
@@ -9,7 +9,8 @@ Layout of the demo folder ``ROOT``::
     cache/             latent cache of the policy's encoder
     adapter/           adapter training run (model/ is the exported adapter)
     ablation/          the same adapter trained without L_policy (the ablation's +OPM row)
-    validation/        results.json, results.csv, results.md, *.png
+    misalignment/      the frozen policy's misalignment table (validate --analysis misalignment)
+    validation/        results.json, results.csv, results.md, *.png, videos/
     stages/<name>.json stage markers (see frtc_train.demo.reuse)
 """
 
@@ -74,6 +75,10 @@ class DemoPaths:
     def validation(self) -> Path:
         return self.root / "validation"
 
+    @property
+    def misalignment(self) -> Path:
+        return self.root / "misalignment"
+
 
 def build_stages(
     size: DemoSize,
@@ -89,6 +94,7 @@ def build_stages(
         _record(size, s, p, quiet),
         _convert(size, s, p, quiet),
         _policy(size, s, p, device, quiet),
+        _misalignment(size, s, p, quiet),
         _cache(p, device, quiet),
         _adapter(size, s, p, device, quiet),
         _adapter(size, s, p, device, quiet, ablation=True),
@@ -185,6 +191,22 @@ def _adapter(
         outputs=(out / "model" / "adapter_config.json",), clean=(out,),
         upstream=("cache", "policy"), resumable=True,
         requires=("frtc_train.trainer", "frtc_train.adapter"),
+    )  # fmt: skip
+
+
+def _misalignment(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
+    """The paper's misalignment table with the frozen policy alone: is the scene in the regime
+    where predicting the execution-time observation can pay off (before any adapter)?"""
+    argv = ["validate", "--policy", str(p.policy / "model"), "--scene", scene.name]
+    argv += ["--analysis", "misalignment", "--modes", "sync"]
+    argv += ["--output", str(p.misalignment), "--workers", str(size.workers), *size.misalignment]
+    return Stage(
+        name="misalignment", title="misalignment analysis of the frozen policy (no adapter)",
+        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
+        command=_show("frtc-train", argv), config=_config(p, argv),
+        outputs=(p.misalignment / "results.json", p.misalignment / "results.md"),
+        clean=(p.misalignment,), upstream=("policy",),
+        requires=("frtc_train.cli.validate", "frtc_train.async_exec"),
     )  # fmt: skip
 
 

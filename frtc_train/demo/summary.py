@@ -13,7 +13,7 @@ from typing import Any
 
 from frtc_train.demo.pipeline import StageResult
 from frtc_train.demo.stages import DemoPaths
-from frtc_train.demo.targets import check_targets, format_checks
+from frtc_train.demo.targets import check_targets, format_checks, misalignment_checks
 
 SUMMARY_FILE = "demo.json"
 PLOTS = ("success_vs_delay.png", "kinematics.png")
@@ -53,13 +53,18 @@ def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[
             "recordings": str(p.recordings), "dataset": str(p.dataset),
             "policy": str(p.policy / "model"), "cache": str(p.cache),
             "adapter": str(p.adapter / "model"), "ablation": str(p.ablation / "model"),
-            "validation": str(p.validation),
+            "validation": str(p.validation), "misalignment": str(p.misalignment),
         },
         "plots": [str(p.validation / name) for name in PLOTS if (p.validation / name).is_file()],
         "total_seconds": sum(s.seconds for s in stages if s.status != "reused"),
     }  # fmt: skip
     (root / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``results.json`` (none when the file is absent)."""
+    return json.loads(path.read_text()).get("rows", []) if path.is_file() else []
 
 
 def format_summary(root: Path, summary: dict[str, Any]) -> str:
@@ -69,16 +74,22 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
     for s in summary["stages"]:
         lines.append(f"  {s['name']:<9} {s['status']:<8} {s['seconds']:7.0f} s  {s['title']}")
     lines.append(f"  this run: {summary['total_seconds']:.0f} s (reused stages not counted)")
+    regime = p.misalignment / "results.md"
+    if regime.is_file():
+        lines += ["", "== misalignment analysis (frozen policy, no adapter)", ""]
+        lines += [regime.read_text().rstrip()]
     table = p.validation / "results.md"
     if table.is_file():
-        lines += ["", table.read_text().rstrip()]
+        lines += ["", "== validation", "", table.read_text().rstrip()]
     results = p.validation / "results.json"
     videos: list[str] = []
-    if results.is_file():
-        loaded = json.loads(results.read_text())
+    mis_rows = _rows(p.misalignment / "results.json")
+    if results.is_file() or mis_rows:
+        loaded = json.loads(results.read_text()) if results.is_file() else {}
         rows, videos = loaded.get("rows", []), loaded.get("videos", [])
-        lines += ["", headline({"rows": rows})]
-        checks = check_targets(rows)
+        if rows:
+            lines += ["", headline({"rows": rows})]
+        checks = check_targets(rows) + misalignment_checks(mis_rows)
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]
