@@ -315,3 +315,33 @@ def test_videos_from_workers_match_one_process(models, tmp_path):
     assert outs[0]["rows"] == outs[1]["rows"] and outs[0]["videos"] == outs[1]["videos"]
     one, two = (_decode(tmp_path / w / "videos" / "state_0_d2.mp4") for w in ("1", "2"))
     assert len(one) == len(two) and all(np.array_equal(a, b) for a, b in zip(one, two, strict=True))
+
+
+def test_the_misalignment_table_needs_no_adapter(models, tmp_path, capsys):
+    policy, _ = models
+    out = tmp_path / "mis"
+    status = _validate(
+        "--policy", str(policy), "--delays", "2", "--analysis", "misalignment", "--modes",
+        "sync", "--output", str(out), "--no-errors", *FAST,
+    )  # fmt: skip
+    assert status == 0
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["rows"]) == 9 and results["settings"]["adapter_dir"] is None
+    assert _validate("--policy", str(policy), "--modes", "futurertc", *FAST) == 2
+    assert "mode futurertc needs an adapter" in capsys.readouterr().err
+
+
+def test_the_scene_comes_from_the_policy_and_a_contradiction_is_refused(tmp_path, capsys):
+    from validation_factory import tiny_policy_net
+
+    from frtc_train.policies.demo import save_demo_policy
+
+    net = tiny_policy_net()
+    net.config.robot_type = "frtc_sim_push_relative"  # trained on a push-relative dataset
+    policy = save_demo_policy(net, tmp_path / "policy")
+    out = tmp_path / "out"
+    argv = ["--policy", str(policy), "--delays", "1", "--modes", "stale", "--no-errors"]
+    assert _validate(*argv, "--output", str(out), *FAST) == 0
+    assert json.loads((out / "results.json").read_text())["settings"]["scene"] == "push-relative"
+    assert _validate(*argv, "--scene", "push", "--output", str(out), *FAST) == 2
+    assert "trained on the 'push-relative' scene" in capsys.readouterr().err
