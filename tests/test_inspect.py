@@ -51,11 +51,67 @@ def test_inspect_every_entry(
     assert sum(t["count"] for t in report["topics"]) == messages
     for topic in report["topics"]:
         assert topic["msgtype"] and topic["encoding"] in ("cdr", "ros1")
-        if topic["count"] > 1 and topic["last_ns"] > topic["first_ns"]:
-            expected = (topic["count"] - 1) * 1e9 / (topic["last_ns"] - topic["first_ns"])
-            assert topic["rate_hz"] == pytest.approx(expected)
-    if messages:
-        assert report["duration_s"] == pytest.approx((report["end_ns"] - report["start_ns"]) / 1e9)
+    # rates, skews and times against known values: test_inspect_reports_what_was_written
+
+
+# what frtc's synthetic recorder writes, per serialisation: (camera JPEG, raw camera, arm) types
+TYPES = {
+    "ros1": ("sensor_msgs/CompressedImage", "sensor_msgs/Image", "sensor_msgs/JointState"),
+    "cdr": ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image",
+            "sensor_msgs/msg/JointState"),
+    "protobuf": ("foxglove.CompressedImage", "foxglove.RawImage", "sensor_msgs.JointState"),
+    "json": ("foxglove.CompressedImage", "foxglove.RawImage", "sensor_msgs.JointState"),
+}  # fmt: skip
+FORMATS = {  # format -> (container inspect names, encoding)
+    "ros1": ("ros1", "ros1"),
+    "ros2": ("rosbag2-mcap", "cdr"),
+    "ros2-sqlite3": ("rosbag2-sqlite3", "cdr"),
+    "mcap": ("mcap", "cdr"),
+    "mcap-ros1": ("mcap", "ros1"),
+    "mcap-protobuf": ("mcap", "protobuf"),
+    "mcap-json": ("mcap", "json"),
+}
+
+
+@pytest.mark.parametrize("fmt", sorted(FORMATS))
+def test_inspect_reports_what_was_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    """Counts, rates, types, skews and times of a recording whose content is known."""
+    from frtc_data.testing.teleop import recording_path, standard_spec, write_teleop_recording
+
+    # 2 s of a 30 Hz JPEG and a 30 Hz raw camera and two 100 Hz arms; log = capture + 4 ms
+    # (+ 11 ms more for cameras), no jitter
+    spec = standard_spec(log_jitter_s=0.0, header_log_skew_s=0.004, camera_extra_skew_s=0.011)
+    truth = write_teleop_recording(recording_path(tmp_path, fmt), fmt, spec)
+    report = _inspect_json(truth.path, capsys, "--sample", "20")
+    container, encoding = FORMATS[fmt]
+    jpeg_type, raw_type, joint_type = TYPES[encoding]
+    frames, samples = 60, 200  # 2 s at 30 Hz, at 100 Hz
+    expected = {  # topic -> (type, count, rate Hz, capture minus log time s)
+        "/front/image_raw/compressed": (jpeg_type, frames, 30.0, -0.015),
+        "/wrist/image_raw": (raw_type, frames, 30.0, -0.015),
+        "/follower/joint_states": (joint_type, samples, 100.0, -0.004),
+        "/leader/joint_states": (joint_type, samples, 100.0, -0.004),
+    }
+    assert report["container"] == container
+    assert report["message_count"] == 2 * frames + 2 * samples
+    assert {t["name"] for t in report["topics"]} == set(expected)
+    for topic in report["topics"]:
+        msgtype, count, rate, skew = expected[topic["name"]]
+        assert (topic["msgtype"], topic["encoding"], topic["count"]) == (msgtype, encoding, count)
+        assert topic["definition_found"] and topic["note"] == ""
+        assert topic["rate_hz"] == pytest.approx(rate, rel=1e-6)
+        assert topic["skew"]["sampled"] == 20  # --sample 20, spread over the topic
+        assert topic["skew"]["without_stamp"] == 0
+        for key in ("median_s", "min_s", "max_s"):
+            assert topic["skew"][key] == pytest.approx(skew, abs=1e-9)
+        written = truth[topic["name"]].log_ns
+        assert (topic["first_ns"], topic["last_ns"]) == (written[0], written[-1])
+    first = min(int(s.log_ns[0]) for s in truth.streams.values())
+    last = max(int(s.log_ns[-1]) for s in truth.streams.values())
+    assert (report["start_ns"], report["end_ns"]) == (first, last)
+    assert report["duration_s"] == pytest.approx((last - first) / 1e9)
 
 
 def test_empty_file_is_one_line_exit_2(

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from validation_factory import write_models
 
 from frtc_data.cli.main import main as frtc_data
+from frtc_data.sim import Observation, SimConfig, SimEnv
+from frtc_data.sim.env import JointSampleHook
 from frtc_data.sim.replay import load_episodes
 from frtc_train.cli.main import main as frtc_train
+from frtc_train.runtime import FutureRTCRuntime, Plan
 
 
 @pytest.mark.integration
@@ -45,3 +49,75 @@ def test_delays_beyond_the_chunk_are_refused(tmp_path: Path, capsys) -> None:
     assert frtc_train(argv) == 2
     assert "d_max <= K = 4" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+class _StepLog(SimEnv):
+    """The real scene, keeping every action it executed (row ``t`` = the action of step ``t``)."""
+
+    def __init__(self, config: SimConfig) -> None:
+        super().__init__(config)
+        self.executed: list[np.ndarray] = []
+
+    def step(
+        self, action: np.ndarray, on_joint_sample: JointSampleHook | None = None
+    ) -> Observation:
+        self.executed.append(np.asarray(action, dtype=np.float64).copy())
+        return super().step(action, on_joint_sample)
+
+
+class _PlanLog:
+    """Wraps a real runtime's ``next_chunk``: keeps ``(images, state, committed, actions)``."""
+
+    def __init__(self, runtime: FutureRTCRuntime) -> None:
+        self.calls: list[tuple[dict, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._next_chunk = runtime.next_chunk
+        runtime.next_chunk = self
+
+    def __call__(
+        self, images: dict[str, np.ndarray], state: np.ndarray, committed: np.ndarray, **kw: Any
+    ) -> Plan:
+        plan = self._next_chunk(images, state, committed, **kw)
+        frames = {key: frame.copy() for key, frame in images.items()}
+        self.calls.append((frames, np.array(state), np.array(committed), plan.actions.copy()))
+        return plan
+
+
+@pytest.mark.parametrize("delay", [1, 3, 4])
+def test_each_chunk_is_planned_from_the_observation_d_steps_before_it_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, delay: int
+) -> None:
+    from frtc_data.sim.env import jpeg_round_trip
+    from frtc_data.sim.rollout import EpisodeSeeds
+    from frtc_train import policy_rollouts
+    from frtc_train.policy_rollouts import JPEG_QUALITY, PolicyDriver
+
+    monkeypatch.setattr(policy_rollouts, "MAX_SECONDS", 1.5)  # 45 steps: the untrained policy
+    policy, _ = write_models(tmp_path / "models")  # never succeeds, so each episode times out
+    k = 4
+    driver = PolicyDriver(str(policy), execute=k, delays=(delay, delay))
+    log = _PlanLog(driver.runtime())  # the real stale-mode runtime the driver plans with
+    ticks: list = []
+    seeds = EpisodeSeeds.derive(1, 0)
+    env = _StepLog(SimConfig(image_size=(32, 32)))
+    with env:
+        first = env.reset(seed=seeds.scene)
+        result = driver(env, first, seeds, lambda t_ns, command: None, ticks.append)
+        executed = np.stack(env.executed)
+    assert [obs.step for obs in ticks] == list(range(46)) and len(executed) == result.steps == 45
+    assert len(log.calls) > 10
+    for j, (images, state, committed, actions) in enumerate(log.calls):
+        start = j * k  # chunk j runs steps start .. start + K - 1
+        seen = 0 if j == 0 else start - delay  # the first chunk comes from the reset frame
+        obs = ticks[seen]
+        np.testing.assert_array_equal(state, obs.state)
+        for camera, frame in obs.images.items():
+            expected = jpeg_round_trip(frame, JPEG_QUALITY)
+            np.testing.assert_array_equal(images[f"observation.images.{camera}"], expected)
+        # committed: the d actions that run while it is computed, steps seen .. start - 1
+        assert len(committed) == (0 if j == 0 else delay)
+        meanwhile = executed[seen:start]  # (the last chunk may be cut off by the episode's end)
+        np.testing.assert_array_equal(committed[: len(meanwhile)], meanwhile)
+        ran = executed[start : start + k]
+        np.testing.assert_array_equal(ran, actions[: len(ran)].astype(np.float32))
+    moving = [not np.array_equal(ticks[s - delay].state, ticks[s].state) for s in range(k, 40, k)]
+    assert all(moving)  # a fresh observation would have shown another state

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from frtc_data.encoders.base import build_encoder, encoder_names
@@ -37,3 +42,65 @@ def test_missing_module_and_silent_module_are_user_errors() -> None:
         registry.get("silent")
     registry.register("silent")(7)
     assert registry.get("silent") == 7
+
+
+# a registered part's module, and the heavy libraries the LeRobot backends load
+BACKEND_MODULES = [
+    "frtc_data.encoders.pixels", "frtc_data.encoders.demo", "frtc_data.encoders.smolvla",
+    "frtc_data.encoders.pi05", "frtc_train.policies.demo", "frtc_train.policies.smolvla",
+    "frtc_train.policies.pi05", "frtc_train.trainer.adapter_task", "frtc_train.policy_training",
+]  # fmt: skip
+HEAVY = ["lerobot", "transformers"]
+PROBE = f"""
+import json, sys
+watched = {BACKEND_MODULES + HEAVY!r}
+stages = {{}}
+def seen(stage):
+    stages[stage] = [m for m in watched if m in sys.modules]
+from frtc_data.encoders.base import build_encoder, encoder_names
+from frtc_train.policies.base import POLICIES, build_policy, policy_names
+from frtc_train.trainer.task import task_kinds
+names = encoder_names() + policy_names() + task_kinds()
+seen("listed")
+build_encoder("pixels")
+seen("pixels")
+POLICIES.get("smolvla")
+seen("smolvla")
+if len(sys.argv) > 1:
+    build_policy("smolvla", sys.argv[1], device="cpu", task="pick up the cube")
+    seen("built")
+print(json.dumps({{"names": names, "stages": stages}}))
+"""
+
+
+def _probe(*argv: str) -> dict:
+    """Run ``PROBE`` in a fresh interpreter: which watched modules each stage had imported."""
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, *argv], capture_output=True, text=True, check=True
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_listing_names_imports_no_backend_and_a_name_imports_only_its_module() -> None:
+    probe = _probe()
+    assert probe["names"] == ["demo", "pi05", "pixels", "smolvla", "demo", "pi05", "smolvla",
+                              "adapter", "policy"]  # fmt: skip
+    stages = probe["stages"]
+    assert stages["listed"] == []  # no backend module, no LeRobot, no transformers
+    assert stages["pixels"] == ["frtc_data.encoders.pixels"]
+    assert "frtc_train.policies.smolvla" in stages["smolvla"]
+    assert not {"frtc_data.encoders.pi05", "frtc_train.policies.pi05"} & set(stages["smolvla"])
+    assert not {"frtc_train.trainer.adapter_task", "frtc_train.policy_training"} & set(
+        stages["smolvla"]
+    )
+
+
+@pytest.mark.slow
+def test_lerobot_is_imported_only_once_a_lerobot_backend_is_built(tmp_path: Path) -> None:
+    from frtc_train.testing.tiny_vla import build_tiny_smolvla
+
+    checkpoint = build_tiny_smolvla(tmp_path / "smolvla" / "pretrained_model")
+    stages = _probe(str(checkpoint))["stages"]
+    for stage in ("listed", "pixels"):
+        assert not set(HEAVY) & set(stages[stage]), stage
+    assert set(HEAVY) <= set(stages["built"])  # the probe does see LeRobot when it is loaded

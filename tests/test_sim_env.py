@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -136,11 +138,47 @@ def test_as_frame_uses_the_dataset_keys() -> None:
     assert frame["observation.state"].dtype == np.float32
 
 
-def test_jpeg_observations_match_what_the_recorder_stores() -> None:
-    with SimEnv(SimConfig()) as raw, SimEnv(SimConfig(jpeg_quality=90)) as jpeg:
-        a = raw.reset(seed=4).images["wrist"].astype(int)
-        b = jpeg.reset(seed=4).images["wrist"].astype(int)
-    assert a.shape == b.shape and 0 < np.abs(a - b).mean() < 4
+def test_jpeg_observations_match_what_the_recorder_stores(tmp_path: Path) -> None:
+    """Every camera frame record-sim stores, decoded, is what a JPEG SimEnv observes."""
+    from frtc_data.convert.images import decode_image
+    from frtc_data.readers.base import capture_stamp_ns
+    from frtc_data.readers.open import open_recording
+    from frtc_data.sim import EpisodeSeeds, Observation, ScriptedTeleop, teleop_rollout
+    from frtc_data.sim.record import BASE_TIME_NS, CAMERA_TOPICS, record_episode
+
+    size = (32, 40)
+    path = tmp_path / "episode.mcap"
+    record = record_episode(path, "mcap", seed=3, index=0, config=SimConfig(image_size=size))
+    stored: dict[str, dict[int, np.ndarray]] = {camera: {} for camera in CAMERA_TOPICS}
+    topics = {topic: camera for camera, topic in CAMERA_TOPICS.items()}
+    with open_recording(path) as recording:
+        for message in recording.messages(list(topics)):
+            payload = message.decode()
+            stamp = capture_stamp_ns(payload)
+            assert stamp is not None
+            step = round((stamp - BASE_TIME_NS) * 30 / 1e9)  # the capture tick (30 fps)
+            assert stamp == BASE_TIME_NS + round(step * 1e9 / 30)
+            stored[topics[message.topic]][step] = decode_image(message.msgtype, payload)
+    # the same episode observed through SimEnv's JPEG round trip (record-sim's seeding)
+    seen: dict[str, list[np.ndarray]] = {camera: [] for camera in CAMERA_TOPICS}
+
+    def on_tick(obs: Observation) -> None:
+        for camera, image in obs.images.items():
+            seen[camera].append(image)
+
+    seeds = EpisodeSeeds.derive(3, 0)
+    with SimEnv(SimConfig(image_size=size, jpeg_quality=90)) as sim:
+        first = sim.reset(seed=seeds.scene)
+        np.testing.assert_array_equal(sim.initial_state, record.initial_state)
+        teleop_rollout(sim, ScriptedTeleop(seeds.teleop), first, on_tick=on_tick)
+    for camera in CAMERA_TOPICS:
+        assert (
+            sorted(stored[camera]) == list(range(record.frames)) == list(range(len(seen[camera])))
+        )
+        for step, frame in enumerate(seen[camera]):
+            np.testing.assert_array_equal(frame, stored[camera][step], err_msg=f"{camera} {step}")
+    with SimEnv(SimConfig(image_size=size)) as raw:  # and it is not the raw render
+        assert not np.array_equal(raw.reset(seed=seeds.scene).images["wrist"], seen["wrist"][0])
 
 
 def test_success_needs_the_puck_held_in_the_goal() -> None:

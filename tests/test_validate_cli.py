@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,33 @@ FAST = ["--episodes", "1", "--max-seconds", "0.6", "--execute", "4", "--quiet"]
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     return write_models(tmp_path_factory.mktemp("models"))
+
+
+@pytest.fixture(scope="module")
+def other_policy(tmp_path_factory):
+    """A second toy policy (other weights) for the same scene and adapter."""
+    from validation_factory import tiny_policy_net
+
+    from frtc_train.policies.demo import save_demo_policy
+
+    return save_demo_policy(tiny_policy_net(seed=1), tmp_path_factory.mktemp("other") / "policy")
+
+
+# what the recipe tests validate, and the rows each toy policy gives there
+RECIPE_RUN = ["--delays", "2", "--modes", "stale", "futurertc"]
+
+
+@pytest.fixture(scope="module")
+def rows_by_policy(models, other_policy, tmp_path_factory):
+    """``{policy folder: results.json rows}`` of ``RECIPE_RUN`` with ``--policy`` given."""
+    policy, adapter = models
+    out, rows = tmp_path_factory.mktemp("by_policy"), {}
+    for name, folder in (("policy", policy), ("other", other_policy)):
+        argv = [str(adapter), "--policy", str(folder), *RECIPE_RUN, "--output", str(out / name)]
+        assert _validate(*argv, *FAST) == 0
+        rows[folder] = json.loads((out / name / "results.json").read_text())["rows"]
+    assert rows[policy] != rows[other_policy]  # the rows tell the two policies apart
+    return rows
 
 
 def _validate(*argv: str) -> int:
@@ -79,16 +107,30 @@ def test_misalignment_analysis_runs_the_eight_pairs(models, tmp_path):
     assert "Misalignment analysis" in (out / "results.md").read_text()
 
 
-def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(models, tmp_path):
+def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
+    models, other_policy, rows_by_policy, tmp_path
+):
     policy, adapter = models
     run = adapter.parent
-    recipe = {"kind": "adapter", "policy": {"backend": "demo", "checkpoint": str(policy)}}
+    recipe = {"kind": "adapter", "policy": {"backend": "demo", "checkpoint": str(other_policy)}}
     (run / "recipe.yaml").write_text(yaml.safe_dump(recipe))
     try:
-        assert _validate(str(run), "--delays", "1", "--modes", "stale", *FAST) == 0
-        assert (run / "validation" / "results.json").is_file()
+        assert _validate(str(run), *RECIPE_RUN, *FAST) == 0
+        results = json.loads((run / "validation" / "results.json").read_text())
+        # --policy overrides the recipe's policy
+        out = tmp_path / "override"
+        assert _validate(str(run), "--policy", str(policy), *RECIPE_RUN, "--output", str(out),
+                         *FAST) == 0  # fmt: skip
+        overridden = json.loads((out / "results.json").read_text())
     finally:
         (run / "recipe.yaml").unlink()
+        shutil.rmtree(run / "validation", ignore_errors=True)
+    assert results["settings"]["policy_dir"] == str(other_policy)
+    assert results["settings"]["policy_backend"] == "demo"
+    assert results["settings"]["adapter_dir"] == str(adapter)
+    assert results["rows"] == rows_by_policy[other_policy]  # that policy ran, not the other
+    assert overridden["settings"]["policy_dir"] == str(policy)
+    assert overridden["rows"] == rows_by_policy[policy]
 
 
 @pytest.mark.parametrize(
@@ -166,19 +208,31 @@ SECTION = ["validate.delays=[2]", "validate.episodes=1", "validate.max_seconds=0
            "validate.execute=4", "validate.modes=[stale,futurertc]"]  # fmt: skip
 
 
-def test_recipe_validate_section_validates_the_run_after_training(models, tmp_path, capsys):
+def test_recipe_validate_section_validates_the_run_after_training(
+    models, other_policy, rows_by_policy, tmp_path, capsys
+):
     from frtc_train.cli.train import validate_after_training
     from frtc_train.recipe import load_recipe
 
-    policy, adapter = models
-    policy_keys = ["policy.backend=demo", f"policy.checkpoint={policy}"]
+    _, adapter = models
+    policy_keys = ["policy.backend=demo", f"policy.checkpoint={other_policy}"]
     recipe = load_recipe(DEBUG_RECIPE, [*SECTION, *policy_keys])
     assert recipe.task.validate.delays == [2] and recipe.task.validate.episodes == 1
     out = tmp_path / "validation"
     recipe.task.validate.output = str(out)
     assert validate_after_training(recipe, adapter.parent) == 0
-    rows = json.loads((out / "results.json").read_text())["rows"]
+    results = json.loads((out / "results.json").read_text())
+    settings = results["settings"]
+    assert settings["policy_dir"] == str(other_policy) and settings["policy_backend"] == "demo"
+    assert settings["adapter_dir"] == str(adapter)
+    assert settings["delays"] == [2] and settings["episodes"] == 1
+    assert settings["execute"] == 4 and settings["max_seconds"] == 0.6
+    assert [(e["mode"], e["delay"], e["index"]) for e in results["episodes"]] == [
+        ("stale", 2, 0), ("futurertc", 2, 0),
+    ]  # fmt: skip
+    rows = results["rows"]
     assert [(r["mode"], r["delay"]) for r in rows] == [("stale", 2), ("futurertc", 2)]
+    assert rows == rows_by_policy[other_policy]  # the recipe's policy ran, not the other toy
     assert "frtc-train validate" in capsys.readouterr().out
     recipe.task.validate.enabled = False
     (out / "results.json").unlink()
