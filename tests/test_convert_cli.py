@@ -139,6 +139,64 @@ def test_empty_corrupt_and_truncated_inputs(
     assert 0 < r["totals"]["frames"] < 20  # a prefix of the 2 s recording at 10 fps
 
 
+def test_mapping_file_not_text_or_not_a_mapping(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(rec.read_bytes()[:4096])  # a bag passed as the mapping by mistake
+    latin1 = tmp_path / "latin1.yaml"
+    latin1.write_bytes(mapping.read_bytes().replace(b"synthetic teleop", "télé".encode("latin-1")))
+    listed = tmp_path / "list.yaml"
+    listed.write_text(yaml.safe_dump([yaml.safe_load(mapping.read_text())]))
+    for bad, needle in ((binary, "binary file"), (latin1, "not UTF-8"), (listed, "top level")):
+        for preset in ((), ("--preset", "frtc-sim")):  # --mapping alone, and over a preset
+            code, _, err = cli(capsys, rec, "--mapping", bad, *preset, "--output", tmp_path / "o")
+            one_line_error(code, err, str(bad), needle)
+    assert not (tmp_path / "o").exists()
+
+
+def test_fps_far_above_every_stream_is_refused_before_writing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path, camera_hz=15.0)
+    data = yaml.safe_load(mapping.read_text())
+    data["fps"] = 100_000
+    mapping.write_text(yaml.safe_dump(data))
+    code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(
+        code,
+        err,
+        "fps 100000 is far above every mapped stream's rate",
+        "/follower/joint_states 100.0 Hz",
+        "/leader/joint_states 100.0 Hz",
+        "/front/image_raw/compressed 15.0 Hz",
+        "set fps to at most 400 (4x the fastest stream)",
+    )
+    assert not (tmp_path / "out").exists()
+
+    # a latched topic does not count: the follower's 100 Hz joints latched leave the 15 Hz camera
+    data["fps"] = 61
+    data["features"]["observation.state"][0]["latched"] = True
+    data["features"]["action"] = {"from": "observation.state", "shift": 1}
+    mapping.write_text(yaml.safe_dump(data))
+    code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
+    one_line_error(code, err, "fps 61", "(/front/image_raw/compressed 15.0 Hz)", "at most 60")
+
+
+def test_upsampling_slow_cameras_to_the_joints_rate_still_converts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path, camera_hz=15.0)
+    data = yaml.safe_load(mapping.read_text())
+    data["fps"] = 30  # 2x the 15 Hz camera, below the 100 Hz joints
+    mapping.write_text(yaml.safe_dump(data))
+    report = tmp_path / "r.json"
+    argv = ("--mapping", mapping, "--output", tmp_path / "out", "--report", report)
+    assert cli(capsys, rec, *argv)[0] == 0
+    assert 25 <= json.loads(report.read_text())["totals"]["frames"] <= 30  # 1 s at 30 fps
+
+
 @pytest.mark.integration
 def test_installed_entry_point_exits_2_with_one_line(tmp_path: Path) -> None:
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}

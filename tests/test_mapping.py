@@ -137,6 +137,51 @@ def test_missing_file_and_bad_yaml(tmp_path: Path) -> None:
         load_mapping(bad)
 
 
+NOT_TEXT = [
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "is a binary file, not YAML text"),
+    ("fps: 30\ntask: 'caf\u00e9'\n".encode("latin-1"), "is not UTF-8 text (byte 0xe9 on line 2)"),
+    ("fps: 30\n".encode("utf-16"), "is UTF-16 text: save it as UTF-8"),
+]
+
+
+@pytest.mark.parametrize(("raw", "message"), NOT_TEXT)
+def test_mapping_file_that_is_not_utf8_text(tmp_path: Path, raw: bytes, message: str) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_bytes(raw)
+    for load in (lambda: load_mapping(path), lambda: resolve_mapping(path, "aloha")):
+        with pytest.raises(MappingError) as err:
+            load()
+        text = str(err.value)
+        assert str(path) in text and message in text and "\n" not in text
+
+
+def test_utf8_with_bom_and_non_ascii_text_loads(tmp_path: Path) -> None:
+    path = tmp_path / "m.yaml"
+    text = "fps: 10\ntask: 'café'\nfeatures: {observation.state: {topic: /j}}\n"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    m = load_mapping(path)
+    assert m.fps == 10 and m.task == "café"
+
+
+@pytest.mark.parametrize(
+    ("text", "got"),
+    [
+        ("- fps: 30\n- features: {}\n", "got a list of 2 items"),
+        ("hello\n", "got a str ('hello')"),
+        ("", "got nothing (the file is empty)"),
+    ],
+)
+def test_top_level_must_be_a_mapping(tmp_path: Path, text: str, got: str) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text(text)
+    for load in (lambda: load_mapping(path), lambda: resolve_mapping(path, "aloha")):
+        with pytest.raises(MappingError) as err:
+            load()
+        assert str(err.value) == (
+            f"{path}: the top level must be a mapping of keys (fps: ..., features: ...), {got}"
+        )
+
+
 def test_aloha_preset_layout() -> None:
     assert "aloha" in preset_names()
     m = resolve_mapping(None, "aloha")

@@ -203,18 +203,60 @@ def load_mapping(path: str | Path) -> MappingSpec:
     return parse_mapping(read_mapping_yaml(Path(path)), origin=str(path))
 
 
-def read_mapping_yaml(path: Path) -> Any:
-    """The file's YAML as plain values (not yet validated)."""
+def read_mapping_yaml(path: Path) -> dict[str, Any]:
+    """The file's top-level YAML mapping as plain values (not yet validated).
+
+    Every way the file can fail to be a YAML mapping (missing, unreadable, binary, not UTF-8,
+    bad YAML, a list or scalar at the top) is a one-line :class:`MappingError` naming the file.
+    """
     if not path.is_file():
         raise MappingError(
             f"mapping file {path} not found: pass an existing YAML file to --mapping"
         )
     try:
-        return yaml.safe_load(path.read_text())
+        raw = path.read_bytes()
+    except OSError as err:
+        raise MappingError(f"mapping file {path} cannot be read ({err.strerror})") from err
+    text = _utf8_text(raw, path)
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""
         raise MappingError(f"{path}:{line} is not valid YAML ({_first_line(err)})") from err
+    if not isinstance(data, dict):
+        got = "nothing (the file is empty)" if data is None else _top_kind(data)
+        raise MappingError(
+            f"{path}: the top level must be a mapping of keys (fps: ..., features: ...), got {got}"
+        )
+    return data
+
+
+def _top_kind(value: Any) -> str:
+    if isinstance(value, list):
+        return f"a list of {len(value)} item{'s' * (len(value) != 1)}"
+    text = repr(value)
+    return f"a {type(value).__name__} ({text if len(text) <= 40 else text[:37] + '...'})"
+
+
+def _utf8_text(raw: bytes, path: Path) -> str:
+    """``raw`` decoded as UTF-8 (a leading BOM is allowed); anything else is a user error."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise MappingError(
+            f"mapping file {path} is UTF-16 text: save it as UTF-8 (e.g. iconv -f utf-16 -t utf-8)"
+        )
+    if b"\x00" in raw[:8192]:
+        raise MappingError(
+            f"mapping file {path} is a binary file, not YAML text: pass the mapping's .yaml file"
+        )
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise MappingError(
+            f"mapping file {path} is not UTF-8 text (byte 0x{raw[err.start]:02x} on line "
+            f"{line}): save it as UTF-8 (from Latin-1: iconv -f latin1 -t utf-8 OLD > NEW)"
+        ) from err
 
 
 def parse_mapping(data: Any, *, origin: str = "mapping") -> MappingSpec:

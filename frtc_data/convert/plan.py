@@ -17,7 +17,7 @@ import numpy as np
 from frtc_data.convert.grid import NS, bounds, select, select_latched, stale_mask, tick_times
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.scan import Scan, SourceRef, source_refs
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, MappingError
 
 
 @dataclass
@@ -54,8 +54,58 @@ class InputPlan:
     t_end: int = 0
 
 
+MAX_UPSAMPLING = 4
+"""``fps`` may be at most this many times the fastest mapped (non-latched) stream's rate."""
+
+
+def stream_rates(scan: Scan, mapping: MappingSpec) -> dict[str, float]:
+    """Measured rate (Hz) of every mapped non-latched topic with two or more distinct stamps.
+
+    A topic's rate is ``(messages - 1) / (last - first stamp)`` on the grid's clock (the rate
+    ``frtc-data inspect`` shows) or, where higher, one over its median interval between
+    distinct stamps, so a pause in the recording does not lower it. Latched topics and the
+    episode marker do not count.
+    """
+    rates: dict[str, float] = {}
+    for ref in source_refs(mapping):
+        topic = ref.source.topic
+        times = scan.topics[topic].times
+        if ref.source.latched or times is None or topic in rates:
+            continue
+        gaps = np.diff(times.sorted)
+        gaps = gaps[gaps > 0]
+        if gaps.size:
+            mean = (times.stamps.size - 1) * NS / (times.last - times.first)
+            rates[topic] = max(mean, NS / float(np.median(gaps)))
+    return rates
+
+
+def check_fps(scan: Scan, mapping: MappingSpec, where: str) -> None:
+    """Refuse an ``fps`` above ``MAX_UPSAMPLING`` times the fastest mapped stream's rate.
+
+    Such a grid holds each sample for many identical frames (``fps: 100000`` on a 16 s
+    recording is 1.6 million frames from about 1,400 messages); 30 fps from 15 Hz cameras and
+    100 Hz joints is fine, since only the fastest stream is compared.
+    """
+    rates = stream_rates(scan, mapping)
+    if not rates:
+        return
+    limit = max(1, math.floor(MAX_UPSAMPLING * max(rates.values())))
+    if mapping.fps <= limit:
+        return
+    listed = ", ".join(
+        f"{topic} {rate:.1f} Hz" for topic, rate in sorted(rates.items(), key=lambda i: -i[1])
+    )
+    raise MappingError(
+        f"{where}: fps {mapping.fps} is far above every mapped stream's rate ({listed}): "
+        f"set fps to at most {limit} ({MAX_UPSAMPLING}x the fastest stream), or map a faster "
+        "stream"
+    )
+
+
 def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
+    check_fps(scan, mapping, where)
     refs = source_refs(mapping)
     bounding = [scan.topics[r.source.topic].times for r in refs if not r.source.latched]
     streams = [t for t in bounding if t is not None]

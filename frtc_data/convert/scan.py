@@ -146,7 +146,7 @@ def resolve_topics(mapping: MappingSpec, available: dict[str, Any], where: str) 
 
 
 def scan_recording(
-    rec: Recording, mapping: MappingSpec, progress: Callable[[int], None] | None = None
+    rec: Recording, mapping: MappingSpec, progress: Callable[[int], object] | None = None
 ) -> Scan:
     """Pass 1 over ``rec``: times of every mapped topic, values of numeric sources."""
     with frozen_heap():
@@ -154,7 +154,7 @@ def scan_recording(
 
 
 def _scan_recording(
-    rec: Recording, mapping: MappingSpec, progress: Callable[[int], None] | None
+    rec: Recording, mapping: MappingSpec, progress: Callable[[int], object] | None
 ) -> Scan:
     info = rec.topics()
     names = resolve_topics(mapping, info, str(rec.path))

@@ -47,7 +47,7 @@ def write_input(
     plan: InputPlan,
     mapping: MappingSpec,
     sink: DatasetSink,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> dict[str, int]:
     """Write every kept episode of one input into ``sink`` (one LeRobot episode each).
 
@@ -64,7 +64,7 @@ def _write_input(
     plan: InputPlan,
     mapping: MappingSpec,
     sink: DatasetSink,
-    progress: Callable[[int], None] | None,
+    progress: Callable[[int], object] | None,
 ) -> dict[str, int]:
     kept = [e for e in plan.episodes if not e.dropped]
     columns = [numeric_columns(e, mapping, scan) for e in kept]
@@ -88,7 +88,7 @@ class _TickWriter:
         episodes: list[EpisodePlan],
         columns: list[dict[str, np.ndarray]],
         ends: np.ndarray,
-        progress: Callable[[int], None] | None,
+        progress: Callable[[int], object] | None,
     ) -> None:
         self.sink, self.episodes, self.columns, self.ends = sink, episodes, columns, ends
         self.progress = progress

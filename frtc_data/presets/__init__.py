@@ -11,8 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from frtc_data.convert.mapping import MappingSpec, load_mapping, parse_mapping, read_mapping_yaml
 from frtc_data.errors import MappingError, did_you_mean
 
@@ -36,10 +34,7 @@ def preset_path(name: str) -> Path:
 
 def load_preset(name: str) -> dict[str, Any]:
     """The preset's raw mapping (plain dicts/lists)."""
-    data = yaml.safe_load(preset_path(name).read_text())
-    if not isinstance(data, dict):
-        raise MappingError(f"preset {name} is not a mapping file")
-    return data
+    return read_mapping_yaml(preset_path(name))
 
 
 def overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
@@ -72,6 +67,4 @@ def resolve_mapping(mapping: str | Path | None, preset: str | None) -> MappingSp
     if mapping is None:
         return parse_mapping(base, origin=f"preset {preset}")
     top = read_mapping_yaml(Path(mapping))
-    if not isinstance(top, dict):
-        raise MappingError(f"{mapping}: expected a mapping of keys, got {type(top).__name__}")
     return parse_mapping(overlay(base, top), origin=f"{mapping} (over preset {preset})")

@@ -30,7 +30,9 @@ from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, DemoScene, get_demo_scene
 from frtc_train.demo.sizes import DemoSize
 from frtc_train.demo.stage import Stage
 
-RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+# The recipes ship inside the package (package data); in a source checkout frtc_train/recipes
+# is a link to recipes/, resolved so the demo shows and fingerprints recipes/NAME.yaml.
+RECIPES = (Path(__file__).resolve().parents[1] / "recipes").resolve()
 POLICY_RECIPE = "demo_policy.yaml"
 ADAPTER_RECIPE = "demo_adapter.yaml"
 RECORD_SEED = 0
@@ -307,7 +309,7 @@ def _recipe(name: str) -> Path:
     path = RECIPES / name
     if not path.is_file():
         raise FrtcUserError(
-            f"recipe {path} not found: run the demo from a frtc source checkout (recipes/)"
+            f"recipe {path} not found: reinstall frtc (its recipes ship in frtc_train/recipes/)"
         )
     return path
 
