@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"recorded {len(records)} policy rollouts ({frames} frames) to {args.output}; "
         f"the policy succeeded in {wins}/{len(records)}; convert them with "
-        f"frtc-data convert {args.output}/episode_* --preset frtc-sim"
+        f"frtc-data convert {args.output}/episode_* --preset frtc-sim (frtc-sim-relative for "
+        "a push-relative policy)"
     )
     return 0
