@@ -324,7 +324,9 @@ def test_regime_checks_read_the_misalignment_table() -> None:
         "stale_obs/true_state/A[0:K]": (0.90, 0.35),
         "true_obs/true_state/A[0:K]": (0.96, 0.96),
     }
-    rows = [_row(m, s, delay=d) for m, pair in table.items() for d, s in zip((2, 8), pair, strict=True)]
+    rows = [
+        _row(m, s, delay=d) for m, pair in table.items() for d, s in zip((2, 8), pair, strict=True)
+    ]
     checks = misalignment_checks(rows)
     assert [c.holds for c in checks] == [True, True, True, True]
     assert "d=2 90 %" in checks[0].figures and "largest gap 2 points" in checks[2].figures
