@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast lint format typecheck bench demo demo-quick demo-full demo-sim sample clean
+.PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-quick demo-full demo-sim sample clean
 
 setup:  ## create .venv with python3.12 and install frtc (editable, dev extra)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
@@ -31,10 +31,13 @@ format:
 bench:  ## benchmarks (never in CI): ratios against a same-process baseline
 	$(BIN)/python -m benchmarks.run
 
-demo:  ## the main job: record -> convert -> train policy -> cache -> train adapter -> validate (~30 min on 2 cores; reuses finished stages)
+demo:  ## the main job (push-relative scene): record -> convert -> policy -> misalignment -> cache -> adapter -> validate (~30 min on 2 cores; reuses finished stages)
 	$(BIN)/python -m frtc_train.demo --output outputs/demo
 
 demo-full: demo  ## the same as demo
+
+demo-push:  ## the same path on the push scene with absolute targets (the quasi-static control case)
+	$(BIN)/python -m frtc_train.demo --scene push --output outputs/demo-push
 
 demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ... train ... validate
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick

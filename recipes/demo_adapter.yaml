@@ -10,7 +10,9 @@
 #            frtc-data cache-latents outputs/sim_data --encoder demo \
 #              --checkpoint outputs/demo_policy/model --output outputs/sim_cache
 #          Actions are absolute leader-arm joint targets of the 4 follower joints (absolute
-#          roll-forward); the demo policy's chunk is H = 16 actions.
+#          roll-forward); the demo policy's chunk is H = 16 actions. For the push-relative scene
+#          (--preset frtc-sim-relative: actions relative to the joints) add
+#          `adapter.rollforward.mode=delta adapter.rollforward.gain=auto`, as `make demo` does.
 # After training, the validate: section below runs `frtc-train validate` on the export (all nine
 # modes x delays 2 4 6 8 x 50 episodes, ~4.5 min on 2 cores); validate.enabled=false skips it.
 kind: adapter

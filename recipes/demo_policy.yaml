@@ -13,6 +13,8 @@
 #          replay of its actions; set data.aux=[] for a dataset that is not a sim recording.
 #          The exported policy folder is outputs/demo_policy/model (what demo_adapter.yaml and
 #          `cache-latents --encoder demo` use). See docs/demo_policy.md.
+#          For the push-relative scene (--preset frtc-sim-relative) add `model.relative=false`
+#          (its actions already are relative to the joints); `make demo` also sets train.steps=6000.
 kind: policy
 output_dir: outputs/demo_policy
 seed: 0

@@ -29,8 +29,12 @@ DEMO_SCENES = {
     "push": DemoScene(scene_variant("push")),
     "push-relative": DemoScene(
         scene_variant("push-relative"),
-        # the actions already are relative to the joints: the policy models them as they are
-        policy=["model.relative=false"],
+        # the actions already are relative to the joints: the policy models them as they are;
+        # 6k steps (the measured run, docs/demo.md) keep the demo near 30 min
+        policy=[
+            "model.relative=false", "train.steps=6000", "train.checkpoint_every=2000",
+            "train.eval_every=2000",
+        ],
         # the committed actions are relative targets: roll the state forward by their sum times
         # the servo gain fitted on the training tuples
         adapter=["adapter.rollforward.mode=delta", "adapter.rollforward.gain=auto"],

@@ -35,9 +35,10 @@ FULL = DemoSize(
     workers=2,
     policy=[],  # recipes/demo_policy.yaml as shipped (10k steps)
     adapter=["train.steps=1500", "train.num_workers=0"],
-    validate=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
+    # 100 episodes per cell: a claim at 50 has a 95 % interval of about +-14 points
+    validate=["--delays", "2", "4", "8", "--episodes", "100", "--execute", "8"],
     videos=3,
-    misalignment=["--delays", "2", "4", "6", "8", "--episodes", "50", "--execute", "8"],
+    misalignment=["--delays", "2", "4", "8", "--episodes", "50", "--execute", "8"],
 )
 
 # Toy size: every stage runs, on 8 short episodes, in a few minutes on 2 busy cores. Chunk size
