@@ -161,12 +161,16 @@ class FlowHead(nn.Module):
         self.flow = _mlp([flat + config.time_dim + config.context, *hidden, flat])
         self.aux = nn.Linear(config.context, config.aux_dim) if config.aux_dim else None
 
-    def context(self, latents: Latents, state_norm: torch.Tensor) -> torch.Tensor:
-        """Latents per camera ``[B, T, D]`` and normalised state ``[B, S]`` -> ``[B, C]``."""
+    def readout(self, latents: Latents) -> torch.Tensor:
+        """What the head reads of the latents: the cameras' readouts side by side ``[B, F]``."""
         parts = [
             readout(latents[c]) for c, readout in zip(self.cameras, self.readouts, strict=True)
         ]
-        return self.context_net(torch.cat([*parts, state_norm.float()], dim=-1))
+        return torch.cat(parts, dim=-1)
+
+    def context(self, latents: Latents, state_norm: torch.Tensor) -> torch.Tensor:
+        """Latents per camera ``[B, T, D]`` and normalised state ``[B, S]`` -> ``[B, C]``."""
+        return self.context_net(torch.cat([self.readout(latents), state_norm.float()], dim=-1))
 
     def velocity(self, x_rel: torch.Tensor, tau: torch.Tensor, ctx: torch.Tensor) -> torch.Tensor:
         """``x_rel [B, H, A], tau [B], ctx [B, C]`` -> relative velocity ``[B, H, A]``."""
@@ -325,6 +329,11 @@ class DemoPolicy:
         """Move the weights to ``device``."""
         self.net.to(device)
         return self
+
+    @torch.no_grad()
+    def readout(self, latents: Latents) -> torch.Tensor:
+        """The policy's readout of the latents (keypoints and pooled features) ``[B, F]``."""
+        return self.net.head.readout(latents)
 
     @torch.no_grad()
     def encode(self, images: dict[str, torch.Tensor]) -> Latents:

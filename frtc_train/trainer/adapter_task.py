@@ -144,7 +144,8 @@ class AdapterTask:
         del step
         if self.eval_sampler is None:
             return []
-        metrics = DelayMetrics(self.adapter.config.d_max)
+        readout = getattr(self.policy, "readout", None)  # the demo policy's keypoints + pooled
+        metrics = DelayMetrics(self.adapter.config.d_max, readout)
         for n in range(self.eval_batches):
             drawn = self.eval_sampler.draw(self.eval_batch_size, n, 0)
             batch = float_latents(to_device(drawn, self.device))
