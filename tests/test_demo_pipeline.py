@@ -305,7 +305,7 @@ def test_target_checks_read_the_largest_delay() -> None:
     assert [c.holds for c in checks] == [True, True, True, True, False, True, True]
     assert "rtc 90, futurertc 100" in checks[4].figures  # rtc is smoother here
     assert "best alternative scm 78 %" in checks[5].figures
-    assert checks[6].figures.startswith("futurertc 4.00 s")
+    assert "sync 6.00 s vs 4.00 s" in checks[6].figures
     rows[1]["success_rate"] = 0.79  # sync below 90 % and naive no longer 20 points below
     rows[4]["success_rate"] = 0.95  # scm above +OPM breaks the ablation order and beats ours
     held = [c.holds for c in check_targets(rows)]
@@ -334,3 +334,24 @@ def test_regime_checks_read_the_misalignment_table() -> None:
     rows.append(_row("stale_obs/true_state/A[0:K]", 0.90, delay=8))  # a stale image is harmless
     assert misalignment_checks(rows)[3].holds is False
     assert misalignment_checks([_row("sync", 0.9)]) == []  # the analysis did not run
+
+
+def test_time_to_success_is_compared_on_the_states_both_modes_solve() -> None:
+    from frtc_train.demo.targets import check_targets
+
+    rows = [_row("futurertc", 0.9, time=4.0), _row("naive_async", 0.1, time=2.0),
+            _row("sync", 0.9, time=5.0)]  # fmt: skip
+    for row in rows:
+        row["steps_to_success"] = row["time_to_success_s"] * 30
+    # naive_async solves only state 0, the easy one, fast; futurertc solves it faster
+    episodes = [
+        {"mode": "futurertc", "delay": 8, "index": 0, "success": True, "success_step": 45},
+        {"mode": "futurertc", "delay": 8, "index": 1, "success": True, "success_step": 195},
+        {"mode": "naive_async", "delay": 8, "index": 0, "success": True, "success_step": 60},
+        {"mode": "naive_async", "delay": 8, "index": 1, "success": False, "success_step": None},
+        {"mode": "sync", "delay": 8, "index": 1, "success": True, "success_step": 210},
+    ]
+    fastest = check_targets(rows, episodes)[-1]
+    assert fastest.holds is True
+    assert "naive_async 2.00 s vs 1.50 s on 1 shared" in fastest.figures
+    assert check_targets(rows)[-1].holds is False  # unpaired means favour the easy state

@@ -89,7 +89,8 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
         rows, videos = loaded.get("rows", []), loaded.get("videos", [])
         if rows:
             lines += ["", headline({"rows": rows})]
-        checks = check_targets(rows) + misalignment_checks(mis_rows)
+        episodes = loaded.get("episodes", [])
+        checks = check_targets(rows, episodes) + misalignment_checks(mis_rows)
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]

@@ -35,8 +35,11 @@ class Check:
     figures: str
 
 
-def check_targets(rows: Sequence[dict[str, Any]]) -> list[Check]:
-    """The claims at the largest delay of ``rows`` (``results.json`` rows)."""
+def check_targets(
+    rows: Sequence[dict[str, Any]], episodes: Sequence[dict[str, Any]] = ()
+) -> list[Check]:
+    """The claims at the largest delay of ``rows`` (``results.json`` rows; its ``episodes``
+    make the time-to-success comparison paired)."""
     if not rows:
         return []
     d = max(int(r["delay"]) for r in rows)
@@ -72,7 +75,7 @@ def check_targets(rows: Sequence[dict[str, Any]]) -> list[Check]:
     figures = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     checks.append(Check("futurertc has the lowest boundary acceleration", lowest, figures))
     checks.append(_best_alternative(pct))
-    checks.append(_fastest(at))
+    checks.append(_fastest(at, episodes, d))
     return checks + misalignment_checks(rows)
 
 
@@ -95,21 +98,49 @@ def _best_alternative(pct: Any) -> Check:
     )  # fmt: skip
 
 
-def _fastest(at: dict[str, dict[str, Any]]) -> Check:
-    """``futurertc`` reaches the goal sooner than the deployable alternatives and ``sync``."""
-    times = {
-        m: float(at[m]["time_to_success_s"])
-        for m in ("futurertc", "sync", *ALTERNATIVES)
-        if m in at
-        and at[m].get("time_to_success_s") is not None
-        and at[m]["time_to_success_s"] == at[m]["time_to_success_s"]  # not NaN
-    }
+def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], d: int) -> Check:
+    """``futurertc`` reaches the goal sooner than the deployable alternatives and ``sync``.
+
+    With the episodes, each comparison is paired: the mean time to success over the initial
+    states both modes solved (a mode that solves only the easy states is not faster for it);
+    without them, the rows' means.
+    """
     claim = "futurertc has the shortest time to success (alternatives and sync)"
-    if "futurertc" not in times or len(times) < 2:
+    others = [m for m in ("sync", *ALTERNATIVES) if m in at]
+    steps: dict[str, dict[int, int]] = {}
+    for e in episodes:
+        if int(e["delay"]) == d and e.get("success") and e.get("success_step") is not None:
+            steps.setdefault(e["mode"], {})[int(e["index"])] = int(e["success_step"])
+    figures, holds = [], True
+    for mode in others:
+        if steps:
+            both = sorted(set(steps.get("futurertc", {})) & set(steps.get(mode, {})))
+            if not both:
+                continue
+            ours = sum(steps["futurertc"][i] for i in both) / len(both)
+            theirs = sum(steps[mode][i] for i in both) / len(both)
+            fps = _fps(at["futurertc"])
+            ours, theirs, note = ours / fps, theirs / fps, f" on {len(both)} shared"
+        else:
+            ours, theirs, note = _time(at.get("futurertc")), _time(at[mode]), ""
+            if ours is None or theirs is None:
+                continue
+        holds = holds and ours < theirs
+        figures.append(f"{mode} {theirs:.2f} s vs {ours:.2f} s{note}")
+    if not figures:
         return Check(claim, None, "")
-    holds = all(times["futurertc"] < t for m, t in times.items() if m != "futurertc")
-    figures = ", ".join(f"{m} {t:.2f} s" for m, t in sorted(times.items(), key=lambda kv: kv[1]))
-    return Check(claim, holds, figures)
+    return Check(claim, holds, "; ".join(figures))
+
+
+def _time(row: dict[str, Any] | None) -> float | None:
+    value = None if row is None else row.get("time_to_success_s")
+    return None if value is None or value != value else float(value)  # None or NaN: none
+
+
+def _fps(row: dict[str, Any]) -> float:
+    """Control rate of a row (steps to success over time to success; 30 Hz by default)."""
+    steps, seconds = row.get("steps_to_success"), _time(row)
+    return float(steps) / seconds if steps and seconds else 30.0
 
 
 def misalignment_checks(rows: Sequence[dict[str, Any]]) -> list[Check]:
