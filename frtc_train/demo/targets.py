@@ -113,23 +113,31 @@ def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], 
             steps.setdefault(e["mode"], {})[int(e["index"])] = int(e["success_step"])
     figures, holds = [], True
     for mode in others:
-        if steps:
-            both = sorted(set(steps.get("futurertc", {})) & set(steps.get(mode, {})))
-            if not both:
-                continue
-            ours = sum(steps["futurertc"][i] for i in both) / len(both)
-            theirs = sum(steps[mode][i] for i in both) / len(both)
-            fps = _fps(at["futurertc"])
-            ours, theirs, note = ours / fps, theirs / fps, f" on {len(both)} shared"
+        pair = _paired_times(steps, mode, _fps(at["futurertc"])) if steps else None
+        if pair is not None:
+            ours, theirs, note = pair
         else:
-            ours, theirs, note = _time(at.get("futurertc")), _time(at[mode]), ""
-            if ours is None or theirs is None:
+            ours_row, theirs_row, note = _time(at.get("futurertc")), _time(at[mode]), ""
+            if steps or ours_row is None or theirs_row is None:
                 continue
+            ours, theirs = ours_row, theirs_row
         holds = holds and ours < theirs
         figures.append(f"{mode} {theirs:.2f} s vs {ours:.2f} s{note}")
     if not figures:
         return Check(claim, None, "")
     return Check(claim, holds, "; ".join(figures))
+
+
+def _paired_times(
+    steps: dict[str, dict[int, int]], mode: str, fps: float
+) -> tuple[float, float, str] | None:
+    """Mean seconds to success of futurertc and ``mode`` on the states both solved."""
+    both = sorted(set(steps.get("futurertc", {})) & set(steps.get(mode, {})))
+    if not both:
+        return None
+    ours = sum(steps["futurertc"][i] for i in both) / len(both) / fps
+    theirs = sum(steps[mode][i] for i in both) / len(both) / fps
+    return ours, theirs, f" on {len(both)} shared"
 
 
 def _time(row: dict[str, Any] | None) -> float | None:
