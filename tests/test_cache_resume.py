@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -125,6 +126,7 @@ def test_torchrun_two_processes_equal_one(setup, tmp_path) -> None:
     run = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
     # both ranks encoded a share of the episodes
-    shares = [line for line in run.stdout.splitlines() if "encoded" in line]
-    assert len(shares) == 2 and all("encoded 0 episodes" not in line for line in shares)
+    # (the two ranks print concurrently: their lines may share one line of the captured output)
+    shares = re.findall(r"encoded (\d+) episodes", run.stdout)
+    assert len(shares) == 2 and all(int(n) > 0 for n in shares), run.stdout
     assert _tree(out) == _tree(reference)

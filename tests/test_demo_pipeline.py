@@ -249,17 +249,22 @@ def test_a_folder_holding_the_other_size_is_refused(tmp_path: Path, capsys) -> N
 @pytest.mark.slow
 def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) -> None:  # noqa: F811
     root, first = quick_demo
-    assert [s["name"] for s in first["stages"]] == ["record", "convert", "policy", "cache",
-                                                    "adapter", "ablation", "validate"]  # fmt: skip
+    assert [s["name"] for s in first["stages"]] == [
+        "record", "convert", "policy", "misalignment", "cache", "adapter", "ablation", "validate",
+    ]  # fmt: skip
     assert all(s["status"] in ("ran", "reused") for s in first["stages"])
     results = json.loads((root / "validation" / "results.json").read_text())
     modes = {r["mode"] for r in results["rows"]}
     assert {"sync", "naive_async", "futurertc", "futurertc[no_lpolicy]", "oracle"} <= modes
     assert {int(r["delay"]) for r in results["rows"]} == {2, 4}
+    assert results["settings"]["scene"] == "push-relative"  # the default scene, from the policy
+    regime = json.loads((root / "misalignment" / "results.json").read_text())
+    assert {r["mode"] for r in regime["rows"]} >= {"sync", "stale_obs/true_state/A[0:K]"}
+    assert regime["settings"]["adapter_dir"] is None  # before any adapter
     assert all(Path(p).stat().st_size > 0 for p in first["plots"]) and len(first["plots"]) == 2
     capsys.readouterr()
     again = run_quick_demo(root)
-    assert [s["status"] for s in again["stages"]] == ["reused"] * 7
+    assert [s["status"] for s in again["stages"]] == ["reused"] * 8
     printed = capsys.readouterr().out
     assert "| futurertc |" in printed and "kinematics.png" in printed
     assert "success at d = 4" in printed
