@@ -117,7 +117,7 @@ class Validator:
         """The runtime that serves ``mode`` at ``delay`` (raises on impossible settings)."""
         s = self.settings
         main = self.adapters.get("")
-        if (mode.needs_adapter or mode.runtime == "vlash") and mode.adapter not in self.adapters:
+        if mode.needs_adapter_folder and mode.adapter not in self.adapters:
             raise FrtcUserError(f"mode {mode.name} needs an adapter; pass an adapter CHECKPOINT")
         adapter = self.adapters[mode.adapter] if mode.needs_adapter else None
         rollforward = main.rollforward if main is not None else None

@@ -39,6 +39,11 @@ class ExecMode:
         """The mode runs the exported adapter."""
         return self.runtime in ("futurertc", "scm")
 
+    @property
+    def needs_adapter_folder(self) -> bool:
+        """The mode needs an adapter checkpoint: it runs it, or (``vlash``) its roll-forward."""
+        return self.needs_adapter or self.runtime == "vlash"
+
 
 MODES: dict[str, ExecMode] = {
     m.name: m

@@ -192,8 +192,7 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.rollout import resolve_scene
 
     def needs_adapter(name: str) -> bool:
-        mode = resolve_modes([name], tuple(compare))[0]
-        return mode.needs_adapter or mode.runtime == "vlash"
+        return resolve_modes([name], tuple(compare))[0].needs_adapter_folder
 
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
     adapter_dir, run_dir = (
