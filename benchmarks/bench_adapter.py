@@ -18,8 +18,8 @@ import torch
 
 from benchmarks.run import is_quick
 from frtc_train.adapter import AdapterConfig, FutureRTCAdapter, count_parameters
+from frtc_train.adapter.losses import LossWeights, adapter_loss
 from frtc_train.adapter.summary import example_inputs, measure_latency_ms
-from frtc_train.losses import LossWeights, adapter_loss
 
 SHAPES = {
     "smolvla": {

@@ -4,7 +4,7 @@ Figures are control steps per CPU second of this process, which does not depend 
 They use a demo-size policy and adapter: the demo recipes' widths, untrained. An untrained
 policy never succeeds, so every episode runs to its time-out.
 
-- ``sync_rollout``: the baseline, ``frtc_train.rollout.run_sync_episode`` with a
+- ``sync_rollout``: the baseline, ``frtc_train.simeval.sync_eval.run_sync_episode`` with a
   ``PolicyPlanner`` (one chunk per K steps, cameras rendered every step).
 - ``<mode>``: ``run_episode`` for ``naive_async``, ``futurertc`` (adapter + oracle look-ahead
   for its errors), ``oracle`` and ``rtc`` at d = 4. Each comes with its ratio to the baseline.
@@ -23,12 +23,12 @@ from benchmarks.run import is_quick
 from frtc_data.encoders.demo import DemoEncoderConfig
 from frtc_data.sim import SimConfig, SimEnv
 from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
-from frtc_train.async_exec.loop import LoopConfig, run_episode
-from frtc_train.async_exec.modes import MODES
-from frtc_train.async_exec.oracle import Oracle
-from frtc_train.policies.demo import DemoPolicy, DemoPolicyConfig, DemoPolicyNet
-from frtc_train.rollout import PolicyPlanner, RolloutConfig, run_sync_episode
-from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.policies.demo_policy.model import DemoPolicy, DemoPolicyConfig, DemoPolicyNet
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.loop import LoopConfig, run_episode
+from frtc_train.simeval.modes import MODES
+from frtc_train.simeval.oracle import Oracle
+from frtc_train.simeval.sync_eval import PolicyPlanner, RolloutConfig, run_sync_episode
 
 CAMERAS = ["observation.images.scene", "observation.images.wrist"]
 K, D = 8, 4

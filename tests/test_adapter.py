@@ -16,10 +16,10 @@ from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_train.adapter import AdapterConfig, FutureRTCAdapter, adapter_summary, count_parameters
+from frtc_train.adapter.losses import LossWeights, adapter_loss, obs_loss
 from frtc_train.adapter.motion import physical_features
 from frtc_train.adapter.summary import example_inputs
 from frtc_train.adapter.warp import warp
-from frtc_train.losses import LossWeights, adapter_loss, obs_loss
 
 CAMS = {"front": ((2, 3), 8, "float16"), "wrist": ((4, 4), 8, "bfloat16")}
 SMALL = {"hidden": 16, "motion_dim": 16, "motion_heads": 2, "synth_dim": 8, "scm_hidden": 16}

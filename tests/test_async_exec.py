@@ -7,11 +7,11 @@ import pytest
 from validation_factory import RecordingPolicy, identity_adapter, tiny_policy
 
 from frtc_data.sim import SimConfig, SimEnv
-from frtc_train.async_exec.loop import LoopConfig, ensemble_action, run_episode
-from frtc_train.async_exec.metrics import aggregate, boundary_mask, episode_summary
-from frtc_train.async_exec.modes import MODES, misalignment_modes, resolve_modes
-from frtc_train.async_exec.oracle import Oracle
-from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.loop import LoopConfig, ensemble_action, run_episode
+from frtc_train.simeval.metrics import aggregate, boundary_mask, episode_summary
+from frtc_train.simeval.modes import MODES, misalignment_modes, resolve_modes
+from frtc_train.simeval.oracle import Oracle
 
 H, K, STEPS = 12, 4, 22
 
@@ -190,7 +190,7 @@ def test_boundary_mask_marks_windows_that_span_a_segment_start():
 
 
 def test_kinematics_separate_boundary_jumps_from_smooth_motion():
-    from frtc_train.async_exec.loop import EpisodeTrace
+    from frtc_train.simeval.loop import EpisodeTrace
 
     trace = EpisodeTrace(index=0, mode="x", delay=1)
     ramp = [np.full(4, 0.1 * t) for t in range(5)]
@@ -210,8 +210,8 @@ def test_kinematics_separate_boundary_jumps_from_smooth_motion():
 
 def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
     """Two implementations of synchronous execution agree episode for episode."""
-    from frtc_train.async_exec.evaluate import ValidationSettings, run_validation
-    from frtc_train.rollout import RolloutConfig, evaluate_episodes
+    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes
+    from frtc_train.simeval.validation import ValidationSettings, run_validation
 
     policy = tiny_policy(chunk_size=H)
     sim = SimConfig(image_size=(32, 32), jpeg_quality=90)
@@ -235,9 +235,9 @@ def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
 def test_relative_scene_kinematics_are_of_the_joint_targets_and_holds_are_zero():
     """Under relative control the loop holds with zero actions and measures the targets."""
     from frtc_data.sim import SimConfig, SimEnv
-    from frtc_train.async_exec.loop import LoopConfig, run_episode
-    from frtc_train.async_exec.modes import MODES
-    from frtc_train.runtime import FutureRTCRuntime
+    from frtc_train.runtime.futurertc import FutureRTCRuntime
+    from frtc_train.simeval.loop import LoopConfig, run_episode
+    from frtc_train.simeval.modes import MODES
 
     policy = tiny_policy(chunk_size=H)
     with SimEnv(SimConfig(image_size=(32, 32), render=False, control="relative")) as env:

@@ -12,8 +12,8 @@ from demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixt
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.demo.cli import main as demo_main
-from frtc_train.demo.pipeline import StageFailedError, run_pipeline
 from frtc_train.demo.reuse import fingerprint, marker_path, plan, read_marker
+from frtc_train.demo.runner import StageFailedError, run_pipeline
 from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import build_stages

@@ -14,15 +14,15 @@ from frtc_data.encoders.demo import DemoEncoderConfig, load_demo_encoder
 from frtc_data.errors import FrtcUserError
 from frtc_train.cli.main import main as frtc_train
 from frtc_train.policies.base import build_policy
-from frtc_train.policies.demo import (
+from frtc_train.policies.demo_policy.data import PolicyData, load_policy_data
+from frtc_train.policies.demo_policy.model import (
     DemoPolicy,
     DemoPolicyConfig,
     DemoPolicyNet,
     load_demo_policy,
     save_demo_policy,
 )
-from frtc_train.policy_data import PolicyData, load_policy_data
-from frtc_train.policy_training import (
+from frtc_train.policies.demo_policy.task import (
     PolicyModelConfig,
     PolicyTask,
     build_policy_net,
@@ -31,7 +31,7 @@ from frtc_train.policy_training import (
     shift_images,
     split_policy_episodes,
 )
-from frtc_train.rollout import RolloutConfig, run_sync_episode, wilson_interval
+from frtc_train.simeval.sync_eval import RolloutConfig, run_sync_episode, wilson_interval
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo_policy.yaml"
 SIM_CAMERAS = ["observation.images.scene", "observation.images.wrist"]

@@ -6,7 +6,7 @@ import pytest
 import torch
 from validation_factory import CAMERAS, DIM, GRID, identity_adapter, tiny_policy
 
-from frtc_train.trainer.evaluation import DelayMetrics
+from frtc_train.adapter.metrics import DelayMetrics
 
 
 def _batch(b: int = 6) -> dict:

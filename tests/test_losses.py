@@ -15,7 +15,7 @@ from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_train.adapter import FutureRTCAdapter
-from frtc_train.losses import (
+from frtc_train.adapter.losses import (
     LossWeights,
     adapter_loss,
     obs_loss,

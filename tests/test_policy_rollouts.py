@@ -15,7 +15,7 @@ from frtc_data.sim import Observation, SimConfig, SimEnv
 from frtc_data.sim.env import JointSampleHook
 from frtc_data.sim.replay import load_episodes
 from frtc_train.cli.main import main as frtc_train
-from frtc_train.runtime import FutureRTCRuntime, Plan
+from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
 
 
 @pytest.mark.integration
@@ -88,8 +88,8 @@ def test_each_chunk_is_planned_from_the_observation_d_steps_before_it_runs(
 ) -> None:
     from frtc_data.sim.env import jpeg_round_trip
     from frtc_data.sim.rollout import EpisodeSeeds
-    from frtc_train import policy_rollouts
-    from frtc_train.policy_rollouts import JPEG_QUALITY, PolicyDriver
+    from frtc_train.simeval import recording as policy_rollouts
+    from frtc_train.simeval.recording import JPEG_QUALITY, PolicyDriver
 
     monkeypatch.setattr(policy_rollouts, "MAX_SECONDS", 1.5)  # 45 steps: the untrained policy
     policy, _ = write_models(tmp_path / "models")  # never succeeds, so each episode times out

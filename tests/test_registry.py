@@ -47,8 +47,9 @@ def test_missing_module_and_silent_module_are_user_errors() -> None:
 # a registered part's module, and the heavy libraries the LeRobot backends load
 BACKEND_MODULES = [
     "frtc_data.encoders.pixels", "frtc_data.encoders.demo", "frtc_data.encoders.smolvla",
-    "frtc_data.encoders.pi05", "frtc_train.policies.demo", "frtc_train.policies.smolvla",
-    "frtc_train.policies.pi05", "frtc_train.trainer.adapter_task", "frtc_train.policy_training",
+    "frtc_data.encoders.pi05", "frtc_train.policies.demo_policy.model",
+    "frtc_train.policies.smolvla", "frtc_train.policies.pi05", "frtc_train.adapter.task",
+    "frtc_train.policies.demo_policy.task",
 ]  # fmt: skip
 HEAVY = ["lerobot", "transformers"]
 PROBE = f"""
@@ -90,7 +91,7 @@ def test_listing_names_imports_no_backend_and_a_name_imports_only_its_module() -
     assert stages["pixels"] == ["frtc_data.encoders.pixels"]
     assert "frtc_train.policies.smolvla" in stages["smolvla"]
     assert not {"frtc_data.encoders.pi05", "frtc_train.policies.pi05"} & set(stages["smolvla"])
-    assert not {"frtc_train.trainer.adapter_task", "frtc_train.policy_training"} & set(
+    assert not {"frtc_train.adapter.task", "frtc_train.policies.demo_policy.task"} & set(
         stages["smolvla"]
     )
 

@@ -10,8 +10,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from frtc_data.errors import FrtcUserError
-from frtc_train import rotations
-from frtc_train.rollforward import build_rollforward, from_json, rollforward_names
+from frtc_train.adapter import rotations
+from frtc_train.adapter.rollforward import build_rollforward, from_json, rollforward_names
 
 CONVENTIONS = ["xyz", "zyx", "xzy", "yxz", "XYZ", "ZYX", "YZX", "ZXY"]
 

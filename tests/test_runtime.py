@@ -11,8 +11,8 @@ import torch
 from validation_factory import CAMERAS, identity_adapter, tiny_policy
 
 from frtc_data.errors import FrtcUserError
-from frtc_train.async_exec.rtc import guidance_weight, prefix_weights, rtc_sample
-from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.runtime.rtc import guidance_weight, prefix_weights, rtc_sample
 
 H, K = 12, 4
 

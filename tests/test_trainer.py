@@ -219,7 +219,7 @@ def test_bf16_autocast_trains(cache: Path, tmp_path: Path) -> None:
 
 def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
     """kind adapter with L_policy through the real demo policy (loaded by the registry)."""
-    demo = pytest.importorskip("frtc_train.policies.demo")
+    demo = pytest.importorskip("frtc_train.policies.demo_policy.model")
     from frtc_data.encoders.demo import DemoEncoderConfig
 
     cams = {"observation.images.scene": ((2, 2), 8, "float16"),
@@ -246,7 +246,7 @@ def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
 def test_native_latents_become_the_same_float32_batch(cache: Path) -> None:
     """On CUDA batches carry 16-bit latents; on the device they equal the float32 path."""
     from frtc_data.sampler import DelaySampler
-    from frtc_train.trainer.adapter_task import float_latents
+    from frtc_train.adapter.task import float_latents
 
     kw = {"d_max": 4, "chunk_size": 4, "seed": 2}
     wide = DelaySampler(cache, **kw).draw(8, 3)

@@ -27,7 +27,7 @@ def other_policy(tmp_path_factory):
     """A second toy policy (other weights) for the same scene and adapter."""
     from validation_factory import tiny_policy_net
 
-    from frtc_train.policies.demo import save_demo_policy
+    from frtc_train.policies.demo_policy.model import save_demo_policy
 
     return save_demo_policy(tiny_policy_net(seed=1), tmp_path_factory.mktemp("other") / "policy")
 
@@ -193,7 +193,7 @@ def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
 def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
     from validation_factory import tiny_policy_net
 
-    from frtc_train.policies.demo import save_demo_policy
+    from frtc_train.policies.demo_policy.model import save_demo_policy
 
     net = tiny_policy_net(cameras=["observation.images.front"])
     policy = save_demo_policy(net, tmp_path / "policy")
@@ -272,7 +272,7 @@ def test_recipe_validate_section_errors_name_the_key(overrides, message):
 
 def test_recipe_validate_section_passes_videos_on():
     from frtc_train.recipe import load_recipe
-    from frtc_train.recipe.validate import validate_argv
+    from frtc_train.recipe.validate_section import validate_argv
 
     section = load_recipe(DEBUG_RECIPE, [*SECTION, *POLICY, "validate.videos=2"]).task.validate
     argv = validate_argv(section, "run", "demo", "x")
@@ -283,7 +283,7 @@ def test_recipe_validate_section_passes_videos_on():
 
 
 def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
-    from frtc_train.async_exec.report import plot_success
+    from frtc_train.simeval.report import plot_success
 
     rows = [
         {"mode": "oracle", "delay": d, "success_rate": 1.0, "ci95_low": 0.93,
@@ -305,7 +305,7 @@ def _decode(path: Path) -> list:
 
 
 def test_videos_put_the_modes_side_by_side_and_leave_the_rows_alone(models, tmp_path, capsys):
-    from frtc_train.async_exec.videos import TILE
+    from frtc_train.simeval.videos import TILE
 
     policy, adapter = models
     common = [str(adapter), "--policy", str(policy), "--delays", "1", "3", "--episodes", "2",
@@ -331,7 +331,7 @@ def test_videos_put_the_modes_side_by_side_and_leave_the_rows_alone(models, tmp_
 
 
 def test_compose_holds_the_last_frame_and_labels_the_outcome_once_known():
-    from frtc_train.async_exec.videos import HEADER, LABEL, Clip, compose
+    from frtc_train.simeval.videos import HEADER, LABEL, Clip, compose
 
     def frames(n: int, value: int) -> list:
         return [np.full((8, 8, 3), value + 10 * k, np.uint8) for k in range(n)]
@@ -388,7 +388,7 @@ def test_the_misalignment_table_needs_no_adapter(models, tmp_path, capsys):
 def test_the_scene_comes_from_the_policy_and_a_contradiction_is_refused(tmp_path, capsys):
     from validation_factory import tiny_policy_net
 
-    from frtc_train.policies.demo import save_demo_policy
+    from frtc_train.policies.demo_policy.model import save_demo_policy
 
     net = tiny_policy_net()
     net.config.robot_type = "frtc_sim_push_relative"  # trained on a push-relative dataset

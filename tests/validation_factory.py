@@ -13,7 +13,12 @@ import torch
 
 from frtc_data.encoders.demo import DemoEncoderConfig
 from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
-from frtc_train.policies.demo import DemoPolicy, DemoPolicyConfig, DemoPolicyNet, save_demo_policy
+from frtc_train.policies.demo_policy.model import (
+    DemoPolicy,
+    DemoPolicyConfig,
+    DemoPolicyNet,
+    save_demo_policy,
+)
 
 CAMERAS = ["observation.images.scene", "observation.images.wrist"]
 FRAME = [32, 32]

@@ -7,7 +7,7 @@ from typing import Any
 
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError, did_you_mean
-from frtc_train.rollforward import RollForward, build_rollforward
+from frtc_train.adapter.rollforward import RollForward, build_rollforward
 
 
 @dataclass

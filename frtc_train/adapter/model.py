@@ -29,8 +29,8 @@ from frtc_train.adapter.normalization import (
     stats_from_cache,
 )
 from frtc_train.adapter.opm import ObservationPrediction
+from frtc_train.adapter.rollforward import committed_action
 from frtc_train.adapter.scm import StateCorrection, context_width
-from frtc_train.rollforward import committed_action
 
 Mask = torch.Tensor  # bool [B, d_max]: True for the d committed actions
 

@@ -18,7 +18,7 @@ from torch import nn
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
-from frtc_train.rollforward import DeltaRollForward, RollForward, build_rollforward
+from frtc_train.adapter.rollforward import DeltaRollForward, RollForward, build_rollforward
 
 _MIN_STD = 1e-6
 

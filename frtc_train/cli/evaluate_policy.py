@@ -61,7 +61,7 @@ def _init_worker(backend: str, checkpoint: str, settings: dict[str, Any]) -> Non
 
 def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
     from frtc_data.sim import SimConfig
-    from frtc_train.rollout import RolloutConfig, evaluate_episodes
+    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes
 
     s = _WORKER["settings"]
     outcomes = evaluate_episodes(
@@ -73,7 +73,7 @@ def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
 
 def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     from frtc_data.errors import FrtcUserError
-    from frtc_train.rollout import RolloutConfig, resolve_scene
+    from frtc_train.simeval.sync_eval import RolloutConfig, resolve_scene
 
     frame_size = getattr(policy, "frame_size", None)
     if args.episodes < 1 or args.workers < 1:
@@ -88,7 +88,7 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
-    from frtc_train.rollout import wilson_interval
+    from frtc_train.simeval.sync_eval import wilson_interval
 
     _init_worker(args.backend, str(args.checkpoint), {})
     policy = _WORKER["policy"]

@@ -9,8 +9,8 @@ from typing import Any
 
 from frtc_data.cache.format import LatentCache
 from frtc_train.adapter import AdapterConfig, adapter_summary, count_parameters
+from frtc_train.adapter.options import AdapterTaskOptions
 from frtc_train.recipe import Recipe, load_recipe
-from frtc_train.recipe.adapter import AdapterTaskOptions
 
 HELP = "print a recipe's model size and measured forward latency"
 EXAMPLE = "frtc-train info recipes/smolvla_adapter.yaml data.cache=outputs/cache --device cuda"

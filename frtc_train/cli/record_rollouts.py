@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Record, then print one summary line."""
     from frtc_data.errors import FrtcUserError
-    from frtc_train.policy_rollouts import record_rollouts
+    from frtc_train.simeval.recording import record_rollouts
 
     if args.episodes < 1 or args.workers < 1:
         raise FrtcUserError("--episodes and --workers must be at least 1")

@@ -49,7 +49,7 @@ def validate_after_training(recipe: Recipe, run_dir: Path) -> int:
         print(f"frtc-train: stopped at step {stop_at} of {recipe.train.steps}; not validating yet")
         return 0
     from frtc_train.cli.main import main
-    from frtc_train.recipe.validate import validate_argv
+    from frtc_train.recipe.validate_section import validate_argv
 
     policy = recipe.task.policy
     argv = validate_argv(section, run_dir, policy.backend, policy.checkpoint)

@@ -21,8 +21,8 @@ RECIPE_FILE = "recipe.yaml"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """CHECKPOINT, delays, episodes, modes, workers, policy, output and loop options."""
-    from frtc_train.async_exec.modes import MODES
-    from frtc_train.async_exec.videos import DEFAULT_VIDEO_MODES
+    from frtc_train.simeval.modes import MODES
+    from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES
 
     parser.add_argument(
         "checkpoint",
@@ -185,11 +185,11 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from frtc_data.errors import FrtcUserError
-    from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
-    from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
-    from frtc_train.async_exec.report import write_outputs
-    from frtc_train.async_exec.videos import Clips
-    from frtc_train.rollout import resolve_scene
+    from frtc_train.simeval.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
+    from frtc_train.simeval.report import write_outputs
+    from frtc_train.simeval.sync_eval import resolve_scene
+    from frtc_train.simeval.validation import ValidationSettings, load_models, run_validation
+    from frtc_train.simeval.videos import Clips
 
     def needs_adapter(name: str) -> bool:
         return resolve_modes([name], tuple(compare))[0].needs_adapter_folder

@@ -62,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Build the stages for the chosen size, run them, print the summary."""
-    from frtc_train.demo.pipeline import run_pipeline
     from frtc_train.demo.reuse import plan
+    from frtc_train.demo.runner import run_pipeline
     from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, get_demo_scene
     from frtc_train.demo.sizes import get_size
     from frtc_train.demo.stages import build_stages

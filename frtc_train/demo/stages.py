@@ -150,7 +150,8 @@ def _policy(size: DemoSize, scene: DemoScene, p: DemoPaths, device: str, quiet: 
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
         outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("convert",),
-        resumable=True, requires=("frtc_train.policy_training", "frtc_train.policies.demo"),
+        resumable=True,
+        requires=("frtc_train.policies.demo_policy.task", "frtc_train.policies.demo_policy.model"),
     )  # fmt: skip
 
 
@@ -208,7 +209,7 @@ def _misalignment(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -
         command=_show("frtc-train", argv), config=_config(p, argv),
         outputs=(p.misalignment / "results.json", p.misalignment / "results.md"),
         clean=(p.misalignment,), upstream=("policy",),
-        requires=("frtc_train.cli.validate", "frtc_train.async_exec"),
+        requires=("frtc_train.cli.validate", "frtc_train.simeval"),
     )  # fmt: skip
 
 
@@ -224,7 +225,7 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
         command=_show("frtc-train", argv), config=_config(p, argv),
         outputs=(p.validation / "results.json", p.validation / "results.md"),
         clean=(p.validation,), upstream=("adapter", "ablation", "policy"),
-        requires=("frtc_train.cli.validate", "frtc_train.async_exec"),
+        requires=("frtc_train.cli.validate", "frtc_train.simeval"),
     )  # fmt: skip
 
 

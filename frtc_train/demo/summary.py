@@ -11,7 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from frtc_train.demo.pipeline import StageResult
+from frtc_train.demo.runner import StageResult
 from frtc_train.demo.stages import DemoPaths
 from frtc_train.demo.targets import check_targets, format_checks, misalignment_checks
 

@@ -60,7 +60,7 @@ PolicyBuilder = Callable[..., FrozenPolicy]
 POLICIES: LazyRegistry[PolicyBuilder] = LazyRegistry(
     "policy backend",
     {
-        "demo": "frtc_train.policies.demo",
+        "demo": "frtc_train.policies.demo_policy.model",
         "smolvla": "frtc_train.policies.smolvla",
         "pi05": "frtc_train.policies.pi05",
     },

@@ -22,8 +22,8 @@ from frtc_data.registry import LazyRegistry
 Batch = dict[str, Any]  # tensors, or dicts of tensors (per camera)
 
 TASK_MODULES = {
-    "adapter": "frtc_train.trainer.adapter_task",
-    "policy": "frtc_train.policy_training",
+    "adapter": "frtc_train.adapter.task",
+    "policy": "frtc_train.policies.demo_policy.task",
 }
 
 

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from frtc_train.async_exec.loop import EpisodeTrace
-from frtc_train.rollout import wilson_interval
+from frtc_train.simeval.loop import EpisodeTrace
+from frtc_train.simeval.sync_eval import wilson_interval
 
 ORDERS = {"velocity": 1, "acceleration": 2, "jerk": 3}
 PROFILED = ("velocity", "acceleration")

@@ -36,9 +36,9 @@ import torch
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
-from frtc_train.async_exec.rtc import prefix_weights, rtc_sample
+from frtc_train.adapter.rollforward import RollForward
 from frtc_train.policies.base import FrozenPolicy, Latents
-from frtc_train.rollforward import RollForward
+from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
 RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc")
 ADAPTER_MODES = ("futurertc", "scm")

@@ -74,7 +74,7 @@ class Clip:
 
 
 def recorder(frames: list[np.ndarray]) -> Callable[[SimEnv], None]:
-    """A step hook for :func:`~frtc_train.async_exec.loop.run_episode` that appends the env's
+    """A step hook for :func:`~frtc_train.simeval.loop.run_episode` that appends the env's
     scene camera, rendered on demand, to ``frames``."""
 
     def record(env: SimEnv) -> None:
@@ -86,7 +86,7 @@ def recorder(frames: list[np.ndarray]) -> Callable[[SimEnv], None]:
 def write_videos(clips: Clips, results: dict[str, Any], folder: Path) -> list[Path]:
     """One video per (delay, episode index) of ``clips``: ``folder/state_<i>_d<d>.mp4``.
 
-    ``results`` is :func:`~frtc_train.async_exec.evaluate.run_validation`'s output: its
+    ``results`` is :func:`~frtc_train.simeval.validation.run_validation`'s output: its
     episode rows give each clip's outcome, its settings the order of the modes.
     """
     fps = float(results["fps"])

@@ -5,7 +5,7 @@ Wilson interval, steps and time to success, boundary/inside kinematics, oracle e
 boundary profile) and one light row per episode. ``results.csv`` is the rows without the
 profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
 ``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
-With recorded clips, ``videos/state_<i>_d<d>.mp4`` (:mod:`frtc_train.async_exec.videos`), listed
+With recorded clips, ``videos/state_<i>_d<d>.mp4`` (:mod:`frtc_train.simeval.videos`), listed
 in ``results.json`` under ``videos`` relative to the folder.
 """
 
@@ -17,8 +17,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from frtc_train.async_exec.metrics import ORDERS
-from frtc_train.async_exec.videos import VIDEO_DIR, Clips, write_videos
+from frtc_train.simeval.metrics import ORDERS
+from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
 
 CSV_FIELDS = [
     "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",

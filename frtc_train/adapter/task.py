@@ -17,10 +17,10 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
 from frtc_train.adapter import FutureRTCAdapter
-from frtc_train.losses import LossWeights, adapter_loss
+from frtc_train.adapter.losses import LossWeights, adapter_loss
+from frtc_train.adapter.metrics import DelayMetrics
+from frtc_train.adapter.options import AdapterTaskOptions, FrozenPolicyConfig
 from frtc_train.policies.base import FrozenPolicy, build_policy
-from frtc_train.recipe.adapter import AdapterTaskOptions, FrozenPolicyConfig
-from frtc_train.trainer.evaluation import DelayMetrics
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
 
 

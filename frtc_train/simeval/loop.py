@@ -26,10 +26,10 @@ import numpy as np
 import torch
 
 from frtc_data.sim import Observation, SimEnv
-from frtc_train.async_exec.modes import ExecMode
-from frtc_train.async_exec.oracle import Oracle
-from frtc_train.rollout import sim_camera
-from frtc_train.runtime import FutureRTCRuntime, Plan
+from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
+from frtc_train.simeval.modes import ExecMode
+from frtc_train.simeval.oracle import Oracle
+from frtc_train.simeval.sync_eval import sim_camera
 
 StepHook = Callable[[SimEnv], None]  # sees the env after reset and after every executed step
 

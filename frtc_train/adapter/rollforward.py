@@ -30,7 +30,7 @@ from typing import Any
 import torch
 
 from frtc_data.errors import FrtcUserError, did_you_mean
-from frtc_train import rotations
+from frtc_train.adapter import rotations
 
 
 def _check_dims(name: str, dims: Sequence[int], size: int, what: str) -> list[int]:

@@ -59,7 +59,7 @@ class PolicyDriver:
             import torch
 
             from frtc_train.policies.base import build_policy
-            from frtc_train.runtime import FutureRTCRuntime
+            from frtc_train.runtime.futurertc import FutureRTCRuntime
 
             torch.set_num_threads(1)
             policy = build_policy(self.backend, self.policy_dir, device="cpu")
@@ -139,7 +139,7 @@ def record_rollouts(
     """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included)."""
     from frtc_data.sim.env import SimConfig
     from frtc_data.sim.record import record_run
-    from frtc_train.rollout import resolve_scene
+    from frtc_train.simeval.sync_eval import resolve_scene
 
     if not Path(policy_dir).is_dir():
         raise FrtcUserError(f"policy checkpoint {policy_dir} is not a folder")

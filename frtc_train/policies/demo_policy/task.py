@@ -6,7 +6,7 @@ A batch holds ``B`` random frames ``t`` of the training episodes: uint8 images p
 targets. Batch ``n`` is a pure function of ``(seed, rank, n)``.
 
 Loss (flow time as LeRobot/openpi, tau = 1 noise): with ``A_rel' = to_flow(chunk) - S'``
-(see :mod:`frtc_train.policies.demo`), ``x = tau * eps + (1 - tau) * A_rel'`` and the
+(see :mod:`frtc_train.policies.demo_policy.model`), ``x = tau * eps + (1 - tau) * A_rel'`` and the
 network's relative velocity ``v``, ``L_flow = |v - (eps - A_rel')|^2``; plus
 ``aux * |aux_hat - (y - mu) / sigma|^2`` on the auxiliary targets.
 """
@@ -24,13 +24,13 @@ from torch import nn
 
 from frtc_data.encoders.demo import DemoEncoderConfig
 from frtc_data.errors import FrtcUserError, MappingError
-from frtc_train.policies.demo import (
+from frtc_train.policies.demo_policy.data import PolicyData, load_policy_data
+from frtc_train.policies.demo_policy.model import (
     DemoPolicyConfig,
     DemoPolicyNet,
     euler_sample,
     save_demo_policy,
 )
-from frtc_train.policy_data import PolicyData, load_policy_data
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
 
 

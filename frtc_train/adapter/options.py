@@ -7,8 +7,8 @@ from typing import Any
 
 from frtc_data.errors import MappingError
 from frtc_train.adapter.config import AdapterWidths
-from frtc_train.losses import LossWeights
-from frtc_train.recipe.validate import ValidateConfig
+from frtc_train.adapter.losses import LossWeights
+from frtc_train.recipe.validate_section import ValidateConfig
 
 
 @dataclass

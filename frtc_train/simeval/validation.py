@@ -6,7 +6,7 @@ Every (mode, delay) runs the same episodes: episode ``i`` starts from the scene 
 only in what they condition on and execute.
 
 With ``videos`` set, the episodes that go into the side-by-side videos (see
-:mod:`frtc_train.async_exec.videos`) also render their scene camera at every step, in whichever
+:mod:`frtc_train.simeval.videos`) also render their scene camera at every step, in whichever
 process runs them; rendering leaves the simulation as it is, so their rows do not change.
 """
 
@@ -26,14 +26,14 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
-from frtc_train.async_exec.loop import LoopConfig, run_episode
-from frtc_train.async_exec.metrics import aggregate, episode_summary
-from frtc_train.async_exec.modes import ExecMode, resolve_modes
-from frtc_train.async_exec.oracle import Oracle
-from frtc_train.async_exec.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 from frtc_train.policies.base import FrozenPolicy, build_policy
-from frtc_train.rollout import evaluation_scene, sim_camera
-from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.loop import LoopConfig, run_episode
+from frtc_train.simeval.metrics import aggregate, episode_summary
+from frtc_train.simeval.modes import ExecMode, resolve_modes
+from frtc_train.simeval.oracle import Oracle
+from frtc_train.simeval.sync_eval import evaluation_scene, sim_camera
+from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 
 Progress = Callable[[int, int], None]  # (done, total)
 Adapters = dict[str, FutureRTCAdapter]  # "" -> the main adapter, label -> a compared one
@@ -46,7 +46,7 @@ class ValidationSettings:
     policy_backend: str  # frozen policy backend (demo, smolvla, pi05)
     policy_dir: str  # its local checkpoint folder
     adapter_dir: str | None  # exported adapter folder (None: modes without an adapter only)
-    modes: list[str]  # execution modes (see frtc_train.async_exec.modes)
+    modes: list[str]  # execution modes (see frtc_train.simeval.modes)
     delays: list[int]  # d values in control steps
     episodes: int = 50  # episodes per (mode, delay)
     execute: int = 8  # K actions executed per chunk
