@@ -29,9 +29,9 @@ from frtc_train.policies.demo_policy.task import (
     chunk_indices,
     compute_stats,
     shift_images,
-    split_policy_episodes,
 )
 from frtc_train.simeval.sync_eval import RolloutConfig, run_sync_episode, wilson_interval
+from frtc_train.trainer.split import split_episodes
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo_policy.yaml"
 SIM_CAMERAS = ["observation.images.scene", "observation.images.wrist"]
@@ -65,7 +65,7 @@ def tiny_data(tiny_dataset: Path) -> PolicyData:
 
 def _task(data: PolicyData, seed: int = 0) -> PolicyTask:
     torch.manual_seed(seed)
-    train, held = split_policy_episodes(data, 1)
+    train, held = split_episodes(range(len(data.episode_start)), 1, "the dataset")
     frames, eval_frames = data.frames_of(train), data.frames_of(held)
     stats = compute_stats(data, frames, TINY_MODEL.chunk_size, TINY_MODEL.relative)
     net = build_policy_net(data, TINY_MODEL, stats)

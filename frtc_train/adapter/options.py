@@ -8,6 +8,7 @@ from typing import Any
 from frtc_data.errors import MappingError
 from frtc_train.adapter.config import AdapterWidths
 from frtc_train.adapter.losses import LossWeights
+from frtc_train.recipe.schema import HeldOutConfig
 from frtc_train.recipe.validate_section import ValidateConfig
 
 
@@ -44,19 +45,6 @@ class FrozenPolicyConfig:
 
 
 @dataclass
-class AdapterEvalConfig:
-    """The held-out evaluation (the same tuples every time: fixed seed)."""
-
-    batches: int = 8  # batches drawn from the held-out episodes per evaluation
-    batch_size: int = 64  # tuples per batch
-    seed: int = 1234  # seed of the held-out tuples
-
-    def __post_init__(self) -> None:
-        if self.batches < 1 or self.batch_size < 1:
-            raise MappingError("eval.batches and eval.batch_size must be >= 1")
-
-
-@dataclass
 class AdapterTaskOptions:
     """Top-level sections of a ``kind: adapter`` recipe."""
 
@@ -64,7 +52,7 @@ class AdapterTaskOptions:
     adapter: AdapterWidths = field(default_factory=AdapterWidths)  # model widths
     loss: LossWeights = field(default_factory=LossWeights)  # term weights (0 switches off)
     policy: FrozenPolicyConfig = field(default_factory=FrozenPolicyConfig)  # for L_policy
-    eval: AdapterEvalConfig = field(default_factory=AdapterEvalConfig)  # held-out evaluation
+    eval: HeldOutConfig = field(default_factory=HeldOutConfig)  # held-out evaluation
     validate: ValidateConfig | None = None  # closed-loop validation after training (optional)
 
     def __post_init__(self) -> None:

@@ -21,31 +21,8 @@ from frtc_train.adapter.losses import LossWeights, adapter_loss
 from frtc_train.adapter.metrics import DelayMetrics
 from frtc_train.adapter.options import AdapterTaskOptions, FrozenPolicyConfig
 from frtc_train.policies.base import FrozenPolicy, build_policy
+from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
-
-
-def split_episodes(cache: LatentCache, held_out: int | list[int]) -> tuple[list[int], list[int]]:
-    """``(train, eval)`` episode indices: ``held_out`` is a count (the last N) or a list."""
-    episodes = [e.index for e in cache.manifest.episodes]
-    if isinstance(held_out, int):
-        if held_out >= len(episodes):
-            raise FrtcUserError(
-                f"data.eval_episodes={held_out} leaves no training episode (the cache has "
-                f"{len(episodes)}); hold out fewer"
-            )
-        chosen = episodes[len(episodes) - held_out :] if held_out else []
-    else:
-        missing = sorted(set(held_out) - set(episodes))
-        if missing:
-            raise FrtcUserError(
-                f"data.eval_episodes names episode {missing[0]}, which the cache "
-                f"{cache.root} does not have (it has {len(episodes)} episodes)"
-            )
-        chosen = list(held_out)
-    train = [e for e in episodes if e not in set(chosen)]
-    if not train:
-        raise FrtcUserError("data.eval_episodes holds out every episode; keep some for training")
-    return train, chosen
 
 
 def camera_key(cache: LatentCache, name: str) -> str:
@@ -188,7 +165,8 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     """Open the cache, split episodes, build the adapter, samplers and frozen policy."""
     data = options.data
     cache = LatentCache(Path(data.cache).expanduser())
-    train_eps, eval_eps = split_episodes(cache, data.eval_episodes)
+    episodes = [e.index for e in cache.manifest.episodes]
+    train_eps, eval_eps = split_episodes(episodes, data.eval_episodes, f"the cache {cache.root}")
     cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else cache.cameras
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")

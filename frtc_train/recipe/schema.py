@@ -65,6 +65,19 @@ class OptimConfig:
 
 
 @dataclass
+class HeldOutConfig:
+    """A task's held-out evaluation (its ``eval:`` section): the same batches every time."""
+
+    batches: int = 8  # batches drawn from the held-out episodes per evaluation
+    batch_size: int = 64  # tuples (adapter) or frames (policy) per batch
+    seed: int = 1234  # seed of the held-out batches
+
+    def __post_init__(self) -> None:
+        if self.batches < 1 or self.batch_size < 1:
+            raise MappingError("eval.batches and eval.batch_size must be >= 1")
+
+
+@dataclass
 class Recipe:
     """A resolved recipe: shared sections plus the kind's options in :attr:`task`."""
 

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from frtc_data.encoders.demo import DemoEncoderConfig
-from frtc_data.errors import FrtcUserError, MappingError
+from frtc_data.errors import MappingError
 from frtc_train.policies.demo_policy.data import PolicyData, load_policy_data
 from frtc_train.policies.demo_policy.model import (
     DemoPolicyConfig,
@@ -31,6 +31,8 @@ from frtc_train.policies.demo_policy.model import (
     euler_sample,
     save_demo_policy,
 )
+from frtc_train.recipe.schema import HeldOutConfig
+from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
 
 
@@ -79,17 +81,9 @@ class PolicyLossConfig:
             raise MappingError(f"loss.aux must be >= 0, got {self.aux}")
 
 
-@dataclass
-class PolicyEvalConfig:
-    """Held-out evaluation: flow loss and sampled-chunk error on fixed batches."""
-
-    batches: int = 4  # batches per evaluation
-    batch_size: int = 64  # frames per batch
-    seed: int = 1234  # seed of the held-out batches
-
-    def __post_init__(self) -> None:
-        if self.batches < 1 or self.batch_size < 1:
-            raise MappingError("eval.batches and eval.batch_size must be >= 1")
+def policy_held_out() -> HeldOutConfig:
+    """The policy's ``eval:`` defaults: 4 batches (of frames) per evaluation."""
+    return HeldOutConfig(batches=4)
 
 
 @dataclass
@@ -99,18 +93,7 @@ class PolicyTaskOptions:
     data: PolicyDataConfig  # dataset, cameras, auxiliary targets, split, augmentation
     model: PolicyModelConfig = field(default_factory=PolicyModelConfig)  # widths
     loss: PolicyLossConfig = field(default_factory=PolicyLossConfig)  # term weights
-    eval: PolicyEvalConfig = field(default_factory=PolicyEvalConfig)  # held-out metrics
-
-
-def split_policy_episodes(data: PolicyData, held_out: int) -> tuple[list[int], list[int]]:
-    """Episode positions ``(train, eval)``: the last ``held_out`` episodes are held out."""
-    count = len(data.episode_start)
-    if held_out >= count:
-        raise FrtcUserError(
-            f"data.eval_episodes={held_out} leaves no training episode (the dataset has {count}); "
-            "hold out fewer"
-        )
-    return list(range(count - held_out)), list(range(count - held_out, count))
+    eval: HeldOutConfig = field(default_factory=policy_held_out)  # held-out metrics
 
 
 def compute_stats(data: PolicyData, frames: np.ndarray, chunk: int, relative: bool) -> dict:
@@ -212,7 +195,7 @@ class PolicyTask:
         rank: int = 0,
         shift: int = 0,
         aux_weight: float = 1.0,
-        eval_config: PolicyEvalConfig | None = None,
+        eval_config: HeldOutConfig | None = None,
         device: torch.device | None = None,
     ) -> None:
         self.model: nn.Module = net
@@ -221,7 +204,7 @@ class PolicyTask:
         self.train_frames, self.eval_frames = train_frames, eval_frames
         self.batch_size, self.seed, self.rank = batch_size, seed, rank
         self.shift, self.aux_weight = shift, aux_weight
-        self.eval_config = eval_config or PolicyEvalConfig()
+        self.eval_config = eval_config or policy_held_out()
         self.device = device or torch.device("cpu")
 
     def batch(self, step: int) -> Batch:
@@ -311,7 +294,8 @@ def build_policy_task(options: PolicyTaskOptions, context: TaskContext) -> Polic
     """Load the dataset into memory, split it, compute statistics, build the net."""
     cfg = options.data
     data = load_policy_data(cfg.dataset, cfg.cameras, cfg.aux, cfg.max_episodes)
-    train_eps, eval_eps = split_policy_episodes(data, cfg.eval_episodes)
+    episodes = range(len(data.episode_start))  # positions in the dataset
+    train_eps, eval_eps = split_episodes(episodes, cfg.eval_episodes, f"the dataset {cfg.dataset}")
     train_frames, eval_frames = data.frames_of(train_eps), data.frames_of(eval_eps)
     chunk = options.model.chunk_size
     stats = compute_stats(data, train_frames, chunk, options.model.relative)
