@@ -13,7 +13,7 @@ from demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixt
 from frtc_data.errors import FrtcUserError
 from frtc_train.demo.cli import main as demo_main
 from frtc_train.demo.reuse import fingerprint, marker_path, plan, read_marker
-from frtc_train.demo.runner import StageFailedError, run_pipeline
+from frtc_train.demo.runner import StageFailedError, run_stages
 from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import build_stages
@@ -56,7 +56,7 @@ class Chain:
 
     def run(self, rerun: tuple[str, ...] = (), resumable: bool = False) -> list[str]:
         """Run the chain; the statuses in order."""
-        results = run_pipeline(self.stages(resumable), self.root, rerun=rerun, out=_Sink())
+        results = run_stages(self.stages(resumable), self.root, rerun=rerun, out=_Sink())
         return [r.status for r in results]
 
 
@@ -139,7 +139,7 @@ def test_a_stage_whose_code_is_missing_stops_with_a_clear_message(tmp_path: Path
         outputs=(tmp_path / "v",), requires=("frtc_train.no_such_module",),
     )  # fmt: skip
     with pytest.raises(StageFailedError, match=r"module frtc_train\.no_such_module is missing"):
-        run_pipeline([stage], tmp_path, out=_Sink())
+        run_stages([stage], tmp_path, out=_Sink())
 
 
 def test_cleaning_refuses_paths_outside_the_demo_folder(tmp_path: Path) -> None:
@@ -150,13 +150,13 @@ def test_cleaning_refuses_paths_outside_the_demo_folder(tmp_path: Path) -> None:
         clean=(outside,),
     )  # fmt: skip
     with pytest.raises(StageFailedError, match="refusing to delete"):
-        run_pipeline([stage], tmp_path / "demo", out=_Sink())
+        run_stages([stage], tmp_path / "demo", out=_Sink())
     assert outside.is_dir()
 
 
 def test_unknown_rerun_stage_is_a_user_error(tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match="unknown stage 'x'"):
-        run_pipeline(Chain(tmp_path).stages(), tmp_path, rerun=("x",), out=_Sink())
+        run_stages(Chain(tmp_path).stages(), tmp_path, rerun=("x",), out=_Sink())
 
 
 def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path: Path) -> None:

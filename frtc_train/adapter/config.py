@@ -25,8 +25,11 @@ class CameraLayout:
 
 
 @dataclass
-class AdapterWidths:
-    """Roll-forward, widths and ablation switches: what a recipe's ``adapter:`` section sets."""
+class AdapterSettings:
+    """The adapter's own choices (a recipe's ``adapter:`` section): roll-forward, widths, ablations.
+
+    :class:`AdapterConfig` adds the shapes that come from the cache.
+    """
 
     rollforward: dict[str, Any] = field(default_factory=lambda: {"mode": "delta"})  # mode+options
     hidden: int = 256  # OPM conditioning width C
@@ -43,7 +46,7 @@ class AdapterWidths:
 
 
 @dataclass(kw_only=True)
-class AdapterConfig(AdapterWidths):
+class AdapterConfig(AdapterSettings):
     """Shapes (from the cache), roll-forward and widths of a :class:`FutureRTCAdapter`."""
 
     cameras: list[CameraLayout]  # every camera the policy sees, in policy order

@@ -5,10 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from frtc_data.errors import MappingError
-from frtc_train.adapter.config import AdapterWidths
+from frtc_train.adapter.config import AdapterSettings
 from frtc_train.adapter.losses import LossWeights
 from frtc_train.recipe.schema import HeldOutConfig
+from frtc_train.recipe.typed import RecipeError
 from frtc_train.recipe.validate_section import ValidateConfig
 
 
@@ -24,11 +24,11 @@ class AdapterDataConfig:
 
     def __post_init__(self) -> None:
         if self.d_max < 1 or self.chunk_size < 1:
-            raise MappingError(
+            raise RecipeError(
                 f"data.d_max ({self.d_max}) and data.chunk_size ({self.chunk_size}) must be >= 1"
             )
         if isinstance(self.eval_episodes, int) and self.eval_episodes < 0:
-            raise MappingError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
+            raise RecipeError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
 
 
 @dataclass
@@ -41,7 +41,7 @@ class FrozenPolicyConfig:
 
     def __post_init__(self) -> None:
         if self.backend is not None and not self.checkpoint:
-            raise MappingError(f"policy.checkpoint is required for policy.backend {self.backend}")
+            raise RecipeError(f"policy.checkpoint is required for policy.backend {self.backend}")
 
 
 @dataclass
@@ -49,7 +49,7 @@ class AdapterTaskOptions:
     """Top-level sections of a ``kind: adapter`` recipe."""
 
     data: AdapterDataConfig  # latent cache, d_max, chunk size, held-out split
-    adapter: AdapterWidths = field(default_factory=AdapterWidths)  # model widths
+    adapter: AdapterSettings = field(default_factory=AdapterSettings)  # roll-forward, widths
     loss: LossWeights = field(default_factory=LossWeights)  # term weights (0 switches off)
     policy: FrozenPolicyConfig = field(default_factory=FrozenPolicyConfig)  # for L_policy
     eval: HeldOutConfig = field(default_factory=HeldOutConfig)  # held-out evaluation
@@ -57,7 +57,7 @@ class AdapterTaskOptions:
 
     def __post_init__(self) -> None:
         if self.validate is not None and self.validate.enabled and not self.policy.checkpoint:
-            raise MappingError(
+            raise RecipeError(
                 "the validate: section runs the frozen policy in MuJoCo: set policy.backend and "
                 "policy.checkpoint, or remove validate: (or set validate.enabled: false)"
             )

@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Build the stages for the chosen size, run them, print the summary."""
     from frtc_train.demo.reuse import plan
-    from frtc_train.demo.runner import run_pipeline
+    from frtc_train.demo.runner import run_stages
     from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, get_demo_scene
     from frtc_train.demo.sizes import get_size
     from frtc_train.demo.stages import build_stages
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     _claim(root, f"{size.name} {scene}")
     print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
-    results = run_pipeline(stages, root, rerun=args.rerun)
+    results = run_stages(stages, root, rerun=args.rerun)
     print(format_summary(root, write_summary(root, size.name, results)))
     return 0
 

@@ -31,7 +31,7 @@ class StageFailedError(FrtcUserError):
     """A stage could not run or failed; earlier stages stay finished and are reused next time."""
 
 
-def run_pipeline(
+def run_stages(
     stages: Sequence[Stage],
     root: Path,
     rerun: Sequence[str] = (),

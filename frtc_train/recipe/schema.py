@@ -11,12 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from frtc_data.errors import MappingError
+from frtc_train.recipe.typed import RecipeError
 
 
 def _at_least(owner: str, name: str, value: float, low: float) -> None:
     if value < low:
-        raise MappingError(f"{owner}.{name} must be >= {low:g}, got {value:g}")
+        raise RecipeError(f"{owner}.{name} must be >= {low:g}, got {value:g}")
 
 
 @dataclass
@@ -61,7 +61,7 @@ class OptimConfig:
         _at_least("optim", "final_lr", self.final_lr, 0)
         _at_least("optim", "warmup_steps", self.warmup_steps, 0)
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
-            raise MappingError(f"optim.betas must be two numbers in [0, 1), got {self.betas}")
+            raise RecipeError(f"optim.betas must be two numbers in [0, 1), got {self.betas}")
 
 
 @dataclass
@@ -74,7 +74,7 @@ class HeldOutConfig:
 
     def __post_init__(self) -> None:
         if self.batches < 1 or self.batch_size < 1:
-            raise MappingError("eval.batches and eval.batch_size must be >= 1")
+            raise RecipeError("eval.batches and eval.batch_size must be >= 1")
 
 
 @dataclass
@@ -93,9 +93,9 @@ class Recipe:
 
     def __post_init__(self) -> None:
         if self.seed < 0:
-            raise MappingError(f"seed must be >= 0, got {self.seed}")
+            raise RecipeError(f"seed must be >= 0, got {self.seed}")
         if not self.output_dir:
-            raise MappingError("output_dir is empty; name the run folder")
+            raise RecipeError("output_dir is empty; name the run folder")
 
 
 COMMON_KEYS = ("kind", "output_dir", "seed", "resume", "device", "precision", "train", "optim")

@@ -12,11 +12,14 @@ import types
 import typing
 from typing import Any, Literal, Union
 
-from frtc_data.errors import FrtcUserError, MappingError, did_you_mean
+from frtc_data.errors import FrtcUserError, did_you_mean
 
 
-class RecipeError(MappingError):
-    """A recipe is wrong: an unknown key, a value of the wrong type, a failed check."""
+class RecipeError(FrtcUserError):
+    """A recipe is wrong: an unknown key, a value of the wrong type, a failed check.
+
+    (Mapping files have their own :class:`frtc_data.errors.MappingError`.)
+    """
 
 
 def _join(path: str, key: str) -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from frtc_data.errors import MappingError
+from frtc_train.recipe.typed import RecipeError
 
 ANALYSES = ("misalignment",)
 
@@ -35,16 +35,16 @@ class ValidateConfig:
 
     def __post_init__(self) -> None:
         if not self.delays or any(d < 0 for d in self.delays):
-            raise MappingError(f"validate.delays must be delays >= 0, got {self.delays}")
+            raise RecipeError(f"validate.delays must be delays >= 0, got {self.delays}")
         if self.videos < 0:
-            raise MappingError(f"validate.videos must be >= 0, got {self.videos}")
+            raise RecipeError(f"validate.videos must be >= 0, got {self.videos}")
         for name in ("episodes", "workers", "execute"):
             if getattr(self, name) < 1:
-                raise MappingError(f"validate.{name} must be >= 1, got {getattr(self, name)}")
+                raise RecipeError(f"validate.{name} must be >= 1, got {getattr(self, name)}")
         if self.max_seconds <= 0:
-            raise MappingError(f"validate.max_seconds must be > 0, got {self.max_seconds}")
+            raise RecipeError(f"validate.max_seconds must be > 0, got {self.max_seconds}")
         if self.analysis is not None and self.analysis not in ANALYSES:
-            raise MappingError(
+            raise RecipeError(
                 f"validate.analysis must be one of {', '.join(ANALYSES)} or null, "
                 f"got {self.analysis!r}"
             )

@@ -23,7 +23,6 @@ import torch
 from torch import nn
 
 from frtc_data.encoders.demo import DemoEncoderConfig
-from frtc_data.errors import MappingError
 from frtc_train.policies.demo_policy.data import PolicyData, load_policy_data
 from frtc_train.policies.demo_policy.model import (
     DemoPolicyConfig,
@@ -32,6 +31,7 @@ from frtc_train.policies.demo_policy.model import (
     save_demo_policy,
 )
 from frtc_train.recipe.schema import HeldOutConfig
+from frtc_train.recipe.typed import RecipeError
 from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
 
@@ -49,7 +49,7 @@ class PolicyDataConfig:
 
     def __post_init__(self) -> None:
         if self.eval_episodes < 0 or self.shift < 0:
-            raise MappingError("data.eval_episodes and data.shift must be >= 0")
+            raise RecipeError("data.eval_episodes and data.shift must be >= 0")
 
 
 @dataclass
@@ -78,7 +78,7 @@ class PolicyLossConfig:
 
     def __post_init__(self) -> None:
         if self.aux < 0:
-            raise MappingError(f"loss.aux must be >= 0, got {self.aux}")
+            raise RecipeError(f"loss.aux must be >= 0, got {self.aux}")
 
 
 def policy_held_out() -> HeldOutConfig:
