@@ -6,6 +6,7 @@ import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from frtc_train.adapter import AdapterConfig, FutureRTCAdapter, adapter_summary,
 from frtc_train.adapter.losses import LossWeights, adapter_loss, obs_loss
 from frtc_train.adapter.motion import physical_features
 from frtc_train.adapter.summary import example_inputs
+from frtc_train.adapter.task import state_tuples
 from frtc_train.adapter.warp import warp
 
 CAMS = {"front": ((2, 3), 8, "float16"), "wrist": ((4, 4), 8, "bfloat16")}
@@ -32,9 +34,15 @@ def cache(tmp_path: Path) -> LatentCache:
     return LatentCache(root)
 
 
+def _for_cache(cache: LatentCache, d_max: int, **options: Any) -> FutureRTCAdapter:
+    """A fresh adapter with statistics on the cache's delay tuples (every episode)."""
+    tuples = state_tuples(cache, d_max, None)
+    return FutureRTCAdapter.for_cache(cache, d_max=d_max, tuples=tuples, **options)
+
+
 def _adapter(cache: LatentCache, **options: object) -> FutureRTCAdapter:
     rf = {"mode": "delta", "state_dims": [0, 1, 2], "action_dims": [0, 1, 2]}
-    return FutureRTCAdapter.for_cache(cache, d_max=4, rollforward=rf, **{**SMALL, **options})
+    return _for_cache(cache, 4, rollforward=rf, **{**SMALL, **options})
 
 
 def test_untrained_adapter_is_the_identity(cache: LatentCache) -> None:
@@ -193,8 +201,8 @@ def one_thread() -> Iterator[None]:
 def test_adapter_learns_to_transport_latents(tmp_path: Path, one_thread: None) -> None:
     torch.manual_seed(0)
     cache = _moving_blob_cache(tmp_path / "blob")
-    adapter = FutureRTCAdapter.for_cache(
-        cache, d_max=3, rollforward={"mode": "delta"}, hidden=32, motion_dim=32,
+    adapter = _for_cache(
+        cache, 3, rollforward={"mode": "delta"}, hidden=32, motion_dim=32,
         motion_heads=2, synth_dim=16, scm=False, fuse_blocks=1,
     )  # fmt: skip
     sampler = DelaySampler(cache, d_max=3, chunk_size=1, seed=0)
@@ -284,7 +292,7 @@ def test_native_latents_and_autocast(cache: LatentCache) -> None:
 
 def _absolute_adapter(cache: LatentCache, **options: object) -> FutureRTCAdapter:
     rf = {"mode": "absolute", "state_dims": [0, 1, 2], "action_dims": [0, 1, 2]}
-    return FutureRTCAdapter.for_cache(cache, d_max=4, rollforward=rf, **{**SMALL, **options})
+    return _for_cache(cache, 4, rollforward=rf, **{**SMALL, **options})
 
 
 def test_scm_context_lets_the_correction_see_the_stale_state_and_command_speed(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from frtc_train.adapter.losses import (
     policy_loss,
     state_loss,
 )
+from frtc_train.adapter.task import state_tuples
 
 CAMS = {"front": ((2, 2), 6, "float16"), "side": ((1, 3), 6, "float16")}
 SMALL = {"hidden": 16, "motion_dim": 16, "motion_heads": 2, "synth_dim": 8, "scm_hidden": 16}
@@ -83,10 +85,16 @@ def one_thread() -> Iterator[None]:
 def setup(tmp_path: Path) -> tuple[LatentCache, FutureRTCAdapter, TinyFlowPolicy]:
     cache = LatentCache(write_latent_cache(tmp_path / "c", [10, 7], cameras=CAMS, state_dim=3,
                                            action_dim=3, values="random"))  # fmt: skip
-    adapter = FutureRTCAdapter.for_cache(cache, d_max=3, rollforward={"mode": "delta"}, **SMALL)
+    adapter = _for_cache(cache, 3, rollforward={"mode": "delta"}, **SMALL)
     torch.manual_seed(0)
     policy = TinyFlowPolicy(list(CAMS), 6, 3, 3)
     return cache, adapter, policy
+
+
+def _for_cache(cache: LatentCache, d_max: int, **options: Any) -> FutureRTCAdapter:
+    """A fresh adapter with statistics on the cache's delay tuples (every episode)."""
+    tuples = state_tuples(cache, d_max, None)
+    return FutureRTCAdapter.for_cache(cache, d_max=d_max, tuples=tuples, **options)
 
 
 def _perturbed(adapter: FutureRTCAdapter) -> FutureRTCAdapter:
@@ -194,7 +202,7 @@ def test_state_correction_learns_a_systematic_lag(tmp_path: Path) -> None:
     np.save(root / "state.npy", state.astype(np.float32))
     (root / "stats.json").unlink()
     cache = LatentCache(root)
-    adapter = FutureRTCAdapter.for_cache(cache, d_max=4, rollforward={"mode": "delta"},
+    adapter = _for_cache(cache, 4, rollforward={"mode": "delta"},
                                          opm=False, scm_hidden=32)  # fmt: skip
     sampler = DelaySampler(cache, d_max=4, chunk_size=1)
     held = sampler.draw(256, step=10**6)
@@ -221,7 +229,7 @@ def test_policy_loss_through_lerobot_smolvla(tmp_path: Path) -> None:
     cams = dict.fromkeys(DEFAULT_CAMERAS, ((4, 4), 32, "float16"))
     cache = LatentCache(write_latent_cache(tmp_path / "c", [12, 12], cameras=cams, state_dim=6,
                                            action_dim=5, values="random"))  # fmt: skip
-    adapter = FutureRTCAdapter.for_cache(cache, d_max=3, rollforward={"mode": "delta"}, **SMALL)
+    adapter = _for_cache(cache, 3, rollforward={"mode": "delta"}, **SMALL)
     batch = DelaySampler(cache, d_max=3, chunk_size=8, seed=1).batch(4)
     out = adapter.predict(batch)
     out.z_hat, out.s_hat = batch["z_future"], batch["s_future"]

@@ -60,7 +60,7 @@ def seen(stage):
     stages[stage] = [m for m in watched if m in sys.modules]
 from frtc_data.encoders.base import build_encoder, encoder_names
 from frtc_train.policies.base import POLICIES, build_policy, policy_names
-from frtc_train.trainer.task import task_kinds
+from frtc_train.recipe.kinds import task_kinds
 names = encoder_names() + policy_names() + task_kinds()
 seen("listed")
 build_encoder("pixels")

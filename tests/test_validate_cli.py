@@ -271,15 +271,33 @@ def test_recipe_validate_section_errors_name_the_key(overrides, message):
 
 
 def test_recipe_validate_section_passes_videos_on():
+    from frtc_train.cli.validate import section_args
     from frtc_train.recipe import load_recipe
-    from frtc_train.recipe.validate_section import validate_argv
 
     section = load_recipe(DEBUG_RECIPE, [*SECTION, *POLICY, "validate.videos=2"]).task.validate
-    argv = validate_argv(section, "run", "demo", "x")
-    assert argv[argv.index("--videos") + 1] == "2"
-    assert "--videos" not in validate_argv(
-        load_recipe(DEBUG_RECIPE, POLICY + SECTION).task.validate, "run", None, None
-    )
+    args = section_args(section, Path("run"), "demo", "x")
+    assert args.videos == 2 and args.delays == [2] and args.execute == 4
+    assert args.backend == "demo" and args.policy == Path("x")
+    assert args.output == Path("run") / "validation"
+    plain = load_recipe(DEBUG_RECIPE, POLICY + SECTION).task.validate
+    assert section_args(plain, Path("run"), None, None).videos == 0
+
+
+def test_validate_defaults_are_the_recipe_sections():
+    import argparse
+
+    from frtc_train.cli.validate import add_arguments
+    from frtc_train.recipe.validate_section import ValidateConfig
+    from frtc_train.simeval.validation import ValidationSettings
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args, section = parser.parse_args([]), ValidateConfig()
+    settings = ValidationSettings("demo", "p", None, ["stale"], list(section.delays))
+    for name in ("delays", "episodes", "workers", "execute", "seed", "max_seconds", "videos"):
+        assert getattr(args, name) == getattr(section, name), name
+    for name in ("episodes", "execute", "seed", "max_seconds", "videos"):
+        assert getattr(settings, name) == getattr(section, name), name
 
 
 def test_plots_accept_rates_of_0_and_100_percent(tmp_path):

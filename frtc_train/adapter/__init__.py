@@ -2,7 +2,7 @@
 
 from frtc_train.adapter.config import AdapterConfig, CameraLayout
 from frtc_train.adapter.model import AdapterOutput, FutureRTCAdapter
-from frtc_train.adapter.normalization import AdapterStats, stats_from_cache
+from frtc_train.adapter.normalization import AdapterStats, StateTuples, stats_from_cache
 from frtc_train.adapter.summary import adapter_summary, count_parameters
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "AdapterStats",
     "CameraLayout",
     "FutureRTCAdapter",
+    "StateTuples",
     "adapter_summary",
     "count_parameters",
     "stats_from_cache",

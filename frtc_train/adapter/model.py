@@ -25,6 +25,7 @@ from frtc_train.adapter.motion import MotionEncoder, physical_features
 from frtc_train.adapter.normalization import (
     AdapterStats,
     Normalizer,
+    StateTuples,
     fit_rollforward_gain,
     stats_from_cache,
 )
@@ -94,26 +95,24 @@ class FutureRTCAdapter(nn.Module):
         *,
         d_max: int,
         rollforward: dict[str, Any],
+        tuples: StateTuples,
         cameras: list[str] | None = None,
-        episodes: list[int] | None = None,
         **options: Any,
     ) -> FutureRTCAdapter:
         """A fresh adapter shaped after ``cache`` with its normalisation statistics.
 
-        ``rollforward: {mode: delta, gain: auto}`` fits the gain on the cache's tuples first.
+        ``tuples`` are delay tuples of the training episodes (``adapter.task.state_tuples``);
+        the residual spread is measured on them, and ``rollforward: {mode: delta, gain: auto}``
+        fits the gain on them first.
         """
         if rollforward.get("gain") == "auto":
-            rollforward = {
-                **rollforward,
-                "gain": fit_rollforward_gain(cache, rollforward, d_max, episodes),
-            }
+            rollforward = {**rollforward, "gain": fit_rollforward_gain(cache, rollforward, tuples)}
         config = AdapterConfig.for_cache(
             cache, d_max=d_max, rollforward=rollforward, cameras=cameras, **options
         )
         stats = stats_from_cache(
-            cache, config.build_rollforward(), d_max=d_max, cameras=config.camera_keys,
-            episodes=episodes,
-        )  # fmt: skip
+            cache, config.build_rollforward(), cameras=config.camera_keys, tuples=tuples
+        )
         return cls(config, stats)
 
     def normalize_latent(self, key: str, z: torch.Tensor) -> torch.Tensor:

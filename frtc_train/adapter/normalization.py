@@ -3,13 +3,15 @@
 Latents are normalised per channel with the cache's mean/std; states with the state
 mean/std; committed actions are divided by the action std (no shift: sums of actions stay
 displacements); the State Correction residual is expressed in units of the spread of the
-true correction ``s[h] (-) s~`` measured on the cache.
+true correction ``s[h] (-) s~`` measured on delay tuples the caller draws from the cache
+(:class:`StateTuples`; the adapter task draws them with its sampler, see
+:func:`frtc_train.adapter.task.state_tuples`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -17,10 +19,18 @@ from torch import nn
 
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
-from frtc_data.sampler import DelaySampler
 from frtc_train.adapter.rollforward import DeltaRollForward, RollForward, build_rollforward
 
 _MIN_STD = 1e-6
+
+
+class StateTuples(NamedTuple):
+    """The states and actions of delay tuples (float64), what the statistics are measured on."""
+
+    s_g: torch.Tensor  # [B, S] state at observation time g
+    s_h: torch.Tensor  # [B, S] state at execution time h
+    committed: torch.Tensor  # [B, d_max, A] committed actions a[g..h-1], zero-padded
+    mask: torch.Tensor  # [B, d_max] True where a committed action is real
 
 
 @dataclass
@@ -47,13 +57,11 @@ def stats_from_cache(
     cache: LatentCache,
     rollforward: RollForward,
     *,
-    d_max: int,
     cameras: list[str],
-    episodes: list[int] | None = None,
+    tuples: StateTuples,
     samples: int = 4096,
-    seed: int = 0,
 ) -> AdapterStats:
-    """Read ``stats.json`` (falling back to a row subsample) and measure the residual spread."""
+    """Read ``stats.json`` (falling back to a row subsample); the residual spread on ``tuples``."""
     stats = cache.stats()
     step = max(1, cache.state.shape[0] // samples)
     state_mean, state_std = _moments(stats.get("state", {}), cache.state[::step])
@@ -64,7 +72,7 @@ def stats_from_cache(
         rows = np.arange(0, cache.state.shape[0], max(1, cache.state.shape[0] // 256))
         sample = cache.latents_as_float32(key, rows) if "mean" not in entry else np.zeros((1, 1))
         lat_mean[key], lat_std[key] = _moments(entry, sample.reshape(-1, sample.shape[-1]))
-    s_g, s_h, acts, mask = sample_tuples(cache, d_max, episodes, samples, seed)
+    s_g, s_h, acts, mask = tuples
     residual = rollforward.ominus(s_h, rollforward.roll(s_g, acts, mask)).numpy()
     return AdapterStats(
         latent_mean=lat_mean,
@@ -77,29 +85,16 @@ def stats_from_cache(
 
 
 def fit_rollforward_gain(
-    cache: LatentCache, rollforward: dict[str, Any], d_max: int, episodes: list[int] | None
+    cache: LatentCache, rollforward: dict[str, Any], tuples: StateTuples
 ) -> list[float]:
-    """The least-squares ``gain`` of a ``delta`` roll-forward on the cache's delay tuples."""
+    """The least-squares ``gain`` of a ``delta`` roll-forward on delay tuples of ``cache``."""
     options = {k: v for k, v in rollforward.items() if k not in ("mode", "gain")}
     mode = build_rollforward(
         rollforward["mode"], int(cache.state.shape[1]), int(cache.action.shape[1]), **options
     )
     if not isinstance(mode, DeltaRollForward):
         raise FrtcUserError(f"rollforward {mode.name}: gain: auto is for the delta mode only")
-    return mode.fit_gain(*sample_tuples(cache, d_max, episodes))
-
-
-def sample_tuples(
-    cache: LatentCache, d_max: int, episodes: list[int] | None, samples: int = 4096, seed: int = 0
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(s_g [B, S], s_h [B, S], committed [B, d_max, A], mask [B, d_max])`` of ``samples``
-    delay tuples (float64, the states and actions only)."""
-    sampler = DelaySampler(cache, d_max=d_max, chunk_size=1, episodes=episodes, seed=seed)
-    idx = sampler.indices(samples, step=0)
-    s_g = torch.from_numpy(np.asarray(cache.state[idx.stale_row], np.float64))
-    s_h = torch.from_numpy(np.asarray(cache.state[idx.future_row], np.float64))
-    acts = torch.from_numpy(np.asarray(cache.action[idx.committed_rows], np.float64))
-    return s_g, s_h, acts, torch.from_numpy(idx.committed_mask)
+    return mode.fit_gain(*tuples)
 
 
 def _floor(std: torch.Tensor) -> torch.Tensor:

@@ -19,10 +19,26 @@ from frtc_data.sampler_dataset import DelayBatches
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.losses import LossWeights, adapter_loss
 from frtc_train.adapter.metrics import DelayMetrics
+from frtc_train.adapter.normalization import StateTuples
 from frtc_train.adapter.options import AdapterTaskOptions, FrozenPolicyConfig
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
+
+
+def state_tuples(
+    cache: LatentCache, d_max: int, episodes: list[int] | None, samples: int = 4096, seed: int = 0
+) -> StateTuples:
+    """``samples`` delay tuples of ``episodes`` (the states and actions only, float64): what the
+    adapter's normalisation statistics and a ``gain: auto`` roll-forward are measured on."""
+    sampler = DelaySampler(cache, d_max=d_max, chunk_size=1, episodes=episodes, seed=seed)
+    idx = sampler.indices(samples, step=0)
+    return StateTuples(
+        s_g=torch.from_numpy(np.asarray(cache.state[idx.stale_row], np.float64)),
+        s_h=torch.from_numpy(np.asarray(cache.state[idx.future_row], np.float64)),
+        committed=torch.from_numpy(np.asarray(cache.action[idx.committed_rows], np.float64)),
+        mask=torch.from_numpy(idx.committed_mask),
+    )
 
 
 def camera_key(cache: LatentCache, name: str) -> str:
@@ -171,8 +187,8 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")
     adapter = FutureRTCAdapter.for_cache(
-        cache, d_max=data.d_max, rollforward=rollforward, cameras=cameras, episodes=train_eps,
-        **model,
+        cache, d_max=data.d_max, rollforward=rollforward, cameras=cameras,
+        tuples=state_tuples(cache, data.d_max, train_eps), **model,
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)

@@ -11,9 +11,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from frtc_train.recipe.validate_section import EPISODE_SECONDS, EVALUATION_SEED
+
 HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
 EXAMPLE = "frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2"
-DEFAULT_SEED = 12345  # differs from record-sim's default 0, so the scenes are not training ones
+DEFAULT_SEED = EVALUATION_SEED  # differs from record-sim's default 0: not the training scenes
 
 _WORKER: dict[str, Any] = {}  # per-process policy and settings (filled by the pool initializer)
 
@@ -32,7 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--delay", type=int, default=0, help="inference steps the robot holds per chunk (0)"
     )
     parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
-    parser.add_argument("--max-seconds", type=float, default=15.0, help="episode time-out (15)")
+    parser.add_argument(
+        "--max-seconds", type=float, default=EPISODE_SECONDS,
+        help=f"episode time-out ({EPISODE_SECONDS:g})",
+    )  # fmt: skip
     parser.add_argument(
         "--size", type=int, nargs=2, default=None, metavar=("H", "W"),
         help="camera size (default: the policy's training frames)",

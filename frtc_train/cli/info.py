@@ -45,12 +45,12 @@ def describe(recipe: Recipe, *, batch: int, device: str, repeats: int) -> dict[s
         shape = f"cameras [{cams}], state {config.state_dim}, action {config.action_dim}"
         return {**summary, "shape": f"{shape}, d_max {config.d_max}"}
     from frtc_train.trainer.distributed import DistInfo, resolve_device
-    from frtc_train.trainer.task import TaskContext, get_task_kind
+    from frtc_train.trainer.task import TaskContext, build_task
 
     context = TaskContext(device=resolve_device(device, DistInfo()), rank=0, world_size=1,
                           seed=recipe.seed, batch_size=recipe.train.batch_size, num_workers=0,
                           output_dir=Path(recipe.output_dir))  # fmt: skip
-    task = get_task_kind(recipe.kind).builder(recipe.task, context)
+    task = build_task(recipe.kind, recipe.task, context)
     try:
         return {"params": count_parameters(task.model), "device": device}
     finally:

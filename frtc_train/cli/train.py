@@ -48,10 +48,9 @@ def validate_after_training(recipe: Recipe, run_dir: Path) -> int:
     if stop_at is not None and stop_at < recipe.train.steps:
         print(f"frtc-train: stopped at step {stop_at} of {recipe.train.steps}; not validating yet")
         return 0
-    from frtc_train.cli.main import main
-    from frtc_train.recipe.validate_section import validate_argv
+    from frtc_train.cli import validate
 
     policy = recipe.task.policy
-    argv = validate_argv(section, run_dir, policy.backend, policy.checkpoint)
-    print(f"frtc-train: the recipe's validate: section runs: frtc-train validate {' '.join(argv)}")
-    return main(["validate", *argv])
+    args = validate.section_args(section, Path(run_dir), policy.backend, policy.checkpoint)
+    print(f"frtc-train: the recipe's validate: section runs frtc-train validate {run_dir}")
+    return validate.run(args)

@@ -15,14 +15,21 @@ EXAMPLE = (
     "frtc-train validate outputs/demo_adapter --delays 2 4 6 8 --episodes 50 --workers 2 "
     "--policy outputs/demo_policy/model"
 )
-DEFAULT_SEED = 12345  # evaluate-policy's default: not the scenes record-sim trains on
 RECIPE_FILE = "recipe.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """CHECKPOINT, delays, episodes, modes, workers, policy, output and loop options."""
+    """CHECKPOINT, delays, episodes, modes, workers, policy, output and loop options.
+
+    The options a recipe's ``validate:`` section also sets take :class:`ValidateConfig`'s
+    defaults.
+    """
+    from frtc_train.recipe.validate_section import ValidateConfig
     from frtc_train.simeval.modes import MODES
     from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES
+
+    section = ValidateConfig()
+    delays = " ".join(map(str, section.delays))
 
     parser.add_argument(
         "checkpoint",
@@ -37,10 +44,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--delays",
         type=int,
         nargs="+",
-        default=[2, 4, 6, 8],
-        help="inference delays d in control steps (2 4 6 8)",
+        default=list(section.delays),
+        help=f"inference delays d in control steps ({delays})",
     )
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per mode and delay (50)")
+    parser.add_argument(
+        "--episodes", type=int, default=section.episodes,
+        help=f"episodes per mode and delay ({section.episodes})",
+    )  # fmt: skip
     parser.add_argument(
         "--modes",
         nargs="+",
@@ -62,7 +72,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="LABEL=DIR",
         help="another adapter (e.g. trained without L_policy); adds futurertc[LABEL] (repeatable)",
     )
-    parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument(
+        "--workers", type=int, default=section.workers,
+        help=f"parallel processes ({section.workers})",
+    )  # fmt: skip
     parser.add_argument(
         "--policy",
         type=Path,
@@ -76,12 +89,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="output folder (default: validation/ next to the adapter)",
     )
-    parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
     parser.add_argument(
-        "--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
+        "--execute", type=int, default=section.execute,
+        help=f"actions K executed per chunk ({section.execute})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--seed", type=int, default=section.seed, help=f"scene seed ({section.seed})"
     )
     parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
-    parser.add_argument("--max-seconds", type=float, default=15.0, help="episode time-out (15)")
+    parser.add_argument(
+        "--max-seconds", type=float, default=section.max_seconds,
+        help=f"episode time-out ({section.max_seconds:g})",
+    )  # fmt: skip
     parser.add_argument(
         "--size",
         type=int,
@@ -108,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="built-in scene: push, push-relative (default: the policy's training scene)",
     )  # fmt: skip
     parser.add_argument(
-        "--videos", type=int, default=0, metavar="N",
+        "--videos", type=int, default=section.videos, metavar="N",
         help="side-by-side videos of the first N initial states at the largest delay (0: none)",
     )  # fmt: skip
     parser.add_argument(
@@ -116,6 +135,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"the modes in the videos, those validated ({' '.join(DEFAULT_VIDEO_MODES)})",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def section_args(
+    section: Any, run_dir: Path, backend: str | None, checkpoint: str | None
+) -> argparse.Namespace:
+    """The :func:`run` options a recipe's ``validate:`` section (a ``ValidateConfig``) describes
+    for the run folder ``run_dir`` and the recipe's frozen policy; the rest keep their defaults."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args([str(run_dir)])
+    args.delays, args.episodes, args.modes = list(section.delays), section.episodes, section.modes
+    args.analysis, args.workers, args.execute = section.analysis, section.workers, section.execute
+    args.seed, args.max_seconds, args.videos = section.seed, section.max_seconds, section.videos
+    args.output = Path(section.output) if section.output else run_dir / "validation"
+    args.scene = section.scene
+    args.compare = [f"{label}={folder}" for label, folder in section.compare.items()]
+    args.backend = backend
+    args.policy = Path(checkpoint) if checkpoint else None
+    return args
 
 
 def resolve_adapter(path: Path) -> tuple[Path, Path | None]:

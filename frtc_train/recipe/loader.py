@@ -8,10 +8,10 @@ from typing import Any
 
 import yaml
 
+from frtc_train.recipe.kinds import get_task_kind
 from frtc_train.recipe.overrides import apply_overrides, load_yaml
 from frtc_train.recipe.schema import COMMON_KEYS, Recipe
 from frtc_train.recipe.typed import RecipeError, build, field_names, to_data, unknown_key_error
-from frtc_train.trainer.task import get_task_kind
 
 RESOLVED_FILE = "recipe.yaml"
 

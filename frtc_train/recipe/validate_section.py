@@ -3,16 +3,22 @@
 Its keys are the options of ``frtc-train validate`` (``docs/validation.md``); when the section is
 present (and ``enabled``), rank 0 runs the validation on the exported adapter once training has
 finished, writing into ``output`` (default: ``validation/`` in the run folder).
+
+:class:`ValidateConfig`'s defaults are the validation's defaults, the one place they are set:
+``frtc-train validate``'s options and :class:`frtc_train.simeval.validation.ValidationSettings`
+read them from here, and every simulated evaluation uses :data:`EVALUATION_SEED` and
+:data:`EPISODE_SECONDS`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from frtc_train.recipe.typed import RecipeError
 
 ANALYSES = ("misalignment",)
+EVALUATION_SEED = 12345  # scene seed of every simulated evaluation (record-sim trains on seed 0)
+EPISODE_SECONDS = 15.0  # episode time-out in simulated seconds (the teleop recorder's too)
 
 
 @dataclass
@@ -27,8 +33,8 @@ class ValidateConfig:
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     workers: int = 1  # parallel rollout processes
     execute: int = 8  # actions K executed per chunk
-    seed: int = 12345  # scene seed (every mode sees the same initial states)
-    max_seconds: float = 15.0  # episode time-out, simulated seconds
+    seed: int = EVALUATION_SEED  # scene seed (every mode sees the same initial states)
+    max_seconds: float = EPISODE_SECONDS  # episode time-out, simulated seconds
     output: str | None = None  # results folder; None: <output_dir>/validation
     scene: str | None = None  # built-in scene; None: the policy's training scene
     videos: int = 0  # side-by-side mode videos of the first N initial states (largest delay)
@@ -48,29 +54,3 @@ class ValidateConfig:
                 f"validate.analysis must be one of {', '.join(ANALYSES)} or null, "
                 f"got {self.analysis!r}"
             )
-
-
-def validate_argv(
-    config: ValidateConfig, run_dir: str | Path, backend: str | None, checkpoint: str | None
-) -> list[str]:
-    """The ``frtc-train validate`` command line (without the verb) this section describes."""
-    run = Path(run_dir)
-    argv = [str(run), "--delays", *map(str, config.delays), "--episodes", str(config.episodes)]
-    argv += ["--workers", str(config.workers), "--execute", str(config.execute)]
-    argv += ["--seed", str(config.seed), "--max-seconds", f"{config.max_seconds:g}"]
-    argv += ["--output", str(config.output or run / "validation")]
-    if config.modes:
-        argv += ["--modes", *config.modes]
-    if config.analysis:
-        argv += ["--analysis", config.analysis]
-    if config.scene:
-        argv += ["--scene", config.scene]
-    if config.videos:
-        argv += ["--videos", str(config.videos)]
-    for label, folder in config.compare.items():
-        argv += ["--compare", f"{label}={folder}"]
-    if backend:
-        argv += ["--backend", backend]
-    if checkpoint:
-        argv += ["--policy", checkpoint]
-    return argv

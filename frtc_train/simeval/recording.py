@@ -21,8 +21,9 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim.env import DATASET_KEYS, Observation, SimEnv, jpeg_round_trip
 from frtc_data.sim.rollout import EpisodeSeeds, RolloutResult, SampleHook, TickHook
+from frtc_train.recipe.validate_section import EPISODE_SECONDS
 
-MAX_SECONDS = 15.0  # the teleop recorder's and the validation's episode time-out
+MAX_SECONDS = EPISODE_SECONDS  # the teleop recorder's and the validation's episode time-out
 TAIL_SECONDS = 0.3  # recorded after success, as the teleop recorder does
 JPEG_QUALITY = 90  # the policy sees frames through the recordings' JPEG round trip
 

@@ -25,6 +25,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.sim import EpisodeSeeds, Observation, SimConfig, SimEnv
 from frtc_data.sim.scenes import DEFAULT_SCENE, SceneVariant, scene_for_robot_type, scene_variant
 from frtc_train.policies.base import FrozenPolicy
+from frtc_train.recipe.validate_section import EPISODE_SECONDS
 
 CAMERA_PREFIX = "observation.images."
 
@@ -44,7 +45,7 @@ class RolloutConfig:
 
     execute: int = 8  # K: actions of each chunk executed before re-planning
     delay: int = 0  # d: control steps of inference; the robot holds meanwhile (sync)
-    max_seconds: float = 15.0  # episode time-out (simulated seconds)
+    max_seconds: float = EPISODE_SECONDS  # episode time-out (simulated seconds)
 
     def __post_init__(self) -> None:
         if self.execute < 1 or self.delay < 0 or self.max_seconds <= 0:

@@ -27,6 +27,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy, build_policy
+from frtc_train.recipe.validate_section import ValidateConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.metrics import aggregate, episode_summary
@@ -36,6 +37,7 @@ from frtc_train.simeval.sync_eval import evaluation_scene, sim_camera
 from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 
 Progress = Callable[[int, int], None]  # (done, total)
+_SECTION = ValidateConfig()  # the validation's defaults (a recipe's validate: section)
 Adapters = dict[str, FutureRTCAdapter]  # "" -> the main adapter, label -> a compared one
 
 
@@ -48,11 +50,11 @@ class ValidationSettings:
     adapter_dir: str | None  # exported adapter folder (None: modes without an adapter only)
     modes: list[str]  # execution modes (see frtc_train.simeval.modes)
     delays: list[int]  # d values in control steps
-    episodes: int = 50  # episodes per (mode, delay)
-    execute: int = 8  # K actions executed per chunk
-    seed: int = 12345  # scene seed (evaluate-policy's default: not the training scenes)
+    episodes: int = _SECTION.episodes  # episodes per (mode, delay)
+    execute: int = _SECTION.execute  # K actions executed per chunk
+    seed: int = _SECTION.seed  # scene seed (evaluate-policy's default: not the training scenes)
     steps: int | None = None  # Euler steps (None: the policy's default)
-    max_seconds: float = 15.0  # episode time-out (simulated seconds)
+    max_seconds: float = _SECTION.max_seconds  # episode time-out (simulated seconds)
     image_size: list[int] = field(default_factory=lambda: [96, 96])  # camera [H, W]
     jpeg_quality: int | None = 90  # observe through a JPEG round trip like the recordings
     te_decay: float = 0.01  # temporal-ensembling weight decay m (ACT's default)
@@ -61,7 +63,7 @@ class ValidationSettings:
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     scene: str = "push"  # built-in scene (frtc_data.sim.scenes): how actions command the arm
-    videos: int = 0  # side-by-side videos of the first N initial states at the largest delay
+    videos: int = _SECTION.videos  # side-by-side videos of the first N initial states (largest d)
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
 
     def __post_init__(self) -> None:

@@ -18,7 +18,7 @@ from frtc_train.recipe.schema import Recipe
 from frtc_train.trainer import checkpoint, distributed
 from frtc_train.trainer.logs import RunLogger
 from frtc_train.trainer.optim import build_optimizer, lr_at, set_lr
-from frtc_train.trainer.task import Batch, Task, TaskContext, get_task_kind, to_device
+from frtc_train.trainer.task import Batch, Task, TaskContext, build_task, to_device
 
 CHECKPOINT_DIR = "checkpoints"
 EXPORT_DIR = "model"
@@ -125,8 +125,7 @@ class Trainer:
             batch_size=r.train.batch_size // info.world_size,
             num_workers=r.train.num_workers, output_dir=self.out,
         )  # fmt: skip
-        kind = get_task_kind(r.kind)
-        self.task = kind.builder(r.task, context)
+        self.task = build_task(r.kind, r.task, context)
         self.model = self.task.model.to(self.device)
         if not any(p.requires_grad for p in self.model.parameters()):
             raise FrtcUserError(

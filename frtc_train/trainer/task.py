@@ -3,8 +3,7 @@
 A kind registers ``register_task(kind, Options)(builder)``; ``builder(options, context)``
 returns a :class:`Task`. The trainer owns the loop, optimiser, schedule, checkpoints, logs and
 DDP; the task owns the model, the data stream, the loss, evaluation and the export format.
-Kinds are imported lazily from :data:`TASK_MODULES` (the ``policy`` kind lives with the demo
-policy).
+The kinds themselves (name -> options, builder) are listed in :mod:`frtc_train.recipe.kinds`.
 """
 
 from __future__ import annotations
@@ -17,14 +16,9 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from frtc_data.registry import LazyRegistry
+from frtc_train.recipe.kinds import TaskKind, get_task_kind, register_kind
 
 Batch = dict[str, Any]  # tensors, or dicts of tensors (per camera)
-
-TASK_MODULES = {
-    "adapter": "frtc_train.adapter.task",
-    "policy": "frtc_train.policies.demo_policy.task",
-}
 
 
 @dataclass
@@ -89,33 +83,17 @@ def to_device(batch: Any, device: torch.device) -> Any:
 TaskBuilder = Callable[[Any, TaskContext], Task]
 
 
-@dataclass
-class TaskKind:
-    """A registered recipe kind."""
-
-    name: str
-    options: type  # dataclass of the kind's top-level recipe sections
-    builder: TaskBuilder
-
-
-_KINDS: LazyRegistry[TaskKind] = LazyRegistry("recipe kind", TASK_MODULES)
-
-
 def register_task(name: str, options: type) -> Callable[[TaskBuilder], TaskBuilder]:
     """Decorator registering ``builder(options, context) -> Task`` for recipe kind ``name``."""
 
     def wrap(builder: TaskBuilder) -> TaskBuilder:
-        _KINDS.register(name)(TaskKind(name, options, builder))
+        register_kind(TaskKind(name, options, builder))
         return builder
 
     return wrap
 
 
-def task_kinds() -> list[str]:
-    """All recipe kinds."""
-    return _KINDS.names()
-
-
-def get_task_kind(name: str) -> TaskKind:
-    """The registered kind ``name`` (importing its module on first use)."""
-    return _KINDS.get(name)
+def build_task(kind: str, options: Any, context: TaskContext) -> Task:
+    """The :class:`Task` of recipe kind ``kind`` for its ``options`` (a recipe's ``task``)."""
+    task: Task = get_task_kind(kind).builder(options, context)
+    return task
