@@ -11,6 +11,10 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# README's "Project layout": a package imports only the packages before it here
+LAYERS = [
+    "recipe", "trainer", "policies", "adapter", "runtime", "simeval", "cli", "demo", "testing",
+]  # fmt: skip
 
 
 def _module_name(path: Path) -> str:
@@ -107,6 +111,18 @@ def test_imports_resolve_relative_and_lazy_imports(tmp_path: Path):
 def test_frtc_train_subpackages_import_each_other_one_way():
     cycle = find_cycle(subpackage_graph())
     assert cycle is None, "import cycle between frtc_train subpackages: " + " -> ".join(cycle or [])
+
+
+def test_packages_import_only_the_layers_above_them():
+    graph = subpackage_graph()
+    assert sorted(u.split(".")[1] for u in graph) == sorted(LAYERS), "README layout: add it"
+    upward = sorted(
+        f"{a} imports {b}"
+        for a, targets in graph.items()
+        for b in targets
+        if LAYERS.index(b.split(".")[1]) > LAYERS.index(a.split(".")[1])
+    )
+    assert not upward, "imports against the layer order (README layout): " + "; ".join(upward)
 
 
 def test_frtc_data_never_imports_frtc_train():
