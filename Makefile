@@ -43,7 +43,7 @@ demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ...
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick
 
 demo-sim:  ## the simulated rig alone (under a minute): record 6 teleop episodes -> convert -> replay
-	$(BIN)/python -m frtc_data.sim.demo outputs/sim-demo --episodes 6
+	$(BIN)/python -m frtc_data.cli.sim_demo outputs/sim-demo --episodes 6
 
 sample:  ## convert a synthetic teleop recording that frtc generates itself
 	$(BIN)/python -m frtc_data.testing.sample outputs/sample

@@ -147,7 +147,7 @@ def test_demo_records_converts_and_replays_exactly(
 ) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from frtc_data.sim.demo import main as demo
+    from frtc_data.cli.sim_demo import main as demo
 
     assert demo([str(tmp_path), "--episodes", "2", "--workers", "1"]) == 0
     out = capsys.readouterr().out

@@ -26,14 +26,14 @@ from typing import Any
 from tqdm._monitor import TMonitor
 
 from frtc_data.convert.mapping import MappingSpec
-from frtc_data.convert.pipeline import NoEpisodesError, convert_sequential
 from frtc_data.convert.report import combine
+from frtc_data.convert.sequential import ConvertOptions, NoEpisodesError, convert_sequential
 from frtc_data.errors import FrtcUserError
 from frtc_data.video import quiet_ffmpeg
 
 
 def convert_parallel(
-    inputs: Sequence[Path], mapping: MappingSpec, output: Path, options: Any
+    inputs: Sequence[Path], mapping: MappingSpec, output: Path, options: ConvertOptions
 ) -> dict[str, Any]:
     """Convert each input in a worker process, then merge the parts into ``output``."""
     output = Path(output).expanduser().absolute()
@@ -97,12 +97,12 @@ def _context() -> multiprocessing.context.BaseContext:
     if "forkserver" not in methods:
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(["frtc_data.convert.pipeline"])
+    context.set_forkserver_preload(["frtc_data.convert.sequential"])
     return context
 
 
 def _convert_shard(
-    paths: list[Path], mapping: MappingSpec, part: Path, options: Any
+    paths: list[Path], mapping: MappingSpec, part: Path, options: ConvertOptions
 ) -> dict[str, Any]:
     try:
         return convert_sequential(paths, mapping, part, options)

@@ -1,6 +1,6 @@
 """The simulated-rig demo: record episodes, convert them, replay the dataset, print the summary.
 
-    python -m frtc_data.sim.demo OUTDIR [--episodes N] [--workers N] [--format mcap]
+    python -m frtc_data.cli.sim_demo OUTDIR [--episodes N] [--workers N] [--format mcap]
 
 Writes ``OUTDIR/recordings`` (one recording per episode), ``OUTDIR/dataset`` (LeRobot v3),
 ``OUTDIR/convert_report.json`` and ``OUTDIR/replay.json``; re-running replaces them.
@@ -20,7 +20,7 @@ from frtc_data.recording import RECORDING_FORMATS
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run record-sim -> convert -> replay through the ``frtc-data`` verbs."""
-    parser = argparse.ArgumentParser(prog="python -m frtc_data.sim.demo", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m frtc_data.cli.sim_demo", description=__doc__)
     parser.add_argument("outdir", type=Path, help="folder for recordings, dataset and reports")
     parser.add_argument("--episodes", type=int, default=6, help="episodes to record (6)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (2)")
