@@ -26,7 +26,10 @@ from frtc_data.readers.open import open_recording
 from frtc_data.testing.teleop import CameraSpec, recording_path, standard_spec
 from frtc_data.testing.teleop import write_teleop_recording as write_teleop
 
-CONFORMANCE = Path(__file__).resolve().parents[2] / "shared" / "conformance"
+CONFORMANCE = Path(
+    os.environ.get("FRTC_CONFORMANCE")
+    or Path(__file__).resolve().parents[2] / "shared" / "conformance"
+)
 REAL = [
     "evo/ROS_example.bag",
     "jsk/pr1012_sensors.bag",

@@ -15,7 +15,12 @@ os.environ["HF_DATASETS_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-CONFORMANCE = Path(__file__).resolve().parents[1].parent / "shared" / "conformance"
+CONFORMANCE = Path(
+    os.environ.get("FRTC_CONFORMANCE")
+    or Path(__file__).resolve().parents[1].parent / "shared" / "conformance"
+)
+"""The shared real recordings: ``../shared/conformance`` from the project root, or
+``$FRTC_CONFORMANCE`` (a git worktree elsewhere)."""
 
 
 @pytest.fixture(scope="session")
