@@ -18,8 +18,9 @@ import pytest
 import torch
 
 from frtc_data.encoders.base import build_encoder
-from frtc_data.encoders.lerobot_common import pi05_construction, tiny_spec
+from frtc_data.encoders.lerobot_common import tiny_spec
 from frtc_data.errors import FrtcUserError
+from frtc_data.testing.tiny_pi05 import pi05_construction
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05
 

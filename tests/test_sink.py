@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from frtc_data import lerobot_compat
 from frtc_data.convert import sink as sink_module
 from frtc_data.convert.sink import (
     DatasetSink,
@@ -245,7 +246,9 @@ def test_skipping_the_no_op_image_embedding_writes_the_same_parquet(tmp_path, mo
     fast = write(tmp_path / "fast", lengths=(6, 4, 5))
     assert lerobot_writer.embed_images is original
     monkeypatch.setattr(
-        sink_module._SinkWriter, "_save_episode_data", DatasetWriter._save_episode_data
+        lerobot_compat.EmbeddingSkippingWriter,
+        "_save_episode_data",
+        DatasetWriter._save_episode_data,
     )
     slow = write(tmp_path / "slow", lengths=(6, 4, 5))
     files = sorted(p.relative_to(fast) for p in (fast / "data").rglob("*.parquet"))

@@ -6,11 +6,10 @@ output and renames it into place at the end; a failed or interrupted run leaves 
 the output (an old dataset there survives until the new one is complete).
 
 Video is encoded while frames arrive: LeRobot's streaming encoder (``streaming_encoding=True``)
-with two changes. LeRobot's ``feed_frame`` drops a frame, with only a warning, when a
-camera's queue is full; the sink's waits instead. Its per-camera thread is replaced by a
-leaner one with the same output (no PIL round trip; image statistics from a sample of
-frames). Every video's frame count is checked against its data rows after each episode and
-again on disk at :meth:`DatasetSink.finalize`; a mismatch raises :class:`VideoFrameCountError`.
+with the corrections of :mod:`frtc_data.lerobot_compat` (a full camera queue waits instead of
+dropping the frame, a leaner per-camera thread, no no-op image embedding). Every video's frame
+count is checked against its data rows after each episode and again on disk at
+:meth:`DatasetSink.finalize`; a mismatch raises :class:`VideoFrameCountError`.
 
 Timestamps are LeRobot's: frame ``i`` of an episode gets ``i / fps`` exactly, whatever the
 caller's clock, so frames must already be resampled onto the ``fps`` grid.
@@ -18,17 +17,11 @@ caller's clock, so frames must already be resampled onto the ``fps`` grid.
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import json
 import logging
 import os
-import queue
 import shutil
 import tempfile
-import threading
-from collections.abc import Iterator
-from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -37,24 +30,20 @@ import av
 import datasets
 import numpy as np
 import pandas as pd
-from datasets.features.features import require_storage_embed
-from lerobot.configs import DepthEncoderConfig, RGBEncoderConfig, VideoEncoderConfig
-from lerobot.datasets import dataset_writer
-from lerobot.datasets.compute_stats import RunningQuantileStats, auto_downsample_height_width
-from lerobot.datasets.dataset_writer import DatasetWriter
-from lerobot.datasets.depth_utils import quantize_depth
-from lerobot.datasets.feature_utils import get_hf_features_from_features
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.video_utils import StreamingVideoEncoder
+from lerobot.configs import DepthEncoderConfig, RGBEncoderConfig
 
 from frtc_data.errors import FrtcUserError
+from frtc_data.lerobot_compat import (
+    BlockingStreamingEncoder,
+    create_streaming_dataset,
+    depth_encoder_settings,
+    streaming_encoder,
+)
 
 logger = logging.getLogger(__name__)
 
 QUEUE_FRAMES = 16
 """Frames buffered per camera ahead of its encoder thread (memory: 16 x H x W x 3 bytes)."""
-STATS_ALL, STATS_STRIDE = 10, 10
-"""Image statistics use frames 0..9 of each episode, then every 10th."""
 
 _PARTIAL = ".partial-"
 
@@ -73,227 +62,6 @@ def video_feature(height: int, width: int, *, depth: bool = False) -> dict[str, 
     if depth:
         feature["info"] = {"is_depth_map": True}
     return feature
-
-
-class _CameraThread(threading.Thread):
-    """Encode one camera's frames from a queue into an MP4, as LeRobot's encoder thread does.
-
-    Same container, codec options, timestamps (``pts = i`` at ``1/fps``) and result protocol
-    (``("ok", stats)`` or ``("error", message)`` on ``results``), with less work per frame:
-    frames go to PyAV as arrays (no PIL round trip) and image statistics come from a sample
-    of frames (the first ``STATS_ALL`` and then every ``STATS_STRIDE``-th), as LeRobot's
-    non-streaming writer also samples frames for its image statistics.
-    """
-
-    def __init__(
-        self,
-        path: Path,
-        fps: int,
-        config: VideoEncoderConfig,
-        frames: queue.Queue,
-        results: queue.Queue,
-        stop: threading.Event,
-        threads: int | None,
-    ) -> None:
-        super().__init__(daemon=True, name=f"frtc-encode-{path.stem}")
-        self.path, self.fps, self.config, self.threads = path, fps, config, threads
-        self.frames, self.results, self.stop = frames, results, stop
-        self.depth = isinstance(config, DepthEncoderConfig)
-
-    def run(self) -> None:
-        try:
-            self.results.put(("ok", self._encode_all()))
-        except Exception as exc:
-            logger.error("video encoder for %s failed: %s", self.path.name, exc)
-            self.results.put(("error", str(exc)))
-
-    def _encode_all(self) -> dict | None:
-        container: Any = None
-        stream: Any = None
-        stats, sampled, count = RunningQuantileStats(), 0, 0
-        try:
-            while not self.stop.is_set():
-                try:
-                    image = self.frames.get(timeout=0.5)
-                except queue.Empty:
-                    continue
-                if image is None:  # end of episode: flush
-                    break
-                if container is None:
-                    container, stream = self._open(image.shape[0], image.shape[1])
-                frame = self._video_frame(image)
-                frame.pts, frame.time_base = count, Fraction(1, self.fps)
-                for packet in stream.encode(frame):
-                    container.mux(packet)
-                if count < STATS_ALL or count % STATS_STRIDE == 0:
-                    chw = auto_downsample_height_width(image.transpose(2, 0, 1))
-                    stats.update(chw.transpose(1, 2, 0).reshape(-1, chw.shape[0]))
-                    sampled += 1
-                count += 1
-            if stream is not None and not self.stop.is_set():
-                for packet in stream.encode():
-                    container.mux(packet)
-        finally:
-            if container is not None:
-                container.close()
-        return stats.get_statistics() if sampled >= 2 else None
-
-    def _open(self, height: int, width: int) -> tuple[Any, Any]:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        container = av.open(str(self.path), "w")
-        options = self.config.get_codec_options(self.threads, as_strings=True)
-        stream = container.add_stream(self.config.vcodec, self.fps, options=options)
-        stream.pix_fmt = self.config.pix_fmt
-        stream.width, stream.height = width, height
-        stream.time_base = Fraction(1, self.fps)
-        return container, stream
-
-    def _video_frame(self, image: np.ndarray) -> av.VideoFrame:
-        if not self.depth:
-            try:  # wraps the array, no copy; the encoder converts it to its pixel format
-                return av.VideoFrame.from_numpy_buffer(image, format="rgb24")
-            except ValueError:  # rows not contiguous
-                return av.VideoFrame.from_ndarray(image, format="rgb24")
-        cfg = self.config
-        assert isinstance(cfg, DepthEncoderConfig)
-        frame = quantize_depth(
-            image,
-            depth_min=cfg.depth_min,
-            depth_max=cfg.depth_max,
-            shift=cfg.shift,
-            use_log=cfg.use_log,
-            video_backend=cfg.video_backend,
-        )
-        assert isinstance(frame, av.VideoFrame)
-        return frame
-
-
-class _BlockingEncoder(StreamingVideoEncoder):
-    """LeRobot's streaming encoder with a full queue that waits instead of dropping the frame,
-    and :class:`_CameraThread` in place of LeRobot's per-camera thread."""
-
-    _POLL_S = 0.5
-    _episode_active: bool
-    _INTERNALS: tuple[str, ...] = ("_frame_queues", "_result_queues", "_threads")
-    _INTERNALS += ("_stop_events", "_video_paths", "_dropped_frames", "_episode_active")
-    _INTERNALS += ("_rgb_encoder", "_depth_encoder", "_encoder_threads")  # LeRobot's, relied on
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        for name in self._INTERNALS:
-            if not hasattr(self, name):  # guard against a LeRobot that changed its internals
-                raise RuntimeError(f"LeRobot's StreamingVideoEncoder has no {name}; pin 0.6.1")
-        self.frames_fed: dict[str, int] = {}
-
-    def start_episode(
-        self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None
-    ) -> None:
-        """Start one encoder thread per camera (LeRobot's bookkeeping, frtc's threads)."""
-        if self._episode_active:
-            self.cancel_episode()
-        self._dropped_frames.clear()
-        depth = set(depth_video_keys or ())
-        for key in video_keys:
-            path = Path(tempfile.mkdtemp(dir=temp_dir)) / f"{key.replace('/', '_')}_streaming.mp4"
-            frames: queue.Queue = queue.Queue(maxsize=self.queue_maxsize)
-            results: queue.Queue = queue.Queue(maxsize=1)
-            stop = threading.Event()
-            config = self._depth_encoder if key in depth else self._rgb_encoder
-            thread = _CameraThread(
-                path, self.fps, config, frames, results, stop, self._encoder_threads
-            )
-            thread.start()
-            self._frame_queues[key], self._result_queues[key] = frames, results
-            self._threads[key], self._stop_events[key] = thread, stop
-            self._video_paths[key] = path
-        self._episode_active = True
-        self.frames_fed = dict.fromkeys(video_keys, 0)
-
-    def feed_frame(self, video_key: str, image: np.ndarray) -> None:
-        """Queue one ``[H, W, C]`` frame, waiting while the camera's encoder catches up."""
-        if not self._episode_active:
-            raise RuntimeError("No active episode. Call start_episode() first.")
-        frames, thread = self._frame_queues[video_key], self._threads[video_key]
-        while True:
-            if not thread.is_alive():
-                raise RuntimeError(
-                    f"video encoder for {video_key} stopped: {self._error(video_key)}"
-                )
-            try:
-                frames.put(image, timeout=self._POLL_S)
-                break
-            except queue.Full:
-                continue
-        self.frames_fed[video_key] += 1
-
-    def _error(self, video_key: str) -> str:
-        try:
-            status, message = self._result_queues[video_key].get_nowait()
-        except queue.Empty:
-            return "no error reported"
-        return str(message) if status == "error" else "exited early"
-
-
-class _SinkWriter(DatasetWriter):
-    """LeRobot's episode writer without its image-embedding pass where it has nothing to do.
-
-    ``save_episode`` runs ``embed_images`` over the episode's table, one row at a time (a few
-    ms per frame), and that pass changes nothing unless a column holds ``datasets`` Image
-    (or other storage-embedded) values. Without such columns it is skipped; with them
-    LeRobot's code runs unchanged.
-    """
-
-    def _save_episode_data(self, episode_buffer: dict) -> dict:
-        features = get_hf_features_from_features(self._meta.features)
-        if any(require_storage_embed(ft) for ft in features.values()):
-            return super()._save_episode_data(episode_buffer)
-        with _embedding_skipped():
-            return super()._save_episode_data(episode_buffer)
-
-
-@contextlib.contextmanager
-def _embedding_skipped() -> Iterator[None]:
-    """Within the block, LeRobot's writer module sees ``embed_images`` as the identity."""
-    original = getattr(dataset_writer, "embed_images", None)
-    if original is None:  # guard against a LeRobot that changed its internals
-        raise RuntimeError("LeRobot's dataset_writer has no embed_images; pin 0.6.1")
-    dataset_writer.embed_images = _unchanged
-    try:
-        yield
-    finally:
-        dataset_writer.embed_images = original
-
-
-def _unchanged(dataset: datasets.Dataset) -> datasets.Dataset:
-    return dataset
-
-
-class _SinkDataset(LeRobotDataset):
-    """``LeRobotDataset`` whose streaming encoder never drops frames and whose writer skips
-    the no-op image embedding (:class:`_SinkWriter`)."""
-
-    @classmethod
-    def create(cls, *args: Any, **kwargs: Any) -> _SinkDataset:
-        dataset = super().create(*args, **kwargs)
-        if type(dataset.writer) is DatasetWriter:  # same object, one method more
-            dataset.writer.__class__ = _SinkWriter
-        return dataset
-
-    @staticmethod
-    def _build_streaming_encoder(
-        fps: int,
-        rgb_encoder: RGBEncoderConfig | None,
-        depth_encoder: DepthEncoderConfig | None,
-        encoder_queue_maxsize: int,
-        encoder_threads: int | None,
-    ) -> StreamingVideoEncoder:
-        return _BlockingEncoder(
-            fps=fps,
-            rgb_encoder=rgb_encoder,
-            depth_encoder=depth_encoder,
-            queue_maxsize=encoder_queue_maxsize,
-            encoder_threads=encoder_threads,
-        )
 
 
 class DatasetSink:
@@ -350,16 +118,15 @@ class DatasetSink:
         self._closed = False
         if quiet:
             _quiet_codecs()
-        depth_encoder = _depth_settings(depth_encoder, quiet)
+        depth_encoder = depth_encoder_settings(depth_encoder, quiet)
         try:
-            self.dataset = _SinkDataset.create(
+            self.dataset = create_streaming_dataset(
                 repo_id=f"frtc/{_repo_name(self.output.name)}",
                 fps=self.fps,
                 features=self.features,
                 root=self.root,
                 robot_type=robot_type,
                 use_videos=True,
-                streaming_encoding=True,
                 encoder_queue_maxsize=QUEUE_FRAMES,
                 encoder_threads=encoder_threads,
                 rgb_encoder=rgb_encoder,
@@ -462,9 +229,8 @@ class DatasetSink:
 
     # ------------------------------------------------------------------ helpers
 
-    def _encoder(self) -> _BlockingEncoder | None:
-        encoder = getattr(self.dataset.writer, "_streaming_encoder", None)
-        return encoder if isinstance(encoder, _BlockingEncoder) else None
+    def _encoder(self) -> BlockingStreamingEncoder | None:
+        return streaming_encoder(self.dataset)
 
     def _conform(self, key: str, ft: dict, value: np.ndarray) -> np.ndarray:
         if ft["dtype"] != "video":
@@ -508,24 +274,6 @@ def _quiet_codecs() -> None:
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 reads it when an encoder opens: errors only
     av.logging.set_level(av.logging.ERROR)
     datasets.disable_progress_bars()
-
-
-def _depth_settings(depth_encoder: DepthEncoderConfig | None, quiet: bool) -> DepthEncoderConfig:
-    """LeRobot's depth settings plus x265 ``bframes=0`` (and ``log-level=error`` when quiet).
-
-    Without B-frames HEVC packets keep pts == dts: with them, the MP4 muxer intermittently
-    fails on one-frame episodes ("pts/dts pair unsupported"). Lossless either way.
-    """
-    depth_encoder = depth_encoder or DepthEncoderConfig()
-    if depth_encoder.vcodec not in ("hevc", "libx265"):
-        return depth_encoder
-    params = [p for p in depth_encoder.extra_options.get("x265-params", "").split(":") if p]
-    if not any(p.startswith("bframes=") for p in params):
-        params.append("bframes=0")
-    if quiet and not any(p.startswith("log-level=") for p in params):
-        params.append("log-level=error")
-    extra = {**depth_encoder.extra_options, "x265-params": ":".join(params)}
-    return dataclasses.replace(depth_encoder, extra_options=extra)
 
 
 def _check_output(output: Path, overwrite: bool) -> None:

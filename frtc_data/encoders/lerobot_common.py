@@ -218,9 +218,8 @@ def reject_options(backend: str, unknown: dict[str, Any], known: list[str]) -> N
 
 # --- tiny pi0.5 models (tests, demos) -------------------------------------------------
 # LeRobot's pi0.5 hard-codes the Gemma widths, the 257152-token vocabulary and the SigLIP
-# sizes. A tiny checkpoint records its own sizes in TINY_SPEC_FILE; while such a policy is
-# built, the config getter and the two model constructors of LeRobot's pi05 module are
-# substituted so that the same LeRobot code builds the small model.
+# sizes. A tiny checkpoint records its own sizes in TINY_SPEC_FILE; only such a checkpoint
+# is built through frtc_data.testing.tiny_pi05's construction hook (a real one never is).
 TINY_SPEC_FILE = "frtc_tiny_model.json"
 
 
@@ -228,49 +227,3 @@ def tiny_spec(checkpoint: Path) -> dict[str, Any] | None:
     """The tiny-model spec of a checkpoint folder, or ``None`` for a real model."""
     path = checkpoint / TINY_SPEC_FILE
     return json.loads(path.read_text()) if path.is_file() else None
-
-
-@contextmanager
-def pi05_construction(spec: dict[str, Any] | None) -> Iterator[None]:
-    """Build LeRobot pi0.5 models at ``spec``'s sizes inside this block (no-op for ``None``)."""
-    if spec is None:
-        yield
-        return
-    from lerobot.policies.pi05 import modeling_pi05 as mod
-
-    saved = (
-        mod.get_gemma_config,
-        mod.PaliGemmaForConditionalGenerationWithPiGemma,
-        mod.PiGemmaForCausalLM,
-    )
-    vlm_cls, expert_cls = saved[1], saved[2]
-    vocab, vision = int(spec["vocab_size"]), spec["vision"]
-
-    def gemma_config(variant: str) -> Any:
-        return mod.GemmaConfig(**spec["gemma"][variant])
-
-    def build_vlm(config: Any) -> Any:
-        config.text_config.vocab_size = vocab
-        config._vocab_size = vocab
-        config.image_token_index = vocab - 1
-        for key, value in vision.items():
-            setattr(config.vision_config, key, value)
-        config.vision_config.projection_dim = config.text_config.hidden_size
-        config.projection_dim = config.text_config.hidden_size
-        return vlm_cls(config=config)
-
-    def build_expert(config: Any) -> Any:
-        config.vocab_size = vocab
-        return expert_cls(config=config)
-
-    mod.get_gemma_config = gemma_config
-    mod.PaliGemmaForConditionalGenerationWithPiGemma = build_vlm
-    mod.PiGemmaForCausalLM = build_expert
-    try:
-        yield
-    finally:
-        (
-            mod.get_gemma_config,
-            mod.PaliGemmaForConditionalGenerationWithPiGemma,
-            mod.PiGemmaForCausalLM,
-        ) = saved

@@ -20,7 +20,6 @@ from frtc_data.encoders.lerobot_common import (
     drop_submodules,
     install_latent_slot,
     load_policy_config,
-    pi05_construction,
     reject_options,
     resolve_device,
     resolve_dtype,
@@ -56,8 +55,14 @@ def load_pi05_policy(
     target = resolve_device(device)
     config = load_policy_config(path, target)
     config.dtype = "bfloat16" if resolve_dtype(dtype) == torch.bfloat16 else "float32"
-    with pi05_construction(tiny_spec(path)):
-        policy = PI05Policy(config)
+    spec = tiny_spec(path)
+    if spec is None:
+        policy = PI05Policy(config)  # LeRobot's own construction, nothing substituted
+    else:  # a tiny test checkpoint: LeRobot's code at the sizes the folder records
+        from frtc_data.testing.tiny_pi05 import pi05_construction
+
+        with pi05_construction(spec):
+            policy = PI05Policy(config)
     saved = load_file(str(path / WEIGHTS_FILE), device=str(target))
     fixed = policy._fix_pytorch_state_dict_keys(saved, config)
     state = {key if key.startswith("model.") else f"model.{key}": v for key, v in fixed.items()}

@@ -9,7 +9,7 @@ SmolVLA: ``config.json`` whose ``vlm_model_name`` is ``<folder>/vlm`` (a tiny
 
 pi0.5: weights, processors whose prompt tokenizer is ``<folder>/tokenizer`` (byte level),
 and ``frtc_tiny_model.json`` with the Gemma / SigLIP sizes that LeRobot hard-codes for
-the real model (read back by :func:`frtc_data.encoders.lerobot_common.pi05_construction`).
+the real model (read back by :func:`frtc_data.testing.tiny_pi05.pi05_construction`).
 
 Weights are LeRobot's initialisation plus Gaussian noise (std ``jitter``) so that no
 zero-initialised gate hides a path from a test.
@@ -24,7 +24,8 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import TINY_SPEC_FILE, pi05_construction
+from frtc_data.encoders.lerobot_common import TINY_SPEC_FILE
+from frtc_data.testing.tiny_pi05 import pi05_construction
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
