@@ -32,6 +32,7 @@ from typing import Any
 import yaml
 
 from frtc_data.errors import MappingError, did_you_mean
+from frtc_data.schema import choice_error, join, read_yaml_text, unknown_key_hint
 
 CLOCKS = ("header", "log")
 ON_STALE = ("hold", "drop_episode", "error")
@@ -190,8 +191,7 @@ class _Ctx:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def at(self, part: str) -> _Ctx:
-        sep = "" if not self.path or part.startswith("[") else "."
-        return _Ctx(self.origin, f"{self.path}{sep}{part}")
+        return _Ctx(self.origin, join(self.path, part))
 
     def fail(self, what: str) -> MappingError:
         where = f" at '{self.path}'" if self.path else ""
@@ -213,11 +213,7 @@ def read_mapping_yaml(path: Path) -> dict[str, Any]:
         raise MappingError(
             f"mapping file {path} not found: pass an existing YAML file to --mapping"
         )
-    try:
-        raw = path.read_bytes()
-    except OSError as err:
-        raise MappingError(f"mapping file {path} cannot be read ({err.strerror})") from err
-    text = _utf8_text(raw, path)
+    text = read_yaml_text(path, "mapping file", MappingError)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
@@ -237,26 +233,6 @@ def _top_kind(value: Any) -> str:
         return f"a list of {len(value)} item{'s' * (len(value) != 1)}"
     text = repr(value)
     return f"a {type(value).__name__} ({text if len(text) <= 40 else text[:37] + '...'})"
-
-
-def _utf8_text(raw: bytes, path: Path) -> str:
-    """``raw`` decoded as UTF-8 (a leading BOM is allowed); anything else is a user error."""
-    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise MappingError(
-            f"mapping file {path} is UTF-16 text: save it as UTF-8 (e.g. iconv -f utf-16 -t utf-8)"
-        )
-    if b"\x00" in raw[:8192]:
-        raise MappingError(
-            f"mapping file {path} is a binary file, not YAML text: pass the mapping's .yaml file"
-        )
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        line = raw[: err.start].count(b"\n") + 1
-        raise MappingError(
-            f"mapping file {path} is not UTF-8 text (byte 0x{raw[err.start]:02x} on line "
-            f"{line}): save it as UTF-8 (from Latin-1: iconv -f latin1 -t utf-8 OLD > NEW)"
-        ) from err
 
 
 def parse_mapping(data: Any, *, origin: str = "mapping") -> MappingSpec:
@@ -368,8 +344,7 @@ def _parse_split(value: Any, ctx: _Ctx) -> EpisodeSplit:
 def _check_keys(raw: Mapping[str, Any], allowed: tuple[str, ...], ctx: _Ctx) -> None:
     for key in raw:
         if key not in allowed:
-            hint = did_you_mean(str(key), allowed) or f" (valid keys: {', '.join(allowed)})"
-            raise ctx.at(str(key)).fail(f"unknown key '{key}'{hint}")
+            raise ctx.at(str(key)).fail(f"unknown key '{key}'{unknown_key_hint(str(key), allowed)}")
 
 
 def _as_dict(value: Any, ctx: _Ctx, what: str) -> dict[str, Any]:
@@ -411,7 +386,7 @@ def _opt_seconds(value: Any, ctx: _Ctx) -> float | None:
 def _choice(value: Any, options: tuple[str, ...], ctx: _Ctx) -> str:
     text = str(value)
     if text not in options:
-        raise ctx.fail(f"'{text}' is not one of {', '.join(options)}{did_you_mean(text, options)}")
+        raise ctx.fail(choice_error(text, options))
     return text
 
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import yaml
 
+from frtc_data.schema import read_yaml_text
 from frtc_train.recipe.overrides import apply_overrides, load_yaml
 from frtc_train.recipe.schema import COMMON_KEYS, Recipe
 from frtc_train.recipe.typed import RecipeError, build, field_names, to_data, unknown_key_error
@@ -21,8 +22,9 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     file = Path(path)
     if not file.is_file():
         raise RecipeError(f"recipe {file} does not exist; pass a recipe YAML (see recipes/)")
+    text = read_yaml_text(file, "recipe", RecipeError)  # UTF-8 or a one-line error
     try:
-        data = load_yaml(file.read_text())
+        data = load_yaml(text)
     except yaml.YAMLError as err:
         raise RecipeError(f"recipe {file} is not valid YAML: {err}".splitlines()[0]) from err
     if not isinstance(data, dict):
