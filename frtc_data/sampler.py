@@ -118,6 +118,8 @@ class DelaySampler:
         committed_mask: [B, d_max] bool (first ``d`` True)
         delay: [B] int64;  chunk_future: [B, H, A] float32;  chunk_pad: [B, H] bool
         episode_index: [B] int64 (dataset episode);  frame_index: [B] int64 (h in its episode)
+        task: B strings, the language instruction of each tuple (of its handoff frame ``h``;
+            ``""`` for a cache written without tasks)
     """
 
     def __init__(
@@ -260,6 +262,7 @@ class DelaySampler:
             "chunk_pad": torch.from_numpy(index.chunk_pad),
             "episode_index": torch.from_numpy(index.episode.astype(np.int64)),
             "frame_index": torch.from_numpy(index.handoff.astype(np.int64)),
+            "task": self.cache.task_of(index.future_row),
         }
 
     def draw(self, batch_size: int, step: int, epoch: int | None = None) -> dict[str, Any]:

@@ -10,12 +10,17 @@
 
 Flow time as LeRobot/openpi: ``x_tau = tau * eps + (1 - tau) * A`` (tau = 1 noise),
 ``A_hat = x_tau - tau * v(x_tau, tau)``; ``tau ~ U[tau_min, tau_max]`` per sample. The teacher
-side runs without gradient; padded chunk steps (``chunk_pad``) are left out of the mean.
-Means are over all elements, so the terms are independent of batch and latent sizes.
+side runs without gradient; padded chunk steps (``chunk_pad``) are left out of the mean, and so
+are the flow's padded action dims: LeRobot's SmolVLA and pi0.5 pad actions to ``max_action_dim``
+(32) and never train the padding, so ``L_policy`` averages over the robot's ``action_dim`` real
+dims only (the first ones of ``A'``). Teacher and student see the tuple's own instruction
+(``batch["task"]``, one per row). Means are over all elements, so the terms are independent of
+batch and latent sizes.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,9 +84,16 @@ def one_step_estimate(
     tau: torch.Tensor,
     latents: dict[str, torch.Tensor],
     state: torch.Tensor,
+    task: Sequence[str] | None = None,
 ) -> torch.Tensor:
-    """``A_hat = x_tau - tau * v(x_tau, tau)``: ``[B, H, A'], [B] -> [B, H, A']``."""
-    v = policy.velocity(x_tau, tau, latents, state)
+    """``A_hat = x_tau - tau * v(x_tau, tau)``: ``[B, H, A'], [B] -> [B, H, A']``.
+
+    ``task``: one instruction per row (None: the policy's default instruction).
+    """
+    if task is None:
+        v = policy.velocity(x_tau, tau, latents, state)
+    else:
+        v = policy.velocity(x_tau, tau, latents, state, task=list(task))
     return x_tau - tau[:, None, None] * v
 
 
@@ -107,14 +119,18 @@ def policy_loss(
     tau = (lo + (hi - lo) * torch.rand(b, generator=generator, device="cpu")).to(target)
     x_tau = tau[:, None, None] * noise + (1 - tau[:, None, None]) * target
     keys = list(policy.cameras)
+    task = batch.get("task")
     with torch.no_grad():
         teacher = one_step_estimate(
-            policy, x_tau, tau, {k: batch["z_future"][k] for k in keys}, batch["s_future"]
+            policy, x_tau, tau, {k: batch["z_future"][k] for k in keys}, batch["s_future"], task
         )
-    student = one_step_estimate(policy, x_tau, tau, {k: out.z_hat[k] for k in keys}, out.s_hat)
+    student = one_step_estimate(
+        policy, x_tau, tau, {k: out.z_hat[k] for k in keys}, out.s_hat, task
+    )
+    real = int(policy.action_dim)  # the flow's first A dims; the rest is LeRobot's padding
     keep = (~batch["chunk_pad"]).to(target.dtype)[..., None]  # [B, H, 1]
-    sq = ((student - teacher) ** 2) * keep
-    return sq.sum() / (keep.sum() * target.shape[-1]).clamp(min=1.0)
+    sq = ((student[..., :real] - teacher[..., :real]) ** 2) * keep
+    return sq.sum() / (keep.sum() * real).clamp(min=1.0)
 
 
 def adapter_loss(

@@ -24,6 +24,9 @@ rtc            the stale pair, guided by the       ``A[d:H]``
 
 With no committed actions (synchronous use, or an observation that is already at execution
 time) every mode conditions on the observation as given and returns ``A[0:H]``.
+The language instruction is an argument of each call (``task=``): it goes to the policy's
+``sample`` (and RTC's guidance); None uses the policy's default instruction.
+An adapter trained on another encoder's latents than the policy's is refused.
 Units: states and actions in raw dataset units; images uint8 ``[H, W, 3]`` per camera key.
 """
 
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from frtc_data.encoders.identity import mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.async_exec.rtc import prefix_weights, rtc_sample
@@ -124,11 +128,27 @@ class FutureRTCRuntime:
                     f"the adapter predicts camera '{missing[0]}', which the policy does not use "
                     f"(it uses {', '.join(self.policy.cameras)}); pair it with its own policy"
                 )
+            self._check_encoder()
             if d > self.adapter.config.d_max:
                 raise FrtcUserError(
                     f"delay {d} is above the adapter's d_max ({self.adapter.config.d_max}); "
                     "validate smaller delays or train the adapter with a larger d_max"
                 )
+
+    def _check_encoder(self) -> None:
+        """Refuse an adapter trained on latents of another encoder than the policy's."""
+        assert self.adapter is not None
+        trained = self.adapter.config.encoder_identity()
+        own = getattr(self.policy, "encoder_identity", None)
+        if trained is None or own is None:
+            return  # an adapter exported before identities were recorded, or a bare policy
+        message = mismatch_message(
+            "the adapter", trained, "the policy", own(),
+            "pair the adapter with the policy whose latents it was trained on, or retrain it on "
+            "a cache of this policy's encoder",
+        )  # fmt: skip
+        if message is not None:
+            raise FrtcUserError(message)
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, images: dict[str, np.ndarray] | None = None, seed: int | None = None) -> None:
@@ -163,14 +183,17 @@ class FutureRTCRuntime:
         pending: np.ndarray | None = None,
         *,
         latents: Latents | None = None,
+        task: str | None = None,
     ) -> Plan:
         """The chunk for execution from the handoff step on.
 
         ``images``/``state`` ``[S]``: the observation of step ``g``; ``committed`` ``[d, A]``: the
         actions executed during steps ``g..h-1`` (``d`` may be 0, at most the adapter's d_max);
         ``pending`` ``[m, A]``: the previous plan's actions after those (used by ``rtc``).
-        ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``.
+        ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``. ``task``: the language
+        instruction for this chunk (None: the policy's default instruction).
         """
+        extra = {} if task is None else {"task": task}
         z = latents if latents is not None else self.encode(images)
         if self.z_init is None:
             self.z_init = z
@@ -182,9 +205,9 @@ class FutureRTCRuntime:
         ).to(self.device)
         d = acts.shape[0]
         if self.mode == "rtc" and d > 0:
-            chunk = self._guided(z_used, s_used, noise, acts, pending)
+            chunk = self._guided(z_used, s_used, noise, acts, pending, task)
         else:
-            chunk = self.policy.sample(z_used, s_used, noise, self.steps)
+            chunk = self.policy.sample(z_used, s_used, noise, self.steps, **extra)
         shift = d if self.mode in SHIFTED_MODES else 0
         actions = chunk[0].double().cpu().numpy()[shift:]
         state_used = s_used[0].double().cpu().numpy()
@@ -221,6 +244,7 @@ class FutureRTCRuntime:
         noise: torch.Tensor,
         committed: np.ndarray,
         pending: np.ndarray | None,
+        task: str | None = None,
     ) -> torch.Tensor:
         """RTC: inpaint ``committed`` (+ decaying ``pending``) at the chunk's front."""
         h, a = self.policy.chunk_size, self.policy.action_dim
@@ -230,4 +254,6 @@ class FutureRTCRuntime:
         target_t = torch.from_numpy(target)[None].to(self.device)
         weights = prefix_weights(h, committed.shape[0], previous.shape[0])
         flow_target = self.policy.to_policy_actions(target_t)
-        return rtc_sample(self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta)
+        return rtc_sample(
+            self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta, task=task
+        )

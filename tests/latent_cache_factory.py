@@ -16,15 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from frtc_data.cache.format import (
+    TASK_INDEX,
     CacheManifest,
     CameraSpec,
-    EncoderIdentity,
     EpisodeSpan,
     float32_to_bfloat16_bits,
     latent_path,
     storage_dtype,
     write_manifest,
 )
+from frtc_data.encoders.identity import EncoderIdentity
 
 DEFAULT_CAMERAS = {"observation.images.front": ((2, 3), 4, "float16")}
 
@@ -53,8 +54,15 @@ def write_latent_cache(
     values: str = "index",
     seed: int = 0,
     episode_ids: Sequence[int] | None = None,
+    encoder: EncoderIdentity | None = None,
+    tasks: Sequence[str] | None = None,
 ) -> Path:
-    """Write a complete cache of episodes with ``lengths`` frames under ``root``; return it."""
+    """Write a complete cache of episodes with ``lengths`` frames under ``root``; return it.
+
+    ``encoder``: the identity recorded in the manifest (default: a ``pixels`` one);
+    ``tasks``: one instruction per episode (default: a cache without tasks, as written before
+    tasks were recorded).
+    """
     cameras = DEFAULT_CAMERAS if cameras is None else cameras
     root = Path(root)
     (root / "latents").mkdir(parents=True, exist_ok=True)
@@ -108,9 +116,17 @@ def write_latent_cache(
     np.save(root / "action.npy", action)
     np.save(root / "episode_index.npy", episode)
     np.save(root / "frame_index.npy", frame)
+    task_list: list[str] = []
+    if tasks is not None:
+        task_list = list(dict.fromkeys(tasks))
+        per_episode = [task_list.index(t) for t in tasks]
+        task_index = np.concatenate(
+            [np.full(n, i, np.int64) for i, n in zip(per_episode, lengths, strict=True)]
+        )
+        np.save(root / TASK_INDEX, task_index)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(int)
     manifest = CacheManifest(
-        encoder=EncoderIdentity(name="pixels", config={}, weights_sha256=""),
+        encoder=encoder or EncoderIdentity(name="pixels", config={}, weights_sha256=""),
         dataset_fingerprint="test",
         fps=10.0,
         cameras=specs,
@@ -121,6 +137,7 @@ def write_latent_cache(
         complete_episodes=ids,
         state_dim=state_dim,
         action_dim=action_dim,
+        tasks=task_list,
     )
     write_manifest(root, manifest)
     stats = {"state": _stats(state), "action": _stats(action), "latents": latent_stats}

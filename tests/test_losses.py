@@ -50,14 +50,14 @@ class TinyFlowPolicy(nn.Module):
     def encode(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {k: self.pixels(v.float().mean((1, 2)) / 255.0)[:, None] for k, v in images.items()}
 
-    def velocity(self, x_tau, tau, latents, state):  # type: ignore[no-untyped-def]
+    def velocity(self, x_tau, tau, latents, state, *, task=None):  # type: ignore[no-untyped-def]
         b = x_tau.shape[0]
         ctx = torch.cat([latents[k].mean(1) for k in self.cameras] + [state], dim=-1)
         k = torch.arange(H, dtype=x_tau.dtype).expand(b, H)[..., None] / H
         per_step = [x_tau, tau[:, None, None].expand(b, H, 1), k, ctx[:, None].expand(b, H, -1)]
         return self.net(torch.cat(per_step, dim=-1))
 
-    def sample(self, latents, state, noise, steps):  # type: ignore[no-untyped-def]
+    def sample(self, latents, state, noise, steps, *, task=None):  # type: ignore[no-untyped-def]
         x, dt = noise, 1.0 / steps
         for i in range(steps):
             tau = torch.full((noise.shape[0],), 1.0 - i * dt)

@@ -41,13 +41,13 @@ class TinyPolicy(nn.Module):
     def encode(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         raise NotImplementedError("the trainer never encodes images")
 
-    def velocity(self, x_tau, tau, latents, state):  # type: ignore[no-untyped-def]
+    def velocity(self, x_tau, tau, latents, state, *, task=None):  # type: ignore[no-untyped-def]
         ctx = torch.cat([latents[k].mean(1) for k in self.cameras] + [state], -1)
         h = x_tau.shape[1]
         per_step = [x_tau, tau[:, None, None].expand(-1, h, 1), ctx[:, None].expand(-1, h, -1)]
         return self.net(torch.cat(per_step, -1))
 
-    def sample(self, latents, state, noise, steps):  # type: ignore[no-untyped-def]
+    def sample(self, latents, state, noise, steps, *, task=None):  # type: ignore[no-untyped-def]
         raise NotImplementedError
 
     def to_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:
@@ -224,8 +224,6 @@ def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
 
     cams = {"observation.images.scene": ((2, 2), 8, "float16"),
             "observation.images.wrist": ((2, 2), 8, "float16")}  # fmt: skip
-    cache = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=cams, state_dim=4,
-                               action_dim=4, values="random", seed=5)  # fmt: skip
     torch.manual_seed(0)
     net = demo.DemoPolicyNet(
         DemoEncoderConfig(cameras=list(cams), image_size=[16, 16], grid=[2, 2], dim=8,
@@ -234,13 +232,24 @@ def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
                               context=16, hidden=16, depth=1, time_dim=8),
     )  # fmt: skip
     folder = demo.save_demo_policy(net, tmp_path / "policy")
+    identity = demo.build_demo_policy(folder, device="cpu").encoder_identity()
+    cache = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=cams, state_dim=4,
+                               action_dim=4, values="random", seed=5, encoder=identity)  # fmt: skip
     policy = ["policy.backend=demo", f"policy.checkpoint={folder}", "loss.policy=10"]
     assert cli(cache, tmp_path / "run", *policy, "train.steps=2") == 0
+    exported = FutureRTCAdapter.from_pretrained(tmp_path / "run" / "model")
+    assert exported.config.encoder_identity() == identity
     row = rows(tmp_path / "run" / "train.jsonl")[-1]
     assert row["policy"] > 0 and row["loss"] > row["state"] + row["obs"]
     with pytest.raises(FrtcUserError, match=r"set data\.chunk_size=4"):
         run(load_recipe(DEBUG, [f"data.cache={cache}", f"output_dir={tmp_path / 'bad'}",
                                 *policy, "data.chunk_size=6"]))  # fmt: skip
+    # a cache of another encoder's latents is refused, naming both encoders
+    other = write_latent_cache(tmp_path / "pixels", [12, 10, 9], cameras=cams, state_dim=4,
+                               action_dim=4, values="random", seed=5)  # fmt: skip
+    with pytest.raises(FrtcUserError, match=r"made with encoder pixels .* uses encoder demo"):
+        run(load_recipe(DEBUG, [f"data.cache={other}", f"output_dir={tmp_path / 'bad2'}",
+                                *policy]))  # fmt: skip
 
 
 def test_native_latents_become_the_same_float32_batch(cache: Path) -> None:

@@ -82,10 +82,10 @@ class RecordingPolicy:
     def encode(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return self.inner.encode(images)
 
-    def velocity(self, x_tau, tau, latents, state):  # type: ignore[no-untyped-def]
+    def velocity(self, x_tau, tau, latents, state, *, task=None):  # type: ignore[no-untyped-def]
         return self.inner.velocity(x_tau, tau, latents, state)
 
-    def sample(self, latents, state, noise, steps=None):  # type: ignore[no-untyped-def]
+    def sample(self, latents, state, noise, steps=None, *, task=None):  # type: ignore[no-untyped-def]
         chunk = self.inner.sample(latents, state, noise, steps)
         self.states.append(state[0].clone())
         self.chunks.append(chunk[0].clone())

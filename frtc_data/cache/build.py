@@ -17,6 +17,7 @@ from frtc_data.cache import distributed
 from frtc_data.cache.fingerprint import dataset_fingerprint
 from frtc_data.cache.format import (
     LATENT_DTYPES,
+    TASK_INDEX,
     CacheManifest,
     CameraSpec,
     EpisodeSpan,
@@ -156,13 +157,15 @@ def _manifest(
         ],
         state_dim=source.feature_dim(request.state_key),
         action_dim=source.feature_dim(request.action_key),
+        tasks=source.tasks(),
     )
 
 
 def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarray]:
     """The copied columns, by cache file name."""
     keys = [request.state_key, request.action_key, "episode_index", "frame_index"]
-    cols = source.read_columns(keys)
+    has_tasks = "task_index" in source.features
+    cols = source.read_columns([*keys, "task_index"] if has_tasks else keys)
     frame_index = np.concatenate([np.arange(e.length) for e in source.episodes])
     episode_index = np.concatenate([np.full(e.length, e.index) for e in source.episodes])
     if not (
@@ -178,6 +181,11 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
         "action.npy": cols[request.action_key].astype(np.float32),
         "episode_index.npy": cols["episode_index"].astype(np.int64),
         "frame_index.npy": frame_index.astype(np.int64),
+        TASK_INDEX: (
+            cols["task_index"].astype(np.int64)
+            if has_tasks
+            else np.zeros(len(frame_index), np.int64)
+        ),
     }
 
 

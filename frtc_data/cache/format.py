@@ -7,10 +7,14 @@
     state.npy, action.npy    [N_frames, S] / [N_frames, A] float32
     episode_index.npy        [N_frames] int64
     frame_index.npy          [N_frames] int64 (frame within its episode)
+    task_index.npy           [N_frames] int64 (index into the manifest's ``tasks``)
     stats.json               per-dimension statistics of state, action and latents
 
 Frames are stored in dataset order; episode ``e`` occupies rows
 ``[start, start + length)``. ``T = gh * gw`` tokens on a row-major grid.
+Each frame's language instruction is ``manifest.tasks[task_index[row]]`` (the dataset's
+``task_index`` column and ``meta/tasks``). A cache written before tasks were recorded has
+neither; it reads as one empty task ``""`` for every frame.
 bfloat16 latents are stored as their raw uint16 bit patterns (numpy has no bfloat16);
 :meth:`LatentCache.latents_as_float32` decodes either dtype.
 """
@@ -24,22 +28,17 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.encoders.identity import EncoderIdentity, mismatch_message
 from frtc_data.errors import FrtcUserError
+
+__all__ = ["CacheManifest", "CameraSpec", "EncoderIdentity", "EpisodeSpan", "LatentCache"]
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 STATS = "stats.json"
 LATENT_DIR = "latents"
 LATENT_DTYPES = ("float16", "bfloat16")
-
-
-@dataclass
-class EncoderIdentity:
-    """Which frozen encoder produced the latents."""
-
-    name: str  # registry name, e.g. "pixels", "demo", "smolvla", "pi05"
-    config: dict[str, Any]  # the encoder's JSON-able construction config
-    weights_sha256: str  # digest of the weights ("" for weight-free encoders)
+TASK_INDEX = "task_index.npy"
 
 
 @dataclass
@@ -78,6 +77,7 @@ class CacheManifest:
     complete_episodes: list[int] = field(default_factory=list)
     state_dim: int = 0
     action_dim: int = 0
+    tasks: list[str] = field(default_factory=list)  # task_index -> instruction
     format_version: int = FORMAT_VERSION
 
     @property
@@ -104,7 +104,7 @@ class CacheManifest:
                 f"{FORMAT_VERSION}): rebuild it with 'frtc-data cache-latents'"
             )
         return cls(
-            encoder=EncoderIdentity(**data["encoder"]),
+            encoder=EncoderIdentity.from_json(data["encoder"]),
             dataset_fingerprint=data["dataset_fingerprint"],
             fps=float(data["fps"]),
             cameras=[CameraSpec(**c) for c in data["cameras"]],
@@ -112,6 +112,7 @@ class CacheManifest:
             complete_episodes=[int(i) for i in data.get("complete_episodes", [])],
             state_dim=int(data.get("state_dim", 0)),
             action_dim=int(data.get("action_dim", 0)),
+            tasks=[str(t) for t in data.get("tasks", [])],
             format_version=version,
         )
 
@@ -171,7 +172,8 @@ class LatentCache:
     Attributes (all memmaps, rows in dataset order):
         latents: dict camera key -> [N, T, D] (float16, or uint16 bfloat16 bits)
         state: [N, S] float32;  action: [N, A] float32
-        episode_index, frame_index: [N] int64
+        episode_index, frame_index, task_index: [N] int64
+    tasks: instructions by task index (``[""]`` for a cache without tasks)
     """
 
     def __init__(self, root: str | Path, *, require_complete: bool = True) -> None:
@@ -193,6 +195,17 @@ class LatentCache:
         self.action = np.load(self.root / "action.npy", mmap_mode="r")
         self.episode_index = np.load(self.root / "episode_index.npy", mmap_mode="r")
         self.frame_index = np.load(self.root / "frame_index.npy", mmap_mode="r")
+        task_file = self.root / TASK_INDEX
+        if self.manifest.tasks and task_file.is_file():
+            self.tasks = list(self.manifest.tasks)
+            self.task_index = np.load(task_file, mmap_mode="r")
+        else:  # written before tasks were recorded
+            self.tasks = [""]
+            self.task_index = np.zeros(self.episode_index.shape[0], np.int64)
+
+    def task_of(self, rows: np.ndarray) -> list[str]:
+        """The instruction of each row: ``[n]`` int rows -> ``n`` strings."""
+        return [self.tasks[int(i)] for i in np.asarray(self.task_index[np.asarray(rows)])]
 
     @property
     def cameras(self) -> list[str]:
@@ -224,14 +237,11 @@ class LatentCache:
                 f"{built[:15]}…, dataset has {dataset_fingerprint[:15]}…): {rebuild}"
             )
         if encoder is not None:
-            mine = json.loads(json.dumps(asdict(self.manifest.encoder)))
-            theirs = json.loads(json.dumps(asdict(encoder)))
-            if mine != theirs:
-                differs = [k for k in ("name", "config", "weights_sha256") if mine[k] != theirs[k]]
-                raise FrtcUserError(
-                    f"latent cache {self.root} was built with encoder '{mine['name']}', which "
-                    f"differs from '{theirs['name']}' in {', '.join(differs)}: {rebuild}"
-                )
+            message = mismatch_message(
+                f"latent cache {self.root}", self.manifest.encoder, "this run", encoder, rebuild
+            )
+            if message is not None:
+                raise FrtcUserError(message)
 
     def stats(self) -> dict[str, Any]:
         """Contents of ``stats.json`` (empty dict when absent)."""

@@ -112,6 +112,15 @@ class DatasetSource:
             keys.append(key)
         return keys
 
+    def tasks(self) -> list[str]:
+        """The dataset's instructions by ``task_index`` (``meta/tasks``; gaps are "")."""
+        table = self.meta.tasks
+        if table is None or len(table) == 0:
+            return [""]
+        pairs = zip(table.index, table["task_index"], strict=True)
+        by_index = {int(i): str(task) for task, i in pairs}
+        return [by_index.get(i, "") for i in range(max(by_index) + 1)]
+
     def feature_dim(self, key: str) -> int:
         """Width of a 1-D float feature (``observation.state``, ``action``)."""
         if key not in self.features:

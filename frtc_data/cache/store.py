@@ -32,6 +32,7 @@ from frtc_data.cache.format import (
     LATENT_DIR,
     MANIFEST,
     STATS,
+    TASK_INDEX,
     CacheManifest,
     EpisodeSpan,
     bfloat16_bits_to_float32,
@@ -44,7 +45,7 @@ from frtc_data.cache.stats import Moments
 from frtc_data.errors import FrtcUserError
 
 PROGRESS_DIR = ".progress"
-COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy")
+COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy", TASK_INDEX)
 _CACHE_NAMES = {MANIFEST, f"{MANIFEST}.tmp", STATS, LATENT_DIR, PROGRESS_DIR, *COLUMN_FILES}
 Columns = dict[str, np.ndarray]  # file name (COLUMN_FILES) -> array
 
@@ -72,6 +73,7 @@ def manifest_differences(existing: CacheManifest, wanted: CacheManifest) -> list
         "fps": "fps",
         "state_dim": "state width",
         "action_dim": "action width",
+        "tasks": "tasks",
     }
     return [
         label for key, label in checks.items() if _normalised(old[key]) != _normalised(new[key])

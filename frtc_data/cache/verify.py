@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from frtc_data.cache.fingerprint import dataset_fingerprint
-from frtc_data.cache.format import EncoderIdentity, LatentCache
+from frtc_data.cache.format import LatentCache
+from frtc_data.encoders.identity import EncoderIdentity
 
 
 def open_cache(

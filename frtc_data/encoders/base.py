@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 import torch
 
-from frtc_data.cache.format import EncoderIdentity
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.registry import LazyRegistry
 
 

@@ -31,8 +31,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from frtc_data.cache.format import EncoderIdentity
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.pixels import check_frames
 from frtc_data.errors import FrtcUserError
 
@@ -166,7 +166,7 @@ class DemoEncoderNet(nn.Module):
         digest = hashlib.sha256()
         for key, tensor in sorted(self.prefixed_state_dict().items()):
             digest.update(f"{key}|{tensor.dtype}|{list(tensor.shape)}|".encode())
-            digest.update(tensor.view(torch.uint8).numpy().tobytes())
+            digest.update(tensor.detach().cpu().view(torch.uint8).numpy().tobytes())
         return digest.hexdigest()
 
 

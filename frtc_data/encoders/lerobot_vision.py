@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from frtc_data.cache.format import EncoderIdentity
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.lerobot_common import LatentSlot, frames_to_images, weights_digest
 from frtc_data.errors import FrtcUserError, did_you_mean
 

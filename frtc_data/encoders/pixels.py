@@ -19,8 +19,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from frtc_data.cache.format import EncoderIdentity
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.errors import FrtcUserError
 
 

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.errors import FrtcUserError, did_you_mean
 from frtc_train.rollforward import RollForward, build_rollforward
 
@@ -50,6 +51,7 @@ class AdapterConfig(AdapterWidths):
     state_dim: int  # S (raw state width)
     action_dim: int  # A (raw action width)
     d_max: int  # largest delay the adapter is trained for
+    encoder: dict[str, Any] | None = None  # EncoderIdentity (JSON) of the latents it was trained on
 
     def __post_init__(self) -> None:
         self.cameras = [
@@ -133,5 +135,10 @@ class AdapterConfig(AdapterWidths):
             action_dim=m.action_dim or int(cache.action.shape[1]),
             d_max=d_max,
             rollforward=rollforward,
+            encoder=m.encoder.to_json(),
             **options,
         )
+
+    def encoder_identity(self) -> EncoderIdentity | None:
+        """The encoder of the latents this adapter was trained on (None: not recorded)."""
+        return EncoderIdentity.from_json(self.encoder) if self.encoder else None

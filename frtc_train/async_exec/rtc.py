@@ -54,13 +54,17 @@ def rtc_sample(
     target: torch.Tensor,
     weights: torch.Tensor,
     beta: float = 5.0,
+    *,
+    task: str | None = None,
 ) -> torch.Tensor:
     """Guided Euler sampling: raw chunk ``[B, H, A]``.
 
     ``noise [B, H, A']`` and ``target [B, H, A']`` live in the policy's flow space (``target``
     holds the previous plan aligned to this chunk's index 0); ``weights [H]`` from
     :func:`prefix_weights`. With all weights 0 this equals ``policy.sample`` (same Euler grid).
+    ``task``: the instruction passed to every ``velocity`` call (None: the policy's default).
     """
+    extra = {} if task is None else {"task": task}
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     x = noise.float()
@@ -72,7 +76,7 @@ def rtc_sample(
         tau = torch.full((x.shape[0],), tau_value, device=x.device)
         with torch.enable_grad():
             x_in = x.detach().requires_grad_(True)
-            v = policy.velocity(x_in, tau, latents, state)
+            v = policy.velocity(x_in, tau, latents, state, **extra)
             a_hat = x_in - tau_value * v
             error = 0.5 * (w * (y - a_hat) ** 2).sum()
             (grad,) = torch.autograd.grad(error, x_in)

@@ -7,12 +7,18 @@ is ``A_hat = x_tau - tau * v(x_tau, tau | context)``.
 Units: ``state`` and the chunks returned by ``sample`` are in raw dataset units.
 ``x_tau``, ``noise`` and ``v`` live in the policy's own (normalised) action space,
 the space its flow is defined in; ``to_policy_actions`` / ``from_policy_actions`` map
-raw chunks into and out of it.
+raw chunks into and out of it. ``A'`` may be wider than ``A`` (LeRobot pads to
+``max_action_dim``): its first ``action_dim`` dims are the robot's, the rest is padding.
+
+``task`` (velocity / sample): the language instruction, one string for the whole batch or one
+per row; None uses the policy's default. Policies without language (the demo) ignore it.
+A policy may also offer ``encoder_identity() -> EncoderIdentity``: which encoder produced the
+latents it consumes (training and the runtime refuse latents and adapters of another one).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,13 +42,25 @@ class FrozenPolicy(Protocol):
         ...
 
     def velocity(
-        self, x_tau: torch.Tensor, tau: torch.Tensor, latents: Latents, state: torch.Tensor
+        self,
+        x_tau: torch.Tensor,
+        tau: torch.Tensor,
+        latents: Latents,
+        state: torch.Tensor,
+        *,
+        task: str | Sequence[str] | None = None,
     ) -> torch.Tensor:
         """Flow field at one tau: ``x_tau [B, H, A'], tau [B], state [B, S]`` -> ``[B, H, A']``."""
         ...
 
     def sample(
-        self, latents: Latents, state: torch.Tensor, noise: torch.Tensor, steps: int
+        self,
+        latents: Latents,
+        state: torch.Tensor,
+        noise: torch.Tensor,
+        steps: int,
+        *,
+        task: str | Sequence[str] | None = None,
     ) -> torch.Tensor:
         """Euler-integrate from ``noise [B, H, A']`` (tau 1 -> 0): raw chunk ``[B, H, A]``."""
         ...

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from frtc_data.encoders.demo import (
     DemoEncoderConfig,
     DemoEncoderNet,
 )
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import Latents, register_policy
 
@@ -319,6 +321,7 @@ class DemoPolicy:
         self.num_steps = net.config.num_steps
         self.frame_size = net.config.frame_size
         self.robot_type = net.config.robot_type
+        self._identity: EncoderIdentity | None = None
 
     @property
     def device(self) -> torch.device:
@@ -345,20 +348,46 @@ class DemoPolicy:
             )
         return {c: self.net.encoder(images[c], c).float() for c in self.cameras}
 
+    def encoder_identity(self) -> EncoderIdentity:
+        """The identity of this policy's encoder (what ``cache-latents --encoder demo`` records)."""
+        if self._identity is None:
+            encoder = self.net.encoder
+            self._identity = EncoderIdentity(
+                name="demo", config=asdict(encoder.config), weights_sha256=encoder.weights_sha256()
+            )
+        return self._identity
+
     def velocity(
-        self, x_tau: torch.Tensor, tau: torch.Tensor, latents: Latents, state: torch.Tensor
+        self,
+        x_tau: torch.Tensor,
+        tau: torch.Tensor,
+        latents: Latents,
+        state: torch.Tensor,
+        *,
+        task: str | Sequence[str] | None = None,
     ) -> torch.Tensor:
         """``x_tau [B, H, A], tau [B], latents [B, T, D], state [B, S]`` -> ``v [B, H, A]``.
 
-        Differentiable in ``latents`` and ``state`` (the weights are frozen).
+        Differentiable in ``latents`` and ``state`` (the weights are frozen). The demo
+        policy has no language input: ``task`` is ignored.
         """
+        del task
         return self.net.velocity(x_tau, tau, latents, state)
 
     @torch.no_grad()
     def sample(
-        self, latents: Latents, state: torch.Tensor, noise: torch.Tensor, steps: int | None = None
+        self,
+        latents: Latents,
+        state: torch.Tensor,
+        noise: torch.Tensor,
+        steps: int | None = None,
+        *,
+        task: str | Sequence[str] | None = None,
     ) -> torch.Tensor:
-        """Euler-integrate ``noise [B, H, A]`` from tau = 1 to 0; raw chunk ``[B, H, A]``."""
+        """Euler-integrate ``noise [B, H, A]`` from tau = 1 to 0; raw chunk ``[B, H, A]``.
+
+        ``task`` is ignored (no language input)."""
+        del task
         return euler_sample(self.net, latents, state, noise, int(steps or self.num_steps))
 
     def to_policy_actions(self, chunk: torch.Tensor) -> torch.Tensor:

@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 
+from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.lerobot_common import check_latents, processor_step
 from frtc_data.errors import FrtcUserError
 
@@ -71,7 +72,16 @@ class LeRobotVLABackend(ABC):
     ) -> tuple[torch.Tensor, Any]:
         """Latents per camera + preprocessed batch -> ``(prefix_pad_masks [B, L], kv cache)``."""
 
+    def preprocess_state(self, state: torch.Tensor) -> torch.Tensor:
+        """The raw state ``[B, S]`` as handed to the checkpoint's preprocessor (float32)."""
+        return state.float()
+
     # --- FrozenPolicy ---------------------------------------------------------------
+    def encoder_identity(self) -> EncoderIdentity:
+        """Identity of the vision path (equal to the registered encoder's for this checkpoint)."""
+        identity: EncoderIdentity = self.encoder.identity()
+        return identity
+
     @property
     def device(self) -> torch.device:
         """Where the model's parameters live."""
@@ -170,7 +180,8 @@ class LeRobotVLABackend(ABC):
         if state.ndim != 2 or state.shape[1] != self.state_dim:
             raise FrtcUserError(f"state must be [B, {self.state_dim}], got {tuple(state.shape)}")
         batch_size = state.shape[0]
-        batch = self.preprocessor({STATE_KEY: state.float(), "task": self._tasks(task, batch_size)})
+        tasks = self._tasks(task, batch_size)
+        batch = self.preprocessor({STATE_KEY: self.preprocess_state(state), "task": tasks})
         images, masks = self._image_inputs(latents, batch_size)
         return self.prefix(images, masks, batch)
 

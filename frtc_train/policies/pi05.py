@@ -30,6 +30,16 @@ class Pi05Backend(LeRobotVLABackend):
         """The checkpoint's number of Euler steps."""
         return int(self.policy.config.num_inference_steps)
 
+    def preprocess_state(self, state: torch.Tensor) -> torch.Tensor:
+        """The state, detached: pi0.5 reads it as text (256-bin tokens in the prompt).
+
+        LeRobot's pi0.5 preprocessor deep-copies the state and converts it to numpy to
+        tokenise it, which a tensor that requires gradients (the adapter's corrected ``s_hat``
+        under ``L_policy``) refuses. No gradient could flow through discretised tokens
+        anyway, so ``velocity`` is differentiable in the latents only.
+        """
+        return state.detach().float()
+
     def blank_image(self) -> torch.Tensor:
         """pi0.5's empty camera: -1 everywhere at ``image_resolution``."""
         height, width = self.policy.config.image_resolution

@@ -13,6 +13,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.encoders.identity import mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
@@ -198,6 +199,7 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)
+    _check_encoder(cache, policy, options.policy)
     # on CUDA, latents travel in their stored 16-bit dtype and become float32 on the device
     latent_output = "native" if context.device.type == "cuda" else "float32"
     sampler = DelaySampler(
@@ -217,6 +219,23 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
         eval_batch_size=options.eval.batch_size, num_workers=context.num_workers,
         device=context.device,
     )  # fmt: skip
+
+
+def _check_encoder(
+    cache: LatentCache, policy: FrozenPolicy | None, config: FrozenPolicyConfig
+) -> None:
+    """The cache's latents must come from the configured policy's own encoder."""
+    own = getattr(policy, "encoder_identity", None)
+    if own is None:
+        return
+    message = mismatch_message(
+        f"latent cache {cache.root}", cache.manifest.encoder,
+        f"policy.checkpoint {config.checkpoint}", own(),
+        f"rebuild the cache with 'frtc-data cache-latents --encoder {config.backend} "
+        f"--checkpoint {config.checkpoint}' or point data.cache at that policy's cache",
+    )  # fmt: skip
+    if message is not None:
+        raise FrtcUserError(message)
 
 
 def _check_policy(
