@@ -48,6 +48,7 @@ def make_lerobot_dataset(
     seed: int = 0,
     vcodec: str = "h264",
     repo_id: str = "frtc/tiny",
+    tasks: Sequence[str] | None = None,
 ) -> Path:
     """Write a LeRobot v3 dataset under ``root`` (which must not exist) and return ``root``.
 
@@ -56,6 +57,7 @@ def make_lerobot_dataset(
         cameras: camera name -> (height, width); default one 48x64 camera ``front``.
         state_dim, action_dim: widths of ``observation.state`` and ``action`` (float32).
         vcodec: LeRobot video codec (``h264`` is fast; LeRobot's default is ``libsvtav1``).
+        tasks: the instruction of each episode (default: "push the block" for all).
     """
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -99,7 +101,7 @@ def make_lerobot_dataset(
             }
             frame["observation.state"] = np.sin(t + phase[:state_dim]).astype(np.float32)
             frame["action"] = np.cos(t + phase[:action_dim]).astype(np.float32)
-            frame["task"] = "push the block"
+            frame["task"] = "push the block" if tasks is None else tasks[episode]
             dataset.add_frame(frame)
         dataset.save_episode()
     dataset.finalize()

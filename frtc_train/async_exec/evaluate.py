@@ -63,6 +63,7 @@ class ValidationSettings:
     scene: str = "push"  # built-in scene (frtc_data.sim.scenes): how actions command the arm
     videos: int = 0  # side-by-side videos of the first N initial states at the largest delay
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
+    task: str | None = None  # instruction given with every chunk (None: the policy's default)
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
@@ -135,7 +136,7 @@ class Validator:
         max_steps = math.ceil(s.max_seconds * self.env.config.fps)
         loop = LoopConfig(
             delay=delay, execute=s.execute, max_steps=max_steps,
-            measure_errors=s.measure_errors, te_decay=s.te_decay,
+            measure_errors=s.measure_errors, te_decay=s.te_decay, task=s.task,
         )  # fmt: skip
         if self.oracle is None and (mode.needs_oracle or (mode.predicts and s.measure_errors)):
             self.oracle = Oracle(self.env)

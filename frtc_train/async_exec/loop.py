@@ -85,6 +85,7 @@ class LoopConfig:
     max_steps: int = 450  # episode time-out in control steps
     measure_errors: bool = True  # oracle look-ahead for the latent/state error of predicting modes
     te_decay: float = 0.01  # m of the temporal-ensembling weights exp(-m * i)
+    task: str | None = None  # language instruction of every chunk (None: the policy's default)
 
 
 class _Episode:
@@ -150,7 +151,7 @@ class _Inference:
             true_images = self.render(frames)
         images = true_images if mode.observation == "true" else stale_images
         state = true_state if mode.state == "true" else stale_state
-        plan = self.runtime.next_chunk(images, state, committed, pending)
+        plan = self.runtime.next_chunk(images, state, committed, pending, task=self.config.task)
         record = ChunkRecord(ep.step, ep.step + len(committed), plan.state.copy())
         if self.measure:
             record.latent_error = latent_mse(plan.latents, self.runtime.encode(true_images))

@@ -99,6 +99,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--te-decay", type=float, default=0.01, help="TE weight decay m (0.01)")
     parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
     parser.add_argument(
+        "--task",
+        default=None,
+        help="language instruction sent with every chunk (default: the scene's preset task)",
+    )
+    parser.add_argument(
         "--no-errors",
         action="store_true",
         help="skip the oracle look-ahead that measures latent/state errors",
@@ -185,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from frtc_data.errors import FrtcUserError
+    from frtc_data.presets import load_preset
     from frtc_train.async_exec.evaluate import ValidationSettings, load_models, run_validation
     from frtc_train.async_exec.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
     from frtc_train.async_exec.report import write_outputs
@@ -228,7 +234,9 @@ def run(args: argparse.Namespace) -> int:
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
-    settings.scene = resolve_scene(models[0], args.scene).name
+    scene = resolve_scene(models[0], args.scene)
+    settings.scene = scene.name
+    settings.task = args.task if args.task is not None else load_preset(scene.preset).get("task")
     started = time.perf_counter()
     clips: Clips = {}
     results = run_validation(
