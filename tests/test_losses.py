@@ -231,3 +231,41 @@ def test_policy_loss_through_lerobot_smolvla(tmp_path: Path) -> None:
     assert loss.item() > 0
     loss.backward()
     assert adapter.opm is not None and adapter.opm.synth_head.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("backend", ["smolvla", "pi05"])
+def test_policy_loss_covers_the_real_action_dims_only(backend: str, tmp_path: Path) -> None:
+    """LeRobot pads actions to max_action_dim (8 here, 5 real) and never trains the padding:
+    L_policy is the mean over the real dims of the one-step estimates' squared difference."""
+    from frtc_train.losses import one_step_estimate
+    from frtc_train.policies.base import build_policy
+    from frtc_train.testing import tiny_vla
+
+    build = tiny_vla.build_tiny_pi05 if backend == "pi05" else tiny_vla.build_tiny_smolvla
+    policy = build_policy(backend, build(tmp_path / backend), device="cpu")
+    assert (policy.action_dim, policy.policy_action_dim) == (5, 8)
+    cams = dict.fromkeys(tiny_vla.DEFAULT_CAMERAS, ((4, 4), 32, "float16"))
+    cache = LatentCache(write_latent_cache(tmp_path / "c", [12, 12], cameras=cams, state_dim=6,
+                                           action_dim=5, values="random"))  # fmt: skip
+    adapter = _perturbed(FutureRTCAdapter.for_cache(cache, d_max=3, rollforward={"mode": "delta"},
+                                                    **SMALL))  # fmt: skip
+    batch = DelaySampler(cache, d_max=3, chunk_size=8, seed=1).batch(4)
+    out = adapter.predict(batch)
+    loss = policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(0))
+    # the same draw by hand: noise, then tau, as policy_loss takes them from its generator
+    gen = torch.Generator().manual_seed(0)
+    target = policy.to_policy_actions(batch["chunk_future"])
+    noise = torch.randn(target.shape, generator=gen)
+    tau = 0.1 + 0.8 * torch.rand(target.shape[0], generator=gen)
+    x_tau = tau[:, None, None] * noise + (1 - tau[:, None, None]) * target
+    with torch.no_grad():
+        teacher = one_step_estimate(policy, x_tau, tau, batch["z_future"], batch["s_future"],
+                                    batch["task"])  # fmt: skip
+        student = one_step_estimate(policy, x_tau, tau, out.z_hat, out.s_hat, batch["task"])
+    keep = ~batch["chunk_pad"]
+    sq = (student - teacher) ** 2  # [B, H, 8]
+    real, padded = sq[..., :5][keep].mean(), sq[..., 5:][keep].mean()
+    assert padded > 0.01 * real  # the padding's outputs do differ: leaving them out matters
+    torch.testing.assert_close(loss.detach(), real, rtol=1e-5, atol=1e-7)
+    assert not torch.isclose(loss.detach(), sq[keep].mean(), rtol=1e-3)
