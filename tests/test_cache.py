@@ -356,3 +356,32 @@ def test_core_budget_leaves_a_core_to_decoding_and_restores_threads(dataset, tmp
         torch.set_num_threads(before)
     with pytest.raises(FrtcUserError, match="--encoder-threads must be at least 1"):
         build_cache(CacheRequest(dataset, "pixels", tmp_path / "c", encoder_threads=0))
+
+
+def test_per_episode_moments_give_exact_statistics_of_any_split(dataset, tmp_path) -> None:
+    """latent_moments/ merges to stats.json over every episode and to the rows' own moments
+    over a split; the adapter normalises with the training episodes' statistics only."""
+    from frtc_train.adapter import FutureRTCAdapter
+
+    out = tmp_path / "cache"
+    build_cache(CacheRequest(dataset, "pixels", out, progress=False))
+    cache = LatentCache(out)
+    whole = cache.latent_summary(FRONT, [0, 1, 2])
+    assert whole is not None
+    np.testing.assert_allclose(whole["mean"], cache.stats()["latents"][FRONT]["mean"], rtol=1e-9)
+    rows = cache.rows_of([0, 2])
+    latents = cache.latents_as_float32(FRONT, rows).reshape(-1, 48).astype(np.float64)
+    split = cache.latent_summary(FRONT, [0, 2])
+    assert split is not None and split["count"] == latents.shape[0]
+    np.testing.assert_allclose(split["mean"], latents.mean(0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(split["std"], latents.std(0), rtol=1e-6, atol=1e-9)
+    adapter = FutureRTCAdapter.for_cache(
+        cache, d_max=3, rollforward={"mode": "delta", "action_dims": [0, 1, 2]},
+        cameras=[FRONT], episodes=[0, 2],
+    )  # fmt: skip
+    norm = adapter.norm
+    state = np.asarray(cache.state[rows], np.float64)
+    np.testing.assert_allclose(norm.state_mean.numpy(), state.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(norm.latent_mean[0].numpy(), latents.mean(0), rtol=1e-5, atol=1e-6)
+    everything = np.asarray(cache.stats()["state"]["mean"])
+    assert not np.allclose(norm.state_mean.numpy(), everything, atol=1e-4)  # episode 1 left out

@@ -22,12 +22,14 @@ bfloat16 latents are stored as their raw uint16 bit patterns (numpy has no bfloa
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from frtc_data.cache.stats import moments_path, summary_of_rows
 from frtc_data.encoders.identity import EncoderIdentity, mismatch_message
 from frtc_data.errors import FrtcUserError
 
@@ -247,6 +249,24 @@ class LatentCache:
         """Contents of ``stats.json`` (empty dict when absent)."""
         path = self.root / STATS
         return json.loads(path.read_text()) if path.is_file() else {}
+
+    def rows_of(self, episodes: Sequence[int]) -> np.ndarray:
+        """The rows ``[n]`` int64 of the given dataset episodes (in manifest order)."""
+        wanted = {int(e) for e in episodes}
+        spans = [e for e in self.manifest.episodes if e.index in wanted]
+        if not spans:
+            return np.zeros(0, np.int64)
+        return np.concatenate([np.arange(e.start, e.start + e.length) for e in spans])
+
+    def latent_summary(self, key: str, episodes: Sequence[int]) -> dict[str, Any] | None:
+        """Exact ``{"mean", "std", "count"}`` of camera ``key`` over ``episodes`` from the
+        per-episode moments (None for a cache written before they were kept)."""
+        path = moments_path(self.root, key)
+        if not path.is_file():
+            return None
+        wanted = {int(e) for e in episodes}
+        rows = [i for i, e in enumerate(self.manifest.episodes) if e.index in wanted]
+        return summary_of_rows(np.load(path), rows)
 
     def latents_as_float32(self, key: str, rows: np.ndarray) -> np.ndarray:
         """Gather ``rows`` of camera ``key`` as float32 ``[len(rows), T, D]``."""

@@ -11,14 +11,24 @@ Latent statistics are per channel ``D`` over every frame and token, computed fro
 (float16 / bfloat16) values. They are accumulated per episode in float64 and combined in
 episode order, so a resumed or sharded build gives the same bytes as a single run.
 ``std`` is the population standard deviation.
+
+Per-episode latent moments (so statistics of any subset of episodes, e.g. the training split
+without the held-out episodes, are exact) are kept next to it::
+
+    latent_moments/<camera key>.npy   [E, 1 + 2 D] float64, rows in manifest episode order:
+                                      count, sum over the episode's frames and tokens, sum of squares
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+MOMENTS_DIR = "latent_moments"
 
 
 @dataclass
@@ -79,3 +89,23 @@ class Moments:
             "max": self.high.tolist(),
             "count": self.count,
         }
+
+
+def moments_path(root: Path, camera_key: str) -> Path:
+    """File of one camera's per-episode latent moments."""
+    return Path(root) / MOMENTS_DIR / f"{camera_key}.npy"
+
+
+def pack_moments(parts: Sequence[Moments]) -> np.ndarray:
+    """Per-episode moments -> ``[E, 1 + 2 D]`` float64 (count, sum, sum of squares)."""
+    return np.stack([np.concatenate([[float(m.count)], m.total, m.total_sq]) for m in parts])
+
+
+def summary_of_rows(packed: np.ndarray, rows: Sequence[int]) -> dict[str, Any]:
+    """``{"mean", "std", "count"}`` over the episodes at ``rows`` of a packed array."""
+    chosen = np.asarray(packed, np.float64)[np.asarray(rows, np.int64)]
+    dim = (chosen.shape[1] - 1) // 2
+    count = float(chosen[:, 0].sum())
+    mean = chosen[:, 1 : 1 + dim].sum(0) / count
+    var = np.maximum(chosen[:, 1 + dim :].sum(0) / count - np.square(mean), 0.0)
+    return {"mean": mean.tolist(), "std": np.sqrt(var).tolist(), "count": int(count)}

@@ -41,12 +41,14 @@ from frtc_data.cache.format import (
     storage_dtype,
     write_manifest,
 )
-from frtc_data.cache.stats import Moments
+from frtc_data.cache.stats import MOMENTS_DIR, Moments, moments_path, pack_moments
 from frtc_data.errors import FrtcUserError
 
 PROGRESS_DIR = ".progress"
 COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy", TASK_INDEX)
-_CACHE_NAMES = {MANIFEST, f"{MANIFEST}.tmp", STATS, LATENT_DIR, PROGRESS_DIR, *COLUMN_FILES}
+_CACHE_NAMES = {
+    MANIFEST, f"{MANIFEST}.tmp", STATS, LATENT_DIR, PROGRESS_DIR, MOMENTS_DIR, *COLUMN_FILES,
+}  # fmt: skip
 Columns = dict[str, np.ndarray]  # file name (COLUMN_FILES) -> array
 
 
@@ -204,11 +206,18 @@ class CacheStore:
         manifest = self.manifest
         progress = self.root / PROGRESS_DIR
         latent_stats: dict[str, Moments | None] = {c.key: None for c in manifest.cameras}
-        for episode in sorted(manifest.episodes, key=lambda e: e.start):
+        per_episode: dict[str, list[Moments]] = {c.key: [] for c in manifest.cameras}
+        for episode in manifest.episodes:  # manifest order (the rows of latent_moments/)
             with np.load(progress / f"episode-{episode.index:06d}.npz") as arrays:
-                for key, acc in latent_stats.items():
-                    part = Moments.from_arrays(arrays, key)
-                    latent_stats[key] = part if acc is None else acc.merge(part)
+                for key in latent_stats:
+                    per_episode[key].append(Moments.from_arrays(arrays, key))
+        for episode_number in np.argsort([e.start for e in manifest.episodes], kind="stable"):
+            for key, acc in latent_stats.items():
+                part = per_episode[key][episode_number]
+                latent_stats[key] = part if acc is None else acc.merge(part)
+        (self.root / MOMENTS_DIR).mkdir(exist_ok=True)
+        for key, parts in per_episode.items():
+            np.save(moments_path(self.root, key), pack_moments(parts))
         stats = {
             "state": Moments.of(np.load(self.root / "state.npy")).summary(),
             "action": Moments.of(np.load(self.root / "action.npy")).summary(),

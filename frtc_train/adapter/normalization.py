@@ -1,5 +1,8 @@
 """Normalisation statistics of the adapter (from the cache), kept as buffers in its weights.
 
+They are measured on the training episodes only: the held-out episodes never shape the
+normalisation the adapter is evaluated with.
+
 Latents are normalised per channel with the cache's mean/std; states with the state
 mean/std; committed actions are divided by the action std (no shift: sums of actions stay
 displacements); the State Correction residual is expressed in units of the spread of the
@@ -53,16 +56,25 @@ def stats_from_cache(
     samples: int = 4096,
     seed: int = 0,
 ) -> AdapterStats:
-    """Read ``stats.json`` (falling back to a row subsample) and measure the residual spread."""
-    stats = cache.stats()
-    step = max(1, cache.state.shape[0] // samples)
-    state_mean, state_std = _moments(stats.get("state", {}), cache.state[::step])
-    _, action_std = _moments(stats.get("action", {}), cache.action[::step])
+    """Statistics of the ``episodes`` (the training split; None: all) and the residual spread.
+
+    Over the whole cache they come from ``stats.json``. Over a subset (held-out episodes left
+    out) states and actions are recomputed from their rows and latents merged exactly from the
+    cache's per-episode moments; a cache written before those were kept falls back to a
+    subsample of the subset's rows.
+    """
+    every = [e.index for e in cache.manifest.episodes]
+    chosen = every if episodes is None else [int(e) for e in episodes]
+    stats = cache.stats() if set(chosen) == set(every) else {}
+    rows = cache.rows_of(chosen)
+    state_mean, state_std = _moments(stats.get("state", {}), cache.state[rows])
+    _, action_std = _moments(stats.get("action", {}), cache.action[rows])
     lat_mean, lat_std = {}, {}
     for key in cameras:
-        entry = stats.get("latents", {}).get(key, {})
-        rows = np.arange(0, cache.state.shape[0], max(1, cache.state.shape[0] // 256))
-        sample = cache.latents_as_float32(key, rows) if "mean" not in entry else np.zeros((1, 1))
+        entry = stats.get("latents", {}).get(key) or cache.latent_summary(key, chosen) or {}
+        sample = np.zeros((1, 1))
+        if "mean" not in entry:  # an old cache: a subsample of the chosen rows
+            sample = cache.latents_as_float32(key, rows[:: max(1, rows.size // 256)])
         lat_mean[key], lat_std[key] = _moments(entry, sample.reshape(-1, sample.shape[-1]))
     s_g, s_h, acts, mask = sample_tuples(cache, d_max, episodes, samples, seed)
     residual = rollforward.ominus(s_h, rollforward.roll(s_g, acts, mask)).numpy()
