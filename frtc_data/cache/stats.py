@@ -16,7 +16,7 @@ Per-episode latent moments (so statistics of any subset of episodes, e.g. the tr
 without the held-out episodes, are exact) are kept next to it::
 
     latent_moments/<camera key>.npy   [E, 1 + 2 D] float64, rows in manifest episode order:
-                                      count, sum over the episode's frames and tokens, sum of squares
+                                      count, sum over its frames and tokens, sum of squares
 """
 
 from __future__ import annotations
