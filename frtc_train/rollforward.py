@@ -12,7 +12,10 @@ Modes, chosen by name (:func:`build_rollforward`):
     the way in one control period: frtc's push-relative arm moves 0.13-0.41 of it).
 ``delta_pose``
     end-effector position increments (summed), rotation increments (composed as rotations,
-    in the world or the body frame) and an absolute gripper.
+    in the world or the body frame) and an absolute gripper. ``position_scale`` (metres per
+    action unit) and ``rotation_scale`` (radians per unit), a number or one per dim, convert
+    normalised actions into state units first: LIBERO's controller reads actions in [-1, 1]
+    as 0.05 m and 0.5 rad per unit, so ``s + 0.05 * sum(a)`` adds metres to metres.
 
 Every mode also defines ``oplus(state, delta)`` and ``ominus(target, base)`` on a *tangent*
 vector of width ``tangent_dim``: plain differences, except that a rotation block is replaced by
@@ -45,6 +48,19 @@ def _check_dims(name: str, dims: Sequence[int], size: int, what: str) -> list[in
     if len(set(out)) != len(out):
         raise FrtcUserError(f"rollforward {name}: {what} {out} lists an index twice")
     return out
+
+
+def _scales(name: str, value: float | Sequence[float], size: int) -> list[float]:
+    """A positive scale per dim from a number or a list of ``size`` numbers."""
+    if isinstance(value, str):
+        raise FrtcUserError(f"rollforward delta_pose: {name} must be a number or a list of numbers")
+    scales = [float(value)] * size if isinstance(value, int | float) else [float(v) for v in value]
+    if len(scales) != size or not all(v > 0 for v in scales):
+        raise FrtcUserError(
+            f"rollforward delta_pose: {name} needs one positive number per dim ({size}), "
+            f"got {value!r}"
+        )
+    return scales
 
 
 def committed_action(actions: torch.Tensor, mask: torch.Tensor, back: int = 0) -> torch.Tensor:
@@ -217,6 +233,8 @@ class DeltaPoseRollForward(RollForward):
         frame: str = "world",
         gripper_state: Sequence[int] = (),
         gripper_action: Sequence[int] = (),
+        position_scale: float | Sequence[float] = 1.0,
+        rotation_scale: float | Sequence[float] = 1.0,
     ) -> None:
         super().__init__(state_dim, action_dim)
         self.rotation = rotation
@@ -258,6 +276,13 @@ class DeltaPoseRollForward(RollForward):
         if len(set(used)) != len(used):
             raise FrtcUserError("rollforward delta_pose: a state dim is mapped twice")
         self.linear_dims = [i for i in range(s) if i not in set(self.rotation_state)]
+        self.position_scale = _scales("position_scale", position_scale, len(self.position_action))
+        self.rotation_scale = _scales("rotation_scale", rotation_scale, len(self.rotation_action))
+        if self.rotation == "quaternion" and any(v != 1.0 for v in self.rotation_scale):
+            raise FrtcUserError(
+                "rollforward delta_pose: rotation_scale needs a rotation vector or Euler angles; "
+                "a quaternion increment is not scaled"
+            )
 
     @property
     def tangent_dim(self) -> int:
@@ -286,13 +311,19 @@ class DeltaPoseRollForward(RollForward):
     def roll(self, state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         weight = mask[..., None].to(actions.dtype)
         out = state.clone()
-        moved = (actions[..., self.position_action] * weight).sum(1)
+        position_scale = torch.tensor(
+            self.position_scale, dtype=actions.dtype, device=actions.device
+        )
+        moved = (actions[..., self.position_action] * weight).sum(1) * position_scale
         out[:, self.position_state] = state[:, self.position_state] + moved.to(state.dtype)
         if self.gripper_state:
             last = committed_action(actions, mask)[:, self.gripper_action]
             out[:, self.gripper_state] = last.to(state.dtype)
+        rotation_scale = torch.tensor(
+            self.rotation_scale, dtype=actions.dtype, device=actions.device
+        )
         steps = rotations.to_matrix(
-            actions[..., self.rotation_action], self.rotation, euler=self.euler,
+            actions[..., self.rotation_action] * rotation_scale, self.rotation, euler=self.euler,
             order=self.quaternion_order,
         )  # fmt: skip
         eye = torch.eye(3, dtype=steps.dtype, device=steps.device).expand_as(steps)
@@ -328,6 +359,8 @@ class DeltaPoseRollForward(RollForward):
             "frame": self.frame,
             "gripper_state": self.gripper_state,
             "gripper_action": self.gripper_action,
+            "position_scale": self.position_scale,
+            "rotation_scale": self.rotation_scale,
         }
 
 

@@ -15,6 +15,8 @@
 #          `adapter.rollforward.mode=delta adapter.rollforward.gain=auto`, as `make demo` does.
 # After training, the validate: section below runs `frtc-train validate` on the export (all nine
 # modes x delays 2 4 6 8 x 50 episodes, ~4.5 min on 2 cores); validate.enabled=false skips it.
+# Action space: absolute joint targets (`push` scene, roll-forward `absolute`); the push-relative
+#          scene records joint targets relative to the joints: roll-forward `delta` (gain auto).
 kind: adapter
 output_dir: outputs/demo_adapter
 seed: 0

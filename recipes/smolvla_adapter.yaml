@@ -8,7 +8,9 @@
 #          `frtc-data cache-latents DATASET --encoder smolvla --checkpoint CKPT --dtype bfloat16`
 #          (64 x 960 latents per camera), and the dataset is a 14-D bimanual joint rig whose
 #          actions are absolute leader-arm targets (ALOHA preset). For end-effector deltas
-#          (e.g. LIBERO) use `mode: delta_pose` with position/rotation dims (docs/training.md).
+#          (e.g. LIBERO) use recipes/smolvla_libero_adapter.yaml (docs/vla_backends.md).
+# Action space: absolute joint targets (roll-forward `absolute`); the follower lags its leader,
+#          which the paper's SCM cannot see, so `scm_context` is on (docs/adapter.md).
 #          Paper: Adam, lr 3e-4 cosine to 1e-6, batch 128, 200k steps, lambda 10, d ~ U[1, 20].
 kind: adapter
 output_dir: outputs/smolvla_adapter
@@ -37,6 +39,7 @@ data:
   chunk_size: 50
   cameras: null
   eval_episodes: 10
+  action_space: absolute   # the dataset's actions (checked against its robot_type when known)
 adapter:
   rollforward: {mode: absolute}
   hidden: 256
@@ -47,6 +50,7 @@ adapter:
   fuse_blocks: 2
   scm_hidden: 256
   scm_layers: 3
+  scm_context: true   # the SCM also sees s[g] and the last command increment (follower lag)
 loss:
   state: 1.0
   obs: 1.0
@@ -57,7 +61,7 @@ loss:
 policy:
   backend: smolvla
   checkpoint: checkpoints/smolvla
-  options: {task: ""}
+  options: {}   # the instruction of each tuple comes from the cache (the dataset's tasks)
 eval:
   batches: 16
   batch_size: 64

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,3 +210,54 @@ def test_delta_gain_must_fit_the_map() -> None:
         build_rollforward("delta", 3, 2, state_dims=[0, 2], gain=[0.5])
     with pytest.raises(FrtcUserError, match="'auto' is fitted when the adapter is built"):
         build_rollforward("delta", 2, 2, gain="auto")
+
+
+def test_delta_pose_scales_normalised_libero_actions_into_metres_and_radians() -> None:
+    """LIBERO's OSC_POSE reads actions in [-1, 1] as 0.05 m / 0.5 rad per unit."""
+
+    from frtc_train.recipe import load_recipe
+
+    recipes = Path(__file__).resolve().parents[1] / "recipes"
+    for name in ("pi05_libero_adapter.yaml", "smolvla_libero_adapter.yaml"):
+        recipe = load_recipe(recipes / name)
+        options = dict(recipe.task.adapter.rollforward)
+        mode = build_rollforward(options.pop("mode"), 8, 7, **options)
+        assert recipe.task.data.action_space == "delta_pose"
+        state = torch.tensor([[0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.04, 0.04]], dtype=torch.float64)
+        actions = torch.zeros(1, 3, 7, dtype=torch.float64)
+        actions[0, :2, 0] = 1.0  # full speed along x for two steps
+        actions[0, :2, 5] = 0.5  # half speed about z
+        mask = torch.tensor([[True, True, False]])
+        rolled = mode.roll(state, actions, mask)[0].numpy()
+        np.testing.assert_allclose(rolled[:3], [0.1 + 2 * 0.05, -0.2, 0.3], atol=1e-12)
+        np.testing.assert_allclose(rolled[3:6], [0.0, 0.0, 2 * 0.5 * 0.5], atol=1e-12)
+        np.testing.assert_allclose(rolled[6:], [0.04, 0.04])  # the gripper is the SCM's
+        assert from_json(mode.to_json()).to_json() == mode.to_json()
+    with pytest.raises(FrtcUserError, match="position_scale needs one positive number per dim"):
+        build_rollforward("delta_pose", 8, 7, position_state=[0, 1, 2], position_action=[0, 1, 2],
+                          rotation_state=[3, 4, 5], rotation_action=[3, 4, 5],
+                          position_scale=[0.05, 0.05])  # fmt: skip
+
+
+def test_a_roll_forward_that_does_not_fit_the_datasets_actions_is_refused(tmp_path) -> None:
+    """robot_type (from the cache manifest) or data.action_space names the action space."""
+    from latent_cache_factory import write_latent_cache
+
+    from frtc_data.cache.format import read_manifest, write_manifest
+    from frtc_train.adapter.action_space import check_rollforward
+    from frtc_train.cli.main import main
+
+    check_rollforward("frtc_sim_push_relative", "auto", "delta")
+    check_rollforward("some_new_arm", "auto", "absolute")  # unknown: accepted
+    with pytest.raises(FrtcUserError, match="robot_type 'aloha' records absolute actions"):
+        check_rollforward("aloha", "auto", "delta")
+    with pytest.raises(FrtcUserError, match=r"action_space is delta_pose but .*\.mode is delta:"):
+        check_rollforward(None, "delta_pose", "delta")
+    cache = write_latent_cache(tmp_path / "cache", [12, 10])
+    manifest = read_manifest(cache)
+    manifest.robot_type = "frtc_sim_push_relative"
+    write_manifest(cache, manifest)
+    debug = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+    argv = [str(debug), f"data.cache={cache}", f"output_dir={tmp_path / 'run'}"]
+    assert main(argv) == 2  # debug.yaml rolls forward absolute targets
+    assert main([*argv, "adapter.rollforward.mode=delta", "train.steps=1"]) == 0

@@ -158,6 +158,7 @@ def _manifest(
         state_dim=source.feature_dim(request.state_key),
         action_dim=source.feature_dim(request.action_key),
         tasks=source.tasks(),
+        robot_type=str(source.meta.robot_type or ""),
     )
 
 

@@ -80,6 +80,7 @@ class CacheManifest:
     state_dim: int = 0
     action_dim: int = 0
     tasks: list[str] = field(default_factory=list)  # task_index -> instruction
+    robot_type: str = ""  # the dataset's robot_type (info.json; says its action space)
     format_version: int = FORMAT_VERSION
 
     @property
@@ -115,6 +116,7 @@ class CacheManifest:
             state_dim=int(data.get("state_dim", 0)),
             action_dim=int(data.get("action_dim", 0)),
             tasks=[str(t) for t in data.get("tasks", [])],
+            robot_type=str(data.get("robot_type") or ""),
             format_version=version,
         )
 

@@ -5,6 +5,8 @@
 # /puppet/joint_{left,right} (the state) and leader ("master") arms on /master/joint_{left,right}
 # (the action), 7 values per arm (6 joints + gripper). Override any key with --mapping, e.g. a
 # file holding only `fps: 50` or `features: {observation.images.cam_high: {topic: ..., resize: [240, 320]}}`.
+# Action space: absolute joint targets (leader arms) -> adapter roll-forward `absolute`, with
+# adapter.scm_context: true (the followers lag; recipes/smolvla_adapter.yaml, pi05_adapter.yaml).
 fps: 30
 robot_type: aloha
 task: "bimanual manipulation"

@@ -5,6 +5,8 @@
 # targets minus the follower's joints at the same tick: the arm executes `target = joints + action`
 # (like LIBERO's delta end-effector control), so a chunk executed from a stale start replays motion
 # that has already happened. `frtc-data replay` picks the control from robot_type.
+# Action space: delta joints (targets minus measured joints) -> adapter roll-forward `delta`
+# (gain: auto: the lagging servo moves part of the way per step).
 fps: 30
 robot_type: frtc_sim_push_relative
 task: "push the red puck onto the green disc"

@@ -6,6 +6,7 @@
 # (the vector frtc_data.sim.SimEnv.reset(initial_state=...) takes). Images keep the recorded size;
 # add `resize: [H, W]` through --mapping to change it. `frtc-data replay` reads sim.initial_state
 # and sim.success from the dataset.
+# Action space: absolute joint targets (leader arm) -> adapter roll-forward `absolute`.
 fps: 30
 robot_type: frtc_sim_push
 task: "push the red puck onto the green disc"

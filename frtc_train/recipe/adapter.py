@@ -20,6 +20,9 @@ class AdapterDataConfig:
     chunk_size: int = 50  # H of the future chunk a[h..h+H-1] (the frozen policy's chunk size)
     cameras: list[str] | None = None  # camera keys or short names, policy order; None: cache's
     eval_episodes: int | list[int] = 1  # held-out episodes: a count (the last N) or indices
+    action_space: str = (
+        "auto"  # auto (from the dataset's robot_type) | absolute | delta | delta_pose
+    )
 
     def __post_init__(self) -> None:
         if self.d_max < 1 or self.chunk_size < 1:

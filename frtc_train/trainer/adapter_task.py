@@ -18,6 +18,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
 from frtc_train.adapter import FutureRTCAdapter
+from frtc_train.adapter.action_space import check_rollforward
 from frtc_train.losses import LossWeights, adapter_loss
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.recipe.adapter import AdapterTaskOptions, FrozenPolicyConfig
@@ -193,6 +194,7 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else cache.cameras
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")
+    check_rollforward(cache.manifest.robot_type, data.action_space, str(rollforward.get("mode")))
     adapter = FutureRTCAdapter.for_cache(
         cache, d_max=data.d_max, rollforward=rollforward, cameras=cameras, episodes=train_eps,
         **model,
