@@ -97,13 +97,14 @@ class FutureRTCAdapter(nn.Module):
         rollforward: dict[str, Any],
         tuples: StateTuples,
         cameras: list[str] | None = None,
+        episodes: list[int] | None = None,
         **options: Any,
     ) -> FutureRTCAdapter:
         """A fresh adapter shaped after ``cache`` with its normalisation statistics.
 
-        ``tuples`` are delay tuples of the training episodes (``adapter.task.state_tuples``);
-        the residual spread is measured on them, and ``rollforward: {mode: delta, gain: auto}``
-        fits the gain on them first.
+        ``tuples`` are delay tuples of the training ``episodes`` (``adapter.task.state_tuples``).
+        The statistics come from those episodes only and the residual spread from ``tuples``;
+        ``rollforward: {mode: delta, gain: auto}`` fits the gain on them first.
         """
         if rollforward.get("gain") == "auto":
             rollforward = {**rollforward, "gain": fit_rollforward_gain(cache, rollforward, tuples)}
@@ -111,8 +112,9 @@ class FutureRTCAdapter(nn.Module):
             cache, d_max=d_max, rollforward=rollforward, cameras=cameras, **options
         )
         stats = stats_from_cache(
-            cache, config.build_rollforward(), cameras=config.camera_keys, tuples=tuples
-        )
+            cache, config.build_rollforward(), cameras=config.camera_keys, tuples=tuples,
+            episodes=episodes,
+        )  # fmt: skip
         return cls(config, stats)
 
     def normalize_latent(self, key: str, z: torch.Tensor) -> torch.Tensor:

@@ -13,10 +13,12 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.encoders.identity import mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
 from frtc_train.adapter import FutureRTCAdapter
+from frtc_train.adapter.action_space import check_rollforward
 from frtc_train.adapter.losses import LossWeights, adapter_loss
 from frtc_train.adapter.metrics import DelayMetrics
 from frtc_train.adapter.normalization import StateTuples
@@ -186,12 +188,14 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else cache.cameras
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")
+    check_rollforward(cache.manifest.robot_type, data.action_space, str(rollforward.get("mode")))
     adapter = FutureRTCAdapter.for_cache(
         cache, d_max=data.d_max, rollforward=rollforward, cameras=cameras,
-        tuples=state_tuples(cache, data.d_max, train_eps), **model,
+        tuples=state_tuples(cache, data.d_max, train_eps), episodes=train_eps, **model,
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)
+    _check_encoder(cache, policy, options.policy)
     # on CUDA, latents travel in their stored 16-bit dtype and become float32 on the device
     latent_output = "native" if context.device.type == "cuda" else "float32"
     sampler = DelaySampler(
@@ -211,6 +215,23 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
         eval_batch_size=options.eval.batch_size, num_workers=context.num_workers,
         device=context.device,
     )  # fmt: skip
+
+
+def _check_encoder(
+    cache: LatentCache, policy: FrozenPolicy | None, config: FrozenPolicyConfig
+) -> None:
+    """The cache's latents must come from the configured policy's own encoder."""
+    own = getattr(policy, "encoder_identity", None)
+    if own is None:
+        return
+    message = mismatch_message(
+        f"latent cache {cache.root}", cache.manifest.encoder,
+        f"policy.checkpoint {config.checkpoint}", own(),
+        f"rebuild the cache with 'frtc-data cache-latents --encoder {config.backend} "
+        f"--checkpoint {config.checkpoint}' or point data.cache at that policy's cache",
+    )  # fmt: skip
+    if message is not None:
+        raise FrtcUserError(message)
 
 
 def _check_policy(
