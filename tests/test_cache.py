@@ -362,6 +362,7 @@ def test_per_episode_moments_give_exact_statistics_of_any_split(dataset, tmp_pat
     """latent_moments/ merges to stats.json over every episode and to the rows' own moments
     over a split; the adapter normalises with the training episodes' statistics only."""
     from frtc_train.adapter import FutureRTCAdapter
+    from frtc_train.adapter.task import state_tuples
 
     out = tmp_path / "cache"
     build_cache(CacheRequest(dataset, "pixels", out, progress=False))
@@ -377,7 +378,7 @@ def test_per_episode_moments_give_exact_statistics_of_any_split(dataset, tmp_pat
     np.testing.assert_allclose(split["std"], latents.std(0), rtol=1e-6, atol=1e-9)
     adapter = FutureRTCAdapter.for_cache(
         cache, d_max=3, rollforward={"mode": "delta", "action_dims": [0, 1, 2]},
-        cameras=[FRONT], episodes=[0, 2],
+        cameras=[FRONT], episodes=[0, 2], tuples=state_tuples(cache, 3, [0, 2]),
     )  # fmt: skip
     norm = adapter.norm
     state = np.asarray(cache.state[rows], np.float64)

@@ -256,8 +256,7 @@ def test_policy_loss_covers_the_real_action_dims_only(backend: str, tmp_path: Pa
     cams = dict.fromkeys(tiny_vla.DEFAULT_CAMERAS, ((4, 4), 32, "float16"))
     cache = LatentCache(write_latent_cache(tmp_path / "c", [12, 12], cameras=cams, state_dim=6,
                                            action_dim=5, values="random"))  # fmt: skip
-    adapter = _perturbed(FutureRTCAdapter.for_cache(cache, d_max=3, rollforward={"mode": "delta"},
-                                                    **SMALL))  # fmt: skip
+    adapter = _perturbed(_for_cache(cache, 3, rollforward={"mode": "delta"}, **SMALL))
     batch = DelaySampler(cache, d_max=3, chunk_size=8, seed=1).batch(4)
     out = adapter.predict(batch)
     loss = policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(0))
