@@ -163,13 +163,15 @@ class FutureRTCRuntime:
         pending: np.ndarray | None = None,
         *,
         latents: Latents | None = None,
+        task: str | None = None,
     ) -> Plan:
         """The chunk for execution from the handoff step on.
 
         ``images``/``state`` ``[S]``: the observation of step ``g``; ``committed`` ``[d, A]``: the
         actions executed during steps ``g..h-1`` (``d`` may be 0, at most the adapter's d_max);
         ``pending`` ``[m, A]``: the previous plan's actions after those (used by ``rtc``).
-        ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``.
+        ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``. ``task``: the language
+        instruction, passed to the policy's ``sample`` (``None``: the policy's default).
         """
         z = latents if latents is not None else self.encode(images)
         if self.z_init is None:
@@ -184,7 +186,8 @@ class FutureRTCRuntime:
         if self.mode == "rtc" and d > 0:
             chunk = self._guided(z_used, s_used, noise, acts, pending)
         else:
-            chunk = self.policy.sample(z_used, s_used, noise, self.steps)
+            extra = {} if task is None else {"task": task}
+            chunk = self.policy.sample(z_used, s_used, noise, self.steps, **extra)
         shift = d if self.mode in SHIFTED_MODES else 0
         actions = chunk[0].double().cpu().numpy()[shift:]
         state_used = s_used[0].double().cpu().numpy()

@@ -1,4 +1,4 @@
-"""``frtc-train RECIPE.yaml [key=value ...]`` and its verbs (info, evaluate-policy, validate)."""
+"""``frtc-train RECIPE.yaml [key=value ...]`` and its verbs (info, validate, serve, ...)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ VERBS = {
     "evaluate-policy": "frtc_train.cli.evaluate_policy",
     "validate": "frtc_train.cli.validate",
     "record-rollouts": "frtc_train.cli.record_rollouts",
+    "serve": "frtc_train.cli.serve",
 }
 
 

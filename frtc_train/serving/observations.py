@@ -1,0 +1,171 @@
+"""What the server reads from LeRobot's ``RemotePolicyConfig`` and ``TimedObservation``.
+
+A LeRobot robot client describes its robot once (``RemotePolicyConfig.lerobot_features``: the
+dataset features of its observation, e.g. ``observation.state`` with motor ``names`` and
+``observation.images.<camera>`` of shape ``(H, W, 3)``) and then streams raw observations
+(``{"shoulder.pos": 0.1, ..., "<camera>": uint8 [H, W, 3], "task": "..."}``). This module
+checks both against the frozen policy and turns an observation into the runtime's inputs:
+uint8 ``[H, W, 3]`` per policy camera key, the state ``[S]`` (float64) and the task.
+Every problem is an :class:`ObservationError` whose message names the field and the fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+
+STATE_KEY = "observation.state"
+IMAGE_PREFIX = "observation.images."
+
+
+class ObservationError(FrtcUserError):
+    """A client's policy instructions or observation do not fit the served policy."""
+
+
+@dataclass
+class ClientSpec:
+    """The client's description of its robot, checked against the policy.
+
+    features: LeRobot dataset features of the observation; rename: client key -> policy key;
+    actions_per_chunk: how many actions the client wants per chunk.
+    """
+
+    features: dict[str, dict[str, Any]]
+    rename: dict[str, str]
+    actions_per_chunk: int
+
+    @property
+    def state_names(self) -> list[str]:
+        """The raw observation keys that make up the state, in order."""
+        return [str(n) for n in self.features[STATE_KEY]["names"]]
+
+    def camera_sources(self) -> dict[str, str]:
+        """policy camera key -> the raw observation key that holds its frame."""
+        out = {}
+        for key, feature in self.features.items():
+            if key.startswith(IMAGE_PREFIX) and feature.get("dtype") in ("image", "video"):
+                out[self.rename.get(key, key)] = key.removeprefix(IMAGE_PREFIX)
+        return out
+
+
+def check_spec(specs: Any, cameras: list[str], state_dim: int) -> ClientSpec:
+    """A ``RemotePolicyConfig`` -> :class:`ClientSpec`, or an :class:`ObservationError`.
+
+    ``cameras``: the policy's camera keys; ``state_dim``: its state size ``S``.
+    """
+    from lerobot.async_inference.helpers import RemotePolicyConfig
+
+    if not isinstance(specs, RemotePolicyConfig):
+        raise ObservationError(
+            f"policy instructions must be a pickled RemotePolicyConfig, got "
+            f"{type(specs).__name__}; connect with LeRobot's RobotClient"
+        )
+    features = dict(specs.lerobot_features or {})
+    state = features.get(STATE_KEY)
+    if not isinstance(state, dict) or not state.get("names"):
+        raise ObservationError(
+            f"the client's features have no '{STATE_KEY}' with motor names; the served policy "
+            f"needs a state of {state_dim} values"
+        )
+    if len(state["names"]) != state_dim:
+        raise ObservationError(
+            f"the client's '{STATE_KEY}' has {len(state['names'])} values but the served policy "
+            f"reads {state_dim}; serve the policy trained for this robot"
+        )
+    if int(specs.actions_per_chunk) < 1:
+        raise ObservationError(
+            f"actions_per_chunk must be >= 1, got {specs.actions_per_chunk}; set "
+            "--actions_per_chunk on the client"
+        )
+    spec = ClientSpec(features, dict(specs.rename_map or {}), int(specs.actions_per_chunk))
+    sources = spec.camera_sources()
+    missing = [c for c in cameras if c not in sources]
+    if missing:
+        offered = ", ".join(sorted(sources)) or "no camera"
+        raise ObservationError(
+            f"the served policy needs camera '{missing[0]}' but the client sends {offered}; "
+            "name the robot's cameras after the policy's or pass a rename_map"
+        )
+    return spec
+
+
+@dataclass
+class DecodedObservation:
+    """One observation as the runtime takes it.
+
+    images: policy camera key -> uint8 ``[H, W, 3]``; state: ``[S]`` float64;
+    task: the instruction (``None`` when the client sent none or an empty one).
+    """
+
+    images: dict[str, np.ndarray]
+    state: np.ndarray
+    task: str | None
+
+
+def _frame(raw: dict[str, Any], source: str, camera: str) -> np.ndarray:
+    """The uint8 ``[H, W, 3]`` frame under ``raw[source]`` (torch or numpy)."""
+    if source not in raw:
+        raise ObservationError(
+            f"the observation has no frame '{source}' (for the policy's camera '{camera}'); "
+            "send every camera the client announced"
+        )
+    value = raw[source]
+    frame = value.numpy() if hasattr(value, "numpy") else np.asarray(value)
+    if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
+        raise ObservationError(
+            f"frame '{source}' is {frame.dtype} of shape {tuple(frame.shape)}; send uint8 "
+            "[H, W, 3] (RGB) as LeRobot's cameras return"
+        )
+    return frame
+
+
+def _state(raw: dict[str, Any], names: list[str]) -> np.ndarray:
+    """The state ``[S]`` from the motor values ``raw[name]``."""
+    missing = [n for n in names if n not in raw]
+    if missing:
+        raise ObservationError(
+            f"the observation has no '{missing[0]}' (part of the announced state); send every "
+            "motor value the client announced"
+        )
+    try:
+        state = np.array([float(raw[n]) for n in names], dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ObservationError(
+            f"the observation's state is not numeric ({err}); send floats"
+        ) from None
+    if not np.all(np.isfinite(state)):
+        bad = names[int(np.flatnonzero(~np.isfinite(state))[0])]
+        raise ObservationError(f"the observation's '{bad}' is not finite; send finite values")
+    return state
+
+
+def decode(observation: Any, spec: ClientSpec, cameras: list[str]) -> DecodedObservation:
+    """A ``TimedObservation`` -> :class:`DecodedObservation`, or an :class:`ObservationError`."""
+    from lerobot.async_inference.helpers import TimedObservation
+
+    if not isinstance(observation, TimedObservation):
+        raise ObservationError(
+            f"expected a pickled TimedObservation, got {type(observation).__name__}; send what "
+            "LeRobot's RobotClient sends"
+        )
+    raw = observation.get_observation()
+    if not isinstance(raw, dict):
+        raise ObservationError(
+            f"the observation must be a dict of motor values and frames, got {type(raw).__name__}"
+        )
+    if not isinstance(observation.get_timestep(), (int, np.integer)) or observation.timestep < 0:
+        raise ObservationError(
+            f"the observation's timestep must be an int >= 0, got {observation.timestep!r}"
+        )
+    sources = spec.camera_sources()
+    images = {c: _frame(raw, sources[c], c) for c in cameras}
+    task = raw.get("task")
+    if task is not None and not isinstance(task, str):
+        raise ObservationError(
+            f"the observation's task must be a string, got {type(task).__name__}"
+        )
+    return DecodedObservation(images, _state(raw, spec.state_names), task or None)

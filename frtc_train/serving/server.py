@@ -1,0 +1,201 @@
+"""LeRobot's async-inference ``PolicyServer``, with chunks from a :class:`FutureRTCRuntime`.
+
+The protocol is LeRobot 0.6.1's own (``lerobot.transport.services.proto``, service
+``AsyncInference``; its generated servicer and LeRobot's ``PolicyServer`` are the base):
+
+- ``Ready``: a client (re)connects; the server forgets the previous connection.
+- ``SendPolicyInstructions``: a pickled ``RemotePolicyConfig``. Its ``lerobot_features`` are
+  checked against the served policy; its policy type and path are ignored (this server serves
+  the frozen policy and adapter it was started with), ``actions_per_chunk`` caps each chunk.
+- ``SendObservations``: a pickled ``TimedObservation`` (timestep ``g``) in LeRobot's chunked
+  byte stream. It is checked when it arrives; a malformed one is refused with
+  ``INVALID_ARGUMENT`` and one clear message, and the server keeps serving.
+- ``GetActions``: a pickled ``list[TimedAction]`` for timesteps ``g + d, g + d + 1, ...``,
+  timestamped ``t_g + (d + i) / fps``: the chunk aligned to execution time, computed from
+  the observation of step ``g`` and the actions this server sent for ``g .. g + d - 1``
+  (the committed actions, see :mod:`frtc_train.serving.actions`).
+
+Like LeRobot's server, this one unpickles what clients send: listen on a trusted network only.
+"""
+
+from __future__ import annotations
+
+import inspect
+import pickle  # nosec B403: LeRobot's protocol is pickled dataclasses
+import threading
+import time
+from concurrent import futures
+from typing import Any, NoReturn
+
+import grpc
+import torch
+from lerobot.async_inference.configs import PolicyServerConfig
+from lerobot.async_inference.helpers import TimedAction, TimedObservation
+from lerobot.async_inference.policy_server import PolicyServer
+from lerobot.transport import services_pb2, services_pb2_grpc
+from lerobot.transport.utils import receive_bytes_in_chunks
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.serving.actions import ActionLog
+from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
+
+
+def _abort(context: Any, code: grpc.StatusCode, message: str) -> NoReturn:
+    """End the call with ``code`` and ``message`` (outside gRPC: raise the user error)."""
+    PolicyServer.logger.warning(message)
+    if context is None:
+        raise ObservationError(message)
+    context.abort(code, message)
+    raise AssertionError("grpc's abort returned")  # it raises; this keeps the contract visible
+
+
+class FutureRTCPolicyServer(PolicyServer):
+    """LeRobot's policy server; chunks start at ``g + d`` and come from ``runtime``.
+
+    ``runtime``: a :class:`FutureRTCRuntime` (its ``delay`` is ``d``, in control steps of
+    ``1 / config.fps`` s); ``seed``: the flow noise seed each connection restarts from.
+    """
+
+    def __init__(
+        self, config: PolicyServerConfig, runtime: FutureRTCRuntime, *, seed: int = 0
+    ) -> None:
+        super().__init__(config)
+        self.runtime, self.seed = runtime, int(seed)
+        policy = runtime.policy
+        self.cameras, self.state_dim = list(policy.cameras), int(policy.state_dim)
+        self.log = ActionLog(policy.action_dim, runtime.rollforward)
+        self.spec: ClientSpec | None = None
+        self.takes_task = "task" in inspect.signature(policy.sample).parameters
+        self.chunks_sent = 0
+        self._lock = threading.Lock()
+
+    def _new_connection(self, spec: ClientSpec | None = None) -> None:
+        """Forget the previous client: its instructions, actions, first frame and noise."""
+        with self._lock:
+            self.runtime.reset(seed=self.seed)  # the next observation becomes the adapter's z[0]
+            self.log.clear()
+            self.last_processed_obs = None
+            self.fps_tracker.reset()
+            self.spec = spec
+            self.lerobot_features = None if spec is None else spec.features
+            self.actions_per_chunk = None if spec is None else spec.actions_per_chunk
+
+    # -- the AsyncInference service ------------------------------------------------------
+    def Ready(self, request: Any, context: Any) -> Any:  # noqa: N802
+        """A client connects (or reconnects): start from a clean connection."""
+        reply = super().Ready(request, context)
+        self._new_connection()
+        return reply
+
+    def SendPolicyInstructions(self, request: Any, context: Any) -> Any:  # noqa: N802
+        """Check the client's robot description against the served policy."""
+        try:
+            specs = pickle.loads(request.data)  # nosec B301: LeRobot's protocol
+        except Exception as err:  # any undecodable payload is the client's error
+            _abort(context, grpc.StatusCode.INVALID_ARGUMENT,
+                   f"policy instructions are not a pickled RemotePolicyConfig ({err})")  # fmt: skip
+        try:
+            spec = check_spec(specs, self.cameras, self.state_dim)
+        except ObservationError as err:
+            _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(err))
+        self.logger.info(
+            f"client {context.peer() if context is not None else '-'}: {spec.state_names} + "
+            f"{', '.join(spec.camera_sources())}; {spec.actions_per_chunk} actions per chunk "
+            f"(its policy '{specs.policy_type}' is ignored: this server serves its own)"
+        )
+        self._new_connection(spec)
+        return services_pb2.Empty()
+
+    def SendObservations(self, request_iterator: Any, context: Any) -> Any:  # noqa: N802
+        """Receive one observation; refuse a malformed one with ``INVALID_ARGUMENT``."""
+        try:
+            payload = receive_bytes_in_chunks(
+                request_iterator, None, self.shutdown_event, self.logger
+            )
+            if payload is None:  # shutting down, or the stream ended before TRANSFER_END
+                return services_pb2.Empty()
+            observation = pickle.loads(payload)  # nosec B301: LeRobot's protocol
+        except Exception as err:  # any undecodable payload is the client's error
+            _abort(context, grpc.StatusCode.INVALID_ARGUMENT,
+                   f"the observation is not a pickled TimedObservation ({err})")  # fmt: skip
+        if self.spec is None:
+            message = "no policy instructions yet: send them (SendPolicyInstructions) first"
+            _abort(context, grpc.StatusCode.FAILED_PRECONDITION, message)
+        try:
+            assert self.spec is not None
+            decode(observation, self.spec, self.cameras)
+        except ObservationError as err:
+            _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(err))
+        self.fps_tracker.calculate_fps_metrics(observation.get_timestamp())
+        self._enqueue_observation(observation)  # LeRobot's own filter (must_go, similarity)
+        return services_pb2.Empty()
+
+    def GetActions(self, request: Any, context: Any) -> Any:  # noqa: N802
+        """The chunk for the latest queued observation (``Empty`` if none came in time)."""
+        del request  # google.protobuf Empty
+        from queue import Empty
+
+        started = time.perf_counter()
+        try:
+            observation = self.observation_queue.get(timeout=self.config.obs_queue_timeout)
+        except Empty:
+            return services_pb2.Empty()
+        with self._predicted_timesteps_lock:
+            self._predicted_timesteps.add(observation.get_timestep())
+        try:
+            chunk = self._predict_action_chunk(observation)
+        except FrtcUserError as err:
+            _abort(context, grpc.StatusCode.FAILED_PRECONDITION, str(err))
+        except Exception as err:  # report it to the client, keep serving
+            self.logger.exception("inference failed")
+            _abort(context, grpc.StatusCode.INTERNAL, f"inference failed: {err}")
+        time.sleep(max(0.0, self.config.inference_latency - (time.perf_counter() - started)))
+        return services_pb2.Actions(data=pickle.dumps(chunk))
+
+    # -- one chunk ------------------------------------------------------------------------
+    def _predict_action_chunk(self, observation_t: TimedObservation) -> list[TimedAction]:
+        """Observation of step ``g`` -> ``TimedAction`` s for ``g + d, g + d + 1, ...``."""
+        if self.spec is None:
+            raise ObservationError("no policy instructions yet: send them before observations")
+        obs = decode(observation_t, self.spec, self.cameras)
+        g, d = int(observation_t.get_timestep()), self.runtime.delay
+        started = time.perf_counter()
+        with self._lock:
+            committed = self.log.committed(g, d, obs.state)
+            pending = self.log.pending(g + d) if self.runtime.mode == "rtc" else None
+            task = obs.task if self.takes_task else None
+            plan = self.runtime.next_chunk(obs.images, obs.state, committed, pending, task=task)
+            actions = plan.actions[: self.spec.actions_per_chunk]
+            self.log.record(g + d, actions)
+            self.log.forget_before(g)
+            self.last_processed_obs = observation_t
+            self.chunks_sent += 1
+        took = time.perf_counter() - started
+        if took > d * self.config.environment_dt:
+            self.logger.warning(
+                f"chunk for step {g} took {took * 1000:.0f} ms, more than the delay d = {d} "
+                f"steps ({d * self.config.environment_dt * 1000:.0f} ms): raise --delay"
+            )
+        t0, dt = observation_t.get_timestamp(), self.config.environment_dt
+        return [
+            TimedAction(timestamp=t0 + (d + i) * dt, timestep=g + d + i,
+                        action=torch.from_numpy(a).float())
+            for i, a in enumerate(actions)
+        ]  # fmt: skip
+
+
+def start_server(
+    servicer: FutureRTCPolicyServer, *, host: str, port: int, workers: int = 4
+) -> tuple[grpc.Server, int]:
+    """Serve ``servicer`` on ``host:port`` (0: a free port); ``(server, bound port)``."""
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers))
+    services_pb2_grpc.add_AsyncInferenceServicer_to_server(servicer, server)
+    try:
+        bound = server.add_insecure_port(f"{host}:{port}")
+    except RuntimeError:
+        bound = 0
+    if not bound:
+        raise FrtcUserError(f"cannot listen on {host}:{port} (in use?); pick another --port")
+    server.start()
+    return server, bound

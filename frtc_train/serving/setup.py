@@ -1,0 +1,72 @@
+"""From folders on disk to a running server: policy + adapter -> runtime -> gRPC server."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from frtc_data.errors import FrtcUserError
+
+
+@dataclass
+class ServeSettings:
+    """What ``frtc-train serve`` serves and how.
+
+    ``delay``: d, control steps of ``1 / fps`` s between an observation and the step its chunk
+    starts at; ``mode``: a :data:`~frtc_train.runtime.RUNTIME_MODES` entry; ``task``: the
+    instruction used when a client sends none (VLA backends).
+    """
+
+    policy_backend: str
+    policy_dir: str
+    adapter_dir: str | None
+    delay: int
+    mode: str = "futurertc"
+    host: str = "127.0.0.1"
+    port: int = 8080
+    fps: int = 30
+    steps: int | None = None
+    seed: int = 0
+    device: str = "cpu"
+    task: str | None = None
+    rtc_beta: float = 5.0
+    obs_queue_timeout: float = 2.0
+
+
+def build_runtime(settings: ServeSettings) -> Any:
+    """The :class:`~frtc_train.runtime.FutureRTCRuntime` the server drives."""
+    from frtc_train.adapter import FutureRTCAdapter
+    from frtc_train.policies.base import build_policy
+    from frtc_train.runtime import FutureRTCRuntime
+
+    options: dict[str, Any] = {"device": settings.device}
+    if settings.task is not None:
+        if settings.policy_backend == "demo":
+            raise FrtcUserError("the demo policy takes no --task; drop it")
+        options["task"] = settings.task
+    policy = build_policy(settings.policy_backend, Path(settings.policy_dir), **options)
+    adapter = (
+        FutureRTCAdapter.from_pretrained(settings.adapter_dir) if settings.adapter_dir else None
+    )
+    return FutureRTCRuntime(
+        policy, adapter, execute=1, delay=settings.delay, mode=settings.mode,
+        steps=settings.steps, seed=settings.seed, rtc_beta=settings.rtc_beta,
+    )  # fmt: skip
+
+
+def build_server(settings: ServeSettings, runtime: Any | None = None) -> tuple[Any, Any, int]:
+    """``(grpc server, FutureRTCPolicyServer, bound port)``, already listening."""
+    from lerobot.async_inference.configs import PolicyServerConfig
+
+    from frtc_train.serving.server import FutureRTCPolicyServer, start_server
+
+    if settings.fps < 1:
+        raise FrtcUserError(f"--fps must be >= 1, got {settings.fps}")
+    config = PolicyServerConfig(
+        host=settings.host, port=max(1, settings.port), fps=settings.fps, inference_latency=0.0,
+        obs_queue_timeout=settings.obs_queue_timeout,
+    )  # fmt: skip
+    servicer = FutureRTCPolicyServer(config, runtime or build_runtime(settings), seed=settings.seed)
+    server, port = start_server(servicer, host=settings.host, port=settings.port)
+    return server, servicer, port

@@ -1,0 +1,237 @@
+"""``frtc-train serve``: LeRobot's async-inference protocol in loopback, LeRobot's client side.
+
+A real gRPC server on 127.0.0.1 (a free port) runs the tiny demo policy + an identity adapter
+through ``FutureRTCRuntime``; the client is LeRobot's generated stub with LeRobot's own
+messages (``tests/serving_client.py``).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from serving_client import LeRobotClient, robot_features, stacked
+from validation_factory import CAMERAS, FRAME, identity_adapter, tiny_policy, write_models
+
+from frtc_train.rollforward import build_rollforward
+from frtc_train.runtime import FutureRTCRuntime
+from frtc_train.serving.actions import ActionLog, hold_action
+
+D, H, CHUNK = 2, 12, 8
+JOINTS = ["shoulder.pos", "elbow.pos", "lift.pos", "wrist.pos"]
+STATE = [-1.1, 2.3, 0.07, 0.0]
+SOURCES = [c.removeprefix("observation.images.") for c in CAMERAS]  # the robot's camera names
+
+
+def raw_observation(seed: int = 0, **override: object) -> dict[str, object]:
+    """What a LeRobot robot's ``get_observation()`` returns (plus the client's task)."""
+    rng = np.random.default_rng(seed)
+    raw: dict[str, object] = {j: float(v) for j, v in zip(JOINTS, STATE, strict=True)}
+    raw.update({s: rng.integers(0, 255, (*FRAME, 3), dtype=np.uint8) for s in SOURCES})
+    raw["task"] = ""
+    raw.update(override)
+    return raw
+
+
+def as_runtime_inputs(raw: dict[str, object]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    images = {c: np.asarray(raw[s]) for c, s in zip(CAMERAS, SOURCES, strict=True)}
+    return images, np.array([raw[j] for j in JOINTS], dtype=np.float64)
+
+
+FEATURES = robot_features(JOINTS, {s: tuple(FRAME) for s in SOURCES})  # type: ignore[misc]
+
+
+def make_runtime(mode: str = "futurertc") -> FutureRTCRuntime:
+    return FutureRTCRuntime(tiny_policy(H), identity_adapter(), execute=1, delay=D, mode=mode)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[object, str]]:
+    """``(servicer, address)`` of a server on a free loopback port (LeRobot logs in a temp dir)."""
+    cwd = Path.cwd()
+    os.chdir(tmp_path_factory.mktemp("serve"))  # LeRobot's server logs into ./logs
+    from frtc_train.serving.setup import ServeSettings, build_server
+
+    settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=5.0)
+    server, servicer, port = build_server(settings, make_runtime())
+    try:
+        yield servicer, f"127.0.0.1:{port}"
+    finally:
+        server.stop(grace=None)
+        os.chdir(cwd)
+
+
+@pytest.fixture()
+def client(served: tuple[object, str]) -> Iterator[LeRobotClient]:
+    connection = LeRobotClient(served[1])
+    connection.connect(FEATURES, actions_per_chunk=CHUNK)
+    yield connection
+    connection.close()
+
+
+def test_chunks_start_at_g_plus_d_and_come_from_the_runtime(client, served) -> None:
+    """Timesteps g+d.., timestamps t_g + (d+i)/fps, the committed actions are what was sent."""
+    seen: list[np.ndarray] = []
+    servicer = served[0]
+    inner = servicer.runtime.next_chunk
+
+    def spy(images, state, committed, pending=None, **kw):  # type: ignore[no-untyped-def]
+        seen.append(np.asarray(committed))
+        return inner(images, state, committed, pending, **kw)
+
+    servicer.runtime.next_chunk = spy
+    try:
+        raw = raw_observation()
+        client.send(raw, timestep=0, timestamp=100.0)
+        first = client.actions()
+        client.send(raw_observation(1), timestep=5, timestamp=100.5)
+        second = client.actions()
+    finally:
+        del servicer.runtime.next_chunk
+    assert [a.get_timestep() for a in first] == list(range(D, D + CHUNK))
+    assert first[0].get_timestamp() == pytest.approx(100.0 + D / 30)
+    assert [a.get_timestep() for a in second] == list(range(5 + D, 5 + D + CHUNK))
+    images, state = as_runtime_inputs(raw)
+    np.testing.assert_allclose(seen[0], np.repeat(state[None], D, 0))  # nothing sent yet: hold
+    np.testing.assert_allclose(seen[1], stacked(first)[5 - D : 5 - D + D], atol=1e-6)
+    reference = make_runtime()
+    reference.reset(seed=0)
+    expected = reference.next_chunk(images, state, seen[0]).actions[:CHUNK]
+    np.testing.assert_allclose(stacked(first), expected, atol=1e-5)
+
+
+def test_a_reconnecting_client_starts_a_fresh_connection(client, served) -> None:
+    """Same first observation after Ready: same chunk (fresh noise, z[0], no committed log)."""
+    client.send(raw_observation(), timestep=0)
+    before = stacked(client.actions())
+    client.send(raw_observation(3), timestep=4)
+    client.actions()
+    again = LeRobotClient(served[1])
+    try:
+        again.connect(FEATURES, actions_per_chunk=4)
+        again.send(raw_observation(), timestep=0)
+        after = again.actions()
+    finally:
+        again.close()
+    assert [a.get_timestep() for a in after] == list(range(D, D + 4))
+    np.testing.assert_allclose(stacked(after), before[:4], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        (b"\x00not a pickle", "not a pickled TimedObservation"),
+        (pickle.dumps({"shoulder.pos": 1.0}), "expected a pickled TimedObservation, got dict"),
+        ("drop elbow.pos", "has no 'elbow.pos'"),
+        ("float scene", "frame 'scene' is float32"),
+        ("nan lift.pos", "'lift.pos' is not finite"),
+        ("drop wrist", "no frame 'wrist'"),
+    ],
+    ids=["bytes", "dict", "motor", "dtype", "nan", "camera"],
+)
+def test_a_malformed_observation_is_refused_and_the_server_keeps_serving(
+    client, payload, message
+) -> None:
+    import grpc
+    from lerobot.async_inference.helpers import TimedObservation
+
+    if isinstance(payload, str):
+        action, key = payload.split()
+        raw = raw_observation()
+        if action == "drop":
+            del raw[key]
+        elif action == "float":
+            raw[key] = np.zeros((*FRAME, 3), np.float32)
+        else:
+            raw[key] = float("nan")
+        payload = pickle.dumps(TimedObservation(1.0, 0, raw, must_go=True))
+    with pytest.raises(grpc.RpcError) as err:
+        client.send_bytes(payload)
+    assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert message in err.value.details()
+    client.send(raw_observation(), timestep=3)
+    assert client.actions()[0].get_timestep() == 3 + D
+
+
+@pytest.mark.parametrize(
+    "features, message",
+    [
+        (robot_features(JOINTS[:3], {s: tuple(FRAME) for s in SOURCES}), "has 3 values"),
+        (robot_features(JOINTS, {"scene": tuple(FRAME)}), "needs camera 'observation.images.wrist"),
+    ],
+    ids=["state", "camera"],
+)
+def test_instructions_that_do_not_fit_the_policy_are_refused(served, features, message) -> None:
+    import grpc
+
+    connection = LeRobotClient(served[1])
+    try:
+        with pytest.raises(grpc.RpcError) as err:
+            connection.connect(features)
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert message in err.value.details()
+        with pytest.raises(grpc.RpcError) as early:
+            connection.send(raw_observation(), timestep=0)  # no instructions were accepted
+        assert early.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+        connection.connect(FEATURES)  # the same server, a good handshake: it serves
+        connection.send(raw_observation(), timestep=0)
+        assert len(connection.actions()) == CHUNK
+    finally:
+        connection.close()
+
+
+def test_holds_keep_the_last_absolute_target_and_are_zero_for_deltas() -> None:
+    state = np.array([0.5, 1.0, 2.0, 3.0])
+    absolute = build_rollforward("absolute", 4, 4)
+    log = ActionLog(4, absolute)
+    np.testing.assert_array_equal(log.committed(0, 2, state), np.repeat(state[None], 2, 0))
+    log.record(2, np.ones((3, 4)))
+    committed = log.committed(3, 4, state)  # 3, 4 sent; 5, 6 hold the last target
+    np.testing.assert_array_equal(committed, np.ones((4, 4)))
+    assert log.pending(4) is not None and log.pending(4).shape == (1, 4)
+    delta = ActionLog(4, build_rollforward("delta", 4, 4))
+    np.testing.assert_array_equal(delta.committed(0, 2, state), np.zeros((2, 4)))
+    np.testing.assert_array_equal(hold_action(state, 2, None), np.zeros(2))
+
+
+@pytest.mark.integration
+def test_the_serve_command_serves_over_loopback(tmp_path: Path) -> None:
+    """``frtc-train serve ADAPTER --policy P --port 0`` in its own process, LeRobot's stub."""
+    policy_dir, adapter_dir = write_models(tmp_path, chunk_size=H)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env["OMP_NUM_THREADS"] = "1"
+    cmd = [sys.executable, "-m", "frtc_train.cli.main", "serve", str(adapter_dir), "--policy",
+           str(policy_dir), "--port", "0", "--delay", "3"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        found = re.search(r"on 127\.0\.0\.1:(\d+)", line)
+        assert found, f"no 'serving ... on host:port' line: {line!r}"
+        connection = LeRobotClient(f"127.0.0.1:{found.group(1)}")
+        connection.connect(FEATURES, actions_per_chunk=6)
+        connection.send(raw_observation(), timestep=10)
+        chunk = connection.actions()
+        connection.close()
+        assert [a.get_timestep() for a in chunk] == list(range(13, 19))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
+    from frtc_train.cli.main import main
+
+    policy_dir, adapter_dir = write_models(tmp_path, chunk_size=H, d_max=4)
+    argv = ["serve", str(adapter_dir), "--policy", str(policy_dir), "--port", "0", "--delay", "5"]
+    start = time.perf_counter()
+    assert main(argv) == 2
+    assert time.perf_counter() - start < 30
