@@ -235,3 +235,54 @@ def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
     start = time.perf_counter()
     assert main(argv) == 2
     assert time.perf_counter() - start < 30
+
+
+@pytest.mark.integration
+def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) -> None:
+    # served: its own server is not used; it moves LeRobot's ./logs into a temp folder
+    """SmolVLA + adapter: aligned chunks, and the observation's task conditions the policy."""
+    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+    from frtc_train.policies.base import build_policy
+    from frtc_train.serving.setup import ServeSettings, build_server
+    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+
+    folder = build_tiny_smolvla(tmp_path / "smolvla", chunk_size=8, state_dim=6, action_dim=5)
+    vla = build_policy("smolvla", folder, device="cpu", task="do nothing")
+    config = AdapterConfig(
+        cameras=[CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS],
+        state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16, motion_layers=1,
+        motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
+        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
+    )  # fmt: skip
+    adapter = FutureRTCAdapter(config)
+
+    def runtime() -> FutureRTCRuntime:
+        return FutureRTCRuntime(vla, adapter, execute=1, delay=D, mode="futurertc")
+
+    joints = [f"joint{i}.pos" for i in range(6)]
+    sources = [c.removeprefix("observation.images.") for c in DEFAULT_CAMERAS]
+    rng = np.random.default_rng(4)
+    raw: dict[str, object] = {j: float(v) for j, v in zip(joints, rng.normal(size=6), strict=True)}
+    raw.update({s: rng.integers(0, 255, (24, 40, 3), dtype=np.uint8) for s in sources})
+    raw["task"] = "push the puck"
+    settings = ServeSettings("smolvla", str(folder), None, delay=D, port=0, obs_queue_timeout=30.0)
+    server, _, port = build_server(settings, runtime())
+    try:
+        connection = LeRobotClient(f"127.0.0.1:{port}")
+        connection.connect(robot_features(joints, dict.fromkeys(sources, (24, 40))), 6)
+        connection.send(raw, timestep=7)
+        chunk = connection.actions()
+        connection.close()
+    finally:
+        server.stop(grace=None)
+    assert [a.get_timestep() for a in chunk] == list(range(7 + D, 7 + D + 6))
+    images = {c: np.asarray(raw[s]) for c, s in zip(DEFAULT_CAMERAS, sources, strict=True)}
+    state = np.array([raw[j] for j in joints])
+    hold = np.repeat(state[None, :5], D, 0)  # nothing sent yet: the arm holds its joints
+    direct = {}
+    for task in ("push the puck", "open the drawer"):
+        reference = runtime()
+        reference.reset(seed=0)
+        direct[task] = reference.next_chunk(images, state, hold, task=task).actions[:6]
+    np.testing.assert_allclose(stacked(chunk), direct["push the puck"], atol=1e-4)
+    assert not np.allclose(stacked(chunk), direct["open the drawer"], atol=1e-4)
