@@ -239,8 +239,8 @@ def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
 
 @pytest.mark.integration
 def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) -> None:
-    # served: its own server is not used; it moves LeRobot's ./logs into a temp folder
     """SmolVLA + adapter: aligned chunks, and the observation's task conditions the policy."""
+    # served: its own server is not used; it moves LeRobot's ./logs into a temp folder
     from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
     from frtc_train.policies.base import build_policy
     from frtc_train.serving.setup import ServeSettings, build_server
