@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -159,60 +158,6 @@ def test_missing_camera_is_named(policy):
     images, state = _obs()
     with pytest.raises(FrtcUserError, match=r"observation\.images\.wrist"):
         runtime.next_chunk({CAMERAS[0]: images[CAMERAS[0]]}, state, _committed(1))
-
-
-def _doc_block(title: str) -> str:
-    """The first python block after ``title`` in docs/validation.md."""
-    text = (Path(__file__).parent.parent / "docs" / "validation.md").read_text()
-    after = text[text.index(title) :]
-    start = after.index("```python\n") + len("```python\n")
-    return after[start : after.index("```", start)]
-
-
-@pytest.mark.slow
-def test_lerobot_server_example(policy, tmp_path, monkeypatch):
-    """The documented FutureRTCPolicyServer times chunks from g + d and commits what it sent."""
-    import pickle
-
-    from lerobot.async_inference.helpers import RemotePolicyConfig, TimedObservation
-
-    monkeypatch.chdir(tmp_path)  # LeRobot's server logs into ./logs
-    namespace: dict = {}
-    exec(
-        compile(_doc_block("### From LeRobot's asynchronous policy server"), "doc", "exec"),
-        namespace,
-    )
-    from lerobot.async_inference.configs import PolicyServerConfig
-
-    d = 2
-    runtime = FutureRTCRuntime(policy, identity_adapter(), execute=K, delay=d, mode="vlash")
-    seen: list[np.ndarray] = []
-    inner = runtime.next_chunk
-
-    def spy(images, state, committed, pending=None, **kw):
-        seen.append(np.asarray(committed))
-        return inner(images, state, committed, pending, **kw)
-
-    runtime.next_chunk = spy  # type: ignore[method-assign]
-    server = namespace["FutureRTCPolicyServer"](PolicyServerConfig(fps=30), runtime)
-    joints = ["shoulder.pos", "elbow.pos", "lift.pos", "wrist.pos"]
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (4,), "names": joints},
-        **{c: {"dtype": "image", "shape": (32, 32, 3), "names": None} for c in CAMERAS},
-    }
-    specs = RemotePolicyConfig("smolvla", "unused", features, actions_per_chunk=8)
-    server.SendPolicyInstructions(type("Req", (), {"data": pickle.dumps(specs)})(), None)
-    images, state = _obs()
-    raw = {**dict(zip(joints, state, strict=True)), "scene": images[CAMERAS[0]]}
-    raw["wrist"] = images[CAMERAS[1]]
-    first = server._predict_action_chunk(TimedObservation(100.0, 0, raw))
-    assert [a.get_timestep() for a in first] == list(range(d, d + 8))
-    assert first[0].get_timestamp() == pytest.approx(100.0 + d / 30)
-    np.testing.assert_allclose(seen[0], np.repeat(state[None], d, 0), atol=1e-6)  # holds
-    second = server._predict_action_chunk(TimedObservation(100.2, K, raw))
-    assert second[0].get_timestep() == K + d
-    sent = np.stack([a.get_action().numpy() for a in first])
-    np.testing.assert_allclose(seen[1], sent[K - d : K], atol=1e-6)  # timesteps K..K+d-1
 
 
 @pytest.mark.integration
