@@ -153,13 +153,15 @@ SMOLVLM_SHAPES: dict[str, dict[str, Any]] = {
 }
 
 
-def write_tiny_smolvlm(folder: Path, shape: str = "tiny") -> int:
+def write_tiny_smolvlm(folder: Path, shape: str = "tiny", text_layers: int | None = None) -> int:
     """A SmolVLM config, processor and tokenizer of ``shape`` in ``folder``; returns its
-    input image size."""
+    input image size. ``text_layers`` overrides the shape's text depth (benchmarks)."""
     from transformers import SmolVLMConfig, SmolVLMImageProcessor, SmolVLMProcessor
     from transformers.models.smolvlm.video_processing_smolvlm import SmolVLMVideoProcessor
 
     sizes = SMOLVLM_SHAPES[shape]
+    if text_layers is not None:
+        sizes = {**sizes, "text": {**sizes["text"], "num_hidden_layers": int(text_layers)}}
     specials = ["<pad>", "<|endoftext|>", *SMOLVLM_SPECIALS.values()]
     tokenizer = byte_tokenizer(
         specials, pad_token="<pad>", eos_token="<|endoftext|>", **SMOLVLM_SPECIALS
@@ -207,10 +209,13 @@ def build_tiny_smolvla(
     seed: int = 0,
     jitter: float = 0.05,
     vlm_shape: str = "tiny",
+    text_layers: int | None = None,
+    tokenizer_max_length: int = 24,
 ) -> Path:
     """Write a random SmolVLA checkpoint folder; return it.
 
     ``vlm_shape="tiny"``: grid 4 x 4, D = 32; ``"smolvlm2-500m"``: grid 8 x 8, D = 960.
+    ``text_layers`` cuts the VLM (and so the action expert) to that depth (benchmarks).
     ``max_state_dim`` / ``max_action_dim`` are 8, so raw states and actions are padded.
     """
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
@@ -220,7 +225,7 @@ def build_tiny_smolvla(
     folder = Path(folder)
     vlm = folder / "vlm"
     vlm.mkdir(parents=True, exist_ok=True)
-    image_size = write_tiny_smolvlm(vlm, vlm_shape)
+    image_size = write_tiny_smolvlm(vlm, vlm_shape, text_layers)
     config = SmolVLAConfig(
         vlm_model_name=str(vlm.resolve()),
         load_vlm_weights=False,
@@ -229,7 +234,7 @@ def build_tiny_smolvla(
         n_action_steps=chunk_size,
         max_state_dim=8,
         max_action_dim=8,
-        tokenizer_max_length=24,
+        tokenizer_max_length=tokenizer_max_length,
         num_steps=num_steps,
         device="cpu",
         **features(cameras, image_shape, state_dim, action_dim),
@@ -290,8 +295,15 @@ def build_tiny_pi05(
     num_steps: int = 4,
     seed: int = 0,
     jitter: float = 0.05,
+    spec: dict[str, Any] | None = None,
+    image_size: int = IMAGE_SIZE,
+    tokenizer_max_length: int = 96,
 ) -> Path:
-    """Write a tiny random pi0.5 checkpoint folder (grid 4 x 4, D = 32); return it."""
+    """Write a tiny random pi0.5 checkpoint folder (grid 4 x 4, D = 32); return it.
+
+    ``spec`` (default :func:`pi05_tiny_spec`; its ``vocab_size`` is set here), ``image_size``
+    and ``tokenizer_max_length`` set other sizes (benchmarks).
+    """
     from lerobot.policies.pi05 import processor_pi05
     from lerobot.policies.pi05.configuration_pi05 import PI05Config
     from lerobot.policies.pi05.modeling_pi05 import PI05Policy
@@ -303,14 +315,14 @@ def build_tiny_pi05(
         ["<pad>", "<eos>", "<bos>"], pad_token="<pad>", eos_token="<eos>", bos_token="<bos>"
     )
     tokenizer.save_pretrained(tokenizer_dir)
-    spec = pi05_tiny_spec(len(tokenizer))
+    spec = {**spec, "vocab_size": len(tokenizer)} if spec else pi05_tiny_spec(len(tokenizer))
     config = PI05Config(
-        image_resolution=(IMAGE_SIZE, IMAGE_SIZE),
+        image_resolution=(image_size, image_size),
         chunk_size=chunk_size,
         n_action_steps=chunk_size,
         max_state_dim=8,
         max_action_dim=8,
-        tokenizer_max_length=96,
+        tokenizer_max_length=tokenizer_max_length,
         num_inference_steps=num_steps,
         device="cpu",
         **features(cameras, image_shape, state_dim, action_dim),
