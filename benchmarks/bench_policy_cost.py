@@ -68,14 +68,14 @@ def build(name: str, folder: Path, depth: int | None) -> Any:
         path = build_tiny_smolvla(folder, jitter=0.0)
     elif name == "smolvla":
         path = build_tiny_smolvla(
-            folder, cameras=CAMERAS_3, state_dim=14, action_dim=14, chunk_size=50,
+            folder, cameras=CAMERAS_3, chunk_size=50,
             vlm_shape="smolvlm2-500m", text_layers=depth, tokenizer_max_length=48, jitter=0.0,
         )  # fmt: skip
     elif depth is None:
         path = build_tiny_pi05(folder, jitter=0.0)
     else:
         path = build_tiny_pi05(
-            folder, cameras=CAMERAS_3, state_dim=14, action_dim=14, chunk_size=50,
+            folder, cameras=CAMERAS_3, chunk_size=50,
             spec=pi05_spec(depth), image_size=224, tokenizer_max_length=200, jitter=0.0,
         )  # fmt: skip
     backend = build_policy(name, path, device="cpu", task="pick up the cube")
@@ -250,40 +250,54 @@ def real(name: str, root: Path) -> dict[str, Any]:
 
 
 def extrapolate(name: str, rows: dict[int, dict[str, Any]]) -> dict[str, Any]:
-    """One layer = depth 2 - depth 1; the real depth and batch 32, in bf16 (2 bytes)."""
+    """One layer = depth 2 - depth 1; memory and FLOPs at the real depth, batch 32.
+
+    Per option: ``gib`` at batch 32, ``max_batch`` inside 24 GB (weights + Adam state of the
+    adapter fixed, the rest per sample), ``tflops`` per batch-32 step. bf16 halves the fp32
+    bytes measured; checkpointing keeps each layer's input ``[T, W]`` and one layer's saved
+    tensors (recomputed in backward); the teacher prefix cache (its K, V per frame, read
+    from disk) drops the teacher's forward, a third of the VLA's FLOPs (teacher forward,
+    student forward, student backward for the inputs only: the weights are frozen).
+    """
     spec, one, two = REAL[name], rows[1], rows[2]
     depth, b = spec["depth"], REAL_BATCH
-    layer = {k: two["on"][k] - one["on"][k] for k in ("s", "saved", "flops")}
-    fixed = {k: one["on"][k] - layer[k] for k in ("s", "saved", "flops")}
-    adapter_saved = one["off"]["saved"]  # the adapter's own activations (L_policy off)
+    layer = {k: two["on"][k] - one["on"][k] for k in ("saved", "flops")}
+    fixed = {k: one["on"][k] - layer[k] for k in ("saved", "flops")}
+    adapter_saved, adapter_flops = one["off"]["saved"], one["off"]["flops"]
     tokens_prefix = 3 * spec["grid"] ** 2 + spec["prompt"]
     params = one["params"] + (depth - 1) * (two["params"] - one["params"])
     params += spec["vocab"] * spec["vlm"]  # the real text embedding
-    weights = 2 * params  # bf16
     adapter_state = 16 * one["adapter_params"]  # fp32 weights + grads + 2 Adam moments
-    acts_full = b * (fixed["saved"] + depth * layer["saved"]) / 2  # fp32 -> bf16
-    layer_inputs = 2 * (tokens_prefix * spec["vlm"] + 50 * spec["expert"])  # bf16 [T, W]
-    acts_ckpt = b * (fixed["saved"] / 2 + depth * layer_inputs + layer["saved"] / 2)
-    kv_cache = b * depth * 2 * tokens_prefix * spec["kv"] * 2  # teacher prefix K, V (bf16)
-    base = weights + adapter_state + b * adapter_saved / 2
-    options = {
-        "fp32, no checkpointing": 2 * weights + adapter_state + b * adapter_saved
-        + 2 * acts_full,
-        "bf16": base + acts_full,
-        "bf16 + checkpointing": base + acts_ckpt,
-        "bf16 + checkpointing + teacher prefix cache": base + acts_ckpt + kv_cache,
+    full = adapter_saved + fixed["saved"] + depth * layer["saved"]  # fp32, per sample
+    layer_input = 2 * (tokens_prefix * spec["vlm"] + 50 * spec["expert"])  # bf16 [T, W]
+    ckpt = (adapter_saved + fixed["saved"] + layer["saved"]) / 2 + depth * layer_input
+    kv = depth * 2 * tokens_prefix * spec["kv"] * 2  # teacher prefix K, V per frame (bf16)
+    flops = fixed["flops"] + depth * layer["flops"]  # per sample, adapter included
+    vla_flops = flops - adapter_flops
+    options = {  # name: (fixed bytes, bytes per sample, FLOPs per sample)
+        "fp32": (4 * params + adapter_state, full, flops),
+        "bf16": (2 * params + adapter_state, full / 2, flops),
+        "bf16 + checkpointing": (2 * params + adapter_state, ckpt, flops + vla_flops / 3),
+        "bf16 + checkpointing + teacher prefix cache": (
+            2 * params + adapter_state, ckpt + kv, flops
+        ),
     }  # fmt: skip
-    flops = b * (fixed["flops"] + depth * layer["flops"])
+    table = {
+        k: {"gib": round((f + b * p) / GIB, 1), "max_batch": int((GPU_GIB * GIB - f) // p),
+            "tflops": round(b * fl / 1e12, 1)}
+        for k, (f, p, fl) in options.items()
+    }  # fmt: skip
     return {
-        "layer_ms_cpu": 1000 * layer["s"], "step_ms_cpu_depth1": 1000 * one["on"]["s"],
-        "step_ms_cpu_depth1_off": 1000 * one["off"]["s"],
+        "step_s_cpu_depth1": one["on"]["s"], "step_s_cpu_depth2": two["on"]["s"],
+        "step_s_cpu_depth1_off": one["off"]["s"],
         "layer_saved_mib_fp32": layer["saved"] / 2**20,
         "fixed_saved_mib_fp32": fixed["saved"] / 2**20,
         "adapter_saved_mib_fp32": adapter_saved / 2**20, "step_params_b": params / 1e9,
         "adapter_params_m": one["adapter_params"] / 1e6, "depth": depth, "batch": b,
-        "step_tflops_batch32": flops / 1e12,
-        "options_gib": {k: round(v / GIB, 1) for k, v in options.items()},
-        "fits_24gb": [k for k, v in options.items() if v / GIB <= GPU_GIB],
+        "step_tflops_batch32": b * flops / 1e12,
+        "adapter_tflops_batch32": b * adapter_flops / 1e12,
+        "teacher_kv_mib_per_frame": kv / 2**20, "options": table,
+        "fits_24gb_at_32": [k for k, v in table.items() if v["max_batch"] >= b],
     }  # fmt: skip
 
 
@@ -304,14 +318,21 @@ def main() -> dict[str, Any]:
             for name in ("smolvla", "pi05"):
                 r = figures[f"real_{name}"] = real(name, Path(tmp))
                 print(
-                    f"real {name} widths, per layer (cpu, batch 1, fp32): "
-                    f"{r['layer_ms_cpu']:.0f} ms, {r['layer_saved_mib_fp32']:.0f} MiB saved; "
-                    f"at depth {r['depth']}, batch {r['batch']}: {r['step_params_b']:.2f} B "
-                    f"params, {r['step_tflops_batch32']:.0f} TFLOP per step"
+                    f"real {name} widths, batch 1, fp32 on the cpu: step "
+                    f"{r['step_s_cpu_depth1']:.1f} s at depth 1, "
+                    f"{r['step_s_cpu_depth2']:.1f} s at depth 2 (L_policy off: "
+                    f"{r['step_s_cpu_depth1_off']:.1f} s); one layer saves "
+                    f"{r['layer_saved_mib_fp32']:.0f} MiB. At depth {r['depth']}, batch "
+                    f"{r['batch']}: {r['step_params_b']:.2f} B frozen params in the step, "
+                    f"{r['step_tflops_batch32']:.0f} TFLOP per step "
+                    f"(the adapter alone: {r['adapter_tflops_batch32']:.1f})"
                 )
-                for option, gib in r["options_gib"].items():
-                    mark = "fits" if option in r["fits_24gb"] else "over"
-                    print(f"  {option:<48} {gib:6.1f} GiB  ({mark} {GPU_GIB:.0f} GB)")
+                for option, row in r["options"].items():
+                    print(
+                        f"  {option:<44} {row['gib']:6.1f} GiB at batch {REAL_BATCH}, "
+                        f"max batch {row['max_batch']:4d} in {GPU_GIB:.0f} GB, "
+                        f"{row['tflops']:.0f} TFLOP/step"
+                    )
     for key in list(figures):
         if isinstance(figures[key], dict):
             for sub, value in list(figures[key].items()):
