@@ -286,3 +286,60 @@ def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) 
         direct[task] = reference.next_chunk(images, state, hold, task=task).actions[:6]
     np.testing.assert_allclose(stacked(chunk), direct["push the puck"], atol=1e-4)
     assert not np.allclose(stacked(chunk), direct["open the drawer"], atol=1e-4)
+
+
+@pytest.mark.integration
+def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, monkeypatch) -> None:
+    """LeRobot's RobotClient (its threads, queue and latest_only aggregation) on a loopback
+    robot: every executed action is one the server sent, for increasing timesteps."""
+    import threading
+
+    monkeypatch.chdir(tmp_path)  # LeRobot's client and server log into ./logs
+    from lerobot.async_inference.configs import RobotClientConfig
+    from lerobot.async_inference.robot_client import RobotClient
+    from serving_robot import LoopbackRobotConfig
+
+    from frtc_train.serving.setup import ServeSettings, build_server
+
+    settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=1.0)
+    server, servicer, port = build_server(settings, make_runtime())
+    sent: list[tuple[int, np.ndarray]] = []
+    record = servicer.log.record
+
+    def keep(first: int, actions: np.ndarray) -> None:
+        sent.extend((first + i, np.asarray(a)) for i, a in enumerate(actions))
+        record(first, actions)
+
+    servicer.log.record = keep
+    config = RobotClientConfig(
+        policy_type="smolvla", pretrained_name_or_path="unused",
+        robot=LoopbackRobotConfig(calibration_dir=tmp_path / "calibration"), actions_per_chunk=8,
+        server_address=f"127.0.0.1:{port}", fps=30, chunk_size_threshold=0.5,
+        aggregate_fn_name="latest_only",
+    )  # fmt: skip
+    client = RobotClient(config)
+    threads: list[threading.Thread] = []
+    try:
+        assert client.start()
+        threads += [
+            threading.Thread(target=client.receive_actions, daemon=True),
+            threading.Thread(target=client.control_loop, args=("",), daemon=True),
+        ]
+        for thread in threads:
+            thread.start()
+        deadline = time.monotonic() + 60
+        while len(client.robot.executed) < 40 and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        client.stop()
+        for thread in threads:
+            thread.join(timeout=10)
+        server.stop(grace=None)
+    executed = client.robot.executed
+    assert len(executed) >= 40, f"the robot executed {len(executed)} actions in 60 s"
+    assert sent[0][0] == D  # the first chunk answers the observation of step 0
+    last = -1
+    for action in executed:  # each one was sent, for a later timestep than the one before
+        later = [t for t, a in sent if t > last and np.allclose(a, action, atol=1e-5)]
+        assert later, "the robot executed an action the server never sent (after its last one)"
+        last = min(later)
