@@ -13,7 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # README's "Project layout": a package imports only the packages before it here
 LAYERS = [
-    "recipe", "trainer", "policies", "adapter", "runtime", "simeval", "cli", "demo", "testing",
+    "recipe", "trainer", "policies", "adapter", "runtime", "simeval", "serving", "cli", "demo",
+    "testing",
 ]  # fmt: skip
 
 
