@@ -29,8 +29,9 @@ def oracle(env):
     o.close()
 
 
-def _run(env, oracle, mode: str, d: int, *, measure: bool = True, scene: int = 5):
-    policy = RecordingPolicy(tiny_policy(chunk_size=H))
+def _run(env, oracle, mode: str, d: int, *, measure: bool = True, scene: int = 5, policy=None,
+         **loop):  # fmt: skip
+    policy = policy or RecordingPolicy(tiny_policy(chunk_size=H))
     spec = MODES[mode] if mode in MODES else misalignment_modes()[mode]
     adapter = identity_adapter()
     runtime = FutureRTCRuntime(
@@ -38,9 +39,19 @@ def _run(env, oracle, mode: str, d: int, *, measure: bool = True, scene: int = 5
         rollforward=adapter.rollforward,
     )  # fmt: skip
     first = env.reset(seed=scene)
-    config = LoopConfig(delay=d, execute=K, max_steps=STEPS, measure_errors=measure)
+    config = LoopConfig(delay=d, execute=K, max_steps=STEPS, measure_errors=measure, **loop)
     trace = run_episode(env, first, runtime, spec, config, noise_seed=11, oracle=oracle)
     return trace, [c.double().numpy() for c in policy.chunks]
+
+
+@pytest.mark.parametrize("mode", ["stale", "rtc"])
+def test_the_instruction_reaches_every_policy_call(env, oracle, mode):
+    """The loop's task goes with every chunk: to sample, and to RTC's guided velocity calls."""
+    told, untold = (RecordingPolicy(tiny_policy(chunk_size=H)) for _ in range(2))
+    _run(env, oracle, mode, 2, measure=False, policy=told, task="push the puck")
+    assert told.tasks and set(told.tasks) == {"push the puck"}
+    _run(env, oracle, mode, 2, measure=False, policy=untold)
+    assert untold.tasks and set(untold.tasks) == {None}  # no task: the policy's default
 
 
 @pytest.mark.parametrize("d", [1, 3])

@@ -68,6 +68,7 @@ def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
     ]
     assert len(results["episodes"]) == 12
     assert results["settings"]["image_size"] == [32, 32]  # the policy's training frames
+    assert results["settings"]["task"] == "push the red puck onto the green disc"  # the scene's
     sync = next(r for r in results["rows"] if r["mode"] == "sync" and r["delay"] == 3)
     assert sync["mean_stall_steps"] > 0
     futurertc = next(r for r in results["rows"] if r["mode"] == "futurertc")

@@ -78,14 +78,17 @@ class RecordingPolicy:
         self.device = inner.device
         self.chunks: list[torch.Tensor] = []
         self.states: list[torch.Tensor] = []
+        self.tasks: list[object] = []  # the task= of every sample / velocity call
 
     def encode(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return self.inner.encode(images)
 
     def velocity(self, x_tau, tau, latents, state, *, task=None):  # type: ignore[no-untyped-def]
+        self.tasks.append(task)
         return self.inner.velocity(x_tau, tau, latents, state)
 
     def sample(self, latents, state, noise, steps=None, *, task=None):  # type: ignore[no-untyped-def]
+        self.tasks.append(task)
         chunk = self.inner.sample(latents, state, noise, steps)
         self.states.append(state[0].clone())
         self.chunks.append(chunk[0].clone())
