@@ -217,6 +217,7 @@ def test_cache_info(dataset, tmp_path, capsys) -> None:
     text = capsys.readouterr().out
     assert "episodes   3/3 complete" in text and "frames     36/36" in text
     assert f"camera     {WRIST}: grid 8x8 (64 tokens) x 48, float16" in text
+    assert "tasks      1: 'push the block'" in text
     assert main(["cache-info", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["complete"] and summary["bytes_on_disk"] > 36 * 64 * 48 * 2
@@ -366,6 +367,8 @@ def test_per_episode_moments_give_exact_statistics_of_any_split(dataset, tmp_pat
     out = tmp_path / "cache"
     build_cache(CacheRequest(dataset, "pixels", out, progress=False))
     cache = LatentCache(out)
+    assert cache.manifest.tasks == ["push the block"]
+    assert cache.task_of(np.arange(3)) == ["push the block"] * 3
     whole = cache.latent_summary(FRONT, [0, 1, 2])
     assert whole is not None
     np.testing.assert_allclose(whole["mean"], cache.stats()["latents"][FRONT]["mean"], rtol=1e-9)

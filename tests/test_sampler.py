@@ -168,3 +168,20 @@ def test_reused_buffers_never_overwrite_a_live_batch(cache: LatentCache) -> None
     first = sampler.batch(16)["z_future"][CAM].clone()
     del kept
     assert torch.equal(sampler.draw(16, 6)["z_future"][CAM], first)
+
+
+def test_batches_carry_each_tuples_task_and_old_caches_read_as_no_task(tmp_path) -> None:
+    tasks = ["stack the cups", "wipe the table", "stack the cups"]
+    root = write_latent_cache(tmp_path / "tasks", [10, 8, 9], tasks=tasks)
+    batch = DelaySampler(root, d_max=3, chunk_size=4, seed=2).batch(32)
+    assert batch["task"] == [tasks[e] for e in batch["episode_index"].tolist()]
+    assert set(batch["task"]) == set(tasks)
+    old = write_latent_cache(tmp_path / "old", [10, 8])  # written before tasks were recorded
+    assert LatentCache(old).tasks == [""]
+    assert DelaySampler(old, d_max=3, chunk_size=4).batch(5)["task"] == [""] * 5
+    workers = DataLoader(DelayBatches(root, batch_size=6, d_max=3, chunk_size=4, seed=2,
+                                      num_batches=1), batch_size=None, num_workers=1)  # fmt: skip
+    assert (
+        next(iter(workers))["task"]
+        == DelaySampler(root, d_max=3, chunk_size=4, seed=2).draw(6, 0)["task"]
+    )

@@ -43,6 +43,8 @@ def cache_summary(root: str | Path) -> dict[str, Any]:
         "finalized": manifest.is_complete,
         "state_dim": manifest.state_dim,
         "action_dim": manifest.action_dim,
+        "robot_type": manifest.robot_type,
+        "tasks": list(manifest.tasks),
         "bytes_on_disk": allocated,
         "bytes_apparent": apparent,
         "cameras": [
@@ -58,6 +60,14 @@ def _size(n: float) -> str:
             return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
         n /= 1024
     return f"{n:.1f} TiB"
+
+
+def _tasks(tasks: list[str]) -> str:
+    """``2: 'pick', 'place'`` (the first three), or what an old cache without tasks means."""
+    if not tasks:
+        return "none recorded (an older cache: every frame reads as task '')"
+    shown = ", ".join(repr(t) for t in tasks[:3])
+    return f"{len(tasks)}: {shown}" + (", ..." if len(tasks) > 3 else "")
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -76,7 +86,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"episodes   {summary['episodes_complete']}/{summary['episodes']} complete",
         f"frames     {summary['frames_complete']}/{summary['frames']}",
         f"status     {state}",
-        f"state/act  {summary['state_dim']} / {summary['action_dim']} dims",
+        f"state/act  {summary['state_dim']} / {summary['action_dim']} dims"
+        + (f"  robot_type {summary['robot_type']}" if summary["robot_type"] else ""),
+        f"tasks      {_tasks(summary['tasks'])}",
         f"on disk    {_size(summary['bytes_on_disk'])} "
         f"(apparent {_size(summary['bytes_apparent'])})",
     ]
