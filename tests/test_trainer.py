@@ -12,6 +12,7 @@ from latent_cache_factory import write_latent_cache
 from safetensors.torch import load_file
 from torch import nn
 
+from frtc_data.encoders.base import build_encoder
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter, count_parameters
 from frtc_train.cli.main import main
@@ -233,6 +234,7 @@ def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
     )  # fmt: skip
     folder = demo.save_demo_policy(net, tmp_path / "policy")
     identity = demo.build_demo_policy(folder, device="cpu").encoder_identity()
+    assert build_encoder("demo", folder).identity() == identity  # what cache-latents records
     cache = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=cams, state_dim=4,
                                action_dim=4, values="random", seed=5, encoder=identity)  # fmt: skip
     policy = ["policy.backend=demo", f"policy.checkpoint={folder}", "loss.policy=10"]
