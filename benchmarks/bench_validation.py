@@ -4,8 +4,8 @@ Figures are control steps per CPU second of this process, which does not depend 
 They use a demo-size policy and adapter: the demo recipes' widths, untrained. An untrained
 policy never succeeds, so every episode runs to its time-out.
 
-- ``sync_rollout``: the baseline, ``frtc_train.simeval.sync_eval.run_sync_episode`` with a
-  ``PolicyPlanner`` (one chunk per K steps, cameras rendered every step).
+- ``sync_rollout``: the baseline, the ``sync`` mode of ``run_episode`` (what
+  ``frtc-train evaluate-policy`` runs: one chunk per d + K steps, no look-ahead).
 - ``<mode>``: ``run_episode`` for ``naive_async``, ``futurertc`` (adapter + oracle look-ahead
   for its errors), ``oracle`` and ``rtc`` at d = 4. Each comes with its ratio to the baseline.
 
@@ -21,14 +21,14 @@ import torch
 
 from benchmarks.run import is_quick
 from frtc_data.encoders.demo import DemoEncoderConfig
-from frtc_data.sim import SimConfig, SimEnv
+from frtc_data.sim import SimConfig
 from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
 from frtc_train.policies.demo_policy.model import DemoPolicy, DemoPolicyConfig, DemoPolicyNet
 from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
 from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.modes import MODES
 from frtc_train.simeval.oracle import Oracle
-from frtc_train.simeval.sync_eval import PolicyPlanner, RolloutConfig, run_sync_episode
 
 CAMERAS = ["observation.images.scene", "observation.images.wrist"]
 K, D = 8, 4
@@ -57,18 +57,16 @@ def main() -> dict[str, Any]:
     torch.set_num_threads(1)
     episodes, seconds = (1, 3.0) if is_quick() else (3, 15.0)
     policy, adapter = _models()
-    sim = SimConfig(image_size=(96, 96), jpeg_quality=90)
     figures: dict[str, Any] = {"episodes": episodes, "seconds": seconds, "K": K, "d": D}
-    with SimEnv(sim) as env:
+    quiet = MujocoEnvironment(SimConfig(image_size=(96, 96), jpeg_quality=90, render=False))
+    loop = LoopConfig(delay=D, execute=K, max_steps=episode_steps(seconds, quiet.fps))
 
-        def sync(i: int) -> int:
-            first = env.reset(seed=i)
-            planner = PolicyPlanner(policy, seed=i)
-            config = RolloutConfig(execute=K, delay=D, max_seconds=seconds)
-            return run_sync_episode(env, planner, first, config).steps
+    def sync(i: int) -> int:
+        runtime = FutureRTCRuntime(policy, None, execute=K, delay=D, mode="stale")
+        first = quiet.reset(seed=i)
+        return run_episode(quiet, first, runtime, MODES["sync"], loop, noise_seed=i).steps
 
-        figures["sync_rollout"] = _cpu_rate(sync, episodes)
-    quiet = SimEnv(SimConfig(image_size=(96, 96), jpeg_quality=90, render=False))
+    figures["sync_rollout"] = _cpu_rate(sync, episodes)
     oracle = Oracle(quiet)
     for name in ("naive_async", "futurertc", "oracle", "rtc"):
         mode = MODES[name]
@@ -78,7 +76,6 @@ def main() -> dict[str, Any]:
                 policy, adapter if mode.needs_adapter else None, execute=K, delay=D,
                 mode=mode.runtime, rollforward=adapter.rollforward,
             )  # fmt: skip
-            loop = LoopConfig(delay=D, execute=K, max_steps=round(seconds * sim.fps))
             first = quiet.reset(seed=i)
             return run_episode(quiet, first, runtime, mode, loop, oracle=oracle).steps
 

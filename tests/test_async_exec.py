@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from validation_factory import RecordingPolicy, identity_adapter, tiny_policy
 
-from frtc_data.sim import SimConfig, SimEnv
+from frtc_data.sim import SimConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.environment import MujocoEnvironment
 from frtc_train.simeval.loop import LoopConfig, ensemble_action, run_episode
 from frtc_train.simeval.metrics import aggregate, boundary_mask, episode_summary
 from frtc_train.simeval.modes import MODES, misalignment_modes, resolve_modes
@@ -18,7 +19,7 @@ H, K, STEPS = 12, 4, 22
 
 @pytest.fixture(scope="module")
 def env():
-    with SimEnv(SimConfig(image_size=(32, 32), render=False)) as e:
+    with MujocoEnvironment(SimConfig(image_size=(32, 32), render=False)) as e:
         yield e
 
 
@@ -120,9 +121,9 @@ def test_oracle_look_ahead_does_not_disturb_the_main_simulation(env, oracle):
 def test_oracle_future_equals_what_the_main_simulation_then_sees(env, oracle):
     env.reset(seed=3)
     committed = np.array([[-1.0, 2.2, 0.05, 0.2], [-0.95, 2.1, 0.04, 0.3]])
-    before = env.get_state()
+    before = env.snapshot()
     images, state = oracle.future(env, committed)
-    np.testing.assert_array_equal(env.get_state().physics, before.physics)
+    np.testing.assert_array_equal(env.snapshot().physics, before.physics)
     for action in committed:
         obs = env.step(action)
     np.testing.assert_array_equal(state, obs.state)
@@ -208,9 +209,21 @@ def test_kinematics_separate_boundary_jumps_from_smooth_motion():
     assert summary["profile"]["velocity"][2] == pytest.approx(np.linalg.norm([16.0] * 4))
 
 
-def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
-    """Two implementations of synchronous execution agree episode for episode."""
-    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes
+# evaluate-policy's synchronous rollout before it ran on the one loop (its own planner and
+# loop, commit 0d9395e): executed-action sums and last actions of episodes 0 and 1
+SYNC_GOLDEN = [
+    (5, 0.12104699362321189, 38.002823655784596,
+     [-1.1160476207733154, 2.267547607421875, 0.12598071992397308, -0.008231575600802898]),
+    (5, 0.1871218502461571, 38.33936279732734,
+     [-1.0655856132507324, 2.264289617538452, 0.09496155381202698, -0.03578273952007294]),
+]  # fmt: skip
+
+
+def test_evaluate_policy_and_validates_sync_mode_run_the_same_episodes():
+    """evaluate-policy and validate --modes sync agree episode for episode, and with the
+    synchronous rollout evaluate-policy had before both ran on the one loop."""
+    from frtc_train.simeval.environment import MujocoEnvironment
+    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes, evaluation_scene
     from frtc_train.simeval.validation import ValidationSettings, run_validation
 
     policy = tiny_policy(chunk_size=H)
@@ -230,17 +243,24 @@ def test_sync_mode_reproduces_evaluate_policys_synchronous_rollout():
             ref.chunks,
         )
         assert ours["final_distance"] == ref.final_distance
+    runtime = FutureRTCRuntime(policy, None, execute=K, delay=3, mode="stale")
+    with MujocoEnvironment(SimConfig(image_size=(32, 32), jpeg_quality=90, render=False)) as env:
+        for i, (chunks, distance, total, last) in enumerate(SYNC_GOLDEN):
+            first = env.reset(seed=evaluation_scene(7, i))
+            trace = run_episode(env, first, runtime, MODES["sync"],
+                                LoopConfig(delay=3, execute=K, max_steps=30),
+                                noise_seed=evaluation_scene(8, i))  # fmt: skip
+            assert (reference[i].chunks, reference[i].final_distance) == (chunks, distance)
+            actions = trace.action_array()
+            assert actions.sum() == pytest.approx(total, rel=1e-12)
+            assert actions[-1].tolist() == last
 
 
 def test_relative_scene_kinematics_are_of_the_joint_targets_and_holds_are_zero():
     """Under relative control the loop holds with zero actions and measures the targets."""
-    from frtc_data.sim import SimConfig, SimEnv
-    from frtc_train.runtime.futurertc import FutureRTCRuntime
-    from frtc_train.simeval.loop import LoopConfig, run_episode
-    from frtc_train.simeval.modes import MODES
-
     policy = tiny_policy(chunk_size=H)
-    with SimEnv(SimConfig(image_size=(32, 32), render=False, control="relative")) as env:
+    config = SimConfig(image_size=(32, 32), render=False, control="relative")
+    with MujocoEnvironment(config) as env:
         first = env.reset(seed=3)
         runtime = FutureRTCRuntime(policy, None, execute=4, delay=2, mode="stale")
         trace = run_episode(env, first, runtime, MODES["sync"], LoopConfig(delay=2, execute=4,

@@ -30,7 +30,7 @@ from frtc_train.policies.demo_policy.task import (
     compute_stats,
     shift_images,
 )
-from frtc_train.simeval.sync_eval import RolloutConfig, run_sync_episode, wilson_interval
+from frtc_train.simeval.sync_eval import wilson_interval
 from frtc_train.trainer.split import split_episodes
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo_policy.yaml"
@@ -244,31 +244,6 @@ def test_unknown_aux_target_is_a_user_error(tiny_dataset: Path) -> None:
 
 
 # -- rollouts -------------------------------------------------------------------------------
-
-
-def test_sync_rollout_holds_during_inference_and_replans_every_k_steps() -> None:
-    from frtc_data.sim import SimConfig, SimEnv
-
-    calls: list[int] = []
-    actions: list[np.ndarray] = []
-
-    with SimEnv(SimConfig(render=False)) as env:
-        first = env.reset(seed=3)
-        start = first.state.copy()
-
-        def planner(obs: object) -> np.ndarray:
-            calls.append(len(actions))
-            return np.tile(start + np.array([0.05, 0.0, 0.0, 0.0]), (6, 1))
-
-        config = RolloutConfig(execute=4, delay=2, max_seconds=1.0)
-        out = run_sync_episode(
-            env, planner, first, config, on_step=lambda s, a, o: actions.append(a.copy())
-        )
-    assert out.steps == 30 and out.chunks == 5 and not out.success
-    assert calls == [0, 6, 12, 18, 24]
-    assert np.array_equal(actions[0], start) and np.array_equal(actions[1], start)
-    assert np.allclose(actions[2], start + np.array([0.05, 0, 0, 0]))
-    assert np.array_equal(actions[6], actions[5])  # the hold repeats the last target
 
 
 def test_wilson_interval() -> None:

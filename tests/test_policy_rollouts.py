@@ -74,9 +74,10 @@ class _PlanLog:
         runtime.next_chunk = self
 
     def __call__(
-        self, images: dict[str, np.ndarray], state: np.ndarray, committed: np.ndarray, **kw: Any
-    ) -> Plan:
-        plan = self._next_chunk(images, state, committed, **kw)
+        self, images: dict[str, np.ndarray], state: np.ndarray, committed: np.ndarray,
+        pending: np.ndarray | None = None, **kw: Any,
+    ) -> Plan:  # fmt: skip
+        plan = self._next_chunk(images, state, committed, pending, **kw)
         frames = {key: frame.copy() for key, frame in images.items()}
         self.calls.append((frames, np.array(state), np.array(committed), plan.actions.copy()))
         return plan

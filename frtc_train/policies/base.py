@@ -80,3 +80,20 @@ def policy_names() -> list[str]:
 def build_policy(name: str, checkpoint: str | Path, **options: Any) -> FrozenPolicy:
     """Load the frozen policy ``name`` from a local checkpoint folder."""
     return POLICIES.get(name)(Path(checkpoint), **options)
+
+
+def policy_device(policy: FrozenPolicy) -> torch.device:
+    """Where ``policy`` computes (its ``device`` attribute; CPU when it has none)."""
+    device = getattr(policy, "device", None)
+    return device if isinstance(device, torch.device) else torch.device("cpu")
+
+
+def noise_dim(policy: FrozenPolicy) -> int:
+    """``A'``: the width of the flow noise, the policy's own action space (may differ from A)."""
+    probe = policy.to_policy_actions(torch.zeros(1, policy.chunk_size, policy.action_dim))
+    return int(probe.shape[-1])
+
+
+def euler_steps(policy: FrozenPolicy, steps: int | None = None) -> int:
+    """Integration steps of a sample: ``steps``, else the policy's ``num_steps``, else 10."""
+    return int(steps or getattr(policy, "num_steps", None) or 10)

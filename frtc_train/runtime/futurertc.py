@@ -37,7 +37,7 @@ import torch
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.rollforward import RollForward
-from frtc_train.policies.base import FrozenPolicy, Latents
+from frtc_train.policies.base import FrozenPolicy, Latents, euler_steps, noise_dim, policy_device
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
 RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc")
@@ -59,11 +59,6 @@ class Plan:
     latents: Latents
     state: np.ndarray
     shift: int
-
-
-def _device_of(policy: FrozenPolicy) -> torch.device:
-    device = getattr(policy, "device", None)
-    return device if isinstance(device, torch.device) else torch.device("cpu")
 
 
 class FutureRTCRuntime:
@@ -91,15 +86,14 @@ class FutureRTCRuntime:
             raise FrtcUserError(f"unknown runtime mode '{mode}'; choose one of {RUNTIME_MODES}")
         self.policy, self.adapter, self.mode = policy, adapter, mode
         self.execute, self.delay = int(execute), int(delay)
-        self.steps = int(steps or getattr(policy, "num_steps", None) or 10)
+        self.steps = euler_steps(policy, steps)
         self.rtc_beta = float(rtc_beta)
         self.rollforward = rollforward or (adapter.rollforward if adapter is not None else None)
-        self.device = _device_of(policy)
+        self.device = policy_device(policy)
         if adapter is not None:
             adapter.to(self.device).eval().requires_grad_(False)
         self._check()
-        probe = policy.to_policy_actions(torch.zeros(1, policy.chunk_size, policy.action_dim))
-        self.noise_dim = int(probe.shape[-1])
+        self.noise_dim = noise_dim(policy)
         self.generator = torch.Generator().manual_seed(int(seed))
         self.z_init: Latents | None = None
 

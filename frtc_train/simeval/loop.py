@@ -1,4 +1,9 @@
-"""One closed-loop episode with a simulated inference delay of ``d`` control steps.
+"""The simulation loop: one closed-loop episode with a simulated inference delay of ``d`` steps.
+
+Every simulated run of a policy goes through :func:`run_episode`: ``frtc-train validate`` (every
+mode), ``frtc-train evaluate-policy`` (the ``sync`` mode) and ``frtc-train record-rollouts``
+(the ``stale`` mode with a delay drawn per chunk); it is parameterised by the execution mode,
+the delay schedule and the environment (any :class:`~frtc_train.simeval.environment.Environment`).
 
 Timing (``K`` actions executed per chunk, ``H`` the policy's chunk size, ``d <= K``):
 
@@ -20,18 +25,22 @@ is computed at step ``g`` from what is known at ``g`` and switched in at ``h``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
-from frtc_data.sim import Observation, SimEnv
+from frtc_data.sim import Observation
+from frtc_train.recipe.validate_section import EPISODE_SECONDS
 from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
+from frtc_train.simeval.cameras import policy_images
+from frtc_train.simeval.environment import Environment, episode_steps
 from frtc_train.simeval.modes import ExecMode
 from frtc_train.simeval.oracle import Oracle
-from frtc_train.simeval.sync_eval import sim_camera
 
-StepHook = Callable[[SimEnv], None]  # sees the env after reset and after every executed step
+StepHook = Callable[[Environment, Observation], None]  # (env, obs) after reset and every step
+NextHook = Callable[[np.ndarray], None]  # the action the step after the running one executes
+DelaySchedule = Callable[[], int]  # the delay d of the next chunk, asked before it is captured
 
 
 @dataclass
@@ -82,23 +91,32 @@ class LoopConfig:
 
     delay: int  # d: control steps one inference takes
     execute: int = 8  # K: actions executed per chunk
-    max_steps: int = 450  # episode time-out in control steps
+    max_steps: int = episode_steps(EPISODE_SECONDS, 30)  # episode time-out in control steps
     measure_errors: bool = True  # oracle look-ahead for the latent/state error of predicting modes
     te_decay: float = 0.01  # m of the temporal-ensembling weights exp(-m * i)
+    tail_steps: int = 0  # steps run on after success (record-rollouts, as the teleop recorder)
+    plan_first: bool = False  # asynchronous modes: the first chunk from the first frame, run at
+    # once (record-rollouts); False: the robot holds its joints while it is computed
+    float32_actions: bool = False  # execute float32-rounded chunks (what a recording stores)
 
 
 class _Episode:
     """Steps the environment and records actions, states and segment starts."""
 
     def __init__(
-        self, env: SimEnv, first: Observation, trace: EpisodeTrace, max_steps: int,
-        on_step: StepHook | None = None,
+        self, env: Environment, first: Observation, trace: EpisodeTrace, config: LoopConfig,
+        on_step: StepHook | None = None, on_next: NextHook | None = None,
     ) -> None:  # fmt: skip
-        self.env, self.trace, self.max_steps = env, trace, max_steps
-        self.obs, self.on_step = first, on_step
+        self.env, self.trace, self.config = env, trace, config
+        self.obs, self.on_step, self.on_next = first, on_step, on_next
         trace.states.append(first.state.copy())
-        if on_step is not None:
-            on_step(env)
+
+    def begin(self, first_action: np.ndarray | None = None) -> None:
+        """Before the first step: announce its action (when known), show the first frame."""
+        if first_action is not None and self.on_next is not None:
+            self.on_next(first_action)
+        if self.on_step is not None:
+            self.on_step(self.env, self.obs)
 
     @property
     def step(self) -> int:
@@ -106,9 +124,17 @@ class _Episode:
 
     @property
     def done(self) -> bool:
-        return self.trace.success or self.step >= self.max_steps
+        if self.step >= self.config.max_steps:
+            return True
+        success = self.trace.success_step
+        return success is not None and self.step >= success + self.config.tail_steps
 
-    def act(self, action: np.ndarray, new_segment: bool = False) -> None:
+    def act(
+        self, action: np.ndarray, new_segment: bool = False, following: np.ndarray | None = None
+    ) -> None:
+        """Execute ``action``; ``following`` is the action of the step after it (when known)."""
+        if following is not None and self.on_next is not None:
+            self.on_next(following)
         if new_segment:
             self.trace.boundaries.append(self.step)
         self.trace.targets.append(self.env.target_of(action))
@@ -118,7 +144,7 @@ class _Episode:
         if self.obs.success and not self.trace.success:
             self.trace.success, self.trace.success_step = True, self.step
         if self.on_step is not None:
-            self.on_step(self.env)
+            self.on_step(self.env, self.obs)
 
 
 class _Inference:
@@ -151,17 +177,14 @@ class _Inference:
         images = true_images if mode.observation == "true" else stale_images
         state = true_state if mode.state == "true" else stale_state
         plan = self.runtime.next_chunk(images, state, committed, pending)
+        if self.config.float32_actions:
+            plan = replace(plan, actions=plan.actions.astype(np.float32).astype(np.float64))
         record = ChunkRecord(ep.step, ep.step + len(committed), plan.state.copy())
         if self.measure:
             record.latent_error = latent_mse(plan.latents, self.runtime.encode(true_images))
             record.state_error = float(np.linalg.norm(plan.state - true_state))
         ep.trace.chunks.append(record)
         return plan
-
-
-def policy_images(keys: list[str], frames: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``{key: frame}`` for policy camera keys such as ``observation.images.scene``."""
-    return {k: frames[sim_camera(k)] for k in keys if sim_camera(k) in frames}
 
 
 def latent_mse(predicted: dict[str, torch.Tensor], true: dict[str, torch.Tensor]) -> float:
@@ -171,7 +194,7 @@ def latent_mse(predicted: dict[str, torch.Tensor], true: dict[str, torch.Tensor]
 
 
 def run_episode(
-    env: SimEnv,
+    env: Environment,
     first: Observation,
     runtime: FutureRTCRuntime,
     mode: ExecMode,
@@ -180,30 +203,38 @@ def run_episode(
     index: int = 0,
     noise_seed: int = 0,
     oracle: Oracle | None = None,
+    delays: DelaySchedule | None = None,
     on_step: StepHook | None = None,
+    on_next: NextHook | None = None,
 ) -> EpisodeTrace:
     """Run one episode of ``mode`` from ``first`` (what ``env.reset`` just returned).
 
-    ``on_step(env)`` runs once before the first step and after every executed step (``T + 1``
-    calls), e.g. to render frames for a video; it must leave the simulation as it is.
+    ``delays()`` gives the delay of each chunk before it is captured (default: always
+    ``config.delay``; asynchronous modes only). ``on_step(env, obs)`` runs once before the
+    first step and after every executed step (``T + 1`` calls), e.g. to render frames for a
+    video or write a recording; it must leave the simulation as it is. ``on_next(action)``
+    announces, before each step, the action of the step after it (record-rollouts' leader
+    stream; asynchronous modes without ensembling), and before the first step its action.
     """
     trace = EpisodeTrace(index=index, mode=mode.name, delay=config.delay)
-    episode = _Episode(env, first, trace, config.max_steps, on_step)
+    episode = _Episode(env, first, trace, config, on_step, on_next)
+    if mode.stall or not config.plan_first:
+        episode.begin()
     runtime.reset(policy_images(runtime.policy.cameras, env.render()), seed=noise_seed)
     infer = _Inference(episode, runtime, mode, config, oracle)
     if mode.stall:
         _run_sync(episode, infer, config)
     else:
-        _run_async(episode, infer, config, mode.ensemble)
-    trace.final_distance = float(np.linalg.norm(env.object_xy() - env.goal_xy()))
+        _run_async(episode, infer, config, mode.ensemble, delays or (lambda: config.delay))
+    trace.final_distance = env.goal_distance()
     return trace
 
 
 def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> None:
     """Observe, hold ``d`` steps (stall), execute ``A[0:K]``; repeat."""
     d, k = config.delay, config.execute
-    sim = episode.env.config
-    hold = sim.hold_action(episode.obs.state)
+    env = episode.env
+    hold = env.hold_action(episode.obs.state)
     empty = np.zeros((0, hold.shape[0]))
     while not episode.done:
         plan = infer(empty)
@@ -216,31 +247,44 @@ def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> None:
             if episode.done:
                 return
             episode.act(action, new_segment=j == 0)
-            hold = sim.hold_action(episode.obs.state, last=action)
+            hold = env.hold_action(episode.obs.state, last=action)
 
 
-def _run_async(episode: _Episode, infer: _Inference, config: LoopConfig, ensemble: bool) -> None:
+def _run_async(
+    episode: _Episode, infer: _Inference, config: LoopConfig, ensemble: bool,
+    delays: DelaySchedule,
+) -> None:  # fmt: skip
     """Capture ``d`` actions before the window ends, switch chunks at the window's end."""
-    d, k = config.delay, config.execute
-    hold = episode.env.config.hold_action(episode.obs.state)
-    current = np.repeat(hold[None], k, axis=0)  # the first chunk's committed actions: holds
-    pos, upcoming = k - d, None
+    k = config.execute
+    hold = episode.env.hold_action(episode.obs.state)
+    upcoming: Plan | None = None
+    if config.plan_first:  # the first chunk from the first frame, executed from step 0
+        current, pos = infer(np.zeros((0, hold.shape[0]))).actions, 0
+        d = delays()
+        episode.begin(current[0])
+    else:  # the first chunk's committed actions are holds
+        d = delays()
+        current, pos = np.repeat(hold[None], k, axis=0), k - d
     received: list[tuple[int, np.ndarray]] = []  # (handoff step, execution-aligned chunk)
     while not episode.done:
         new_segment = False
         if pos == k:
-            if d == 0:
+            if upcoming is None:  # d = 0: the chunk is computed at its handoff
                 upcoming = infer(current[k:k], None)
-            assert upcoming is not None
-            current, pos, new_segment = upcoming.actions, 0, True
+            current, pos, new_segment, upcoming = upcoming.actions, 0, True, None
             if ensemble:
                 received.append((episode.step, current))
-        if pos == k - d and d > 0:
+        if upcoming is None and d > 0 and pos == k - d:
             upcoming = infer(current[k - d : k], current[k:])
-        action = current[pos]
+            d = delays()
+        action, following = current[pos], None
         if ensemble and received:
             action = ensemble_action(received, episode.step, config.te_decay)
-        episode.act(action, new_segment)
+        elif pos + 1 < k:
+            following = current[pos + 1]
+        elif upcoming is not None:
+            following = upcoming.actions[0]
+        episode.act(action, new_segment, following)
         pos += 1
 
 

@@ -2,34 +2,31 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
-from frtc_data.sim import SimEnv
+from frtc_train.simeval.environment import Environment
 
 
 class Oracle:
-    """Sees the execution-time observation of a :class:`SimEnv` without disturbing it.
+    """Sees the execution-time observation of an :class:`Environment` without disturbing it.
 
-    One twin environment is kept and reset to the main one's exact state for every look-ahead
-    (``get_state``/``set_state``), so a look-ahead costs ``d`` control steps and one render.
+    One twin (:meth:`Environment.fork`) is kept and restored to the main one's exact state for
+    every look-ahead (``snapshot``/``restore``), so a look-ahead costs ``d`` steps and one render.
     """
 
-    def __init__(self, env: SimEnv) -> None:
-        self.twin = SimEnv(replace(env.config, render=False))
+    def __init__(self, env: Environment) -> None:
+        self.twin = env.fork()
 
     def future(
-        self, env: SimEnv, committed: np.ndarray
+        self, env: Environment, committed: np.ndarray
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Images (camera -> uint8 ``[H, W, 3]``) and state ``[S]`` after ``committed [d, A]``."""
-        snapshot = env.get_state()
-        self.twin.set_state(snapshot)
-        joints = snapshot.joint_sample.copy()
+        self.twin.restore(env.snapshot())
+        joints = self.twin.observe().state
         for action in np.asarray(committed, np.float64):
             joints = self.twin.step(action).state
         return self.twin.render(), joints
 
     def close(self) -> None:
-        """Release the twin's GL context."""
+        """Release the twin's renderer."""
         self.twin.close()

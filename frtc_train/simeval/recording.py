@@ -5,7 +5,8 @@ topic layout of ``frtc-data record-sim`` (cameras, follower and leader joint str
 initial state), but the leader stream carries the actions the robot executed while the policy
 ran asynchronously: chunks of ``K`` actions, each computed from the observation of ``d`` steps
 before its first action, with ``d`` drawn per chunk from ``[d_min, d_max]`` (the ``stale`` mode
-of ``frtc-train validate``). Converted and cached next to the teleop episodes, they give the
+of ``frtc-train validate``, run by the one simulation loop). Converted and cached next to the
+teleop episodes, they give the
 adapter training tuples whose committed actions are the policy's own chunks, the inputs it sees
 when deployed (DAgger-style data; ``docs/validation.md``, "Closed-loop rollouts").
 """
@@ -19,9 +20,12 @@ from typing import Any
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim.env import DATASET_KEYS, Observation, SimEnv, jpeg_round_trip
+from frtc_data.sim.env import Observation, SimEnv
 from frtc_data.sim.rollout import EpisodeSeeds, RolloutResult, SampleHook, TickHook
 from frtc_train.recipe.validate_section import EPISODE_SECONDS
+from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
+from frtc_train.simeval.loop import LoopConfig, run_episode
+from frtc_train.simeval.modes import MODES
 
 MAX_SECONDS = EPISODE_SECONDS  # the teleop recorder's and the validation's episode time-out
 TAIL_SECONDS = 0.3  # recorded after success, as the teleop recorder does
@@ -80,45 +84,30 @@ class PolicyDriver:
         """Run one asynchronous episode; every executed action goes to the leader stream."""
         runtime = self.runtime()
         rng = np.random.default_rng([self.seed, seeds.teleop])
-        runtime.reset(_policy_images(first), seed=int(rng.integers(2**31)))
-        k, action_dim = self.execute, runtime.policy.action_dim
-        plan = list(_chunk(runtime, first, np.zeros((0, action_dim)), k))
-        delay = int(rng.integers(self.delays[0], self.delays[1] + 1))
-        following = [plan[0]]  # the action of the next control step (what the leader shows)
+        noise_seed = int(rng.integers(2**31))
+        following: list[np.ndarray] = []  # the action of the next control step
 
         def sample(t_ns: int) -> None:  # the leader: absolute targets of the next action
             on_sample(t_ns, env.target_of(following[0]))
 
-        sample(0)
-        on_tick(first)
-        fps = env.config.fps
-        max_steps, tail = round(MAX_SECONDS * fps), round(TAIL_SECONDS * fps)
-        end, success_step, step, obs = max_steps, None, 0, first
-        while step < end:
-            if len(plan) == delay:  # the observation of g = h - d: the next chunk starts at h
-                plan += list(_chunk(runtime, obs, np.asarray(plan), k))
-                delay = int(rng.integers(self.delays[0], self.delays[1] + 1))
-            action = plan.pop(0)
-            following[0] = plan[0]
-            obs = env.step(action, on_joint_sample=sample)
-            step += 1
-            on_tick(obs)
-            if obs.success and success_step is None:
-                success_step = step
-                end = min(max_steps, step + tail)
-        return RolloutResult(step, success_step is not None, success_step)
+        def announce(action: np.ndarray) -> None:
+            if not following:  # before the first step: the leader's first sample
+                following.append(action)
+                sample(0)
+            following[0] = action
 
-
-def _policy_images(obs: Observation) -> dict[str, np.ndarray]:
-    """Camera frames under the dataset keys, through the recordings' JPEG round trip."""
-    prefix = DATASET_KEYS["image"]
-    return {prefix + c: jpeg_round_trip(image, JPEG_QUALITY) for c, image in obs.images.items()}
-
-
-def _chunk(runtime: Any, obs: Observation, committed: np.ndarray, k: int) -> np.ndarray:
-    """The first ``k`` actions ``[k, A]`` of the chunk planned from ``obs``."""
-    plan = runtime.next_chunk(_policy_images(obs), obs.state, committed)
-    return np.asarray(plan.actions[:k], dtype=np.float32).astype(np.float64)
+        scene = MujocoEnvironment.around(env, on_joint_sample=sample, jpeg_quality=JPEG_QUALITY)
+        config = LoopConfig(
+            delay=self.delays[1], execute=self.execute,
+            max_steps=episode_steps(MAX_SECONDS, scene.fps), measure_errors=False,
+            tail_steps=round(TAIL_SECONDS * scene.fps), plan_first=True, float32_actions=True,
+        )  # fmt: skip
+        trace = run_episode(
+            scene, first, runtime, MODES["stale"], config, noise_seed=noise_seed,
+            delays=lambda: int(rng.integers(self.delays[0], self.delays[1] + 1)),
+            on_step=lambda _env, obs: on_tick(obs), on_next=announce,
+        )  # fmt: skip
+        return RolloutResult(trace.steps, trace.success, trace.success_step)
 
 
 def record_rollouts(

@@ -1,42 +1,28 @@
-"""Closed-loop rollouts of a frozen policy in the simulated scene (synchronous execution).
+"""``frtc-train evaluate-policy``: a frozen policy's synchronous success rate in the scene.
 
 Synchronous execution with inference delay ``d``: at a chunk boundary the policy observes
 the scene and computes a chunk of ``H`` actions; during the ``d`` control steps the
 computation takes, the robot holds its last target while the world goes on; then the first
 ``K`` actions of the chunk are executed, and the loop repeats. ``d = 0`` is zero-latency
 inference. An episode ends at success (the scene's own criterion) or after ``max_seconds``.
-
-The pieces are separate so that asynchronous evaluation can reuse them: a
-:class:`ChunkPlanner` (observation -> raw chunk), :class:`PolicyPlanner` (a frozen policy
-behind it, with seeded noise) and :func:`run_sync_episode` with per-step and per-chunk hooks.
+This is the ``sync`` mode of the one simulation loop (:func:`frtc_train.simeval.loop.run_episode`),
+the same episodes ``frtc-train validate --modes sync`` runs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol
-
-import numpy as np
-import torch
+from dataclasses import dataclass, replace
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import EpisodeSeeds, Observation, SimConfig, SimEnv
+from frtc_data.sim import EpisodeSeeds, SimConfig
 from frtc_data.sim.scenes import DEFAULT_SCENE, SceneVariant, scene_for_robot_type, scene_variant
 from frtc_train.policies.base import FrozenPolicy
 from frtc_train.recipe.validate_section import EPISODE_SECONDS
-
-CAMERA_PREFIX = "observation.images."
-
-StepHook = Callable[[int, np.ndarray, Observation], None]  # (step, action [A], obs after it)
-ChunkHook = Callable[[int, np.ndarray, Observation], None]  # (step, chunk [H, A], obs used)
-
-
-class ChunkPlanner(Protocol):
-    """Maps an observation to a raw action chunk ``[H, A]`` (dataset units)."""
-
-    def __call__(self, obs: Observation) -> np.ndarray: ...
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
+from frtc_train.simeval.loop import LoopConfig, run_episode
+from frtc_train.simeval.modes import MODES
 
 
 @dataclass(frozen=True)
@@ -69,91 +55,6 @@ class EpisodeOutcome:
     def to_dict(self) -> dict[str, object]:
         """JSON-ready form."""
         return dict(self.__dict__)
-
-
-def sim_camera(key: str) -> str:
-    """Scene camera of a dataset camera key (``observation.images.scene`` -> ``scene``)."""
-    return key.removeprefix(CAMERA_PREFIX)
-
-
-class PolicyPlanner:
-    """A frozen policy as a :class:`ChunkPlanner` with seeded flow noise."""
-
-    def __init__(self, policy: FrozenPolicy, *, steps: int | None = None, seed: int = 0) -> None:
-        self.policy = policy
-        self.steps = steps
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self.noise_dim = int(
-            policy.to_policy_actions(torch.zeros(1, 1, policy.action_dim)).shape[-1]
-        )
-
-    @torch.no_grad()
-    def __call__(self, obs: Observation) -> np.ndarray:
-        """Encode the cameras, sample a chunk from fresh noise: raw ``[H, A]`` float64."""
-        device = _device_of(self.policy)
-        images = {}
-        for key in self.policy.cameras:
-            frame = obs.images.get(sim_camera(key))
-            if frame is None:
-                raise FrtcUserError(
-                    f"the policy needs camera '{key}', which the scene does not render "
-                    f"(it renders {', '.join(obs.images) or 'nothing'})"
-                )
-            images[key] = torch.from_numpy(np.ascontiguousarray(frame))[None].to(device)
-        latents = self.policy.encode(images)
-        state = torch.from_numpy(obs.state.astype(np.float32))[None].to(device)
-        noise = torch.randn(
-            (1, self.policy.chunk_size, self.noise_dim), generator=self.generator
-        ).to(device)
-        chunk = self.policy.sample(latents, state, noise, self.steps or _default_steps(self.policy))
-        return chunk[0].double().cpu().numpy()
-
-
-def _device_of(policy: FrozenPolicy) -> torch.device:
-    device = getattr(policy, "device", None)
-    return device if isinstance(device, torch.device) else torch.device("cpu")
-
-
-def _default_steps(policy: FrozenPolicy) -> int:
-    return int(getattr(policy, "num_steps", 10))
-
-
-def run_sync_episode(
-    env: SimEnv,
-    planner: ChunkPlanner,
-    first: Observation,
-    config: RolloutConfig,
-    *,
-    index: int = 0,
-    on_step: StepHook | None = None,
-    on_chunk: ChunkHook | None = None,
-) -> EpisodeOutcome:
-    """Run one synchronous episode from ``first`` (what ``env.reset`` returned)."""
-    max_steps = math.ceil(config.max_seconds * env.config.fps)
-    obs, hold = first, env.config.hold_action(first.state)
-    step = chunks = 0
-    while step < max_steps and not obs.success:
-        chunk = np.asarray(planner(obs), dtype=np.float64)
-        if chunk.ndim != 2 or chunk.shape[0] < config.execute:
-            raise FrtcUserError(
-                f"the policy returned a chunk of shape {chunk.shape}; executing "
-                f"{config.execute} actions needs at least that many (lower --execute)"
-            )
-        if on_chunk is not None:
-            on_chunk(step, chunk, obs)
-        chunks += 1
-        plan = [hold] * config.delay + list(chunk[: config.execute])
-        for action in plan:
-            obs = env.step(action)
-            step += 1
-            hold = env.config.hold_action(obs.state, last=action)
-            if on_step is not None:
-                on_step(step, action, obs)
-            if obs.success or step >= max_steps:
-                break
-    distance = float(np.linalg.norm(env.object_xy() - env.goal_xy()))
-    success_step = step if obs.success else None
-    return EpisodeOutcome(index, bool(obs.success), step, success_step, chunks, distance)
 
 
 def resolve_scene(policy: object, name: str | None = None) -> SceneVariant:
@@ -189,13 +90,29 @@ def evaluate_episodes(
     sim: SimConfig,
     steps: int | None = None,
 ) -> list[EpisodeOutcome]:
-    """Synchronous episodes ``indices`` of an evaluation seeded ``seed`` (one process)."""
+    """Synchronous episodes ``indices`` of an evaluation seeded ``seed`` (one process).
+
+    Episode ``i`` starts from the scene ``evaluation_scene(seed, i)``; its flow noise is seeded
+    with ``evaluation_scene(seed + 1, i)`` (as ``frtc-train validate`` seeds every mode).
+    """
+    runtime = FutureRTCRuntime(
+        policy, None, execute=config.execute, delay=config.delay, mode=MODES["sync"].runtime,
+        steps=steps,
+    )  # fmt: skip
     outcomes = []
-    with SimEnv(sim) as env:
+    with MujocoEnvironment(replace(sim, render=False)) as env:
+        loop = LoopConfig(
+            delay=config.delay, execute=config.execute,
+            max_steps=episode_steps(config.max_seconds, env.fps),
+        )  # fmt: skip
         for index in indices:
             first = env.reset(seed=evaluation_scene(seed, index))
-            planner = PolicyPlanner(policy, steps=steps, seed=evaluation_scene(seed + 1, index))
-            outcomes.append(run_sync_episode(env, planner, first, config, index=index))
+            trace = run_episode(
+                env, first, runtime, MODES["sync"], loop, index=index,
+                noise_seed=evaluation_scene(seed + 1, index),
+            )  # fmt: skip
+            outcome = (trace.success, trace.steps, trace.success_step, len(trace.chunks))
+            outcomes.append(EpisodeOutcome(index, *outcome, trace.final_distance))
     return outcomes
 
 

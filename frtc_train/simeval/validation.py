@@ -12,7 +12,6 @@ process runs them; rendering leaves the simulation as it is, so their rows do no
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 from collections import defaultdict
 from collections.abc import Callable
@@ -24,16 +23,18 @@ from typing import Any
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
+from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.recipe.validate_section import ValidateConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.simeval.cameras import sim_camera
+from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
 from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.metrics import aggregate, episode_summary
 from frtc_train.simeval.modes import ExecMode, resolve_modes
 from frtc_train.simeval.oracle import Oracle
-from frtc_train.simeval.sync_eval import evaluation_scene, sim_camera
+from frtc_train.simeval.sync_eval import evaluation_scene
 from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 
 Progress = Callable[[int, int], None]  # (done, total)
@@ -110,7 +111,7 @@ class Validator:
             jpeg_quality=settings.jpeg_quality, render=False,
             control=scene_variant(settings.scene).control,
         )  # fmt: skip
-        self.env = SimEnv(sim)
+        self.env = MujocoEnvironment(sim)
         self.oracle: Oracle | None = None
         labels = tuple(settings.compare)
         self.modes = {m.name: m for m in resolve_modes(settings.modes, labels)}
@@ -134,7 +135,7 @@ class Validator:
         """One episode's summary row; ``frames`` collects its scene camera at every step."""
         s, mode = self.settings, self.modes[mode_name]
         first = self.env.reset(seed=evaluation_scene(s.seed, index))
-        max_steps = math.ceil(s.max_seconds * self.env.config.fps)
+        max_steps = episode_steps(s.max_seconds, self.env.fps)
         loop = LoopConfig(
             delay=delay, execute=s.execute, max_steps=max_steps,
             measure_errors=s.measure_errors, te_decay=s.te_decay,
@@ -146,7 +147,7 @@ class Validator:
             noise_seed=evaluation_scene(s.seed + 1, index), oracle=self.oracle,
             on_step=None if frames is None else recorder(frames),
         )  # fmt: skip
-        return episode_summary(trace, self.env.config.fps, s.window)
+        return episode_summary(trace, self.env.fps, s.window)
 
     def check(self) -> None:
         """Fail before any episode: the policy must fit the scene, every runtime must build."""

@@ -29,7 +29,7 @@ import numpy as np
 from frtc_data.video import quiet_ffmpeg
 
 if TYPE_CHECKING:
-    from frtc_data.sim import SimEnv
+    from frtc_train.simeval.environment import Environment
 
 VIDEO_CAMERA = "scene"  # the sim camera the videos show
 VIDEO_DIR = "videos"  # under the validation output folder
@@ -73,11 +73,11 @@ class Clip:
         return f"success {self.success_step / self.fps:.1f} s"
 
 
-def recorder(frames: list[np.ndarray]) -> Callable[[SimEnv], None]:
+def recorder(frames: list[np.ndarray]) -> Callable[[Environment, Any], None]:
     """A step hook for :func:`~frtc_train.simeval.loop.run_episode` that appends the env's
     scene camera, rendered on demand, to ``frames``."""
 
-    def record(env: SimEnv) -> None:
+    def record(env: Environment, _obs: Any) -> None:
         frames.append(env.render()[VIDEO_CAMERA])
 
     return record
