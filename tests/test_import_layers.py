@@ -8,6 +8,7 @@ strings (``TASK_MODULES``, the backend registries) are not imports.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,7 +25,8 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path) -> set[str]:
+@functools.cache
+def _imports(path: Path) -> frozenset[str]:
     """Absolute names of every module ``path`` imports (relative imports resolved)."""
     tree = ast.parse(path.read_text(), str(path))
     package = _module_name(path).split(".")
@@ -39,7 +41,7 @@ def _imports(path: Path) -> set[str]:
             module = ".".join([*base, *([node.module] if node.module else [])])
             found.add(module)
             found.update(f"{module}.{alias.name}" for alias in node.names)
-    return found
+    return frozenset(found)
 
 
 def _unit(module: str) -> str | None:
@@ -59,6 +61,7 @@ def _units() -> set[str]:
     }
 
 
+@functools.cache
 def subpackage_graph() -> dict[str, set[str]]:
     """frtc_train subpackage -> the frtc_train subpackages its modules import."""
     units = _units()
@@ -102,7 +105,7 @@ def test_find_cycle_finds_cycles_and_passes_layers():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
 
 
-def test_imports_resolve_relative_and_lazy_imports(tmp_path: Path):
+def test_imports_resolve_relative_and_lazy_imports():
     graph = subpackage_graph()
     assert "frtc_train.trainer" in graph["frtc_train.cli"]  # cli/train.py imports it lazily
     assert "frtc_train.adapter" in graph["frtc_train.simeval"]
