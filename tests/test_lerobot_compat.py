@@ -87,6 +87,7 @@ def test_depth_settings_turn_off_b_frames_and_keep_the_user_s_choice():
     }
 
 
+@pytest.mark.integration  # imports LeRobot's pi0.5 (transformers): seconds
 def test_the_tiny_pi05_hook_substitutes_lerobot_only_inside_its_block():
     from lerobot.policies.pi05 import modeling_pi05 as mod
 
