@@ -7,15 +7,12 @@ import that dodges a cycle at run time still counts as an arrow.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "frtc_data"
 
-KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
-    # the encoder identity lives in frtc_data.cache today; the `vla` branch (issue 11 item 4)
-    # moves it into frtc_data.encoders. Drop this entry when that lands.
-    frozenset({"cache", "encoders"}),
-}
+KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = set()  # none: keep it that way
 
 
 def _modules() -> dict[str, Path]:
@@ -54,6 +51,7 @@ def _imports(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
     return found
 
 
+@functools.cache
 def _graph() -> dict[str, set[str]]:
     modules = _modules()
     return {name: _imports(name, path, modules) for name, path in modules.items()}
