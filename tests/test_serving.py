@@ -188,6 +188,16 @@ def test_instructions_that_do_not_fit_the_policy_are_refused(served, features, m
         connection.close()
 
 
+def test_a_taken_port_is_one_clear_error(served) -> None:
+    from frtc_data.errors import FrtcUserError
+    from frtc_train.serving.setup import ServeSettings, build_server
+
+    port = int(served[1].rsplit(":", 1)[1])
+    settings = ServeSettings("demo", "unused", None, delay=D, port=port)
+    with pytest.raises(FrtcUserError, match=f"cannot listen on 127.0.0.1:{port}"):
+        build_server(settings, make_runtime())
+
+
 def test_holds_keep_the_last_absolute_target_and_are_zero_for_deltas() -> None:
     state = np.array([0.5, 1.0, 2.0, 3.0])
     absolute = build_rollforward("absolute", 4, 4)

@@ -189,7 +189,8 @@ def start_server(
     servicer: FutureRTCPolicyServer, *, host: str, port: int, workers: int = 4
 ) -> tuple[grpc.Server, int]:
     """Serve ``servicer`` on ``host:port`` (0: a free port); ``(server, bound port)``."""
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers))
+    pool = futures.ThreadPoolExecutor(max_workers=workers)
+    server = grpc.server(pool, options=[("grpc.so_reuseport", 0)])  # a taken port fails
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(servicer, server)
     try:
         bound = server.add_insecure_port(f"{host}:{port}")
