@@ -1,7 +1,8 @@
-"""Serving a frozen policy + FutureRTC adapter over LeRobot's async-inference gRPC protocol."""
+"""Serving a frozen policy + FutureRTC adapter over LeRobot's async-inference gRPC protocol.
 
-from frtc_train.serving.actions import ActionLog, hold_action
-from frtc_train.serving.observations import ObservationError
-from frtc_train.serving.server import FutureRTCPolicyServer, start_server
-
-__all__ = ["ActionLog", "FutureRTCPolicyServer", "ObservationError", "hold_action", "start_server"]
+Modules: :mod:`~frtc_train.serving.server` (the ``PolicyServer`` subclass and
+``start_server``), :mod:`~frtc_train.serving.setup` (folders -> runtime -> listening server),
+:mod:`~frtc_train.serving.observations` (checking what clients send) and
+:mod:`~frtc_train.serving.actions` (the committed actions). Nothing is imported here: LeRobot's
+server module writes ``./logs`` when it is imported.
+"""
