@@ -298,6 +298,8 @@ def test_validate_defaults_are_the_recipe_sections():
         assert getattr(args, name) == getattr(section, name), name
     for name in ("episodes", "execute", "seed", "max_seconds", "videos"):
         assert getattr(settings, name) == getattr(section, name), name
+    for name in ("jpeg_quality", "te_decay", "rtc_beta"):  # options the section does not set
+        assert getattr(args, name) == getattr(settings, name), name
 
 
 def test_plots_accept_rates_of_0_and_100_percent(tmp_path):

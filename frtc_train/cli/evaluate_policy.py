@@ -11,7 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from frtc_train.recipe.validate_section import EPISODE_SECONDS, EVALUATION_SEED
+from frtc_train.recipe.validate_section import EPISODE_SECONDS, EVALUATION_SEED, JPEG_QUALITY
 
 HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
 EXAMPLE = "frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2"
@@ -43,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="camera size (default: the policy's training frames)",
     )  # fmt: skip
     parser.add_argument(
-        "--jpeg-quality", type=int, default=90,
-        help="observe through a JPEG round trip like the recordings (90; 0: raw frames)",
+        "--jpeg-quality", type=int, default=JPEG_QUALITY,
+        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw)",
     )  # fmt: skip
     parser.add_argument(
         "--scene", default=None,

@@ -24,7 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     The options a recipe's ``validate:`` section also sets take :class:`ValidateConfig`'s
     defaults.
     """
-    from frtc_train.recipe.validate_section import ValidateConfig
+    from frtc_train.recipe.validate_section import (
+        JPEG_QUALITY,
+        RTC_BETA,
+        TE_DECAY,
+        ValidateConfig,
+    )
     from frtc_train.simeval.modes import MODES
     from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES
 
@@ -112,11 +117,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--jpeg-quality",
         type=int,
-        default=90,
-        help="observe through a JPEG round trip like the recordings (90; 0: raw)",
+        default=JPEG_QUALITY,
+        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw)",
     )
-    parser.add_argument("--te-decay", type=float, default=0.01, help="TE weight decay m (0.01)")
-    parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
+    parser.add_argument(
+        "--te-decay", type=float, default=TE_DECAY, help=f"TE weight decay m ({TE_DECAY:g})"
+    )
+    parser.add_argument(
+        "--rtc-beta", type=float, default=RTC_BETA, help=f"RTC guidance clip ({RTC_BETA:g})"
+    )
     parser.add_argument(
         "--no-errors",
         action="store_true",

@@ -7,7 +7,8 @@ finished, writing into ``output`` (default: ``validation/`` in the run folder).
 :class:`ValidateConfig`'s defaults are the validation's defaults, the one place they are set:
 ``frtc-train validate``'s options and :class:`frtc_train.simeval.validation.ValidationSettings`
 read them from here, and every simulated evaluation uses :data:`EVALUATION_SEED` and
-:data:`EPISODE_SECONDS`.
+:data:`EPISODE_SECONDS`, and the modes' parameters are :data:`JPEG_QUALITY`, :data:`TE_DECAY`
+and :data:`RTC_BETA`.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ from frtc_train.recipe.typed import RecipeError
 ANALYSES = ("misalignment",)
 EVALUATION_SEED = 12345  # scene seed of every simulated evaluation (record-sim trains on seed 0)
 EPISODE_SECONDS = 15.0  # episode time-out in simulated seconds (the teleop recorder's too)
+JPEG_QUALITY = 90  # the policy observes through a JPEG round trip, as the recordings store frames
+TE_DECAY = 0.01  # temporal-ensembling weight decay m (ACT's default)
+RTC_BETA = 5.0  # real-time chunking guidance-weight clip (Black et al.'s default)
 
 
 @dataclass

@@ -38,6 +38,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.rollforward import RollForward
 from frtc_train.policies.base import FrozenPolicy, Latents, euler_steps, noise_dim, policy_device
+from frtc_train.recipe.validate_section import RTC_BETA
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
 RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc")
@@ -79,7 +80,7 @@ class FutureRTCRuntime:
         mode: str = "futurertc",
         steps: int | None = None,
         seed: int = 0,
-        rtc_beta: float = 5.0,
+        rtc_beta: float = RTC_BETA,
         rollforward: RollForward | None = None,
     ) -> None:
         if mode not in RUNTIME_MODES:

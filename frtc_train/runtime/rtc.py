@@ -21,6 +21,7 @@ import math
 import torch
 
 from frtc_train.policies.base import FrozenPolicy, Latents
+from frtc_train.recipe.validate_section import RTC_BETA
 
 
 def prefix_weights(horizon: int, committed: int, overlap: int) -> torch.Tensor:
@@ -53,7 +54,7 @@ def rtc_sample(
     steps: int,
     target: torch.Tensor,
     weights: torch.Tensor,
-    beta: float = 5.0,
+    beta: float = RTC_BETA,
 ) -> torch.Tensor:
     """Guided Euler sampling: raw chunk ``[B, H, A]``.
 

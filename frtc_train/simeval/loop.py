@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from frtc_data.sim import Observation
-from frtc_train.recipe.validate_section import EPISODE_SECONDS
+from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
 from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps
@@ -93,7 +93,7 @@ class LoopConfig:
     execute: int = 8  # K: actions executed per chunk
     max_steps: int = episode_steps(EPISODE_SECONDS, 30)  # episode time-out in control steps
     measure_errors: bool = True  # oracle look-ahead for the latent/state error of predicting modes
-    te_decay: float = 0.01  # m of the temporal-ensembling weights exp(-m * i)
+    te_decay: float = TE_DECAY  # m of the temporal-ensembling weights exp(-m * i)
     tail_steps: int = 0  # steps run on after success (record-rollouts, as the teleop recorder)
     plan_first: bool = False  # asynchronous modes: the first chunk from the first frame, run at
     # once (record-rollouts); False: the robot holds its joints while it is computed

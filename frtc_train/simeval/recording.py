@@ -22,14 +22,13 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim.env import Observation, SimEnv
 from frtc_data.sim.rollout import EpisodeSeeds, RolloutResult, SampleHook, TickHook
-from frtc_train.recipe.validate_section import EPISODE_SECONDS
+from frtc_train.recipe.validate_section import EPISODE_SECONDS, JPEG_QUALITY
 from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
 from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.modes import MODES
 
 MAX_SECONDS = EPISODE_SECONDS  # the teleop recorder's and the validation's episode time-out
 TAIL_SECONDS = 0.3  # recorded after success, as the teleop recorder does
-JPEG_QUALITY = 90  # the policy sees frames through the recordings' JPEG round trip
 
 
 @dataclass

@@ -26,7 +26,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, scene_variant
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy, build_policy
-from frtc_train.recipe.validate_section import ValidateConfig
+from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY, ValidateConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.simeval.cameras import sim_camera
 from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
@@ -57,9 +57,9 @@ class ValidationSettings:
     steps: int | None = None  # Euler steps (None: the policy's default)
     max_seconds: float = _SECTION.max_seconds  # episode time-out (simulated seconds)
     image_size: list[int] = field(default_factory=lambda: [96, 96])  # camera [H, W]
-    jpeg_quality: int | None = 90  # observe through a JPEG round trip like the recordings
-    te_decay: float = 0.01  # temporal-ensembling weight decay m (ACT's default)
-    rtc_beta: float = 5.0  # RTC guidance-weight clip (Black et al.'s default)
+    jpeg_quality: int | None = JPEG_QUALITY  # observe through a JPEG round trip like recordings
+    te_decay: float = TE_DECAY  # temporal-ensembling weight decay m (ACT's default)
+    rtc_beta: float = RTC_BETA  # RTC guidance-weight clip (Black et al.'s default)
     measure_errors: bool = True  # latent/state error against the oracle for predicting modes
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
