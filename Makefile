@@ -7,11 +7,11 @@ export MUJOCO_GL ?= egl
 
 .PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-quick demo-full demo-sim sample clean
 
-setup:  ## create .venv with python3.12 and install frtc (editable, dev extra)
+setup:  ## create .venv with python3.12 and install frtc (editable, dev and metaworld extras)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -e ".[dev]"
+	$(BIN)/python -m pip install -e ".[dev,metaworld]"
 
 test:  ## the whole suite: unit + integration + slow (what CI runs)
 	$(BIN)/python -m pytest -q

@@ -1,0 +1,134 @@
+"""Environments by name: MetaWorld through LeRobot's env config on MuJoCo 4, exact forks, LIBERO.
+
+The MetaWorld tests need ``pip install frtc[metaworld]`` and build one env per module (MetaWorld's
+``MT1`` takes a few seconds), so they are ``integration``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frtc_data.envs import make_env, parse_env_name
+from frtc_data.envs.compat import WELD_ROW, mujoco, needs_weld_fix, reset_mocap_welds
+from frtc_data.errors import FrtcUserError
+
+WELD_XML = """<mujoco><worldbody><body name="m" mocap="true"/>
+<body name="b"><freejoint/><geom size=".1"/></body></worldbody>
+<equality><weld body1="m" body2="b"/></equality></mujoco>"""
+
+
+class _Holder:
+    def __init__(self, model: object) -> None:
+        self.model = model
+
+
+def test_weld_reset_fits_this_mujoco() -> None:
+    model = mujoco.MjModel.from_xml_string(WELD_XML)
+    assert model.eq_data.shape[1] == mujoco.mjNEQDATA
+    assert needs_weld_fix() == (mujoco.mjNEQDATA != 11)
+    reset_mocap_welds(_Holder(model))
+    np.testing.assert_array_equal(model.eq_data[0, :11], WELD_ROW)
+    assert not model.eq_data[0, 11:].any()  # MuJoCo 4: mj_setConst keeps the pose given
+
+
+def test_env_names() -> None:
+    spec = parse_env_name("metaworld:push-v3")
+    assert (spec.suite, spec.task, spec.name) == ("metaworld", "push-v3", "metaworld:push-v3")
+    for bad in ("push-v3", "gym:push", "metaworld:"):
+        with pytest.raises(FrtcUserError, match="SUITE:TASK"):
+            parse_env_name(bad)
+
+
+def test_libero_is_refused_with_the_reason() -> None:
+    with pytest.raises(FrtcUserError, match=r"mujoco<3\.4"):
+        make_env("libero:libero_spatial")
+    with pytest.raises(FrtcUserError, match="unknown LIBERO suite"):
+        make_env("libero:nope")
+
+
+@pytest.fixture(scope="module")
+def env():  # type: ignore[no-untyped-def]
+    pytest.importorskip("metaworld")
+    with make_env("metaworld:push-v3", image_size=(32, 32), render=False) as built:
+        yield built
+
+
+@pytest.mark.integration
+def test_unknown_task_names_the_nearest() -> None:
+    pytest.importorskip("metaworld")
+    with pytest.raises(FrtcUserError, match="push-v3"):
+        make_env("metaworld:psh-v3")
+
+
+@pytest.mark.integration
+def test_lerobot_config_sets_rate_and_limit(env) -> None:  # type: ignore[no-untyped-def]
+    from lerobot.envs.configs import MetaworldEnv
+
+    cfg = MetaworldEnv(task="push-v3")
+    assert (env.config.fps, env.config.episode_length) == (cfg.fps, cfg.episode_length)
+    assert env.task_description
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("seed", [0, 1])
+def test_scripted_expert_succeeds(env, seed: int) -> None:  # type: ignore[no-untyped-def]
+    obs, expert = env.reset(seed=seed), env.expert()
+    while not obs.success and obs.step < env.config.episode_length:
+        obs = env.step(env.expert_action(expert))
+    assert obs.success and obs.step < 150
+    assert obs.state.shape == (4,)
+
+
+@pytest.mark.integration
+def test_seeds_place_the_object(env) -> None:  # type: ignore[no-untyped-def]
+    env.reset(seed=0)
+    a = env.object_xy(), env.goal_xy()
+    env.reset(seed=0)
+    np.testing.assert_array_equal(env.object_xy(), a[0])
+    env.reset(seed=1)
+    assert not np.array_equal(env.object_xy(), a[0]) or not np.array_equal(env.goal_xy(), a[1])
+
+
+def _run(env, actions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    for action in actions:
+        env.step(action)
+    return env.state(), env.render()["corner2"]
+
+
+@pytest.mark.integration
+def test_fork_and_restore_are_exact(env) -> None:  # type: ignore[no-untyped-def]
+    env.reset(seed=4)
+    expert = env.expert()
+    for _ in range(15):
+        env.step(env.expert_action(expert))
+    snapshot = env.get_state()
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform(-1, 1, 4) for _ in range(10)]
+    state_a, image_a = _run(env, actions)
+    env.set_state(snapshot)
+    state_b, image_b = _run(env, actions)
+    np.testing.assert_array_equal(state_a, state_b)
+    np.testing.assert_array_equal(image_a, image_b)
+    assert image_a.shape == (32, 32, 3) and image_a.std() > 5  # the scene, not a blank frame
+    env.set_state(snapshot)
+    with env.fork() as twin:
+        state_c, image_c = _run(twin, actions)
+        assert twin.goal_xy().tolist() == env.goal_xy().tolist()
+    np.testing.assert_array_equal(state_a, state_c)
+    np.testing.assert_array_equal(image_a, image_c)
+    env.set_state(snapshot)
+    moved = _run(env, [a * 0.5 for a in actions])[0]
+    assert not np.array_equal(moved, state_a)  # the comparison can fail
+
+
+@pytest.mark.integration
+def test_target_is_the_mocap_goal(env) -> None:  # type: ignore[no-untyped-def]
+    env.reset(seed=2)
+    action = np.array([1.0, -0.5, 0.25, 1.0])
+    target = env.target_of(action)
+    env.step(action)
+    np.testing.assert_allclose(target[:3], env.data.mocap_pos[0], atol=1e-12)
+    assert target[3] == 1.0
+    hold = env.config.hold_action(env.state(), last=action)
+    np.testing.assert_array_equal(hold, [0.0, 0.0, 0.0, 1.0])
