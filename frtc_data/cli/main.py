@@ -11,6 +11,7 @@ VERBS = {
     "convert": "frtc_data.cli.convert",
     "inspect": "frtc_data.cli.inspect",
     "record-sim": "frtc_data.cli.record_sim",
+    "record-env": "frtc_data.cli.record_env",
     "replay": "frtc_data.cli.replay",
     "cache-latents": "frtc_data.cli.cache_latents",
     "cache-info": "frtc_data.cli.cache_info",
