@@ -12,7 +12,6 @@ process runs them; rendering leaves the simulation as it is, so their rows do no
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 from collections import defaultdict
 from collections.abc import Callable
@@ -24,15 +23,16 @@ from typing import Any
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, SimConfig, SimEnv, scene_variant
+from frtc_data.sim import SimEnv
 from frtc_train.adapter import FutureRTCAdapter
+from frtc_train.async_exec.envs import build_env, check_policy_fits, env_fps, episode_steps
 from frtc_train.async_exec.loop import LoopConfig, run_episode
 from frtc_train.async_exec.metrics import aggregate, episode_summary
 from frtc_train.async_exec.modes import ExecMode, resolve_modes
 from frtc_train.async_exec.oracle import Oracle
 from frtc_train.async_exec.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 from frtc_train.policies.base import FrozenPolicy, build_policy
-from frtc_train.rollout import evaluation_scene, sim_camera
+from frtc_train.rollout import evaluation_scene
 from frtc_train.runtime import FutureRTCRuntime
 
 Progress = Callable[[int, int], None]  # (done, total)
@@ -61,6 +61,7 @@ class ValidationSettings:
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     scene: str = "push"  # built-in scene (frtc_data.sim.scenes): how actions command the arm
+    env: str | None = None  # an env by name (frtc_data.envs, e.g. metaworld:push-v3) instead
     videos: int = 0  # side-by-side videos of the first N initial states at the largest delay
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
 
@@ -103,12 +104,7 @@ class Validator:
         self, policy: FrozenPolicy, adapters: Adapters, settings: ValidationSettings
     ) -> None:
         self.policy, self.adapters, self.settings = policy, adapters, settings
-        sim = SimConfig(
-            image_size=(int(settings.image_size[0]), int(settings.image_size[1])),
-            jpeg_quality=settings.jpeg_quality, render=False,
-            control=scene_variant(settings.scene).control,
-        )  # fmt: skip
-        self.env = SimEnv(sim)
+        self.env: SimEnv = build_env(settings, policy.cameras)  # or an env chosen by --env
         self.oracle: Oracle | None = None
         labels = tuple(settings.compare)
         self.modes = {m.name: m for m in resolve_modes(settings.modes, labels)}
@@ -132,7 +128,7 @@ class Validator:
         """One episode's summary row; ``frames`` collects its scene camera at every step."""
         s, mode = self.settings, self.modes[mode_name]
         first = self.env.reset(seed=evaluation_scene(s.seed, index))
-        max_steps = math.ceil(s.max_seconds * self.env.config.fps)
+        max_steps = episode_steps(s, self.env)
         loop = LoopConfig(
             delay=delay, execute=s.execute, max_steps=max_steps,
             measure_errors=s.measure_errors, te_decay=s.te_decay,
@@ -148,15 +144,7 @@ class Validator:
 
     def check(self) -> None:
         """Fail before any episode: the policy must fit the scene, every runtime must build."""
-        p, joints = self.policy, len(JOINT_NAMES)
-        missing = [k for k in p.cameras if sim_camera(k) not in CAMERA_NAMES]
-        if missing or p.action_dim != joints or p.state_dim != joints:
-            raise FrtcUserError(
-                f"the policy (cameras {', '.join(p.cameras)}; state {p.state_dim}, action "
-                f"{p.action_dim}) does not fit the MuJoCo scene (cameras "
-                f"{', '.join(CAMERA_NAMES)}; {joints} joints): validate a policy trained on the "
-                "simulated dataset"
-            )
+        check_policy_fits(self.policy, self.env, self.settings)
         for mode in self.modes.values():
             for delay in self.settings.delays:
                 self.runtime(mode, delay)
@@ -256,7 +244,7 @@ def _run_pool(
 
 def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Group episode rows by (mode, delay) in the settings' order and aggregate them."""
-    fps = SimConfig().fps
+    fps = env_fps(settings)
     groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
     for row in sorted(episodes, key=lambda r: r["index"]):
         groups[(row["mode"], row["delay"])].append(row)

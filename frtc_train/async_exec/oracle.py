@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from frtc_data.sim import SimEnv
@@ -17,7 +15,7 @@ class Oracle:
     """
 
     def __init__(self, env: SimEnv) -> None:
-        self.twin = SimEnv(replace(env.config, render=False))
+        self.twin = env.fork(render=False)  # the same kind of env (built-in or by --env)
 
     def future(
         self, env: SimEnv, committed: np.ndarray
@@ -25,7 +23,7 @@ class Oracle:
         """Images (camera -> uint8 ``[H, W, 3]``) and state ``[S]`` after ``committed [d, A]``."""
         snapshot = env.get_state()
         self.twin.set_state(snapshot)
-        joints = snapshot.joint_sample.copy()
+        joints = self.twin.observe().state  # the state if nothing is committed (d = 0)
         for action in np.asarray(committed, np.float64):
             joints = self.twin.step(action).state
         return self.twin.render(), joints

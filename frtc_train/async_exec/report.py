@@ -80,7 +80,7 @@ def markdown(results: dict[str, Any]) -> str:
     main, mis = _split(results["rows"])
     s = results["settings"]
     lines = [
-        "# Asynchronous execution in the MuJoCo scene",
+        f"# Asynchronous execution in {s.get('env') or 'the MuJoCo scene'}",
         "",
         f"{s['episodes']} episodes per cell, K = {s['execute']}, seed {s['seed']}, policy "
         f"{s['policy_backend']} ({s['policy_dir']}), adapter {s['adapter_dir']}.",

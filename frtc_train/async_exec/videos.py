@@ -78,7 +78,8 @@ def recorder(frames: list[np.ndarray]) -> Callable[[SimEnv], None]:
     scene camera, rendered on demand, to ``frames``."""
 
     def record(env: SimEnv) -> None:
-        frames.append(env.render()[VIDEO_CAMERA])
+        images = env.render()  # an env chosen by --env shows its first (the policy's) camera
+        frames.append(images.get(VIDEO_CAMERA, next(iter(images.values()))))
 
     return record
 

@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scene", default=None,
         help="built-in scene: push, push-relative (default: the policy's training scene)",
     )  # fmt: skip
+    parser.add_argument(
+        "--env", default=None, metavar="SUITE:TASK",
+        help="an env by name through LeRobot's env config (e.g. metaworld:push-v3) instead of the "
+        "built-in scene (runs validate's sync mode there)",
+    )  # fmt: skip
     parser.add_argument("--report", type=Path, default=None, help="write per-episode JSON here")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 
@@ -71,6 +76,23 @@ def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
     return [o.to_dict() for o in outcomes]
 
 
+def _run_env(args: argparse.Namespace, policy: Any) -> list[dict[str, Any]]:
+    """The episodes in ``--env``: validate's ``sync`` mode at ``--delay`` (the same schedule:
+    observe, hold ``d`` steps, execute ``K``), episode rows as validate writes them."""
+    from frtc_train.async_exec.evaluate import ValidationSettings, run_validation
+
+    size = args.size or getattr(policy, "frame_size", None) or (64, 64)
+    settings = ValidationSettings(
+        policy_backend=args.backend, policy_dir=str(args.checkpoint), adapter_dir=None,
+        modes=["sync"], delays=[args.delay], episodes=args.episodes, execute=args.execute,
+        seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
+        image_size=[int(size[0]), int(size[1])], jpeg_quality=None, measure_errors=False,
+        env=args.env,
+    )  # fmt: skip
+    models = (policy, {}) if args.workers == 1 else None
+    return run_validation(settings, workers=args.workers, models=models)["episodes"]
+
+
 def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     from frtc_data.errors import FrtcUserError
     from frtc_train.rollout import RolloutConfig, resolve_scene
@@ -81,9 +103,12 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     rollout = RolloutConfig(execute=args.execute, delay=args.delay, max_seconds=args.max_seconds)
     size = tuple(args.size or frame_size or (96, 96))
     quality = args.jpeg_quality or None
+    common = {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout)}
+    if args.env:
+        return {**common, "env": args.env, "image_size": list(size)}
     control = resolve_scene(policy, args.scene).control
     sim = {"image_size": size, "jpeg_quality": quality, "control": control}
-    return {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout), "sim": sim}
+    return {**common, "sim": sim}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -96,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
     _WORKER["settings"] = settings
     started = time.perf_counter()
     shards = [list(range(args.episodes))[w :: args.workers] for w in range(args.workers)]
-    if args.workers == 1:
+    if args.env:
+        rows = _run_env(args, policy)
+    elif args.workers == 1:
         rows = _run_indices(shards[0])
     else:
         context = multiprocessing.get_context("spawn")
@@ -110,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         for r in rows:
             verdict = f"success at step {r['success_step']}" if r["success"] else "failed"
             print(f"episode {r['index']}: {verdict}, {r['steps']} steps, {r['chunks']} chunks, "
-                  f"puck {100 * r['final_distance']:.1f} cm from the goal")  # fmt: skip
+                  f"object {100 * r['final_distance']:.1f} cm from the goal")  # fmt: skip
     wins = sum(r["success"] for r in rows)
     low, high = wilson_interval(wins, len(rows))
     times = [r["success_step"] for r in rows if r["success"]]

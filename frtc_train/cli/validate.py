@@ -108,6 +108,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="built-in scene: push, push-relative (default: the policy's training scene)",
     )  # fmt: skip
     parser.add_argument(
+        "--env", default=None, metavar="SUITE:TASK",
+        help="validate in an env by name through LeRobot's env config (e.g. metaworld:push-v3) "
+        "instead of the built-in scene; episodes end at its episode limit",
+    )  # fmt: skip
+    parser.add_argument(
         "--videos", type=int, default=0, metavar="N",
         help="side-by-side videos of the first N initial states at the largest delay (0: none)",
     )  # fmt: skip
@@ -223,12 +228,18 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,
-        video_modes=list(args.video_modes),
+        video_modes=list(args.video_modes), env=args.env,
     )  # fmt: skip
+    if args.env:
+        from frtc_data.envs import parse_env_name
+
+        parse_env_name(args.env)  # a bad name fails before the models load
+        settings.jpeg_quality = None  # the env's frames are observed as rendered
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
-    settings.scene = resolve_scene(models[0], args.scene).name
+    if not args.env:
+        settings.scene = resolve_scene(models[0], args.scene).name
     started = time.perf_counter()
     clips: Clips = {}
     results = run_validation(
