@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-quick demo-full demo-sim sample clean
+.PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-quick demo-full demo-sim demo-metaworld demo-metaworld-quick sample clean
 
 setup:  ## create .venv with python3.12 and install frtc (editable, dev and metaworld extras)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
@@ -41,6 +41,12 @@ demo-push:  ## the same path on the push scene with absolute targets (the quasi-
 
 demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ... train ... validate
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick
+
+demo-metaworld:  ## the same path in MetaWorld push-v3 through LeRobot's env (scripted expert data; ~1 h on 2 cores; needs the metaworld extra)
+	$(BIN)/python -m frtc_train.demo --env metaworld:push-v3 --output outputs/demo-metaworld
+
+demo-metaworld-quick:  ## MetaWorld at toy size (a few minutes; CI's slow test runs it)
+	$(BIN)/python -m frtc_train.demo --env metaworld:push-v3 --quick --output outputs/demo-metaworld-quick
 
 demo-sim:  ## the simulated rig alone (under a minute): record 6 teleop episodes -> convert -> replay
 	$(BIN)/python -m frtc_data.sim.demo outputs/sim-demo --episodes 6

@@ -53,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="push-relative (default: FutureRTC's regime) or push (absolute targets, the "
         "quasi-static control case)",
     )  # fmt: skip
+    parser.add_argument(
+        "--env", default=None, metavar="SUITE:TASK",
+        help="run the demo in an env by name instead of the built-in scene: metaworld:TASK "
+        "(its scripted expert records the dataset; docs/metaworld.md)",
+    )  # fmt: skip
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (auto)")
     parser.add_argument("--quiet", action="store_true", help="no per-stage progress bars")
     parser.add_argument("--plan", action="store_true", help="show what would run, run nothing")
@@ -69,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.demo.stages import build_stages
     from frtc_train.demo.summary import format_summary, write_summary
 
+    if args.env:
+        return _run_env(args)
     size = get_size("quick" if args.quick else "full")
     scene = args.scene or DEFAULT_DEMO_SCENE
     get_demo_scene(scene)
@@ -85,6 +92,35 @@ def run(args: argparse.Namespace) -> int:
     print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
     results = run_pipeline(stages, root, rerun=args.rerun)
     print(format_summary(root, write_summary(root, size.name, results)))
+    return 0
+
+
+def _run_env(args: argparse.Namespace) -> int:
+    """The demo in ``--env`` (frtc_train.demo.metaworld)."""
+    from dataclasses import asdict
+
+    from frtc_data.envs import parse_env_name
+    from frtc_train.demo.metaworld import SIZES, build_metaworld_stages, format_metaworld_summary
+    from frtc_train.demo.pipeline import run_pipeline
+    from frtc_train.demo.reuse import plan
+    from frtc_train.demo.summary import write_summary
+
+    spec = parse_env_name(args.env)
+    if spec.suite != "metaworld" or args.scene:
+        raise FrtcUserError("the demo runs in --env metaworld:TASK (and takes no --scene there)")
+    size = SIZES["quick" if args.quick else "full"]
+    default = DEFAULT_OUTPUT[size.name].with_name(f"{DEFAULT_OUTPUT[size.name].name}-{spec.task}")
+    root: Path = (args.output or default).absolute()
+    stages = build_metaworld_stages(size, root, spec.name, device=args.device, quiet=args.quiet)
+    if args.plan:
+        for number, d in enumerate(plan(stages, root, args.rerun), start=1):
+            print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
+        return 0
+    _claim(root, f"{size.name} {spec.name}")
+    print(f"frtc demo ({size.name} size, {spec.name}) in {root}", flush=True)
+    results = run_pipeline(stages, root, rerun=args.rerun)
+    write_summary(root, f"{size.name} {spec.name}", results)  # ROOT/demo.json
+    print(format_metaworld_summary(root, [asdict(r) for r in results]))
     return 0
 
 

@@ -1,0 +1,211 @@
+"""The demo on MetaWorld (``python -m frtc_train.demo --env metaworld:push-v3 [--quick]``).
+
+The same path as the built-in demo, with the scripted MetaWorld expert as the teleoperator::
+
+    record-env (expert -> LeRobot dataset) -> policy -> misalignment -> cache -> adapter
+    -> ablation -> validate --env
+
+Layout of ``ROOT`` is :class:`frtc_train.demo.stages.DemoPaths`' (``dataset/`` is written by
+``frtc-data record-env``; there is no ``recordings/``). Actions are relative end-effector moves,
+so the policy models them as they are (``model.relative=false``) and the adapter rolls the hand
+position forward by the committed moves (``delta`` on state dims 0..2, gain fitted).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from frtc_train.demo.stage import Stage
+from frtc_train.demo.stages import (
+    ABLATION_LABEL,
+    ADAPTER_RECIPE,
+    POLICY_RECIPE,
+    RECORD_SEED,
+    DemoPaths,
+    _config,
+    _flag,
+    _frtc_data,
+    _frtc_train,
+    _recipe,
+    _sha256,
+    _show,
+    _trainer,
+)
+
+POLICY = [
+    "data.cameras=[corner2]", "data.aux=[]", "model.relative=false", "train.steps=6000",
+    "train.checkpoint_every=2000", "train.eval_every=2000",
+]  # fmt: skip
+ADAPTER = [
+    "adapter.rollforward.mode=delta", "adapter.rollforward.gain=auto",
+    "adapter.rollforward.state_dims=[0,1,2]", "adapter.rollforward.action_dims=[0,1,2]",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MetaWorldDemoSize:
+    """One MetaWorld demo size (every field ends up on a stage's command line)."""
+
+    name: str
+    episodes: int  # expert episodes (record-env --episodes)
+    image_size: tuple[int, int]  # corner2 frames H, W
+    workers: int
+    noise: float  # std of the noise on the expert's actions (more varied states)
+    policy: list[str] = field(default_factory=list)
+    adapter: list[str] = field(default_factory=list)
+    validate: list[str] = field(default_factory=list)
+    misalignment: list[str] = field(default_factory=list)
+    videos: int = 0
+
+
+# Sized for about an hour on 2 busy CPU cores (docs/metaworld.md has the measured budget):
+# software-GL rendering (~60-90 ms per 64x64 frame) dominates recording and validation.
+FULL = MetaWorldDemoSize(
+    name="full", episodes=200, image_size=(64, 64), workers=2, noise=0.1,
+    policy=["model.image_size=[64,64]"],
+    adapter=["train.steps=1500", "train.num_workers=0"],
+    validate=["--delays", "2", "4", "8", "--episodes", "30", "--execute", "8"],
+    misalignment=["--delays", "4", "8", "--episodes", "20", "--execute", "8"],
+    videos=2,
+)  # fmt: skip
+QUICK = MetaWorldDemoSize(
+    name="quick", episodes=4, image_size=(32, 32), workers=1, noise=0.1,
+    policy=[
+        "train.steps=40", "train.batch_size=32", "train.log_every=20",
+        "train.checkpoint_every=40", "train.eval_every=40", "optim.warmup_steps=10",
+        "model.chunk_size=8", "model.image_size=[32,32]", "model.grid=[4,4]", "model.dim=16",
+        "model.widths=[16,32]", "model.keypoints=8", "model.pooled=8", "model.context=64",
+        "model.hidden=128", "model.depth=2", "data.eval_episodes=1", "eval.batches=1",
+        "eval.batch_size=32",
+    ],
+    adapter=[
+        "train.steps=20", "train.batch_size=16", "train.num_workers=0", "train.log_every=10",
+        "train.checkpoint_every=20", "train.eval_every=20", "optim.warmup_steps=5",
+        "data.d_max=4", "data.chunk_size=8", "data.eval_episodes=1", "adapter.hidden=32",
+        "adapter.motion_dim=32", "adapter.synth_dim=16", "adapter.scm_hidden=32",
+        "eval.batches=1", "eval.batch_size=16",
+    ],
+    validate=["--delays", "2", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "0.2"],
+    misalignment=[
+        "--delays", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "0.2",
+    ],
+    videos=1,
+)  # fmt: skip
+SIZES = {s.name: s for s in (FULL, QUICK)}
+
+
+def build_metaworld_stages(
+    size: MetaWorldDemoSize, root: Path, env: str, *, device: str = "auto", quiet: bool = False
+) -> list[Stage]:
+    """record-env -> policy -> misalignment -> cache -> adapter -> ablation -> validate."""
+    p = DemoPaths(root)
+    return [
+        _record(size, env, p, quiet),
+        _policy(size, p, device, quiet),
+        _validate(size, env, p, quiet, misalignment=True),
+        _cache(p, device, quiet),
+        _adapter(size, p, device, quiet),
+        _adapter(size, p, device, quiet, ablation=True),
+        _validate(size, env, p, quiet),
+    ]
+
+
+def _record(size: MetaWorldDemoSize, env: str, p: DemoPaths, quiet: bool) -> Stage:
+    argv = ["record-env", "--env", env, "--episodes", str(size.episodes)]
+    argv += ["--output", str(p.dataset), "--size", *map(str, size.image_size)]
+    argv += ["--seed", str(RECORD_SEED), "--noise", str(size.noise)]
+    argv += ["--workers", str(size.workers), "--overwrite"]
+    return Stage(
+        name="record", title=f"record scripted {env} expert episodes as a LeRobot dataset",
+        run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
+        config=_config(p, argv), outputs=(p.dataset / "meta" / "info.json",),
+        clean=(p.dataset,), requires=("frtc_data.cli.record_env", "metaworld"),
+    )  # fmt: skip
+
+
+def _policy(size: MetaWorldDemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
+    recipe = _recipe(POLICY_RECIPE)
+    argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
+    argv += [f"device={device}", *POLICY, *size.policy]
+    return Stage(
+        name="policy", title="train the demo policy on the expert episodes",
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
+        command=_show("frtc-train", argv),
+        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("record",),
+        resumable=True, requires=("frtc_train.policy_training", "frtc_train.policies.demo"),
+    )  # fmt: skip
+
+
+def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
+    argv = ["cache-latents", str(p.dataset), "--encoder", "demo"]
+    argv += ["--checkpoint", str(p.policy / "model"), "--output", str(p.cache)]
+    argv += ["--device", device]
+    return Stage(
+        name="cache", title="cache the policy encoder's latents",
+        run=_frtc_data(lambda: argv + _flag(quiet, "--no-progress")),
+        command=_show("frtc-data", argv), config=_config(p, argv),
+        outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
+        upstream=("record", "policy"), resumable=True,
+        requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
+    )  # fmt: skip
+
+
+def _adapter(
+    size: MetaWorldDemoSize, p: DemoPaths, device: str, quiet: bool, ablation: bool = False
+) -> Stage:
+    recipe = _recipe(ADAPTER_RECIPE)
+    out = p.ablation if ablation else p.adapter
+    argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
+    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}"]
+    argv += [*ADAPTER, *size.adapter, "validate.enabled=false"]
+    argv += ["loss.policy=0"] if ablation else []
+    title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
+    return Stage(
+        name="ablation" if ablation else "adapter", title=title,
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
+        command=_show("frtc-train", argv),
+        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        outputs=(out / "model" / "adapter_config.json",), clean=(out,),
+        upstream=("cache", "policy"), resumable=True,
+        requires=("frtc_train.trainer", "frtc_train.adapter"),
+    )  # fmt: skip
+
+
+def _validate(
+    size: MetaWorldDemoSize, env: str, p: DemoPaths, quiet: bool, misalignment: bool = False
+) -> Stage:
+    """``validate --env`` with the adapters, or (``misalignment``) the frozen policy alone."""
+    folder = p.misalignment if misalignment else p.validation
+    argv = ["validate"] if misalignment else ["validate", str(p.adapter)]
+    argv += ["--policy", str(p.policy / "model"), "--env", env]
+    if misalignment:
+        argv += ["--analysis", "misalignment", "--modes", "sync", *size.misalignment]
+    else:
+        argv += ["--compare", f"{ABLATION_LABEL}={p.ablation}", *size.validate]
+        argv += ["--videos", str(size.videos)]
+    argv += ["--output", str(folder), "--workers", str(size.workers)]
+    return Stage(
+        name="misalignment" if misalignment else "validate",
+        title=f"{'misalignment analysis of the frozen policy' if misalignment else 'validate'} "
+        f"in {env}",
+        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
+        command=_show("frtc-train", argv), config=_config(p, argv),
+        outputs=(folder / "results.json", folder / "results.md"), clean=(folder,),
+        upstream=("policy",) if misalignment else ("adapter", "ablation", "policy"),
+        requires=("frtc_train.cli.validate", "frtc_data.envs"),
+    )  # fmt: skip
+
+
+def format_metaworld_summary(root: Path, stages: list[dict[str, object]]) -> str:
+    """Stage times and the two tables (the built-in scene's claims are not checked here)."""
+    p = DemoPaths(root)
+    lines = ["", "== stages"]
+    for s in stages:
+        lines.append(f"  {s['name']:<12} {s['status']:<8} {s['seconds']:7.0f} s  {s['title']}")
+    for title, folder in (("misalignment analysis", p.misalignment), ("validation", p.validation)):
+        table = folder / "results.md"
+        if table.is_file():
+            lines += ["", f"== {title}", "", table.read_text().rstrip()]
+    return "\n".join(lines)
