@@ -132,3 +132,14 @@ def test_target_is_the_mocap_goal(env) -> None:  # type: ignore[no-untyped-def]
     assert target[3] == 1.0
     hold = env.config.hold_action(env.state(), last=action)
     np.testing.assert_array_equal(hold, [0.0, 0.0, 0.0, 1.0])
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("task", ["pick-place-v3", "button-press-topdown-v3", "sweep-into-v3"])
+def test_other_experts_succeed(task: str) -> None:
+    pytest.importorskip("metaworld")
+    with make_env(f"metaworld:{task}", render=False) as other:
+        obs, expert = other.reset(seed=0), other.expert()
+        while not obs.success and obs.step < other.config.episode_length:
+            obs = other.step(other.expert_action(expert))
+        assert obs.success and obs.step < 200

@@ -107,3 +107,32 @@ def test_cli_validate_and_evaluate_policy(models: tuple[Path, Path], tmp_path: P
     assert evaluated["summary"]["env"] == ENV
     assert [e["steps"] for e in evaluated["episodes"]] == [4, 4]
     assert main([*argv[:3], "gym:nope", *argv[4:]]) == 2
+
+
+def test_cli_record_rollouts_in_metaworld(models: tuple[Path, Path], tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from frtc_data.envs import make_env
+    from frtc_train.cli.main import main
+    from frtc_train.rollout import evaluation_scene
+
+    out = tmp_path / "rollouts"
+    argv = ["record-rollouts", str(models[0]), "--env", ENV, "--episodes", "2", "--seed", "5"]
+    argv += [
+        "--execute",
+        "4",
+        "--delays",
+        "1",
+        "4",
+        "--max-seconds",
+        "0.05",
+        "--size",
+        *map(str, FRAME),
+    ]
+    assert main([*argv, "--output", str(out)]) == 0
+    ds = LeRobotDataset("frtc/rollouts", root=out)
+    assert (ds.num_episodes, ds.num_frames, ds.fps) == (2, 8, 80)
+    assert ds.meta.features["observation.images.corner2"]["shape"] == (*FRAME, 3)
+    with make_env(ENV, render=False) as env:
+        first = env.reset(seed=evaluation_scene(5, 0)).state
+    np.testing.assert_allclose(ds[0]["observation.state"].numpy(), first, atol=1e-6)

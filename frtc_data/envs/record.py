@@ -64,7 +64,8 @@ def run_expert_episode(env: Any, index: int, spec: ExpertRecording) -> ExpertEpi
     """Run the env's scripted expert for one episode (see the module docstring)."""
     rng = np.random.default_rng([spec.seed, index])
     obs, expert = env.reset(seed=spec.seed + index), env.expert()
-    states, actions, frames = [], [], {c: [] for c in spec.cameras}
+    states, actions = [], []
+    frames: dict[str, list[np.ndarray]] = {c: [] for c in spec.cameras}
     physics = render = 0.0
     while obs.step < env.config.episode_length:
         started = time.perf_counter()

@@ -89,7 +89,7 @@ def _run_env(args: argparse.Namespace, policy: Any) -> list[dict[str, Any]]:
         image_size=[int(size[0]), int(size[1])], jpeg_quality=None, measure_errors=False,
         env=args.env,
     )  # fmt: skip
-    models = (policy, {}) if args.workers == 1 else None
+    models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None
     return run_validation(settings, workers=args.workers, models=models)["episodes"]
 
 

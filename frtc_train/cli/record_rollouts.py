@@ -34,6 +34,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scene", default=None,
         help="built-in scene: push, push-relative (default: the policy's training scene)",
     )  # fmt: skip
+    parser.add_argument(
+        "--env", default=None, metavar="SUITE:TASK",
+        help="record in an env by name (e.g. metaworld:push-v3) as a LeRobot dataset at --output "
+        "(one delay per episode; one process)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-seconds", type=float, default=15.0,
+        help="with --env: episode time-out, at most the env's episode limit (15)",
+    )  # fmt: skip
     parser.add_argument("--format", default="mcap", help="recording format (mcap)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
     parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
@@ -47,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 1 or args.workers < 1:
         raise FrtcUserError("--episodes and --workers must be at least 1")
+    if args.env:
+        return _run_env(args)
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
@@ -61,5 +72,23 @@ def run(args: argparse.Namespace) -> int:
         f"the policy succeeded in {wins}/{len(records)}; convert them with "
         f"frtc-data convert {args.output}/episode_* --preset frtc-sim (frtc-sim-relative for "
         "a push-relative policy)"
+    )
+    return 0
+
+
+def _run_env(args: argparse.Namespace) -> int:
+    """``--env``: the rollouts as a LeRobot dataset (frtc_train.async_exec.env_rollouts)."""
+    from frtc_train.async_exec.env_rollouts import record_env_rollouts
+
+    summary = record_env_rollouts(
+        args.policy, args.output, args.episodes, env=args.env, backend=args.backend,
+        execute=args.execute, delays=(args.delays[0], args.delays[1]), seed=args.seed,
+        image_size=(args.size[0], args.size[1]), max_seconds=args.max_seconds,
+        overwrite=args.overwrite,
+    )  # fmt: skip
+    print(
+        f"recorded {summary['episodes']} policy rollouts ({summary['frames']} frames) in "
+        f"{args.env} to the dataset {args.output}; the policy succeeded in "
+        f"{summary['successes']}/{summary['episodes']}; cache it with frtc-data cache-latents"
     )
     return 0

@@ -1,0 +1,108 @@
+"""``record-rollouts --env NAME``: the frozen policy's own asynchronous rollouts in a named env,
+written as a LeRobot v3 dataset with ``record-env``'s layout.
+
+Episode ``i`` resets as validation episode ``i`` of ``seed`` does and runs the ``stale`` mode
+(as ``record-rollouts`` does in the built-in scene) with one delay ``d`` drawn from
+``[d_min, d_max]`` for the whole episode (the built-in scene's recorder draws it per chunk; the
+harness's loop takes one delay per episode). Frame ``t`` is the observation before executed
+action ``t`` and that action, the policy's cameras rendered at every step. Every episode is kept
+(the policy's failures are data too); the summary counts the successes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.async_exec.envs import episode_steps
+from frtc_train.async_exec.evaluate import ValidationSettings, Validator
+from frtc_train.async_exec.loop import EpisodeTrace, LoopConfig, run_episode
+from frtc_train.policies.base import build_policy
+from frtc_train.rollout import evaluation_scene, sim_camera
+
+Progress = Callable[[int, int], None]
+
+
+def _rollout(
+    validator: Validator, index: int, delay: int
+) -> tuple[EpisodeTrace, list[dict[str, np.ndarray]]]:
+    """One ``stale`` episode at ``delay``; the policy's camera frames at every step."""
+    s, env = validator.settings, validator.env
+    frames: list[dict[str, np.ndarray]] = []
+    first = env.reset(seed=evaluation_scene(s.seed, index))
+    loop = LoopConfig(
+        delay=delay, execute=s.execute, max_steps=episode_steps(s, env), measure_errors=False
+    )
+    mode = validator.modes["stale"]
+    trace = run_episode(
+        env, first, validator.runtime(mode, delay), mode, loop,
+        index=index, noise_seed=evaluation_scene(s.seed + 1, index),
+        on_step=lambda e: frames.append(e.render()),
+    )  # fmt: skip
+    return trace, frames
+
+
+def record_env_rollouts(
+    policy_dir: Path,
+    output: Path,
+    episodes: int,
+    *,
+    env: str,
+    backend: str = "demo",
+    execute: int = 8,
+    delays: tuple[int, int] = (1, 8),
+    seed: int = 1,
+    image_size: tuple[int, int] = (64, 64),
+    max_seconds: float = 15.0,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Record ``episodes`` rollouts into the dataset ``output``; returns a JSON-able summary."""
+    from frtc_data.convert.sink import DatasetSink
+    from frtc_data.envs.metaworld import ROBOT_TYPE
+    from frtc_data.envs.record import ExpertRecording, dataset_features
+
+    low, high = int(delays[0]), int(delays[1])
+    if not 1 <= low <= high <= execute:
+        raise FrtcUserError(f"delays {low}..{high} must satisfy 1 <= d_min <= d_max <= K={execute}")
+    policy = build_policy(backend, Path(policy_dir))
+    settings = ValidationSettings(
+        policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=None, modes=["stale"],
+        delays=[high], episodes=episodes, execute=execute, seed=seed,
+        image_size=[int(image_size[0]), int(image_size[1])], jpeg_quality=None,
+        measure_errors=False, env=env, max_seconds=max_seconds,
+    )  # fmt: skip
+    validator = Validator(policy, {}, settings)
+    cameras = tuple(sim_camera(k) for k in policy.cameras)
+    features = dataset_features(ExpertRecording(env, 1, image_size=image_size, cameras=cameras))
+    rng, started, wins, frames_written = np.random.default_rng(seed), time.perf_counter(), 0, 0
+    task = getattr(validator.env, "task_description", env)
+    try:
+        validator.check()
+        fps = validator.env.config.fps
+        with DatasetSink(
+            Path(output), fps=fps, robot_type=ROBOT_TYPE, features=features, overwrite=overwrite
+        ) as sink:
+            for i in range(episodes):
+                trace, frames = _rollout(validator, i, int(rng.integers(low, high + 1)))
+                for t, action in enumerate(trace.actions):
+                    row = {"observation.state": trace.states[t], "action": action}
+                    row |= {f"observation.images.{c}": frames[t][c] for c in cameras}
+                    sink.add_frame(row, task)
+                frames_written += sink.save_episode()
+                wins += int(trace.success)
+                if progress is not None:
+                    progress(i + 1, episodes)
+            sink.finalize()
+    finally:
+        validator.close()
+    return {
+        "env": env, "episodes": episodes, "successes": wins, "frames": frames_written,
+        "delays": [low, high], "execute": execute, "seed": seed,
+        "seconds": time.perf_counter() - started,
+    }  # fmt: skip

@@ -1,0 +1,73 @@
+"""``frtc-data record-env``: scripted MetaWorld experts as a LeRobot v3 dataset that replays.
+
+Needs ``pip install frtc[metaworld]``; builds MetaWorld envs, so ``integration``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from frtc_data.cli.main import main
+
+pytestmark = pytest.mark.integration
+ENV = "metaworld:push-v3"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("metaworld")
+    out = tmp_path_factory.mktemp("record-env") / "mw"
+    argv = ["record-env", "--env", ENV, "--episodes", "2", "--output", str(out)]
+    assert main([*argv, "--size", "24", "24", "--seed", "3", "--noise", "0.05", "--quiet"]) == 0
+    return out
+
+
+def test_dataset_layout(dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("frtc/mw", root=dataset)
+    assert ds.fps == 80 and ds.meta.robot_type == "sawyer_metaworld_relative_eef"
+    assert ds.meta.features["observation.images.corner2"]["shape"] == (24, 24, 3)
+    assert ds.meta.features["action"]["names"] == ["dx", "dy", "dz", "gripper"]
+    assert ds.num_episodes == 2
+    frame = ds[0]
+    assert frame["observation.images.corner2"].shape == (3, 24, 24)
+    assert frame["task"] == "Push the puck to a goal"
+    summary = json.loads(dataset.with_name("mw.record_env.json").read_text())
+    assert summary["episodes_kept"] == 2 and summary["frames"] == ds.num_frames
+    assert summary["render_ms_per_frame"] > 0 and summary["physics_ms_per_step"] > 0
+
+
+def test_stored_actions_replay_to_success(dataset: Path) -> None:
+    """Episode 1 reset with seed 3 + 1 and the stored float32 actions: the same states, and
+    success on the last one."""
+    import pandas as pd
+
+    from frtc_data.envs import make_env
+
+    rows = pd.concat(pd.read_parquet(p) for p in sorted((dataset / "data").rglob("*.parquet")))
+    episode = rows[rows["episode_index"] == 1]
+    actions = np.stack(episode["action"].to_numpy())
+    states = np.stack(episode["observation.state"].to_numpy())
+    assert np.abs(actions).max() <= 1.0
+    with make_env(ENV, image_size=(24, 24), render=False) as env:
+        obs = env.reset(seed=4)
+        for t, action in enumerate(actions):
+            np.testing.assert_array_equal(obs.state.astype(np.float32), states[t])
+            assert not obs.success
+            obs = env.step(action)
+        assert obs.success
+
+
+def test_bad_requests_fail_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = str(tmp_path / "x")
+    assert (
+        main(["record-env", "--env", "libero:libero_10", "--episodes", "1", "--output", out]) == 2
+    )
+    assert main(["record-env", "--env", ENV, "--episodes", "0", "--output", out]) == 2
+    err = capsys.readouterr().err
+    assert "--episodes must be at least 1" in err and "Traceback" not in err
