@@ -22,7 +22,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("metaworld")
     out = tmp_path_factory.mktemp("record-env") / "mw"
     argv = ["record-env", "--env", ENV, "--episodes", "2", "--output", str(out)]
-    assert main([*argv, "--size", "24", "24", "--seed", "3", "--noise", "0.05", "--quiet"]) == 0
+    assert main([*argv, "--size", "32", "32", "--seed", "3", "--noise", "0.05", "--quiet"]) == 0
     return out
 
 
@@ -31,11 +31,11 @@ def test_dataset_layout(dataset: Path) -> None:
 
     ds = LeRobotDataset("frtc/mw", root=dataset)
     assert ds.fps == 80 and ds.meta.robot_type == "sawyer_metaworld_relative_eef"
-    assert ds.meta.features["observation.images.corner2"]["shape"] == (24, 24, 3)
+    assert ds.meta.features["observation.images.corner2"]["shape"] == (32, 32, 3)
     assert ds.meta.features["action"]["names"] == ["dx", "dy", "dz", "gripper"]
     assert ds.num_episodes == 2
     frame = ds[0]
-    assert frame["observation.images.corner2"].shape == (3, 24, 24)
+    assert frame["observation.images.corner2"].shape == (3, 32, 32)
     assert frame["task"] == "Push the puck to a goal"
     summary = json.loads(dataset.with_name("mw.record_env.json").read_text())
     assert summary["episodes_kept"] == 2 and summary["frames"] == ds.num_frames
@@ -54,7 +54,7 @@ def test_stored_actions_replay_to_success(dataset: Path) -> None:
     actions = np.stack(episode["action"].to_numpy())
     states = np.stack(episode["observation.state"].to_numpy())
     assert np.abs(actions).max() <= 1.0
-    with make_env(ENV, image_size=(24, 24), render=False) as env:
+    with make_env(ENV, image_size=(32, 32), render=False) as env:
         obs = env.reset(seed=4)
         for t, action in enumerate(actions):
             np.testing.assert_array_equal(obs.state.astype(np.float32), states[t])
@@ -64,10 +64,10 @@ def test_stored_actions_replay_to_success(dataset: Path) -> None:
 
 
 def test_bad_requests_fail_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    out = str(tmp_path / "x")
-    assert (
-        main(["record-env", "--env", "libero:libero_10", "--episodes", "1", "--output", out]) == 2
-    )
-    assert main(["record-env", "--env", ENV, "--episodes", "0", "--output", out]) == 2
+    out = ["--output", str(tmp_path / "x")]
+    assert main(["record-env", "--env", "libero:libero_10", "--episodes", "1", *out]) == 2
+    assert main(["record-env", "--env", ENV, "--episodes", "0", *out]) == 2
+    assert main(["record-env", "--env", ENV, "--episodes", "1", "--size", "24", "24", *out]) == 2
     err = capsys.readouterr().err
-    assert "--episodes must be at least 1" in err and "Traceback" not in err
+    assert "--episodes must be at least 1" in err and "crashes on smaller frames" in err
+    assert "MetaWorld only" in err and "Traceback" not in err

@@ -27,6 +27,7 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 
 Progress = Callable[[int, int], None]  # (episodes done, total)
+MIN_VIDEO_SIZE = 32  # SVT-AV1 (LeRobot's default encoder) kills the process on 16x16 and 24x24
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,11 @@ class ExpertRecording:
             raise FrtcUserError(f"--episodes must be at least 1, got {self.episodes}")
         if not 0.0 <= self.noise <= 1.0:
             raise FrtcUserError(f"--noise must be in 0..1, got {self.noise}")
+        if min(self.image_size) < MIN_VIDEO_SIZE:
+            raise FrtcUserError(
+                f"--size {self.image_size[0]} {self.image_size[1]} is below {MIN_VIDEO_SIZE}x"
+                f"{MIN_VIDEO_SIZE}: the dataset's AV1 encoder (SVT-AV1) crashes on smaller frames"
+            )
 
 
 @dataclass

@@ -59,14 +59,15 @@ class MetaWorldDemoSize:
     videos: int = 0
 
 
-# Sized for about an hour on 2 busy CPU cores (docs/metaworld.md has the measured budget):
-# software-GL rendering (~60-90 ms per 64x64 frame) dominates recording and validation.
+# Sized for about an hour on 2 CPU cores, estimated from the measured budget (docs/metaworld.md;
+# not run end to end): software-GL rendering (~60-90 ms per 64x64 frame) dominates recording
+# (~11 s per expert episode per worker) and validation (~3.5 s per episode per worker).
 FULL = MetaWorldDemoSize(
-    name="full", episodes=200, image_size=(64, 64), workers=2, noise=0.1,
+    name="full", episodes=150, image_size=(64, 64), workers=2, noise=0.1,
     policy=["model.image_size=[64,64]"],
     adapter=["train.steps=1500", "train.num_workers=0"],
-    validate=["--delays", "2", "4", "8", "--episodes", "30", "--execute", "8"],
-    misalignment=["--delays", "4", "8", "--episodes", "20", "--execute", "8"],
+    validate=["--delays", "2", "4", "8", "--episodes", "25", "--execute", "8"],
+    misalignment=["--delays", "4", "8", "--episodes", "15", "--execute", "8"],
     videos=2,
 )  # fmt: skip
 QUICK = MetaWorldDemoSize(
