@@ -17,6 +17,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
 from frtc_train.policies.base import build_policy
 from frtc_train.policies.demo_policy.model import save_demo_policy
+from frtc_train.simeval.envs import NamedEnvironment
 from frtc_train.simeval.modes import DEFAULT_MODES
 from frtc_train.simeval.oracle import Oracle
 from frtc_train.simeval.validation import ValidationSettings, run_validation
@@ -69,8 +70,8 @@ def test_oracle_sees_the_execution_time_frame() -> None:
     with make_env(ENV, image_size=(24, 24), render=False) as env:
         env.reset(seed=7)
         committed = np.array([[1.0, 0.0, -0.5, -1.0], [0.5, 0.5, 0.0, 1.0], [0.0, -1.0, 0.2, 1.0]])
-        oracle = Oracle(env)
-        frames, state = oracle.future(env, committed)
+        oracle = Oracle(NamedEnvironment(env))
+        frames, state = oracle.future(NamedEnvironment(env), committed)
         assert env.observe().step == 0  # the look-ahead left the env where it was
         for action in committed:
             env.step(action)
