@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import shutil
 import sqlite3
@@ -98,7 +99,8 @@ def _compressed_talker(src: Path, dst: Path, mode: str) -> Path:
     info["compression_mode"] = mode
     db = dst / "talker.db3"
     if mode == "MESSAGE":
-        with sqlite3.connect(db) as conn:
+        # committed and closed before the reader opens the file (it opens it immutable)
+        with contextlib.closing(sqlite3.connect(db)) as conn, conn:
             rows = conn.execute("SELECT id, data FROM messages").fetchall()
             for row_id, blob in rows:
                 packed = zstandard.ZstdCompressor().compress(blob)
