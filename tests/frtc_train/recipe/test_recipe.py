@@ -14,8 +14,8 @@ from frtc_train.recipe.overrides import apply_overrides, parse_override
 from frtc_train.recipe.schema import OptimConfig
 from frtc_train.trainer.optim import lr_at
 
-RECIPES = sorted((Path(__file__).resolve().parents[1] / "recipes").glob("*.yaml"))
-DEBUG = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+RECIPES = sorted((Path(__file__).resolve().parents[3] / "recipes").glob("*.yaml"))
+DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 
 
 def minimal() -> dict:

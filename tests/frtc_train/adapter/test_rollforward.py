@@ -217,7 +217,7 @@ def test_delta_pose_scales_normalised_libero_actions_into_metres_and_radians() -
 
     from frtc_train.recipe import load_recipe
 
-    recipes = Path(__file__).resolve().parents[1] / "recipes"
+    recipes = Path(__file__).resolve().parents[3] / "recipes"
     for name in ("pi05_libero_adapter.yaml", "smolvla_libero_adapter.yaml"):
         recipe = load_recipe(recipes / name)
         options = dict(recipe.task.adapter.rollforward)
@@ -257,7 +257,7 @@ def test_a_roll_forward_that_does_not_fit_the_datasets_actions_is_refused(tmp_pa
     manifest = read_manifest(cache)
     manifest.robot_type = "frtc_sim_push_relative"
     write_manifest(cache, manifest)
-    debug = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+    debug = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
     argv = [str(debug), f"data.cache={cache}", f"output_dir={tmp_path / 'run'}"]
     assert main(argv) == 2  # debug.yaml rolls forward absolute targets
     assert main([*argv, "adapter.rollforward.mode=delta", "train.steps=1"]) == 0

@@ -216,7 +216,7 @@ def test_holds_keep_the_last_absolute_target_and_are_zero_for_deltas() -> None:
 def test_the_serve_command_serves_over_loopback(tmp_path: Path) -> None:
     """``frtc-train serve ADAPTER --policy P --port 0`` in its own process, LeRobot's stub."""
     policy_dir, adapter_dir = write_models(tmp_path, chunk_size=H)
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}
     env["OMP_NUM_THREADS"] = "1"
     cmd = [sys.executable, "-m", "frtc_train.cli.main", "serve", str(adapter_dir), "--policy",
            str(policy_dir), "--port", "0", "--delay", "3"]  # fmt: skip

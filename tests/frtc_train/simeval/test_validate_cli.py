@@ -203,7 +203,7 @@ def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
     assert "does not fit the MuJoCo scene" in capsys.readouterr().err
 
 
-DEBUG_RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+DEBUG_RECIPE = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 POLICY = ["policy.backend=demo", "policy.checkpoint=x"]
 SECTION = ["validate.delays=[2]", "validate.episodes=1", "validate.max_seconds=0.6",
            "validate.execute=4", "validate.modes=[stale,futurertc]"]  # fmt: skip

@@ -12,7 +12,7 @@ from frtc_data.cli.main import main as frtc_data
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.cli.main import main as frtc_train
 
-DEBUG = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 
 
 @pytest.mark.integration

@@ -13,7 +13,7 @@ from latent_cache_factory import write_latent_cache
 
 from frtc_train.trainer import checkpoint
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 TORCHRUN = Path(sys.executable).with_name("torchrun")
 CAMS = {"observation.images.front": ((2, 3), 8, "float16")}
 

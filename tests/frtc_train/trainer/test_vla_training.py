@@ -20,7 +20,7 @@ import torch
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+RECIPES = Path(__file__).resolve().parents[3] / "recipes"
 TASKS = ("pick up the red cube", "open the top drawer", "pick up the red cube")
 LENGTHS = (9, 8, 7)
 SMALL = [  # the paper-sized recipe scaled to a CPU smoke run

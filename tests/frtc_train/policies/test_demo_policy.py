@@ -33,7 +33,7 @@ from frtc_train.policies.demo_policy.task import (
 from frtc_train.simeval.sync_eval import wilson_interval
 from frtc_train.trainer.split import split_episodes
 
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "demo_policy.yaml"
+RECIPE = Path(__file__).resolve().parents[3] / "recipes" / "demo_policy.yaml"
 SIM_CAMERAS = ["observation.images.scene", "observation.images.wrist"]
 TINY_MODEL = PolicyModelConfig(
     chunk_size=4, image_size=[16, 16], grid=[4, 4], dim=8, widths=[8, 8], keypoints=4,

@@ -10,7 +10,7 @@ import ast
 import functools
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1] / "frtc_data"
+ROOT = Path(__file__).resolve().parents[2] / "frtc_data"
 
 KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = set()  # none: keep it that way
 

@@ -247,7 +247,7 @@ def test_golden_adapter_output() -> None:
     """A committed export must load and reproduce its committed outputs.
 
     Regenerate (after an intended change of the architecture or format) with
-    ``FRTC_REGENERATE_GOLDEN=1 pytest tests/test_adapter.py -k golden``.
+    ``FRTC_REGENERATE_GOLDEN=1 pytest tests/frtc_train/adapter/test_adapter.py -k golden``.
     """
     from safetensors.torch import load_file, save_file
 

@@ -21,7 +21,7 @@ from frtc_train.recipe import load_recipe
 from frtc_train.trainer import checkpoint
 from frtc_train.trainer.loop import run
 
-DEBUG = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 CAMS = {
     "observation.images.front": ((2, 3), 8, "float16"),
     "observation.images.wrist": ((2, 2), 8, "bfloat16"),

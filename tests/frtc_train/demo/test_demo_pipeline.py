@@ -279,7 +279,7 @@ def test_trainer_stages_use_one_single_threaded_rank_per_worker_on_a_cpu(tmp_pat
     cams = {"observation.images.front": ((2, 3), 8, "float16")}
     cache = write_latent_cache(tmp_path / "cache", [12, 10, 9, 11], cameras=cams, values="random")
     out = tmp_path / "run"
-    recipe = Path(__file__).resolve().parents[1] / "recipes" / "debug.yaml"
+    recipe = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
     argv = [str(recipe), f"data.cache={cache}", f"output_dir={out}", "train.steps=2"]
     assert _trainer(lambda: argv, 2, "cpu")() == 0
     state = json.loads(next((out / "checkpoints").glob("step_*/trainer_state.json")).read_text())
