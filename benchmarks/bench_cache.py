@@ -1,6 +1,6 @@
 """Benchmark ``frtc-data cache-latents`` against encoder-only passes and the naive loop.
 
-Dataset: the test factory's synthetic LeRobot v3 dataset (``tests/dataset_factory.py``,
+Dataset: the test factory's synthetic LeRobot v3 dataset (``tests/fixtures/dataset_factory.py``,
 written by LeRobot's own writer, h264 video): two 96x96 cameras at 10 fps, 12 episodes of
 60 frames (``--quick``: 4 x 30). For each encoder (``demo`` with its default config and
 random weights, ``pixels``) one process measures, on the same frames:
@@ -53,7 +53,7 @@ REPEATS = 5
 
 def _factory() -> Any:
     """The test-suite dataset factory, loaded from its file."""
-    path = Path(__file__).resolve().parents[1] / "tests" / "dataset_factory.py"
+    path = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "dataset_factory.py"
     spec = importlib.util.spec_from_file_location("frtc_dataset_factory", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

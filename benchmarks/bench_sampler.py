@@ -1,6 +1,6 @@
 """Benchmark the DelaySampler against a raw memmap gather and a per-item decode+encode path.
 
-Caches are synthetic (``tests/latent_cache_factory.py``, ``values="tiled"``), written to a
+Caches are synthetic (``tests/fixtures/latent_cache_factory.py``, ``values="tiled"``), written to a
 temp folder: one camera at SmolVLA's latent shape (64 tokens x 960, bfloat16), episodes of
 50 frames, 2,000 frames (``--quick``: 400); batch 128, d_max 20, chunk 50 (the paper's
 settings). Figures, all measured in this process:
@@ -43,8 +43,8 @@ PIXELS = {"observation.images.front": ((8, 8), 48, "float16")}
 
 
 def _factory() -> Any:
-    """``tests/latent_cache_factory.py`` loaded from its file."""
-    path = Path(__file__).resolve().parents[1] / "tests" / "latent_cache_factory.py"
+    """``tests/fixtures/latent_cache_factory.py`` loaded from its file."""
+    path = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "latent_cache_factory.py"
     spec = importlib.util.spec_from_file_location("frtc_latent_cache_factory", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

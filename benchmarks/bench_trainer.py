@@ -1,7 +1,7 @@
 """Benchmark the trainer's data-wait share (target <= 10 % of step time).
 
 A synthetic latent cache at the demo scene's shapes (2 cameras x 8 x 8 x 64 float16, 4-D
-state and action, episodes of 120 frames; ``tests/latent_cache_factory.py``) feeds the
+state and action, episodes of 120 frames; ``tests/fixtures/latent_cache_factory.py``) feeds the
 ``recipes/demo_adapter.yaml`` adapter (batch 64, d_max 8, chunk 16; L_policy off, which makes
 steps cheaper and the data share larger than in a real run). Figures, all in this process:
 
@@ -36,8 +36,8 @@ CAMERAS = {
 
 
 def _factory() -> Any:
-    """``tests/latent_cache_factory.py`` loaded from its file."""
-    path = ROOT / "tests" / "latent_cache_factory.py"
+    """``tests/fixtures/latent_cache_factory.py`` loaded from its file."""
+    path = ROOT / "tests" / "fixtures" / "latent_cache_factory.py"
     spec = importlib.util.spec_from_file_location("frtc_latent_cache_factory", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from demo_factory import quick_demo  # noqa: F401  (session fixture)
+
+from tests.fixtures.demo_factory import quick_demo  # noqa: F401  (session fixture)
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 NAMES = ["01_dataset", "02_latent_cache", "03_adapter_gates", "04_async_kinematics"]

@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from latent_cache_factory import write_latent_cache
 from torch.utils.data import DataLoader
 
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 LENGTHS = [3, 6, 1, 10]  # episode 2 is too short for any delay
 STARTS = np.array([0, 3, 9, 10])

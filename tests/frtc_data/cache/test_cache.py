@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from dataset_factory import make_lerobot_dataset
 
 from frtc_data.cache.build import CacheRequest, build_cache
 from frtc_data.cache.fingerprint import dataset_fingerprint
@@ -20,6 +19,7 @@ from frtc_data.cli.main import main
 from frtc_data.encoders.base import build_encoder
 from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
 from frtc_data.errors import FrtcUserError
+from tests.fixtures.dataset_factory import make_lerobot_dataset
 
 FRONT, WRIST = "observation.images.front", "observation.images.wrist"
 LENGTHS = (12, 9, 15)

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 import torch
-from dataset_factory import make_lerobot_dataset
 
 from frtc_data.cache.build import SLOW_ENV, CacheRequest, build_cache
 from frtc_data.cache.format import read_manifest
 from frtc_data.cache.store import PROGRESS_DIR
 from frtc_data.cli.main import main
 from frtc_data.encoders.demo import DemoEncoderConfig, DemoEncoderNet, save_demo_encoder
+from tests.fixtures.dataset_factory import make_lerobot_dataset
 
 pytestmark = pytest.mark.integration
 

@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from latent_cache_factory import write_latent_cache
 
 from frtc_data.cache.format import LatentCache
 from frtc_data.errors import FrtcUserError
@@ -22,6 +21,7 @@ from frtc_train.adapter.motion import physical_features
 from frtc_train.adapter.summary import example_inputs
 from frtc_train.adapter.task import state_tuples
 from frtc_train.adapter.warp import warp
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 CAMS = {"front": ((2, 3), 8, "float16"), "wrist": ((4, 4), 8, "bfloat16")}
 SMALL = {"hidden": 16, "motion_dim": 16, "motion_heads": 2, "synth_dim": 8, "scm_hidden": 16}

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from validation_factory import CAMERAS, DIM, GRID, identity_adapter, tiny_policy
 
 from frtc_train.adapter.metrics import DelayMetrics
+from tests.fixtures.validation_factory import CAMERAS, DIM, GRID, identity_adapter, tiny_policy
 
 
 def _batch(b: int = 6) -> dict:

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from latent_cache_factory import write_latent_cache
 from torch import nn
 
 from frtc_data.cache.format import LatentCache
@@ -25,6 +24,7 @@ from frtc_train.adapter.losses import (
     state_loss,
 )
 from frtc_train.adapter.task import state_tuples
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 CAMS = {"front": ((2, 2), 6, "float16"), "side": ((1, 3), 6, "float16")}
 SMALL = {"hidden": 16, "motion_dim": 16, "motion_heads": 2, "synth_dim": 8, "scm_hidden": 16}

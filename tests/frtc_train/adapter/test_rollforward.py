@@ -241,11 +241,10 @@ def test_delta_pose_scales_normalised_libero_actions_into_metres_and_radians() -
 
 def test_a_roll_forward_that_does_not_fit_the_datasets_actions_is_refused(tmp_path) -> None:
     """robot_type (from the cache manifest) or data.action_space names the action space."""
-    from latent_cache_factory import write_latent_cache
-
     from frtc_data.cache.format import read_manifest, write_manifest
     from frtc_train.adapter.action_space import check_rollforward
     from frtc_train.cli.main import main
+    from tests.fixtures.latent_cache_factory import write_latent_cache
 
     check_rollforward("frtc_sim_push_relative", "auto", "delta")
     check_rollforward("some_new_arm", "auto", "absolute")  # unknown: accepted

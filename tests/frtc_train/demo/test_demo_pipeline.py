@@ -8,7 +8,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixture)
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.demo.cli import main as demo_main
@@ -18,6 +17,7 @@ from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import build_stages
 from frtc_train.demo.summary import headline
+from tests.fixtures.demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixture)
 
 
 class Chain:
@@ -272,9 +272,8 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
 
 @pytest.mark.integration
 def test_trainer_stages_use_one_single_threaded_rank_per_worker_on_a_cpu(tmp_path: Path) -> None:
-    from latent_cache_factory import write_latent_cache
-
     from frtc_train.demo.stages import _trainer
+    from tests.fixtures.latent_cache_factory import write_latent_cache
 
     cams = {"observation.images.front": ((2, 3), 8, "float16")}
     cache = write_latent_cache(tmp_path / "cache", [12, 10, 9, 11], cameras=cams, values="random")

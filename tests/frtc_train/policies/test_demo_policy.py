@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from dataset_factory import make_lerobot_dataset
 
 from frtc_data.encoders.demo import DemoEncoderConfig, load_demo_encoder
 from frtc_data.errors import FrtcUserError
@@ -32,6 +31,7 @@ from frtc_train.policies.demo_policy.task import (
 )
 from frtc_train.simeval.sync_eval import wilson_interval
 from frtc_train.trainer.split import split_episodes
+from tests.fixtures.dataset_factory import make_lerobot_dataset
 
 RECIPE = Path(__file__).resolve().parents[3] / "recipes" / "demo_policy.yaml"
 SIM_CAMERAS = ["observation.images.scene", "observation.images.wrist"]

@@ -243,11 +243,11 @@ def test_cuda_bfloat16_matches_cpu_closely(tiny: Path, tiny_backend) -> None:
 def test_cache_latents_with_smolvla_feeds_the_policy(tmp_path: Path) -> None:
     """``cache-latents --encoder smolvla`` stores what ``encode`` gives; ``sample`` reads it."""
     import numpy as np
-    from dataset_factory import make_lerobot_dataset
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from frtc_data.cache.build import CacheRequest, build_cache
     from frtc_data.cache.format import LatentCache
+    from tests.fixtures.dataset_factory import make_lerobot_dataset
 
     front = "observation.images.front"
     dataset = make_lerobot_dataset(tmp_path / "ds", episode_lengths=(5, 4), state_dim=6)

@@ -7,11 +7,11 @@ import itertools
 import numpy as np
 import pytest
 import torch
-from validation_factory import CAMERAS, identity_adapter, tiny_policy
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.runtime.rtc import guidance_weight, prefix_weights, rtc_sample
+from tests.fixtures.validation_factory import CAMERAS, identity_adapter, tiny_policy
 
 H, K = 12, 4
 

@@ -2,7 +2,7 @@
 
 A real gRPC server on 127.0.0.1 (a free port) runs the tiny demo policy + an identity adapter
 through ``FutureRTCRuntime``; the client is LeRobot's generated stub with LeRobot's own
-messages (``tests/serving_client.py``).
+messages (``tests/fixtures/serving_client.py``).
 """
 
 from __future__ import annotations
@@ -18,12 +18,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from serving_client import LeRobotClient, robot_features, stacked
-from validation_factory import CAMERAS, FRAME, identity_adapter, tiny_policy, write_models
 
 from frtc_train.adapter.rollforward import build_rollforward
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog, hold_action
+from tests.fixtures.serving_client import LeRobotClient, robot_features, stacked
+from tests.fixtures.validation_factory import (
+    CAMERAS,
+    FRAME,
+    identity_adapter,
+    tiny_policy,
+    write_models,
+)
 
 D, H, CHUNK = 2, 12, 8
 JOINTS = ["shoulder.pos", "elbow.pos", "lift.pos", "wrist.pos"]
@@ -307,9 +313,9 @@ def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, mon
     monkeypatch.chdir(tmp_path)  # LeRobot's client and server log into ./logs
     from lerobot.async_inference.configs import RobotClientConfig
     from lerobot.async_inference.robot_client import RobotClient
-    from serving_robot import LoopbackRobotConfig
 
     from frtc_train.serving.setup import ServeSettings, build_server
+    from tests.fixtures.serving_robot import LoopbackRobotConfig
 
     settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=1.0)
     server, servicer, port = build_server(settings, make_runtime())

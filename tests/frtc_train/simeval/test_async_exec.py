@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from validation_factory import RecordingPolicy, identity_adapter, tiny_policy
 
 from frtc_data.sim import SimConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
@@ -13,6 +12,7 @@ from frtc_train.simeval.loop import LoopConfig, ensemble_action, run_episode
 from frtc_train.simeval.metrics import aggregate, boundary_mask, episode_summary
 from frtc_train.simeval.modes import MODES, misalignment_modes, resolve_modes
 from frtc_train.simeval.oracle import Oracle
+from tests.fixtures.validation_factory import RecordingPolicy, identity_adapter, tiny_policy
 
 H, K, STEPS = 12, 4, 22
 

@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from validation_factory import write_models
 
 from frtc_data.cli.main import main as frtc_data
 from frtc_data.sim import Observation, SimConfig, SimEnv
@@ -16,6 +15,7 @@ from frtc_data.sim.env import JointSampleHook
 from frtc_data.sim.replay import load_episodes
 from frtc_train.cli.main import main as frtc_train
 from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
+from tests.fixtures.validation_factory import write_models
 
 
 @pytest.mark.integration

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from validation_factory import write_models
 
 from frtc_train.cli.main import main
+from tests.fixtures.validation_factory import write_models
 
 FAST = ["--episodes", "1", "--max-seconds", "0.6", "--execute", "4", "--quiet"]
 
@@ -25,9 +25,8 @@ def models(tmp_path_factory):
 @pytest.fixture(scope="module")
 def other_policy(tmp_path_factory):
     """A second toy policy (other weights) for the same scene and adapter."""
-    from validation_factory import tiny_policy_net
-
     from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
 
     return save_demo_policy(tiny_policy_net(seed=1), tmp_path_factory.mktemp("other") / "policy")
 
@@ -192,9 +191,8 @@ def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
 
 
 def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
-    from validation_factory import tiny_policy_net
-
     from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
 
     net = tiny_policy_net(cameras=["observation.images.front"])
     policy = save_demo_policy(net, tmp_path / "policy")
@@ -407,9 +405,8 @@ def test_the_misalignment_table_needs_no_adapter(models, tmp_path, capsys):
 
 
 def test_the_scene_comes_from_the_policy_and_a_contradiction_is_refused(tmp_path, capsys):
-    from validation_factory import tiny_policy_net
-
     from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
 
     net = tiny_policy_net()
     net.config.robot_type = "frtc_sim_push_relative"  # trained on a push-relative dataset

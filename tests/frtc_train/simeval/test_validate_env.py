@@ -1,7 +1,7 @@
 """``--env metaworld:TASK``: every mode, the oracle's look-ahead and the CLIs in MetaWorld.
 
-Tiny untrained models (tests/validation_factory.py) on MetaWorld's ``corner2`` camera; episodes
-are cut to a few steps with ``max_seconds``. Needs ``pip install frtc[metaworld]``.
+Tiny untrained models (tests/fixtures/validation_factory.py) on MetaWorld's ``corner2``
+camera; episodes are cut to a few steps with ``max_seconds``. Needs ``pip install frtc[metaworld]``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from validation_factory import DIM, FRAME, GRID, tiny_policy_net
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
@@ -21,6 +20,7 @@ from frtc_train.simeval.envs import NamedEnvironment
 from frtc_train.simeval.modes import DEFAULT_MODES
 from frtc_train.simeval.oracle import Oracle
 from frtc_train.simeval.validation import ValidationSettings, run_validation
+from tests.fixtures.validation_factory import DIM, FRAME, GRID, tiny_policy_net
 
 pytestmark = pytest.mark.integration
 ENV = "metaworld:push-v3"

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from latent_cache_factory import write_latent_cache
 from safetensors.torch import load_file
 from torch import nn
 
@@ -20,6 +19,7 @@ from frtc_train.policies.base import register_policy
 from frtc_train.recipe import load_recipe
 from frtc_train.trainer import checkpoint
 from frtc_train.trainer.loop import run
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 CAMS = {

@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from latent_cache_factory import write_latent_cache
 
 from frtc_train.trainer import checkpoint
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 ROOT = Path(__file__).resolve().parents[3]
 TORCHRUN = Path(sys.executable).with_name("torchrun")

@@ -6,11 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
-from dataset_factory import make_lerobot_dataset
 
 from frtc_data.cli.main import main as frtc_data
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.cli.main import main as frtc_train
+from tests.fixtures.dataset_factory import make_lerobot_dataset
 
 DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
 

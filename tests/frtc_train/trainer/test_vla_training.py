@@ -38,7 +38,7 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from dataset_factory import make_lerobot_dataset
+    from tests.fixtures.dataset_factory import make_lerobot_dataset
 
     root = tmp_path_factory.mktemp("vla-ds") / "ds"
     cams = {"front": (24, 40), "wrist": (24, 40)}

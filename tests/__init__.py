@@ -1,0 +1,1 @@
+"""frtc's test suite: ``tests/frtc_data/...`` and ``tests/frtc_train/...`` mirror the packages."""
