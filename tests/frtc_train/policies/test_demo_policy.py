@@ -180,25 +180,7 @@ def test_recipe_trains_resumes_and_exports(tiny_dataset: Path, tmp_path: Path) -
     assert policy.chunk_size == 4 and policy.cameras == ["observation.images.scene"]
 
 
-# -- the frozen-policy protocol ------------------------------------------------------------
-
-
-def test_sample_is_deterministic_for_fixed_noise() -> None:
-    policy = DemoPolicy(_random_policy_net(SIM_CAMERAS))
-    latents, state, noise = _inputs(policy)
-    first = policy.sample(latents, state, noise, 5)
-    assert first.shape == (3, 6, 4)
-    assert torch.equal(first, policy.sample(latents, state, noise, 5))
-    assert not torch.allclose(first, policy.sample(latents, state, noise + 0.5, 5))
-
-
-def test_one_euler_step_is_the_one_step_estimate_at_tau_one() -> None:
-    policy = DemoPolicy(_random_policy_net(SIM_CAMERAS))
-    latents, state, noise = _inputs(policy)
-    tau = torch.ones(3)
-    v = policy.velocity(noise, tau, latents, state)
-    expected = policy.from_policy_actions(noise - tau[:, None, None] * v)
-    assert torch.allclose(policy.sample(latents, state, noise, 1), expected, atol=1e-6)
+# -- the demo flow (the shared contract: test_frozen_policy_contract.py) ------------------
 
 
 def test_velocity_is_the_relative_flow_shifted_by_the_state() -> None:
@@ -213,16 +195,6 @@ def test_velocity_is_the_relative_flow_shifted_by_the_state() -> None:
     chunk = torch.randn(3, 6, 4)
     assert torch.allclose(policy.from_policy_actions(policy.to_policy_actions(chunk)), chunk,
                           atol=1e-6)  # fmt: skip
-
-
-def test_velocity_is_differentiable_in_latents_and_state() -> None:
-    policy = DemoPolicy(_random_policy_net(SIM_CAMERAS))
-    latents, state, x = _inputs(policy)
-    latents = {k: v.clone().requires_grad_(True) for k, v in latents.items()}
-    state = state.clone().requires_grad_(True)
-    policy.velocity(x, torch.full((3,), 0.5), latents, state).sum().backward()
-    assert state.grad is not None and all(v.grad is not None for v in latents.values())
-    assert all(p.grad is None for p in policy.net.parameters())
 
 
 def test_bad_checkpoints_and_configs_are_user_errors(tmp_path: Path) -> None:

@@ -136,34 +136,6 @@ def test_corrected_state_is_retokenised_into_the_prompt(backend) -> None:
     assert not torch.allclose(backend.sample(moved, state, noise), base, atol=1e-4)
 
 
-def test_velocity_is_consistent_with_one_euler_step(backend) -> None:
-    frames, state, noise = make_inputs(backend, 4)
-    latents = backend.encode(frames)
-    v = backend.velocity(noise, torch.ones(B), latents, state)
-    assert v.shape == noise.shape
-    one_step = backend.sample(latents, state, noise, steps=1)
-    torch.testing.assert_close(
-        one_step, backend.from_policy_actions(noise - v), rtol=1e-5, atol=1e-5
-    )
-
-
-def test_velocity_carries_gradients_to_latents(backend) -> None:
-    frames, state, noise = make_inputs(backend, 5)
-    latents = {cam: z.requires_grad_(True) for cam, z in backend.encode(frames).items()}
-    backend.velocity(noise, torch.full((B,), 0.5), latents, state).square().sum().backward()
-    for z in latents.values():
-        assert z.grad is not None and z.grad.abs().sum() > 0
-    assert all(p.grad is None for p in backend.policy.parameters())
-
-
-def test_policy_action_space_round_trips_raw_chunks(backend) -> None:
-    chunk = torch.randn(B, backend.chunk_size, backend.action_dim) * 3
-    inner = backend.to_policy_actions(chunk)
-    assert inner.shape == (B, backend.chunk_size, backend.policy_action_dim)
-    assert torch.all(inner[..., backend.action_dim :] == 0)
-    torch.testing.assert_close(backend.from_policy_actions(inner), chunk, rtol=1e-5, atol=1e-4)
-
-
 def test_registered_encoder_matches_policy_encode(checkpoint: Path, backend) -> None:
     encoder = build_encoder("pi05", checkpoint, device="cpu")
     frames, _, _ = make_inputs(backend, 6)

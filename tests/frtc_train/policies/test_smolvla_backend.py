@@ -116,46 +116,6 @@ def test_sample_equals_select_action_for_the_same_noise(backend, original) -> No
     torch.testing.assert_close(chunk[:, 0], first, rtol=1e-5, atol=1e-5)
 
 
-def test_supplied_latents_and_state_change_the_chunk(backend) -> None:
-    frames, state, noise = make_inputs(backend, 3)
-    latents = backend.encode(frames)
-    base = backend.sample(latents, state, noise)
-    moved = dict(latents)
-    moved[backend.cameras[1]] = latents[backend.cameras[1]] + 0.5
-    assert not torch.allclose(backend.sample(moved, state, noise), base, atol=1e-4)
-    assert not torch.allclose(backend.sample(latents, state + 1.0, noise), base, atol=1e-4)
-
-
-def test_velocity_is_consistent_with_one_euler_step(backend) -> None:
-    frames, state, noise = make_inputs(backend, 4)
-    latents = backend.encode(frames)
-    v = backend.velocity(noise, torch.ones(B), latents, state)
-    assert v.shape == noise.shape
-    one_step = backend.sample(latents, state, noise, steps=1)
-    torch.testing.assert_close(
-        one_step, backend.from_policy_actions(noise - v), rtol=1e-5, atol=1e-5
-    )
-
-
-def test_velocity_carries_gradients_to_latents_and_state(backend) -> None:
-    frames, state, noise = make_inputs(backend, 5)
-    latents = {cam: z.requires_grad_(True) for cam, z in backend.encode(frames).items()}
-    state = state.requires_grad_(True)
-    backend.velocity(noise, torch.full((B,), 0.5), latents, state).square().sum().backward()
-    assert state.grad is not None and state.grad.abs().sum() > 0
-    for z in latents.values():
-        assert z.grad is not None and z.grad.abs().sum() > 0
-    assert all(p.grad is None for p in backend.policy.parameters())
-
-
-def test_policy_action_space_round_trips_raw_chunks(backend) -> None:
-    chunk = torch.randn(B, backend.chunk_size, backend.action_dim) * 3
-    inner = backend.to_policy_actions(chunk)
-    assert inner.shape == (B, backend.chunk_size, backend.policy_action_dim)
-    assert torch.all(inner[..., backend.action_dim :] == 0)
-    torch.testing.assert_close(backend.from_policy_actions(inner), chunk, rtol=1e-5, atol=1e-5)
-
-
 def test_registered_encoder_matches_policy_encode(checkpoint: Path, backend) -> None:
     encoder = build_encoder("smolvla", checkpoint, device="cpu")
     frames, _, _ = make_inputs(backend, 6)
