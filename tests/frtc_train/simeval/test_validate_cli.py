@@ -1,0 +1,419 @@
+"""``frtc-train validate``: every output written, the misalignment analysis, user errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from frtc_train.cli.main import main
+from tests.fixtures.validation_factory import write_models
+
+FAST = ["--episodes", "1", "--max-seconds", "0.6", "--execute", "4", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    return write_models(tmp_path_factory.mktemp("models"))
+
+
+@pytest.fixture(scope="module")
+def other_policy(tmp_path_factory):
+    """A second toy policy (other weights) for the same scene and adapter."""
+    from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
+
+    return save_demo_policy(tiny_policy_net(seed=1), tmp_path_factory.mktemp("other") / "policy")
+
+
+# what the recipe tests validate, and the rows each toy policy gives there
+RECIPE_RUN = ["--delays", "2", "--modes", "stale", "futurertc"]
+
+
+@pytest.fixture(scope="module")
+def rows_by_policy(models, other_policy, tmp_path_factory):
+    """``{policy folder: results.json rows}`` of ``RECIPE_RUN`` with ``--policy`` given."""
+    policy, adapter = models
+    out, rows = tmp_path_factory.mktemp("by_policy"), {}
+    for name, folder in (("policy", policy), ("other", other_policy)):
+        argv = [str(adapter), "--policy", str(folder), *RECIPE_RUN, "--output", str(out / name)]
+        assert _validate(*argv, *FAST) == 0
+        rows[folder] = json.loads((out / name / "results.json").read_text())["rows"]
+    assert rows[policy] != rows[other_policy]  # the rows tell the two policies apart
+    return rows
+
+
+def _validate(*argv: str) -> int:
+    return main(["validate", *argv])
+
+
+def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
+    policy, adapter = models
+    out = tmp_path / "out"
+    modes = ["sync", "naive_async", "futurertc", "oracle", "te", "rtc"]
+    status = _validate(
+        str(adapter), "--policy", str(policy), "--delays", "1", "3", "--modes", *modes,
+        "--output", str(out), *FAST,
+    )  # fmt: skip
+    assert status == 0
+    results = json.loads((out / "results.json").read_text())
+    assert [(r["mode"], r["delay"]) for r in results["rows"]] == [
+        (m, d) for m in modes for d in (1, 3)
+    ]
+    assert len(results["episodes"]) == 12
+    assert results["settings"]["image_size"] == [32, 32]  # the policy's training frames
+    assert results["settings"]["task"] == "push the red puck onto the green disc"  # the scene's
+    sync = next(r for r in results["rows"] if r["mode"] == "sync" and r["delay"] == 3)
+    assert sync["mean_stall_steps"] > 0
+    futurertc = next(r for r in results["rows"] if r["mode"] == "futurertc")
+    assert futurertc["latent_error"] is not None and futurertc["state_error"] is not None
+    with (out / "results.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 12 and rows[0]["mode"] == "sync" and "velocity_boundary" in rows[0]
+    table = (out / "results.md").read_text()
+    assert "| futurertc |" in table and "d=3" in table
+    for name in ("success_vs_delay.png", "kinematics.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| oracle |" in capsys.readouterr().out
+
+
+def test_same_seed_gives_the_same_results(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        args = ["--policy", str(policy), "--delays", "2", "--modes", "stale", "rtc"]
+        assert _validate(str(adapter), *args, "--output", str(out), *FAST) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"]
+
+
+def test_misalignment_analysis_runs_the_eight_pairs(models, tmp_path):
+    policy, adapter = models
+    out = tmp_path / "mis"
+    status = _validate(
+        str(adapter), "--policy", str(policy), "--delays", "2", "--analysis", "misalignment",
+        "--output", str(out), "--no-errors", *FAST,
+    )  # fmt: skip
+    assert status == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    names = {r["mode"] for r in rows}
+    assert len(rows) == 8 and "true_obs/stale_state/A[d:d+K]" in names
+    assert "Misalignment analysis" in (out / "results.md").read_text()
+
+
+def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
+    models, other_policy, rows_by_policy, tmp_path
+):
+    policy, adapter = models
+    run = adapter.parent
+    recipe = {"kind": "adapter", "policy": {"backend": "demo", "checkpoint": str(other_policy)}}
+    (run / "recipe.yaml").write_text(yaml.safe_dump(recipe))
+    try:
+        assert _validate(str(run), *RECIPE_RUN, *FAST) == 0
+        results = json.loads((run / "validation" / "results.json").read_text())
+        # --policy overrides the recipe's policy
+        out = tmp_path / "override"
+        assert _validate(str(run), "--policy", str(policy), *RECIPE_RUN, "--output", str(out),
+                         *FAST) == 0  # fmt: skip
+        overridden = json.loads((out / "results.json").read_text())
+    finally:
+        (run / "recipe.yaml").unlink()
+        shutil.rmtree(run / "validation", ignore_errors=True)
+    assert results["settings"]["policy_dir"] == str(other_policy)
+    assert results["settings"]["policy_backend"] == "demo"
+    assert results["settings"]["adapter_dir"] == str(adapter)
+    assert results["rows"] == rows_by_policy[other_policy]  # that policy ran, not the other
+    assert overridden["settings"]["policy_dir"] == str(policy)
+    assert overridden["rows"] == rows_by_policy[policy]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--delays", "6"], "delay 6 is outside 0..K=4"),
+        (["--modes", "futurrtc"], "did you mean 'futurertc'"),
+        (["--delays", "1", "--policy", "/nonexistent/policy"], "does not exist"),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, message):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), *FAST, "--output", str(tmp_path), *extra]
+    assert _validate(*argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_a_folder_without_an_adapter_is_refused(tmp_path, capsys):
+    assert _validate(str(tmp_path), "--policy", str(tmp_path)) == 2
+    assert "holds no exported adapter" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_workers_give_the_same_results_as_one_process(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        args = ["--policy", str(policy), "--delays", "2", "--modes", "futurertc", "te"]
+        argv = [str(adapter), *args, "--workers", workers, "--output", str(out), *FAST]
+        assert _validate(*argv) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"]
+    assert outs[0]["episodes"] == outs[1]["episodes"]
+
+
+def test_recipe_path_helper_points_at_model_folder(models):
+    from frtc_train.cli.validate import resolve_adapter
+
+    _, adapter = models
+    assert resolve_adapter(adapter.parent)[0] == adapter
+    assert resolve_adapter(Path(adapter))[0] == adapter
+
+
+def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
+    policy, adapter = models
+    out = tmp_path / "cmp"
+    argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--compare",
+            f"no_lpolicy={adapter}", "--output", str(out), "--no-errors", *FAST]  # fmt: skip
+    assert _validate(*argv) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    names = [r["mode"] for r in rows]
+    assert names[names.index("futurertc") + 1] == "futurertc[no_lpolicy]"
+    same = [r for r in rows if r["mode"].startswith("futurertc")]
+    assert same[0]["success_rate"] == same[1]["success_rate"]  # the same adapter twice
+    assert same[0]["velocity_boundary"] == same[1]["velocity_boundary"]
+
+
+def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
+    from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
+
+    net = tiny_policy_net(cameras=["observation.images.front"])
+    policy = save_demo_policy(net, tmp_path / "policy")
+    _, adapter = write_models(tmp_path / "m")
+    assert _validate(str(adapter), "--policy", str(policy), "--delays", "1", *FAST) == 2
+    assert "does not fit the MuJoCo scene" in capsys.readouterr().err
+
+
+DEBUG_RECIPE = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
+POLICY = ["policy.backend=demo", "policy.checkpoint=x"]
+SECTION = ["validate.delays=[2]", "validate.episodes=1", "validate.max_seconds=0.6",
+           "validate.execute=4", "validate.modes=[stale,futurertc]"]  # fmt: skip
+
+
+def test_recipe_validate_section_validates_the_run_after_training(
+    models, other_policy, rows_by_policy, tmp_path, capsys
+):
+    from frtc_train.cli.train import validate_after_training
+    from frtc_train.recipe import load_recipe
+
+    _, adapter = models
+    policy_keys = ["policy.backend=demo", f"policy.checkpoint={other_policy}"]
+    recipe = load_recipe(DEBUG_RECIPE, [*SECTION, *policy_keys])
+    assert recipe.task.validate.delays == [2] and recipe.task.validate.episodes == 1
+    out = tmp_path / "validation"
+    recipe.task.validate.output = str(out)
+    assert validate_after_training(recipe, adapter.parent) == 0
+    results = json.loads((out / "results.json").read_text())
+    settings = results["settings"]
+    assert settings["policy_dir"] == str(other_policy) and settings["policy_backend"] == "demo"
+    assert settings["adapter_dir"] == str(adapter)
+    assert settings["delays"] == [2] and settings["episodes"] == 1
+    assert settings["execute"] == 4 and settings["max_seconds"] == 0.6
+    assert [(e["mode"], e["delay"], e["index"]) for e in results["episodes"]] == [
+        ("stale", 2, 0), ("futurertc", 2, 0),
+    ]  # fmt: skip
+    rows = results["rows"]
+    assert [(r["mode"], r["delay"]) for r in rows] == [("stale", 2), ("futurertc", 2)]
+    assert rows == rows_by_policy[other_policy]  # the recipe's policy ran, not the other toy
+    assert "frtc-train validate" in capsys.readouterr().out
+    recipe.task.validate.enabled = False
+    (out / "results.json").unlink()
+    assert validate_after_training(recipe, adapter.parent) == 0
+    assert not (out / "results.json").exists()
+
+
+def test_recipe_validate_section_is_skipped_before_the_last_step(models, tmp_path):
+    from frtc_train.cli.train import validate_after_training
+    from frtc_train.recipe import load_recipe
+
+    policy, adapter = models
+    out = tmp_path / "v"
+    overrides = [*SECTION, "policy.backend=demo", f"policy.checkpoint={policy}",
+                 "train.stop_at=2", f"validate.output={out}"]  # fmt: skip
+    assert validate_after_training(load_recipe(DEBUG_RECIPE, overrides), adapter.parent) == 0
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (SECTION, "set policy.backend and policy.checkpoint"),
+        (["validate.episodes=0", *POLICY], "validate.episodes"),
+        (["validate.analysis=misalign", *POLICY], "analysis"),
+        (["validate.videos=-1", *POLICY], "validate.videos must be >= 0"),
+        (["validate.delayz=[2]"], "did you mean 'validate.delays'"),
+    ],
+)
+def test_recipe_validate_section_errors_name_the_key(overrides, message):
+    from frtc_train.recipe import RecipeError, load_recipe
+
+    with pytest.raises(RecipeError, match="validate") as err:
+        load_recipe(DEBUG_RECIPE, overrides)
+    assert message in str(err.value)
+
+
+def test_recipe_validate_section_passes_videos_on():
+    from frtc_train.cli.validate import section_args
+    from frtc_train.recipe import load_recipe
+
+    section = load_recipe(DEBUG_RECIPE, [*SECTION, *POLICY, "validate.videos=2"]).task.validate
+    args = section_args(section, Path("run"), "demo", "x")
+    assert args.videos == 2 and args.delays == [2] and args.execute == 4
+    assert args.backend == "demo" and args.policy == Path("x")
+    assert args.output == Path("run") / "validation"
+    plain = load_recipe(DEBUG_RECIPE, POLICY + SECTION).task.validate
+    assert section_args(plain, Path("run"), None, None).videos == 0
+
+
+def test_validate_defaults_are_the_recipe_sections():
+    import argparse
+
+    from frtc_train.cli.validate import add_arguments
+    from frtc_train.recipe.validate_section import ValidateConfig
+    from frtc_train.simeval.validation import ValidationSettings
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args, section = parser.parse_args([]), ValidateConfig()
+    settings = ValidationSettings("demo", "p", None, ["stale"], list(section.delays))
+    for name in ("delays", "episodes", "workers", "execute", "seed", "max_seconds", "videos"):
+        assert getattr(args, name) == getattr(section, name), name
+    for name in ("episodes", "execute", "seed", "max_seconds", "videos"):
+        assert getattr(settings, name) == getattr(section, name), name
+    for name in ("jpeg_quality", "te_decay", "rtc_beta"):  # options the section does not set
+        assert getattr(args, name) == getattr(settings, name), name
+
+
+def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
+    from frtc_train.simeval.report import plot_success
+
+    rows = [
+        {"mode": "oracle", "delay": d, "success_rate": 1.0, "ci95_low": 0.93,
+         "ci95_high": 0.9999999999999999} for d in (2, 4)
+    ] + [{"mode": "naive_async", "delay": 4, "success_rate": 0.0, "ci95_low": 1e-17,
+          "ci95_high": 0.07}]  # fmt: skip
+    plot_success({"rows": rows}, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+VIDEO_MODES = ["sync", "futurertc", "oracle"]
+
+
+def _decode(path: Path) -> list:
+    import av
+
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+
+
+def test_videos_put_the_modes_side_by_side_and_leave_the_rows_alone(models, tmp_path, capsys):
+    from frtc_train.simeval.videos import TILE
+
+    policy, adapter = models
+    common = [str(adapter), "--policy", str(policy), "--delays", "1", "3", "--episodes", "2",
+              "--modes", "stale", *VIDEO_MODES, "--max-seconds", "0.6", "--execute", "4",
+              "--no-errors", "--quiet"]  # fmt: skip
+    plain, filmed = tmp_path / "plain", tmp_path / "filmed"
+    assert _validate(*common, "--output", str(plain)) == 0
+    capsys.readouterr()
+    assert _validate(*common, "--output", str(filmed), "--videos", "1") == 0
+    without = json.loads((plain / "results.json").read_text())
+    results = json.loads((filmed / "results.json").read_text())
+    assert results["rows"] == without["rows"] and results["episodes"] == without["episodes"]
+    assert without["videos"] == [] and results["videos"] == ["videos/state_0_d3.mp4"]
+    assert f"videos: {filmed / 'videos' / 'state_0_d3.mp4'}" in capsys.readouterr().out
+    steps = [e["steps"] for e in results["episodes"] if e["delay"] == 3 and e["index"] == 0
+             and e["mode"] in VIDEO_MODES]  # fmt: skip
+    assert len(steps) == len(VIDEO_MODES)  # stale is validated but not a video mode
+    frames = _decode(filmed / "videos" / "state_0_d3.mp4")
+    assert len(frames) == max(steps) + 1  # the first frame, then one per control step
+    assert frames[0].shape[1] == len(VIDEO_MODES) * TILE
+    assert frames[0].std() > 10  # the scene, not a blank canvas
+    assert not (filmed / "videos" / "state_1_d3.mp4").exists()
+
+
+def test_compose_holds_the_last_frame_and_labels_the_outcome_once_known():
+    from frtc_train.simeval.videos import HEADER, LABEL, Clip, compose
+
+    def frames(n: int, value: int) -> list:
+        return [np.full((8, 8, 3), value + 10 * k, np.uint8) for k in range(n)]
+
+    clips = [Clip("a", frames(3, 0), 2, 30.0), Clip("b", frames(5, 100), None, 30.0)]
+    out = list(compose(clips, "d = 2", tile=16))
+    assert len(out) == 5 and out[0].shape == (HEADER + LABEL + 16, 32, 3)
+    tile_a = [f[HEADER + LABEL :, :16] for f in out]
+    assert np.all(tile_a[2] == 20) and np.all(tile_a[4] == 20)  # held after its last frame
+    assert np.all(out[4][HEADER + LABEL :, 17:] == 140)  # column 16 is the seam
+    label_a = [f[HEADER + LABEL // 2 : HEADER + LABEL, :16] for f in out]
+    assert np.array_equal(label_a[0], label_a[1]) and not np.array_equal(label_a[1], label_a[2])
+    assert clips[0].outcome == "success 0.1 s" and clips[1].outcome == "fail"
+
+
+def test_videos_need_a_validated_video_mode(models, tmp_path, capsys):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), "--delays", "1", "--modes", "stale",
+            "--videos", "1", "--output", str(tmp_path), *FAST]  # fmt: skip
+    assert _validate(*argv) == 2
+    assert "none of the video modes" in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_videos_from_workers_match_one_process(models, tmp_path):
+    policy, adapter = models
+    outs = []
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--modes", "sync",
+                "futurertc", "--videos", "1", "--workers", workers, "--output", str(out),
+                *FAST]  # fmt: skip
+        assert _validate(*argv) == 0
+        outs.append(json.loads((out / "results.json").read_text()))
+    assert outs[0]["rows"] == outs[1]["rows"] and outs[0]["videos"] == outs[1]["videos"]
+    one, two = (_decode(tmp_path / w / "videos" / "state_0_d2.mp4") for w in ("1", "2"))
+    assert len(one) == len(two) and all(np.array_equal(a, b) for a, b in zip(one, two, strict=True))
+
+
+def test_the_misalignment_table_needs_no_adapter(models, tmp_path, capsys):
+    policy, _ = models
+    out = tmp_path / "mis"
+    status = _validate(
+        "--policy", str(policy), "--delays", "2", "--analysis", "misalignment", "--modes",
+        "sync", "--output", str(out), "--no-errors", *FAST,
+    )  # fmt: skip
+    assert status == 0
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["rows"]) == 9 and results["settings"]["adapter_dir"] is None
+    assert _validate("--policy", str(policy), "--modes", "futurertc", *FAST) == 2
+    assert "mode futurertc needs an adapter" in capsys.readouterr().err
+
+
+def test_the_scene_comes_from_the_policy_and_a_contradiction_is_refused(tmp_path, capsys):
+    from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
+
+    net = tiny_policy_net()
+    net.config.robot_type = "frtc_sim_push_relative"  # trained on a push-relative dataset
+    policy = save_demo_policy(net, tmp_path / "policy")
+    out = tmp_path / "out"
+    argv = ["--policy", str(policy), "--delays", "1", "--modes", "stale", "--no-errors"]
+    assert _validate(*argv, "--output", str(out), *FAST) == 0
+    assert json.loads((out / "results.json").read_text())["settings"]["scene"] == "push-relative"
+    assert _validate(*argv, "--scene", "push", "--output", str(out), *FAST) == 2
+    assert "trained on the 'push-relative' scene" in capsys.readouterr().err
