@@ -132,6 +132,8 @@ def test_target_is_the_mocap_goal(env) -> None:  # type: ignore[no-untyped-def]
     assert target[3] == 1.0
     hold = env.config.hold_action(env.state(), last=action)
     np.testing.assert_array_equal(hold, [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(env.hold_action(env.state()), [0.0, 0.0, 0.0, -1.0])
+    assert env.fps == 80.0 and env.goal_distance() > 0
 
 
 @pytest.mark.integration

@@ -269,6 +269,29 @@ class MetaWorldEnv:
         self._step, self._success = state.step, state.success
         self._raw = state.raw_obs.copy()
 
+    # -- frtc_train.simeval's Environment protocol (the names the unified loop uses) ------
+
+    @property
+    def fps(self) -> float:
+        """Control steps per simulated second."""
+        return float(self.config.fps)
+
+    def hold_action(self, state: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:
+        """See :meth:`MetaWorldConfig.hold_action`."""
+        return self.config.hold_action(state, last=last)
+
+    def snapshot(self) -> MetaWorldState:
+        """:meth:`get_state`."""
+        return self.get_state()
+
+    def restore(self, snapshot: MetaWorldState) -> None:
+        """:meth:`set_state`."""
+        self.set_state(snapshot)
+
+    def goal_distance(self) -> float:
+        """Object centre to goal in the table plane (metres) at the end of an episode."""
+        return float(np.linalg.norm(self.object_xy() - self.goal_xy()))
+
     def fork(self, render: bool = False) -> MetaWorldEnv:
         """A new environment in exactly this state (no rendering by default; skips ``MT1``)."""
         inner = type(self.inner)(render_mode=None, camera_name=self.inner.camera_name)
