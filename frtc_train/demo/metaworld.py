@@ -59,15 +59,16 @@ class MetaWorldDemoSize:
     videos: int = 0
 
 
-# Sized for about an hour on 2 CPU cores, estimated from the measured budget (docs/metaworld.md;
-# not run end to end): software-GL rendering (~60-90 ms per 64x64 frame) dominates recording
-# (~11 s per expert episode per worker) and validation (~3.5 s per episode per worker).
+# Sized from the measured budget (docs/metaworld.md; not run end to end at this size): an
+# episode that runs to the 400-step limit costs ~100 renders (policy + oracle, K = 8), 7-8 s at
+# the idle-machine rates (60 ms/frame) and ~27 s per worker next to other jobs; about
+# 35 min on 2 idle cores, 1-1.5 h on busy ones.
 FULL = MetaWorldDemoSize(
-    name="full", episodes=150, image_size=(64, 64), workers=2, noise=0.1,
-    policy=["model.image_size=[64,64]"],
-    adapter=["train.steps=1500", "train.num_workers=0"],
-    validate=["--delays", "2", "4", "8", "--episodes", "25", "--execute", "8"],
-    misalignment=["--delays", "4", "8", "--episodes", "15", "--execute", "8"],
+    name="full", episodes=80, image_size=(64, 64), workers=2, noise=0.1,
+    policy=["model.image_size=[64,64]", "train.steps=4000"],
+    adapter=["train.steps=1000", "train.num_workers=0"],
+    validate=["--delays", "4", "8", "--episodes", "10", "--execute", "8"],
+    misalignment=["--delays", "8", "--episodes", "8", "--execute", "8"],
     videos=2,
 )  # fmt: skip
 QUICK = MetaWorldDemoSize(
