@@ -20,7 +20,6 @@ from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import (
     ABLATION_LABEL,
     ADAPTER_RECIPE,
-    POLICY_RECIPE,
     RECORD_SEED,
     DemoPaths,
     _config,
@@ -31,6 +30,8 @@ from frtc_train.demo.stages import (
     _sha256,
     _show,
     _trainer,
+    cache_stage,
+    policy_stage,
 )
 
 POLICY = [
@@ -104,9 +105,17 @@ def build_metaworld_stages(
     p = DemoPaths(root)
     return [
         _record(size, env, p, quiet),
-        _policy(size, p, device, quiet),
+        policy_stage(
+            p,
+            device,
+            quiet,
+            size.workers,
+            [*POLICY, *size.policy],
+            data_stage="record",
+            title="train the demo policy on the expert episodes",
+        ),
         _validate(size, env, p, quiet, misalignment=True),
-        _cache(p, device, quiet),
+        cache_stage(p, device, quiet, data_stage="record"),
         _adapter(size, p, device, quiet),
         _adapter(size, p, device, quiet, ablation=True),
         _validate(size, env, p, quiet),
@@ -123,35 +132,6 @@ def _record(size: MetaWorldDemoSize, env: str, p: DemoPaths, quiet: bool) -> Sta
         run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
         config=_config(p, argv), outputs=(p.dataset / "meta" / "info.json",),
         clean=(p.dataset,), requires=("frtc_data.cli.record_env", "metaworld"),
-    )  # fmt: skip
-
-
-def _policy(size: MetaWorldDemoSize, p: DemoPaths, device: str, quiet: bool) -> Stage:
-    recipe = _recipe(POLICY_RECIPE)
-    argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
-    argv += [f"device={device}", *POLICY, *size.policy]
-    return Stage(
-        name="policy", title="train the demo policy on the expert episodes",
-        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
-        command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
-        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("record",),
-        resumable=True,
-        requires=("frtc_train.policies.demo_policy.task", "frtc_train.policies.demo_policy.model"),
-    )  # fmt: skip
-
-
-def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
-    argv = ["cache-latents", str(p.dataset), "--encoder", "demo"]
-    argv += ["--checkpoint", str(p.policy / "model"), "--output", str(p.cache)]
-    argv += ["--device", device]
-    return Stage(
-        name="cache", title="cache the policy encoder's latents",
-        run=_frtc_data(lambda: argv + _flag(quiet, "--no-progress")),
-        command=_show("frtc-data", argv), config=_config(p, argv),
-        outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
-        upstream=("record", "policy"), resumable=True,
-        requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
     )  # fmt: skip
 
 

@@ -95,9 +95,9 @@ def build_stages(
     return [
         _record(size, s, p, quiet),
         _convert(size, s, p, quiet),
-        _policy(size, s, p, device, quiet),
+        policy_stage(p, device, quiet, size.workers, [*s.policy, *size.policy]),
         _misalignment(size, s, p, quiet),
-        _cache(p, device, quiet),
+        cache_stage(p, device, quiet),
         _adapter(size, s, p, device, quiet),
         _adapter(size, s, p, device, quiet, ablation=True),
         _validate(size, s, p, quiet),
@@ -140,22 +140,33 @@ def _convert(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Sta
     )  # fmt: skip
 
 
-def _policy(size: DemoSize, scene: DemoScene, p: DemoPaths, device: str, quiet: bool) -> Stage:
+def policy_stage(
+    p: DemoPaths,
+    device: str,
+    quiet: bool,
+    workers: int,
+    overrides: list[str],
+    data_stage: str = "convert",
+    title: str = "train the demo policy",
+) -> Stage:
+    """Train the demo policy on ``p.dataset`` (made by the stage ``data_stage``) with the
+    shipped recipe and ``overrides``."""
     recipe = _recipe(POLICY_RECIPE)
     argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
-    argv += [f"device={device}", *scene.policy, *size.policy]
+    argv += [f"device={device}", *overrides]
     return Stage(
-        name="policy", title="train the demo policy",
-        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
+        name="policy", title=title,
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
-        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=("convert",),
+        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=(data_stage,),
         resumable=True,
         requires=("frtc_train.policies.demo_policy.task", "frtc_train.policies.demo_policy.model"),
     )  # fmt: skip
 
 
-def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
+def cache_stage(p: DemoPaths, device: str, quiet: bool, data_stage: str = "convert") -> Stage:
+    """Cache the policy encoder's latents of ``p.dataset`` (made by ``data_stage``)."""
     argv = ["cache-latents", str(p.dataset), "--encoder", "demo"]
     argv += ["--checkpoint", str(p.policy / "model"), "--output", str(p.cache)]
     argv += ["--device", device]
@@ -164,7 +175,7 @@ def _cache(p: DemoPaths, device: str, quiet: bool) -> Stage:
         run=_frtc_data(lambda: argv + _flag(quiet, "--no-progress")),
         command=_show("frtc-data", argv), config=_config(p, argv),
         outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
-        upstream=("convert", "policy"), resumable=True,
+        upstream=(data_stage, "policy"), resumable=True,
         requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
     )  # fmt: skip
 
