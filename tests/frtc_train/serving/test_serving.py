@@ -315,7 +315,7 @@ def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, mon
     from lerobot.async_inference.robot_client import RobotClient
 
     from frtc_train.serving.setup import ServeSettings, build_server
-    from tests.fixtures.serving_robot import LoopbackRobotConfig
+    from tests.fixtures.loopbackrobot import LoopbackRobotConfig
 
     settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=1.0)
     server, servicer, port = build_server(settings, make_runtime())
