@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
@@ -28,6 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scene", default="push",
         help="built-in scene (push, push-relative): the same recordings, a different preset",
     )  # fmt: skip
+    parser.add_argument(
+        "--operator", default="human", choices=("human", "steady"),
+        help="the scripted teleoperator: human (per-episode speed, tremor, hesitations; default) "
+        "or steady (one speed, none of them: its chunks are forecastable)",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="episodes recorded in parallel")
     parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -37,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     """Record, write ``record_sim.json``, print a summary."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.env import SimConfig
-    from frtc_data.sim.record import SUMMARY_FILE, record_run
+    from frtc_data.sim.record import SUMMARY_FILE, record_run, teleop_driver
     from frtc_data.sim.scenes import scene_variant
 
     if args.episodes < 1:
@@ -58,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         overwrite=args.overwrite,
         progress=not args.quiet,
+        driver=functools.partial(teleop_driver, operator=args.operator),
+        notes={"operator": args.operator},
     )
     if not args.quiet:
         seconds = time.perf_counter() - started

@@ -90,10 +90,16 @@ holds from the next control step on (the leader stream), ``on_tick(obs)`` at eve
 
 
 def teleop_driver(
-    env: SimEnv, first: Observation, seeds: EpisodeSeeds, on_sample: SampleHook, on_tick: TickHook
+    env: SimEnv,
+    first: Observation,
+    seeds: EpisodeSeeds,
+    on_sample: SampleHook,
+    on_tick: TickHook,
+    operator: str = "human",
 ) -> RolloutResult:
-    """The scripted teleoperator (what ``record-sim`` records)."""
-    teleop = ScriptedTeleop(seeds.teleop)
+    """The scripted teleoperator (what ``record-sim`` records); ``operator``: ``human`` or
+    ``steady`` (see :mod:`frtc_data.sim.teleop`)."""
+    teleop = ScriptedTeleop(seeds.teleop, operator)
     return teleop_rollout(env, teleop, first, on_sample=on_sample, on_tick=on_tick)
 
 
@@ -261,10 +267,12 @@ def record_run(
     progress: bool = True,
     driver: Driver | None = None,
     label: str = "record-sim",
+    notes: dict[str, Any] | None = None,
 ) -> list[EpisodeRecord]:
     """Record ``episodes`` episodes into ``output`` and write ``output/record_sim.json``.
 
     ``driver`` (picklable when ``workers`` > 1) moves the arm; default: the scripted teleop.
+    ``notes`` (for example the operator) are added to the summary's top level.
     """
     config = config or SimConfig()
     _prepare_output(output, overwrite)
@@ -281,7 +289,7 @@ def record_run(
                 for record in pool.map(_record_job, jobs):
                     records.append(record)
                     bar.update()
-    summary = summary_dict(records, seed=seed, fmt=fmt, config=config)
+    summary = {**summary_dict(records, seed=seed, fmt=fmt, config=config), **(notes or {})}
     (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
     return records
 

@@ -1,8 +1,11 @@
 """A scripted teleoperator that drives the leader arm the way a person would.
 
 Its command is a function of what is observable now (the follower's joints and where the puck
-and the goal are) plus exogenous, seeded imperfections: a per-episode speed, smooth hand tremor,
-small jitter and a few hesitations. Given the seed it is fully deterministic.
+and the goal are) plus, for the ``human`` operator, exogenous, seeded imperfections: a
+per-episode speed, smooth hand tremor, small jitter and a few hesitations. The ``steady``
+operator has none of them (one speed, no tremor, jitter or pauses): its next commands are a
+function of what a camera sees now, so a policy's chunk can forecast them. Given the seed
+either is fully deterministic.
 
 Pushing strategy: go behind the puck (lifting over it when the way crosses it), turn the paddle
 to face the goal, push along the puck→goal line, slow down near the goal, then back off. The
@@ -16,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
 
 CONTACT = scene.PUCK_RADIUS + scene.PADDLE_HALF_THICKNESS + 0.002  # tool axis to puck centre
@@ -25,6 +29,8 @@ CLEARANCE = scene.PUCK_RADIUS + 0.045  # the paddle's half length plus a margin
 DONE_RADIUS = 0.012  # puck this close to the goal centre: stop pushing
 LIFT_LEAD = 0.02  # metres the leader's lift runs ahead of the follower's at most
 WRIST_LEAD = 0.3  # radians the leader's wrist runs ahead of the follower's at most
+STEADY_LEAD = 0.0275  # metres: the steady operator's lead (the middle of the human range)
+OPERATORS = ("human", "steady")
 
 
 @dataclass(frozen=True)
@@ -54,13 +60,32 @@ class TeleopStyle:
             hesitations=pauses,
         )
 
+    @classmethod
+    def steady(cls) -> TeleopStyle:
+        """The steady operator: one speed, no tremor, jitter or hesitations."""
+        return cls(
+            lead=STEADY_LEAD,
+            tremor_amp=np.zeros((3, 2)),
+            tremor_freq=np.ones(3),
+            tremor_phase=np.zeros((3, 2)),
+            jitter=0.0,
+            hesitations=(),
+        )
+
 
 class ScriptedTeleop:
     """Leader-arm commands ``[4]`` (joint targets, float32-exact) from follower and scene."""
 
-    def __init__(self, seed: int | np.random.SeedSequence) -> None:
+    def __init__(self, seed: int | np.random.SeedSequence, operator: str = "human") -> None:
+        if operator not in OPERATORS:
+            raise FrtcUserError(
+                f"unknown operator '{operator}': choose {' or '.join(OPERATORS)} "
+                "(human: per-episode speed, tremor and hesitations; steady: none of them)"
+            )
         self._rng = np.random.default_rng(seed)
-        self.style = TeleopStyle.draw(self._rng)
+        drawn = TeleopStyle.draw(self._rng)  # drawn either way: the jitter stream stays seeded
+        self.operator = operator
+        self.style = drawn if operator == "human" else TeleopStyle.steady()
 
     def command(
         self, t_s: float, follower: np.ndarray, puck_xy: np.ndarray, goal_xy: np.ndarray

@@ -53,8 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"inference delays d in control steps ({delays})",
     )
     parser.add_argument(
-        "--episodes", type=int, default=section.episodes,
-        help=f"episodes per mode and delay ({section.episodes})",
+        "--episodes", type=int, nargs="+", default=[section.episodes], metavar="N",
+        help=f"episodes per mode and delay ({section.episodes}), or one count per --delays value "
+        "(e.g. --delays 2 4 8 --episodes 50 50 100: the claims at the largest delay need more)",
     )  # fmt: skip
     parser.add_argument(
         "--modes",
@@ -164,7 +165,7 @@ def section_args(
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     args = parser.parse_args([str(run_dir)])
-    args.delays, args.episodes, args.modes = list(section.delays), section.episodes, section.modes
+    args.delays, args.episodes, args.modes = list(section.delays), [section.episodes], section.modes
     args.analysis, args.workers, args.execute = section.analysis, section.workers, section.execute
     args.seed, args.max_seconds, args.videos = section.seed, section.max_seconds, section.videos
     args.output = Path(section.output) if section.output else run_dir / "validation"
@@ -277,7 +278,9 @@ def run(args: argparse.Namespace) -> int:
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir),
         adapter_dir=None if adapter_dir is None else str(adapter_dir),
-        modes=modes, delays=list(args.delays), episodes=args.episodes, execute=args.execute,
+        modes=modes, delays=list(args.delays), episodes=max(args.episodes),
+        episodes_per_delay=None if len(args.episodes) == 1 else list(args.episodes),
+        execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,

@@ -16,20 +16,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from frtc_train.demo.sizes import toy_adapter, toy_policy
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import (
     ABLATION_LABEL,
-    ADAPTER_RECIPE,
     RECORD_SEED,
     DemoPaths,
     _config,
     _flag,
     _frtc_data,
     _frtc_train,
-    _recipe,
-    _sha256,
     _show,
-    _trainer,
+    adapter_stage,
     cache_stage,
     policy_stage,
 )
@@ -74,21 +72,8 @@ FULL = MetaWorldDemoSize(
 )  # fmt: skip
 QUICK = MetaWorldDemoSize(
     name="quick", episodes=4, image_size=(32, 32), workers=1, noise=0.1,
-    policy=[
-        "train.steps=40", "train.batch_size=32", "train.log_every=20",
-        "train.checkpoint_every=40", "train.eval_every=40", "optim.warmup_steps=10",
-        "model.chunk_size=8", "model.image_size=[32,32]", "model.grid=[4,4]", "model.dim=16",
-        "model.widths=[16,32]", "model.keypoints=8", "model.pooled=8", "model.context=64",
-        "model.hidden=128", "model.depth=2", "data.eval_episodes=1", "eval.batches=1",
-        "eval.batch_size=32",
-    ],
-    adapter=[
-        "train.steps=20", "train.batch_size=16", "train.num_workers=0", "train.log_every=10",
-        "train.checkpoint_every=20", "train.eval_every=20", "optim.warmup_steps=5",
-        "data.d_max=4", "data.chunk_size=8", "data.eval_episodes=1", "adapter.hidden=32",
-        "adapter.motion_dim=32", "adapter.synth_dim=16", "adapter.scm_hidden=32",
-        "eval.batches=1", "eval.batch_size=16",
-    ],
+    policy=toy_policy(40),
+    adapter=toy_adapter(20),
     validate=["--delays", "2", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "0.2"],
     misalignment=[
         "--delays", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "0.2",
@@ -116,8 +101,8 @@ def build_metaworld_stages(
         ),
         _validate(size, env, p, quiet, misalignment=True),
         cache_stage(p, device, quiet, data_stage="record"),
-        _adapter(size, p, device, quiet),
-        _adapter(size, p, device, quiet, ablation=True),
+        adapter_stage(p, device, quiet, size.workers, [*ADAPTER, *size.adapter]),
+        adapter_stage(p, device, quiet, size.workers, [*ADAPTER, *size.adapter], True),
         _validate(size, env, p, quiet),
     ]
 
@@ -132,27 +117,6 @@ def _record(size: MetaWorldDemoSize, env: str, p: DemoPaths, quiet: bool) -> Sta
         run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
         config=_config(p, argv), outputs=(p.dataset / "meta" / "info.json",),
         clean=(p.dataset,), requires=("frtc_data.cli.record_env", "metaworld"),
-    )  # fmt: skip
-
-
-def _adapter(
-    size: MetaWorldDemoSize, p: DemoPaths, device: str, quiet: bool, ablation: bool = False
-) -> Stage:
-    recipe = _recipe(ADAPTER_RECIPE)
-    out = p.ablation if ablation else p.adapter
-    argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
-    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}"]
-    argv += [*ADAPTER, *size.adapter, "validate.enabled=false"]
-    argv += ["loss.policy=0"] if ablation else []
-    title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
-    return Stage(
-        name="ablation" if ablation else "adapter", title=title,
-        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
-        command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
-        outputs=(out / "model" / "adapter_config.json",), clean=(out,),
-        upstream=("cache", "policy"), resumable=True,
-        requires=("frtc_train.trainer", "frtc_train.adapter"),
     )  # fmt: skip
 
 

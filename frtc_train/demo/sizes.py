@@ -35,11 +35,36 @@ FULL = DemoSize(
     workers=2,
     policy=[],  # recipes/demo_policy.yaml as shipped (10k steps)
     adapter=["train.steps=1500", "train.num_workers=0"],
-    # 100 episodes per cell: a claim at 50 has a 95 % interval of about +-14 points
-    validate=["--delays", "2", "4", "8", "--episodes", "100", "--execute", "8"],
+    # 100 episodes per cell at d = 8, where the claims are checked (at 50 a 95 % interval is
+    # about +-14 points); 50 at d = 2 and 4, which only show the trend (about 10 min less)
+    validate=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],
     videos=3,
     misalignment=["--delays", "2", "4", "8", "--episodes", "50", "--execute", "8"],
 )
+
+
+def toy_policy(steps: int) -> list[str]:
+    """demo_policy.yaml overrides for a toy policy trained ``steps`` steps (H = 8, 4x4 grid)."""
+    return [
+        f"train.steps={steps}", "train.batch_size=32", "train.log_every=20",
+        f"train.checkpoint_every={steps}", f"train.eval_every={steps}", "optim.warmup_steps=10",
+        "model.chunk_size=8", "model.image_size=[32,32]", "model.grid=[4,4]", "model.dim=16",
+        "model.widths=[16,32]", "model.keypoints=8", "model.pooled=8", "model.context=64",
+        "model.hidden=128", "model.depth=2", "data.eval_episodes=1", "eval.batches=1",
+        "eval.batch_size=32",
+    ]  # fmt: skip
+
+
+def toy_adapter(steps: int) -> list[str]:
+    """demo_adapter.yaml overrides for a toy adapter trained ``steps`` steps (d_max 4, H = 8)."""
+    return [
+        f"train.steps={steps}", "train.batch_size=16", "train.num_workers=0",
+        "train.log_every=10", f"train.checkpoint_every={steps}", f"train.eval_every={steps}",
+        "optim.warmup_steps=5", "data.d_max=4", "data.chunk_size=8", "data.eval_episodes=1",
+        "adapter.hidden=32", "adapter.motion_dim=32", "adapter.synth_dim=16",
+        "adapter.scm_hidden=32", "eval.batches=1", "eval.batch_size=16",
+    ]  # fmt: skip
+
 
 # Toy size: every stage runs, on 8 short episodes, in a few minutes on 2 busy cores. Chunk size
 # H = 8 with K = 4 executed actions and d_max = 4 keeps naive_async's d + K <= H.
@@ -48,21 +73,8 @@ QUICK = DemoSize(
     episodes=8,
     image_size=(48, 48),
     workers=1,
-    policy=[
-        "train.steps=80", "train.batch_size=32", "train.log_every=20",
-        "train.checkpoint_every=80", "train.eval_every=80", "optim.warmup_steps=10",
-        "model.chunk_size=8", "model.image_size=[32,32]", "model.grid=[4,4]", "model.dim=16",
-        "model.widths=[16,32]", "model.keypoints=8", "model.pooled=8", "model.context=64",
-        "model.hidden=128", "model.depth=2", "data.eval_episodes=1", "eval.batches=1",
-        "eval.batch_size=32",
-    ],
-    adapter=[
-        "train.steps=40", "train.batch_size=16", "train.num_workers=0", "train.log_every=10",
-        "train.checkpoint_every=40", "train.eval_every=40", "optim.warmup_steps=5",
-        "data.d_max=4", "data.chunk_size=8", "data.eval_episodes=1", "adapter.hidden=32",
-        "adapter.motion_dim=32", "adapter.synth_dim=16", "adapter.scm_hidden=32",
-        "eval.batches=1", "eval.batch_size=16",
-    ],
+    policy=toy_policy(80),
+    adapter=toy_adapter(40),
     validate=[
         "--delays", "2", "4", "--episodes", "2", "--execute", "4", "--max-seconds", "3",
     ],

@@ -98,8 +98,8 @@ def build_stages(
         policy_stage(p, device, quiet, size.workers, [*s.policy, *size.policy]),
         _misalignment(size, s, p, quiet),
         cache_stage(p, device, quiet),
-        _adapter(size, s, p, device, quiet),
-        _adapter(size, s, p, device, quiet, ablation=True),
+        adapter_stage(p, device, quiet, size.workers, [*s.adapter, *size.adapter]),
+        adapter_stage(p, device, quiet, size.workers, [*s.adapter, *size.adapter], True),
         _validate(size, s, p, quiet),
     ]
 
@@ -180,26 +180,26 @@ def cache_stage(p: DemoPaths, device: str, quiet: bool, data_stage: str = "conve
     )  # fmt: skip
 
 
-def _adapter(
-    size: DemoSize,
-    scene: DemoScene,
+def adapter_stage(
     p: DemoPaths,
     device: str,
     quiet: bool,
+    workers: int,
+    overrides: list[str],
     ablation: bool = False,
 ) -> Stage:
-    """The adapter (``ablation``: the same recipe with ``loss.policy=0``, the +OPM row)."""
+    """Train the adapter on ``p.cache`` with the shipped recipe and ``overrides`` (``ablation``:
+    the same with ``loss.policy=0``, the paper's +OPM row)."""
     recipe = _recipe(ADAPTER_RECIPE)
     out = p.ablation if ablation else p.adapter
     argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
-    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}"]
-    argv += [*scene.adapter, *size.adapter]
+    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *overrides]
     argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
     argv += ["loss.policy=0"] if ablation else []
     title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
     return Stage(
         name="ablation" if ablation else "adapter", title=title,
-        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), size.workers, device),
+        run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
         outputs=(out / "model" / "adapter_config.json",), clean=(out,),

@@ -75,6 +75,15 @@ def _split(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[
     return [r for r in rows if r not in mis], mis
 
 
+def _episodes_line(settings: dict[str, Any]) -> str:
+    """``50 episodes per cell`` or, with a count per delay, ``episodes per cell: d=2 50, ...``."""
+    counts = settings.get("episodes_per_delay")
+    if not counts:
+        return f"{settings['episodes']} episodes per cell"
+    pairs = ", ".join(f"d={d} {n}" for d, n in zip(settings["delays"], counts, strict=True))
+    return f"episodes per cell: {pairs}"
+
+
 def markdown(results: dict[str, Any]) -> str:
     """Success per mode and delay, details at the largest delay, the misalignment table."""
     main, mis = _split(results["rows"])
@@ -82,7 +91,7 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         f"# Asynchronous execution in {s.get('env') or 'the MuJoCo scene'}",
         "",
-        f"{s['episodes']} episodes per cell, K = {s['execute']}, seed {s['seed']}, policy "
+        f"{_episodes_line(s)}, K = {s['execute']}, seed {s['seed']}, policy "
         f"{s['policy_backend']} ({s['policy_dir']}), adapter {s['adapter_dir']}.",
         "",
     ]

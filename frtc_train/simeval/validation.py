@@ -51,6 +51,7 @@ class ValidationSettings:
     modes: list[str]  # execution modes (see frtc_train.simeval.modes)
     delays: list[int]  # d values in control steps
     episodes: int = _SECTION.episodes  # episodes per (mode, delay)
+    episodes_per_delay: list[int] | None = None  # or one count per delay (overrides episodes)
     execute: int = _SECTION.execute  # K actions executed per chunk
     seed: int = _SECTION.seed  # scene seed (evaluate-policy's default: not the training scenes)
     steps: int | None = None  # Euler steps (None: the policy's default)
@@ -71,6 +72,12 @@ class ValidationSettings:
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
             raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
+        counts = self.episodes_per_delay
+        if counts is not None and (len(counts) != len(self.delays) or min(counts) < 1):
+            raise FrtcUserError(
+                f"--episodes {' '.join(map(str, counts))}: give one count, or one count >= 1 "
+                f"for each of the {len(self.delays)} delays ({' '.join(map(str, self.delays))})"
+            )
         bad = [d for d in self.delays if d < 0 or d > self.execute]
         if bad:
             raise FrtcUserError(
@@ -85,6 +92,12 @@ class ValidationSettings:
                 "pass --video-modes with some of --modes"
             )
 
+    def episodes_at(self, delay: int) -> int:
+        """Episodes per mode at ``delay`` (``episodes_per_delay``'s count, else ``episodes``)."""
+        if self.episodes_per_delay is None:
+            return self.episodes
+        return self.episodes_per_delay[self.delays.index(delay)]
+
     def shown_modes(self) -> list[str]:
         """The video modes that are validated, in the order of ``video_modes``."""
         return [m for m in self.video_modes if m in self.modes]
@@ -93,7 +106,7 @@ class ValidationSettings:
         """The episodes that go into videos: the first ``videos`` initial states of every shown
         mode at the largest delay."""
         d = max(self.delays)
-        states = range(min(self.videos, self.episodes))
+        states = range(min(self.videos, self.episodes_at(d)))
         return [(m, d, i) for m in self.shown_modes() for i in states]
 
 
@@ -201,7 +214,10 @@ def run_validation(
     validator = Validator(*(models or load_models(settings)), settings)
     validator.check()
     tasks = [
-        (m, d, i) for m in settings.modes for d in settings.delays for i in range(settings.episodes)
+        (m, d, i)
+        for m in settings.modes
+        for d in settings.delays
+        for i in range(settings.episodes_at(d))
     ]
     recorded = set(settings.video_tasks()) if clips is not None else set()
     episodes: list[dict[str, Any]] = []

@@ -140,6 +140,22 @@ def test_cli_records_and_refuses_to_overwrite(
     assert frtc_data([*argv, "--size", "2", "2"]) == 2
 
 
+def test_cli_records_the_steady_operator(tmp_path: Path) -> None:
+    """``--operator steady`` drives the arm without the per-episode style, and says so."""
+    import json
+
+    runs = {}
+    for operator in ("human", "steady"):
+        out = tmp_path / operator
+        argv = ["record-sim", "--episodes", "1", "--output", str(out), "--size", "24", "24"]
+        assert frtc_data([*argv, "--operator", operator, "--quiet"]) == 0
+        runs[operator] = json.loads((out / "record_sim.json").read_text())
+    assert runs["steady"]["operator"] == "steady" and runs["human"]["operator"] == "human"
+    same_scene = [r["episodes"][0]["initial_state"] for r in runs.values()]
+    assert same_scene[0] == same_scene[1]
+    assert runs["steady"]["episodes"][0]["frames"] != runs["human"]["episodes"][0]["frames"]
+
+
 @pytest.mark.integration
 def test_broken_gl_backend_is_one_line_and_physics_still_works(tmp_path: Path) -> None:
     import ctypes.util

@@ -5,17 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from frtc_data.errors import FrtcUserError
 from frtc_data.sim import EpisodeSeeds, ScriptedTeleop, SimConfig, SimEnv, scene, teleop_rollout
 from frtc_data.sim.teleop import LIFT_HIGH, plan_push
 
 
-def _rollout(env: SimEnv, seed: int, index: int, **kwargs: float) -> tuple[object, np.ndarray]:
+def _rollout(
+    env: SimEnv, seed: int, index: int, operator: str = "human", **kwargs: float
+) -> tuple[object, np.ndarray]:
     seeds = EpisodeSeeds.derive(seed, index)
     first = env.reset(seed=seeds.scene)
     commands: list[np.ndarray] = []
     result = teleop_rollout(
         env,
-        ScriptedTeleop(seeds.teleop),
+        ScriptedTeleop(seeds.teleop, operator),
         first,
         on_sample=lambda t, c: commands.append(c),
         **kwargs,
@@ -82,6 +85,36 @@ def test_inverse_kinematics_round_trips() -> None:
 def test_operators_differ_between_episodes() -> None:
     leads = {ScriptedTeleop(EpisodeSeeds.derive(0, i).teleop).style.lead for i in range(8)}
     assert len(leads) == 8 and max(leads) - min(leads) > 0.004
+
+
+def test_the_steady_operator_is_a_function_of_the_scene_only(env: SimEnv) -> None:
+    """Two steady operators with different seeds command the same scene identically."""
+    scene_seed = EpisodeSeeds.derive(2, 0).scene
+    runs = []
+    for teleop_seed in (11, 12):
+        first = env.reset(seed=scene_seed)
+        samples: list[np.ndarray] = []
+        result = teleop_rollout(
+            env, ScriptedTeleop(teleop_seed, "steady"), first,
+            on_sample=lambda t, c, out=samples: out.append(c),  # type: ignore[misc]
+        )  # fmt: skip
+        runs.append((result, np.stack(samples)))
+    assert runs[0][0] == runs[1][0] and runs[0][0].success
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    _, human = _rollout(env, 2, 0)
+    assert human.shape != runs[0][1].shape or not np.array_equal(human, runs[0][1])
+
+
+def test_an_unknown_operator_is_refused() -> None:
+    with pytest.raises(FrtcUserError, match=r"unknown operator 'calm'.*human or steady"):
+        ScriptedTeleop(0, "calm")
+
+
+@pytest.mark.integration
+def test_the_steady_operator_succeeds(env: SimEnv) -> None:
+    results = [_rollout(env, 0, i, "steady")[0] for i in range(20)]
+    successes = sum(r.success for r in results)  # type: ignore[attr-defined]
+    assert successes >= 19, f"{successes}/20 steady teleop episodes succeeded"
 
 
 @pytest.mark.integration

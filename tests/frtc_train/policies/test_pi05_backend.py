@@ -23,9 +23,8 @@ from frtc_data.errors import FrtcUserError
 from frtc_data.testing.tiny_pi05 import pi05_construction
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05
+from tests.fixtures.lerobot_inputs import B, lerobot_batch, make_inputs
 
-B = 2
-FRAME_HW = (24, 40)
 REAL = os.environ.get("FRTC_PI05_CHECKPOINT")
 
 
@@ -54,25 +53,6 @@ def original(checkpoint: Path):
         policy = PI05Policy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     return policy, pre, post
-
-
-def make_inputs(backend, seed: int) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
-    gen = torch.Generator().manual_seed(seed)
-    frames = {
-        cam: torch.randint(0, 256, (B, *FRAME_HW, 3), dtype=torch.uint8, generator=gen)
-        for cam in backend.cameras
-    }
-    state = torch.randn(B, backend.state_dim, generator=gen)
-    noise = torch.randn(B, backend.chunk_size, backend.policy_action_dim, generator=gen)
-    return frames, state, noise
-
-
-def lerobot_batch(frames: dict[str, torch.Tensor], state: torch.Tensor, task: str) -> dict:
-    """A batch as a LeRobot dataset / robot gives it: float CHW images in [0, 1]."""
-    batch: dict = {cam: f.permute(0, 3, 1, 2).float() / 255.0 for cam, f in frames.items()}
-    batch["observation.state"] = state.clone()
-    batch["task"] = [task] * state.shape[0]
-    return batch
 
 
 def test_encode_returns_the_tensor_lerobots_forward_computes(backend, original) -> None:

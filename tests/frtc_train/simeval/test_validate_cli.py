@@ -139,6 +139,7 @@ def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
         (["--delays", "6"], "delay 6 is outside 0..K=4"),
         (["--modes", "futurrtc"], "did you mean 'futurertc'"),
         (["--delays", "1", "--policy", "/nonexistent/policy"], "does not exist"),
+        (["--delays", "1", "2", "--episodes", "1", "2", "3"], "one count >= 1 for each of the 2"),
     ],
 )
 def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, message):
@@ -147,6 +148,20 @@ def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, m
     assert _validate(*argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_episodes_can_be_given_per_delay(models, tmp_path):
+    """``--episodes 1 2`` with ``--delays 1 3``: one episode at d = 1, two at d = 3, the same
+    initial states as a run with one count."""
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), *FAST, "--modes", "stale", "--delays", "1", "3"]
+    assert _validate(*argv, "--episodes", "1", "2", "--output", str(tmp_path / "per")) == 0
+    assert _validate(*argv, "--episodes", "2", "--output", str(tmp_path / "one")) == 0
+    per, one = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("per", "one"))
+    counts = {d: sum(e["delay"] == d for e in per["episodes"]) for d in (1, 3)}
+    assert counts == {1: 1, 3: 2}
+    assert per["rows"][1] == one["rows"][1]  # d = 3: the same two episodes either way
+    assert "episodes per cell: d=1 1, d=3 2" in (tmp_path / "per" / "results.md").read_text()
 
 
 def test_a_folder_without_an_adapter_is_refused(tmp_path, capsys):
