@@ -30,9 +30,9 @@ DEMO_SCENES = {
     "push-relative": DemoScene(
         scene_variant("push-relative"),
         # the actions already are relative to the joints: the policy models them as they are;
-        # 6k steps (the measured run, docs/demo.md) keep the demo near 30 min; no puck target:
-        # with it the policy reads the arm from the state and a stale image stops costing
-        # (docs/demo.md, "The puck target"; decision 41)
+        # 6k steps (the measured runs, docs/demo.md) keep the policy stage near 20 min; no
+        # puck target: with it the policy reads the arm from the state and a stale image stops
+        # costing (docs/demo.md, "The puck target"; decision 41)
         policy=[
             "model.relative=false", "train.steps=6000", "train.checkpoint_every=2000",
             "train.eval_every=2000", "data.aux=[goal]",
