@@ -14,6 +14,7 @@ EXAMPLE = "frtc-data record-sim --episodes 20 --output rec/sim --format mcap --s
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the verb's arguments."""
     from frtc_data.recording import RECORDING_FORMATS
+    from frtc_data.sim.scenes import OPERATORS
 
     parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
     parser.add_argument("--output", type=Path, required=True, help="folder for the recordings")
@@ -30,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="built-in scene (push, push-relative): the same recordings, a different preset",
     )  # fmt: skip
     parser.add_argument(
-        "--operator", default="human", choices=("human", "steady"),
+        "--operator", default="human", choices=OPERATORS,
         help="the scripted teleoperator: human (per-episode speed, tremor, hesitations; default) "
         "or steady (one speed, none of them: its chunks are forecastable)",
     )  # fmt: skip

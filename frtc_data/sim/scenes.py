@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 CONTROLS = ("absolute", "relative")
+OPERATORS = ("human", "steady")  # the scripted teleoperators (frtc_data.sim.teleop)
 
 
 @dataclass(frozen=True)

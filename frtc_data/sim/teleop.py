@@ -21,6 +21,7 @@ import numpy as np
 
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
+from frtc_data.sim.scenes import OPERATORS
 
 CONTACT = scene.PUCK_RADIUS + scene.PADDLE_HALF_THICKNESS + 0.002  # tool axis to puck centre
 LIFT_HIGH = 0.05  # metres: clears the puck
@@ -30,7 +31,6 @@ DONE_RADIUS = 0.012  # puck this close to the goal centre: stop pushing
 LIFT_LEAD = 0.02  # metres the leader's lift runs ahead of the follower's at most
 WRIST_LEAD = 0.3  # radians the leader's wrist runs ahead of the follower's at most
 STEADY_LEAD = 0.0275  # metres: the steady operator's lead (the middle of the human range)
-OPERATORS = ("human", "steady")
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,6 @@ class ScriptedTeleop:
             )
         self._rng = np.random.default_rng(seed)
         drawn = TeleopStyle.draw(self._rng)  # drawn either way: the jitter stream stays seeded
-        self.operator = operator
         self.style = drawn if operator == "human" else TeleopStyle.steady()
 
     def command(
