@@ -72,6 +72,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)",
     )
     parser.add_argument(
+        "--delay-free",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also run sync at d = 0 (no delay, no stall: the paper's Sync. reference) for N "
+        "episodes (default: the largest delay's count with --analysis misalignment, else 0)",
+    )
+    parser.add_argument(
         "--compare",
         action="append",
         default=[],
@@ -155,6 +163,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"the modes in the videos, those validated ({' '.join(DEFAULT_VIDEO_MODES)})",
     )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _delay_free(args: argparse.Namespace) -> int:
+    """Episodes of the delay-free reference: ``--delay-free``, else the analysis' default."""
+    if args.delay_free is not None:
+        return int(args.delay_free)
+    if args.analysis != "misalignment":
+        return 0
+    counts, delays = list(args.episodes), list(args.delays)
+    per_delay = len(counts) > 1 and len(counts) == len(delays)
+    return int(counts[delays.index(max(delays))] if per_delay else max(counts))
 
 
 def section_args(
@@ -285,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,
         video_modes=list(args.video_modes), env=args.env,
+        delay_free=_delay_free(args),
     )  # fmt: skip
     if args.env:
         from frtc_data.envs import parse_env_name

@@ -62,9 +62,9 @@ def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[
     return summary
 
 
-def _rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of a ``results.json`` (none when the file is absent)."""
-    return json.loads(path.read_text()).get("rows", []) if path.is_file() else []
+def _load(path: Path) -> dict[str, Any]:
+    """A ``results.json`` (empty when the file is absent)."""
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def format_summary(root: Path, summary: dict[str, Any]) -> str:
@@ -83,14 +83,16 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
         lines += ["", "== validation", "", table.read_text().rstrip()]
     results = p.validation / "results.json"
     videos: list[str] = []
-    mis_rows = _rows(p.misalignment / "results.json")
+    mis_results = _load(p.misalignment / "results.json")
+    mis_rows = mis_results.get("rows", [])
     if results.is_file() or mis_rows:
         loaded = json.loads(results.read_text()) if results.is_file() else {}
         rows, videos = loaded.get("rows", []), loaded.get("videos", [])
         if rows:
             lines += ["", headline({"rows": rows})]
         episodes = loaded.get("episodes", [])
-        checks = check_targets(rows, episodes) + misalignment_checks(mis_rows)
+        mis_episodes = mis_results.get("episodes", [])
+        checks = check_targets(rows, episodes) + misalignment_checks(mis_rows, mis_episodes)
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]

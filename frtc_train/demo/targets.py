@@ -10,17 +10,25 @@ deployable asynchronous modes, and a shorter time to success than ``sync`` (no s
 When the misalignment analysis ran (``--analysis misalignment``), the scene's regime is checked
 as the paper's appendix table shows it: the stale pair executed from ``A[0:K]`` loses at least
 30 points from the smallest to the largest delay; for that pair ``A[d:d+K]`` beats ``A[0:K]`` at
-the largest delay; the true pair with ``A[0:K]`` stays within 5 points of ``sync`` at every
+the largest delay; the true pair with ``A[0:K]`` stays within 5 points of delay-free execution
+(``sync`` at d = 0, which the analysis runs; ``sync`` at each delay in older tables) at every
 delay; and the stale observation with the true state is at least 20 points below the true pair
 at the largest delay (the image, not only the state, goes stale).
+
+A claim holds or fails on the success rates as the issue states it. Where it compares two modes
+and the episodes are known, its figures add the paired comparison on the initial states both
+ran (:mod:`frtc_train.simeval.paired`: the difference, the discordant episodes and the exact
+McNemar p-value), which says whether the difference is more than the draw of states.
 """
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
+
+from frtc_train.simeval.paired import compare, outcomes
 
 ABLATION = ("stale", "scm", "futurertc[no_lpolicy]", "futurertc")
 ALTERNATIVES = ("naive_async", "stale", "vlash", "scm", "te", "rtc")  # deployable, no adapter
@@ -52,21 +60,28 @@ def check_targets(
     def show(*modes: str) -> str:
         return ", ".join(f"{m} {_fmt(pct(m))} %" for m in modes)
 
+    table = outcomes(episodes)
+
+    def paired(a: str, b: str) -> str:
+        comparison = compare(table, a, b, d)
+        return "" if comparison is None else f"; paired {a} - {b}: {comparison.describe()}"
+
     sync, naive = pct("sync"), pct("naive_async")
     ours, oracle = pct("futurertc"), pct("oracle")
     checks = [
         Check(f"sync >= 90 % at d = {d}", _cmp(sync, 90.0), show("sync")),
         Check("naive_async >= 20 points below sync", _cmp(sync, _plus(naive, 20.0)),
-              show("sync", "naive_async")),
+              show("sync", "naive_async") + paired("sync", "naive_async")),
         Check("futurertc within 5 points of oracle", _cmp(ours, _plus(oracle, -5.0)),
-              show("futurertc", "oracle")),
+              show("futurertc", "oracle") + paired("futurertc", "oracle")),
     ]  # fmt: skip
     order = [pct(m) for m in ABLATION]
     known_order = [v for v in order if v is not None]
     holds = None
     if len(known_order) == len(order):
         holds = all(a < b for a, b in itertools.pairwise(known_order))
-    checks.append(Check("ablation: " + " < ".join(ABLATION), holds, show(*ABLATION)))
+    steps = "".join(paired(b, a) for a, b in itertools.pairwise(ABLATION))
+    checks.append(Check("ablation: " + " < ".join(ABLATION), holds, show(*ABLATION) + steps))
     accel = {m: at.get(m, {}).get("acceleration_boundary") for m in ("futurertc", *ALTERNATIVES)}
     known = {m: float(v) for m, v in accel.items() if v is not None}
     lowest = None if "futurertc" not in known or len(known) < 2 else (
@@ -74,9 +89,12 @@ def check_targets(
     )  # fmt: skip
     figures = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     checks.append(Check("futurertc has the lowest boundary acceleration", lowest, figures))
-    checks.append(_best_alternative(pct))
+    best, rival = _best_alternative(pct)
+    if rival is not None:
+        best = replace(best, figures=best.figures + paired("futurertc", rival))
+    checks.append(best)
     checks.append(_fastest(at, episodes, d))
-    return checks + misalignment_checks(rows)
+    return checks + misalignment_checks(rows, episodes)
 
 
 STALE_A0 = "stale_obs/stale_state/A[0:K]"
@@ -85,17 +103,18 @@ STALE_OBS_TRUE_STATE = "stale_obs/true_state/A[0:K]"
 TRUE_A0 = "true_obs/true_state/A[0:K]"
 
 
-def _best_alternative(pct: Any) -> Check:
-    """``futurertc`` at least 10 points above every deployable alternative that ran."""
+def _best_alternative(pct: Any) -> tuple[Check, str | None]:
+    """``futurertc`` at least 10 points above every deployable alternative that ran; and the
+    best of those alternatives (None when none ran)."""
     ours = pct("futurertc")
     others = {m: pct(m) for m in ALTERNATIVES if pct(m) is not None}
     if ours is None or not others:
-        return Check("futurertc >= 10 points above the best alternative", None, "")
+        return Check("futurertc >= 10 points above the best alternative", None, ""), None
     best = max(others, key=others.__getitem__)
     return Check(
         "futurertc >= 10 points above the best alternative", _cmp(ours, others[best] + 10.0),
         f"futurertc {_fmt(ours)} %, best alternative {best} {_fmt(others[best])} %",
-    )  # fmt: skip
+    ), best  # fmt: skip
 
 
 def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], d: int) -> Check:
@@ -151,8 +170,11 @@ def _fps(row: dict[str, Any]) -> float:
     return float(steps) / seconds if steps and seconds else 30.0
 
 
-def misalignment_checks(rows: Sequence[dict[str, Any]]) -> list[Check]:
-    """The scene's regime from the misalignment rows (empty when the analysis did not run)."""
+def misalignment_checks(
+    rows: Sequence[dict[str, Any]], episodes: Sequence[dict[str, Any]] = ()
+) -> list[Check]:
+    """The scene's regime from the misalignment rows (empty when the analysis did not run);
+    with the analysis' episodes the comparisons between rows are paired as well."""
     table: dict[str, dict[int, float]] = {}
     for r in rows:
         table.setdefault(r["mode"], {})[int(r["delay"])] = 100.0 * float(r["success_rate"])
@@ -167,23 +189,37 @@ def misalignment_checks(rows: Sequence[dict[str, Any]]) -> list[Check]:
     def show(mode: str, *ds: int) -> str:
         return ", ".join(f"{mode} d={d} {_fmt(at(mode, d))} %" for d in ds)
 
+    outcome = outcomes(episodes)
+
+    def paired(a: str, b: str, d: int) -> str:
+        comparison = compare(outcome, a, b, d)
+        return "" if comparison is None else f"; paired: {comparison.describe()}"
+
+    free = at("sync", 0)  # delay-free execution; older tables: sync at each delay (stalls)
+
+    def reference(d: int) -> float | None:
+        return free if free is not None else at("sync", d)
+
     sync_gap = [
-        abs(at(TRUE_A0, d) - at("sync", d))  # type: ignore[operator]
+        abs(at(TRUE_A0, d) - reference(d))  # type: ignore[operator]
         for d in delays
-        if at(TRUE_A0, d) is not None and at("sync", d) is not None
+        if at(TRUE_A0, d) is not None and reference(d) is not None
     ]
+    against = "delay-free sync (d=0)" if free is not None else "sync"
     return [
         Check(f"regime: the stale pair with A[0:K] falls >= 30 points from d={lo} to d={hi}",
               _cmp(at(STALE_A0, lo), _plus(at(STALE_A0, hi), 30.0)), show(STALE_A0, lo, hi)),
         Check(f"regime: for the stale pair A[d:d+K] beats A[0:K] at d={hi}",
               None if at(STALE_AD, hi) is None else at(STALE_AD, hi) > at(STALE_A0, hi),  # type: ignore[operator]
-              f"{show(STALE_AD, hi)}, {show(STALE_A0, hi)}"),
-        Check("regime: the true pair with A[0:K] within 5 points of sync at every delay",
+              f"{show(STALE_AD, hi)}, {show(STALE_A0, hi)}{paired(STALE_AD, STALE_A0, hi)}"),
+        Check(f"regime: the true pair with A[0:K] within 5 points of {against} at every delay",
               None if len(sync_gap) < len(delays) else max(sync_gap) <= 5.0 + 1e-9,
-              "largest gap " + (f"{max(sync_gap):.0f} points" if sync_gap else "–")),
+              "largest gap " + (f"{max(sync_gap):.0f} points" if sync_gap else "–")
+              + ("" if free is None else f" (delay-free sync {_fmt(free)} %)")),
         Check(f"regime: stale observation + true state >= 20 points below the true pair at d={hi}",
               _cmp(at(TRUE_A0, hi), _plus(at(STALE_OBS_TRUE_STATE, hi), 20.0)),
-              f"{show(STALE_OBS_TRUE_STATE, hi)}, {show(TRUE_A0, hi)}"),
+              f"{show(STALE_OBS_TRUE_STATE, hi)}, {show(TRUE_A0, hi)}"
+              f"{paired(TRUE_A0, STALE_OBS_TRUE_STATE, hi)}"),
     ]  # fmt: skip
 
 

@@ -5,6 +5,8 @@ Wilson interval, steps and time to success, boundary/inside kinematics, oracle e
 boundary profile) and one light row per episode. ``results.csv`` is the rows without the
 profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
 ``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
+``results.md`` also compares every mode with ``futurertc`` (else ``oracle``, else ``sync``) at
+the largest delay episode by episode (:mod:`frtc_train.simeval.paired`).
 With recorded clips, ``videos/state_<i>_d<d>.mp4`` (:mod:`frtc_train.simeval.videos`), listed
 in ``results.json`` under ``videos`` relative to the folder.
 """
@@ -18,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from frtc_train.simeval.metrics import ORDERS
+from frtc_train.simeval.paired import compare, format_p, outcomes
 from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
 
 CSV_FIELDS = [
@@ -78,10 +81,12 @@ def _split(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[
 def _episodes_line(settings: dict[str, Any]) -> str:
     """``50 episodes per cell`` or, with a count per delay, ``episodes per cell: d=2 50, ...``."""
     counts = settings.get("episodes_per_delay")
+    free = settings.get("delay_free") or 0
+    reference = f" (sync at d=0, the delay-free reference: {free})" if free else ""
     if not counts:
-        return f"{settings['episodes']} episodes per cell"
+        return f"{settings['episodes']} episodes per cell{reference}"
     pairs = ", ".join(f"d={d} {n}" for d, n in zip(settings["delays"], counts, strict=True))
-    return f"episodes per cell: {pairs}"
+    return f"episodes per cell: {pairs}{reference}"
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -98,6 +103,7 @@ def markdown(results: dict[str, Any]) -> str:
     if main:
         lines += _success_table(main, "Success rate % [95 % Wilson interval] by delay d")
         lines += ["", *_detail_table(main)]
+        lines += _paired_table(main, results.get("episodes", []))
     if mis:
         lines += ["", *_success_table(mis, "Misalignment analysis: success % by delay d")]
     return "\n".join(lines) + "\n"
@@ -118,6 +124,35 @@ def _success_table(rows: list[dict[str, Any]], title: str) -> list[str]:
                 else f"{_pct(r['success_rate'])} [{_pct(r['ci95_low'])}–{_pct(r['ci95_high'])}]"
             )  # fmt: skip
         out.append(f"| {m} | " + " | ".join(cells) + " |")
+    return out
+
+
+PAIRED_REFERENCES = ("futurertc", "oracle", "sync")  # the first that ran is the reference
+
+
+def _paired_table(rows: list[dict[str, Any]], episodes: list[dict[str, Any]]) -> list[str]:
+    """Every mode against the reference mode at the largest delay, episode by episode."""
+    d = max(r["delay"] for r in rows)
+    modes = [r["mode"] for r in rows if r["delay"] == d]
+    reference = next((m for m in PAIRED_REFERENCES if m in modes), None)
+    table = outcomes(episodes)
+    pairs = [compare(table, m, reference, d) for m in modes if reference and m != reference]
+    known = [c for c in pairs if c is not None and c.episodes]
+    if not known:
+        return []
+    out = [
+        "",
+        f"## Paired against `{reference}` at d = {d} (the same initial states; exact McNemar)",
+        "",
+        f"| mode | minus {reference} (points) | shared states | solved by the mode only "
+        f"| by {reference} only | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in known:
+        out.append(
+            f"| {c.a} | {c.difference:+.0f} | {c.episodes} | {c.a_only} | {c.b_only} "
+            f"| {format_p(c.p_value)} |"
+        )
     return out
 
 

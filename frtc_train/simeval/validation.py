@@ -68,10 +68,13 @@ class ValidationSettings:
     videos: int = _SECTION.videos  # side-by-side videos of the first N initial states (largest d)
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
     task: str | None = None  # instruction given with every chunk (None: the policy's default)
+    delay_free: int = 0  # episodes of sync at d = 0 (no delay, no stall: the paper's Sync.)
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
             raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
+        if self.delay_free < 0:
+            raise FrtcUserError(f"--delay-free must be >= 0 episodes, got {self.delay_free}")
         counts = self.episodes_per_delay
         if counts is not None and (len(counts) != len(self.delays) or min(counts) < 1):
             raise FrtcUserError(
@@ -98,6 +101,21 @@ class ValidationSettings:
             return self.episodes
         return self.episodes_per_delay[self.delays.index(delay)]
 
+    def tasks(self) -> list[Task]:
+        """Every episode to run: ``(mode, delay, index)``, the delay-free reference first."""
+        grid = [
+            (m, d, i) for m in self.modes for d in self.delays for i in range(self.episodes_at(d))
+        ]
+        if "sync" in self.modes and 0 in self.delays:  # the grid already runs sync at d = 0
+            return grid
+        return [("sync", 0, i) for i in range(self.delay_free)] + grid
+
+    def row_order(self) -> tuple[list[str], list[int]]:
+        """Modes and delays in the order results list them (``sync`` at d = 0 included)."""
+        modes = self.modes if "sync" in self.modes or not self.delay_free else ["sync", *self.modes]
+        delays = sorted({*self.delays, 0}) if self.delay_free else list(self.delays)
+        return modes, delays
+
     def shown_modes(self) -> list[str]:
         """The video modes that are validated, in the order of ``video_modes``."""
         return [m for m in self.video_modes if m in self.modes]
@@ -123,7 +141,7 @@ class Validator:
         self.env: Environment = build_environment(settings, policy.cameras)  # or --env's
         self.oracle: Oracle | None = None
         labels = tuple(settings.compare)
-        self.modes = {m.name: m for m in resolve_modes(settings.modes, labels)}
+        self.modes = {m.name: m for m in resolve_modes(settings.row_order()[0], labels)}
 
     def runtime(self, mode: ExecMode, delay: int) -> FutureRTCRuntime:
         """The runtime that serves ``mode`` at ``delay`` (raises on impossible settings)."""
@@ -213,12 +231,7 @@ def run_validation(
         raise FrtcUserError(f"--workers must be >= 1, got {workers}")
     validator = Validator(*(models or load_models(settings)), settings)
     validator.check()
-    tasks = [
-        (m, d, i)
-        for m in settings.modes
-        for d in settings.delays
-        for i in range(settings.episodes_at(d))
-    ]
+    tasks = settings.tasks()
     recorded = set(settings.video_tasks()) if clips is not None else set()
     episodes: list[dict[str, Any]] = []
     try:
@@ -267,12 +280,8 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
     groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
     for row in sorted(episodes, key=lambda r: r["index"]):
         groups[(row["mode"], row["delay"])].append(row)
-    rows = [
-        aggregate(groups[(m, d)], fps)
-        for m in settings.modes
-        for d in settings.delays
-        if groups[(m, d)]
-    ]
+    modes, delays = settings.row_order()
+    rows = [aggregate(groups[(m, d)], fps) for m in modes for d in delays if groups[(m, d)]]
     light = [{k: v for k, v in r.items() if k not in ("kinematics", "profile")} for r in episodes]
-    light.sort(key=lambda r: (settings.modes.index(r["mode"]), r["delay"], r["index"]))
+    light.sort(key=lambda r: (modes.index(r["mode"]), r["delay"], r["index"]))
     return {"settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light}

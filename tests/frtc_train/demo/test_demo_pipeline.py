@@ -359,3 +359,61 @@ def test_time_to_success_is_compared_on_the_states_both_modes_solve() -> None:
     assert fastest.holds is True
     assert "naive_async 2.00 s vs 1.50 s on 1 shared" in fastest.figures
     assert check_targets(rows)[-1].holds is False  # unpaired means favour the easy state
+
+
+def test_claims_comparing_two_modes_carry_the_paired_comparison() -> None:
+    from frtc_train.demo.targets import check_targets, misalignment_checks
+
+    wins = {  # 10 shared initial states at d = 8
+        "futurertc": [1] * 9 + [0],
+        "oracle": [1] * 10,
+        "stale": [0] * 5 + [1] * 5,
+        "scm": [0] * 4 + [1] * 6,
+        "futurertc[no_lpolicy]": [1] * 8 + [0] * 2,
+    }
+    rows = [_row(m, sum(w) / 10) for m, w in wins.items()]
+    episodes = [
+        {"mode": m, "delay": 8, "index": i, "success": bool(s), "success_step": 90 if s else None}
+        for m, w in wins.items() for i, s in enumerate(w)
+    ]  # fmt: skip
+    checks = {c.claim: c for c in check_targets(rows, episodes)}
+    oracle = checks["futurertc within 5 points of oracle"]
+    assert oracle.holds is False  # 10 points below
+    assert "paired futurertc - oracle: -10 points on 10 shared states (0 vs 1 discordant" in (
+        oracle.figures
+    )
+    best = checks["futurertc >= 10 points above the best alternative"]
+    assert "paired futurertc - scm: +30 points on 10 shared states (4 vs 1 discordant" in (
+        best.figures
+    )
+    ablation = next(c for c in checks.values() if c.claim.startswith("ablation"))
+    assert "paired scm - stale: +10 points" in ablation.figures
+    assert "paired futurertc - futurertc[no_lpolicy]: +10 points" in ablation.figures
+    assert "paired" not in check_targets(rows)[2].figures  # no episodes: the rates only
+    mis = [_row("stale_obs/stale_state/A[0:K]", 0.5, delay=d) for d in (2, 8)]
+    mis.append(_row("stale_obs/stale_state/A[d:d+K]", 0.2))
+    mis_episodes = [
+        {"mode": r["mode"], "delay": 8, "index": i, "success": i < 10 * r["success_rate"]}
+        for r in mis[1:] for i in range(10)
+    ]  # fmt: skip
+    regime = misalignment_checks(mis, mis_episodes)[1]
+    assert regime.holds is False
+    assert "paired: -30 points on 10 shared states (0 vs 3 discordant, p = 0.25)" in regime.figures
+
+
+def test_the_true_pair_is_held_against_delay_free_sync_when_it_ran() -> None:
+    from frtc_train.demo.targets import misalignment_checks
+
+    rows = [
+        _row("stale_obs/stale_state/A[0:K]", s, delay=d) for d, s in ((2, 0.9), (8, 0.5))
+    ] + [
+        _row("sync", 0.80, delay=2), _row("sync", 0.80, delay=8),  # stalls brake the arm
+        _row("true_obs/true_state/A[0:K]", 0.90, delay=2),
+        _row("true_obs/true_state/A[0:K]", 0.92, delay=8),
+    ]  # fmt: skip
+    stalled = misalignment_checks(rows)[2]
+    assert stalled.holds is False and "largest gap 12 points" in stalled.figures
+    free = misalignment_checks([*rows, _row("sync", 0.88, delay=0)])[2]
+    assert free.holds is True
+    assert free.claim.endswith("within 5 points of delay-free sync (d=0) at every delay")
+    assert "largest gap 4 points (delay-free sync 88 %)" in free.figures

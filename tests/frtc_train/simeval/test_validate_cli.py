@@ -103,8 +103,28 @@ def test_misalignment_analysis_runs_the_eight_pairs(models, tmp_path):
     assert status == 0
     rows = json.loads((out / "results.json").read_text())["rows"]
     names = {r["mode"] for r in rows}
-    assert len(rows) == 8 and "true_obs/stale_state/A[d:d+K]" in names
+    assert len(rows) == 9 and "true_obs/stale_state/A[d:d+K]" in names
+    reference = rows[0]  # the delay-free reference comes with the analysis
+    assert (reference["mode"], reference["delay"], reference["mean_stall_steps"]) == ("sync", 0, 0)
     assert "Misalignment analysis" in (out / "results.md").read_text()
+
+
+def test_delay_free_reference_runs_sync_at_d0_on_the_same_states(models, tmp_path):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), *FAST, "--modes", "stale", "--delays", "2"]
+    assert _validate(*argv, "--delay-free", "2", "--output", str(tmp_path / "free")) == 0
+    results = json.loads((tmp_path / "free" / "results.json").read_text())
+    assert [(r["mode"], r["delay"], r["episodes"]) for r in results["rows"]] == [
+        ("sync", 0, 2), ("stale", 2, 1),
+    ]  # fmt: skip
+    free = [e for e in results["episodes"] if e["mode"] == "sync"]
+    assert [e["index"] for e in free] == [0, 1] and all(e["stall_steps"] == 0 for e in free)
+    table = (tmp_path / "free" / "results.md").read_text()
+    assert "(sync at d=0, the delay-free reference: 2)" in table and "| d=0 | d=2 |" in table
+    assert _validate(*argv, "--output", str(tmp_path / "none")) == 0  # off outside the analysis
+    rows = json.loads((tmp_path / "none" / "results.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["stale"]
+    assert _validate(*argv, "--delay-free", "-1", "--output", str(tmp_path / "bad")) == 2
 
 
 def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
@@ -415,7 +435,7 @@ def test_the_misalignment_table_needs_no_adapter(models, tmp_path, capsys):
     )  # fmt: skip
     assert status == 0
     results = json.loads((out / "results.json").read_text())
-    assert len(results["rows"]) == 9 and results["settings"]["adapter_dir"] is None
+    assert len(results["rows"]) == 10 and results["settings"]["adapter_dir"] is None
     assert _validate("--policy", str(policy), "--modes", "futurertc", *FAST) == 2
     assert "mode futurertc needs an adapter" in capsys.readouterr().err
 
