@@ -11,6 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from frtc_train.cli.scene_options import add_scene_options
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, EVALUATION_SEED, JPEG_QUALITY
 
 HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
@@ -46,15 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--jpeg-quality", type=int, default=JPEG_QUALITY,
         help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw)",
     )  # fmt: skip
-    parser.add_argument(
-        "--scene", default=None,
-        help="built-in scene: push, push-relative (default: the policy's training scene)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--env", default=None, metavar="SUITE:TASK",
-        help="an env by name through LeRobot's env config (e.g. metaworld:push-v3) instead of the "
+    add_scene_options(
+        parser,
+        "an env by name through LeRobot's env config (e.g. metaworld:push-v3) instead of the "
         "built-in scene (runs validate's sync mode there)",
-    )  # fmt: skip
+    )
     parser.add_argument("--report", type=Path, default=None, help="write per-episode JSON here")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 

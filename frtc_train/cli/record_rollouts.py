@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from frtc_train.cli.scene_options import add_scene_options
+
 HELP = "record the frozen policy's asynchronous rollouts in MuJoCo, laid out like record-sim"
 EXAMPLE = (
     "frtc-train record-rollouts outputs/demo/policy/model --episodes 100 --output "
@@ -30,15 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),
         help="camera size (64 64: the demo policy's frames)",
     )  # fmt: skip
-    parser.add_argument(
-        "--scene", default=None,
-        help="built-in scene: push, push-relative (default: the policy's training scene)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--env", default=None, metavar="SUITE:TASK",
-        help="record in an env by name (e.g. metaworld:push-v3) as a LeRobot dataset at --output "
+    add_scene_options(
+        parser,
+        "record in an env by name (e.g. metaworld:push-v3) as a LeRobot dataset at --output "
         "(one delay per episode; one process)",
-    )  # fmt: skip
+    )
     parser.add_argument(
         "--max-seconds", type=float, default=15.0,
         help="with --env: episode time-out, at most the env's episode limit (15)",

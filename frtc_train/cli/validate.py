@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from frtc_train.cli.scene_options import add_scene_options
+
 HELP = (
     "compare asynchronous execution modes (sync, naive, FutureRTC, oracle, TE, RTC, ...) in MuJoCo"
 )
@@ -145,15 +147,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip the oracle look-ahead that measures latent/state errors",
     )
-    parser.add_argument(
-        "--scene", default=None,
-        help="built-in scene: push, push-relative (default: the policy's training scene)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--env", default=None, metavar="SUITE:TASK",
-        help="validate in an env by name through LeRobot's env config (e.g. metaworld:push-v3) "
+    add_scene_options(
+        parser,
+        "validate in an env by name through LeRobot's env config (e.g. metaworld:push-v3) "
         "instead of the built-in scene; episodes end at its episode limit",
-    )  # fmt: skip
+    )
     parser.add_argument(
         "--videos", type=int, default=section.videos, metavar="N",
         help="side-by-side videos of the first N initial states at the largest delay (0: none)",
