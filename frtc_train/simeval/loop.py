@@ -11,7 +11,9 @@ Timing (``K`` actions executed per chunk, ``H`` the policy's chunk size, ``d <= 
   current window are left; those ``d`` actions are *committed* (they run while the chunk is
   computed) and the new chunk takes over at ``h = g + d``. The first chunk is computed from the
   first frame while the robot holds its initial joints for ``d`` steps (the committed actions
-  of the first chunk are those holds).
+  of the first chunk are those holds). Nothing that chunk plans has happened by its handoff
+  (the robot stood still), so every mode executes it from its start, as LeRobot's asynchronous
+  client does: the shifted modes skip ``d`` actions from the second chunk on.
 * ``sync``: the observation is captured, then the robot holds its last target for ``d`` steps
   (counted in the episode's time: the world goes on), then executes ``A[0:K]``.
 * ``te``: chunks on the ``naive_async`` schedule; each step executes the exponentially
@@ -32,7 +34,7 @@ import torch
 
 from frtc_data.sim import Observation
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
-from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
+from frtc_train.runtime.futurertc import SHIFTED_MODES, FutureRTCRuntime, Plan
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps
 from frtc_train.simeval.modes import ExecMode
@@ -165,7 +167,15 @@ class _Inference:
         """Scene frames (camera name -> image) under the policy's camera keys."""
         return policy_images(self.runtime.policy.cameras, frames)
 
-    def __call__(self, committed: np.ndarray, pending: np.ndarray | None = None) -> Plan:
+    def __call__(
+        self, committed: np.ndarray, pending: np.ndarray | None = None, at_rest: bool = False
+    ) -> Plan:
+        """The next chunk, captured now, executed after ``committed``.
+
+        ``at_rest``: ``committed`` are holds of a robot at rest that no chunk planned (the
+        first chunk of an episode); nothing the new chunk plans has happened by its handoff, so
+        the shifted modes (``naive_async``, ``te``, ``rtc``) execute it from its start.
+        """
         ep, mode = self.episode, self.mode
         stale_images = self.render(ep.env.render()) if mode.observation != "true" else {}
         stale_state = ep.obs.state.copy()
@@ -177,7 +187,9 @@ class _Inference:
             true_images = self.render(frames)
         images = true_images if mode.observation == "true" else stale_images
         state = true_state if mode.state == "true" else stale_state
-        plan = self.runtime.next_chunk(images, state, committed, pending, task=self.config.task)
+        shifted = self.runtime.mode in SHIFTED_MODES
+        given = committed[:0] if at_rest and shifted else committed
+        plan = self.runtime.next_chunk(images, state, given, pending, task=self.config.task)
         if self.config.float32_actions:
             plan = replace(plan, actions=plan.actions.astype(np.float32).astype(np.float64))
         record = ChunkRecord(ep.step, ep.step + len(committed), plan.state.copy())
@@ -259,11 +271,12 @@ def _run_async(
     k = config.execute
     hold = episode.env.hold_action(episode.obs.state)
     upcoming: Plan | None = None
+    at_rest = not config.plan_first  # the next chunk is the first, computed while the robot holds
     if config.plan_first:  # the first chunk from the first frame, executed from step 0
         current, pos = infer(np.zeros((0, hold.shape[0]))).actions, 0
         d = delays()
         episode.begin(current[0])
-    else:  # the first chunk's committed actions are holds
+    else:  # the first chunk's committed actions are holds of the robot at rest
         d = delays()
         current, pos = np.repeat(hold[None], k, axis=0), k - d
     received: list[tuple[int, np.ndarray]] = []  # (handoff step, execution-aligned chunk)
@@ -271,13 +284,13 @@ def _run_async(
         new_segment = False
         if pos == k:
             if upcoming is None:  # d = 0: the chunk is computed at its handoff
-                upcoming = infer(current[k:k], None)
+                upcoming, at_rest = infer(current[k:k], None), False
             current, pos, new_segment, upcoming = upcoming.actions, 0, True, None
             if ensemble:
                 received.append((episode.step, current))
         if upcoming is None and d > 0 and pos == k - d:
-            upcoming = infer(current[k - d : k], current[k:])
-            d = delays()
+            upcoming = infer(current[k - d : k], current[k:], at_rest=at_rest)
+            d, at_rest = delays(), False
         action, following = current[pos], None
         if ensemble and received:
             action = ensemble_action(received, episode.step, config.te_decay)

@@ -71,14 +71,20 @@ def test_stale_mode_timing(env, oracle, d):
         np.testing.assert_allclose(record.state_used, states[record.observed], atol=1e-6)
 
 
-def test_naive_async_executes_a_d_to_d_plus_k(env, oracle):
+@pytest.mark.parametrize("mode", ["naive_async", "stale_obs/stale_state/A[d:d+K]"])
+def test_naive_async_executes_a_d_to_d_plus_k_after_the_first_chunk(env, oracle, mode):
+    """The first chunk runs from its start: the robot held still while it was computed, so
+    none of its actions had happened (LeRobot's async client does the same); every later
+    chunk skips the ``d`` actions the committed ones overtook."""
     d = 3
-    trace, chunks = _run(env, oracle, "naive_async", d)
+    trace, chunks = _run(env, oracle, mode, d)
     actions = trace.action_array()
-    for chunk, record in zip(chunks, trace.chunks, strict=True):
+    for n_chunk, (chunk, record) in enumerate(zip(chunks, trace.chunks, strict=True)):
         h = record.handoff
         n = max(0, min(K, STEPS - h))
-        np.testing.assert_array_equal(actions[h : h + n], chunk[d : d + n])
+        skip = 0 if n_chunk == 0 else d
+        np.testing.assert_array_equal(actions[h : h + n], chunk[skip : skip + n])
+    assert trace.chunks[0].handoff == d  # the first chunk still waits d steps (holds)
 
 
 def test_oracle_conditions_on_the_true_execution_time_state(env, oracle):
@@ -156,7 +162,10 @@ def test_te_executes_the_weighted_mean_of_overlapping_chunks(env, oracle):
     d = 1
     trace, chunks = _run(env, oracle, "te", d)
     actions = trace.action_array()
-    received = [(r.handoff, c[d:]) for r, c in zip(trace.chunks, chunks, strict=True)]
+    received = [  # the first chunk runs from its start (see above), the others from d
+        (r.handoff, c[0 if i == 0 else d :])
+        for i, (r, c) in enumerate(zip(trace.chunks, chunks, strict=True))
+    ]
     t = received[2][0] + 1  # three chunks cover this step
     rows = [c[t - s] for s, c in received if 0 <= t - s < len(c)]
     assert len(rows) == 3
