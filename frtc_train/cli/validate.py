@@ -74,6 +74,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)",
     )
     parser.add_argument(
+        "--expert",
+        choices=["steady", "human"],
+        default=None,
+        metavar="OPERATOR",
+        help="with --analysis misalignment: the table from the built-in scene's scripted "
+        "teleoperator run ahead as a perfect-forecast chunker (steady or human; no policy, no "
+        "training) instead of a policy: is the scene itself in FutureRTC's regime?",
+    )
+    parser.add_argument(
+        "--horizon",
+        type=int,
+        default=16,
+        metavar="H",
+        help="with --expert: the chunk length H the expert plans (16, the demo policy's)",
+    )
+    parser.add_argument(
         "--delay-free",
         type=int,
         default=None,
@@ -255,9 +271,44 @@ def _progress(quiet: bool) -> Any:
     return report
 
 
+def run_expert(args: argparse.Namespace) -> int:
+    """``--expert``: the misalignment rows of the perfect-forecast chunker, validate's outputs."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.sim.scenes import DEFAULT_SCENE, scene_variant
+    from frtc_train.simeval.expert import expert_misalignment, expert_settings
+    from frtc_train.simeval.report import write_outputs
+
+    if args.analysis != "misalignment" or args.checkpoint or args.policy or args.env:
+        raise FrtcUserError(
+            "--expert runs the misalignment analysis of the built-in scene without a policy: "
+            "pass --analysis misalignment and no CHECKPOINT, --policy or --env"
+        )
+    scene = scene_variant(args.scene or DEFAULT_SCENE).name
+    counts = list(args.episodes)
+    if len(counts) != 1:
+        raise FrtcUserError("--expert takes one --episodes count (every cell costs ~1 s)")
+    settings = expert_settings(
+        scene, args.expert, list(args.delays), counts[0], execute=args.execute,
+        horizon=args.horizon, seed=args.seed, max_seconds=args.max_seconds,
+    )  # fmt: skip
+    if args.delay_free is not None:
+        settings.delay_free = int(args.delay_free)
+    started = time.perf_counter()
+    results = expert_misalignment(settings, args.expert, args.horizon)
+    results["wall_s"] = time.perf_counter() - started
+    output = args.output or Path("outputs") / f"expert_{scene}_{args.expert}"
+    paths = write_outputs(results, output)
+    print(paths["markdown"].read_text())
+    print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Resolve models, run every (mode, delay, episode), write and print the results."""
     import torch
+
+    if args.expert:
+        return run_expert(args)
 
     from frtc_data.errors import FrtcUserError
     from frtc_data.presets import load_preset
