@@ -109,6 +109,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"parallel processes ({section.workers})",
     )  # fmt: skip
     parser.add_argument(
+        "--batch", type=int, default=section.batch, metavar="N",
+        help=f"episodes of one mode and delay run side by side in a process, their policy calls "
+        f"batched ({section.batch}; 1: one at a time; results do not depend on --workers)",
+    )  # fmt: skip
+    parser.add_argument(
         "--policy",
         type=Path,
         default=None,
@@ -200,6 +205,7 @@ def section_args(
     args = parser.parse_args([str(run_dir)])
     args.delays, args.episodes, args.modes = list(section.delays), [section.episodes], section.modes
     args.analysis, args.workers, args.execute = section.analysis, section.workers, section.execute
+    args.batch = section.batch
     args.seed, args.max_seconds, args.videos = section.seed, section.max_seconds, section.videos
     args.output = Path(section.output) if section.output else run_dir / "validation"
     args.scene = section.scene
@@ -353,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,
         video_modes=list(args.video_modes), env=args.env,
-        delay_free=_delay_free(args),
+        delay_free=_delay_free(args), batch=args.batch,
     )  # fmt: skip
     if args.env:
         from frtc_data.envs import parse_env_name

@@ -29,6 +29,11 @@ from frtc_data.registry import LazyRegistry
 Latents = dict[str, torch.Tensor]  # camera key -> [B, T, D]
 
 
+def latent_row(latents: Latents, i: int) -> Latents:
+    """Row ``i`` of batched latents: ``[1, T, D]`` per camera (a view, not a copy)."""
+    return {k: v[i : i + 1] for k, v in latents.items()}
+
+
 class FrozenPolicy(Protocol):
     """A frozen flow-matching action-chunk policy with an entry point for latents."""
 

@@ -36,6 +36,7 @@ class ValidateConfig:
     analysis: str | None = None  # "misalignment": also the stale/true obs x state table
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     workers: int = 1  # parallel rollout processes
+    batch: int = 16  # episodes of one (mode, delay) run side by side, one policy call per chunk
     execute: int = 8  # actions K executed per chunk
     seed: int = EVALUATION_SEED  # scene seed (every mode sees the same initial states)
     max_seconds: float = EPISODE_SECONDS  # episode time-out, simulated seconds
@@ -48,7 +49,7 @@ class ValidateConfig:
             raise RecipeError(f"validate.delays must be delays >= 0, got {self.delays}")
         if self.videos < 0:
             raise RecipeError(f"validate.videos must be >= 0, got {self.videos}")
-        for name in ("episodes", "workers", "execute"):
+        for name in ("episodes", "workers", "batch", "execute"):
             if getattr(self, name) < 1:
                 raise RecipeError(f"validate.{name} must be >= 1, got {getattr(self, name)}")
         if self.max_seconds <= 0:

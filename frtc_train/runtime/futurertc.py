@@ -41,7 +41,14 @@ from frtc_data.encoders.identity import mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.rollforward import RollForward
-from frtc_train.policies.base import FrozenPolicy, Latents, euler_steps, noise_dim, policy_device
+from frtc_train.policies.base import (
+    FrozenPolicy,
+    Latents,
+    euler_steps,
+    latent_row,
+    noise_dim,
+    policy_device,
+)
 from frtc_train.recipe.validate_section import RTC_BETA
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
@@ -64,6 +71,36 @@ class Plan:
     latents: Latents
     state: np.ndarray
     shift: int
+
+
+@dataclass
+class ChunkRequest:
+    """One chunk to compute (the arguments of :meth:`FutureRTCRuntime.next_chunk`).
+
+    images: policy camera key -> uint8 ``[H, W, 3]`` (the observation of step ``g``)
+    state: ``[S]``; committed: ``[d, A]``; pending: ``[m, A]`` or None (``rtc``)
+    latents: camera -> ``[1, T, D]`` instead of encoding ``images``; task: the instruction
+    """
+
+    images: dict[str, np.ndarray]
+    state: np.ndarray
+    committed: np.ndarray
+    pending: np.ndarray | None = None
+    latents: Latents | None = None
+    task: str | None = None
+
+    def batch_key(self) -> tuple[int, int, str | None]:
+        """Requests with the same key are computed in one batch (same ``d``, ``m`` and task)."""
+        pending = -1 if self.pending is None else len(self.pending)
+        return len(self.committed), pending, self.task
+
+
+@dataclass
+class EpisodeState:
+    """What a runtime keeps per episode: its flow-noise generator and its first latent."""
+
+    generator: torch.Generator
+    z_init: Latents | None = None  # camera -> [1, T, D], the adapter's z[0]
 
 
 class FutureRTCRuntime:
@@ -99,8 +136,7 @@ class FutureRTCRuntime:
             adapter.to(self.device).eval().requires_grad_(False)
         self._check()
         self.noise_dim = noise_dim(policy)
-        self.generator = torch.Generator().manual_seed(int(seed))
-        self.z_init: Latents | None = None
+        self.episode = EpisodeState(torch.Generator().manual_seed(int(seed)))
 
     def _check(self) -> None:
         h, k, d = self.policy.chunk_size, self.execute, self.delay
@@ -152,21 +188,39 @@ class FutureRTCRuntime:
         Without ``images`` the first :meth:`next_chunk` call's frame is taken as ``z[0]``.
         ``seed`` reseeds the flow noise (the same seed gives the same noise sequence).
         """
-        self.z_init = self.encode(images) if images is not None else None
+        generator = self.episode.generator
         if seed is not None:
-            self.generator = torch.Generator().manual_seed(int(seed))
+            generator = torch.Generator().manual_seed(int(seed))
+        z_init = self.encode(images) if images is not None else None
+        self.episode = EpisodeState(generator, z_init)
+
+    def start_episodes(
+        self, first_frames: list[dict[str, np.ndarray]], seeds: list[int]
+    ) -> list[EpisodeState]:
+        """The states of episodes run side by side (:meth:`next_chunks`), one per first frame
+        and noise seed; the runtime's own episode (:meth:`reset`) is left alone."""
+        z = self.encode_many(first_frames)
+        return [
+            EpisodeState(torch.Generator().manual_seed(int(seed)), latent_row(z, i))
+            for i, seed in enumerate(seeds)
+        ]
 
     @torch.no_grad()
     def encode(self, images: dict[str, np.ndarray]) -> Latents:
         """uint8 ``[H, W, 3]`` per policy camera key -> latents ``[1, T, D]`` per camera."""
+        return self.encode_many([images])
+
+    @torch.no_grad()
+    def encode_many(self, frames: list[dict[str, np.ndarray]]) -> Latents:
+        """``B`` observations (uint8 ``[H, W, 3]`` per camera key) -> latents ``[B, T, D]``."""
         batch = {}
         for key in self.policy.cameras:
-            if key not in images:
-                raise FrtcUserError(
-                    f"the policy needs camera '{key}' (got {', '.join(images) or 'no camera'})"
-                )
-            frame = torch.from_numpy(np.ascontiguousarray(images[key]))
-            batch[key] = frame[None].to(self.device)
+            missing = [images for images in frames if key not in images]
+            if missing:
+                got = ", ".join(missing[0]) or "no camera"
+                raise FrtcUserError(f"the policy needs camera '{key}' (got {got})")
+            stacked = np.stack([np.ascontiguousarray(images[key]) for images in frames])
+            batch[key] = torch.from_numpy(stacked).to(self.device)
         return self.policy.encode(batch)
 
     # -- one chunk ---------------------------------------------------------------------------
@@ -188,44 +242,91 @@ class FutureRTCRuntime:
         ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``. ``task``: the language
         instruction for this chunk (None: the policy's default instruction).
         """
-        extra = {} if task is None else {"task": task}
-        z = latents if latents is not None else self.encode(images)
-        if self.z_init is None:
-            self.z_init = z
-        s = torch.as_tensor(np.asarray(state, np.float32)).reshape(1, -1).to(self.device)
-        acts = np.asarray(committed, np.float32).reshape(-1, self.policy.action_dim)
-        z_used, s_used = self._condition(z, s, acts)
-        noise = torch.randn(
-            (1, self.policy.chunk_size, self.noise_dim), generator=self.generator
-        ).to(self.device)
-        d = acts.shape[0]
+        request = ChunkRequest(images, state, committed, pending, latents, task)
+        return self.next_chunks([request], [self.episode])[0]
+
+    def next_chunks(self, requests: list[ChunkRequest], episodes: list[EpisodeState]) -> list[Plan]:
+        """:meth:`next_chunk` for ``B`` episodes at once (``episodes[i]`` is request ``i``'s,
+        from :meth:`start_episodes`); requests with the same :meth:`ChunkRequest.batch_key`
+        share one policy call. Row ``i`` equals a call for request ``i`` alone up to float
+        rounding (batched matrix products may round differently in the last bit)."""
+        if len(requests) != len(episodes):
+            raise ValueError(f"{len(requests)} requests for {len(episodes)} episodes")
+        groups: dict[tuple[int, int, str | None], list[int]] = {}
+        for i, request in enumerate(requests):
+            groups.setdefault(request.batch_key(), []).append(i)
+        plans: list[Plan | None] = [None] * len(requests)
+        for rows in groups.values():
+            batch = self._plan_batch([requests[i] for i in rows], [episodes[i] for i in rows])
+            for i, plan in zip(rows, batch, strict=True):
+                plans[i] = plan
+        return [plan for plan in plans if plan is not None]
+
+    def _plan_batch(self, requests: list[ChunkRequest], episodes: list[EpisodeState]) -> list[Plan]:
+        """Requests that share ``d``, the pending length and the task, as one batch."""
+        first = requests[0]
+        extra = {} if first.task is None else {"task": first.task}
+        z = self._latents(requests)
+        for i, episode in enumerate(episodes):
+            if episode.z_init is None:
+                episode.z_init = latent_row(z, i)
+        states = np.stack([np.asarray(r.state, np.float32).reshape(-1) for r in requests])
+        s = torch.from_numpy(states).to(self.device)
+        a = self.policy.action_dim
+        acts = np.stack([np.asarray(r.committed, np.float32).reshape(-1, a) for r in requests])
+        z_used, s_used = self._condition(z, s, acts, episodes)
+        noise = torch.cat([
+            torch.randn((1, self.policy.chunk_size, self.noise_dim), generator=e.generator)
+            for e in episodes
+        ]).to(self.device)  # fmt: skip
+        d = acts.shape[1]
         if self.mode == "rtc" and d > 0:
-            chunk = self._guided(z_used, s_used, noise, acts, pending, task)
+            chunk = self._guided(
+                z_used, s_used, noise, acts, [r.pending for r in requests], first.task
+            )
         else:
             chunk = self.policy.sample(z_used, s_used, noise, self.steps, **extra)
         shift = d if self.mode in SHIFTED_MODES else 0
-        actions = chunk[0].double().cpu().numpy()[shift:]
-        state_used = s_used[0].double().cpu().numpy()
-        return Plan(actions=actions, latents=z_used, state=state_used, shift=shift)
+        actions = chunk.double().cpu().numpy()[:, shift:]
+        used = s_used.double().cpu().numpy()
+        return [
+            Plan(actions=actions[i], latents=latent_row(z_used, i), state=used[i], shift=shift)
+            for i in range(len(requests))
+        ]
+
+    def _latents(self, requests: list[ChunkRequest]) -> Latents:
+        """The requests' latents ``[B, T, D]`` per camera (encoding those not given)."""
+        todo = [r.images for r in requests if r.latents is None]
+        encoded = self.encode_many(todo) if todo else {}
+        rows, n = [], 0
+        for r in requests:
+            if r.latents is not None:
+                rows.append(r.latents)
+            else:
+                rows.append(latent_row(encoded, n))
+                n += 1
+        return {k: torch.cat([row[k] for row in rows]) for k in rows[0]}
 
     @torch.no_grad()
     def _condition(
-        self, z: Latents, s: torch.Tensor, acts: np.ndarray
+        self, z: Latents, s: torch.Tensor, acts: np.ndarray, episodes: list[EpisodeState]
     ) -> tuple[Latents, torch.Tensor]:
-        """The pair the policy sees for this mode (stale pair when nothing is committed)."""
-        d = acts.shape[0]
+        """The pair the policy sees for this mode (stale pair when nothing is committed);
+        ``z`` ``[B, T, D]`` per camera, ``s`` ``[B, S]``, ``acts`` ``[B, d, A]``."""
+        b, d = acts.shape[:2]
         if d == 0 or self.mode in ("stale", "naive_async", "rtc"):
             return z, s
-        a = torch.from_numpy(acts)[None].to(self.device)
-        mask = torch.ones(1, d, dtype=torch.bool, device=self.device)
+        a = torch.from_numpy(acts).to(self.device)
+        mask = torch.ones(b, d, dtype=torch.bool, device=self.device)
         if self.mode == "vlash":
             assert self.rollforward is not None
             return z, self.rollforward.roll(s.float(), a, mask).float()
-        assert self.adapter is not None and self.z_init is not None
+        assert self.adapter is not None
         keys = self.adapter.config.camera_keys
+        z_init = {k: torch.cat([_first_latent(e)[k] for e in episodes]) for k in keys}
         out = self.adapter(
-            {k: z[k] for k in keys}, {k: self.z_init[k] for k in keys}, s, a, mask,
-            torch.tensor([d], device=self.device),
+            {k: z[k] for k in keys}, z_init, s, a, mask,
+            torch.full((b,), d, device=self.device),
         )  # fmt: skip
         s_hat = out.s_hat.float()
         if self.mode == "scm":
@@ -238,17 +339,28 @@ class FutureRTCRuntime:
         s: torch.Tensor,
         noise: torch.Tensor,
         committed: np.ndarray,
-        pending: np.ndarray | None,
+        pending: list[np.ndarray | None],
         task: str | None = None,
     ) -> torch.Tensor:
-        """RTC: inpaint ``committed`` (+ decaying ``pending``) at the chunk's front."""
+        """RTC: inpaint ``committed`` ``[B, d, A]`` (+ decaying ``pending``) at the chunk's
+        front (every row has the same ``d`` and pending length)."""
         h, a = self.policy.chunk_size, self.policy.action_dim
-        previous = committed if pending is None else np.concatenate([committed, pending], 0)
-        previous = np.asarray(previous, np.float32).reshape(-1, a)[:h]
-        target = np.concatenate([previous, np.repeat(previous[-1:], h - len(previous), 0)], 0)
-        target_t = torch.from_numpy(target)[None].to(self.device)
-        weights = prefix_weights(h, committed.shape[0], previous.shape[0])
+        targets, known = [], 0
+        for done, rest in zip(committed, pending, strict=True):
+            previous = done if rest is None else np.concatenate([done, rest], 0)
+            previous = np.asarray(previous, np.float32).reshape(-1, a)[:h]
+            known = previous.shape[0]
+            targets.append(np.concatenate([previous, np.repeat(previous[-1:], h - known, 0)], 0))
+        target_t = torch.from_numpy(np.stack(targets)).to(self.device)
+        weights = prefix_weights(h, committed.shape[1], known)
         flow_target = self.policy.to_policy_actions(target_t)
         return rtc_sample(
             self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta, task=task
         )
+
+
+def _first_latent(episode: EpisodeState) -> Latents:
+    """The episode's ``z[0]`` (set by its first frame or its first chunk)."""
+    if episode.z_init is None:
+        raise ValueError("the episode has no first latent: start it with images")
+    return episode.z_init

@@ -26,15 +26,17 @@ is computed at step ``g`` from what is known at ``g`` and switched in at ``h``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import torch
 
 from frtc_data.sim import Observation
+from frtc_train.policies.base import Latents
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
-from frtc_train.runtime.futurertc import SHIFTED_MODES, FutureRTCRuntime, Plan
+from frtc_train.runtime.futurertc import SHIFTED_MODES, ChunkRequest, FutureRTCRuntime, Plan
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps
 from frtc_train.simeval.modes import ExecMode
@@ -43,6 +45,25 @@ from frtc_train.simeval.oracle import Oracle
 StepHook = Callable[[Environment, Observation], None]  # (env, obs) after reset and every step
 NextHook = Callable[[np.ndarray], None]  # the action the step after the running one executes
 DelaySchedule = Callable[[], int]  # the delay d of the next chunk, asked before it is captured
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """An episode's first request: its first frame (the adapter's ``z[0]``) and noise seed."""
+
+    images: dict[str, np.ndarray]  # policy camera key -> uint8 [H, W, 3]
+    seed: int
+
+
+@dataclass(frozen=True)
+class EncodeRequest:
+    """Latents ``[1, T, D]`` per camera of ``images`` (the true frame a prediction is scored on)."""
+
+    images: dict[str, np.ndarray]
+
+
+Request = EpisodeStart | ChunkRequest | EncodeRequest
+EpisodeLoop = Generator[Request, Any, "EpisodeTrace"]  # yields requests, returns the trace
 
 
 @dataclass
@@ -151,26 +172,27 @@ class _Episode:
 
 
 class _Inference:
-    """Captures the observation a mode conditions on and asks the runtime for a chunk."""
+    """Captures the observation a mode conditions on and requests a chunk for it."""
 
     def __init__(
         self, episode: _Episode, runtime: FutureRTCRuntime, mode: ExecMode,
         config: LoopConfig, oracle: Oracle | None,
     ) -> None:  # fmt: skip
-        self.episode, self.runtime, self.mode = episode, runtime, mode
-        self.config, self.oracle = config, oracle
+        self.episode, self.mode, self.config, self.oracle = episode, mode, config, oracle
+        self.cameras, self.shifted = runtime.policy.cameras, runtime.mode in SHIFTED_MODES
         self.measure = config.measure_errors and mode.predicts
         if (mode.needs_oracle or self.measure) and oracle is None:
             raise ValueError(f"mode {mode.name} needs an Oracle for its look-ahead")
 
     def render(self, frames: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Scene frames (camera name -> image) under the policy's camera keys."""
-        return policy_images(self.runtime.policy.cameras, frames)
+        return policy_images(self.cameras, frames)
 
     def __call__(
         self, committed: np.ndarray, pending: np.ndarray | None = None, at_rest: bool = False
-    ) -> Plan:
-        """The next chunk, captured now, executed after ``committed``.
+    ) -> Generator[Request, Any, Plan]:
+        """The next chunk, captured now, executed after ``committed`` (requested, then
+        scored against the true frame at its handoff when the mode predicts).
 
         ``at_rest``: ``committed`` are holds of a robot at rest that no chunk planned (the
         first chunk of an episode); nothing the new chunk plans has happened by its handoff, so
@@ -187,14 +209,14 @@ class _Inference:
             true_images = self.render(frames)
         images = true_images if mode.observation == "true" else stale_images
         state = true_state if mode.state == "true" else stale_state
-        shifted = self.runtime.mode in SHIFTED_MODES
-        given = committed[:0] if at_rest and shifted else committed
-        plan = self.runtime.next_chunk(images, state, given, pending, task=self.config.task)
+        given = committed[:0] if at_rest and self.shifted else committed
+        plan: Plan = yield ChunkRequest(images, state, given, pending, task=self.config.task)
         if self.config.float32_actions:
             plan = replace(plan, actions=plan.actions.astype(np.float32).astype(np.float64))
         record = ChunkRecord(ep.step, ep.step + len(committed), plan.state.copy())
         if self.measure:
-            record.latent_error = latent_mse(plan.latents, self.runtime.encode(true_images))
+            true_latents: Latents = yield EncodeRequest(true_images)
+            record.latent_error = latent_mse(plan.latents, true_latents)
             record.state_error = float(np.linalg.norm(plan.state - true_state))
         ep.trace.chunks.append(record)
         return plan
@@ -228,52 +250,99 @@ def run_episode(
     video or write a recording; it must leave the simulation as it is. ``on_next(action)``
     announces, before each step, the action of the step after it (record-rollouts' leader
     stream; asynchronous modes without ensembling), and before the first step its action.
+    Several episodes run side by side with one policy call per step are
+    :func:`frtc_train.simeval.side_by_side.run_side_by_side`'s.
     """
+    loop = episode_loop(
+        env, first, runtime, mode, config, index=index, noise_seed=noise_seed, oracle=oracle,
+        delays=delays, on_step=on_step, on_next=on_next,
+    )  # fmt: skip
+    try:
+        request = next(loop)
+        while True:
+            request = loop.send(serve(runtime, request))
+    except StopIteration as stop:
+        trace: EpisodeTrace = stop.value
+    return trace
+
+
+def serve(runtime: FutureRTCRuntime, request: Request) -> Any:
+    """Answer one request of an :func:`episode_loop` with ``runtime`` alone."""
+    if isinstance(request, EpisodeStart):
+        runtime.reset(request.images, seed=request.seed)
+        return None
+    if isinstance(request, EncodeRequest):
+        return runtime.encode(request.images)
+    r = request
+    return runtime.next_chunk(r.images, r.state, r.committed, r.pending, task=r.task)
+
+
+def episode_loop(
+    env: Environment,
+    first: Observation,
+    runtime: FutureRTCRuntime,
+    mode: ExecMode,
+    config: LoopConfig,
+    *,
+    index: int = 0,
+    noise_seed: int = 0,
+    oracle: Oracle | None = None,
+    delays: DelaySchedule | None = None,
+    on_step: StepHook | None = None,
+    on_next: NextHook | None = None,
+) -> EpisodeLoop:
+    """:func:`run_episode` as a coroutine: it steps ``env`` and yields what it needs from the
+    runtime (an :class:`EpisodeStart`, then a :class:`ChunkRequest` per chunk, answered with a
+    :class:`Plan`, and an :class:`EncodeRequest` per scored chunk, answered with latents);
+    it returns the :class:`EpisodeTrace`. ``runtime`` is read, never called (its policy's
+    cameras, its mode)."""
     trace = EpisodeTrace(index=index, mode=mode.name, delay=config.delay)
     episode = _Episode(env, first, trace, config, on_step, on_next)
     if mode.stall or not config.plan_first:
         episode.begin()
-    runtime.reset(policy_images(runtime.policy.cameras, env.render()), seed=noise_seed)
+    yield EpisodeStart(policy_images(runtime.policy.cameras, env.render()), noise_seed)
     infer = _Inference(episode, runtime, mode, config, oracle)
     if mode.stall:
-        _run_sync(episode, infer, config)
+        yield from _run_sync(episode, infer, config)
     else:
-        _run_async(episode, infer, config, mode.ensemble, delays or (lambda: config.delay))
+        schedule = delays or (lambda: config.delay)
+        yield from _run_async(episode, infer, config, mode.ensemble, schedule)
     trace.final_distance = env.goal_distance()
     return trace
 
 
-def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> None:
+def _run_sync(episode: _Episode, infer: _Inference, config: LoopConfig) -> EpisodeLoop:
     """Observe, hold ``d`` steps (stall), execute ``A[0:K]``; repeat."""
     d, k = config.delay, config.execute
     env = episode.env
     hold = env.hold_action(episode.obs.state)
     empty = np.zeros((0, hold.shape[0]))
     while not episode.done:
-        plan = infer(empty)
+        plan = yield from infer(empty)
         for i in range(d):
             if episode.done:
-                return
+                return episode.trace
             episode.act(hold, new_segment=i == 0)
             episode.trace.stall_steps += 1
         for j, action in enumerate(plan.actions[:k]):
             if episode.done:
-                return
+                return episode.trace
             episode.act(action, new_segment=j == 0)
             hold = env.hold_action(episode.obs.state, last=action)
+    return episode.trace
 
 
 def _run_async(
     episode: _Episode, infer: _Inference, config: LoopConfig, ensemble: bool,
     delays: DelaySchedule,
-) -> None:  # fmt: skip
+) -> EpisodeLoop:  # fmt: skip
     """Capture ``d`` actions before the window ends, switch chunks at the window's end."""
     k = config.execute
     hold = episode.env.hold_action(episode.obs.state)
     upcoming: Plan | None = None
     at_rest = not config.plan_first  # the next chunk is the first, computed while the robot holds
     if config.plan_first:  # the first chunk from the first frame, executed from step 0
-        current, pos = infer(np.zeros((0, hold.shape[0]))).actions, 0
+        current, pos = (yield from infer(np.zeros((0, hold.shape[0])))).actions, 0
         d = delays()
         episode.begin(current[0])
     else:  # the first chunk's committed actions are holds of the robot at rest
@@ -284,12 +353,12 @@ def _run_async(
         new_segment = False
         if pos == k:
             if upcoming is None:  # d = 0: the chunk is computed at its handoff
-                upcoming, at_rest = infer(current[k:k], None), False
+                upcoming, at_rest = (yield from infer(current[k:k], None)), False
             current, pos, new_segment, upcoming = upcoming.actions, 0, True, None
             if ensemble:
                 received.append((episode.step, current))
         if upcoming is None and d > 0 and pos == k - d:
-            upcoming = infer(current[k - d : k], current[k:], at_rest=at_rest)
+            upcoming = yield from infer(current[k - d : k], current[k:], at_rest=at_rest)
             d, at_rest = delays(), False
         action, following = current[pos], None
         if ensemble and received:
@@ -300,6 +369,7 @@ def _run_async(
             following = upcoming.actions[0]
         episode.act(action, new_segment, following)
         pos += 1
+    return episode.trace
 
 
 def ensemble_action(received: list[tuple[int, np.ndarray]], step: int, decay: float) -> np.ndarray:

@@ -5,6 +5,12 @@ Every (mode, delay) runs the same episodes: episode ``i`` starts from the scene 
 ``evaluation_scene(seed + 1, i)`` (as ``frtc-train evaluate-policy`` does), so modes differ
 only in what they condition on and execute.
 
+Episodes of one (mode, delay) run ``batch`` at a time side by side in one process, one policy
+call per chunk for all of them (:mod:`frtc_train.simeval.side_by_side`): on a CPU that is
+several times cheaper than one call per episode. The groups are fixed by the settings
+(consecutive episode indices), not by the number of workers, so results do not depend on
+``--workers``; ``batch = 1`` runs every episode alone.
+
 With ``videos`` set, the episodes that go into the side-by-side videos (see
 :mod:`frtc_train.simeval.videos`) also render their scene camera at every step, in whichever
 process runs them; rendering leaves the simulation as it is, so their rows do not change.
@@ -29,10 +35,11 @@ from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY,
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.simeval.environment import Environment
 from frtc_train.simeval.envs import build_environment, check_policy_fits, env_fps, episode_limit
-from frtc_train.simeval.loop import LoopConfig, run_episode
+from frtc_train.simeval.loop import LoopConfig, episode_loop
 from frtc_train.simeval.metrics import aggregate, episode_summary
 from frtc_train.simeval.modes import ExecMode, resolve_modes
 from frtc_train.simeval.oracle import Oracle
+from frtc_train.simeval.side_by_side import run_side_by_side
 from frtc_train.simeval.sync_eval import evaluation_scene
 from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
 
@@ -69,10 +76,13 @@ class ValidationSettings:
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
     task: str | None = None  # instruction given with every chunk (None: the policy's default)
     delay_free: int = 0  # episodes of sync at d = 0 (no delay, no stall: the paper's Sync.)
+    batch: int = _SECTION.batch  # episodes of one (mode, delay) run side by side (1: one by one)
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or not self.delays or not self.modes:
             raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
+        if self.batch < 1:
+            raise FrtcUserError(f"--batch must be >= 1 episode, got {self.batch}")
         if self.delay_free < 0:
             raise FrtcUserError(f"--delay-free must be >= 0 episodes, got {self.delay_free}")
         counts = self.episodes_per_delay
@@ -110,6 +120,18 @@ class ValidationSettings:
             return grid
         return [("sync", 0, i) for i in range(self.delay_free)] + grid
 
+    def task_groups(self) -> list[list[Task]]:
+        """:meth:`tasks` in the groups that run side by side: up to ``batch`` consecutive
+        episodes of one (mode, delay)."""
+        groups: list[list[Task]] = []
+        for task in self.tasks():
+            last = groups[-1] if groups else None
+            if last and last[0][:2] == task[:2] and len(last) < self.batch:
+                last.append(task)
+            else:
+                groups.append([task])
+        return groups
+
     def row_order(self) -> tuple[list[str], list[int]]:
         """Modes and delays in the order results list them (``sync`` at d = 0 included)."""
         modes = self.modes if "sync" in self.modes or not self.delay_free else ["sync", *self.modes]
@@ -129,9 +151,10 @@ class ValidationSettings:
 
 
 class Validator:
-    """Runs single episodes for one process: a policy, adapters, a scene and an oracle.
+    """Runs groups of episodes for one process: a policy, adapters, scenes and an oracle.
 
     ``adapters`` maps ``""`` to the main adapter and each ``--compare`` label to its adapter.
+    One environment is opened per episode of the largest group (``settings.batch``).
     """
 
     def __init__(
@@ -139,6 +162,7 @@ class Validator:
     ) -> None:
         self.policy, self.adapters, self.settings = policy, adapters, settings
         self.env: Environment = build_environment(settings, policy.cameras)  # or --env's
+        self.envs: list[Environment] = [self.env]
         self.oracle: Oracle | None = None
         labels = tuple(settings.compare)
         self.modes = {m.name: m for m in resolve_modes(settings.row_order()[0], labels)}
@@ -160,21 +184,43 @@ class Validator:
         self, mode_name: str, delay: int, index: int, frames: list[np.ndarray] | None = None
     ) -> dict[str, Any]:
         """One episode's summary row; ``frames`` collects its scene camera at every step."""
-        s, mode = self.settings, self.modes[mode_name]
-        first = self.env.reset(seed=evaluation_scene(s.seed, index))
-        max_steps = episode_limit(s.max_seconds, self.env)
-        loop = LoopConfig(
-            delay=delay, execute=s.execute, max_steps=max_steps,
-            measure_errors=s.measure_errors, te_decay=s.te_decay, task=s.task,
-        )  # fmt: skip
+        return self.run_group([(mode_name, delay, index)], {} if frames is None else {0: frames})[0]
+
+    def run_group(
+        self, tasks: list[Task], frames: dict[int, list[np.ndarray]] | None = None
+    ) -> list[dict[str, Any]]:
+        """Summary rows of episodes of one (mode, delay), run side by side; ``frames[j]``
+        collects the scene camera of ``tasks[j]`` at every step."""
+        s, (mode_name, delay, _) = self.settings, tasks[0]
+        mode = self.modes[mode_name]
+        if any(task[:2] != tasks[0][:2] for task in tasks):
+            kinds = sorted({t[:2] for t in tasks})
+            raise ValueError(f"a group runs one (mode, delay); got {kinds}")
         if self.oracle is None and (mode.needs_oracle or (mode.predicts and s.measure_errors)):
             self.oracle = Oracle(self.env)
-        trace = run_episode(
-            self.env, first, self.runtime(mode, delay), mode, loop, index=index,
-            noise_seed=evaluation_scene(s.seed + 1, index), oracle=self.oracle,
-            on_step=None if frames is None else recorder(frames),
-        )  # fmt: skip
-        return episode_summary(trace, self.env.fps, s.window)
+        runtime, loops = self.runtime(mode, delay), []
+        for j, (_, _, index) in enumerate(tasks):
+            env = self._env(j)
+            first = env.reset(seed=evaluation_scene(s.seed, index))
+            loop = LoopConfig(
+                delay=delay, execute=s.execute, max_steps=episode_limit(s.max_seconds, env),
+                measure_errors=s.measure_errors, te_decay=s.te_decay, task=s.task,
+            )  # fmt: skip
+            shown = (frames or {}).get(j)
+            loops.append(episode_loop(
+                env, first, runtime, mode, loop, index=index,
+                noise_seed=evaluation_scene(s.seed + 1, index), oracle=self.oracle,
+                on_step=None if shown is None else recorder(shown),
+            ))  # fmt: skip
+        traces = run_side_by_side(loops, runtime)
+        fps = self.env.fps
+        return [episode_summary(trace, fps, s.window) for trace in traces]
+
+    def _env(self, j: int) -> Environment:
+        """The ``j``-th environment of a group (opened on first use)."""
+        while len(self.envs) <= j:
+            self.envs.append(build_environment(self.settings, self.policy.cameras))
+        return self.envs[j]
 
     def check(self) -> None:
         """Fail before any episode: the policy must fit the scene, every runtime must build."""
@@ -185,7 +231,8 @@ class Validator:
 
     def close(self) -> None:
         """Release the GL contexts."""
-        self.env.close()
+        for env in self.envs:
+            env.close()
         if self.oracle is not None:
             self.oracle.close()
 
@@ -209,9 +256,12 @@ def _init_worker(settings: dict[str, Any]) -> None:
     _WORKER["validator"] = Validator(*load_models(config), config)
 
 
-def _run_task(task: Task, record: bool) -> tuple[dict[str, Any], list[np.ndarray] | None]:
-    frames: list[np.ndarray] | None = [] if record else None
-    return _WORKER["validator"].run(*task, frames=frames), frames
+Recorded = dict[int, list[np.ndarray]]  # position in a group -> the frames of its video
+
+
+def _run_group(group: list[Task], shown: list[int]) -> tuple[list[dict[str, Any]], Recorded]:
+    frames: Recorded = {j: [] for j in shown}
+    return _WORKER["validator"].run_group(group, frames), frames
 
 
 def run_validation(
@@ -231,46 +281,52 @@ def run_validation(
         raise FrtcUserError(f"--workers must be >= 1, got {workers}")
     validator = Validator(*(models or load_models(settings)), settings)
     validator.check()
-    tasks = settings.tasks()
+    groups = settings.task_groups()
+    total = sum(map(len, groups))
     recorded = set(settings.video_tasks()) if clips is not None else set()
+    jobs = [(group, [j for j, task in enumerate(group) if task in recorded]) for group in groups]
     episodes: list[dict[str, Any]] = []
     try:
         if workers == 1:
-            for n, task in enumerate(tasks, 1):
-                frames: list[np.ndarray] | None = [] if task in recorded else None
-                episodes.append(validator.run(*task, frames=frames))
-                if frames is not None and clips is not None:
-                    clips[task] = frames
+            for group, shown in jobs:
+                frames: Recorded = {j: [] for j in shown}
+                episodes.extend(validator.run_group(group, frames))
+                _keep_clips(group, frames, clips)
                 if progress is not None:
-                    progress(n, len(tasks))
+                    progress(len(episodes), total)
         else:
-            episodes = _run_pool(settings, tasks, workers, progress, recorded, clips)
+            episodes = _run_pool(settings, jobs, workers, progress, total, clips)
     finally:
         validator.close()
     return summarize(settings, episodes)
 
 
+def _keep_clips(group: list[Task], frames: Recorded, clips: Clips | None) -> None:
+    if clips is not None:
+        for j, shown in frames.items():
+            clips[group[j]] = shown
+
+
 def _run_pool(
     settings: ValidationSettings,
-    tasks: list[Task],
+    jobs: list[tuple[list[Task], list[int]]],
     workers: int,
     progress: Progress | None,
-    recorded: set[Task],
+    total: int,
     clips: Clips | None,
 ) -> list[dict[str, Any]]:
     context = multiprocessing.get_context("spawn")
-    out = []
+    out: list[dict[str, Any]] = []
     with ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(asdict(settings),)
     ) as pool:
-        futures = {pool.submit(_run_task, task, task in recorded): task for task in tasks}
-        for n, future in enumerate(as_completed(futures), 1):
-            row, frames = future.result()
-            out.append(row)
-            if frames is not None and clips is not None:
-                clips[futures[future]] = frames
+        futures = {pool.submit(_run_group, group, shown): group for group, shown in jobs}
+        for future in as_completed(futures):
+            rows, frames = future.result()
+            out.extend(rows)
+            _keep_clips(futures[future], frames, clips)
             if progress is not None:
-                progress(n, len(tasks))
+                progress(len(out), total)
     return out
 
 
