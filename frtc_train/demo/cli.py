@@ -58,6 +58,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the demo in an env by name instead of the built-in scene: metaworld:TASK "
         "(its scripted expert records the dataset; docs/metaworld.md)",
     )  # fmt: skip
+    parser.add_argument(
+        "--policy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override of recipes/demo_policy.yaml for the demo policy, after the size's and "
+        "the scene's (repeatable; e.g. train.steps=10000); the stages it changes run again",
+    )
+    parser.add_argument(
+        "--adapter-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override of recipes/demo_adapter.yaml for both adapters (repeatable)",
+    )
     parser.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (auto)")
     parser.add_argument("--quiet", action="store_true", help="no per-stage progress bars")
     parser.add_argument("--plan", action="store_true", help="show what would run, run nothing")
@@ -83,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
     if scene != DEFAULT_DEMO_SCENE:
         default = default.with_name(f"{default.name}-{scene}")
     root: Path = (args.output or default).absolute()
-    stages = build_stages(size, root, device=args.device, quiet=args.quiet, scene=scene)
+    stages = build_stages(
+        size, root, device=args.device, quiet=args.quiet, scene=scene,
+        policy_set=args.policy_set, adapter_set=args.adapter_set,
+    )  # fmt: skip
     if args.plan:
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")

@@ -89,17 +89,24 @@ def build_stages(
     device: str = "auto",
     quiet: bool = False,
     scene: str = DEFAULT_DEMO_SCENE,
+    policy_set: list[str] | None = None,
+    adapter_set: list[str] | None = None,
 ) -> list[Stage]:
-    """record -> convert -> policy -> cache -> adapter -> ablation -> validate under ``root``."""
+    """record -> convert -> policy -> cache -> adapter -> ablation -> validate under ``root``.
+
+    ``policy_set``/``adapter_set``: recipe overrides applied after the scene's and the size's.
+    """
     p, s = DemoPaths(root), get_demo_scene(scene)
+    policy = [*s.policy, *size.policy, *(policy_set or [])]
+    adapter = [*s.adapter, *size.adapter, *(adapter_set or [])]
     return [
         _record(size, s, p, quiet),
         _convert(size, s, p, quiet),
-        policy_stage(p, device, quiet, size.workers, [*s.policy, *size.policy]),
+        policy_stage(p, device, quiet, size.workers, policy),
         _misalignment(size, s, p, quiet),
         cache_stage(p, device, quiet),
-        adapter_stage(p, device, quiet, size.workers, [*s.adapter, *size.adapter]),
-        adapter_stage(p, device, quiet, size.workers, [*s.adapter, *size.adapter], True),
+        adapter_stage(p, device, quiet, size.workers, adapter),
+        adapter_stage(p, device, quiet, size.workers, adapter, True),
         _validate(size, s, p, quiet),
     ]
 

@@ -1,9 +1,14 @@
 """The simulation loop: one closed-loop episode with a simulated inference delay of ``d`` steps.
 
-Every simulated run of a policy goes through :func:`run_episode`: ``frtc-train validate`` (every
-mode), ``frtc-train evaluate-policy`` (the ``sync`` mode) and ``frtc-train record-rollouts``
-(the ``stale`` mode with a delay drawn per chunk); it is parameterised by the execution mode,
-the delay schedule and the environment (any :class:`~frtc_train.simeval.environment.Environment`).
+Every simulated run of a policy goes through :func:`episode_loop`: ``frtc-train validate`` (every
+mode, several episodes side by side: :mod:`frtc_train.simeval.side_by_side`), ``frtc-train
+evaluate-policy`` (the ``sync`` mode) and ``frtc-train record-rollouts`` (the ``stale`` mode
+with a delay drawn per chunk), the last two through :func:`run_episode`, which answers its
+requests with one runtime. It is parameterised by the execution mode, the delay schedule and
+the environment (any :class:`~frtc_train.simeval.environment.Environment`). The loop is a
+coroutine: it steps the simulation and yields what it needs from the runtime (the episode's
+start, each chunk, the latents a prediction is scored on), so whoever drives it decides how
+requests are computed (one at a time, or batched across episodes).
 
 Timing (``K`` actions executed per chunk, ``H`` the policy's chunk size, ``d <= K``):
 
