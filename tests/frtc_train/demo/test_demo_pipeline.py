@@ -11,7 +11,14 @@ import pytest
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.demo.cli import main as demo_main
-from frtc_train.demo.reuse import fingerprint, marker_path, plan, read_marker
+from frtc_train.demo.reuse import (
+    fingerprint,
+    finish_marker,
+    marker_path,
+    plan,
+    read_marker,
+    start_marker,
+)
 from frtc_train.demo.runner import StageFailedError, run_stages
 from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
@@ -417,3 +424,31 @@ def test_the_true_pair_is_held_against_delay_free_sync_when_it_ran() -> None:
     assert free.holds is True
     assert free.claim.endswith("within 5 points of delay-free sync (d=0) at every delay")
     assert "largest gap 4 points (delay-free sync 88 %)" in free.figures
+
+
+def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_fingerprint(
+    tmp_path: Path, capsys
+) -> None:
+    """--policy-set/--adapter-set append recipe overrides after the size's and the scene's; a
+    finished policy stage with other overrides runs again."""
+    plain = {s.name: s for s in build_stages(QUICK, tmp_path)}
+    tuned = {
+        s.name: s
+        for s in build_stages(
+            QUICK, tmp_path, policy_set=["train.steps=90"], adapter_set=["loss.latent=2"]
+        )
+    }
+    assert tuned["policy"].command.endswith(" train.steps=90")
+    assert tuned["policy"].command.index("train.steps=80") < tuned["policy"].command.index(
+        "train.steps=90"
+    )  # the later override wins
+    assert "loss.latent=2" in tuned["adapter"].command
+    assert "loss.latent=2" in tuned["ablation"].command
+    assert tuned["record"].config == plain["record"].config
+    finish_marker(tmp_path, start_marker(tmp_path, plain["policy"], {}))
+    decisions = {d.stage: d for d in plan(list(tuned.values()), tmp_path)}
+    assert decisions["policy"].reason == "its settings changed"
+    argv = ["--quick", "--output", str(tmp_path), "--policy-set", "train.steps=90", "--plan"]
+    (tmp_path / "stages" / "size").write_text("quick\n")
+    assert demo_main(argv) == 0
+    assert "[3/8] policy: run (its settings changed)" in capsys.readouterr().out
