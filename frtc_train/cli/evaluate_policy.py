@@ -4,21 +4,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from frtc_train.cli.scene_options import add_scene_options
-from frtc_train.recipe.validate_section import EPISODE_SECONDS, EVALUATION_SEED, JPEG_QUALITY
+from frtc_train.recipe.validate_section import (
+    EPISODE_SECONDS,
+    EVALUATION_SEED,
+    JPEG_QUALITY,
+    ValidateConfig,
+)
 
 HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
 EXAMPLE = "frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2"
 DEFAULT_SEED = EVALUATION_SEED  # differs from record-sim's default 0: not the training scenes
-
-_WORKER: dict[str, Any] = {}  # per-process policy and settings (filled by the pool initializer)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="demo", help="policy backend (demo)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes to run (50)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument(
+        "--batch", type=int, default=ValidateConfig().batch, metavar="N",
+        help="episodes run side by side in a process, their policy calls batched (as validate)",
+    )  # fmt: skip
     parser.add_argument(
         "--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
     )
@@ -56,40 +61,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 
 
-def _init_worker(backend: str, checkpoint: str, settings: dict[str, Any]) -> None:
-    import torch
-
-    from frtc_train.policies.base import build_policy
-
-    torch.set_num_threads(1)
-    _WORKER["policy"] = build_policy(backend, checkpoint)
-    _WORKER["settings"] = settings
-
-
-def _run_indices(indices: list[int]) -> list[dict[str, Any]]:
-    from frtc_data.sim import SimConfig
-    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes
-
-    s = _WORKER["settings"]
-    outcomes = evaluate_episodes(
-        _WORKER["policy"], indices, seed=s["seed"], config=RolloutConfig(**s["rollout"]),
-        sim=SimConfig(**s["sim"]), steps=s["steps"],
-    )  # fmt: skip
-    return [o.to_dict() for o in outcomes]
-
-
-def _run_env(args: argparse.Namespace, policy: Any) -> list[dict[str, Any]]:
-    """The episodes in ``--env``: validate's ``sync`` mode at ``--delay`` (the same schedule:
-    observe, hold ``d`` steps, execute ``K``), episode rows as validate writes them."""
+def _episodes(
+    args: argparse.Namespace, policy: Any, described: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """Validate's ``sync`` mode at ``--delay`` (observe, hold ``d`` steps, execute ``K``) in the
+    built-in scene or ``--env``: the same episodes, side by side, as ``validate --modes sync``.
+    ``described``: what :func:`_settings` made of the options."""
+    from frtc_train.simeval.sync_eval import resolve_scene
     from frtc_train.simeval.validation import ValidationSettings, run_validation
 
-    size = args.size or getattr(policy, "frame_size", None) or (64, 64)
+    size = described["image_size"] if args.env else described["sim"]["image_size"]
     settings = ValidationSettings(
         policy_backend=args.backend, policy_dir=str(args.checkpoint), adapter_dir=None,
         modes=["sync"], delays=[args.delay], episodes=args.episodes, execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
-        image_size=[int(size[0]), int(size[1])], jpeg_quality=None, measure_errors=False,
-        env=args.env,
+        image_size=[int(size[0]), int(size[1])],
+        jpeg_quality=None if args.env else described["sim"]["jpeg_quality"],
+        measure_errors=False, env=args.env, batch=args.batch,
+        scene="push" if args.env else resolve_scene(policy, args.scene).name,
     )  # fmt: skip
     models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None
     return run_validation(settings, workers=args.workers, models=models)["episodes"]
@@ -107,6 +96,7 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     quality = args.jpeg_quality or None
     common = {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout)}
     if args.env:
+        size = tuple(args.size or frame_size or (64, 64))
         return {**common, "env": args.env, "image_size": list(size)}
     control = resolve_scene(policy, args.scene).control
     sim = {"image_size": size, "jpeg_quality": quality, "control": control}
@@ -115,24 +105,13 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
+    from frtc_train.policies.base import build_policy
     from frtc_train.simeval.sync_eval import wilson_interval
 
-    _init_worker(args.backend, str(args.checkpoint), {})
-    policy = _WORKER["policy"]
+    policy = build_policy(args.backend, str(args.checkpoint))
     settings = _settings(args, policy)
-    _WORKER["settings"] = settings
     started = time.perf_counter()
-    shards = [list(range(args.episodes))[w :: args.workers] for w in range(args.workers)]
-    if args.env:
-        rows = _run_env(args, policy)
-    elif args.workers == 1:
-        rows = _run_indices(shards[0])
-    else:
-        context = multiprocessing.get_context("spawn")
-        init = (args.backend, str(args.checkpoint), settings)
-        with ProcessPoolExecutor(args.workers, mp_context=context, initializer=_init_worker,
-                                 initargs=init) as pool:  # fmt: skip
-            rows = [row for part in pool.map(_run_indices, shards) for row in part]
+    rows = _episodes(args, policy, settings)
     rows.sort(key=lambda r: r["index"])
     wall = time.perf_counter() - started
     if not args.quiet:

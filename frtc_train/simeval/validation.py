@@ -91,7 +91,7 @@ class ValidationSettings:
                 f"--episodes {' '.join(map(str, counts))}: give one count, or one count >= 1 "
                 f"for each of the {len(self.delays)} delays ({' '.join(map(str, self.delays))})"
             )
-        bad = [d for d in self.delays if d < 0 or d > self.execute]
+        bad = [d for d in self.delays if d < 0 or (d > self.execute and self.asynchronous)]
         if bad:
             raise FrtcUserError(
                 f"delay {bad[0]} is outside 0..K={self.execute}: the next chunk must be requested "
@@ -104,6 +104,11 @@ class ValidationSettings:
                 f"--videos: none of the video modes ({' '.join(self.video_modes)}) is validated; "
                 "pass --video-modes with some of --modes"
             )
+
+    @property
+    def asynchronous(self) -> bool:
+        """Some mode computes the next chunk while the current one runs (any but ``sync``)."""
+        return any(m != "sync" for m in self.modes)
 
     def episodes_at(self, delay: int) -> int:
         """Episodes per mode at ``delay`` (``episodes_per_delay``'s count, else ``episodes``)."""

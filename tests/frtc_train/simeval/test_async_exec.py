@@ -239,38 +239,29 @@ SYNC_GOLDEN = [
 ]  # fmt: skip
 
 
-def test_evaluate_policy_and_validates_sync_mode_run_the_same_episodes():
-    """evaluate-policy and validate --modes sync agree episode for episode, and with the
-    synchronous rollout evaluate-policy had before both ran on the one loop."""
+def test_the_sync_loop_matches_the_rollout_evaluate_policy_had_before_the_one_loop():
+    """The sync mode (what evaluate-policy and validate --modes sync run) gives, episode for
+    episode, the synchronous rollout evaluate-policy had before both ran on the one loop."""
     from frtc_train.simeval.environment import MujocoEnvironment
-    from frtc_train.simeval.sync_eval import RolloutConfig, evaluate_episodes, evaluation_scene
+    from frtc_train.simeval.sync_eval import evaluation_scene
     from frtc_train.simeval.validation import ValidationSettings, run_validation
 
     policy = tiny_policy(chunk_size=H)
-    sim = SimConfig(image_size=(32, 32), jpeg_quality=90)
-    reference = evaluate_episodes(
-        policy, [0, 1], seed=7, config=RolloutConfig(execute=K, delay=3, max_seconds=1.0), sim=sim
-    )
     settings = ValidationSettings(
         policy_backend="demo", policy_dir="unused", adapter_dir=None, modes=["sync"], delays=[3],
-        episodes=2, execute=K, seed=7, max_seconds=1.0, image_size=[32, 32],
+        episodes=len(SYNC_GOLDEN), execute=K, seed=7, max_seconds=1.0, image_size=[32, 32],
+        batch=1,
     )  # fmt: skip
     episodes = run_validation(settings, models=(policy, {}))["episodes"]
-    for ref, ours in zip(reference, episodes, strict=True):
-        assert (ours["steps"], ours["success"], ours["chunks"]) == (
-            ref.steps,
-            ref.success,
-            ref.chunks,
-        )
-        assert ours["final_distance"] == ref.final_distance
+    for (chunks, distance, _, _), ours in zip(SYNC_GOLDEN, episodes, strict=True):
+        assert (ours["chunks"], ours["final_distance"]) == (chunks, distance)
     runtime = FutureRTCRuntime(policy, None, execute=K, delay=3, mode="stale")
     with MujocoEnvironment(SimConfig(image_size=(32, 32), jpeg_quality=90, render=False)) as env:
-        for i, (chunks, distance, total, last) in enumerate(SYNC_GOLDEN):
+        for i, (_, _, total, last) in enumerate(SYNC_GOLDEN):
             first = env.reset(seed=evaluation_scene(7, i))
             trace = run_episode(env, first, runtime, MODES["sync"],
                                 LoopConfig(delay=3, execute=K, max_steps=30),
                                 noise_seed=evaluation_scene(8, i))  # fmt: skip
-            assert (reference[i].chunks, reference[i].final_distance) == (chunks, distance)
             actions = trace.action_array()
             assert actions.sum() == pytest.approx(total, rel=1e-12)
             assert actions[-1].tolist() == last

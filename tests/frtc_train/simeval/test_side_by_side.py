@@ -74,9 +74,7 @@ def test_one_episode_side_by_side_is_the_episode_run_alone_bit_for_bit(envs, ora
 
 
 @pytest.mark.parametrize("mode", MODE_NAMES)
-def test_episodes_side_by_side_share_policy_calls_and_each_follows_its_own_run(
-    envs, oracle, mode
-):
+def test_episodes_side_by_side_share_policy_calls_and_each_follows_its_own_run(envs, oracle, mode):
     """Three scenes together: one sample call per chunk round, not one per episode, and each
     episode executes what it executes alone (up to float rounding of the batched products)."""
     base = tiny_policy(chunk_size=H)

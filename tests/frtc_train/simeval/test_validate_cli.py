@@ -453,3 +453,23 @@ def test_the_scene_comes_from_the_policy_and_a_contradiction_is_refused(tmp_path
     assert json.loads((out / "results.json").read_text())["settings"]["scene"] == "push-relative"
     assert _validate(*argv, "--scene", "push", "--output", str(out), *FAST) == 2
     assert "trained on the 'push-relative' scene" in capsys.readouterr().err
+
+
+def test_evaluate_policy_runs_validates_sync_episodes_row_for_row(models, tmp_path):
+    """evaluate-policy is validate's sync mode: the same episodes (side by side, as validate
+    groups them), the same steps, chunks and final distances, with one worker or two."""
+    policy, _ = models
+    common = ["--seed", "3", "--max-seconds", "0.8", "--execute", "4", "--batch", "2"]
+    assert _validate("--policy", str(policy), "--modes", "sync", "--delays", "2", "--episodes", "3",
+                     "--output", str(tmp_path / "v"), "--quiet", *common) == 0  # fmt: skip
+    validated = json.loads((tmp_path / "v" / "results.json").read_text())["episodes"]
+    for workers in ("1", "2"):
+        report = tmp_path / f"eval{workers}.json"
+        argv = ["evaluate-policy", str(policy), "--episodes", "3", "--delay", "2", "--workers",
+                workers, "--report", str(report), "--quiet", *common]  # fmt: skip
+        assert main(argv) == 0
+        evaluated = json.loads(report.read_text())["episodes"]
+        keys = ("index", "success", "steps", "chunks", "final_distance")
+        assert [[e[k] for k in keys] for e in evaluated] == [
+            [v[k] for k in keys] for v in validated
+        ]
