@@ -113,11 +113,9 @@ def test_next_chunks_batches_requests_of_different_delays_apart():
 
 
 def _settings(**overrides) -> ValidationSettings:
-    base = dict(
-        policy_backend="demo", policy_dir="p", adapter_dir=None, modes=["sync", "stale"],
-        delays=[2, 4], episodes=5,
-    )  # fmt: skip
-    return ValidationSettings(**{**base, **overrides})
+    base = {"policy_backend": "demo", "policy_dir": "p", "adapter_dir": None}
+    grid = {"modes": ["sync", "stale"], "delays": [2, 4], "episodes": 5}
+    return ValidationSettings(**{**base, **grid, **overrides})
 
 
 def test_task_groups_are_consecutive_episodes_of_one_mode_and_delay():
