@@ -328,10 +328,10 @@ def test_validate_defaults_are_the_recipe_sections():
     add_arguments(parser)
     args, section = parser.parse_args([]), ValidateConfig()
     settings = ValidationSettings("demo", "p", None, ["stale"], list(section.delays))
-    for name in ("delays", "workers", "execute", "seed", "max_seconds", "videos"):
+    for name in ("delays", "workers", "batch", "execute", "seed", "max_seconds", "videos"):
         assert getattr(args, name) == getattr(section, name), name
     assert args.episodes == [section.episodes]  # one count, or one per delay
-    for name in ("episodes", "execute", "seed", "max_seconds", "videos"):
+    for name in ("episodes", "batch", "execute", "seed", "max_seconds", "videos"):
         assert getattr(settings, name) == getattr(section, name), name
     for name in ("jpeg_quality", "te_decay", "rtc_beta"):  # options the section does not set
         assert getattr(args, name) == getattr(settings, name), name
