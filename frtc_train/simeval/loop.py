@@ -33,7 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 import torch
@@ -233,19 +233,24 @@ def latent_mse(predicted: dict[str, torch.Tensor], true: dict[str, torch.Tensor]
     return float(np.mean(errors))
 
 
+class LoopOptions(TypedDict, total=False):
+    """The keyword options of :func:`run_episode` and :func:`episode_loop`."""
+
+    index: int  # the episode's index (recorded in its trace)
+    noise_seed: int  # seeds the episode's flow noise
+    oracle: Oracle | None  # the look-ahead twin (modes that condition on or score the future)
+    delays: DelaySchedule | None  # the delay of each chunk (default: always config.delay)
+    on_step: StepHook | None  # (env, obs) before the first step and after every step
+    on_next: NextHook | None  # the action of the step after the running one
+
+
 def run_episode(
     env: Environment,
     first: Observation,
     runtime: FutureRTCRuntime,
     mode: ExecMode,
     config: LoopConfig,
-    *,
-    index: int = 0,
-    noise_seed: int = 0,
-    oracle: Oracle | None = None,
-    delays: DelaySchedule | None = None,
-    on_step: StepHook | None = None,
-    on_next: NextHook | None = None,
+    **options: Unpack[LoopOptions],
 ) -> EpisodeTrace:
     """Run one episode of ``mode`` from ``first`` (what ``env.reset`` just returned).
 
@@ -258,10 +263,7 @@ def run_episode(
     Several episodes run side by side with one policy call per step are
     :func:`frtc_train.simeval.side_by_side.run_side_by_side`'s.
     """
-    loop = episode_loop(
-        env, first, runtime, mode, config, index=index, noise_seed=noise_seed, oracle=oracle,
-        delays=delays, on_step=on_step, on_next=on_next,
-    )  # fmt: skip
+    loop = episode_loop(env, first, runtime, mode, config, **options)
     try:
         request = next(loop)
         while True:
@@ -288,29 +290,25 @@ def episode_loop(
     runtime: FutureRTCRuntime,
     mode: ExecMode,
     config: LoopConfig,
-    *,
-    index: int = 0,
-    noise_seed: int = 0,
-    oracle: Oracle | None = None,
-    delays: DelaySchedule | None = None,
-    on_step: StepHook | None = None,
-    on_next: NextHook | None = None,
+    **options: Unpack[LoopOptions],
 ) -> EpisodeLoop:
     """:func:`run_episode` as a coroutine: it steps ``env`` and yields what it needs from the
     runtime (an :class:`EpisodeStart`, then a :class:`ChunkRequest` per chunk, answered with a
     :class:`Plan`, and an :class:`EncodeRequest` per scored chunk, answered with latents);
     it returns the :class:`EpisodeTrace`. ``runtime`` is read, never called (its policy's
     cameras, its mode)."""
-    trace = EpisodeTrace(index=index, mode=mode.name, delay=config.delay)
+    trace = EpisodeTrace(index=options.get("index", 0), mode=mode.name, delay=config.delay)
+    on_step, on_next = options.get("on_step"), options.get("on_next")
     episode = _Episode(env, first, trace, config, on_step, on_next)
     if mode.stall or not config.plan_first:
         episode.begin()
-    yield EpisodeStart(policy_images(runtime.policy.cameras, env.render()), noise_seed)
-    infer = _Inference(episode, runtime, mode, config, oracle)
+    seed = options.get("noise_seed", 0)
+    yield EpisodeStart(policy_images(runtime.policy.cameras, env.render()), seed)
+    infer = _Inference(episode, runtime, mode, config, options.get("oracle"))
     if mode.stall:
         yield from _run_sync(episode, infer, config)
     else:
-        schedule = delays or (lambda: config.delay)
+        schedule = options.get("delays") or (lambda: config.delay)
         yield from _run_async(episode, infer, config, mode.ensemble, schedule)
     trace.final_distance = env.goal_distance()
     return trace
