@@ -24,18 +24,15 @@ def run_side_by_side(loops: list[EpisodeLoop], runtime: FutureRTCRuntime) -> lis
     environment) to their ends with ``runtime``; their traces in the same order."""
     states: dict[int, EpisodeState] = {}
     traces: dict[int, EpisodeTrace] = {}
-    requests: dict[int, Request] = {}
-    replies: dict[int, Any] = dict.fromkeys(range(len(loops)))
-    first = True
+    replies: dict[int, Any] = dict.fromkeys(range(len(loops)))  # send(None) starts a loop
     while replies:
+        requests: dict[int, Request] = {}
         for i, reply in replies.items():
             try:
-                requests[i] = next(loops[i]) if first else loops[i].send(reply)
+                requests[i] = loops[i].send(reply)
             except StopIteration as stop:
                 traces[i] = stop.value
-        first = False
         replies = _answer(runtime, requests, states)
-        requests = {}
     return [traces[i] for i in range(len(loops))]
 
 
