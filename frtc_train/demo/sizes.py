@@ -39,7 +39,9 @@ FULL = DemoSize(
     # about +-14 points); 50 at d = 2 and 4, which only show the trend (about 10 min less)
     validate=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],
     videos=3,
-    misalignment=["--delays", "2", "4", "8", "--episodes", "50", "--execute", "8"],
+    # the regime checks are claims at d = 8 too: 100 episodes there (and for the delay-free
+    # reference), 50 at d = 2 and 4
+    misalignment=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],
 )
 
 
