@@ -109,6 +109,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"parallel processes ({section.workers})",
     )  # fmt: skip
     parser.add_argument(
+        "--reuse",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="an earlier validate output folder: take over its episodes where this run would "
+        "repeat them exactly (same policy files, settings, code; modes without an adapter)",
+    )
+    parser.add_argument(
         "--batch", type=int, default=section.batch, metavar="N",
         help=f"episodes of one mode and delay run side by side in a process, their policy calls "
         f"batched ({section.batch}; 1: one at a time; results do not depend on --workers)",
@@ -381,9 +389,11 @@ def run(args: argparse.Namespace) -> int:
     clips: Clips = {}
     results = run_validation(
         settings, workers=args.workers, models=models if args.workers == 1 else None,
-        progress=_progress(args.quiet), clips=clips,
+        progress=_progress(args.quiet), clips=clips, reuse=args.reuse,
     )  # fmt: skip
     results["wall_s"] = time.perf_counter() - started
+    if "reused" in results:
+        print(_reused_line(results["reused"]))
     output = args.output or (adapter_dir or Path(policy_dir)).parent / "validation"
     paths = write_outputs(results, output, clips)
     print(paths["markdown"].read_text())
@@ -391,3 +401,10 @@ def run(args: argparse.Namespace) -> int:
     if results["videos"]:
         print("videos: " + ", ".join(str(output / v) for v in results["videos"]))
     return 0
+
+
+def _reused_line(reused: dict[str, Any]) -> str:
+    """What ``--reuse`` took over (or why nothing)."""
+    if reused["refused"] is not None:
+        return f"reused nothing from {reused['from']}: {reused['refused']}"
+    return f"reused {reused['episodes']} episodes from {reused['from']}"

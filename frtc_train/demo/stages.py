@@ -235,6 +235,9 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
     argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
     argv += ["--scene", scene.name]
     argv += ["--compare", f"{ABLATION_LABEL}={p.ablation}"]
+    # sync, stale, naive_async and oracle are rows the misalignment stage already ran, episode
+    # for episode: validate takes them over (frtc_train.simeval.reuse) instead of repeating them
+    argv += ["--reuse", str(p.misalignment)]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
     argv += ["--videos", str(size.videos)]
     return Stage(

@@ -70,7 +70,9 @@ def misalignment_modes() -> dict[str, ExecMode]:
         for obs in ("stale", "true"):
             for state in ("stale", "true"):
                 name = f"{obs}_obs/{state}_state/{execute}"
-                out[name] = ExecMode(name, runtime, obs, state)
+                # the stale pair with A[0:K] is the mode stale, scored as stale is
+                scored = name == "stale_obs/stale_state/A[0:K]"
+                out[name] = ExecMode(name, runtime, obs, state, predicts=scored)
     return out
 
 

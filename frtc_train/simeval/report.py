@@ -2,7 +2,8 @@
 
 ``results.json`` holds the settings, one row per (mode, delay) (success rate with its 95 %
 Wilson interval, steps and time to success, boundary/inside kinematics, oracle errors, the
-boundary profile) and one light row per episode. ``results.csv`` is the rows without the
+boundary profile) and one light row per episode; ``episodes.jsonl`` every episode's full row
+(what ``validate --reuse`` reads). ``results.csv`` is the rows without the
 profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
 ``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
 ``results.md`` also compares every mode with ``futurertc`` (else ``oracle``, else ``sync``) at
@@ -21,8 +22,10 @@ from typing import Any
 
 from frtc_train.simeval.metrics import ORDERS
 from frtc_train.simeval.paired import compare, format_p, outcomes
+from frtc_train.simeval.reuse import write_episodes
 from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
 
+FULL_EPISODES = "full_episodes"  # results key of every episode's full row (episodes.jsonl)
 CSV_FIELDS = [
     "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
     "mean_steps", "mean_stall_steps", "steps_to_success", "time_to_success_s",
@@ -47,6 +50,9 @@ def write_outputs(
         "markdown": folder / "results.md", "success_plot": folder / "success_vs_delay.png",
         "kinematics_plot": folder / "kinematics.png",
     }  # fmt: skip
+    full = results.pop(FULL_EPISODES, None)
+    if full is not None:  # every episode's full row, for a later validate --reuse
+        paths["episodes"] = write_episodes(full, folder)
     paths["json"].write_text(json.dumps(results, indent=1, default=_json_default) + "\n")
     with paths["csv"].open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=CSV_FIELDS, extrasaction="ignore")

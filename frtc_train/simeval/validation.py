@@ -39,6 +39,8 @@ from frtc_train.simeval.loop import LoopConfig, episode_loop
 from frtc_train.simeval.metrics import aggregate, episode_summary
 from frtc_train.simeval.modes import ExecMode, resolve_modes
 from frtc_train.simeval.oracle import Oracle
+from frtc_train.simeval.report import FULL_EPISODES
+from frtc_train.simeval.reuse import load_earlier, reuse_key
 from frtc_train.simeval.side_by_side import run_side_by_side
 from frtc_train.simeval.sync_eval import evaluation_scene
 from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
@@ -276,20 +278,33 @@ def run_validation(
     models: tuple[FrozenPolicy, Adapters] | None = None,
     progress: Progress | None = None,
     clips: Clips | None = None,
+    reuse: Path | None = None,
 ) -> dict[str, Any]:
-    """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes"}``.
+    """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes", ...}``.
 
     ``models`` reuses an already loaded policy and adapter in this process (``workers == 1``).
-    ``clips``, when given, receives the frames of ``settings.video_tasks()``.
+    ``clips``, when given, receives the frames of ``settings.video_tasks()``. ``reuse``: an
+    earlier validation's folder whose episodes are taken over where running them again would
+    repeat them exactly (:mod:`frtc_train.simeval.reuse`; ``results["reused"]`` says how many).
     """
     if workers < 1:
         raise FrtcUserError(f"--workers must be >= 1, got {workers}")
     validator = Validator(*(models or load_models(settings)), settings)
     validator.check()
-    groups = settings.task_groups()
-    total = sum(map(len, groups))
     recorded = set(settings.video_tasks()) if clips is not None else set()
-    jobs = [(group, [j for j, task in enumerate(group) if task in recorded]) for group in groups]
+    earlier = load_earlier(reuse, settings) if reuse is not None else None
+    taken: list[dict[str, Any]] = []
+    jobs = []
+    for group in settings.task_groups():
+        shown = [j for j, task in enumerate(group) if task in recorded]
+        rows = None
+        if earlier is not None and not shown:
+            rows = earlier.take(group, validator.modes[group[0][0]], settings.batch)
+        if rows is None:
+            jobs.append((group, shown))
+        else:
+            taken.extend(rows)
+    total = sum(len(group) for group, _ in jobs)
     episodes: list[dict[str, Any]] = []
     try:
         if workers == 1:
@@ -303,7 +318,12 @@ def run_validation(
             episodes = _run_pool(settings, jobs, workers, progress, total, clips)
     finally:
         validator.close()
-    return summarize(settings, episodes)
+    results = summarize(settings, taken + episodes)
+    if earlier is not None:
+        results["reused"] = {
+            "from": str(earlier.folder), "episodes": len(taken), "refused": earlier.refused,
+        }  # fmt: skip
+    return results
 
 
 def _keep_clips(group: list[Task], frames: Recorded, clips: Clips | None) -> None:
@@ -345,4 +365,7 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
     rows = [aggregate(groups[(m, d)], fps) for m in modes for d in delays if groups[(m, d)]]
     light = [{k: v for k, v in r.items() if k not in ("kinematics", "profile")} for r in episodes]
     light.sort(key=lambda r: (modes.index(r["mode"]), r["delay"], r["index"]))
-    return {"settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light}
+    return {
+        "settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light,
+        "reuse_key": reuse_key(settings), FULL_EPISODES: episodes,
+    }  # fmt: skip
