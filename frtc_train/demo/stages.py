@@ -16,9 +16,11 @@ Layout of the demo folder ``ROOT``::
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Callable
@@ -292,9 +294,27 @@ def _trainer(argv: Callable[[], list[str]], workers: int, device: str) -> Callab
         command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
         command += ["--nproc-per-node", str(workers), "-m", "frtc_train.cli.main", *argv()]
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        return subprocess.run(command, env=env, check=False).returncode
+        return run_process_group(command, env)
 
     return run
+
+
+def run_process_group(command: list[str], env: dict[str, str]) -> int:
+    """Run ``command`` in its own process group and wait; if this process is interrupted (or
+    fails) while waiting, the whole group ends with it: torchrun's ranks are its children,
+    and killing torchrun alone would leave them training on."""
+    process = subprocess.Popen(command, env=env, start_new_session=True)
+    try:
+        return process.wait()
+    except BaseException:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGTERM)
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+        raise
 
 
 def _cpu_only(device: str) -> bool:

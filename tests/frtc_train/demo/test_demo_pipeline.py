@@ -452,3 +452,48 @@ def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_finger
     (tmp_path / "stages" / "size").write_text("quick\n")
     assert demo_main(argv) == 0
     assert "[3/8] policy: run (its settings changed)" in capsys.readouterr().out
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    status = Path(f"/proc/{pid}/status")
+    try:
+        return "State:\tZ" not in status.read_text()
+    except FileNotFoundError:
+        return False
+
+
+def test_an_interrupted_trainer_launch_ends_every_process_it_started(tmp_path: Path) -> None:
+    """Ctrl-C while torchrun trains must stop its ranks too, not only torchrun (they are its
+    children and would train on, unseen, against the next run's checkpoints)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    pid_file = tmp_path / "grandchild"
+    launcher = (
+        "import subprocess, sys, time\n"
+        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'])\n"
+        f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
+        "time.sleep(120)\n"
+    )
+    driver = (
+        "import os, sys\n"
+        "from frtc_train.demo.stages import run_process_group\n"
+        f"run_process_group([sys.executable, '-c', {launcher!r}], dict(os.environ))\n"
+    )
+    root = Path(__file__).resolve().parents[3]
+    proc = subprocess.Popen([sys.executable, "-c", driver], cwd=root)
+    deadline = time.monotonic() + 60
+    while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    grandchild = int(pid_file.read_text())
+    assert _alive(grandchild)
+    os.kill(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) != 0
+    deadline = time.monotonic() + 10
+    while _alive(grandchild) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(grandchild)
