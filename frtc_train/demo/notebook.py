@@ -1,7 +1,8 @@
 """Small helpers the notebooks in ``notebooks/`` share (where the demo is, raw streams, gates).
 
-The notebooks read a finished demo folder: ``$FRTC_DEMO_DIR``, or ``outputs/demo-quick`` of the
-source checkout they sit in (what ``make demo-quick`` writes).
+The notebooks read a finished demo folder: ``$FRTC_DEMO_DIR``, else ``outputs/demo`` of the
+source checkout they sit in (what ``make demo`` writes) when it holds what the notebook reads,
+else ``outputs/demo-quick`` (``make demo-quick``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import torch
 from frtc_data.errors import FrtcUserError
 
 ENV_VAR = "FRTC_DEMO_DIR"
-DEFAULT_DEMO = Path("outputs") / "demo-quick"
+DEFAULT_DEMOS = (Path("outputs") / "demo", Path("outputs") / "demo-quick")  # in this order
 
 
 def demo_dir(*needs: str, start: Path | None = None) -> Path:
@@ -23,17 +24,23 @@ def demo_dir(*needs: str, start: Path | None = None) -> Path:
     env = os.environ.get(ENV_VAR)
     if env:
         root = Path(env).expanduser()
-    else:
-        here = (start or Path.cwd()).resolve()
-        base = next((p for p in (here, *here.parents) if (p / "pyproject.toml").is_file()), here)
-        root = base / DEFAULT_DEMO
-    for need in needs:
-        if not (root / need).exists():
+        missing = [root / need for need in needs if not (root / need).exists()]
+        if missing:
             raise FrtcUserError(
-                f"{root / need} does not exist: run `make demo-quick` first "
-                f"(or set {ENV_VAR} to a finished demo folder)"
+                f"{missing[0]} does not exist: {ENV_VAR}={env} is not a finished demo folder "
+                "(run `make demo` or `make demo-quick`, or point it at another folder)"
             )
-    return root
+        return root
+    here = (start or Path.cwd()).resolve()
+    base = next((p for p in (here, *here.parents) if (p / "pyproject.toml").is_file()), here)
+    for candidate in DEFAULT_DEMOS:
+        if (base / candidate).is_dir() and all((base / candidate / n).exists() for n in needs):
+            return base / candidate
+    tried = " or ".join(str(base / candidate) for candidate in DEFAULT_DEMOS)
+    raise FrtcUserError(
+        f"no finished demo in {tried} holds {', '.join(needs)}: run `make demo` (or "
+        f"`make demo-quick`, a few minutes) first, or set {ENV_VAR} to a finished demo folder"
+    )
 
 
 def joint_stream(recording: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
