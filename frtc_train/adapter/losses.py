@@ -6,7 +6,10 @@
 * ``L_obs = |norm(z[h]) - norm(z_hat)|^2`` on normalised latents, plus an optional
   ``w_cos * (1 - cos(z[h], z_hat))`` per token,
 * ``L_policy = |A_hat(z_hat, s_hat) - A_hat(z[h], s[h])|^2`` with the frozen policy's one-step
-  estimate at a shared noise and a shared ``x_tau`` built from the true chunk.
+  estimate at a shared noise and a shared ``x_tau`` built from the true chunk,
+* optional ``w_readout * L_readout = |R(z_hat) - R(z[h])|^2 / var(R(z[h]))``: the latent error
+  seen through the frozen policy's readout ``R`` (policies that expose ``readout``, the demo
+  policy), in units of the batch's readout variance.
 
 Flow time as LeRobot/openpi: ``x_tau = tau * eps + (1 - tau) * A`` (tau = 1 noise),
 ``A_hat = x_tau - tau * v(x_tau, tau)``; ``tau ~ U[tau_min, tau_max]`` per sample. The teacher
@@ -41,9 +44,10 @@ class LossWeights:
     cosine: float = 0.0  # optional cosine term inside L_obs
     tau_min: float = 0.1  # flow time range of L_policy (tau = 1 is noise)
     tau_max: float = 0.9
+    readout: float = 0.0  # optional L_readout (needs a policy with ``readout``)
 
     def __post_init__(self) -> None:
-        for name in ("state", "obs", "policy", "cosine"):
+        for name in ("state", "obs", "policy", "cosine", "readout"):
             if getattr(self, name) < 0:
                 raise FrtcUserError(f"loss weight '{name}' must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.tau_min <= self.tau_max <= 1.0:
@@ -133,6 +137,23 @@ def policy_loss(
     return sq.sum() / (keep.sum() * real).clamp(min=1.0)
 
 
+def readout_loss(policy: FrozenPolicy, out: AdapterOutput, batch: dict[str, Any]) -> torch.Tensor:
+    """``L_readout``: MSE of the policy's readout ``[B, F]`` of ``z_hat`` against that of ``z[h]``,
+    over the mean per-feature variance of the true readouts in the batch (scalar)."""
+    readout = getattr(policy, "readout", None)
+    if readout is None:
+        raise FrtcUserError(
+            f"loss.readout needs a frozen policy that exposes its readout of the latents (the demo "
+            f"policy does; {type(policy).__name__} does not): set loss.readout=0"
+        )
+    keys = list(policy.cameras)
+    with torch.no_grad():
+        true = readout({k: batch["z_future"][k] for k in keys}).float()
+        scale = true.var(dim=0, unbiased=False).mean().clamp(min=1e-8)
+    pred = readout({k: out.z_hat[k] for k in keys}).float()
+    return ((pred - true) ** 2).mean() / scale
+
+
 def adapter_loss(
     adapter: FutureRTCAdapter,
     out: AdapterOutput,
@@ -141,9 +162,10 @@ def adapter_loss(
     policy: FrozenPolicy | None = None,
     generator: torch.Generator | None = None,
 ) -> dict[str, torch.Tensor]:
-    """``{"loss", "state", "obs"[, "policy"]}``; switched-off terms are reported detached.
+    """``{"loss", "state", "obs"[, "policy"][, "readout"]}``; switched-off terms are detached.
 
-    ``L_policy`` is only computed when its weight is positive (it needs ``policy``).
+    ``L_policy`` and ``L_readout`` are only computed when their weight is positive (they need
+    ``policy``).
     """
     terms = {
         "state": state_loss(adapter, out, batch),
@@ -157,7 +179,16 @@ def adapter_loss(
         terms["policy"] = policy_loss(
             policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator
         )
-    scale = {"state": weights.state, "obs": weights.obs, "policy": weights.policy}
+    if weights.readout > 0:
+        if policy is None:
+            raise FrtcUserError(
+                "L_readout needs the frozen policy: configure one or set loss.readout to 0"
+            )
+        terms["readout"] = readout_loss(policy, out, batch)
+    scale = {
+        "state": weights.state, "obs": weights.obs, "policy": weights.policy,
+        "readout": weights.readout,
+    }  # fmt: skip
     total = out.s_hat.new_zeros(())
     for name, value in terms.items():
         if scale[name] > 0 and value.requires_grad:

@@ -92,6 +92,12 @@ class AdapterTask:
         self.batch_size = batch_size
         self.weights = weights
         self.policy = policy
+        if weights.readout > 0 and getattr(policy, "readout", None) is None:
+            raise FrtcUserError(
+                "loss.readout needs a frozen policy that exposes its readout of the latents "
+                f"(the demo policy does; this recipe's is {type(policy).__name__}): set "
+                "loss.readout=0"
+            )
         self.eval_sampler = eval_sampler
         self.eval_batches, self.eval_batch_size = eval_batches, eval_batch_size
         self.num_workers = num_workers

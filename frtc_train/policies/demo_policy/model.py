@@ -333,9 +333,11 @@ class DemoPolicy:
         self.net.to(device)
         return self
 
-    @torch.no_grad()
     def readout(self, latents: Latents) -> torch.Tensor:
-        """The policy's readout of the latents (keypoints and pooled features) ``[B, F]``."""
+        """The policy's readout of the latents (keypoints and pooled features) ``[B, F]``.
+
+        Differentiable in ``latents`` (the weights are frozen): ``loss.readout`` trains through it.
+        """
         return self.net.head.readout(latents)
 
     @torch.no_grad()
