@@ -61,6 +61,9 @@ loss:
   obs: 1.0
   policy: 1.0   # the paper's lambda is 10; on this small scene 10 trades latent error at
                 # delays 1-2 for policy agreement (docs/decisions.md, "demo adapter lambda")
+  readout: 1.0  # L_readout: the latent error through the demo policy's own readout; with it
+                # the full loss reaches the oracle, without it L_policy costs 3-9 points
+                # (docs/decisions.md 50; the demo's ablation sets it to 0 with loss.policy)
 policy:
   backend: demo
   checkpoint: outputs/demo_policy/model

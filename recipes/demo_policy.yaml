@@ -14,7 +14,7 @@
 #          The exported policy folder is outputs/demo_policy/model (what demo_adapter.yaml and
 #          `cache-latents --encoder demo` use). See docs/demo_policy.md.
 #          For the push-relative scene (--preset frtc-sim-relative) add `model.relative=false`
-#          (its actions already are relative to the joints); `make demo` also sets train.steps=6000.
+#          (its actions already are relative to the joints); `make demo` keeps the 10k steps.
 kind: policy
 output_dir: outputs/demo_policy
 seed: 0

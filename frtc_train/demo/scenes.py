@@ -30,12 +30,13 @@ DEMO_SCENES = {
     "push-relative": DemoScene(
         scene_variant("push-relative"),
         # the actions already are relative to the joints: the policy models them as they are;
-        # 6k steps (the measured runs, docs/demo.md) keep the policy stage near 20 min; no
-        # puck target: with it the policy reads the arm from the state and a stale image stops
-        # costing (docs/demo.md, "The puck target"; decision 41)
+        # 10k steps: delay-free sync 93 %, and the adapter reaches the oracle (6k: sync 86-90 %,
+        # futurertc 8 points below oracle; decision 50); no puck target: with it the policy
+        # reads the arm from the state and a stale image stops costing (docs/demo.md, "The
+        # puck target"; decision 41)
         policy=[
-            "model.relative=false", "train.steps=6000", "train.checkpoint_every=2000",
-            "train.eval_every=2000", "data.aux=[goal]",
+            "model.relative=false", "train.steps=10000", "train.checkpoint_every=2500",
+            "train.eval_every=2500", "data.aux=[goal]",
         ],
         # the committed actions are relative targets: roll the state forward by their sum times
         # the servo gain fitted on the training tuples

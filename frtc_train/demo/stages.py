@@ -38,7 +38,7 @@ RECIPES = (Path(__file__).resolve().parents[1] / "recipes").resolve()
 POLICY_RECIPE = "demo_policy.yaml"
 ADAPTER_RECIPE = "demo_adapter.yaml"
 RECORD_SEED = 0
-ABLATION_LABEL = "no_lpolicy"  # validate's futurertc[no_lpolicy] row: the adapter without L_policy
+ABLATION_LABEL = "no_lpolicy"  # validate's futurertc[no_lpolicy] row: no L_policy, no L_readout
 
 
 @dataclass(frozen=True)
@@ -198,14 +198,16 @@ def adapter_stage(
     ablation: bool = False,
 ) -> Stage:
     """Train the adapter on ``p.cache`` with the shipped recipe and ``overrides`` (``ablation``:
-    the same with ``loss.policy=0``, the paper's +OPM row)."""
+    the same without the policy-consistency terms, ``loss.policy=0 loss.readout=0``: the
+    paper's +OPM row, L_state + L_obs only)."""
     recipe = _recipe(ADAPTER_RECIPE)
     out = p.ablation if ablation else p.adapter
     argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
     argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *overrides]
     argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
-    argv += ["loss.policy=0"] if ablation else []
-    title = "train the adapter without L_policy (ablation)" if ablation else "train the adapter"
+    argv += ["loss.policy=0", "loss.readout=0"] if ablation else []
+    title = "train the adapter"
+    title += " without L_policy and L_readout (ablation)" if ablation else ""
     return Stage(
         name="ablation" if ablation else "adapter", title=title,
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
