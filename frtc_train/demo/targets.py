@@ -3,7 +3,8 @@
 At the largest delay: ``sync`` succeeds in >= 90 % of episodes; ``naive_async`` is at least 20
 points below it (the scene is sensitive to delay); ``futurertc`` is at least 10 points above the
 best deployable alternative and within 5 points of ``oracle``; the paper's ablation order holds
-in success (``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy));
+in success (``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy,
+L_readout));
 ``futurertc`` has the lowest boundary acceleration and the shortest time to success of the
 deployable asynchronous modes, and a shorter time to success than ``sync`` (no stalls).
 
