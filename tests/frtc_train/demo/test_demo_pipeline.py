@@ -479,8 +479,9 @@ def test_an_interrupted_trainer_launch_ends_every_process_it_started(tmp_path: P
         f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
         "time.sleep(120)\n"
     )
-    driver = (
-        "import os, sys\n"
+    driver = (  # SIGINT as in a terminal: a background job (CI) inherits it ignored
+        "import os, signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from frtc_train.demo.stages import run_process_group\n"
         f"run_process_group([sys.executable, '-c', {launcher!r}], dict(os.environ))\n"
     )

@@ -253,8 +253,11 @@ def test_the_sync_loop_matches_the_rollout_evaluate_policy_had_before_the_one_lo
         batch=1,
     )  # fmt: skip
     episodes = run_validation(settings, models=(policy, {}))["episodes"]
+    # the same rollouts, to float rounding: BLAS kernels differ between CPUs in the last bits
+    # (a different rollout differs by far more than 1e-6)
     for (chunks, distance, _, _), ours in zip(SYNC_GOLDEN, episodes, strict=True):
-        assert (ours["chunks"], ours["final_distance"]) == (chunks, distance)
+        assert ours["chunks"] == chunks
+        assert ours["final_distance"] == pytest.approx(distance, rel=1e-6)
     runtime = FutureRTCRuntime(policy, None, execute=K, delay=3, mode="stale")
     with MujocoEnvironment(SimConfig(image_size=(32, 32), jpeg_quality=90, render=False)) as env:
         for i, (_, _, total, last) in enumerate(SYNC_GOLDEN):
@@ -263,8 +266,8 @@ def test_the_sync_loop_matches_the_rollout_evaluate_policy_had_before_the_one_lo
                                 LoopConfig(delay=3, execute=K, max_steps=30),
                                 noise_seed=evaluation_scene(8, i))  # fmt: skip
             actions = trace.action_array()
-            assert actions.sum() == pytest.approx(total, rel=1e-12)
-            assert actions[-1].tolist() == last
+            assert actions.sum() == pytest.approx(total, rel=1e-6)
+            assert actions[-1].tolist() == pytest.approx(last, rel=1e-6, abs=1e-7)
 
 
 def test_relative_scene_kinematics_are_of_the_joint_targets_and_holds_are_zero():
