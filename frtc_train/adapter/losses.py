@@ -137,15 +137,24 @@ def policy_loss(
     return sq.sum() / (keep.sum() * real).clamp(min=1.0)
 
 
-def readout_loss(policy: FrozenPolicy, out: AdapterOutput, batch: dict[str, Any]) -> torch.Tensor:
-    """``L_readout``: MSE of the policy's readout ``[B, F]`` of ``z_hat`` against that of ``z[h]``,
-    over the mean per-feature variance of the true readouts in the batch (scalar)."""
+def require_readout(policy: FrozenPolicy | None) -> Any:
+    """The policy's ``readout(latents) -> [B, F]``; a user error when it has none."""
     readout = getattr(policy, "readout", None)
     if readout is None:
         raise FrtcUserError(
             f"loss.readout needs a frozen policy that exposes its readout of the latents (the demo "
             f"policy does; {type(policy).__name__} does not): set loss.readout=0"
         )
+    return readout
+
+
+def readout_loss(
+    policy: FrozenPolicy | None, out: AdapterOutput, batch: dict[str, Any]
+) -> torch.Tensor:
+    """``L_readout``: MSE of the policy's readout ``[B, F]`` of ``z_hat`` against that of ``z[h]``,
+    over the mean per-feature variance of the true readouts in the batch (scalar)."""
+    readout = require_readout(policy)
+    assert policy is not None  # require_readout refuses None
     keys = list(policy.cameras)
     with torch.no_grad():
         true = readout({k: batch["z_future"][k] for k in keys}).float()
@@ -180,10 +189,6 @@ def adapter_loss(
             policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator
         )
     if weights.readout > 0:
-        if policy is None:
-            raise FrtcUserError(
-                "L_readout needs the frozen policy: configure one or set loss.readout to 0"
-            )
         terms["readout"] = readout_loss(policy, out, batch)
     scale = {
         "state": weights.state, "obs": weights.obs, "policy": weights.policy,

@@ -19,7 +19,7 @@ from frtc_data.sampler import DelaySampler
 from frtc_data.sampler_dataset import DelayBatches
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.action_space import check_rollforward
-from frtc_train.adapter.losses import LossWeights, adapter_loss
+from frtc_train.adapter.losses import LossWeights, adapter_loss, require_readout
 from frtc_train.adapter.metrics import DelayMetrics
 from frtc_train.adapter.normalization import StateTuples
 from frtc_train.adapter.options import AdapterTaskOptions, FrozenPolicyConfig
@@ -92,12 +92,8 @@ class AdapterTask:
         self.batch_size = batch_size
         self.weights = weights
         self.policy = policy
-        if weights.readout > 0 and getattr(policy, "readout", None) is None:
-            raise FrtcUserError(
-                "loss.readout needs a frozen policy that exposes its readout of the latents "
-                f"(the demo policy does; this recipe's is {type(policy).__name__}): set "
-                "loss.readout=0"
-            )
+        if weights.readout > 0:
+            require_readout(policy)  # refused before training, not at its first step
         self.eval_sampler = eval_sampler
         self.eval_batches, self.eval_batch_size = eval_batches, eval_batch_size
         self.num_workers = num_workers

@@ -74,7 +74,7 @@ def test_weight_switches_and_user_errors(setup) -> None:  # type: ignore[no-unty
     terms = adapter_loss(adapter, out, batch, weights, policy)
     assert torch.allclose(terms["loss"], terms["state"] + terms["obs"] + 2.0 * terms["readout"])
     assert "readout" not in adapter_loss(adapter, out, batch, LossWeights(policy=0.0), policy)
-    with pytest.raises(FrtcUserError, match="L_readout needs the frozen policy"):
+    with pytest.raises(FrtcUserError, match=r"loss.readout needs .*NoneType.*loss.readout=0"):
         adapter_loss(adapter, out, batch, weights)
 
     class NoReadout:
