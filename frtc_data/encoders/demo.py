@@ -113,7 +113,10 @@ class _CameraNet(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """``[B, 3, H, W]`` -> ``[B, D, gh, gw]``."""
-        return self.head(F.adaptive_avg_pool2d(self.body(images), self.grid))
+        features = self.body(images)
+        if tuple(features.shape[-2:]) != self.grid:  # pooling to the size it has is the identity
+            features = F.adaptive_avg_pool2d(features, self.grid)
+        return self.head(features)
 
 
 class DemoEncoderNet(nn.Module):
@@ -144,7 +147,9 @@ class DemoEncoderNet(nn.Module):
         size = (int(self.config.image_size[0]), int(self.config.image_size[1]))
         if tuple(images.shape[-2:]) != size:
             images = F.interpolate(images, size=size, mode="bilinear", antialias=True)
-        return (images - self.mean) / self.std
+        # contiguous NCHW: the permuted (channels-last) layout sends GroupNorm and the convs
+        # down slow CPU kernels (about 25 % of a training step)
+        return ((images - self.mean) / self.std).contiguous()
 
     def forward(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
         """uint8 ``[B, H, W, 3]`` of ``camera`` -> float32 latents ``[B, gh * gw, D]``."""
@@ -223,10 +228,10 @@ def load_demo_encoder(folder: str | Path) -> DemoEncoderNet:
 class DemoEncoder:
     """The frozen view of a :class:`DemoEncoderNet` (eval mode, no gradients).
 
-    The view stores the net's conv weights channels-last (in place): the frames arrive
-    ``[B, H, W, 3]``, so the normalised images are already channels-last and the convs
-    skip a layout conversion (a few percent faster on CPU). The latents are bit-identical
-    to the net's own forward (tested).
+    It runs the net's own forward, so the latents (hence caches) are bit-identical to what the
+    policy computes (tested). Contiguous NCHW throughout: channels-last weights were a few
+    percent faster on permuted frames but 35 % slower once the net makes its input contiguous
+    (decision 51).
     """
 
     name = "demo"
@@ -234,9 +239,6 @@ class DemoEncoder:
     def __init__(self, net: DemoEncoderNet) -> None:
         self._sha256 = net.weights_sha256()
         self.net = net.eval().requires_grad_(False)
-        for param in self.net.parameters():
-            if param.dim() == 4:  # conv weights
-                param.data = param.data.contiguous(memory_format=torch.channels_last)
         self.grid = net.grid
         self.dim = int(net.config.dim)
 

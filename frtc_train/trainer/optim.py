@@ -13,15 +13,25 @@ from frtc_train.recipe.schema import OptimConfig
 def build_optimizer(
     params: Iterable[torch.nn.Parameter], config: OptimConfig
 ) -> torch.optim.Optimizer:
-    """Adam or AdamW over ``params`` with the recipe's betas, eps and weight decay."""
+    """Adam or AdamW over ``params`` with the recipe's betas, eps and weight decay.
+
+    The fused kernel where every parameter allows it (float, on the CPU or CUDA): one pass over
+    all parameters per step instead of a dozen elementwise ops (about 10 % of a demo policy step
+    on the CPU).
+    """
     cls = torch.optim.AdamW if config.name == "adamw" else torch.optim.Adam
+    trainable = [p for p in params if p.requires_grad]
+    fused = bool(trainable) and all(
+        p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in trainable
+    )
     b1, b2 = config.betas
     return cls(
-        [p for p in params if p.requires_grad],
+        trainable,
         lr=config.lr,
         betas=(b1, b2),
         eps=config.eps,
         weight_decay=config.weight_decay,
+        fused=fused or None,
     )
 
 

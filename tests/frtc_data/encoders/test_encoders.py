@@ -94,8 +94,8 @@ def test_demo_encoder_shapes_and_batch_independence() -> None:
 
 @pytest.mark.parametrize("size", [(96, 96), (48, 64), (37, 50)])
 def test_demo_frozen_view_is_bit_identical_to_the_net(size: tuple[int, int]) -> None:
-    # the frozen view computes channels-last for speed; the latents (hence caches) must be
-    # exactly those of the trainable net's own forward, resized inputs included
+    # the latents of the frozen view (hence caches) must be exactly those of the trainable
+    # net's own forward, resized inputs included
     frames = _frames(5, *size, seed=7)
     reference = _net(seed=2)
     with torch.inference_mode():
