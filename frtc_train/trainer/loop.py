@@ -9,6 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -109,7 +110,10 @@ class Trainer:
         """Process group, device, task, optimiser, resume, logs."""
         r, info = self.recipe, self.info
         # Denormal floats (tiny gate weights after a few hundred steps) make CPU kernels up to
-        # 6x slower; flush them to zero while training (restored in cleanup).
+        # 6x slower; flush them to zero while training (restored in cleanup). NumPy computes
+        # (and caches) its float limits on first use and warns when subnormals read as zero:
+        # compute them before flushing.
+        cache_numpy_float_limits()
         torch.set_flush_denormal(True)
         self.device = distributed.resolve_device(r.device, info)
         distributed.init(info, self.device)
@@ -269,6 +273,12 @@ class Trainer:
             self.task.close()
         distributed.cleanup(self.info)
         torch.set_flush_denormal(False)
+
+
+def cache_numpy_float_limits() -> None:
+    """Have NumPy compute its float limits now, while subnormals are still representable."""
+    for dtype in (np.float16, np.float32, np.float64):
+        _ = np.finfo(dtype).smallest_subnormal
 
 
 def run(recipe: Recipe) -> Path:

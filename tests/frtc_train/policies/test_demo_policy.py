@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -178,6 +181,18 @@ def test_recipe_trains_resumes_and_exports(tiny_dataset: Path, tmp_path: Path) -
     assert {"flow", "chunk_mae", "first_action_mae"} <= set(evals[-1])
     policy = build_policy("demo", out / "model")
     assert policy.chunk_size == 4 and policy.cameras == ["observation.images.scene"]
+
+
+def test_training_prints_no_numpy_float_limit_warnings(tiny_dataset: Path, tmp_path: Path) -> None:
+    # the trainer flushes denormals to zero; NumPy must not then warn that its float types
+    # have no subnormals (four warnings per process, every rank of a demo run)
+    out = tmp_path / "run"
+    args = [str(RECIPE), f"data.dataset={tiny_dataset}", f"output_dir={out}", *TINY_OVERRIDES]
+    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "frtc_train.cli.main", *args, "train.steps=2"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "smallest subnormal" not in done.stderr
 
 
 # -- the demo flow (the shared contract: test_frozen_policy_contract.py) ------------------
