@@ -31,7 +31,7 @@ format:
 bench:  ## benchmarks (never in CI): ratios against a same-process baseline
 	$(BIN)/python -m benchmarks.run
 
-demo:  ## the main job (push-relative scene): record -> convert -> policy -> misalignment -> cache -> adapter -> validate (about 40 min on 2 cores; reuses finished stages)
+demo:  ## the main job (push-relative scene): record -> convert -> policy -> misalignment -> cache -> adapter -> validate (about 30 min on 2 cores; reuses finished stages)
 	$(BIN)/python -m frtc_train.demo --output outputs/demo
 
 demo-full: demo  ## the same as demo

@@ -1,4 +1,4 @@
-"""The two demo sizes: ``full`` (the real demo, 30-80 min on 2 CPU cores) and ``quick`` (toy).
+"""The two demo sizes: ``full`` (the real demo, 30-60 min on 2 CPU cores) and ``quick`` (toy).
 
 A size is plain data: how many episodes to record, at what camera size, and the ``key=value``
 overrides handed to the shipped recipes (``recipes/demo_policy.yaml``,
