@@ -1,5 +1,5 @@
-# The demo flow-matching policy for the simulated push scene (kind policy; 2 CPU cores, ~15 min
-# with torchrun: 10k steps at ~11.5 steps/s; 96.7 % synchronous success over 3 x 50 episodes).
+# The demo flow-matching policy for the simulated push scenes (kind policy; 2 CPU cores, 12-15 min
+# with torchrun: 10k steps at 13-14.5 steps/s; push: 96.7 % synchronous success over 3 x 50 episodes).
 #
 # Launch:  frtc-train recipes/demo_policy.yaml
 #          or, on a busy 2-core machine (one thread per process avoids OpenMP spin-waiting):

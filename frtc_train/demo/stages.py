@@ -27,6 +27,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from frtc_data.errors import FrtcUserError
 from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, DemoScene, get_demo_scene
 from frtc_train.demo.sizes import DemoSize
@@ -167,7 +169,7 @@ def policy_stage(
         name="policy", title=title,
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
         outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=(data_stage,),
         resumable=True,
         requires=("frtc_train.policies.demo_policy.task", "frtc_train.policies.demo_policy.model"),
@@ -212,7 +214,7 @@ def adapter_stage(
         name="ablation" if ablation else "adapter", title=title,
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_sha256": _sha256(recipe)},
+        config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
         outputs=(out / "model" / "adapter_config.json",), clean=(out,),
         upstream=("cache", "policy"), resumable=True,
         requires=("frtc_train.trainer", "frtc_train.adapter"),
@@ -358,5 +360,12 @@ def _recipe(name: str) -> Path:
     return path
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def recipe_digest(path: Path) -> str:
+    """sha256 of a recipe's settings: the parsed YAML as canonical JSON, so that comments,
+    layout and key order do not make a finished training stage run again."""
+    try:
+        settings = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise FrtcUserError(f"recipe {path} is not valid YAML ({err})") from err
+    text = json.dumps(settings, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()

@@ -22,7 +22,7 @@ from frtc_train.demo.reuse import (
 from frtc_train.demo.runner import StageFailedError, run_stages
 from frtc_train.demo.sizes import FULL, QUICK
 from frtc_train.demo.stage import Stage
-from frtc_train.demo.stages import build_stages
+from frtc_train.demo.stages import build_stages, recipe_digest
 from frtc_train.demo.summary import headline
 from tests.fixtures.demo_factory import quick_demo, run_quick_demo  # noqa: F401  (session fixture)
 
@@ -193,7 +193,20 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     moved = build_stages(replace(QUICK, workers=3), tmp_path / "two", quiet=True)
     for a, b in zip(stages, moved, strict=True):
         assert fingerprint(a.name, a.config) == fingerprint(b.name, b.config)
-    assert "recipe_sha256" in by["policy"].config and "recipe_sha256" in by["adapter"].config
+    assert "recipe_settings" in by["policy"].config and "recipe_settings" in by["adapter"].config
+
+
+def test_a_recipe_edit_retrains_only_when_a_setting_changes(tmp_path: Path) -> None:
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text("kind: policy\ntrain:\n  steps: 10  # ten\n  batch_size: 4\n")
+    digest = recipe_digest(recipe)
+    recipe.write_text("# a new comment\nkind: policy\ntrain: {batch_size: 4, steps: 10}\n")
+    assert recipe_digest(recipe) == digest  # comments, layout and key order do not count
+    recipe.write_text("kind: policy\ntrain:\n  steps: 11\n  batch_size: 4\n")
+    assert recipe_digest(recipe) != digest
+    recipe.write_text("kind: [policy\n")
+    with pytest.raises(FrtcUserError, match="not valid YAML"):
+        recipe_digest(recipe)
 
 
 @pytest.mark.parametrize("size", [QUICK, FULL], ids=["quick", "full"])
