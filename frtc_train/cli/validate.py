@@ -167,6 +167,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--rtc-beta", type=float, default=RTC_BETA, help=f"RTC guidance clip ({RTC_BETA:g})"
     )
     parser.add_argument(
+        "--noise-scale", type=float, default=1.0, metavar="S",
+        help="scale of the flow's initial noise (1: the policy's own sampling; 0: deterministic "
+        "chunks, the same inputs give the same chunk)",
+    )  # fmt: skip
+    parser.add_argument(
         "--task",
         default=None,
         help="language instruction sent with every chunk (default: the scene's preset task)",
@@ -365,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
         execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
+        noise_scale=args.noise_scale,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,
         video_modes=list(args.video_modes), env=args.env,
         delay_free=_delay_free(args), batch=args.batch,

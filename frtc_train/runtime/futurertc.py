@@ -108,7 +108,9 @@ class FutureRTCRuntime:
 
     ``policy``: a :class:`~frtc_train.policies.base.FrozenPolicy`; ``adapter``: an exported
     :class:`~frtc_train.adapter.FutureRTCAdapter` (needed by ``futurertc`` and ``scm``; its
-    roll-forward serves ``vlash``); ``execute``: K actions per chunk; ``delay``: d steps.
+    roll-forward serves ``vlash``); ``execute``: K actions per chunk; ``delay``: d steps;
+    ``noise_scale``: the flow's initial noise is ``noise_scale * N(0, I)`` (1: the policy's own
+    sampling; 0: deterministic chunks, the same inputs give the same chunk).
     """
 
     def __init__(
@@ -123,6 +125,7 @@ class FutureRTCRuntime:
         seed: int = 0,
         rtc_beta: float = RTC_BETA,
         rollforward: RollForward | None = None,
+        noise_scale: float = 1.0,
     ) -> None:
         if mode not in RUNTIME_MODES:
             raise FrtcUserError(f"unknown runtime mode '{mode}'; choose one of {RUNTIME_MODES}")
@@ -130,6 +133,7 @@ class FutureRTCRuntime:
         self.execute, self.delay = int(execute), int(delay)
         self.steps = euler_steps(policy, steps)
         self.rtc_beta = float(rtc_beta)
+        self.noise_scale = float(noise_scale)
         self.rollforward = rollforward or (adapter.rollforward if adapter is not None else None)
         self.device = policy_device(policy)
         if adapter is not None:
@@ -142,6 +146,11 @@ class FutureRTCRuntime:
         h, k, d = self.policy.chunk_size, self.execute, self.delay
         if k < 1 or d < 0:
             raise FrtcUserError(f"execute (K) must be >= 1 and delay (d) >= 0, got {k} and {d}")
+        if not 0.0 <= self.noise_scale <= 10.0:
+            raise FrtcUserError(
+                f"noise scale must be in [0, 10] (1: the policy's own sampling), got "
+                f"{self.noise_scale:g}"
+            )
         shift = d if self.mode in SHIFTED_MODES else 0
         if shift + k > h:
             raise FrtcUserError(
@@ -278,7 +287,7 @@ class FutureRTCRuntime:
         noise = torch.cat([
             torch.randn((1, self.policy.chunk_size, self.noise_dim), generator=e.generator)
             for e in episodes
-        ]).to(self.device)  # fmt: skip
+        ]).to(self.device) * self.noise_scale  # fmt: skip
         d = acts.shape[1]
         if self.mode == "rtc" and d > 0:
             chunk = self._guided(

@@ -34,7 +34,8 @@ from frtc_train.simeval.videos import Task
 EPISODES_FILE = "episodes.jsonl"
 KEY_FIELDS = (
     "policy_backend", "scene", "env", "seed", "execute", "steps", "max_seconds", "image_size",
-    "jpeg_quality", "te_decay", "rtc_beta", "window", "task", "batch", "measure_errors",
+    "jpeg_quality", "te_decay", "rtc_beta", "noise_scale", "window", "task", "batch",
+    "measure_errors",
 )  # fmt: skip
 CODE_PACKAGES = (
     "frtc_train/simeval", "frtc_train/runtime", "frtc_train/policies", "frtc_data/sim",

@@ -69,6 +69,7 @@ class ValidationSettings:
     jpeg_quality: int | None = JPEG_QUALITY  # observe through a JPEG round trip like recordings
     te_decay: float = TE_DECAY  # temporal-ensembling weight decay m (ACT's default)
     rtc_beta: float = RTC_BETA  # RTC guidance-weight clip (Black et al.'s default)
+    noise_scale: float = 1.0  # the flow's initial noise scale (0: deterministic chunks)
     measure_errors: bool = True  # latent/state error against the oracle for predicting modes
     window: int = 4  # steps either side of a chunk boundary in the kinematics profile
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
@@ -185,6 +186,7 @@ class Validator:
         return FutureRTCRuntime(
             self.policy, adapter, execute=s.execute, delay=delay, mode=mode.runtime,
             steps=s.steps, rtc_beta=s.rtc_beta, rollforward=rollforward,
+            noise_scale=s.noise_scale,
         )  # fmt: skip
 
     def run(

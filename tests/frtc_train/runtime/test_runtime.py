@@ -99,6 +99,16 @@ def test_same_seed_same_chunk_and_the_noise_advances(policy):
     assert not np.allclose(first, second)
 
 
+def test_noise_scale_zero_makes_chunks_deterministic_and_one_is_the_default(policy):
+    default = _chunk(policy, "stale", seed=3).actions
+    np.testing.assert_array_equal(_chunk(policy, "stale", seed=3, noise_scale=1.0).actions, default)
+    still = [_chunk(policy, "stale", seed=s, noise_scale=0.0).actions for s in (3, 4)]
+    np.testing.assert_array_equal(still[0], still[1])
+    assert not np.allclose(still[0], default)
+    half = _chunk(policy, "stale", seed=3, noise_scale=0.5).actions
+    assert np.abs(half - still[0]).max() < np.abs(default - still[0]).max()
+
+
 def test_rtc_pulls_the_chunk_front_onto_the_committed_actions(policy):
     d = 3
     free = _chunk(policy, "naive_async", d=d)
@@ -151,6 +161,11 @@ def test_impossible_settings_fail_with_one_clear_line(policy, mode, adapter, del
             policy, identity_adapter(d_max=8) if adapter else None, execute=K, delay=delay,
             mode=mode,
         )  # fmt: skip
+
+
+def test_a_negative_noise_scale_is_refused(policy):
+    with pytest.raises(FrtcUserError, match="noise scale must be in"):
+        FutureRTCRuntime(policy, None, execute=K, delay=1, mode="stale", noise_scale=-0.5)
 
 
 def test_missing_camera_is_named(policy):
