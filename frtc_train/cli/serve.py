@@ -46,6 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instruction when a client sends none (VLA backends; default: the checkpoint's)",
     )  # fmt: skip
     parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
+    parser.add_argument(
+        "--noise-scale", type=float, default=1.0, metavar="S",
+        help="scale of the flow's initial noise (1: the policy's own sampling; 0: deterministic)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         adapter_dir=None if adapter_dir is None else str(adapter_dir), delay=args.delay,
         mode=args.mode, host=args.host, port=args.port, fps=args.fps, steps=args.steps,
         seed=args.seed, device=args.device, task=args.task, rtc_beta=args.rtc_beta,
+        noise_scale=args.noise_scale,
     )  # fmt: skip
     server, servicer, port = build_server(settings)
     print(

@@ -15,7 +15,8 @@ class ServeSettings:
 
     ``delay``: d, control steps of ``1 / fps`` s between an observation and the step its chunk
     starts at; ``mode``: a :data:`~frtc_train.runtime.futurertc.RUNTIME_MODES` entry; ``task``: the
-    instruction used when a client sends none (VLA backends).
+    instruction used when a client sends none (VLA backends); ``noise_scale``: the flow's initial
+    noise scale (1: the policy's own sampling; 0: deterministic chunks).
     """
 
     policy_backend: str
@@ -31,6 +32,7 @@ class ServeSettings:
     device: str = "cpu"
     task: str | None = None
     rtc_beta: float = 5.0
+    noise_scale: float = 1.0
     obs_queue_timeout: float = 2.0
 
 
@@ -52,6 +54,7 @@ def build_runtime(settings: ServeSettings) -> Any:
     return FutureRTCRuntime(
         policy, adapter, execute=1, delay=settings.delay, mode=settings.mode,
         steps=settings.steps, seed=settings.seed, rtc_beta=settings.rtc_beta,
+        noise_scale=settings.noise_scale,
     )  # fmt: skip
 
 

@@ -253,6 +253,18 @@ def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
     assert time.perf_counter() - start < 30
 
 
+def test_serve_passes_the_noise_scale_and_refuses_a_bad_one(tmp_path: Path) -> None:
+    from frtc_train.cli.main import main
+    from frtc_train.serving.setup import ServeSettings, build_runtime
+
+    policy_dir, adapter_dir = write_models(tmp_path, chunk_size=H)
+    settings = ServeSettings("demo", str(policy_dir), str(adapter_dir), delay=D, noise_scale=0.0)
+    assert build_runtime(settings).noise_scale == 0.0
+    argv = ["serve", str(adapter_dir), "--policy", str(policy_dir), "--port", "0",
+            "--delay", "2", "--noise-scale", "-1"]  # fmt: skip
+    assert main(argv) == 2
+
+
 @pytest.mark.integration
 def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) -> None:
     """SmolVLA + adapter: aligned chunks, and the observation's task conditions the policy."""
