@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from frtc_train.simeval.paired import compare, outcomes
+from frtc_train.simeval.paired import compare, format_p, mcnemar_exact, outcomes
 
 ABLATION = ("stale", "scm", "futurertc[no_lpolicy]", "futurertc")
 ALTERNATIVES = ("naive_async", "stale", "vlash", "scm", "te", "rtc")  # deployable, no adapter
@@ -122,8 +122,9 @@ def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], 
     """``futurertc`` reaches the goal sooner than the deployable alternatives and ``sync``.
 
     With the episodes, each comparison is paired: the mean time to success over the initial
-    states both modes solved (a mode that solves only the easy states is not faster for it);
-    without them, the rows' means.
+    states both modes solved (a mode that solves only the easy states is not faster for it),
+    with the exact sign test on the states where one of the two was sooner; without them, the
+    rows' means.
     """
     claim = "futurertc has the shortest time to success (alternatives and sync)"
     others = [m for m in ("sync", *ALTERNATIVES) if m in at]
@@ -157,7 +158,17 @@ def _paired_times(
         return None
     ours = sum(steps["futurertc"][i] for i in both) / len(both) / fps
     theirs = sum(steps[mode][i] for i in both) / len(both) / fps
-    return ours, theirs, f" on {len(both)} shared"
+    sooner = sum(steps["futurertc"][i] < steps[mode][i] for i in both)
+    later = sum(steps["futurertc"][i] > steps[mode][i] for i in both)
+    p = format_p(mcnemar_exact(sooner, later))  # the exact sign test; ties carry nothing
+    return (
+        ours,
+        theirs,
+        (
+            f" on {len(both)} shared (futurertc sooner on {sooner}, later on {later}, "
+            f"sign test p {p if p[0] == '<' else '= ' + p})"
+        ),
+    )
 
 
 def _time(row: dict[str, Any] | None) -> float | None:

@@ -377,8 +377,30 @@ def test_time_to_success_is_compared_on_the_states_both_modes_solve() -> None:
     ]
     fastest = check_targets(rows, episodes)[-1]
     assert fastest.holds is True
-    assert "naive_async 2.00 s vs 1.50 s on 1 shared" in fastest.figures
+    assert (
+        "naive_async 2.00 s vs 1.50 s on 1 shared (futurertc sooner on 1, later on 0, sign "
+        "test p = 1.00)" in fastest.figures
+    )
     assert check_targets(rows)[-1].holds is False  # unpaired means favour the easy state
+
+
+def test_time_to_success_carries_the_sign_test_over_the_shared_states() -> None:
+    from frtc_train.demo.targets import check_targets
+
+    rows = [_row("futurertc", 1.0, time=3.0), _row("rtc", 1.0, time=3.3)]
+    for row in rows:
+        row["steps_to_success"] = row["time_to_success_s"] * 30
+    episodes = [  # futurertc is sooner on 9 of 10 shared states, later on none, one tie
+        {"mode": mode, "delay": 8, "index": i, "success": True, "success_step": step}
+        for i in range(10)
+        for mode, step in (("futurertc", 90), ("rtc", 90 if i == 0 else 99))
+    ]
+    fastest = check_targets(rows, episodes)[-1]
+    assert fastest.holds is True
+    assert (
+        "rtc 3.27 s vs 3.00 s on 10 shared (futurertc sooner on 9, later on 0, sign test "
+        "p = 0.0039)" in fastest.figures
+    )
 
 
 def test_claims_comparing_two_modes_carry_the_paired_comparison() -> None:
