@@ -243,7 +243,8 @@ def test_the_serve_command_serves_over_loopback(tmp_path: Path) -> None:
         proc.wait(timeout=30)
 
 
-def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
+def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # LeRobot's server module logs into ./logs
     from frtc_train.cli.main import main
 
     policy_dir, adapter_dir = write_models(tmp_path, chunk_size=H, d_max=4)
@@ -253,7 +254,8 @@ def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path) -> None:
     assert time.perf_counter() - start < 30
 
 
-def test_serve_passes_the_noise_scale_and_refuses_a_bad_one(tmp_path: Path) -> None:
+def test_serve_passes_the_noise_scale_and_refuses_a_bad_one(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # LeRobot's server module logs into ./logs
     from frtc_train.cli.main import main
     from frtc_train.serving.setup import ServeSettings, build_runtime
 
