@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from frtc_train.simeval.paired import compare, format_p, mcnemar_exact, outcomes
+from frtc_train.simeval.paired import compare, mcnemar_exact, outcomes, p_phrase
 
 ABLATION = ("stale", "scm", "futurertc[no_lpolicy]", "futurertc")
 ALTERNATIVES = ("naive_async", "stale", "vlash", "scm", "te", "rtc")  # deployable, no adapter
@@ -160,15 +160,9 @@ def _paired_times(
     theirs = sum(steps[mode][i] for i in both) / len(both) / fps
     sooner = sum(steps["futurertc"][i] < steps[mode][i] for i in both)
     later = sum(steps["futurertc"][i] > steps[mode][i] for i in both)
-    p = format_p(mcnemar_exact(sooner, later))  # the exact sign test; ties carry nothing
-    return (
-        ours,
-        theirs,
-        (
-            f" on {len(both)} shared (futurertc sooner on {sooner}, later on {later}, "
-            f"sign test p {p if p[0] == '<' else '= ' + p})"
-        ),
-    )
+    sign_test = p_phrase(mcnemar_exact(sooner, later))  # the exact sign test; ties carry nothing
+    note = f" on {len(both)} shared (futurertc sooner on {sooner}, later on {later}, sign test "
+    return ours, theirs, note + sign_test + ")"
 
 
 def _time(row: dict[str, Any] | None) -> float | None:

@@ -40,10 +40,9 @@ class PairedComparison:
 
     def describe(self) -> str:
         """``+23 points on 100 shared states (31 vs 8 discordant, p = 0.0003)``."""
-        p = format_p(self.p_value)
         return (
             f"{self.difference:+.0f} points on {self.episodes} shared states "
-            f"({self.a_only} vs {self.b_only} discordant, p {p if p[0] == '<' else '= ' + p})"
+            f"({self.a_only} vs {self.b_only} discordant, {p_phrase(self.p_value)})"
         )
 
 
@@ -61,6 +60,12 @@ def mcnemar_exact(a_only: int, b_only: int) -> float:
 def format_p(p: float) -> str:
     """Two significant digits below 0.01, two decimals above, ``< 0.0001`` below that."""
     return "< 0.0001" if p < 1e-4 else f"{p:.2g}" if p < 0.01 else f"{p:.2f}"
+
+
+def p_phrase(p: float) -> str:
+    """``p = 0.29`` or ``p < 0.0001``."""
+    text = format_p(p)
+    return f"p {text}" if text.startswith("<") else f"p = {text}"
 
 
 def outcomes(episodes: Iterable[dict[str, Any]]) -> dict[tuple[str, int], dict[int, bool]]:
