@@ -4,7 +4,7 @@ At the largest delay: ``sync`` succeeds in >= 90 % of episodes; ``naive_async`` 
 points below it (the scene is sensitive to delay); ``futurertc`` is at least 10 points above the
 best deployable alternative and within 5 points of ``oracle``; the paper's ablation order holds
 in success (``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy,
-L_readout));
+L_readout)), its figures adding each step's paired time to success;
 ``futurertc`` has the lowest boundary acceleration and the shortest time to success of the
 deployable asynchronous modes, and a shorter time to success than ``sync`` (no stalls).
 
@@ -81,8 +81,11 @@ def check_targets(
     holds = None
     if len(known_order) == len(order):
         holds = all(a < b for a, b in itertools.pairwise(known_order))
-    steps = "".join(paired(b, a) for a, b in itertools.pairwise(ABLATION))
-    checks.append(Check("ablation: " + " < ".join(ABLATION), holds, show(*ABLATION) + steps))
+    steps = _success_steps(episodes, d)
+    ablation = "".join(paired(b, a) for a, b in itertools.pairwise(ABLATION))
+    if steps and "futurertc" in at:
+        ablation += _ablation_times(steps, _fps(at["futurertc"]))
+    checks.append(Check("ablation: " + " < ".join(ABLATION), holds, show(*ABLATION) + ablation))
     accel = {m: at.get(m, {}).get("acceleration_boundary") for m in ("futurertc", *ALTERNATIVES)}
     known = {m: float(v) for m, v in accel.items() if v is not None}
     lowest = None if "futurertc" not in known or len(known) < 2 else (
@@ -94,7 +97,7 @@ def check_targets(
     if rival is not None:
         best = replace(best, figures=best.figures + paired("futurertc", rival))
     checks.append(best)
-    checks.append(_fastest(at, episodes, d))
+    checks.append(_fastest(at, steps))
     return checks + misalignment_checks(rows, episodes)
 
 
@@ -118,23 +121,19 @@ def _best_alternative(pct: Any) -> tuple[Check, str | None]:
     ), best  # fmt: skip
 
 
-def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], d: int) -> Check:
+def _fastest(at: dict[str, dict[str, Any]], steps: dict[str, dict[int, int]]) -> Check:
     """``futurertc`` reaches the goal sooner than the deployable alternatives and ``sync``.
 
-    With the episodes, each comparison is paired: the mean time to success over the initial
-    states both modes solved (a mode that solves only the easy states is not faster for it),
-    with the exact sign test on the states where one of the two was sooner; without them, the
-    rows' means.
+    With the episodes (``steps``), each comparison is paired: the mean time to success over the
+    initial states both modes solved (a mode that solves only the easy states is not faster
+    for it), with the exact sign test on the states where one of the two was sooner; without
+    them, the rows' means.
     """
     claim = "futurertc has the shortest time to success (alternatives and sync)"
     others = [m for m in ("sync", *ALTERNATIVES) if m in at]
-    steps: dict[str, dict[int, int]] = {}
-    for e in episodes:
-        if int(e["delay"]) == d and e.get("success") and e.get("success_step") is not None:
-            steps.setdefault(e["mode"], {})[int(e["index"])] = int(e["success_step"])
     figures, holds = [], True
     for mode in others:
-        pair = _paired_times(steps, mode, _fps(at["futurertc"])) if steps else None
+        pair = _paired_times(steps, "futurertc", mode, _fps(at["futurertc"])) if steps else None
         if pair is not None:
             ours, theirs, note = pair
         else:
@@ -149,20 +148,40 @@ def _fastest(at: dict[str, dict[str, Any]], episodes: Sequence[dict[str, Any]], 
     return Check(claim, holds, "; ".join(figures))
 
 
+def _success_steps(episodes: Sequence[dict[str, Any]], d: int) -> dict[str, dict[int, int]]:
+    """Mode -> initial state -> control steps to success, over the successes at delay ``d``."""
+    steps: dict[str, dict[int, int]] = {}
+    for e in episodes:
+        if int(e["delay"]) == d and e.get("success") and e.get("success_step") is not None:
+            steps.setdefault(e["mode"], {})[int(e["index"])] = int(e["success_step"])
+    return steps
+
+
 def _paired_times(
-    steps: dict[str, dict[int, int]], mode: str, fps: float
+    steps: dict[str, dict[int, int]], a: str, b: str, fps: float
 ) -> tuple[float, float, str] | None:
-    """Mean seconds to success of futurertc and ``mode`` on the states both solved."""
-    both = sorted(set(steps.get("futurertc", {})) & set(steps.get(mode, {})))
+    """Mean seconds to success of ``a`` and ``b`` on the states both solved, and a note with
+    the sign test (None when they share no solved state)."""
+    both = sorted(set(steps.get(a, {})) & set(steps.get(b, {})))
     if not both:
         return None
-    ours = sum(steps["futurertc"][i] for i in both) / len(both) / fps
-    theirs = sum(steps[mode][i] for i in both) / len(both) / fps
-    sooner = sum(steps["futurertc"][i] < steps[mode][i] for i in both)
-    later = sum(steps["futurertc"][i] > steps[mode][i] for i in both)
+    ours = sum(steps[a][i] for i in both) / len(both) / fps
+    theirs = sum(steps[b][i] for i in both) / len(both) / fps
+    sooner = sum(steps[a][i] < steps[b][i] for i in both)
+    later = sum(steps[a][i] > steps[b][i] for i in both)
     sign_test = p_phrase(mcnemar_exact(sooner, later))  # the exact sign test; ties carry nothing
-    note = f" on {len(both)} shared (futurertc sooner on {sooner}, later on {later}, sign test "
+    note = f" on {len(both)} shared ({a} sooner on {sooner}, later on {later}, sign test "
     return ours, theirs, note + sign_test + ")"
+
+
+def _ablation_times(steps: dict[str, dict[int, int]], fps: float) -> str:
+    """Each ablation step's paired time to success (figures only: the order is in success)."""
+    parts = []
+    for a, b in itertools.pairwise(ABLATION):
+        pair = _paired_times(steps, b, a, fps)
+        if pair is not None:
+            parts.append(f"{b} {pair[0]:.2f} s vs {a} {pair[1]:.2f} s{pair[2]}")
+    return "; time to success: " + "; ".join(parts) if parts else ""
 
 
 def _time(row: dict[str, Any] | None) -> float | None:

@@ -403,6 +403,29 @@ def test_time_to_success_carries_the_sign_test_over_the_shared_states() -> None:
     )
 
 
+def test_the_ablation_carries_each_steps_time_to_success_without_changing_its_verdict() -> None:
+    from frtc_train.demo.targets import check_targets
+
+    rows = [_row("stale", 0.5), _row("scm", 0.6), _row("futurertc[no_lpolicy]", 0.94),
+            _row("futurertc", 0.91)]  # fmt: skip
+    for row in rows:
+        row["steps_to_success"] = row["time_to_success_s"] * 30
+    steps = {"stale": 210, "scm": 180, "futurertc[no_lpolicy]": 120, "futurertc": 90}
+    episodes = [  # every mode solves states 0-3; +L_policy is sooner on all four, ties on none
+        {"mode": m, "delay": 8, "index": i, "success": True, "success_step": step + i}
+        for m, step in steps.items() for i in range(4)
+    ]  # fmt: skip
+    ablation = next(c for c in check_targets(rows, episodes) if c.claim.startswith("ablation"))
+    assert ablation.holds is False  # the order is in success: +L_policy 91 < +OPM 94
+    assert (
+        "futurertc 3.05 s vs futurertc[no_lpolicy] 4.05 s on 4 shared (futurertc sooner on 4, "
+        "later on 0, sign test p = 0.12)" in ablation.figures
+    )
+    assert "scm 6.05 s vs stale 7.05 s" in ablation.figures
+    without = next(c for c in check_targets(rows) if c.claim.startswith("ablation"))
+    assert "time to success" not in without.figures  # no episodes: no paired times
+
+
 def test_claims_comparing_two_modes_carry_the_paired_comparison() -> None:
     from frtc_train.demo.targets import check_targets, misalignment_checks
 
