@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
     variant = scene_variant(args.scene)
     config = SimConfig(
-        fps=args.fps, image_size=(args.size[0], args.size[1]), control=variant.control
+        fps=args.fps, image_size=(args.size[0], args.size[1]), **variant.sim_options()
     )
     started = time.perf_counter()
     records = record_run(

@@ -37,6 +37,7 @@ INITIAL_STATE_NAMES: tuple[str, ...] = (
 HOME = np.array([-1.1, 2.3, 0.07, 0.0])  # retracted arm, paddle lifted, radians / metres
 
 DATASET_KEYS = {"state": "observation.state", "image": "observation.images.", "action": "action"}
+SLIDING_GEOMS = ("table", "puck")  # the contact a sliding_friction sets (the paddle keeps its own)
 JointSampleHook = Callable[[int], None]  # called with the sample's time in ns since reset
 
 
@@ -54,6 +55,7 @@ class SimConfig:
     success_radius: float = scene.SUCCESS_RADIUS  # metres, puck centre to goal centre
     jpeg_quality: int | None = None  # observe through a JPEG round trip, as the recorder stores
     control: str = "absolute"  # "absolute" joint targets | "relative" to the reported joints
+    sliding_friction: float | None = None  # table and puck (None: the scene file's 0.35)
 
     def __post_init__(self) -> None:
         if self.control not in CONTROLS:
@@ -73,6 +75,10 @@ class SimConfig:
             raise FrtcUserError(f"image size {height}x{width} is outside 8..2048 pixels")
         if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
             raise FrtcUserError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
+        if self.sliding_friction is not None and not 0.0 < self.sliding_friction <= 2.0:
+            raise FrtcUserError(
+                f"sim sliding_friction must be in (0, 2], got {self.sliding_friction}"
+            )
         unknown = [c for c in self.cameras if c not in scene.CAMERA_NAMES]
         if unknown:
             raise FrtcUserError(
@@ -139,6 +145,9 @@ class SimEnv:
         height, width = self.config.image_size
         self.model = scene.load_model(height, width)
         self.model.opt.timestep = 1.0 / self.config.physics_hz
+        if self.config.sliding_friction is not None:
+            for geom in SLIDING_GEOMS:
+                self.model.geom_friction[self.model.geom(geom).id, 0] = self.config.sliding_friction
         self.data = mujoco.MjData(self.model)
         self._renderer: mujoco.Renderer | None = None
         self._arm_qpos = np.array([self.model.joint(n).qposadr[0] for n in scene.JOINT_NAMES])

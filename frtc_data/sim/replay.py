@@ -13,6 +13,7 @@ import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -72,15 +73,17 @@ class EpisodeReplay:
         }
 
 
-def dataset_control(root: Path) -> str:
-    """How the dataset's actions command the arm, from ``robot_type`` in ``meta/info.json``.
+def dataset_sim_options(root: Path) -> dict[str, Any]:
+    """The scene physics and action convention of the dataset, from ``robot_type`` in
+    ``meta/info.json`` (:meth:`SceneVariant.sim_options`).
 
-    ``frtc_sim_push_relative`` (``--preset frtc-sim-relative``) is ``relative``; anything else
-    replays as absolute joint targets.
+    ``frtc_sim_push_relative`` (``--preset frtc-sim-relative``) is ``relative``,
+    ``frtc_sim_push_slide`` (``--preset frtc-sim-slide``) relative with a sliding puck; anything
+    else replays as absolute joint targets in the push scene.
     """
     info = json.loads((root / "meta" / "info.json").read_text())
     variant = scene_for_robot_type(str(info.get("robot_type", "")))
-    return variant.control if variant is not None else "absolute"
+    return variant.sim_options() if variant is not None else {"control": "absolute"}
 
 
 def dataset_fps(root: Path) -> int:
@@ -93,7 +96,8 @@ def dataset_fps(root: Path) -> int:
     if INITIAL_STATE_KEY not in features:
         raise FrtcUserError(
             f"{root} has no '{INITIAL_STATE_KEY}' feature: replay needs datasets converted from "
-            "frtc-data record-sim recordings with --preset frtc-sim (or frtc-sim-relative)"
+            "frtc-data record-sim recordings with --preset frtc-sim (frtc-sim-relative, "
+            "frtc-sim-slide)"
         )
     for key in (STATE_KEY, ACTION_KEY):
         shape = features.get(key, {}).get("shape")
@@ -184,7 +188,7 @@ def replay_dataset(
     ``workers`` > 1 splits the episodes over that many processes.
     """
     fps = dataset_fps(root)
-    config = SimConfig(fps=fps, render=False, control=dataset_control(root))
+    config = SimConfig(fps=fps, render=False, **dataset_sim_options(root))
     data = load_episodes(root, episodes)
     if workers <= 1 or len(data) < 2:
         return _replay_all(config, data)

@@ -10,6 +10,10 @@
     joint space). A chunk planned from a stale observation, executed from its start, replays
     motion that has already happened, and the image is what shows where the arm and puck are
     now: the regime FutureRTC is for.
+``push-slide``
+    ``push-relative`` with the table's and the puck's sliding friction at 0.1 instead of 0.35:
+    the puck slides on after a push, so during a delay it moves in ways only the images show,
+    and a replayed stale chunk pushes it again (decision 55).
 
 Both record the same topics (``docs/sim.md``); the preset decides how the action is stored.
 """
@@ -17,6 +21,7 @@ Both record the same topics (``docs/sim.md``); the preset decides how the action
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from frtc_data.errors import FrtcUserError, did_you_mean
 
@@ -33,6 +38,11 @@ class SceneVariant:
     preset: str  # frtc-data convert --preset for its recordings
     robot_type: str  # the preset's robot_type (info.json), which tells replay the control
     summary: str
+    sliding_friction: float | None = None  # SimConfig.sliding_friction (None: the scene file's)
+
+    def sim_options(self) -> dict[str, Any]:
+        """The :class:`~frtc_data.sim.SimConfig` fields that make this scene's physics."""
+        return {"control": self.control, "sliding_friction": self.sliding_friction}
 
 
 SCENES: dict[str, SceneVariant] = {
@@ -45,6 +55,11 @@ SCENES: dict[str, SceneVariant] = {
         SceneVariant(
             "push-relative", "relative", "frtc-sim-relative", "frtc_sim_push_relative",
             "joint targets relative to the measured joints (stale chunks replay motion)",
+        ),
+        SceneVariant(
+            "push-slide", "relative", "frtc-sim-slide", "frtc_sim_push_slide",
+            "push-relative with a puck that slides on after a push (friction 0.1)",
+            sliding_friction=0.1,
         ),
     )
 }  # fmt: skip

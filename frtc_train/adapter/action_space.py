@@ -31,6 +31,7 @@ ROBOT_ACTION_SPACES = {
     "aloha": "absolute",  # frtc_data/presets/aloha.yaml: leader-arm joint targets
     "frtc_sim_push": "absolute",  # presets/frtc-sim.yaml: leader joint targets
     "frtc_sim_push_relative": "delta",  # presets/frtc-sim-relative.yaml: targets - joints
+    "frtc_sim_push_slide": "delta",  # presets/frtc-sim-slide.yaml: the same, a sliding puck
     "libero": "delta_pose",  # LIBERO's OSC_POSE: normalised end-effector deltas
 }
 # the roll-forward mode that fits each action space

@@ -98,8 +98,8 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     if args.env:
         size = tuple(args.size or frame_size or (64, 64))
         return {**common, "env": args.env, "image_size": list(size)}
-    control = resolve_scene(policy, args.scene).control
-    sim = {"image_size": size, "jpeg_quality": quality, "control": control}
+    options = resolve_scene(policy, args.scene).sim_options()
+    sim = {"image_size": size, "jpeg_quality": quality, **options}
     return {**common, "sim": sim}
 
 

@@ -50,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--scene", default=None,
-        help="push-relative (default: FutureRTC's regime) or push (absolute targets, the "
+        help="push-relative (default: FutureRTC's regime), push-slide (the same with a puck "
+        "that slides on, recorded by the steady operator) or push (absolute targets, the "
         "quasi-static control case)",
     )  # fmt: skip
     parser.add_argument(

@@ -119,7 +119,7 @@ def _record(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stag
     argv = ["record-sim", "--scene", scene.name, "--episodes", str(size.episodes)]
     argv += ["--output", str(p.recordings)]
     argv += ["--size", *map(str, size.image_size), "--seed", str(RECORD_SEED)]
-    argv += ["--workers", str(size.workers), "--overwrite"]
+    argv += ["--workers", str(size.workers), "--overwrite", *scene.record]
     return Stage(
         name="record", title="record simulated teleop episodes",
         run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),

@@ -100,7 +100,7 @@ def build_environment(settings: Any, cameras: list[str]) -> Environment:
         )
     sim = SimConfig(
         image_size=size, jpeg_quality=settings.jpeg_quality, render=False,
-        control=scene_variant(settings.scene).control,
+        **scene_variant(settings.scene).sim_options(),
     )  # fmt: skip
     return MujocoEnvironment(sim)
 

@@ -124,7 +124,7 @@ def expert_misalignment(
     settings: ValidationSettings, operator: str, horizon: int
 ) -> dict[str, Any]:
     """Every expert row of ``settings`` (see :func:`expert_settings`): validate's results."""
-    config = SimConfig(render=False, cameras=(), control=scene_variant(settings.scene).control)
+    config = SimConfig(render=False, cameras=(), **scene_variant(settings.scene).sim_options())
     with MujocoEnvironment(config) as env:
         oracle = Oracle(env)
         rows, runtimes = [], {}

@@ -134,10 +134,10 @@ def record_rollouts(
         raise FrtcUserError(f"policy checkpoint {policy_dir} is not a folder")
     driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed)
     policy = driver.runtime().policy  # fail early on a wrong checkpoint, before any episode
-    control = resolve_scene(policy, scene).control
+    options = resolve_scene(policy, scene).sim_options()
     return record_run(
         output, episodes, fmt=fmt, seed=seed,
-        config=SimConfig(image_size=image_size, control=control),
+        config=SimConfig(image_size=image_size, **options),
         workers=workers, overwrite=overwrite, progress=progress, driver=driver,
         label="record-rollouts",
     )  # fmt: skip

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -99,8 +100,8 @@ def load_policy_data(
     if aux:
         initial = table[INITIAL_STATE_KEY][rows]
         variant = scene_for_robot_type(robot_type)
-        control = variant.control if variant is not None else "absolute"
-        aux_values = _aux_targets(aux, initial, state, action, starts, lengths, source.fps, control)
+        sim = variant.sim_options() if variant is not None else {"control": "absolute"}
+        aux_values = _aux_targets(aux, initial, state, action, starts, lengths, source.fps, sim)
     return PolicyData(
         cameras=keys, frames=frames, state=state.astype(np.float32),
         action=action.astype(np.float32), episode_start=starts, episode_length=lengths,
@@ -142,7 +143,7 @@ def _aux_targets(
     starts: np.ndarray,
     lengths: np.ndarray,
     fps: float,
-    control: str,
+    sim: dict[str, Any],
 ) -> np.ndarray:
     """``[N, K_aux]`` float32: the requested targets side by side, in ``names`` order."""
     parts = []
@@ -150,7 +151,7 @@ def _aux_targets(
         if name == "goal":
             parts.append(initial[:, GOAL_SLICE].astype(np.float32))
         else:
-            parts.append(replay_puck(initial, state, action, starts, lengths, fps, control))
+            parts.append(replay_puck(initial, state, action, starts, lengths, fps, sim))
     return np.concatenate(parts, axis=1)
 
 
@@ -161,11 +162,12 @@ def replay_puck(
     starts: np.ndarray,
     lengths: np.ndarray,
     fps: float,
-    control: str = "absolute",
+    sim: dict[str, Any] | None = None,
 ) -> np.ndarray:
     """Puck centre ``[N, 2]`` at every frame, by replaying each episode's actions (no rendering).
 
-    ``control`` is how the actions command the arm (the dataset's scene, ``SimConfig.control``).
+    ``sim``: the dataset's scene as :class:`~frtc_data.sim.SimConfig` fields (its ``control``
+    and physics, ``SceneVariant.sim_options``; default: the push scene, absolute targets).
 
     Refuses when the replayed follower state departs from the recorded one (the dataset is
     not a faithful sim recording, so the targets would be wrong).
@@ -175,7 +177,7 @@ def replay_puck(
     if float(fps) != round(fps) or 600 % round(fps):
         raise FrtcUserError(f"puck targets need a dataset fps dividing 600, got {fps}")
     out = np.zeros((state.shape[0], 2), dtype=np.float32)
-    env = SimEnv(SimConfig(fps=round(fps), render=False, control=control))
+    env = SimEnv(SimConfig(fps=round(fps), render=False, **(sim or {})))
     try:
         for start, length in zip(starts.tolist(), lengths.tolist(), strict=True):
             obs = env.reset(initial_state=initial[start].astype(np.float64))

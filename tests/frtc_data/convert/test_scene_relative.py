@@ -20,7 +20,7 @@ from frtc_data.sim import (
     scene_variant,
     teleop_rollout,
 )
-from frtc_data.sim.replay import dataset_control, replay_dataset
+from frtc_data.sim.replay import dataset_sim_options, replay_dataset
 
 
 def test_the_teleoperator_solves_the_relative_scene() -> None:
@@ -66,7 +66,8 @@ def test_recorded_convert_relative_and_replay_exactly(tmp_path: Path) -> None:
     inputs = sorted(str(p) for p in rec.glob("episode_*"))
     for preset, out in (("frtc-sim-relative", rel), ("frtc-sim", ab)):
         assert frtc_data(["convert", *inputs, "--preset", preset, "--output", str(out)]) == 0
-    assert dataset_control(rel) == "relative" and dataset_control(ab) == "absolute"
+    assert dataset_sim_options(rel)["control"] == "relative"
+    assert dataset_sim_options(ab)["control"] == "absolute"
     table_r = pq.read_table(sorted((rel / "data").glob("*/*.parquet"))).to_pydict()
     table_a = pq.read_table(sorted((ab / "data").glob("*/*.parquet"))).to_pydict()
     state = np.asarray(table_a["observation.state"], dtype=np.float64)
@@ -88,3 +89,16 @@ def test_relative_to_needs_an_existing_feature_of_the_same_width() -> None:
     itself = {**base["features"]["action"][0], "relative_to": "action"}
     with pytest.raises(MappingError, match="must be another feature read from sources"):
         parse_mapping({**base, "features": {**base["features"], "action": [itself]}})
+
+
+@pytest.mark.integration
+def test_a_push_slide_recording_converts_and_replays_in_its_own_physics(tmp_path: Path) -> None:
+    rec, out = tmp_path / "rec", tmp_path / "slide"
+    argv = ["record-sim", "--scene", "push-slide", "--operator", "steady", "--episodes", "1"]
+    assert frtc_data([*argv, "--size", "32", "32", "--output", str(rec), "--quiet"]) == 0
+    inputs = sorted(str(p) for p in rec.glob("episode_*"))
+    assert frtc_data(["convert", *inputs, "--preset", "frtc-sim-slide", "--output", str(out)]) == 0
+    assert dataset_sim_options(out) == {"control": "relative", "sliding_friction": 0.1}
+    for result in replay_dataset(out):  # the puck's slide is replayed, not the default friction
+        assert result.max_error.max() < 1e-5
+        assert result.success_reproduced is not False

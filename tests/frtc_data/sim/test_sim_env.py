@@ -213,3 +213,23 @@ def test_wrist_camera_sees_the_puck_while_pushing() -> None:
         result = teleop_rollout(sim, ScriptedTeleop(seeds.teleop), first, on_tick=on_tick)
     assert result.success
     assert min(seen[-10:]) >= 20  # at the end the puck sits in front of the paddle
+
+
+def _slide(friction: float | None) -> float:
+    """Metres the puck travels in 1 s from 0.3 m/s, the arm holding still (relative zeros)."""
+    config = SimConfig(render=False, control="relative", sliding_friction=friction)
+    with SimEnv(config) as sim:
+        sim.reset(seed=3)
+        start = sim.object_xy()
+        sim.data.qvel[sim.model.joint("puck").dofadr[0]] = 0.3  # along +x
+        for _ in range(30):
+            sim.step(np.zeros(4))
+        return float(np.linalg.norm(sim.object_xy() - start))
+
+
+def test_a_lower_sliding_friction_lets_the_puck_slide_on() -> None:
+    default, slippery = _slide(None), _slide(0.1)
+    assert default > 0.005  # it moved at all
+    assert slippery > 2.5 * default  # push-slide's puck keeps going after a push
+    with pytest.raises(FrtcUserError, match="sliding_friction must be in"):
+        SimConfig(sliding_friction=0.0)

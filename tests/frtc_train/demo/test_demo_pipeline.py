@@ -196,6 +196,17 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     assert "recipe_settings" in by["policy"].config and "recipe_settings" in by["adapter"].config
 
 
+def test_the_push_slide_demo_records_with_the_steady_operator(tmp_path: Path) -> None:
+    slide = {s.name: s for s in build_stages(QUICK, tmp_path / "slide", scene="push-slide")}
+    relative = {s.name: s for s in build_stages(QUICK, tmp_path / "relative")}
+    assert "--scene push-slide" in slide["record"].command
+    assert "--operator steady" in slide["record"].command
+    assert "--operator" not in relative["record"].command  # push-relative keeps the human one
+    assert "--preset frtc-sim-slide" in slide["convert"].command
+    assert "model.relative=false" in slide["policy"].command
+    assert "adapter.rollforward.mode=delta" in slide["adapter"].command
+
+
 def test_a_recipe_edit_retrains_only_when_a_setting_changes(tmp_path: Path) -> None:
     recipe = tmp_path / "r.yaml"
     recipe.write_text("kind: policy\ntrain:\n  steps: 10  # ten\n  batch_size: 4\n")
