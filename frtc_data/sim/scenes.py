@@ -15,7 +15,8 @@
     the puck slides on after a push, so during a delay it moves in ways only the images show,
     and a replayed stale chunk pushes it again (decision 55).
 
-Both record the same topics (``docs/sim.md``); the preset decides how the action is stored.
+All record the same topics (``docs/sim.md``); the preset decides how the action is stored, and
+the robot_type it writes tells replay and validation which scene (physics included) to rebuild.
 """
 
 from __future__ import annotations
