@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-slide demo-quick demo-full demo-sim demo-metaworld demo-metaworld-quick sample clean
+.PHONY: setup test test-fast lint format typecheck bench demo demo-push demo-slide demo-relative demo-quick demo-full demo-sim demo-metaworld demo-metaworld-quick sample clean
 
 setup:  ## create .venv with python3.12 and install frtc (editable, dev and metaworld extras)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
@@ -31,7 +31,7 @@ format:
 bench:  ## benchmarks (never in CI): ratios against a same-process baseline
 	$(BIN)/python -m benchmarks.run
 
-demo:  ## the main job (push-relative scene): record -> convert -> policy -> misalignment -> cache -> adapter -> validate (about 30 min on 2 cores; reuses finished stages)
+demo:  ## the main job (push-slide scene): record -> convert -> policy -> misalignment -> cache -> adapter -> validate (about 30 min on 2 cores; reuses finished stages)
 	$(BIN)/python -m frtc_train.demo --output outputs/demo
 
 demo-full: demo  ## the same as demo
@@ -39,8 +39,10 @@ demo-full: demo  ## the same as demo
 demo-push:  ## the same path on the push scene with absolute targets (the quasi-static control case)
 	$(BIN)/python -m frtc_train.demo --scene push --output outputs/demo-push
 
-demo-slide:  ## the same path on push-slide: a puck that slides on after a push, the steady operator (decision 55)
-	$(BIN)/python -m frtc_train.demo --scene push-slide --output outputs/demo-slide
+demo-slide: demo  ## the same as demo (push-slide: a puck that slides on after a push, the steady operator; decision 55)
+
+demo-relative:  ## the same path on push-relative: relative actions, the puck stops where it is let go (the default until decision 56)
+	$(BIN)/python -m frtc_train.demo --scene push-relative --output outputs/demo-relative
 
 demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ... train ... validate
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick

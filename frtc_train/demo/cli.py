@@ -50,9 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--scene", default=None,
-        help="push-relative (default: FutureRTC's regime), push-slide (the same with a puck "
-        "that slides on, recorded by the steady operator) or push (absolute targets, the "
-        "quasi-static control case)",
+        help="push-slide (default: FutureRTC's regime, relative actions and a puck that slides "
+        "on, recorded by the steady operator), push-relative (the same, the puck stops) or "
+        "push (absolute targets, the quasi-static control case)",
     )  # fmt: skip
     parser.add_argument(
         "--env", default=None, metavar="SUITE:TASK",

@@ -1,10 +1,11 @@
 """The demo's scenes: which built-in scene it records, and what that changes in the recipes.
 
-``push-relative`` (the default) is the scene in FutureRTC's regime: relative joint actions, so a
-chunk planned from a stale observation replays motion that already happened. ``push-slide`` is
-the same with a puck that slides on after a push, recorded by the steady operator (decision 55).
-``push`` is the control case with absolute targets, where stale observations barely hurt
-(``docs/demo.md``).
+``push-slide`` (the default) is the scene in FutureRTC's regime: relative joint actions, so a
+chunk planned from a stale observation replays motion that already happened, and a puck that
+slides on after a push, so the image carries what goes stale; the steady operator records it
+(decisions 55 and 56). ``push-relative`` is the same with the puck stopping where it is let go,
+recorded by the human-like operator. ``push`` is the control case with absolute targets, where
+stale observations barely hurt (``docs/demo.md``).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ DEMO_SCENES = {
         policy=PUSH_RELATIVE_POLICY, adapter=PUSH_RELATIVE_ADAPTER,
     ),
 }  # fmt: skip
-DEFAULT_DEMO_SCENE = "push-relative"
+DEFAULT_DEMO_SCENE = "push-slide"
 
 
 def get_demo_scene(name: str) -> DemoScene:

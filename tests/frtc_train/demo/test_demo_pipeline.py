@@ -182,9 +182,11 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     # the misalignment table needs only the frozen policy: it runs before any adapter
     assert by["misalignment"].upstream == ("policy",)
     assert "--analysis misalignment" in by["misalignment"].command
-    # the default scene is the relative one: its preset, relative policy actions, delta roll-forward
-    assert "--scene push-relative" in by["record"].command
-    assert "--preset frtc-sim-relative" in by["convert"].command
+    # the default scene is push-slide: its preset and operator, relative policy actions, delta
+    # roll-forward
+    assert "--scene push-slide" in by["record"].command
+    assert "--operator steady" in by["record"].command
+    assert "--preset frtc-sim-slide" in by["convert"].command
     assert "model.relative=false" in by["policy"].command
     assert "adapter.rollforward.mode=delta" in by["adapter"].command
     push = {s.name: s for s in build_stages(QUICK, tmp_path / "push", scene="push")}
@@ -196,15 +198,14 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     assert "recipe_settings" in by["policy"].config and "recipe_settings" in by["adapter"].config
 
 
-def test_the_push_slide_demo_records_with_the_steady_operator(tmp_path: Path) -> None:
-    slide = {s.name: s for s in build_stages(QUICK, tmp_path / "slide", scene="push-slide")}
-    relative = {s.name: s for s in build_stages(QUICK, tmp_path / "relative")}
-    assert "--scene push-slide" in slide["record"].command
-    assert "--operator steady" in slide["record"].command
-    assert "--operator" not in relative["record"].command  # push-relative keeps the human one
-    assert "--preset frtc-sim-slide" in slide["convert"].command
-    assert "model.relative=false" in slide["policy"].command
-    assert "adapter.rollforward.mode=delta" in slide["adapter"].command
+def test_the_push_relative_demo_keeps_the_human_operator(tmp_path: Path) -> None:
+    scene = "push-relative"
+    relative = {s.name: s for s in build_stages(QUICK, tmp_path / "relative", scene=scene)}
+    assert "--scene push-relative" in relative["record"].command
+    assert "--operator" not in relative["record"].command  # the human-like one records it
+    assert "--preset frtc-sim-relative" in relative["convert"].command
+    assert "model.relative=false" in relative["policy"].command
+    assert "adapter.rollforward.mode=delta" in relative["adapter"].command
 
 
 def test_a_recipe_edit_retrains_only_when_a_setting_changes(tmp_path: Path) -> None:
@@ -288,7 +289,7 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
     modes = {r["mode"] for r in results["rows"]}
     assert {"sync", "naive_async", "futurertc", "futurertc[no_lpolicy]", "oracle"} <= modes
     assert {int(r["delay"]) for r in results["rows"]} == {2, 4}
-    assert results["settings"]["scene"] == "push-relative"  # the default scene, from the policy
+    assert results["settings"]["scene"] == "push-slide"  # the default scene, from the policy
     regime = json.loads((root / "misalignment" / "results.json").read_text())
     assert {r["mode"] for r in regime["rows"]} >= {"sync", "stale_obs/true_state/A[0:K]"}
     assert regime["settings"]["adapter_dir"] is None  # before any adapter
