@@ -42,7 +42,7 @@ demo-push:  ## the same path on the push scene with absolute targets (the quasi-
 demo-slide: demo  ## the same as demo (push-slide: a puck that slides on after a push, the steady operator; decision 55)
 
 demo-relative:  ## the same path on push-relative: relative actions, the puck stops where it is let go (the default until decision 56)
-	$(BIN)/python -m frtc_train.demo --scene push-relative --output outputs/demo-relative
+	$(BIN)/python -m frtc_train.demo --scene push-relative --output outputs/demo-push-relative
 
 demo-quick:  ## the whole FutureRTC path at toy size (a few minutes): record ... train ... validate
 	$(BIN)/python -m frtc_train.demo --quick --output outputs/demo-quick

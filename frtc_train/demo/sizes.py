@@ -34,7 +34,14 @@ FULL = DemoSize(
     image_size=(64, 64),
     workers=2,
     policy=[],  # recipes/demo_policy.yaml as shipped (10k steps)
-    adapter=["train.steps=1500", "train.num_workers=0"],
+    # 6000 steps: on push-slide the adapter's time to success drops from 5.29 to 4.57 s on the
+    # states it and oracle solve (oracle 3.5), success unchanged; 1500 steps: 107 s (decision 56)
+    adapter=[
+        "train.steps=6000",
+        "train.checkpoint_every=2000",
+        "train.eval_every=2000",
+        "train.num_workers=0",
+    ],
     # 100 episodes per cell at d = 8, where the claims are checked (at 50 a 95 % interval is
     # about +-14 points); 50 at d = 2 and 4, which only show the trend (about 10 min less)
     validate=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],

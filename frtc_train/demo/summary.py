@@ -11,9 +11,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from frtc_train.demo.heldout import heldout_check, read_eval_log
 from frtc_train.demo.runner import StageResult
 from frtc_train.demo.stages import DemoPaths
 from frtc_train.demo.targets import check_targets, format_checks, misalignment_checks
+from frtc_train.trainer.logs import EVAL_LOG
 
 SUMMARY_FILE = "demo.json"
 PLOTS = ("success_vs_delay.png", "kinematics.png")
@@ -93,6 +95,8 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
         episodes = loaded.get("episodes", [])
         mis_episodes = mis_results.get("episodes", [])
         checks = check_targets(rows, episodes) + misalignment_checks(mis_rows, mis_episodes)
+        heldout = heldout_check(read_eval_log(p.adapter / EVAL_LOG))
+        checks += [] if heldout is None else [heldout]
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]

@@ -299,6 +299,7 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
     assert [s["status"] for s in again["stages"]] == ["reused"] * 8
     printed = capsys.readouterr().out
     assert "| futurertc |" in printed and "kinematics.png" in printed
+    assert "] held-out: the adapter's latent nearer" in printed  # from adapter/eval.jsonl
     assert "success at d = 4" in printed
 
 
