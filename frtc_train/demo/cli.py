@@ -104,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         policy_set=args.policy_set, adapter_set=args.adapter_set,
     )  # fmt: skip
     if args.plan:
+        _refuse_other(root, f"{size.name} {scene}")  # what a run would say
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
@@ -132,6 +133,7 @@ def _run_env(args: argparse.Namespace) -> int:
     root: Path = (args.output or default).absolute()
     stages = build_metaworld_stages(size, root, spec.name, device=args.device, quiet=args.quiet)
     if args.plan:
+        _refuse_other(root, f"{size.name} {spec.name}")  # what a run would say
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
@@ -143,9 +145,9 @@ def _run_env(args: argparse.Namespace) -> int:
     return 0
 
 
-def _claim(root: Path, size: str) -> None:
-    """Mark ``root`` as a demo of ``size``; refuse a folder holding the other size's demo
-    (running there would replace its finished stages)."""
+def _refuse_other(root: Path, size: str) -> Path:
+    """Refuse a folder holding another demo (another size, scene or env: running there would
+    replace its finished stages); the marker file that says which demo a folder holds."""
     from frtc_train.demo.reuse import MARKER_DIR
 
     tag = root / MARKER_DIR / "size"
@@ -154,6 +156,12 @@ def _claim(root: Path, size: str) -> None:
             f"{root} holds the {tag.read_text().strip()!r} demo; running the {size!r} one there "
             "would replace it: pass another --output (or delete the folder)"
         )
+    return tag
+
+
+def _claim(root: Path, size: str) -> None:
+    """Mark ``root`` as a demo of ``size`` (:func:`_refuse_other` first)."""
+    tag = _refuse_other(root, size)
     tag.parent.mkdir(parents=True, exist_ok=True)
     tag.write_text(size + "\n")
 

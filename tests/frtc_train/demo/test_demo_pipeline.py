@@ -278,6 +278,17 @@ def test_a_folder_holding_the_other_size_is_refused(tmp_path: Path, capsys) -> N
     assert "holds the 'full' demo" in capsys.readouterr().err
 
 
+def test_plan_says_a_folder_of_another_scene_would_be_refused(tmp_path: Path, capsys) -> None:
+    """A folder from before the default changed: the plan says what a run would, not 'run'."""
+    (tmp_path / "stages").mkdir()
+    (tmp_path / "stages" / "size").write_text("full push-relative\n")
+    assert demo_main(["--output", str(tmp_path), "--plan"]) == 2
+    captured = capsys.readouterr()
+    assert "holds the 'full push-relative' demo" in captured.err and captured.out == ""
+    assert demo_main(["--output", str(tmp_path), "--plan", "--scene", "push-relative"]) == 0
+    assert (tmp_path / "stages" / "size").read_text() == "full push-relative\n"
+
+
 @pytest.mark.slow
 def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) -> None:  # noqa: F811
     root, first = quick_demo
@@ -520,7 +531,7 @@ def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_finger
     decisions = {d.stage: d for d in plan(list(tuned.values()), tmp_path)}
     assert decisions["policy"].reason == "its settings changed"
     argv = ["--quick", "--output", str(tmp_path), "--policy-set", "train.steps=90", "--plan"]
-    (tmp_path / "stages" / "size").write_text("quick\n")
+    (tmp_path / "stages" / "size").write_text("quick push-slide\n")  # the default scene's
     assert demo_main(argv) == 0
     assert "[3/8] policy: run (its settings changed)" in capsys.readouterr().out
 
