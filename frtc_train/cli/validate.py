@@ -348,9 +348,13 @@ def run(args: argparse.Namespace) -> int:
     compare = parse_compare(args.compare)
     defaults = [m for m in DEFAULT_MODES if adapter_dir is not None or not needs_adapter(m)]
     modes = list(args.modes) if args.modes else ([] if args.analysis else defaults)
-    if not args.modes and "futurertc" in modes:
-        at = modes.index("futurertc") + 1
-        modes[at:at] = [f"futurertc[{label}]" for label in compare]
+    # each --compare label adds futurertc[LABEL] after futurertc (or last), unless --modes
+    # already names a mode of that adapter (futurertc[LABEL], scm[LABEL])
+    added = [
+        f"futurertc[{label}]" for label in compare if not any(f"[{label}]" in m for m in modes)
+    ]
+    at = modes.index("futurertc") + 1 if "futurertc" in modes else len(modes)
+    modes[at:at] = added
     if args.analysis == "misalignment":
         modes += [m for m in misalignment_modes() if m not in modes]
     if adapter_dir is None:

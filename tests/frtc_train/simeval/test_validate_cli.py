@@ -225,6 +225,24 @@ def test_compare_adds_the_other_adapters_futurertc_row(models, tmp_path):
     assert same[0]["velocity_boundary"] == same[1]["velocity_boundary"]
 
 
+def test_compare_with_explicit_modes_still_runs_the_compared_adapter(models, tmp_path):
+    """--modes and --compare together: the compared row is not dropped silently."""
+    policy, adapter = models
+    out = tmp_path / "cmp"
+    argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--modes", "futurertc",
+            "stale", "--compare", f"no_lpolicy={adapter}", "--output", str(out), "--no-errors",
+            *FAST]  # fmt: skip
+    assert _validate(*argv) == 0
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["futurertc", "futurertc[no_lpolicy]", "stale"]
+    named = tmp_path / "named"  # a mode of the label already named: nothing is added
+    argv[6:8] = ["scm[no_lpolicy]", "stale"]
+    argv[argv.index(str(out))] = str(named)
+    assert _validate(*argv) == 0
+    rows = json.loads((named / "results.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["scm[no_lpolicy]", "stale"]
+
+
 def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
     from frtc_train.policies.demo_policy.model import save_demo_policy
     from tests.fixtures.validation_factory import tiny_policy_net
