@@ -337,9 +337,11 @@ def _show(program: str, argv: list[str]) -> str:
 
 
 def _config(p: DemoPaths, argv: list[str]) -> dict[str, object]:
-    """The command line with the demo folder written as ``$DEMO`` (moving it keeps reuse),
-    without what does not change the result (``--workers N``, ``--overwrite``)."""
-    root, kept, skip = str(p.root), [], False
+    """The command line with the demo folder written as ``$DEMO`` (moving it keeps reuse) and
+    the shipped recipes' folder as ``$RECIPES`` (their settings are fingerprinted on their own:
+    another checkout or install of the same frtc keeps reuse), without what does not change
+    the result (``--workers N``, ``--overwrite``)."""
+    root, recipes, kept, skip = str(p.root), str(RECIPES), [], False
     for arg in argv:
         if skip or arg == "--overwrite":
             skip = False
@@ -347,7 +349,7 @@ def _config(p: DemoPaths, argv: list[str]) -> dict[str, object]:
         if arg == "--workers":
             skip = True
             continue
-        kept.append(arg.replace(root, "$DEMO"))
+        kept.append(arg.replace(root, "$DEMO").replace(recipes, "$RECIPES"))
     return {"argv": kept}
 
 

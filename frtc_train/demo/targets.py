@@ -6,7 +6,10 @@ best deployable alternative and within 5 points of ``oracle``; the paper's ablat
 in success (``stale`` < ``scm`` < ``futurertc[no_lpolicy]`` (+OPM) < ``futurertc`` (+L_policy,
 L_readout)), its figures adding each step's paired time to success;
 ``futurertc`` has the lowest boundary acceleration and the shortest time to success of the
-deployable asynchronous modes, and a shorter time to success than ``sync`` (no stalls).
+deployable asynchronous modes, and a shorter time to success than ``sync`` (no stalls);
+``futurertc_rtc`` (the adapter's context with RTC's soft guidance toward the previous plan,
+decision 57) has a lower boundary acceleration than ``futurertc`` and every alternative, with
+``futurertc``'s success (at most 5 points below).
 
 When the misalignment analysis ran (``--analysis misalignment``), the scene's regime is checked
 as the paper's appendix table shows it: the stale pair executed from ``A[0:K]`` loses at least
@@ -33,6 +36,7 @@ from frtc_train.simeval.paired import compare, mcnemar_exact, outcomes, p_phrase
 
 ABLATION = ("stale", "scm", "futurertc[no_lpolicy]", "futurertc")
 ALTERNATIVES = ("naive_async", "stale", "vlash", "scm", "te", "rtc")  # deployable, no adapter
+GUIDED = "futurertc_rtc"  # the adapter's context + RTC's soft guidance
 
 
 @dataclass(frozen=True)
@@ -93,6 +97,8 @@ def check_targets(
     )  # fmt: skip
     figures = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     checks.append(Check("futurertc has the lowest boundary acceleration", lowest, figures))
+    guided = _guided_smoothest(at, pct)
+    checks.append(replace(guided, figures=guided.figures + paired(GUIDED, "futurertc")))
     best, rival = _best_alternative(pct)
     if rival is not None:
         best = replace(best, figures=best.figures + paired("futurertc", rival))
@@ -105,6 +111,22 @@ STALE_A0 = "stale_obs/stale_state/A[0:K]"
 STALE_AD = "stale_obs/stale_state/A[d:d+K]"
 STALE_OBS_TRUE_STATE = "stale_obs/true_state/A[0:K]"
 TRUE_A0 = "true_obs/true_state/A[0:K]"
+
+
+def _guided_smoothest(at: dict[str, dict[str, Any]], pct: Any) -> Check:
+    """``futurertc_rtc``: a lower boundary acceleration than ``futurertc`` and every
+    alternative that ran, at most 5 points below ``futurertc`` in success."""
+    claim = f"{GUIDED} has the lowest boundary acceleration, with futurertc's success"
+    accel = {m: at.get(m, {}).get("acceleration_boundary") for m in (GUIDED, "futurertc",
+             *ALTERNATIVES)}  # fmt: skip
+    known = {m: float(v) for m, v in accel.items() if v is not None}
+    ours, base = pct(GUIDED), pct("futurertc")
+    if GUIDED not in known or "futurertc" not in known or ours is None or base is None:
+        return Check(claim, None, "")
+    smoothest = min(known, key=known.__getitem__) == GUIDED
+    ranked = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
+    figures = f"{ranked}; success {GUIDED} {_fmt(ours)} %, futurertc {_fmt(base)} %"
+    return Check(claim, smoothest and bool(_cmp(ours, base - 5.0)), figures)
 
 
 def _best_alternative(pct: Any) -> tuple[Check, str | None]:

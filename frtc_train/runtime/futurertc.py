@@ -20,6 +20,8 @@ stale          the stale pair as observed          ``A[0:H]``
 naive_async    the stale pair as observed          ``A[d:H]`` (skip what is already past)
 rtc            the stale pair, guided by the       ``A[d:H]``
                committed and pending actions
+futurertc_rtc  as futurertc, guided toward the     ``A[0:H]``
+               pending actions (RTC's soft mask)
 =============  ==================================  =====================================
 
 With no committed actions (synchronous use, or an observation that is already at execution
@@ -52,8 +54,9 @@ from frtc_train.policies.base import (
 from frtc_train.recipe.validate_section import RTC_BETA
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
-RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc")
-ADAPTER_MODES = ("futurertc", "scm")
+RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc", "futurertc_rtc")
+ADAPTER_MODES = ("futurertc", "scm", "futurertc_rtc")
+GUIDED_MODES = ("rtc", "futurertc_rtc")
 SHIFTED_MODES = ("naive_async", "rtc")
 
 
@@ -289,10 +292,9 @@ class FutureRTCRuntime:
             for e in episodes
         ]).to(self.device) * self.noise_scale  # fmt: skip
         d = acts.shape[1]
-        if self.mode == "rtc" and d > 0:
-            chunk = self._guided(
-                z_used, s_used, noise, acts, [r.pending for r in requests], first.task
-            )
+        pending = [r.pending for r in requests]
+        if self._guides(d, pending):
+            chunk = self._guided(z_used, s_used, noise, acts, pending, first.task)
         else:
             chunk = self.policy.sample(z_used, s_used, noise, self.steps, **extra)
         shift = d if self.mode in SHIFTED_MODES else 0
@@ -342,6 +344,15 @@ class FutureRTCRuntime:
             return z, s_hat
         return {k: out.z_hat[k] if k in out.z_hat else z[k] for k in z}, s_hat
 
+    def _guides(self, d: int, pending: list[np.ndarray | None]) -> bool:
+        """Whether this batch is sampled with RTC's guidance (``rtc``: something committed;
+        ``futurertc_rtc``: something of the previous plan left past the handoff)."""
+        if self.mode == "rtc":
+            return d > 0
+        if self.mode == "futurertc_rtc":
+            return d > 0 and pending[0] is not None and len(pending[0]) > 0
+        return False
+
     def _guided(
         self,
         z: Latents,
@@ -352,16 +363,21 @@ class FutureRTCRuntime:
         task: str | None = None,
     ) -> torch.Tensor:
         """RTC: inpaint ``committed`` ``[B, d, A]`` (+ decaying ``pending``) at the chunk's
-        front (every row has the same ``d`` and pending length)."""
+        front (every row has the same ``d`` and pending length). ``futurertc_rtc``: the chunk
+        starts at the handoff, so only ``pending`` is inpainted, with decaying weights."""
         h, a = self.policy.chunk_size, self.policy.action_dim
+        frozen = committed.shape[1] if self.mode == "rtc" else 0
         targets, known = [], 0
         for done, rest in zip(committed, pending, strict=True):
             previous = done if rest is None else np.concatenate([done, rest], 0)
+            if frozen == 0:
+                assert rest is not None
+                previous = rest
             previous = np.asarray(previous, np.float32).reshape(-1, a)[:h]
             known = previous.shape[0]
             targets.append(np.concatenate([previous, np.repeat(previous[-1:], h - known, 0)], 0))
         target_t = torch.from_numpy(np.stack(targets)).to(self.device)
-        weights = prefix_weights(h, committed.shape[1], known)
+        weights = prefix_weights(h, frozen, known)
         flow_target = self.policy.to_policy_actions(target_t)
         return rtc_sample(
             self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta, task=task

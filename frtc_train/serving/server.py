@@ -36,7 +36,7 @@ from lerobot.transport import services_pb2, services_pb2_grpc
 from lerobot.transport.utils import receive_bytes_in_chunks
 
 from frtc_data.errors import FrtcUserError
-from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.runtime.futurertc import GUIDED_MODES, FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
 
@@ -163,7 +163,7 @@ class FutureRTCPolicyServer(PolicyServer):
         started = time.perf_counter()
         with self._lock:
             committed = self.log.committed(g, d, obs.state)
-            pending = self.log.pending(g + d) if self.runtime.mode == "rtc" else None
+            pending = self.log.pending(g + d) if self.runtime.mode in GUIDED_MODES else None
             task = obs.task if self.takes_task else None
             plan = self.runtime.next_chunk(obs.images, obs.state, committed, pending, task=task)
             actions = plan.actions[: self.spec.actions_per_chunk]

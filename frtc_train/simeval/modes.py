@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_train.runtime.futurertc import ADAPTER_MODES
 
 Source = Literal["stale", "true", "fresh"]
 
@@ -37,7 +38,7 @@ class ExecMode:
     @property
     def needs_adapter(self) -> bool:
         """The mode runs the exported adapter."""
-        return self.runtime in ("futurertc", "scm")
+        return self.runtime in ADAPTER_MODES
 
     @property
     def needs_adapter_folder(self) -> bool:
@@ -57,6 +58,7 @@ MODES: dict[str, ExecMode] = {
         ExecMode("oracle", "stale", "true", "true"),
         ExecMode("te", "naive_async", "stale", "stale", ensemble=True),
         ExecMode("rtc", "rtc", "stale", "stale"),
+        ExecMode("futurertc_rtc", "futurertc_rtc", "stale", "stale", predicts=True),
     )
 }
 DEFAULT_MODES = tuple(MODES)

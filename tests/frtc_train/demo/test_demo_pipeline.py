@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -198,6 +199,26 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     assert "recipe_settings" in by["policy"].config and "recipe_settings" in by["adapter"].config
 
 
+def test_another_checkout_of_the_same_recipes_keeps_reuse(tmp_path: Path, monkeypatch) -> None:
+    from frtc_train.demo import stages as demo_stages
+
+    here = {s.name: s for s in build_stages(QUICK, tmp_path / "demo")}
+    copy = tmp_path / "other_checkout" / "recipes"
+    shutil.copytree(demo_stages.RECIPES, copy)
+    monkeypatch.setattr(demo_stages, "RECIPES", copy)
+    there = {s.name: s for s in build_stages(QUICK, tmp_path / "demo")}
+    assert str(copy) in there["policy"].command  # it runs the other checkout's recipe
+    for name in ("policy", "adapter", "ablation"):
+        assert fingerprint(name, here[name].config) == fingerprint(name, there[name].config)
+    (copy / "demo_policy.yaml").write_text(
+        (copy / "demo_policy.yaml").read_text().replace("chunk_size: 16", "chunk_size: 12")
+    )
+    edited = {s.name: s for s in build_stages(QUICK, tmp_path / "demo")}
+    assert fingerprint("policy", edited["policy"].config) != fingerprint(
+        "policy", here["policy"].config
+    )
+
+
 def test_the_push_relative_demo_keeps_the_human_operator(tmp_path: Path) -> None:
     scene = "push-relative"
     relative = {s.name: s for s in build_stages(QUICK, tmp_path / "relative", scene=scene)}
@@ -350,16 +371,36 @@ def test_target_checks_read_the_largest_delay() -> None:
         _row("rtc", 0.5, 90.0),
     ]  # fmt: skip
     checks = check_targets(rows)
-    assert [c.holds for c in checks] == [True, True, True, True, False, True, True]
+    assert [c.holds for c in checks] == [True, True, True, True, False, None, True, True]
     assert "rtc 90, futurertc 100" in checks[4].figures  # rtc is smoother here
-    assert "best alternative scm 78 %" in checks[5].figures
-    assert "sync 6.00 s vs 4.00 s" in checks[6].figures
+    assert "best alternative scm 78 %" in checks[6].figures
+    assert "sync 6.00 s vs 4.00 s" in checks[7].figures
     rows[1]["success_rate"] = 0.79  # sync below 90 % and naive no longer 20 points below
     rows[4]["success_rate"] = 0.95  # scm above +OPM breaks the ablation order and beats ours
     held = [c.holds for c in check_targets(rows)]
-    assert held[:2] == [False, False] and held[3] is False and held[5] is False
+    assert held[:2] == [False, False] and held[3] is False and held[6] is False
     text = format_checks(check_targets([r for r in rows if r["mode"] != "oracle"]))
     assert "[missing] futurertc within 5 points of oracle" in text
+
+
+def test_the_guided_adapter_must_be_smoothest_and_keep_futurertcs_success() -> None:
+    from frtc_train.demo.targets import check_targets
+
+    rows = [_row("futurertc", 0.90, 100.0), _row("rtc", 0.5, 90.0),
+            _row("futurertc_rtc", 0.88, 60.0)]  # fmt: skip
+
+    def guided(rows: list[dict]):
+        return next(c for c in check_targets(rows) if c.claim.startswith("futurertc_rtc"))
+
+    check = guided(rows)
+    assert check.holds is True
+    assert "futurertc_rtc 60, rtc 90, futurertc 100" in check.figures
+    assert "success futurertc_rtc 88 %, futurertc 90 %" in check.figures
+    rows[2]["success_rate"] = 0.84  # smoother, but 6 points of futurertc's success lost
+    assert guided(rows).holds is False
+    rows[2].update(success_rate=0.95, acceleration_boundary=95.0)  # rtc is smoother
+    assert guided(rows).holds is False
+    assert guided(rows[:2]).holds is None
 
 
 def test_regime_checks_read_the_misalignment_table() -> None:

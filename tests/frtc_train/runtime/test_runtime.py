@@ -124,6 +124,46 @@ def test_rtc_pulls_the_chunk_front_onto_the_committed_actions(policy):
     assert guided_gap < 0.5 * free_gap
 
 
+def _perturbed_adapter():
+    adapter = identity_adapter()
+    with torch.no_grad():
+        for p in adapter.opm.parameters():  # leave the identity: every head non-zero
+            p.add_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
+    return adapter
+
+
+def test_futurertc_rtc_without_a_previous_plan_is_futurertc(policy):
+    adapter = _perturbed_adapter()
+    plain = _chunk(policy, "futurertc", adapter=adapter)
+    combined = _chunk(policy, "futurertc_rtc", adapter=adapter)
+    assert combined.shift == 0 and combined.actions.shape == (H, 4)
+    np.testing.assert_allclose(combined.actions, plain.actions, atol=1e-6)
+    np.testing.assert_allclose(combined.state, plain.state, atol=1e-6)
+
+
+def test_futurertc_rtc_conditions_as_futurertc_and_pulls_row_0_onto_the_previous_plan(policy):
+    d, adapter = 3, _perturbed_adapter()
+    images, state = _obs()
+    committed = _committed(d)
+    pending = np.repeat(committed[-1:] + 0.2, 4, 0)  # the previous plan for h, h + 1, ...
+    plans = {}
+    for mode in ("futurertc", "futurertc_rtc"):
+        runtime = FutureRTCRuntime(policy, adapter, execute=K, delay=d, mode=mode, steps=10)
+        runtime.reset(images, seed=7)
+        plans[mode] = runtime.next_chunk(images, state, committed, pending=pending)
+    free, guided = plans["futurertc"], plans["futurertc_rtc"]
+    assert guided.shift == 0 and guided.actions.shape == (H, 4)
+    np.testing.assert_allclose(guided.state, free.state, atol=1e-6)
+    for c in CAMERAS:
+        torch.testing.assert_close(guided.latents[c], free.latents[c])
+    # the chunk starts at the handoff: its row 0 is pulled onto the previous plan's action for h
+    free_gap = np.abs(free.actions[0] - pending[0]).max()
+    guided_gap = np.abs(guided.actions[0] - pending[0]).max()
+    assert guided_gap < 0.5 * free_gap
+    # past the overlap the weights are 0: the rows are the policy's own (not the pending ones)
+    assert np.abs(guided.actions[-1] - pending[-1]).max() > guided_gap
+
+
 def test_rtc_with_zero_weights_is_plain_sampling(policy):
     images, _ = _obs()
     runtime = FutureRTCRuntime(policy, None, execute=K, delay=2, mode="stale")
@@ -150,6 +190,7 @@ def test_prefix_weights_are_one_then_decay_then_zero():
     ("mode", "adapter", "delay", "message"),
     [
         ("futurertc", False, 2, "needs an adapter"),
+        ("futurertc_rtc", False, 2, "needs an adapter"),
         ("naive_async", False, 9, "executes A[9:13]"),
         ("scm", True, 9, "above the adapter's d_max"),
         ("bogus", False, 2, "unknown runtime mode"),
@@ -196,11 +237,16 @@ def test_runtime_drives_a_lerobot_smolvla_backend(tmp_path):
     state = rng.normal(size=6)
     committed = rng.normal(size=(2, 5))
     plans = {}
-    for mode in ("stale", "naive_async", "futurertc", "rtc"):
+    pending = rng.normal(size=(3, 5))
+    for mode in ("stale", "naive_async", "futurertc", "rtc", "futurertc_rtc"):
         runtime = FutureRTCRuntime(vla, adapter, execute=4, delay=2, mode=mode, rtc_beta=5.0)
         runtime.reset(images, seed=5)
-        plans[mode] = runtime.next_chunk(images, state, committed)
+        plans[mode] = runtime.next_chunk(images, state, committed, pending)
     assert plans["stale"].actions.shape == (8, 5) and plans["rtc"].actions.shape == (6, 5)
     np.testing.assert_allclose(plans["naive_async"].actions, plans["stale"].actions[2:], atol=1e-5)
     np.testing.assert_allclose(plans["futurertc"].state[:5], committed[-1], atol=1e-5)
     assert not np.allclose(plans["rtc"].actions, plans["naive_async"].actions)
+    guided, free = plans["futurertc_rtc"], plans["futurertc"]
+    assert guided.actions.shape == (8, 5)
+    np.testing.assert_allclose(guided.state, free.state, atol=1e-5)
+    assert np.abs(guided.actions[0] - pending[0]).max() < np.abs(free.actions[0] - pending[0]).max()
