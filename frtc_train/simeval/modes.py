@@ -79,12 +79,13 @@ def misalignment_modes() -> dict[str, ExecMode]:
 
 
 def compared_modes(label: str) -> dict[str, ExecMode]:
-    """``futurertc[label]`` and ``scm[label]``: those modes served by another adapter."""
+    """``futurertc[label]``, ``scm[label]``, ``futurertc_rtc[label]``: those modes served by
+    another adapter."""
     return {
         f"{m}[{label}]": ExecMode(
             f"{m}[{label}]", m, "stale", "stale", predicts=True, adapter=label
         )
-        for m in ("futurertc", "scm")
+        for m in ADAPTER_MODES
     }
 
 

@@ -114,6 +114,38 @@ def test_chunks_start_at_g_plus_d_and_come_from_the_runtime(client, served) -> N
     np.testing.assert_allclose(stacked(first), expected, atol=1e-5)
 
 
+def test_the_guided_adapter_mode_is_given_the_actions_already_sent_past_the_handoff(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--mode futurertc_rtc``: the pending actions are those sent for ``g+d, …``."""
+    monkeypatch.chdir(tmp_path)  # LeRobot's server logs into ./logs
+    from frtc_train.serving.setup import ServeSettings, build_server
+
+    settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=5.0)
+    server, servicer, port = build_server(settings, make_runtime("futurertc_rtc"))
+    pending_seen: list[np.ndarray | None] = []
+    inner = servicer.runtime.next_chunk
+
+    def spy(images, state, committed, pending=None, **kw):  # type: ignore[no-untyped-def]
+        pending_seen.append(None if pending is None else np.asarray(pending))
+        return inner(images, state, committed, pending, **kw)
+
+    servicer.runtime.next_chunk = spy
+    connection = LeRobotClient(f"127.0.0.1:{port}")
+    try:
+        connection.connect(FEATURES, actions_per_chunk=CHUNK)
+        connection.send(raw_observation(), timestep=0, timestamp=100.0)
+        first = connection.actions()
+        connection.send(raw_observation(1), timestep=3, timestamp=100.1)
+        connection.actions()
+    finally:
+        connection.close()
+        server.stop(grace=None)
+    assert pending_seen[0] is None  # nothing sent yet
+    # the first chunk covers D .. D+CHUNK-1; the second hands off at 3 + D
+    np.testing.assert_allclose(pending_seen[1], stacked(first)[3:], atol=1e-6)
+
+
 def test_a_reconnecting_client_starts_a_fresh_connection(client, served) -> None:
     """Same first observation after Ready: same chunk (fresh noise, z[0], no committed log)."""
     client.send(raw_observation(), timestep=0)

@@ -45,7 +45,7 @@ def _run(env, oracle, mode: str, d: int, *, measure: bool = True, scene: int = 5
     return trace, [c.double().numpy() for c in policy.chunks]
 
 
-@pytest.mark.parametrize("mode", ["stale", "rtc"])
+@pytest.mark.parametrize("mode", ["stale", "rtc", "futurertc_rtc"])
 def test_the_instruction_reaches_every_policy_call(env, oracle, mode):
     """The loop's task goes with every chunk: to sample, and to RTC's guided velocity calls."""
     told, untold = (RecordingPolicy(tiny_policy(chunk_size=H)) for _ in range(2))

@@ -58,7 +58,10 @@ def _alone(env, oracle, mode: str, scene: int, policy):
                        noise_seed=100 + scene, oracle=oracle)  # fmt: skip
 
 
-MODE_NAMES = ["sync", "stale", "naive_async", "vlash", "scm", "futurertc", "oracle", "te", "rtc"]
+MODE_NAMES = [
+    "sync", "stale", "naive_async", "vlash", "scm", "futurertc", "oracle", "te", "rtc",
+    "futurertc_rtc",
+]  # fmt: skip
 
 
 @pytest.mark.parametrize("mode", MODE_NAMES)

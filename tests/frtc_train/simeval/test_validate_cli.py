@@ -55,7 +55,7 @@ def _validate(*argv: str) -> int:
 def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
     policy, adapter = models
     out = tmp_path / "out"
-    modes = ["sync", "naive_async", "futurertc", "oracle", "te", "rtc"]
+    modes = ["sync", "naive_async", "futurertc", "oracle", "te", "rtc", "futurertc_rtc"]
     status = _validate(
         str(adapter), "--policy", str(policy), "--delays", "1", "3", "--modes", *modes,
         "--output", str(out), *FAST,
@@ -65,7 +65,7 @@ def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
     assert [(r["mode"], r["delay"]) for r in results["rows"]] == [
         (m, d) for m in modes for d in (1, 3)
     ]
-    assert len(results["episodes"]) == 12
+    assert len(results["episodes"]) == 14
     assert results["settings"]["image_size"] == [32, 32]  # the policy's training frames
     assert results["settings"]["task"] == "push the red puck onto the green disc"  # the scene's
     sync = next(r for r in results["rows"] if r["mode"] == "sync" and r["delay"] == 3)
@@ -74,7 +74,7 @@ def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
     assert futurertc["latent_error"] is not None and futurertc["state_error"] is not None
     with (out / "results.csv").open() as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) == 12 and rows[0]["mode"] == "sync" and "velocity_boundary" in rows[0]
+    assert len(rows) == 14 and rows[0]["mode"] == "sync" and "velocity_boundary" in rows[0]
     table = (out / "results.md").read_text()
     assert "| futurertc |" in table and "d=3" in table
     for name in ("success_vs_delay.png", "kinematics.png"):
@@ -241,6 +241,14 @@ def test_compare_with_explicit_modes_still_runs_the_compared_adapter(models, tmp
     assert _validate(*argv) == 0
     rows = json.loads((named / "results.json").read_text())["rows"]
     assert [r["mode"] for r in rows] == ["scm[no_lpolicy]", "stale"]
+    guided = tmp_path / "guided"  # the guided adapter mode is served by a compared adapter too
+    argv[6:8] = ["futurertc_rtc", "futurertc_rtc[no_lpolicy]"]
+    argv[argv.index(str(named))] = str(guided)
+    assert _validate(*argv) == 0
+    rows = json.loads((guided / "results.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["futurertc_rtc", "futurertc_rtc[no_lpolicy]"]
+    assert rows[0]["success_rate"] == rows[1]["success_rate"]  # the same adapter twice
+    assert rows[0]["acceleration_boundary"] == rows[1]["acceleration_boundary"]
 
 
 def test_a_policy_that_does_not_fit_the_scene_is_refused(tmp_path, capsys):
