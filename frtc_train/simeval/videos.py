@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 VIDEO_CAMERA = "scene"  # the sim camera the videos show
 VIDEO_DIR = "videos"  # under the validation output folder
-DEFAULT_VIDEO_MODES = ("sync", "naive_async", "vlash", "futurertc", "oracle")
+DEFAULT_VIDEO_MODES = ("sync", "naive_async", "vlash", "futurertc", "futurertc_rtc", "oracle")
 TILE = 192  # tile width in pixels
 HEADER = 28  # header strip height
 LABEL = 40  # per-tile label strip height (mode name, outcome)
@@ -88,10 +88,11 @@ def write_videos(clips: Clips, results: dict[str, Any], folder: Path) -> list[Pa
     """One video per (delay, episode index) of ``clips``: ``folder/state_<i>_d<d>.mp4``.
 
     ``results`` is :func:`~frtc_train.simeval.validation.run_validation`'s output: its
-    episode rows give each clip's outcome, its settings the order of the modes.
+    episode rows give each clip's outcome, its settings the order of the tiles
+    (:func:`tile_order`).
     """
     fps = float(results["fps"])
-    order = list(results["settings"]["modes"])
+    order = tile_order(results["settings"])
     rows = {(r["mode"], r["delay"], r["index"]): r for r in results["episodes"]}
     paths = []
     for delay, index in sorted({(d, i) for _, d, i in clips}, key=lambda k: (k[1], k[0])):
@@ -104,6 +105,12 @@ def write_videos(clips: Clips, results: dict[str, Any], folder: Path) -> list[Pa
         write_video(path, compose(tiles, header), round(fps))
         paths.append(path)
     return paths
+
+
+def tile_order(settings: dict[str, Any]) -> list[str]:
+    """The modes left to right: ``--video-modes`` as given, then any other validated mode."""
+    shown = [str(m) for m in settings.get("video_modes", [])]
+    return shown + [str(m) for m in settings["modes"] if m not in shown]
 
 
 def compose(clips: Sequence[Clip], header: str, tile: int = TILE) -> Iterator[np.ndarray]:

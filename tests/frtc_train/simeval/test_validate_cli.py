@@ -428,6 +428,15 @@ def test_compose_holds_the_last_frame_and_labels_the_outcome_once_known():
     assert clips[0].outcome == "success 0.1 s" and clips[1].outcome == "fail"
 
 
+def test_video_tiles_follow_the_video_modes_as_given():
+    from frtc_train.simeval.videos import tile_order
+
+    settings = {"modes": ["sync", "futurertc", "oracle", "futurertc_rtc"],
+                "video_modes": ["oracle", "futurertc_rtc", "futurertc"]}  # fmt: skip
+    assert tile_order(settings) == ["oracle", "futurertc_rtc", "futurertc", "sync"]
+    assert tile_order({"modes": ["sync", "oracle"]}) == ["sync", "oracle"]  # older results
+
+
 def test_videos_need_a_validated_video_mode(models, tmp_path, capsys):
     policy, adapter = models
     argv = [str(adapter), "--policy", str(policy), "--delays", "1", "--modes", "stale",
