@@ -366,13 +366,10 @@ class FutureRTCRuntime:
         front (every row has the same ``d`` and pending length). ``futurertc_rtc``: the chunk
         starts at the handoff, so only ``pending`` is inpainted, with decaying weights."""
         h, a = self.policy.chunk_size, self.policy.action_dim
-        frozen = committed.shape[1] if self.mode == "rtc" else 0
+        frozen = committed.shape[1] if self.mode == "rtc" else 0  # rows before the handoff
         targets, known = [], 0
         for done, rest in zip(committed, pending, strict=True):
-            previous = done if rest is None else np.concatenate([done, rest], 0)
-            if frozen == 0:
-                assert rest is not None
-                previous = rest
+            previous = np.concatenate([done[:frozen], *([] if rest is None else [rest])], 0)
             previous = np.asarray(previous, np.float32).reshape(-1, a)[:h]
             known = previous.shape[0]
             targets.append(np.concatenate([previous, np.repeat(previous[-1:], h - known, 0)], 0))
