@@ -90,12 +90,10 @@ def check_targets(
     if steps and "futurertc" in at:
         ablation += _ablation_times(steps, _fps(at["futurertc"]))
     checks.append(Check("ablation: " + " < ".join(ABLATION), holds, show(*ABLATION) + ablation))
-    accel = {m: at.get(m, {}).get("acceleration_boundary") for m in ("futurertc", *ALTERNATIVES)}
-    known = {m: float(v) for m, v in accel.items() if v is not None}
+    known, figures = _boundary_ranking(at, ("futurertc", *ALTERNATIVES))
     lowest = None if "futurertc" not in known or len(known) < 2 else (
         min(known, key=known.__getitem__) == "futurertc"
     )  # fmt: skip
-    figures = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     checks.append(Check("futurertc has the lowest boundary acceleration", lowest, figures))
     guided = _guided_smoothest(at, pct)
     checks.append(replace(guided, figures=guided.figures + paired(GUIDED, "futurertc")))
@@ -113,18 +111,25 @@ STALE_OBS_TRUE_STATE = "stale_obs/true_state/A[0:K]"
 TRUE_A0 = "true_obs/true_state/A[0:K]"
 
 
+def _boundary_ranking(
+    at: dict[str, dict[str, Any]], modes: Sequence[str]
+) -> tuple[dict[str, float], str]:
+    """The boundary accelerations of ``modes`` that ran, and them ranked as text (lowest first)."""
+    accel = {m: at.get(m, {}).get("acceleration_boundary") for m in modes}
+    known = {m: float(v) for m, v in accel.items() if v is not None}
+    ranked = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
+    return known, ranked
+
+
 def _guided_smoothest(at: dict[str, dict[str, Any]], pct: Any) -> Check:
     """``futurertc_rtc``: a lower boundary acceleration than ``futurertc`` and every
     alternative that ran, at most 5 points below ``futurertc`` in success."""
     claim = f"{GUIDED} has the lowest boundary acceleration, with futurertc's success"
-    accel = {m: at.get(m, {}).get("acceleration_boundary") for m in (GUIDED, "futurertc",
-             *ALTERNATIVES)}  # fmt: skip
-    known = {m: float(v) for m, v in accel.items() if v is not None}
+    known, ranked = _boundary_ranking(at, (GUIDED, "futurertc", *ALTERNATIVES))
     ours, base = pct(GUIDED), pct("futurertc")
     if GUIDED not in known or "futurertc" not in known or ours is None or base is None:
         return Check(claim, None, "")
     smoothest = min(known, key=known.__getitem__) == GUIDED
-    ranked = ", ".join(f"{m} {v:.3g}" for m, v in sorted(known.items(), key=lambda kv: kv[1]))
     figures = f"{ranked}; success {GUIDED} {_fmt(ours)} %, futurertc {_fmt(base)} %"
     return Check(claim, smoothest and bool(_cmp(ours, base - 5.0)), figures)
 
