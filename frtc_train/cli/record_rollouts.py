@@ -20,6 +20,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, required=True, help="episodes to record")
     parser.add_argument("--output", type=Path, required=True, help="output folder")
     parser.add_argument("--backend", default="demo", help="policy backend (demo)")
+    parser.add_argument(
+        "--adapter", type=Path, default=None, metavar="DIR",
+        help="run the policy on this adapter's predictions (futurertc mode; its model/ folder) "
+        "instead of the stale observation, so an adapter's next round trains on its own rollouts",
+    )  # fmt: skip
     parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
     parser.add_argument(
         "--delays", type=int, nargs=2, default=[1, 8], metavar=("D_MIN", "D_MAX"),
@@ -55,21 +60,26 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes < 1 or args.workers < 1:
         raise FrtcUserError("--episodes and --workers must be at least 1")
     if args.env:
+        if args.adapter is not None:
+            raise FrtcUserError(
+                "--adapter runs in the built-in scene only; drop --env, or record the env's "
+                "rollouts without an adapter"
+            )
         return _run_env(args)
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
         image_size=(args.size[0], args.size[1]), scene=args.scene, fmt=args.format,
-        workers=args.workers,
-        overwrite=args.overwrite, progress=not args.quiet,
+        workers=args.workers, overwrite=args.overwrite, progress=not args.quiet,
+        adapter_dir=args.adapter,
     )  # fmt: skip
     wins = sum(r.success for r in records)
     frames = sum(r.frames for r in records)
     print(
         f"recorded {len(records)} policy rollouts ({frames} frames) to {args.output}; "
         f"the policy succeeded in {wins}/{len(records)}; convert them with "
-        f"frtc-data convert {args.output}/episode_* --preset frtc-sim (frtc-sim-relative for "
-        "a push-relative policy)"
+        f"frtc-data convert {args.output}/episode_* --preset frtc-sim (frtc-sim-relative or "
+        "frtc-sim-slide for a push-relative or push-slide policy)"
     )
     return 0
 

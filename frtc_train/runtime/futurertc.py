@@ -34,7 +34,7 @@ Units: states and actions in raw dataset units; images uint8 ``[H, W, 3]`` per c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -68,12 +68,15 @@ class Plan:
     latents: camera -> ``[1, T, D]`` the latents the policy was conditioned on
     state: ``[S]`` the state the policy was conditioned on
     shift: rows of the policy chunk dropped from its front (0 or ``d``)
+    observed: camera -> ``[1, T, D]`` the latents of the captured (stale) frame itself, what
+        ``latents`` replaced in the predicting modes (empty for a plan without an encoder)
     """
 
     actions: np.ndarray
     latents: Latents
     state: np.ndarray
     shift: int
+    observed: Latents = field(default_factory=dict)
 
 
 @dataclass
@@ -301,7 +304,13 @@ class FutureRTCRuntime:
         actions = chunk.double().cpu().numpy()[:, shift:]
         used = s_used.double().cpu().numpy()
         return [
-            Plan(actions=actions[i], latents=latent_row(z_used, i), state=used[i], shift=shift)
+            Plan(
+                actions=actions[i],
+                latents=latent_row(z_used, i),
+                state=used[i],
+                shift=shift,
+                observed=latent_row(z, i),
+            )
             for i in range(len(requests))
         ]
 

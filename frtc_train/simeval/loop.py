@@ -80,6 +80,8 @@ class ChunkRecord:
     state_used: np.ndarray  # [S] the state the policy was conditioned on
     latent_error: float | None = None  # mean squared latent error vs the true frame at h
     state_error: float | None = None  # L2 state error vs the true state at h
+    stale_latent_error: float | None = None  # the same for the captured frame's own latents
+    stale_state_error: float | None = None  # the same for the captured state
 
 
 @dataclass
@@ -223,6 +225,9 @@ class _Inference:
             true_latents: Latents = yield EncodeRequest(true_images)
             record.latent_error = latent_mse(plan.latents, true_latents)
             record.state_error = float(np.linalg.norm(plan.state - true_state))
+            if plan.observed and mode.observation != "true":
+                record.stale_latent_error = latent_mse(plan.observed, true_latents)
+            record.stale_state_error = float(np.linalg.norm(stale_state - true_state))
         ep.trace.chunks.append(record)
         return plan
 

@@ -20,6 +20,9 @@ from frtc_train.simeval.sync_eval import wilson_interval
 
 ORDERS = {"velocity": 1, "acceleration": 2, "jerk": 3}
 PROFILED = ("velocity", "acceleration")
+# per-chunk errors against the oracle's frame and state at the handoff: what the policy was
+# conditioned on, and what the captured (stale) frame and state alone would have been
+CHUNK_ERRORS = ("latent_error", "state_error", "stale_latent_error", "stale_state_error")
 
 
 def difference_norms(actions: np.ndarray, order: int, fps: float) -> np.ndarray:
@@ -78,17 +81,24 @@ def boundary_profile(trace: EpisodeTrace, fps: float, window: int) -> dict[str, 
 
 def episode_summary(trace: EpisodeTrace, fps: float, window: int) -> dict[str, Any]:
     """A JSON-able per-episode row (no action arrays)."""
-    lat = [c.latent_error for c in trace.chunks if c.latent_error is not None]
-    st = [c.state_error for c in trace.chunks if c.state_error is not None]
     return {
         "index": trace.index, "mode": trace.mode, "delay": trace.delay,
         "success": trace.success, "success_step": trace.success_step, "steps": trace.steps,
         "stall_steps": trace.stall_steps, "chunks": len(trace.chunks),
         "final_distance": trace.final_distance,
-        "latent_error_sum": float(sum(lat)), "latent_error_n": len(lat),
-        "state_error_sum": float(sum(st)), "state_error_n": len(st),
+        **chunk_error_sums(trace),
         "kinematics": kinematic_sums(trace, fps), "profile": boundary_profile(trace, fps, window),
     }  # fmt: skip
+
+
+def chunk_error_sums(trace: EpisodeTrace) -> dict[str, float]:
+    """``{<error>_sum, <error>_n}`` of each of :data:`CHUNK_ERRORS` over the chunks that
+    measured it."""
+    out: dict[str, float] = {}
+    for name in CHUNK_ERRORS:
+        values = [v for c in trace.chunks if (v := getattr(c, name)) is not None]
+        out[f"{name}_sum"], out[f"{name}_n"] = float(sum(values)), len(values)
+    return out
 
 
 def _ratio(num: float, den: float) -> float | None:
@@ -114,9 +124,9 @@ def aggregate(rows: list[dict[str, Any]], fps: float) -> dict[str, Any]:
             total = sum(r["kinematics"][f"{name}_{where}_sum"] for r in rows)
             count = sum(r["kinematics"][f"{name}_{where}_n"] for r in rows)
             result[f"{name}_{where}"] = _ratio(total, count)
-    for name in ("latent_error", "state_error"):
-        total = sum(r[f"{name}_sum"] for r in rows)
-        result[name] = _ratio(total, sum(r[f"{name}_n"] for r in rows))
+    for name in CHUNK_ERRORS:  # rows written before a field existed count as not measured
+        total = sum(r.get(f"{name}_sum", 0.0) for r in rows)
+        result[name] = _ratio(total, sum(r.get(f"{name}_n", 0) for r in rows))
     result["profile"] = _pool_profile(rows)
     return result
 

@@ -5,10 +5,11 @@ topic layout of ``frtc-data record-sim`` (cameras, follower and leader joint str
 initial state), but the leader stream carries the actions the robot executed while the policy
 ran asynchronously: chunks of ``K`` actions, each computed from the observation of ``d`` steps
 before its first action, with ``d`` drawn per chunk from ``[d_min, d_max]`` (the ``stale`` mode
-of ``frtc-train validate``, run by the one simulation loop). Converted and cached next to the
-teleop episodes, they give the
-adapter training tuples whose committed actions are the policy's own chunks, the inputs it sees
-when deployed (DAgger-style data; ``docs/validation.md``, "Closed-loop rollouts").
+of ``frtc-train validate``, run by the one simulation loop; with ``adapter_dir`` the
+``futurertc`` mode, the policy conditioned on that adapter's predictions). Converted and cached
+next to the teleop episodes, they give the adapter training tuples whose committed actions are
+the policy's own chunks, the inputs it sees when deployed (DAgger-style data;
+``docs/validation.md``, "Closed-loop rollouts").
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class PolicyDriver:
     execute: int = 8  # K actions per chunk
     delays: tuple[int, int] = (1, 8)  # d is drawn uniformly from [d_min, d_max] per chunk
     seed: int = 0
+    adapter_dir: str | None = None  # run the futurertc mode with this adapter (None: stale)
     _runtime: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -57,19 +59,29 @@ class PolicyDriver:
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_runtime": None}
 
+    @property
+    def mode(self) -> str:
+        """The execution mode the rollouts run: ``futurertc`` with an adapter, else ``stale``."""
+        return "stale" if self.adapter_dir is None else "futurertc"
+
     def runtime(self) -> Any:
-        """The ``stale``-mode :class:`~frtc_train.runtime.FutureRTCRuntime` of this process."""
+        """This process's :class:`~frtc_train.runtime.FutureRTCRuntime` in :attr:`mode`."""
         if self._runtime is None:
             import torch
 
+            from frtc_train.adapter import FutureRTCAdapter
             from frtc_train.policies.base import build_policy
             from frtc_train.runtime.futurertc import FutureRTCRuntime
 
             torch.set_num_threads(1)
             policy = build_policy(self.backend, self.policy_dir, device="cpu")
+            adapter = None
+            if self.adapter_dir is not None:
+                adapter = FutureRTCAdapter.from_pretrained(self.adapter_dir).eval()
             self._runtime = FutureRTCRuntime(
-                policy, None, execute=self.execute, delay=self.delays[1], mode="stale"
-            )
+                policy, adapter, execute=self.execute, delay=self.delays[1], mode=self.mode,
+                rollforward=None if adapter is None else adapter.rollforward,
+            )  # fmt: skip
         return self._runtime
 
     def __call__(
@@ -102,7 +114,7 @@ class PolicyDriver:
             tail_steps=round(TAIL_SECONDS * scene.fps), plan_first=True, float32_actions=True,
         )  # fmt: skip
         trace = run_episode(
-            scene, first, runtime, MODES["stale"], config, noise_seed=noise_seed,
+            scene, first, runtime, MODES[self.mode], config, noise_seed=noise_seed,
             delays=lambda: int(rng.integers(self.delays[0], self.delays[1] + 1)),
             on_step=lambda _env, obs: on_tick(obs), on_next=announce,
         )  # fmt: skip
@@ -124,15 +136,20 @@ def record_rollouts(
     workers: int = 1,
     overwrite: bool = False,
     progress: bool = True,
+    adapter_dir: Path | None = None,
 ) -> list[Any]:
-    """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included)."""
+    """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included);
+    with ``adapter_dir`` the policy runs conditioned on that adapter (``futurertc``)."""
     from frtc_data.sim.env import SimConfig
     from frtc_data.sim.record import record_run
     from frtc_train.simeval.sync_eval import resolve_scene
 
     if not Path(policy_dir).is_dir():
         raise FrtcUserError(f"policy checkpoint {policy_dir} is not a folder")
-    driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed)
+    if adapter_dir is not None and not Path(adapter_dir).is_dir():
+        raise FrtcUserError(f"adapter {adapter_dir} is not a folder (pass its model/ folder)")
+    adapter = None if adapter_dir is None else str(adapter_dir)
+    driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed, adapter)
     policy = driver.runtime().policy  # fail early on a wrong checkpoint, before any episode
     options = resolve_scene(policy, scene).sim_options()
     return record_run(

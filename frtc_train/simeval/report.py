@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from frtc_train.simeval.metrics import ORDERS
+from frtc_train.simeval.metrics import CHUNK_ERRORS, ORDERS
 from frtc_train.simeval.paired import compare, format_p, outcomes
 from frtc_train.simeval.reuse import write_episodes
 from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
@@ -30,7 +30,7 @@ CSV_FIELDS = [
     "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
     "mean_steps", "mean_stall_steps", "steps_to_success", "time_to_success_s",
     *(f"{n}_{w}" for n in ORDERS for w in ("boundary", "inside")),
-    "latent_error", "state_error",
+    *CHUNK_ERRORS,
 ]  # fmt: skip
 MISALIGNMENT_PREFIXES = ("stale_obs/", "true_obs/")
 
@@ -169,7 +169,7 @@ def _detail_table(rows: list[dict[str, Any]]) -> list[str]:
         "boundary / inside)",
         "",
         "| mode | success % | steps to success | time to success (s) | velocity | acceleration "
-        "| jerk | latent MSE vs oracle | state error vs oracle |",
+        "| jerk | latent MSE vs oracle (stale frame's) | state error vs oracle (stale state's) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in (r for r in rows if r["delay"] == d):
@@ -177,9 +177,15 @@ def _detail_table(rows: list[dict[str, Any]]) -> list[str]:
         out.append(
             f"| {r['mode']} | {_pct(r['success_rate'])} | {_num(r['steps_to_success'])} | "
             f"{_num(r['time_to_success_s'])} | " + " | ".join(kin) + f" | "
-            f"{_num(r['latent_error'])} | {_num(r['state_error'])} |"
+            f"{_against(r, 'latent_error')} | {_against(r, 'state_error')} |"
         )
     return out
+
+
+def _against(row: dict[str, Any], name: str) -> str:
+    """``"<error> (<the stale input's error>)"``; the bracket is left out where not measured."""
+    stale = row.get(f"stale_{name}")
+    return _num(row.get(name)) + ("" if stale is None else f" ({_num(stale)})")
 
 
 def _pyplot() -> Any:

@@ -107,6 +107,29 @@ def test_vlash_and_futurertc_condition_on_the_committed_targets(env, oracle):
             assert record.latent_error is not None and record.state_error is not None
 
 
+def test_errors_of_the_stale_inputs_are_scored_on_the_same_chunks(env, oracle):
+    """Each measured chunk also scores the captured frame and state against the true ones at
+    its handoff; a mode conditioned on them scores the same, the episode row pools both."""
+    d = 3
+    stale, _ = _run(env, oracle, "stale", d)
+    states = np.asarray(stale.states)
+    for record in stale.chunks[1:-1]:
+        assert record.stale_latent_error == pytest.approx(record.latent_error)
+        moved = np.linalg.norm(states[record.observed] - states[record.handoff])
+        assert record.stale_state_error == pytest.approx(moved, abs=1e-5)
+    scm, _ = _run(env, oracle, "scm", d)  # the same stale frame, a corrected state
+    moving = [r for r in scm.chunks[1:-1] if r.stale_state_error > 1e-3]
+    assert moving and all(r.state_error != pytest.approx(r.stale_state_error) for r in moving)
+    row = episode_summary(scm, fps=30.0, window=2)
+    measured = [r.stale_latent_error for r in scm.chunks if r.stale_latent_error is not None]
+    assert row["stale_latent_error_n"] == len(measured) == len(scm.chunks)
+    assert aggregate([row], fps=30.0)["stale_latent_error"] == pytest.approx(np.mean(measured))
+    earlier = {k: v for k, v in row.items() if not k.startswith("stale_")}  # an older run's row
+    assert aggregate([earlier], fps=30.0)["stale_latent_error"] is None
+    oracle_trace, _ = _run(env, oracle, "oracle", d)  # conditioned on the true frame: none
+    assert all(r.stale_latent_error is None for r in oracle_trace.chunks)
+
+
 def test_sync_holds_d_steps_per_chunk_and_counts_them(env, oracle):
     d = 3
     trace, chunks = _run(env, oracle, "sync", d)

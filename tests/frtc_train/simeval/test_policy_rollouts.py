@@ -122,3 +122,46 @@ def test_each_chunk_is_planned_from_the_observation_d_steps_before_it_runs(
         np.testing.assert_array_equal(ran, actions[: len(ran)].astype(np.float32))
     moving = [not np.array_equal(ticks[s - delay].state, ticks[s].state) for s in range(k, 40, k)]
     assert all(moving)  # a fresh observation would have shown another state
+
+
+def test_with_an_adapter_the_policy_runs_on_its_predictions(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--adapter``: the rollouts run the futurertc mode (DAgger data for the adapter's next
+    round): each chunk is conditioned on the adapter's rolled-forward state, not the stale one."""
+    from frtc_data.sim.rollout import EpisodeSeeds
+    from frtc_train.simeval import recording as policy_rollouts
+    from frtc_train.simeval.recording import PolicyDriver
+
+    monkeypatch.setattr(policy_rollouts, "MAX_SECONDS", 1.0)
+    policy, adapter = write_models(tmp_path / "models")
+    driver = PolicyDriver(str(policy), execute=4, delays=(3, 3), adapter_dir=str(adapter))
+    assert driver.mode == "futurertc" and driver.runtime().adapter is not None
+    plans: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    next_chunk = driver.runtime().next_chunk
+
+    def logged(images, state, committed, pending=None, **kw):  # type: ignore[no-untyped-def]
+        plan = next_chunk(images, state, committed, pending, **kw)
+        plans.append((np.array(state), np.array(committed), plan.state.copy()))
+        return plan
+
+    driver.runtime().next_chunk = logged
+    seeds = EpisodeSeeds.derive(1, 0)
+    with SimEnv(SimConfig(image_size=(32, 32))) as env:
+        driver(env, env.reset(seed=seeds.scene), seeds, lambda t_ns, command: None, lambda o: None)
+    later = [(s, c, used) for s, c, used in plans if len(c)]
+    assert len(later) > 3
+    for _, committed, used in later:  # the toy adapter's absolute roll-forward
+        np.testing.assert_allclose(used, committed[-1], atol=1e-6)
+    assert any(not np.allclose(used, stale, atol=1e-3) for stale, _, used in later)
+
+
+def test_adapter_options_are_checked_before_recording(tmp_path: Path, capsys) -> None:
+    policy, _ = write_models(tmp_path / "models")
+    out = tmp_path / "o"
+    base = ["record-rollouts", str(policy), "--episodes", "1", "--output", str(out)]
+    assert frtc_train([*base, "--adapter", str(tmp_path / "missing")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert frtc_train([*base, "--adapter", str(tmp_path), "--env", "metaworld:push-v3"]) == 2
+    assert "--adapter runs in the built-in scene only" in capsys.readouterr().err
+    assert not out.exists()
