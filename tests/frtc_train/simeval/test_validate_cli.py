@@ -72,11 +72,16 @@ def test_validate_writes_json_csv_markdown_and_plots(models, tmp_path, capsys):
     assert sync["mean_stall_steps"] > 0
     futurertc = next(r for r in results["rows"] if r["mode"] == "futurertc")
     assert futurertc["latent_error"] is not None and futurertc["state_error"] is not None
+    assert futurertc["stale_latent_error"] > 0 and futurertc["stale_state_error"] > 0
     with (out / "results.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 14 and rows[0]["mode"] == "sync" and "velocity_boundary" in rows[0]
+    assert "stale_latent_error" in rows[0]
     table = (out / "results.md").read_text()
     assert "| futurertc |" in table and "d=3" in table
+    largest = next(r for r in results["rows"] if r["mode"] == "futurertc" and r["delay"] == 3)
+    stale = f"{largest['stale_latent_error']:.3g}"  # the details table is at the largest d
+    assert "(stale frame's)" in table and f"({stale})" in table  # next to the prediction's
     for name in ("success_vs_delay.png", "kinematics.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| oracle |" in capsys.readouterr().out
