@@ -22,8 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", default="demo", help="policy backend (demo)")
     parser.add_argument(
         "--adapter", type=Path, default=None, metavar="DIR",
-        help="run the policy on this adapter's predictions (futurertc mode; its model/ folder) "
-        "instead of the stale observation, so an adapter's next round trains on its own rollouts",
+        help="run the policy on this adapter's predictions (futurertc mode; the adapter folder or "
+        "its training run) instead of the stale observation, so the adapter's next round trains "
+        "on its own rollouts",
     )  # fmt: skip
     parser.add_argument("--execute", type=int, default=8, help="actions K executed per chunk (8)")
     parser.add_argument(
@@ -55,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Record, then print one summary line."""
     from frtc_data.errors import FrtcUserError
+    from frtc_train.cli.validate import resolve_adapter
     from frtc_train.simeval.recording import record_rollouts
 
     if args.episodes < 1 or args.workers < 1:
@@ -66,12 +68,13 @@ def run(args: argparse.Namespace) -> int:
                 "rollouts without an adapter"
             )
         return _run_env(args)
+    adapter = None if args.adapter is None else resolve_adapter(args.adapter)[0]
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
         image_size=(args.size[0], args.size[1]), scene=args.scene, fmt=args.format,
         workers=args.workers, overwrite=args.overwrite, progress=not args.quiet,
-        adapter_dir=args.adapter,
+        adapter_dir=adapter,
     )  # fmt: skip
     wins = sum(r.success for r in records)
     frames = sum(r.frames for r in records)

@@ -161,7 +161,7 @@ def test_adapter_options_are_checked_before_recording(tmp_path: Path, capsys) ->
     out = tmp_path / "o"
     base = ["record-rollouts", str(policy), "--episodes", "1", "--output", str(out)]
     assert frtc_train([*base, "--adapter", str(tmp_path / "missing")]) == 2
-    assert "is not a folder" in capsys.readouterr().err
+    assert "holds no exported adapter" in capsys.readouterr().err  # as validate and serve say
     assert frtc_train([*base, "--adapter", str(tmp_path), "--env", "metaworld:push-v3"]) == 2
     assert "--adapter runs in the built-in scene only" in capsys.readouterr().err
     assert not out.exists()
