@@ -248,11 +248,9 @@ class FutureRTCAdapter(nn.Module):
         tmp_config.replace(folder / CONFIG_FILE)
         return folder
 
-    @classmethod
-    def from_pretrained(
-        cls, directory: str | Path, map_location: str | torch.device = "cpu"
-    ) -> FutureRTCAdapter:
-        """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
+    @staticmethod
+    def load_config(directory: str | Path) -> AdapterConfig:
+        """The :class:`AdapterConfig` of an exported adapter folder (no weights read)."""
         folder = Path(directory)
         config_path, weights_path = folder / CONFIG_FILE, folder / WEIGHTS_FILE
         if not config_path.is_file() or not weights_path.is_file():
@@ -270,7 +268,16 @@ class FutureRTCAdapter(nn.Module):
             raise FrtcUserError(
                 f"{config_path} is not a version-{FORMAT_VERSION} {FORMAT} config; export it again"
             )
-        adapter = cls(AdapterConfig.from_json(meta["config"]))
+        return AdapterConfig.from_json(meta["config"])
+
+    @classmethod
+    def from_pretrained(
+        cls, directory: str | Path, map_location: str | torch.device = "cpu"
+    ) -> FutureRTCAdapter:
+        """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
+        folder = Path(directory)
+        weights_path = folder / WEIGHTS_FILE
+        adapter = cls(cls.load_config(folder))
         try:
             weights = load_file(str(weights_path), device=str(map_location))
         except (SafetensorError, OSError) as err:

@@ -6,9 +6,12 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from frtc_train.cli.scene_options import add_scene_options
+
+if TYPE_CHECKING:
+    from frtc_train.simeval.modes import ExecMode
 
 HELP = (
     "compare asynchronous execution modes (sync, naive, FutureRTC, oracle, TE, RTC, ...) in MuJoCo"
@@ -68,10 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--analysis",
-        choices=["misalignment"],
+        choices=["misalignment", "gap"],
         default=None,
         help="misalignment: the 4 stale/true observation x state pairs under "
-        "A[0:K] and A[d:d+K] (instead of the modes unless --modes is given)",
+        "A[0:K] and A[d:d+K]; gap: futurertc with the true state, each camera's true latent, "
+        "all of them, or matched noise in place of the adapter's (where its gap to oracle comes "
+        "from; needs the adapter). Instead of the modes unless --modes is given",
     )
     parser.add_argument(
         "--expert",
@@ -244,6 +249,30 @@ def resolve_adapter(path: Path) -> tuple[Path, Path | None]:
     )
 
 
+def adapter_cameras(adapter_dir: Path) -> list[str]:
+    """The camera keys an exported adapter predicts (from its config, no weights loaded)."""
+    from frtc_train.adapter import FutureRTCAdapter
+
+    return list(FutureRTCAdapter.load_config(adapter_dir).camera_keys)
+
+
+def check_reveal(mode: ExecMode, cameras: list[str]) -> None:
+    """A gap mode that reveals a camera names one of the adapter's ``cameras``."""
+    from frtc_data.errors import FrtcUserError, did_you_mean
+    from frtc_train.simeval.modes import camera_name, gap_modes
+
+    if not mode.reveal.startswith("camera:"):
+        return
+    name = mode.reveal.removeprefix("camera:")
+    names = [camera_name(k) for k in cameras]
+    if name not in names and name not in cameras:
+        hint = did_you_mean(mode.name, gap_modes(cameras) + [f"futurertc/true_{n}" for n in names])
+        raise FrtcUserError(
+            f"mode {mode.name}: the adapter has no camera '{name}'{hint}; its cameras are "
+            f"{', '.join(names)}"
+        )
+
+
 def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Path]:
     """``(backend, checkpoint)`` from ``--policy``/``--backend`` or the run's recipe.yaml."""
     import yaml
@@ -331,7 +360,7 @@ def run(args: argparse.Namespace) -> int:
 
     from frtc_data.errors import FrtcUserError
     from frtc_data.presets import load_preset
-    from frtc_train.simeval.modes import DEFAULT_MODES, misalignment_modes, resolve_modes
+    from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes, misalignment_modes, resolve_modes
     from frtc_train.simeval.report import write_outputs
     from frtc_train.simeval.sync_eval import resolve_scene
     from frtc_train.simeval.validation import ValidationSettings, load_models, run_validation
@@ -357,6 +386,14 @@ def run(args: argparse.Namespace) -> int:
     modes[at:at] = added
     if args.analysis == "misalignment":
         modes += [m for m in misalignment_modes() if m not in modes]
+    cameras = [] if adapter_dir is None else adapter_cameras(adapter_dir)
+    if args.analysis == "gap":
+        if adapter_dir is None:
+            raise FrtcUserError(
+                "--analysis gap reveals the adapter's inputs one at a time: pass the adapter "
+                "CHECKPOINT"
+            )
+        modes += [m for m in ("futurertc", *gap_modes(cameras), "oracle") if m not in modes]
     if adapter_dir is None:
         adapted = [m for m in modes if needs_adapter(m)]
         if adapted:
@@ -364,7 +401,8 @@ def run(args: argparse.Namespace) -> int:
                 f"mode {adapted[0]} needs an adapter: pass the adapter CHECKPOINT (or drop it "
                 "from --modes)"
             )
-    resolve_modes(modes, tuple(compare))
+    for mode in resolve_modes(modes, tuple(compare)):
+        check_reveal(mode, cameras)
     resolve_modes(args.video_modes, tuple(compare))
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir),

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 from frtc_train.recipe.typed import RecipeError
 
-ANALYSES = ("misalignment",)
+ANALYSES = ("misalignment", "gap")
 EVALUATION_SEED = 12345  # scene seed of every simulated evaluation (record-sim trains on seed 0)
 EPISODE_SECONDS = 15.0  # episode time-out in simulated seconds (the teleop recorder's too)
 JPEG_QUALITY = 90  # the policy observes through a JPEG round trip, as the recordings store frames
@@ -33,7 +33,8 @@ class ValidateConfig:
     delays: list[int] = field(default_factory=lambda: [2, 4, 6, 8])  # inference delays d (steps)
     episodes: int = 50  # episodes per mode and delay
     modes: list[str] | None = None  # execution modes; None: all (see frtc-train validate --help)
-    analysis: str | None = None  # "misalignment": also the stale/true obs x state table
+    analysis: str | None = None  # "misalignment": the stale/true obs x state table; "gap": the
+    # adapter's gap to the oracle by input (validate --analysis)
     compare: dict[str, str] = field(default_factory=dict)  # label -> another adapter folder
     workers: int = 1  # parallel rollout processes
     batch: int = 16  # episodes of one (mode, delay) run side by side, one policy call per chunk

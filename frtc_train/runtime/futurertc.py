@@ -52,6 +52,7 @@ from frtc_train.policies.base import (
     policy_device,
 )
 from frtc_train.recipe.validate_section import RTC_BETA
+from frtc_train.runtime.reveal import Reveal, apply_reveals
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
 RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc", "futurertc_rtc")
@@ -86,6 +87,8 @@ class ChunkRequest:
     images: policy camera key -> uint8 ``[H, W, 3]`` (the observation of step ``g``)
     state: ``[S]``; committed: ``[d, A]``; pending: ``[m, A]`` or None (``rtc``)
     latents: camera -> ``[1, T, D]`` instead of encoding ``images``; task: the instruction
+    reveal: validation only: true inputs that replace the adapter's predictions
+    (:mod:`frtc_train.runtime.reveal`)
     """
 
     images: dict[str, np.ndarray]
@@ -94,6 +97,7 @@ class ChunkRequest:
     pending: np.ndarray | None = None
     latents: Latents | None = None
     task: str | None = None
+    reveal: Reveal | None = None
 
     def batch_key(self) -> tuple[int, int, str | None]:
         """Requests with the same key are computed in one batch (same ``d``, ``m`` and task)."""
@@ -248,6 +252,7 @@ class FutureRTCRuntime:
         *,
         latents: Latents | None = None,
         task: str | None = None,
+        reveal: Reveal | None = None,
     ) -> Plan:
         """The chunk for execution from the handoff step on.
 
@@ -255,9 +260,10 @@ class FutureRTCRuntime:
         actions executed during steps ``g..h-1`` (``d`` may be 0, at most the adapter's d_max);
         ``pending`` ``[m, A]``: the previous plan's actions after those (used by ``rtc``).
         ``latents`` (camera -> ``[1, T, D]``) skips encoding ``images``. ``task``: the language
-        instruction for this chunk (None: the policy's default instruction).
+        instruction for this chunk (None: the policy's default instruction). ``reveal``:
+        validation only, true inputs in place of the adapter's predictions.
         """
-        request = ChunkRequest(images, state, committed, pending, latents, task)
+        request = ChunkRequest(images, state, committed, pending, latents, task, reveal)
         return self.next_chunks([request], [self.episode])[0]
 
     def next_chunks(self, requests: list[ChunkRequest], episodes: list[EpisodeState]) -> list[Plan]:
@@ -290,6 +296,11 @@ class FutureRTCRuntime:
         a = self.policy.action_dim
         acts = np.stack([np.asarray(r.committed, np.float32).reshape(-1, a) for r in requests])
         z_used, s_used = self._condition(z, s, acts, episodes)
+        if first.reveal is not None:
+            reveals = [r.reveal for r in requests if r.reveal is not None]
+            if len(reveals) != len(requests):
+                raise ValueError("a batch mixes revealed and plain requests")
+            z_used, s_used = apply_reveals(reveals, z_used, s_used)
         noise = torch.cat([
             torch.randn((1, self.policy.chunk_size, self.noise_dim), generator=e.generator)
             for e in episodes

@@ -42,6 +42,7 @@ from frtc_data.sim import Observation
 from frtc_train.policies.base import Latents
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
 from frtc_train.runtime.futurertc import SHIFTED_MODES, ChunkRequest, FutureRTCRuntime, Plan
+from frtc_train.runtime.reveal import revealed
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps
 from frtc_train.simeval.modes import ExecMode
@@ -217,12 +218,21 @@ class _Inference:
         images = true_images if mode.observation == "true" else stale_images
         state = true_state if mode.state == "true" else stale_state
         given = committed[:0] if at_rest and self.shifted else committed
-        plan: Plan = yield ChunkRequest(images, state, given, pending, task=self.config.task)
+        true_latents: Latents | None = None
+        reveal = None
+        if mode.reveal:
+            true_latents = yield EncodeRequest(true_images)
+            seed = ep.trace.index * 1_000_003 + ep.step  # the matched noise's, per chunk
+            reveal = revealed(mode.reveal, true_latents, true_state, seed)
+        plan: Plan = yield ChunkRequest(
+            images, state, given, pending, task=self.config.task, reveal=reveal
+        )
         if self.config.float32_actions:
             plan = replace(plan, actions=plan.actions.astype(np.float32).astype(np.float64))
         record = ChunkRecord(ep.step, ep.step + len(committed), plan.state.copy())
         if self.measure:
-            true_latents: Latents = yield EncodeRequest(true_images)
+            if true_latents is None:
+                true_latents = yield EncodeRequest(true_images)
             record.latent_error = latent_mse(plan.latents, true_latents)
             record.state_error = float(np.linalg.norm(plan.state - true_state))
             if plan.observed and mode.observation != "true":
@@ -286,7 +296,8 @@ def serve(runtime: FutureRTCRuntime, request: Request) -> Any:
     if isinstance(request, EncodeRequest):
         return runtime.encode(request.images)
     r = request
-    return runtime.next_chunk(r.images, r.state, r.committed, r.pending, task=r.task)
+    extra = {} if r.reveal is None else {"reveal": r.reveal}  # the gap analysis' modes only
+    return runtime.next_chunk(r.images, r.state, r.committed, r.pending, task=r.task, **extra)
 
 
 def episode_loop(

@@ -4,10 +4,14 @@ At a chunk boundary the loop captures the observation of step ``g``; the chunk t
 ``h = g + d``. ``stale`` is the observation of step ``g``, ``true`` the observation of step
 ``h`` (from a forked simulation stepped through the committed actions: only an oracle has it),
 ``fresh`` the observation of a robot that stood still while it waited (``sync``).
+The gap analysis' modes (``futurertc/true_state``, ``futurertc/true_<camera>``, ...) run
+``futurertc`` with some of the adapter's predictions replaced by the oracle's true inputs
+(:mod:`frtc_train.runtime.reveal`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,11 +33,12 @@ class ExecMode:
     ensemble: bool = False  # temporal ensembling of overlapping chunks (te)
     predicts: bool = False  # report latent/state error of its conditioning against the oracle
     adapter: str = ""  # which adapter serves it: "" the main one, else a --compare label
+    reveal: str = ""  # gap analysis: "state", "obs", "noise" or "camera:NAME" (see GAP_PREFIX)
 
     @property
     def needs_oracle(self) -> bool:
-        """The mode conditions on the execution-time observation."""
-        return "true" in (self.observation, self.state)
+        """The mode conditions on the execution-time observation (or reveals some of it)."""
+        return "true" in (self.observation, self.state) or bool(self.reveal)
 
     @property
     def needs_adapter(self) -> bool:
@@ -78,6 +83,38 @@ def misalignment_modes() -> dict[str, ExecMode]:
     return out
 
 
+GAP_PREFIX = "futurertc/"
+GAP_REVEALS = {"true_state": "state", "true_obs": "obs", "matched_noise": "noise"}
+
+
+def camera_name(key: str) -> str:
+    """A camera's name in gap mode names: ``observation.images.wrist`` -> ``wrist``."""
+    return key.rsplit(".", 1)[-1]
+
+
+def gap_mode(name: str) -> ExecMode | None:
+    """``futurertc/true_state``, ``futurertc/true_obs``, ``futurertc/matched_noise`` or
+    ``futurertc/true_<camera>`` (any camera: checked against the latents when it runs); None
+    for any other name."""
+    if not name.startswith(GAP_PREFIX):
+        return None
+    what = name[len(GAP_PREFIX) :]
+    reveal = GAP_REVEALS.get(what)
+    if reveal is None and what.startswith("true_") and len(what) > len("true_"):
+        reveal = f"camera:{what[len('true_') :]}"
+    if reveal is None:
+        return None
+    return ExecMode(name, "futurertc", "stale", "stale", predicts=True, reveal=reveal)
+
+
+def gap_modes(camera_keys: Sequence[str]) -> list[str]:
+    """The gap analysis for an adapter with these cameras: the true state, every camera's true
+    latent (one camera at a time when there are several), all of them, and the matched-noise
+    control."""
+    cameras = [f"true_{camera_name(k)}" for k in camera_keys] if len(camera_keys) > 1 else []
+    return [GAP_PREFIX + n for n in ("true_state", *cameras, "true_obs", "matched_noise")]
+
+
 def compared_modes(label: str) -> dict[str, ExecMode]:
     """``futurertc[label]``, ``scm[label]``, ``futurertc_rtc[label]``: those modes served by
     another adapter."""
@@ -99,9 +136,12 @@ def resolve_modes(names: list[str], labels: tuple[str, ...] = ()) -> list[ExecMo
         known.update(compared_modes(label))
     out = []
     for name in names:
-        if name not in known:
+        mode = known.get(name) or gap_mode(name)
+        if mode is None:
+            hint = did_you_mean(name, [*known, *(GAP_PREFIX + n for n in GAP_REVEALS)])
             raise FrtcUserError(
-                f"unknown mode '{name}'{did_you_mean(name, MODES)}; choose from {', '.join(MODES)}"
+                f"unknown mode '{name}'{hint}; choose from {', '.join(MODES)} (or --analysis "
+                "misalignment / gap)"
             )
-        out.append(known[name])
+        out.append(mode)
     return out

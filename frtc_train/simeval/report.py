@@ -7,7 +7,9 @@ boundary profile) and one light row per episode; ``episodes.jsonl`` every episod
 profile. Plots: ``success_vs_delay.png`` (success per mode over delay, with the intervals) and
 ``kinematics.png`` (mean |velocity| and |acceleration| around chunk boundaries at each delay).
 ``results.md`` also compares every mode with ``futurertc`` (else ``oracle``, else ``sync``) at
-the largest delay episode by episode (:mod:`frtc_train.simeval.paired`).
+the largest delay episode by episode (:mod:`frtc_train.simeval.paired`), and after a gap
+analysis (``--analysis gap``) prints its table, also in ``results.json`` under ``gap``
+(:mod:`frtc_train.simeval.gap`).
 With recorded clips, ``videos/state_<i>_d<d>.mp4`` (:mod:`frtc_train.simeval.videos`), listed
 in ``results.json`` under ``videos`` relative to the folder.
 """
@@ -20,6 +22,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from frtc_train.simeval.gap import gap_markdown, gap_summary
 from frtc_train.simeval.metrics import CHUNK_ERRORS, ORDERS
 from frtc_train.simeval.paired import compare, format_p, outcomes
 from frtc_train.simeval.reuse import write_episodes
@@ -50,6 +53,9 @@ def write_outputs(
         "markdown": folder / "results.md", "success_plot": folder / "success_vs_delay.png",
         "kinematics_plot": folder / "kinematics.png",
     }  # fmt: skip
+    gap = gap_summary(results)
+    if gap:
+        results["gap"] = gap
     full = results.pop(FULL_EPISODES, None)
     if full is not None:  # every episode's full row, for a later validate --reuse
         paths["episodes"] = write_episodes(full, folder)
@@ -110,6 +116,7 @@ def markdown(results: dict[str, Any]) -> str:
         lines += _success_table(main, "Success rate % [95 % Wilson interval] by delay d")
         lines += ["", *_detail_table(main)]
         lines += _paired_table(main, results.get("episodes", []))
+        lines += gap_markdown(results)
     if mis:
         lines += ["", *_success_table(mis, "Misalignment analysis: success % by delay d")]
     return "\n".join(lines) + "\n"

@@ -165,6 +165,8 @@ def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
         (["--modes", "futurrtc"], "did you mean 'futurertc'"),
         (["--delays", "1", "--policy", "/nonexistent/policy"], "does not exist"),
         (["--delays", "1", "2", "--episodes", "1", "2", "3"], "one count >= 1 for each of the 2"),
+        (["--delays", "2", "--modes", "futurertc/true_top"], "its cameras are scene, wrist"),
+        (["--delays", "2", "--modes", "futurertc/true_stat"], "'futurertc/true_state'"),
     ],
 )
 def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, message):
@@ -187,6 +189,35 @@ def test_episodes_can_be_given_per_delay(models, tmp_path):
     assert counts == {1: 1, 3: 2}
     assert per["rows"][1] == one["rows"][1]  # d = 3: the same two episodes either way
     assert "episodes per cell: d=1 1, d=3 2" in (tmp_path / "per" / "results.md").read_text()
+
+
+def test_gap_analysis_reveals_each_input_and_prints_its_table(models, tmp_path):
+    policy, adapter = models
+    out = tmp_path / "gap"
+    argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--analysis", "gap"]
+    assert _validate(*argv, "--output", str(out), *FAST) == 0
+    results = json.loads((out / "results.json").read_text())
+    names = [r["mode"] for r in results["rows"]]
+    assert names == [
+        "futurertc", "futurertc/true_state", "futurertc/true_scene", "futurertc/true_wrist",
+        "futurertc/true_obs", "futurertc/matched_noise", "oracle",
+    ]  # fmt: skip
+    rows = {r["mode"]: r for r in results["rows"]}
+    assert rows["futurertc/true_obs"]["latent_error"] == pytest.approx(0.0, abs=1e-9)
+    assert rows["futurertc/true_state"]["state_error"] == pytest.approx(0.0, abs=1e-6)
+    assert rows["futurertc/true_state"]["latent_error"] > 0  # the latents stay predicted
+    assert [g["mode"] for g in results["gap"]] == names
+    assert (
+        "Where `futurertc`'s gap to `oracle` comes from at d = 2"
+        in (out / "results.md").read_text()
+    )
+
+
+def test_gap_analysis_needs_the_adapter(models, tmp_path, capsys):
+    policy, _ = models
+    argv = ["--policy", str(policy), "--analysis", "gap", "--output", str(tmp_path), *FAST]
+    assert _validate(*argv) == 2
+    assert "--analysis gap reveals the adapter's inputs" in capsys.readouterr().err
 
 
 def test_a_folder_without_an_adapter_is_refused(tmp_path, capsys):
