@@ -20,6 +20,7 @@ PROG = "python -m frtc_train.demo"
 DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
 STAGE_NAMES = (
     "record", "convert", "policy", "misalignment", "cache", "adapter", "ablation", "validate",
+    "gap",
 )  # fmt: skip
 
 

@@ -26,6 +26,7 @@ class DemoSize:
     validate: list[str] = field(default_factory=list)  # frtc-train validate options
     videos: int = 0  # validate --videos: side-by-side mode videos of the first N initial states
     misalignment: list[str] = field(default_factory=list)  # validate --analysis misalignment
+    gap: list[str] = field(default_factory=list)  # validate --analysis gap
 
 
 FULL = DemoSize(
@@ -49,6 +50,9 @@ FULL = DemoSize(
     # the regime checks are claims at d = 8 too: 100 episodes there (and for the delay-free
     # reference), 50 at d = 2 and 4
     misalignment=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],
+    # where futurertc's time gap to oracle comes from, at the largest delay (about 70 s: oracle's
+    # rows are validate's)
+    gap=["--delays", "8", "--episodes", "100", "--execute", "8"],
 )
 
 
@@ -89,6 +93,7 @@ QUICK = DemoSize(
     ],
     videos=1,
     misalignment=["--delays", "2", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "3"],
+    gap=["--delays", "4", "--episodes", "1", "--execute", "4", "--max-seconds", "3"],
 )  # fmt: skip
 
 SIZES = {size.name: size for size in (FULL, QUICK)}

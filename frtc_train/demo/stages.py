@@ -1,4 +1,4 @@
-"""The demo's eight stages, each a call of a public ``frtc-data`` / ``frtc-train`` verb.
+"""The demo's nine stages, each a call of a public ``frtc-data`` / ``frtc-train`` verb.
 
 Layout of the demo folder ``ROOT``::
 
@@ -11,6 +11,7 @@ Layout of the demo folder ``ROOT``::
     ablation/          the same adapter trained without L_policy (the ablation's +OPM row)
     misalignment/      the frozen policy's misalignment table (validate --analysis misalignment)
     validation/        results.json, results.csv, results.md, *.png, videos/
+    gap/               where futurertc's gap to oracle comes from (validate --analysis gap)
     stages/<name>.json stage markers (see frtc_train.demo.reuse)
 """
 
@@ -85,6 +86,10 @@ class DemoPaths:
     def misalignment(self) -> Path:
         return self.root / "misalignment"
 
+    @property
+    def gap(self) -> Path:
+        return self.root / "gap"
+
 
 def build_stages(
     size: DemoSize,
@@ -96,7 +101,8 @@ def build_stages(
     policy_set: list[str] | None = None,
     adapter_set: list[str] | None = None,
 ) -> list[Stage]:
-    """record -> convert -> policy -> cache -> adapter -> ablation -> validate under ``root``.
+    """record -> convert -> policy -> misalignment -> cache -> adapter -> ablation -> validate
+    -> gap under ``root``.
 
     ``policy_set``/``adapter_set``: recipe overrides applied after the scene's and the size's.
     """
@@ -112,6 +118,7 @@ def build_stages(
         adapter_stage(p, device, quiet, size.workers, adapter),
         adapter_stage(p, device, quiet, size.workers, adapter, True),
         _validate(size, s, p, quiet),
+        _gap(size, s, p, quiet),
     ]
 
 
@@ -252,6 +259,22 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
         command=_show("frtc-train", argv), config=_config(p, argv),
         outputs=(p.validation / "results.json", p.validation / "results.md"),
         clean=(p.validation,), upstream=("adapter", "ablation", "policy"),
+        requires=("frtc_train.cli.validate", "frtc_train.simeval"),
+    )  # fmt: skip
+
+
+def _gap(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
+    """``futurertc`` with each of the adapter's predictions replaced by the oracle's true input
+    in turn: which prediction costs the time ``futurertc`` needs more than ``oracle``."""
+    argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
+    argv += ["--scene", scene.name, "--analysis", "gap", "--reuse", str(p.validation)]
+    argv += ["--output", str(p.gap), "--workers", str(size.workers), *size.gap]
+    return Stage(
+        name="gap", title="where futurertc's gap to oracle comes from",
+        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
+        command=_show("frtc-train", argv), config=_config(p, argv),
+        outputs=(p.gap / "results.json", p.gap / "results.md"),
+        clean=(p.gap,), upstream=("adapter", "policy", "validate"),
         requires=("frtc_train.cli.validate", "frtc_train.simeval"),
     )  # fmt: skip
 

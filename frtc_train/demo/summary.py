@@ -15,6 +15,7 @@ from frtc_train.demo.heldout import heldout_check, read_eval_log
 from frtc_train.demo.runner import StageResult
 from frtc_train.demo.stages import DemoPaths
 from frtc_train.demo.targets import check_targets, format_checks, misalignment_checks
+from frtc_train.simeval.gap import gap_markdown
 from frtc_train.trainer.logs import EVAL_LOG
 
 SUMMARY_FILE = "demo.json"
@@ -56,6 +57,7 @@ def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[
             "policy": str(p.policy / "model"), "cache": str(p.cache),
             "adapter": str(p.adapter / "model"), "ablation": str(p.ablation / "model"),
             "validation": str(p.validation), "misalignment": str(p.misalignment),
+            "gap": str(p.gap),
         },
         "plots": [str(p.validation / name) for name in PLOTS if (p.validation / name).is_file()],
         "total_seconds": sum(s.seconds for s in stages if s.status != "reused"),
@@ -100,12 +102,16 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
         if checks:
             lines += ['what the demo should show (docs/demo.md, "What the demo shows"):']
             lines += [format_checks(checks)]
+    gap = gap_markdown(_load(p.gap / "results.json"))
+    if gap:
+        lines += ["", "== " + gap[1].lstrip("# ") + " (validate --analysis gap)", *gap[2:]]
     lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"]]
     if videos:
         lines += ["videos (the modes side by side):"]
         lines += [f"  {p.validation / video}" for video in videos]
     lines += [
-        f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}",
+        f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}, "
+        f"{p.gap / 'results.md'}",
         f"notebooks: FRTC_DEMO_DIR={root} jupyter lab notebooks/  ({', '.join(NOTEBOOKS)})",
     ]
     return "\n".join(lines)

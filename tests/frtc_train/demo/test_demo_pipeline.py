@@ -171,12 +171,14 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     stages = build_stages(QUICK, tmp_path / "one")
     by = {s.name: s for s in stages}
     assert list(by) == ["record", "convert", "policy", "misalignment", "cache", "adapter",
-                        "ablation", "validate"]  # fmt: skip
+                        "ablation", "validate", "gap"]  # fmt: skip
     assert by["convert"].upstream == ("record",)
     assert set(by["validate"].upstream) == {"adapter", "ablation", "policy"}
     assert "loss.policy=0 loss.readout=0" in by["ablation"].command  # the paper's +OPM row
     assert "loss.policy=0" not in by["adapter"].command
     assert "--compare no_lpolicy=" in by["validate"].command
+    # the gap analysis takes oracle's rows over from validate
+    assert "--analysis gap" in by["gap"].command and "validate" in by["gap"].upstream
     assert by["policy"].command.startswith("frtc-train ")
     assert "demo_policy.yaml" in by["policy"].command
     assert by["cache"].command.startswith("frtc-data cache-latents ")
@@ -276,8 +278,9 @@ def test_headline_reports_the_key_modes_at_the_largest_delay() -> None:
 def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Path) -> None:
     from frtc_train.demo.summary import format_summary
 
-    assert "--videos 1" in build_stages(QUICK, tmp_path)[-1].command
-    assert "--videos 3" in build_stages(FULL, tmp_path)[-1].command
+    validate = {s.name: s for s in build_stages(QUICK, tmp_path)}["validate"]
+    assert "--videos 1" in validate.command
+    assert "--videos 3" in {s.name: s for s in build_stages(FULL, tmp_path)}["validate"].command
     (tmp_path / "validation").mkdir()
     results = {"rows": [], "videos": ["videos/state_0_d4.mp4"]}
     (tmp_path / "validation" / "results.json").write_text(json.dumps(results))
@@ -288,7 +291,7 @@ def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Pat
 def test_plan_option_lists_the_stages_without_running(tmp_path: Path, capsys) -> None:
     assert demo_main(["--quick", "--output", str(tmp_path / "d"), "--plan"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "[1/8] record: run (not run yet)" and len(lines) == 8
+    assert lines[0] == "[1/9] record: run (not run yet)" and len(lines) == 9
     assert not (tmp_path / "d").exists()
 
 
@@ -315,6 +318,7 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
     root, first = quick_demo
     assert [s["name"] for s in first["stages"]] == [
         "record", "convert", "policy", "misalignment", "cache", "adapter", "ablation", "validate",
+        "gap",
     ]  # fmt: skip
     assert all(s["status"] in ("ran", "reused") for s in first["stages"])
     results = json.loads((root / "validation" / "results.json").read_text())
@@ -328,11 +332,13 @@ def test_quick_demo_runs_end_to_end_and_reuses_its_stages(quick_demo, capsys) ->
     assert all(Path(p).stat().st_size > 0 for p in first["plots"]) and len(first["plots"]) == 2
     capsys.readouterr()
     again = run_quick_demo(root)
-    assert [s["status"] for s in again["stages"]] == ["reused"] * 8
+    assert [s["status"] for s in again["stages"]] == ["reused"] * 9
     printed = capsys.readouterr().out
     assert "| futurertc |" in printed and "kinematics.png" in printed
     assert "] held-out: the adapter's latent nearer" in printed  # from adapter/eval.jsonl
     assert "success at d = 4" in printed
+    assert "== Where `futurertc`'s gap to `oracle` comes from at d = 4" in printed
+    assert "| futurertc/true_wrist |" in printed
 
 
 @pytest.mark.integration
@@ -574,7 +580,7 @@ def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_finger
     argv = ["--quick", "--output", str(tmp_path), "--policy-set", "train.steps=90", "--plan"]
     (tmp_path / "stages" / "size").write_text("quick push-slide\n")  # the default scene's
     assert demo_main(argv) == 0
-    assert "[3/8] policy: run (its settings changed)" in capsys.readouterr().out
+    assert "[3/9] policy: run (its settings changed)" in capsys.readouterr().out
 
 
 def _alive(pid: int) -> bool:
