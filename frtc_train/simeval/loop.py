@@ -296,8 +296,11 @@ def serve(runtime: FutureRTCRuntime, request: Request) -> Any:
     if isinstance(request, EncodeRequest):
         return runtime.encode(request.images)
     r = request
-    extra = {} if r.reveal is None else {"reveal": r.reveal}  # the gap analysis' modes only
-    return runtime.next_chunk(r.images, r.state, r.committed, r.pending, task=r.task, **extra)
+    if r.reveal is not None:  # the gap analysis' modes (other runtimes never get one)
+        return runtime.next_chunk(
+            r.images, r.state, r.committed, r.pending, task=r.task, reveal=r.reveal
+        )
+    return runtime.next_chunk(r.images, r.state, r.committed, r.pending, task=r.task)
 
 
 def episode_loop(
