@@ -234,14 +234,8 @@ def _misalignment(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -
     argv = ["validate", "--policy", str(p.policy / "model"), "--scene", scene.name]
     argv += ["--analysis", "misalignment", "--modes", "sync"]
     argv += ["--output", str(p.misalignment), "--workers", str(size.workers), *size.misalignment]
-    return Stage(
-        name="misalignment", title="misalignment analysis of the frozen policy (no adapter)",
-        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
-        command=_show("frtc-train", argv), config=_config(p, argv),
-        outputs=(p.misalignment / "results.json", p.misalignment / "results.md"),
-        clean=(p.misalignment,), upstream=("policy",),
-        requires=("frtc_train.cli.validate", "frtc_train.simeval"),
-    )  # fmt: skip
+    title = "misalignment analysis of the frozen policy (no adapter)"
+    return _validate_stage("misalignment", title, argv, p, p.misalignment, ("policy",), quiet)
 
 
 def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
@@ -253,14 +247,8 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
     argv += ["--reuse", str(p.misalignment)]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
     argv += ["--videos", str(size.videos)]
-    return Stage(
-        name="validate", title="validate asynchronous execution in MuJoCo",
-        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
-        command=_show("frtc-train", argv), config=_config(p, argv),
-        outputs=(p.validation / "results.json", p.validation / "results.md"),
-        clean=(p.validation,), upstream=("adapter", "ablation", "policy"),
-        requires=("frtc_train.cli.validate", "frtc_train.simeval"),
-    )  # fmt: skip
+    title, upstream = "validate asynchronous execution in MuJoCo", ("adapter", "ablation", "policy")
+    return _validate_stage("validate", title, argv, p, p.validation, upstream, quiet)
 
 
 def _gap(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
@@ -269,12 +257,19 @@ def _gap(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stage:
     argv = ["validate", str(p.adapter), "--policy", str(p.policy / "model")]
     argv += ["--scene", scene.name, "--analysis", "gap", "--reuse", str(p.validation)]
     argv += ["--output", str(p.gap), "--workers", str(size.workers), *size.gap]
+    title = "where futurertc's gap to oracle comes from"
+    return _validate_stage("gap", title, argv, p, p.gap, ("adapter", "policy", "validate"), quiet)
+
+
+def _validate_stage(
+    name: str, title: str, argv: list[str], p: DemoPaths, out: Path, upstream: tuple[str, ...],
+    quiet: bool,
+) -> Stage:  # fmt: skip
+    """A stage that runs ``frtc-train validate argv`` into ``out``."""
     return Stage(
-        name="gap", title="where futurertc's gap to oracle comes from",
-        run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
+        name=name, title=title, run=_frtc_train(lambda: argv + _flag(quiet, "--quiet")),
         command=_show("frtc-train", argv), config=_config(p, argv),
-        outputs=(p.gap / "results.json", p.gap / "results.md"),
-        clean=(p.gap,), upstream=("adapter", "policy", "validate"),
+        outputs=(out / "results.json", out / "results.md"), clean=(out,), upstream=upstream,
         requires=("frtc_train.cli.validate", "frtc_train.simeval"),
     )  # fmt: skip
 
