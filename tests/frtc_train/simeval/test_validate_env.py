@@ -17,7 +17,7 @@ from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
 from frtc_train.policies.base import build_policy
 from frtc_train.policies.demo_policy.model import save_demo_policy
 from frtc_train.simeval.envs import NamedEnvironment
-from frtc_train.simeval.modes import DEFAULT_MODES
+from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes
 from frtc_train.simeval.oracle import Oracle
 from frtc_train.simeval.validation import ValidationSettings, run_validation
 from tests.fixtures.validation_factory import DIM, FRAME, GRID, tiny_policy_net
@@ -61,6 +61,23 @@ def test_every_mode_runs_in_metaworld(models: tuple[Path, Path]) -> None:
     by_mode = {r["mode"]: r for r in results["rows"]}
     assert by_mode["futurertc"]["latent_error"] is not None  # measured against the oracle
     assert by_mode["sync"]["mean_stall_steps"] > 0
+
+
+def test_the_gap_analysis_runs_in_metaworld(models: tuple[Path, Path]) -> None:
+    """One camera: the true state, the true latent and the matched noise, revealed by
+    MetaWorld's own look-ahead."""
+    modes = ["futurertc", *gap_modes([CAMERA]), "oracle"]
+    results = run_validation(_settings(models, modes=modes))
+    by_mode = {r["mode"]: r for r in results["rows"]}
+    assert list(by_mode) == [
+        "futurertc", "futurertc/true_state", "futurertc/true_obs", "futurertc/matched_noise",
+        "oracle",
+    ]  # fmt: skip
+    assert by_mode["futurertc/true_obs"]["latent_error"] == pytest.approx(0.0, abs=1e-9)
+    assert by_mode["futurertc/true_state"]["state_error"] == pytest.approx(0.0, abs=1e-6)
+    # each chunk's noise has that chunk's adapter error (the episodes may drift apart a little)
+    noisy, plain = by_mode["futurertc/matched_noise"], by_mode["futurertc"]
+    assert noisy["latent_error"] == pytest.approx(plain["latent_error"], rel=0.2)
 
 
 def test_oracle_sees_the_execution_time_frame() -> None:
