@@ -87,16 +87,19 @@ def _row(
     )  # fmt: skip
 
 
+def _results_rows(results: dict[str, Any]) -> list[GapRow]:
+    """:func:`gap_rows` of a validation's ``results`` (its episode rows and control rate)."""
+    return gap_rows(results.get("episodes", []), float(results.get("fps") or 30.0))
+
+
 def gap_summary(results: dict[str, Any]) -> list[dict[str, Any]]:
     """The gap rows of a validation's results as JSON-ready dicts (empty without the analysis)."""
-    return [
-        asdict(r) for r in gap_rows(results.get("episodes", []), float(results.get("fps") or 30.0))
-    ]
+    return [asdict(r) for r in _results_rows(results)]
 
 
 def gap_markdown(results: dict[str, Any]) -> list[str]:
     """The gap table for ``results.md`` (no lines without the analysis)."""
-    rows = gap_rows(results.get("episodes", []), float(results.get("fps") or 30.0))
+    rows = _results_rows(results)
     if len(rows) < 2:
         return []
     n = rows[0].shared_solved
