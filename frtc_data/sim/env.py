@@ -313,6 +313,25 @@ class SimEnv:
             frames = {k: jpeg_round_trip(v, self.config.jpeg_quality) for k, v in frames.items()}
         return frames
 
+    def render_mixed(self, robot: SimState, objects: SimState) -> dict[str, np.ndarray]:
+        """Every camera with the arm (and so the wrist camera) as in ``robot`` and the objects
+        (every position that is not an arm joint, and the mocap goal) as in ``objects``:
+        camera -> uint8 ``[H, W, 3]``.
+
+        A diagnostic picture, not a physical state: the scene is left in ``robot``.
+        """
+        arm = np.zeros(self.model.nq, dtype=bool)
+        arm[self._arm_qpos] = True
+        self.set_state(objects)
+        data = self.data
+        placed = data.qpos[~arm].copy(), data.mocap_pos.copy(), data.mocap_quat.copy()
+        self.set_state(robot)
+        data.qpos[~arm], data.mocap_pos[:], data.mocap_quat[:] = placed
+        try:
+            return self.render()
+        finally:
+            self.set_state(robot)
+
     def _ensure_renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
             height, width = self.config.image_size

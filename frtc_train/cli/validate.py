@@ -75,6 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="misalignment: the 4 stale/true observation x state pairs under "
         "A[0:K] and A[d:d+K]; gap: futurertc with the true state, each camera's true latent, "
+        "that camera with only the robot or only the objects at the handoff (built-in scene), "
         "all of them, or matched noise in place of the adapter's (where its gap to oracle comes "
         "from; needs the adapter). Instead of the modes unless --modes is given",
     )
@@ -256,14 +257,22 @@ def adapter_cameras(adapter_dir: Path) -> list[str]:
     return list(FutureRTCAdapter.load_config(adapter_dir).camera_keys)
 
 
-def check_reveal(mode: ExecMode, cameras: list[str]) -> None:
-    """A gap mode that reveals a camera names one of the adapter's ``cameras``."""
+def check_reveal(mode: ExecMode, cameras: list[str], env: str | None = None) -> None:
+    """A gap mode that reveals a camera names one of the adapter's ``cameras``; one that
+    pictures the robot and the objects apart runs in the built-in scene (no ``env``)."""
     from frtc_data.errors import FrtcUserError, did_you_mean
+    from frtc_train.runtime.reveal import mixed_part
     from frtc_train.simeval.modes import camera_name, gap_modes
 
-    if not mode.reveal.startswith("camera:"):
+    part, kind = mixed_part(mode.reveal)
+    if part is not None and env:
+        raise FrtcUserError(
+            f"mode {mode.name} pictures the robot and the objects at different moments, which "
+            f"only the built-in MuJoCo scene can; drop it from --modes for --env {env}"
+        )
+    if not kind.startswith("camera:"):
         return
-    name = mode.reveal.removeprefix("camera:")
+    name = kind.removeprefix("camera:")
     names = [camera_name(k) for k in cameras]
     if name not in names and name not in cameras:
         hint = did_you_mean(mode.name, gap_modes(cameras) + [f"futurertc/true_{n}" for n in names])
@@ -393,7 +402,8 @@ def run(args: argparse.Namespace) -> int:
                 "--analysis gap reveals the adapter's inputs one at a time: pass the adapter "
                 "CHECKPOINT"
             )
-        modes += [m for m in ("futurertc", *gap_modes(cameras), "oracle") if m not in modes]
+        every = gap_modes(cameras, mixed=not args.env)
+        modes += [m for m in ("futurertc", *every, "oracle") if m not in modes]
     if adapter_dir is None:
         adapted = [m for m in modes if needs_adapter(m)]
         if adapted:
@@ -402,7 +412,7 @@ def run(args: argparse.Namespace) -> int:
                 "from --modes)"
             )
     for mode in resolve_modes(modes, tuple(compare)):
-        check_reveal(mode, cameras)
+        check_reveal(mode, cameras, args.env)
     resolve_modes(args.video_modes, tuple(compare))
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir),

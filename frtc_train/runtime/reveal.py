@@ -9,6 +9,9 @@ causes. ``matched_noise`` replaces every predicted latent with the true one plus
 Gaussian noise of the prediction's own per-sample mean squared error: an error of the same
 size in no particular direction. When that costs nothing while the prediction does, the
 error's direction (what the policy reads), not its size, is what the adapter gets wrong.
+A mixed reveal (``robot:NAME``, ``objects:NAME``) gives one camera the latent of a picture in
+which only the robot (and so a camera it carries), or only the objects, are at the handoff:
+which of the two motions the camera's prediction has to get right.
 """
 
 from __future__ import annotations
@@ -67,6 +70,17 @@ def _noisy(true: torch.Tensor, predicted: torch.Tensor, reveals: list[Reveal]) -
     ]).to(true.device)  # fmt: skip
     scale = (mse / noise.pow(2).mean(dim=(1, 2)).clamp_min(1e-12)).sqrt()
     return (true.float() + scale[:, None, None] * noise).to(true.dtype)
+
+
+MIXED_PARTS = ("robot", "objects")  # the part of the scene a mixed reveal shows at the handoff
+
+
+def mixed_part(kind: str) -> tuple[str | None, str]:
+    """``("robot", "camera:NAME")`` for ``"robot:NAME"`` (likewise ``"objects:NAME"``): a
+    camera's latent from a picture with only that part of the scene at the handoff (the rest
+    as captured); ``(None, kind)`` for every other kind."""
+    part, _, name = kind.partition(":")
+    return (part, f"camera:{name}") if part in MIXED_PARTS and name else (None, kind)
 
 
 def revealed(kind: str, latents: Latents, state: np.ndarray, seed: int) -> Reveal:

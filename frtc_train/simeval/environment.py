@@ -11,7 +11,7 @@ loop) and, when the environment renders on every step, ``images``.
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -73,6 +73,17 @@ class Environment(Protocol):
         ...
 
 
+@runtime_checkable
+class MixedRendering(Protocol):
+    """An :class:`Environment` that can picture its robot and its objects from two different
+    snapshots (the gap analysis' ``true_robot_<camera>`` and ``true_objects_<camera>`` rows)."""
+
+    def render_mixed(self, robot: Any, objects: Any) -> dict[str, np.ndarray]:
+        """Camera frames (as :meth:`Environment.render`) with the robot as in snapshot
+        ``robot`` and everything else as in snapshot ``objects``; leaves ``robot`` restored."""
+        ...
+
+
 def episode_steps(seconds: float, fps: float) -> int:
     """Control steps of an episode time-out of ``seconds`` simulated seconds."""
     return math.ceil(seconds * fps)
@@ -129,6 +140,14 @@ class MujocoEnvironment:
     def render(self) -> dict[str, np.ndarray]:
         """Every configured camera (through the JPEG round trip when configured)."""
         frames = self.sim.render()
+        if self.jpeg_quality is None:
+            return frames
+        return {k: jpeg_round_trip(v, self.jpeg_quality) for k, v in frames.items()}
+
+    def render_mixed(self, robot: Any, objects: Any) -> dict[str, np.ndarray]:
+        """Every camera with the arm as in snapshot ``robot`` and the objects as in snapshot
+        ``objects`` (through the JPEG round trip when configured); leaves ``robot`` restored."""
+        frames = self.sim.render_mixed(robot, objects)
         if self.jpeg_quality is None:
             return frames
         return {k: jpeg_round_trip(v, self.jpeg_quality) for k, v in frames.items()}

@@ -42,7 +42,7 @@ from frtc_data.sim import Observation
 from frtc_train.policies.base import Latents
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
 from frtc_train.runtime.futurertc import SHIFTED_MODES, ChunkRequest, FutureRTCRuntime, Plan
-from frtc_train.runtime.reveal import revealed
+from frtc_train.runtime.reveal import mixed_part, revealed
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps
 from frtc_train.simeval.modes import ExecMode
@@ -221,9 +221,16 @@ class _Inference:
         true_latents: Latents | None = None
         reveal = None
         if mode.reveal:
-            true_latents = yield EncodeRequest(true_images)
+            assert self.oracle is not None
+            part, kind = mixed_part(mode.reveal)
+            if part is None:
+                true_latents = yield EncodeRequest(true_images)
+                source = true_latents
+            else:  # one part of the scene at the handoff, the rest as captured
+                frames = self.oracle.mixed(ep.env, committed, robot_at_handoff=part == "robot")
+                source = yield EncodeRequest(self.render(frames))
             seed = ep.trace.index * 1_000_003 + ep.step  # the matched noise's, per chunk
-            reveal = revealed(mode.reveal, true_latents, true_state, seed)
+            reveal = revealed(kind, source, true_state, seed)
         plan: Plan = yield ChunkRequest(
             images, state, given, pending, task=self.config.task, reveal=reveal
         )

@@ -4,7 +4,8 @@ At a chunk boundary the loop captures the observation of step ``g``; the chunk t
 ``h = g + d``. ``stale`` is the observation of step ``g``, ``true`` the observation of step
 ``h`` (from a forked simulation stepped through the committed actions: only an oracle has it),
 ``fresh`` the observation of a robot that stood still while it waited (``sync``).
-The gap analysis' modes (``futurertc/true_state``, ``futurertc/true_<camera>``, ...) run
+The gap analysis' modes (``futurertc/true_state``, ``futurertc/true_<camera>``,
+``futurertc/true_robot_<camera>``, ...) run
 ``futurertc`` with some of the adapter's predictions replaced by the oracle's true inputs
 (:mod:`frtc_train.runtime.reveal`).
 """
@@ -17,6 +18,7 @@ from typing import Literal
 
 from frtc_data.errors import FrtcUserError, did_you_mean
 from frtc_train.runtime.futurertc import ADAPTER_MODES
+from frtc_train.runtime.reveal import MIXED_PARTS
 
 Source = Literal["stale", "true", "fresh"]
 
@@ -33,7 +35,8 @@ class ExecMode:
     ensemble: bool = False  # temporal ensembling of overlapping chunks (te)
     predicts: bool = False  # report latent/state error of its conditioning against the oracle
     adapter: str = ""  # which adapter serves it: "" the main one, else a --compare label
-    reveal: str = ""  # gap analysis: "state", "obs", "noise" or "camera:NAME" (see GAP_PREFIX)
+    reveal: str = ""  # gap analysis: "state", "obs", "noise", "camera:NAME", "robot:NAME" or
+    # "objects:NAME" (see GAP_PREFIX)
 
     @property
     def needs_oracle(self) -> bool:
@@ -100,6 +103,10 @@ def gap_mode(name: str) -> ExecMode | None:
         return None
     what = name[len(GAP_PREFIX) :]
     reveal = GAP_REVEALS.get(what)
+    for part in MIXED_PARTS:  # true_robot_<camera>, true_objects_<camera>
+        prefix = f"true_{part}_"
+        if reveal is None and what.startswith(prefix) and len(what) > len(prefix):
+            reveal = f"{part}:{what[len(prefix) :]}"
     if reveal is None and what.startswith("true_") and len(what) > len("true_"):
         reveal = f"camera:{what[len('true_') :]}"
     if reveal is None:
@@ -107,11 +114,16 @@ def gap_mode(name: str) -> ExecMode | None:
     return ExecMode(name, "futurertc", "stale", "stale", predicts=True, reveal=reveal)
 
 
-def gap_modes(camera_keys: Sequence[str]) -> list[str]:
+def gap_modes(camera_keys: Sequence[str], mixed: bool = False) -> list[str]:
     """The gap analysis for an adapter with these cameras: the true state, every camera's true
     latent (one camera at a time when there are several), all of them, and the matched-noise
-    control."""
-    cameras = [f"true_{camera_name(k)}" for k in camera_keys] if len(camera_keys) > 1 else []
+    control; with ``mixed`` (an environment that renders robot and objects apart,
+    :class:`frtc_train.simeval.environment.MixedRendering`) also each camera with only the
+    robot, then only the objects, at the handoff."""
+    cameras = []
+    for name in (camera_name(k) for k in camera_keys):
+        cameras += [f"true_{name}"] if len(camera_keys) > 1 else []
+        cameras += [f"true_{part}_{name}" for part in MIXED_PARTS] if mixed else []
     return [GAP_PREFIX + n for n in ("true_state", *cameras, "true_obs", "matched_noise")]
 
 

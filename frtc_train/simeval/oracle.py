@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from frtc_train.simeval.environment import Environment
+from frtc_train.simeval.environment import Environment, MixedRendering
 
 
 class Oracle:
@@ -26,6 +26,24 @@ class Oracle:
         for action in np.asarray(committed, np.float64):
             joints = self.twin.step(action).state
         return self.twin.render(), joints
+
+    def mixed(
+        self, env: Environment, committed: np.ndarray, robot_at_handoff: bool
+    ) -> dict[str, np.ndarray]:
+        """Images after ``committed [d, A]`` with one part of the scene kept as it is now: the
+        robot at the handoff and the objects as now (``robot_at_handoff``), or the reverse.
+
+        Raises TypeError for an environment that is not :class:`MixedRendering`.
+        """
+        if not isinstance(self.twin, MixedRendering):
+            raise TypeError(f"{type(self.twin).__name__} cannot render robot and objects apart")
+        now = env.snapshot()
+        self.twin.restore(now)
+        for action in np.asarray(committed, np.float64):
+            self.twin.step(action)
+        handoff = self.twin.snapshot()
+        robot, objects = (handoff, now) if robot_at_handoff else (now, handoff)
+        return self.twin.render_mixed(robot, objects)
 
     def close(self) -> None:
         """Release the twin's renderer."""

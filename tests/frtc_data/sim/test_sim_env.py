@@ -233,3 +233,19 @@ def test_a_lower_sliding_friction_lets_the_puck_slide_on() -> None:
     assert slippery > 2.5 * default  # push-slide's puck keeps going after a push
     with pytest.raises(FrtcUserError, match="sliding_friction must be in"):
         SimConfig(sliding_friction=0.0)
+
+
+def test_render_mixed_pictures_one_scenes_arm_with_anothers_objects() -> None:
+    with SimEnv(SimConfig(image_size=(48, 48))) as sim:
+        sim.reset(seed=3)
+        first, arm_scene = sim.get_state(), sim.initial_state
+        sim.reset(seed=8)
+        second, object_scene = sim.get_state(), sim.initial_state
+        combined = np.concatenate([arm_scene[:5], object_scene[5:]])  # q0.* then puck, goal
+        expected = sim.reset(initial_state=combined).images
+        mixed = sim.render_mixed(robot=first, objects=second)
+        assert mixed.keys() == expected.keys()
+        for camera in expected:
+            np.testing.assert_array_equal(mixed[camera], expected[camera])
+            assert not np.array_equal(mixed[camera], sim.render_mixed(first, first)[camera])
+        np.testing.assert_array_equal(sim.get_state().physics, first.physics)  # left in robot

@@ -172,6 +172,20 @@ def test_oracle_future_equals_what_the_main_simulation_then_sees(env, oracle):
         np.testing.assert_array_equal(frame, main[camera])
 
 
+def test_oracle_mixed_moves_only_the_robot_or_only_the_objects(env, oracle):
+    env.reset(seed=3)
+    committed = np.array([[-1.0, 2.2, 0.05, 0.2], [-0.95, 2.1, 0.04, 0.3]])  # the puck stays
+    now, before = env.render(), env.snapshot()
+    handoff, _ = oracle.future(env, committed)
+    robot_moved = oracle.mixed(env, committed, robot_at_handoff=True)
+    objects_moved = oracle.mixed(env, committed, robot_at_handoff=False)
+    np.testing.assert_array_equal(env.snapshot().physics, before.physics)
+    for camera in now:
+        assert not np.array_equal(handoff[camera], now[camera])  # the arm moved
+        np.testing.assert_array_equal(robot_moved[camera], handoff[camera])
+        np.testing.assert_array_equal(objects_moved[camera], now[camera])
+
+
 def test_same_seed_same_episode_and_every_mode_starts_alike(env, oracle):
     a, chunks_a = _run(env, oracle, "te", 2)
     b, _ = _run(env, oracle, "te", 2)

@@ -166,6 +166,7 @@ def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
         (["--delays", "1", "--policy", "/nonexistent/policy"], "does not exist"),
         (["--delays", "1", "2", "--episodes", "1", "2", "3"], "one count >= 1 for each of the 2"),
         (["--delays", "2", "--modes", "futurertc/true_top"], "its cameras are scene, wrist"),
+        (["--delays", "2", "--modes", "futurertc/true_robot_top"], "no camera 'top'"),
         (["--delays", "2", "--modes", "futurertc/true_stat"], "'futurertc/true_state'"),
     ],
 )
@@ -199,11 +200,16 @@ def test_gap_analysis_reveals_each_input_and_prints_its_table(models, tmp_path):
     results = json.loads((out / "results.json").read_text())
     names = [r["mode"] for r in results["rows"]]
     assert names == [
-        "futurertc", "futurertc/true_state", "futurertc/true_scene", "futurertc/true_wrist",
+        "futurertc", "futurertc/true_state",
+        "futurertc/true_scene", "futurertc/true_robot_scene", "futurertc/true_objects_scene",
+        "futurertc/true_wrist", "futurertc/true_robot_wrist", "futurertc/true_objects_wrist",
         "futurertc/true_obs", "futurertc/matched_noise", "oracle",
     ]  # fmt: skip
     rows = {r["mode"]: r for r in results["rows"]}
     assert rows["futurertc/true_obs"]["latent_error"] == pytest.approx(0.0, abs=1e-9)
+    # the mixed pictures are neither the prediction nor the execution-time frame
+    for part in ("robot", "objects"):
+        assert rows[f"futurertc/true_{part}_wrist"]["latent_error"] > 0
     assert rows["futurertc/true_state"]["state_error"] == pytest.approx(0.0, abs=1e-6)
     assert rows["futurertc/true_state"]["latent_error"] > 0  # the latents stay predicted
     assert [g["mode"] for g in results["gap"]] == names
@@ -211,6 +217,16 @@ def test_gap_analysis_reveals_each_input_and_prints_its_table(models, tmp_path):
         "Where `futurertc`'s gap to `oracle` comes from at d = 2"
         in (out / "results.md").read_text()
     )
+
+
+def test_gap_rows_that_split_robot_and_objects_need_the_built_in_scene(models, tmp_path, capsys):
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), "--env", "metaworld:push-v3", "--modes",
+            "futurertc/true_robot_wrist", "--output", str(tmp_path), *FAST]  # fmt: skip
+    assert _validate(*argv) == 2
+    err = capsys.readouterr().err
+    assert "futurertc/true_robot_wrist pictures the robot and the objects" in err
+    assert "drop it from --modes for --env metaworld:push-v3" in err
 
 
 def test_gap_analysis_needs_the_adapter(models, tmp_path, capsys):
