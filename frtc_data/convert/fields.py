@@ -13,7 +13,10 @@ list of them, concatenated. What a path points at flattens as follows:
 - a list of messages flattens each element in order.
 
 Names: a ``JointState``-like message (``name`` beside ``position`` / ``velocity`` / ``effort``)
-names its values by joint; everything else is named by its path (``pose.position.x``).
+names its values by joint; everything else is named by its path (``pose.position.x``). The
+first message fixes the joint order: a later message that lists the same joints in another
+order is read by name into that order, and one with other joints is an error. A field that
+flattens to no values in the first message (an empty ``velocity``) is an error too.
 """
 
 from __future__ import annotations
@@ -189,14 +192,18 @@ class Extractor:
         self._index: np.ndarray | None = None
         self._width: int | None = None
         self._leaves: list[_Leaf] | None = None  # compiled from the first message
+        self._joints: JointOrder | None = None  # the first message's joint order, if named
 
     def extract(self, payload: Any) -> np.ndarray:
         """The source's flat float32 vector ``[n]`` of one message."""
+        values = None
         if self._leaves is not None:
-            fast = _read_leaves(payload, self._leaves, self._width or 0)
-            if fast is not None:
-                return fast if self._index is None else fast[self._index]
-        return self._extract_slow(payload)
+            values = _read_leaves(payload, self._leaves, self._width or 0)
+        if values is None:
+            values = self._extract_slow(payload)
+        if self._joints is not None:
+            values = self._joints.reorder(payload, values, self.topic)
+        return values if self._index is None else values[self._index]
 
     def _extract_slow(self, payload: Any) -> np.ndarray:
         paths = self.fields or ("",)
@@ -206,17 +213,26 @@ class Extractor:
             parts.append(flatten(value, path, self.topic))
         values, names = _concat(parts)
         if self._width is None:
+            for path, (part, _) in zip(paths, parts, strict=True):
+                if part.size == 0:
+                    raise MappingError(
+                        f"topic {self.topic}: field '{path or 'message'}' has no values in the "
+                        "first message (an empty array); drop it from the mapping's field list"
+                    )
             self._first(payload, values, names)
         elif values.size != self._width:
             raise MappingError(
                 f"topic {self.topic}: field {'/'.join(self.fields) or 'message'} changed size "
                 f"from {self._width} to {values.size} values between messages"
             )
-        return values if self._index is None else values[self._index]
+        return values
 
     def _first(self, payload: Any, values: np.ndarray, names: list[str]) -> None:
         self._width = int(values.size)
         self._leaves = _compile(payload, self.fields)
+        self._joints = JointOrder.of(payload, self.fields, values.size)
+        if self._joints is None and any(isinstance(item, str) for item in self.select or ()):
+            _check_joint_lengths(payload, self.fields, self.topic)
         names = _joint_names(payload, self.fields, values.size) or names
         if self.select is None:
             self.names = names
@@ -238,16 +254,90 @@ class Extractor:
         self.names = [names[i] for i in index]
 
 
+def _joint_fields(fields: tuple[str, ...]) -> bool:
+    """Every field is a ``position``/``velocity``/``effort`` array (of a JointState-like)."""
+    return bool(fields) and all(f.rsplit(".", 1)[-1] in _JOINT_ARRAYS for f in fields)
+
+
+def _joint_parent(payload: Any, path: str) -> tuple[Any, str]:
+    """The message holding a joint field's array (and its ``name``), and the array's name."""
+    parent_path, _, leaf = path.rpartition(".")
+    parent = payload
+    for part in parent_path.split(".") if parent_path else ():
+        parent = get_member(parent, part)
+    return parent, leaf
+
+
+def _check_joint_lengths(payload: Any, fields: tuple[str, ...], topic: str) -> None:
+    """Selecting by name from a JointState-like whose ``name`` list and value array differ in
+    length is an error that says so (its values are named by index)."""
+    for path in fields if _joint_fields(fields) else ():
+        parent, leaf = _joint_parent(payload, path)
+        joint, values = get_member(parent, "name"), get_member(parent, leaf)
+        if joint is not None and values is not None and len(list(joint)) != len(values):
+            raise MappingError(
+                f"topic {topic}: its name list has {len(list(joint))} joints but '{path}' has "
+                f"{len(values)} values in the first message, so they cannot be selected by "
+                "name; select them by index"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class JointOrder:
+    """The joint order of a JointState-like source's first message, one entry per field.
+
+    A later message listing the same joints in another order is permuted into this one.
+    """
+
+    paths: tuple[str, ...]
+    names: tuple[tuple[str, ...], ...]  # per field: the first message's joint names
+    sizes: tuple[int, ...]
+
+    @classmethod
+    def of(cls, payload: Any, fields: tuple[str, ...], size: int) -> JointOrder | None:
+        """The order of ``payload``'s joints, or None for fields that are not joint arrays."""
+        if not _joint_fields(fields):
+            return None
+        names = []
+        for path in fields:
+            parent, leaf = _joint_parent(payload, path)
+            joint, values = get_member(parent, "name"), get_member(parent, leaf)
+            if joint is None or values is None or len(list(joint)) != len(values):
+                return None
+            names.append(tuple(str(n) for n in joint))
+        if sum(len(n) for n in names) != size or any(len(set(n)) != len(n) for n in names):
+            return None
+        return cls(fields, tuple(names), tuple(len(n) for n in names))
+
+    def reorder(self, payload: Any, values: np.ndarray, topic: str) -> np.ndarray:
+        """``values [n]`` of ``payload`` in the first message's joint order."""
+        out, start = values, 0
+        for path, first, size in zip(self.paths, self.names, self.sizes, strict=True):
+            parent, _ = _joint_parent(payload, path)
+            now = tuple(get_member(parent, "name") or ())
+            if now != first:
+                if sorted(now) != sorted(first):
+                    missing = ", ".join(sorted(set(first) - set(now))) or "none"
+                    new = ", ".join(sorted(set(now) - set(first))) or "none"
+                    raise MappingError(
+                        f"topic {topic}: the joints of '{path}' changed between messages "
+                        f"(missing: {missing}; new: {new}); map one joint set per topic"
+                    )
+                if out is values:
+                    out = values.copy()
+                block = values[start : start + size]
+                out[start : start + size] = block[[now.index(n) for n in first]]
+            start += size
+        return out
+
+
 def _joint_names(payload: Any, fields: tuple[str, ...], size: int) -> list[str] | None:
     """Joint names for JointState-like fields (``position``/``velocity``/``effort``)."""
-    if not fields or any(f.rsplit(".", 1)[-1] not in _JOINT_ARRAYS for f in fields):
+    if not _joint_fields(fields):
         return None
     names: list[str] = []
     for path in fields:
-        parent_path, _, leaf = path.rpartition(".")
-        parent = payload
-        for part in parent_path.split(".") if parent_path else ():
-            parent = get_member(parent, part)
+        parent, leaf = _joint_parent(payload, path)
         joint = get_member(parent, "name")
         values = get_member(parent, leaf)
         if joint is None or values is None or len(list(joint)) != len(values):

@@ -92,6 +92,49 @@ def test_joint_state_names_select_by_index_and_name() -> None:
         extract(js, ("position",), ("bb",))
 
 
+def joints(names: list[str], position: list[float], velocity: list[float] | None = None):
+    return T["sensor_msgs/msg/JointState"](
+        header=header(), name=names, position=np.array(position),
+        velocity=np.array(velocity if velocity is not None else position) * 10,
+        effort=np.zeros(0),
+    )  # fmt: skip
+
+
+def test_a_joint_order_that_changes_is_read_by_name_into_the_first_order() -> None:
+    ex = Extractor("/joints", ("position", "velocity"), None)
+    first = ex.extract(joints(["a", "b", "c"], [1, 2, 3]))
+    later = ex.extract(joints(["c", "a", "b"], [3.5, 1.5, 2.5]))
+    again = ex.extract(joints(["a", "b", "c"], [1.25, 2.25, 3.25]))
+    assert ex.names == ["a.position", "b.position", "c.position", "a.velocity", "b.velocity",
+                        "c.velocity"]  # fmt: skip
+    np.testing.assert_allclose(first, [1, 2, 3, 10, 20, 30])
+    np.testing.assert_allclose(later, [1.5, 2.5, 3.5, 15, 25, 35])
+    np.testing.assert_allclose(again, [1.25, 2.25, 3.25, 12.5, 22.5, 32.5])
+    chosen = Extractor("/joints", ("position",), ("c", "a"))
+    chosen.extract(joints(["a", "b", "c"], [1, 2, 3]))
+    np.testing.assert_allclose(chosen.extract(joints(["b", "c", "a"], [2, 3, 1])), [3, 1])
+
+
+def test_other_joints_empty_fields_and_unnamed_values_are_errors() -> None:
+    ex = Extractor("/joints", ("position",), None)
+    ex.extract(joints(["a", "b", "c"], [1, 2, 3]))
+    with pytest.raises(MappingError, match=r"changed between messages \(missing: c; new: d\)"):
+        ex.extract(joints(["a", "b", "d"], [1, 2, 3]))
+    empty = T["sensor_msgs/msg/JointState"](
+        header=header(), name=["a", "b"], position=np.array([1.0, 2.0]),
+        velocity=np.zeros(0), effort=np.zeros(0),
+    )  # fmt: skip
+    with pytest.raises(MappingError, match="field 'velocity' has no values in the first"):
+        extract(empty, ("position", "velocity"))
+    short = T["sensor_msgs/msg/JointState"](
+        header=header(), name=["a", "b", "c"], position=np.array([1.0, 2.0]),
+        velocity=np.zeros(0), effort=np.zeros(0),
+    )  # fmt: skip
+    assert extract(short, ("position",)) == ([1, 2], ["position[0]", "position[1]"])
+    with pytest.raises(MappingError, match="3 joints but 'position' has 2 values"):
+        extract(short, ("position",), ("a",))
+
+
 def test_dicts_bools_ints_and_lists_of_paths() -> None:
     msg = {
         "x": 1,
