@@ -292,6 +292,8 @@ class JointOrder:
     paths: tuple[str, ...]
     names: tuple[tuple[str, ...], ...]  # per field: the first message's joint names
     sizes: tuple[int, ...]
+    parents: tuple[tuple[str, ...], ...] = ()  # per field: the members leading to its message
+    lists: tuple[list[str], ...] = ()  # ``names`` as lists (compared without a copy)
 
     @classmethod
     def of(cls, payload: Any, fields: tuple[str, ...], size: int) -> JointOrder | None:
@@ -307,14 +309,24 @@ class JointOrder:
             names.append(tuple(str(n) for n in joint))
         if sum(len(n) for n in names) != size or any(len(set(n)) != len(n) for n in names):
             return None
-        return cls(fields, tuple(names), tuple(len(n) for n in names))
+        parents = tuple(tuple(p for p in f.rpartition(".")[0].split(".") if p) for f in fields)
+        sizes = tuple(len(n) for n in names)
+        return cls(fields, tuple(names), sizes, parents, tuple(list(n) for n in names))
 
     def reorder(self, payload: Any, values: np.ndarray, topic: str) -> np.ndarray:
         """``values [n]`` of ``payload`` in the first message's joint order."""
         out, start = values, 0
-        for path, first, size in zip(self.paths, self.names, self.sizes, strict=True):
-            parent, _ = _joint_parent(payload, path)
-            now = tuple(get_member(parent, "name") or ())
+        for path, first, size, parts, listed in zip(
+            self.paths, self.names, self.sizes, self.parents, self.lists, strict=True
+        ):
+            parent = payload
+            for part in parts:
+                parent = get_member(parent, part)
+            joint = get_member(parent, "name")
+            if joint == listed:
+                start += size
+                continue
+            now = tuple(str(n) for n in joint or ())
             if now != first:
                 if sorted(now) != sorted(first):
                     missing = ", ".join(sorted(set(first) - set(now))) or "none"
