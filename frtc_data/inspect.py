@@ -46,6 +46,7 @@ class TopicReport:
     definition_found: bool
     skew: Skew | None = None
     note: str = ""
+    definition_error: str = ""
 
 
 @dataclass
@@ -71,14 +72,18 @@ class InspectReport:
     @property
     def missing_definitions(self) -> list[tuple[str, str]]:
         """(topic, type) of every topic that cannot be decoded."""
-        return [(t.name, t.msgtype) for t in self.topics if not t.definition_found]
+        return [(t.name, t.msgtype) for t in self._undecodable()]
+
+    def _undecodable(self) -> list[TopicReport]:
+        return [t for t in self.topics if not t.definition_found]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         out = asdict(self)
         out["duration_s"] = self.duration_s
         out["missing_definitions"] = [
-            {"topic": name, "type": msgtype} for name, msgtype in self.missing_definitions
+            {"topic": t.name, "type": t.msgtype, "parse_error": t.definition_error}
+            for t in self._undecodable()
         ]
         return out
 
@@ -169,6 +174,7 @@ def _topic_report(info: Any, tally: _Tally) -> TopicReport:
         definition_found=info.definition_found,
         skew=skew,
         note=tally.note,
+        definition_error=info.definition_error,
     )
 
 
@@ -194,8 +200,15 @@ def format_report(report: InspectReport) -> str:
         lines.append("")
         hint = "pass --msg-dir DIR with their .msg files"
         lines.append(f"missing definitions ({len(missing)}): {hint}")
-        lines.extend(f"  {topic}: {msgtype}" for topic, msgtype in missing)
+        lines.extend(_missing_line(t) for t in report.topics if not t.definition_found)
     return "\n".join(lines)
+
+
+def _missing_line(topic: TopicReport) -> str:
+    if not topic.definition_error:
+        return f"  {topic.name}: {topic.msgtype}"
+    why = f"the recording's definition could not be parsed: {topic.definition_error}"
+    return f"  {topic.name}: {topic.msgtype} ({why})"
 
 
 def _row(topic: TopicReport) -> tuple[str, ...]:
@@ -203,8 +216,13 @@ def _row(topic: TopicReport) -> tuple[str, ...]:
     if topic.skew is not None:
         median = f"{topic.skew.median_s:+.6f}"
         spread = f"[{topic.skew.min_s:+.6f}, {topic.skew.max_s:+.6f}]"
+        if topic.skew.without_stamp:
+            sampled = topic.skew.sampled + topic.skew.without_stamp
+            spread += f", {topic.skew.without_stamp} of {sampled} sampled without stamp"
     else:
-        median = "no definition" if not topic.definition_found else "no stamp"
+        median = "no stamp"
+        if not topic.definition_found:
+            median = "unparsed definition" if topic.definition_error else "no definition"
         spread = "-"
     return (topic.name, topic.msgtype, topic.encoding, str(topic.count), rate, median, spread)
 

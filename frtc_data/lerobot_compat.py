@@ -166,9 +166,11 @@ class CameraEncoderThread(threading.Thread):
                     stats.update(chw.transpose(1, 2, 0).reshape(-1, chw.shape[0]))
                     sampled += 1
                 count += 1
-            if stream is not None and not self.stop.is_set():
-                for packet in stream.encode():
-                    container.mux(packet)
+            if stream is not None:  # end of stream even when cancelled: SVT-AV1 warns without
+                packets = stream.encode()
+                if not self.stop.is_set():
+                    for packet in packets:
+                        container.mux(packet)
         finally:
             if container is not None:
                 container.close()

@@ -95,3 +95,9 @@ def numeric_columns(
             start = lo + feat.derived.shift
             cols[feat.key] = full[feat.derived.from_feature][start : start + count]
     return cols
+
+
+def nonfinite_counts(columns: dict[str, np.ndarray]) -> dict[str, int]:
+    """Per numeric feature (values ``[F, n]``), how many values are NaN or inf; only nonzero."""
+    counts = {key: int(col.size - np.isfinite(col).sum()) for key, col in columns.items()}
+    return {key: n for key, n in counts.items() if n}

@@ -21,17 +21,34 @@ NS = 1_000_000_000
 class StreamTimes:
     """One stream's sample times in log order: ``stamps[i]`` is message ``i``'s clock time (ns).
 
-    ``order`` sorts them stably (``stamps[order]`` is non-decreasing, ties keep log order).
+    ``order`` sorts them stably (``stamps[order]`` is non-decreasing, ties keep log order). It
+    holds only the messages placed on the clock: one left out (no capture stamp on the header
+    clock) is never selected, and counts nowhere but in ``stamps``.
     """
 
     stamps: np.ndarray  # int64 [n], log order
-    order: np.ndarray  # intp [n]
+    order: np.ndarray  # intp [k <= n]: the placed messages, in time order
 
     @classmethod
-    def from_stamps(cls, stamps: np.ndarray) -> StreamTimes:
-        """Build from int64 stamps ``[n]`` in log order."""
+    def from_stamps(cls, stamps: np.ndarray, keep: np.ndarray | None = None) -> StreamTimes:
+        """Build from int64 stamps ``[n]`` in log order; ``keep`` (bool ``[n]``) places only
+        those messages on the clock (default: all)."""
         stamps = np.asarray(stamps, dtype=np.int64)
-        return cls(stamps, np.argsort(stamps, kind="stable"))
+        order = np.argsort(stamps, kind="stable")
+        if keep is not None:
+            order = order[np.asarray(keep, dtype=bool)[order]]
+        return cls(stamps, order)
+
+    @property
+    def count(self) -> int:
+        """Number of messages placed on the clock."""
+        return int(self.order.size)
+
+    def placed(self) -> np.ndarray:
+        """Bool ``[n]`` in log order: the message has a place on the clock."""
+        mask = np.zeros(self.stamps.shape, dtype=bool)
+        mask[self.order] = True
+        return mask
 
     @property
     def sorted(self) -> np.ndarray:

@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import base64
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
+
+if TYPE_CHECKING:
+    from frtc_data.readers.base import Message
 
 
 @dataclass(frozen=True)
@@ -30,13 +33,15 @@ class _Raw:
     """How one raw encoding is laid out and converted.
 
     ``channels`` and ``dtype`` describe one pixel; ``cvt`` is the OpenCV conversion to
-    RGB (None: already RGB); ``depth`` marks depth encodings.
+    RGB (None: already RGB); ``depth`` marks depth encodings; ``pairs`` marks 4:2:2
+    encodings, where two neighbouring pixels share one chroma sample.
     """
 
     channels: int
     dtype: str
     cvt: int | None = None
     depth: bool = False
+    pairs: bool = False
 
 
 # ROS Bayer names give the 2x2 tile from the top-left pixel; OpenCV's Bayer codes name the
@@ -63,10 +68,10 @@ RAW_ENCODINGS: dict[str, _Raw] = {
     "8uc3": _Raw(3, "u1", cv2.COLOR_BGR2RGB),
     "8uc4": _Raw(4, "u1", cv2.COLOR_BGRA2RGB),
     "mono16": _Raw(1, "u2", cv2.COLOR_GRAY2RGB),
-    "yuv422": _Raw(2, "u1", cv2.COLOR_YUV2RGB_UYVY),
-    "uyvy": _Raw(2, "u1", cv2.COLOR_YUV2RGB_UYVY),
-    "yuv422_yuy2": _Raw(2, "u1", cv2.COLOR_YUV2RGB_YUYV),
-    "yuyv": _Raw(2, "u1", cv2.COLOR_YUV2RGB_YUYV),
+    "yuv422": _Raw(2, "u1", cv2.COLOR_YUV2RGB_UYVY, pairs=True),
+    "uyvy": _Raw(2, "u1", cv2.COLOR_YUV2RGB_UYVY, pairs=True),
+    "yuv422_yuy2": _Raw(2, "u1", cv2.COLOR_YUV2RGB_YUYV, pairs=True),
+    "yuyv": _Raw(2, "u1", cv2.COLOR_YUV2RGB_YUYV, pairs=True),
     **{f"bayer_{p}8": _Raw(1, "u1", code) for p, code in _BAYER.items()},
     **{f"bayer_{p}16": _Raw(1, "u2", code) for p, code in _BAYER.items()},
     "16uc1": _Raw(1, "u2", depth=True),
@@ -107,6 +112,23 @@ def decode_image(
     if image.base is not None or not image.flags.c_contiguous:
         image = np.array(image, order="C")
     return image
+
+
+def decode_message(
+    message: Message, *, index: int, resize: tuple[int, int] | None = None
+) -> np.ndarray:
+    """:func:`decode_image` of a recording's message, its errors naming where it is.
+
+    ``index`` is the message's 0-based position among its topic's messages. Errors of the
+    message's own decoder pass unchanged (they name the topic already).
+    """
+    payload = message.decode()
+    try:
+        return decode_image(message.msgtype, payload, resize=resize)
+    except FrtcUserError as err:
+        sec, nsec = divmod(message.log_time_ns, 1_000_000_000)
+        where = f"{message.topic} message {index} (log time {sec}.{nsec:09d} s)"
+        raise FrtcUserError(f"image {where}: {err}") from err
 
 
 def is_depth_image(msgtype: str, payload: Any) -> bool:
@@ -164,11 +186,19 @@ def _decode_compressed(payload: Any) -> np.ndarray:
     if image is None and (bytes(data[:8]) == _PNG_MAGIC or _is_webp(data)):
         image = _decode_png_like(data)
     if image is None:
-        raise FrtcUserError(
-            f"cannot decode CompressedImage with format {fmt!r} ({len(data)} bytes, "
-            f"not a valid JPEG/PNG/WebP); supported: {supported_encodings()}"
-        )
+        raise FrtcUserError(f"cannot decode CompressedImage with format {fmt!r} {_why(data)}")
     return image
+
+
+def _why(data: np.ndarray) -> str:
+    """Why ``imdecode`` failed: no bytes, a damaged payload of a known format, or neither."""
+    if data.size == 0:
+        return "(0 bytes): the message holds no image data"
+    known = "JPEG" if _is_jpeg(data) else "PNG" if bytes(data[:8]) == _PNG_MAGIC else ""
+    known = known or ("WebP" if _is_webp(data) else "")
+    if known:
+        return f"({data.size} bytes): its {known} data is corrupt or truncated"
+    return f"({data.size} bytes, not a valid JPEG/PNG/WebP); supported: {supported_encodings()}"
 
 
 def _compressed_is_depth(fmt: str) -> bool:
@@ -221,6 +251,12 @@ def _decode_raw(payload: Any) -> np.ndarray:
     height, width = int(_get(payload, "height") or 0), int(_get(payload, "width") or 0)
     if height <= 0 or width <= 0:
         raise FrtcUserError(f"raw image has size {height}x{width}: the message is empty or corrupt")
+    if spec.pairs and width % 2:
+        raise FrtcUserError(
+            f"raw {_get(payload, 'encoding')!r} image {height}x{width} has an odd width: 4:2:2 "
+            "images need an even width (two pixels share one chroma sample); the message is "
+            "corrupt or its encoding is wrong"
+        )
     itemsize = np.dtype(spec.dtype).itemsize
     row_bytes = width * spec.channels * itemsize
     step = int(_get(payload, "step") or row_bytes)
@@ -243,7 +279,19 @@ def _decode_raw(payload: Any) -> np.ndarray:
         pixels = np.right_shift(pixels, 8).astype(np.uint8)
     if spec.channels == 1:
         pixels = pixels[:, :, 0]
-    return pixels if spec.cvt is None else cv2.cvtColor(pixels, spec.cvt)
+    return pixels if spec.cvt is None else _to_rgb(pixels, spec.cvt, _get(payload, "encoding"))
+
+
+def _to_rgb(pixels: np.ndarray, code: int, encoding: Any) -> np.ndarray:
+    """``cv2.cvtColor``, its assertion failures (sizes a conversion rejects) as user errors."""
+    try:
+        return cv2.cvtColor(pixels, code)
+    except cv2.error as err:
+        why = str(getattr(err, "err", "") or err).strip().splitlines()[0]
+        raise FrtcUserError(
+            f"cannot convert raw {encoding!r} image {pixels.shape[0]}x{pixels.shape[1]} to RGB "
+            f"(OpenCV: {why}): the message is corrupt or its encoding is wrong"
+        ) from err
 
 
 def _raw_spec(payload: Any) -> _Raw:

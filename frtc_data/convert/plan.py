@@ -16,7 +16,7 @@ import numpy as np
 
 from frtc_data.convert.grid import NS, bounds, select, select_latched, stale_mask, tick_times
 from frtc_data.convert.mapping import MappingSpec
-from frtc_data.convert.scan import Scan, SourceRef, source_refs
+from frtc_data.convert.scan import Scan, SourceRef, TopicScan, source_refs
 from frtc_data.errors import FrtcUserError, MappingError
 
 
@@ -33,6 +33,7 @@ class EpisodePlan:
     dropped: str = ""  # why the episode is not written ("" = written)
     window: tuple[int, int] = (0, 0)  # [start, end) of the episode's segment (ns)
     pad: tuple[int, int] = (0, 0)  # picks cover lo ticks before and hi after the frames
+    nonfinite: dict[str, int] = field(default_factory=dict)  # NaN/inf values per feature (pass 2)
 
     @property
     def frames(self) -> int:
@@ -75,7 +76,7 @@ def stream_rates(scan: Scan, mapping: MappingSpec) -> dict[str, float]:
         gaps = np.diff(times.sorted)
         gaps = gaps[gaps > 0]
         if gaps.size:
-            mean = (times.stamps.size - 1) * NS / (times.last - times.first)
+            mean = (times.count - 1) * NS / (times.last - times.first)
             rates[topic] = max(mean, NS / float(np.median(gaps)))
     return rates
 
@@ -107,16 +108,13 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
     check_fps(scan, mapping, where)
     refs = source_refs(mapping)
-    bounding = [scan.topics[r.source.topic].times for r in refs if not r.source.latched]
-    streams = [t for t in bounding if t is not None]
+    bounding = [scan.topics[r.source.topic] for r in refs if not r.source.latched]
+    streams = [t.times for t in bounding if t.times is not None]
     if not streams:
         raise FrtcUserError(f"{where}: every source is latched; at least one must bound the grid")
     t_start, t_end = bounds(streams)
     if t_end < t_start:
-        raise FrtcUserError(
-            f"{where}: the mapped streams do not overlap in time (latest start "
-            f"{t_start / NS:.3f} s, earliest end {t_end / NS:.3f} s); check clock: header vs log"
-        )
+        raise no_overlap_error(bounding, where)
     plan = InputPlan(t_start=t_start, t_end=t_end)
     for position, (start, stop, task) in enumerate(_segments(scan, mapping, t_start, t_end)):
         grid = tick_times(max(start, t_start), min(stop - 1, t_end), mapping.fps)
@@ -124,6 +122,23 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
         episode.window = (start, stop)
         plan.episodes.append(episode)
     return plan
+
+
+def no_overlap_error(streams: list[TopicScan], where: str) -> FrtcUserError:
+    """The error for streams that miss each other: which starts latest, which ends earliest,
+    on which clock, and why a stream left the header clock (its ``clock_note``)."""
+    timed = [(s, s.times) for s in streams if s.times is not None]
+    late, late_times = max(timed, key=lambda pair: pair[1].first)
+    early, early_times = min(timed, key=lambda pair: pair[1].last)
+    notes = "".join(f"; {s.name}: {s.clock_note}" for s in (late, early) if s.clock_note)
+    hint = "check clock: header vs log"
+    if late.clock != early.clock:
+        hint += " (header stamps that are not wall-clock time, e.g. sim time, never meet log time)"
+    return FrtcUserError(
+        f"{where}: the mapped streams do not overlap in time: {late.name} starts at "
+        f"{late_times.first / NS:.3f} s ({late.clock} clock), after {early.name} ends at "
+        f"{early_times.last / NS:.3f} s ({early.clock} clock){notes}; {hint}"
+    )
 
 
 def _segments(

@@ -7,21 +7,27 @@ JSON shape (``--report``)::
      "episodes": [{"index", "input", "position", "task", "frames", "duration_s", "span_s",
                    "start_ns", "stale_ticks",
                    "streams": [{"feature", "topic", "msgtype", "latched", "clock", "clock_note",
-                                "samples", "rate_hz", "skew_ms", "stale_ticks", "used"}]}],
+                                "samples", "rate_hz", "skew_ms", "stale_ticks", "used",
+                                "unstamped"}],
+                   "nonfinite_values": {feature: int}}],
      "dropped_episodes": [{"input", "position", "frames", "reason"}],
      "inputs": [{"path", "salvage", "decoded_images", "max_buffered_images",
                  "topics": {topic: {"messages", "used", "unused": {...}}}}],
-     "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused"}}
+     "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused",
+                "nonfinite_values": {feature: int}}}
 
 For every input and mapped topic ``messages == used + sum(unused.values())``. ``unused``
-counts, by where the message's stamp falls: ``superseded`` (inside an episode, but a newer
-sample was taken at every tick), ``before_first_tick``, ``after_last_tick``,
-``between_episodes`` and ``dropped_episodes``.
+counts ``no_capture_stamp`` (left out of a stream on the header clock: see
+:data:`~frtc_data.convert.scan.MAX_UNSTAMPED_SHARE`) and, by where the message's stamp falls:
+``superseded`` (inside an episode, but a newer sample was taken at every tick),
+``before_first_tick``, ``after_last_tick``, ``between_episodes`` and ``dropped_episodes``.
+``nonfinite_values`` counts NaN / inf values written, per numeric feature that has any.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +92,18 @@ def combine(output: str, mapping: MappingSpec, parts: list[dict[str, Any]]) -> d
             "messages": sum(t["messages"] for t in topics),
             "used": sum(t["used"] for t in topics),
             "unused": sum(sum(t["unused"].values()) for t in topics),
+            "nonfinite_values": _sum_counts(e["nonfinite_values"] for e in episodes),
         },
     }
+
+
+def _sum_counts(counts: Iterable[dict[str, int]]) -> dict[str, int]:
+    """Key-wise sum of ``{key: count}`` dicts."""
+    out: dict[str, int] = {}
+    for part in counts:
+        for key, n in part.items():
+            out[key] = out.get(key, 0) + n
+    return out
 
 
 def write_report(report: dict[str, Any], path: Path) -> None:
@@ -119,6 +135,7 @@ def summary(report: dict[str, Any]) -> str:
             )
     for d in report["dropped_episodes"]:
         lines.append(f"  dropped {d['input']} episode {d['position']}: {d['reason']}")
+    lines.extend(_warnings(report))
     for inp in report["inputs"]:
         if inp["salvage"].get("damaged"):
             s = inp["salvage"]
@@ -127,6 +144,28 @@ def summary(report: dict[str, Any]) -> str:
                 f"({s['detail']})"
             )
     return "\n".join(lines)
+
+
+def _warnings(report: dict[str, Any]) -> list[str]:
+    """Summary lines for messages left out without a stamp and for non-finite values."""
+    lines = []
+    for inp in report["inputs"]:
+        for topic in inp["topics"].values():
+            n = topic["unused"]["no_capture_stamp"]
+            if n:
+                lines.append(
+                    f"  warning: {inp['path']}: {topic['topic']}: {n} of {topic['messages']} "
+                    "messages have no capture stamp (zero or none) and were left out "
+                    "(the stream keeps clock: header)"
+                )
+    episodes = len(report["episodes"])
+    for key, n in report["totals"]["nonfinite_values"].items():
+        hit = sum(1 for e in report["episodes"] if e["nonfinite_values"].get(key))
+        lines.append(
+            f"  warning: {key}: {n} non-finite values (NaN/inf) in {hit} of {episodes} episodes, "
+            "written as recorded; its meta/stats.json entries are not finite"
+        )
+    return lines
 
 
 def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dict[str, Any]:
@@ -150,6 +189,7 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
                 "skew_ms": topic.skew_ms(),
                 "stale_ticks": e.stale[ref],
                 "used": int(np.unique(e.picks[ref][lo : lo + e.frames]).size),
+                "unstamped": topic.unstamped,
             }
         )
     return {
@@ -162,6 +202,7 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
         "start_ns": int(e.ticks[0]),
         "stale_ticks": e.stale_any,
         "streams": streams,
+        "nonfinite_values": dict(e.nonfinite),
     }
 
 
@@ -204,8 +245,10 @@ def _markers_used(topic: TopicScan, plan: InputPlan) -> np.ndarray:
 
 def _why_unused(topic: TopicScan, plan: InputPlan, unused: np.ndarray) -> dict[str, int]:
     assert topic.times is not None
-    stamps = topic.times.stamps[unused]
+    on_clock = topic.times.placed()
+    stamps = topic.times.stamps[unused & on_clock]
     why = {
+        "no_capture_stamp": int((unused & ~on_clock).sum()),
         "superseded": 0,
         "before_first_tick": 0,
         "after_last_tick": 0,

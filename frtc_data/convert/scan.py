@@ -17,12 +17,17 @@ import numpy as np
 from frtc_data.convert.fields import Extractor, get_member
 from frtc_data.convert.grid import StreamTimes
 from frtc_data.convert.heap import frozen_heap
-from frtc_data.convert.images import decode_image
+from frtc_data.convert.images import decode_message
 from frtc_data.convert.mapping import MappingSpec, Source
 from frtc_data.errors import MappingError, closest
 from frtc_data.readers.base import Message, Recording, capture_stamp_ns
 
 IMAGE_TYPES = ("Image", "CompressedImage", "RawImage")
+
+MAX_UNSTAMPED_SHARE = 0.5
+"""Under ``clock: header`` a stream keeps its header clock while fewer than this share of its
+messages lack a capture stamp (zero or none, e.g. published before ``/clock`` arrived); those
+messages are left out and counted. At this share or above the stream uses its log time."""
 
 
 def is_image_type(msgtype: str) -> bool:
@@ -57,6 +62,7 @@ class TopicScan:
     times: StreamTimes | None = None  # the clock the grid uses, after finish()
     clock: str = "log"  # "header" or "log" (what ``times`` holds)
     clock_note: str = ""  # why the clock differs from the mapping's, if it does
+    unstamped: int = 0  # messages left out: no capture stamp, on the header clock
     texts: list[str] = field(default_factory=list)  # marker task texts (split topic only)
 
     @property
@@ -79,19 +85,26 @@ class TopicScan:
         }
 
     def finish(self, clock: str) -> None:
-        """Choose this stream's clock and build its sorted times."""
+        """Choose this stream's clock and build its sorted times.
+
+        Under ``clock: header`` a stream keeps the header clock while fewer than
+        ``MAX_UNSTAMPED_SHARE`` of its messages lack a capture stamp; those are left out
+        (``unstamped``). Otherwise it falls back to log time, with a ``clock_note``.
+        """
         cap = np.asarray(self.capture_ns, dtype=np.int64)
         log = np.asarray(self.log_ns, dtype=np.int64)
-        missing = int((cap == 0).sum())
-        if clock == "header" and missing == 0:
-            self.clock, stamps = "header", cap
-        else:
-            self.clock, stamps = "log", log
-            if clock == "header":
-                self.clock_note = (
-                    f"{missing} of {cap.size} messages have no capture stamp: log time used"
-                )
-        self.times = StreamTimes.from_stamps(stamps)
+        stamped = cap != 0
+        missing = int(cap.size - stamped.sum())
+        if clock == "header" and missing < MAX_UNSTAMPED_SHARE * cap.size:
+            self.clock, self.unstamped = "header", missing
+            self.times = StreamTimes.from_stamps(cap, stamped if missing else None)
+            return
+        self.clock = "log"
+        if clock == "header":
+            self.clock_note = (
+                f"{missing} of {cap.size} messages have no capture stamp: log time used"
+            )
+        self.times = StreamTimes.from_stamps(log)
 
 
 @dataclass
@@ -189,7 +202,7 @@ def _scan_recording(
         for ref in users:
             if scan.image:
                 if ref not in images:
-                    images[ref] = _image_info(scan.msgtype, msg.decode(), ref)
+                    images[ref] = _image_info(msg, len(scan.log_ns) - 1, ref)
             else:
                 rows[ref].append(extractors[ref].extract(payload))
         if msg.topic == split_name and split is not None:
@@ -275,11 +288,7 @@ def _align_marker(marker: TopicScan, streams: list[TopicScan]) -> None:
     """
     if marker.clock == "header":
         return
-    offsets = [
-        np.asarray(s.capture_ns, dtype=np.int64) - np.asarray(s.log_ns, dtype=np.int64)
-        for s in streams
-        if s.clock == "header" and s is not marker
-    ]
+    offsets = [_stamped_offsets(s) for s in streams if s.clock == "header" and s is not marker]
     if not offsets:
         return
     offset = int(np.median(np.concatenate(offsets)))
@@ -291,8 +300,15 @@ def _align_marker(marker: TopicScan, streams: list[TopicScan]) -> None:
     )
 
 
-def _image_info(msgtype: str, payload: Any, ref: SourceRef) -> ImageInfo:
-    frame = decode_image(msgtype, payload, resize=ref.source.resize)
+def _stamped_offsets(scan: TopicScan) -> np.ndarray:
+    """Capture minus log time (ns) of the messages that have a capture stamp, int64 ``[k]``."""
+    cap = np.asarray(scan.capture_ns, dtype=np.int64)
+    return cap[cap != 0] - np.asarray(scan.log_ns, dtype=np.int64)[cap != 0]
+
+
+def _image_info(msg: Message, index: int, ref: SourceRef) -> ImageInfo:
+    """Shape of the first frame of an image source (message ``index`` of its topic)."""
+    frame = decode_message(msg, index=index, resize=ref.source.resize)
     return ImageInfo(tuple(int(x) for x in frame.shape), frame.ndim == 2)
 
 

@@ -15,9 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from frtc_data.convert.frames import feature_refs, is_image_feature, numeric_columns
+from frtc_data.convert.frames import (
+    feature_refs,
+    is_image_feature,
+    nonfinite_counts,
+    numeric_columns,
+)
 from frtc_data.convert.heap import frozen_heap
-from frtc_data.convert.images import decode_image
+from frtc_data.convert.images import decode_message
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.plan import EpisodePlan, InputPlan
 from frtc_data.convert.scan import Scan, SourceRef
@@ -68,6 +73,8 @@ def _write_input(
 ) -> dict[str, int]:
     kept = [e for e in plan.episodes if not e.dropped]
     columns = [numeric_columns(e, mapping, scan) for e in kept]
+    for episode, cols in zip(kept, columns, strict=True):
+        episode.nonfinite = nonfinite_counts(cols)
     cameras = _cameras(kept, mapping, scan)
     ends = np.cumsum([e.frames for e in kept])
     total = int(ends[-1]) if kept else 0
@@ -76,7 +83,7 @@ def _write_input(
         for _ in range(total):
             writer.write({})
         return {"decoded_images": 0, "max_buffered_images": 0}
-    return _stream_images(rec, scan, cameras, writer, total)
+    return _stream_images(rec, cameras, writer, total)
 
 
 class _TickWriter:
@@ -127,12 +134,11 @@ def _cameras(kept: list[EpisodePlan], mapping: MappingSpec, scan: Scan) -> list[
 
 
 def _stream_images(
-    rec: Recording, scan: Scan, cameras: list[_Camera], writer: _TickWriter, total: int
+    rec: Recording, cameras: list[_Camera], writer: _TickWriter, total: int
 ) -> dict[str, int]:
     by_topic: dict[str, list[_Camera]] = {}
     for cam in cameras:
         by_topic.setdefault(cam.topic, []).append(cam)
-    msgtypes = {t.name: t.msgtype for t in scan.topics.values()}
     counters = dict.fromkeys(by_topic, 0)
     buffer: dict[tuple[str, int], Future[np.ndarray]] = {}
     decoded = high = 0
@@ -144,7 +150,7 @@ def _stream_images(
                 if sample in cam.last_use:
                     resize = cam.ref.source.resize
                     buffer[(cam.feature, sample)] = pool.submit(
-                        _decode, msgtypes[msg.topic], msg, resize
+                        decode_message, msg, index=sample, resize=resize
                     )
                     decoded += 1
             high = max(high, len(buffer))
@@ -158,10 +164,6 @@ def _stream_images(
             f"({writer.tick} of {total} frames written); the recording changed or is damaged"
         )
     return {"decoded_images": decoded, "max_buffered_images": high}
-
-
-def _decode(msgtype: str, msg: object, resize: tuple[int, int] | None) -> np.ndarray:
-    return decode_image(msgtype, msg.decode(), resize=resize)  # type: ignore[attr-defined]
 
 
 def _drain(

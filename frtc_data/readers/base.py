@@ -26,7 +26,8 @@ class TopicInfo:
     schema name for JSON). ``encoding`` is one of ``cdr``, ``ros1``, ``protobuf``,
     ``json``. ``definition_found`` is False when neither the recording, the stock
     typestores nor ``--msg-dir`` define the type: such a topic is listed, never
-    decoded.
+    decoded. ``definition_error`` then says why the recording's own definition did not
+    parse ("" when it carries none, or it parsed).
     """
 
     name: str
@@ -34,6 +35,7 @@ class TopicInfo:
     encoding: str
     count: int
     definition_found: bool = True
+    definition_error: str = ""
 
 
 @dataclass

@@ -106,6 +106,7 @@ class _Route:
     msgtype: str
     decoder: Decoder
     found: bool
+    parse_error: str = ""
 
 
 class MergedRecording:
@@ -141,7 +142,12 @@ class MergedRecording:
             have = found.get(channel.topic)
             if have is None:
                 found[channel.topic] = TopicInfo(
-                    channel.topic, route.msgtype, channel.encoding, channel.count, route.found
+                    channel.topic,
+                    route.msgtype,
+                    channel.encoding,
+                    channel.count,
+                    route.found,
+                    route.parse_error,
                 )
             else:
                 found[channel.topic] = TopicInfo(
@@ -150,6 +156,7 @@ class MergedRecording:
                     have.encoding,
                     have.count + channel.count,
                     have.definition_found and route.found,
+                    have.definition_error or route.parse_error,
                 )
         return dict(sorted(found.items()))
 
@@ -240,7 +247,8 @@ def _route(channel: Channel, resolver: TypeResolver) -> _Route:
     if encoding in ROS_ENCODINGS:
         if resolver.has_definition(encoding, msgtype):
             return _Route(topic, msgtype, resolver.decoder(encoding, msgtype, topic), True)
-        return _Route(topic, msgtype, missing_decoder(msgtype, topic), False)
+        why = resolver.parse_error(encoding, msgtype)
+        return _Route(topic, msgtype, missing_decoder(msgtype, topic, parse_error=why), False, why)
     if encoding == "protobuf":
         decoder = protobuf_decoder(topic, msgtype, channel.schema)
         if decoder is None:

@@ -15,6 +15,7 @@ is ``<pkg>/msg/<Type>``. The package is always the name of the folder above.
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,8 @@ from frtc_data.errors import FrtcUserError, RecordingError
 
 ROS_ENCODINGS = ("cdr", "ros1")
 _BASE_STORES = {"cdr": Stores.LATEST, "ros1": Stores.ROS1_NOETIC}
-_SECTION = "=" * 80 + "\n"
+_IDL_DELIMITER = re.compile(r"^={80}[ \t]*\r?\nIDL: *([^\r\n]*)(?:\r?\n|\Z)", re.MULTILINE)
+_NL = "\n"
 _KINDS = ("msg", "srv", "action")
 _COPY_BELOW = 1 << 16
 
@@ -51,25 +53,62 @@ def load_msg_dirs(msg_dirs: Iterable[str | Path]) -> dict[str, str]:
 
 
 def parse_definition(msgtype: str, schema_encoding: str, text: str) -> dict[str, Any]:
-    """Parse a recording's definition text into rosbags type trees (empty when unusable).
+    """Parse a recording's definition text into rosbags type trees (empty when unusable)."""
+    return read_definition(msgtype, schema_encoding, text)[0]
+
+
+def read_definition(msgtype: str, schema_encoding: str, text: str) -> tuple[dict[str, Any], str]:
+    """Parse definition text: ``(types, why)``, ``why`` a one-line reason or "" when all parsed.
 
     ``schema_encoding`` is ``msg``/``ros1msg``/``ros2msg`` (concatenated ``MSG:``
-    sections) or ``ros2idl`` (``IDL:`` sections).
+    sections) or ``ros2idl`` (see :func:`_read_idl`).
     """
     if not text.strip():
-        return {}
+        return {}, ""
+    if schema_encoding == "ros2idl":
+        return _read_idl(text)
     try:
-        if schema_encoding == "ros2idl":
-            if text.startswith(_SECTION + "IDL: ") or f"\n{_SECTION}IDL: " in text:
-                types: dict[str, Any] = {}
-                for section in text.split(_SECTION):
-                    if section.startswith("IDL: "):
-                        types.update(get_types_from_idl(section.split("\n", 1)[1]))
-                return types
-            return dict(get_types_from_idl(text))
-        return dict(get_types_from_msg(text, normalize_msgtype(msgtype)))
-    except (TypesysError, IndexError, ValueError):
-        return {}
+        return dict(get_types_from_msg(text, normalize_msgtype(msgtype))), ""
+    except (TypesysError, IndexError, ValueError) as err:
+        return {}, _parse_reason(err, text)
+
+
+def _read_idl(text: str) -> tuple[dict[str, Any], str]:
+    """rosbag2's ``ros2idl``: ``====`` + ``IDL: pkg/msg/Type`` before each definition.
+
+    Text before the first delimiter is parsed too (plain IDL, or a root definition
+    written without one). Preprocessor lines (``#include``, ``#pragma``) are blanked:
+    every included type has its own section. Sections that parse are kept when
+    another fails; the reason names the failing section.
+    """
+    types: dict[str, Any] = {}
+    reasons: list[str] = []
+    chunks = _IDL_DELIMITER.split(text)
+    lead = "text before the first IDL: line: " if len(chunks) > 1 else ""
+    labels = [lead, *(f"IDL: {name.strip()}: " for name in chunks[1::2])]
+    for label, body in zip(labels, chunks[::2], strict=True):
+        source = "\n".join(
+            "" if line.lstrip().startswith("#") else line for line in body.split("\n")
+        )
+        if not source.strip():
+            continue
+        try:
+            types.update(get_types_from_idl(source))
+        except (TypesysError, IndexError, ValueError) as err:
+            reasons.append(label + _parse_reason(err, source))
+    return types, "; ".join(reasons)
+
+
+def _parse_reason(err: Exception, source: str) -> str:
+    """rosbags' parse error on one line (it repeats the whole text over several lines)."""
+    lines = str(err).splitlines()
+    if len(lines) < 3 or not lines[0].startswith("Could not parse") or not lines[2].isdigit():
+        return lines[0] if lines else type(err).__name__
+    row = source.count("\n", 0, int(lines[2]))
+    where = f"could not parse line {row + 1} {source.split(_NL)[row].strip()!r}"
+    if lines[0] == "Could not parse:" and len(lines) > 4:  # the last line: what was expected
+        return f"{where}, expected {lines[-1]}"
+    return where
 
 
 class TypeResolver:
@@ -78,6 +117,7 @@ class TypeResolver:
     def __init__(self, msg_dirs: Iterable[str | Path] = ()) -> None:
         self._user = load_msg_dirs(msg_dirs)
         self._recorded: dict[str, dict[str, Any]] = {enc: {} for enc in ROS_ENCODINGS}
+        self._unparsed: dict[tuple[str, str], str] = {}
         self._stores: dict[str, Typestore] = {}
 
     def add(
@@ -93,8 +133,16 @@ class TypeResolver:
             return
         if digest and encoding == "ros1" and digest == _stock_md5(normalize_msgtype(msgtype)):
             return
-        for name, tree in parse_definition(msgtype, schema_encoding, text).items():
+        types, why = read_definition(msgtype, schema_encoding, text)
+        if why:
+            key = (encoding, normalize_msgtype(msgtype))
+            self._unparsed.setdefault(key, f"{schema_encoding or 'msg'}: {why}")
+        for name, tree in types.items():
             recorded.setdefault(name, tree)
+
+    def parse_error(self, encoding: str, msgtype: str) -> str:
+        """Why the recording's own definition of ``msgtype`` did not parse ("" if it did)."""
+        return self._unparsed.get((encoding, normalize_msgtype(msgtype)), "")
 
     def _store(self, encoding: str, *, recorded: bool = True) -> Typestore:
         name = encoding if recorded else f"{encoding}:stock"
@@ -151,15 +199,27 @@ class TypeResolver:
         return decode
 
 
-def missing_decoder(msgtype: str, topic: str, reason: str = "") -> Decoder:
-    """A decoder that explains why ``topic`` cannot be decoded."""
+def missing_decoder(
+    msgtype: str, topic: str, reason: str = "", *, parse_error: str = ""
+) -> Decoder:
+    """A decoder that explains why ``topic`` cannot be decoded.
+
+    ``parse_error`` (from :meth:`TypeResolver.parse_error`) says the recording carries
+    a definition that rosbags could not parse, rather than none at all.
+    """
+    pkg, _, name = normalize_msgtype(msgtype).partition("/msg/")
+    hint = f"pass --msg-dir DIR holding {pkg}/msg/{name}.msg"
     if reason:
         text = f"cannot decode topic {topic} ({msgtype}): {reason}"
+    elif parse_error:
+        text = (
+            f"cannot decode topic {topic}: the recording's definition of {msgtype} "
+            f"could not be parsed ({parse_error}); {hint}"
+        )
     else:
-        pkg, _, name = normalize_msgtype(msgtype).partition("/msg/")
         text = (
             f"cannot decode topic {topic}: no definition of {msgtype} in the recording, the "
-            f"stock ROS types or --msg-dir; pass --msg-dir DIR holding {pkg}/msg/{name}.msg"
+            f"stock ROS types or --msg-dir; {hint}"
         )
 
     def decode(_raw: bytes | memoryview) -> Any:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from frtc_data.cli.main import main
-from frtc_data.inspect import inspect_recording
+from frtc_data.inspect import InspectReport, Skew, TopicReport, format_report, inspect_recording
 
 # every README entry that inspect must read, with its message count and topic count
 ENTRIES = {
@@ -186,3 +186,16 @@ def test_bad_sample_value(conformance_dir: Path, capsys: pytest.CaptureFixture[s
     path = conformance_dir / "rosbagjs/example.bag"
     assert main(["inspect", str(path), "--sample", "0"]) == 2
     assert "--sample" in capsys.readouterr().err
+
+
+def test_table_counts_sampled_messages_without_stamp() -> None:
+    """A topic with a skew and a few zero stamps (e.g. sent before /clock) says how many."""
+    skew = Skew(median_s=-1000.0, min_s=-1000.0, max_s=-1000.0, sampled=149, without_stamp=1)
+    joints = TopicReport(
+        "/joints", "sensor_msgs/msg/JointState", "cdr", 150, 50.0, 1, 2, True, skew
+    )
+    clean = TopicReport("/cmd", "geometry_msgs/msg/TwistStamped", "cdr", 60, 20.0, 1, 2, True)
+    table = format_report(InspectReport("r.db3", "rosbag2-sqlite3", "", 1, 2, 210, [joints, clean]))
+    row = next(line for line in table.splitlines() if line.startswith("/joints"))
+    assert row.endswith("[-1000.000000, -1000.000000], 1 of 150 sampled without stamp")
+    assert "sampled without stamp" not in table.replace(row, "")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import time
 import warnings
 
+import numpy as np
 import pytest
 from lerobot.configs import DepthEncoderConfig
 from lerobot.datasets import dataset_writer
@@ -41,6 +43,20 @@ def test_every_internal_the_encoder_relies_on_exists_in_this_lerobot(tmp_path):
     assert encoder.frames_fed == {"cam": 0}
     assert isinstance(encoder._threads["cam"], compat.CameraEncoderThread)
     encoder.cancel_episode()
+
+
+def test_a_cancelled_episode_still_ends_the_video_stream(tmp_path, capfd):
+    """SVT-AV1 prints "deinit called without sending EOS" when closed before the end of stream."""
+    encoder = compat.BlockingStreamingEncoder(fps=10, queue_maxsize=2)
+    assert encoder._rgb_encoder.vcodec == "libsvtav1"
+    encoder.start_episode(["cam"], tmp_path)
+    for _ in range(3):
+        encoder.feed_frame("cam", np.zeros((64, 64, 3), np.uint8))
+    deadline = time.monotonic() + 30
+    while not encoder._frame_queues["cam"].empty() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    encoder.cancel_episode()
+    assert "without sending EOS" not in capfd.readouterr().err
 
 
 def test_the_created_dataset_carries_the_corrected_encoder_and_writer(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -137,6 +138,23 @@ def test_empty_corrupt_and_truncated_inputs(
     salvage = r["inputs"][0]["salvage"]
     assert salvage["damaged"] and salvage["messages_recovered"] > 0
     assert 0 < r["totals"]["frames"] < 20  # a prefix of the 2 s recording at 10 fps
+
+
+def test_a_corrupt_first_or_later_frame_names_topic_index_and_time(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec, mapping = recording(tmp_path)
+    original = rec.read_bytes()
+    starts = [i for i in range(len(original) - 2) if original[i : i + 3] == b"\xff\xd8\xff"]
+    for broken, first in ((starts[1:], r"[1-9]\d*"), (starts[:1], "0")):
+        data = bytearray(original)
+        for start in broken:  # no marker after SOI: those frames are undecodable
+            data[start + 2 : start + 18] = bytes(16)
+        rec.write_bytes(bytes(data))
+        code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
+        one_line_error(code, err, "image /front/image_raw/compressed message ", "JPEG data is")
+        assert re.search(rf"message {first} \(log time \d+\.\d{{9}} s\)", err)
+        assert not (tmp_path / "out").exists()
 
 
 def test_mapping_file_not_text_or_not_a_mapping(

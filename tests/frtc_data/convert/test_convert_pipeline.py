@@ -19,11 +19,14 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from frtc_data.convert.mapping import parse_mapping
 from frtc_data.convert.pipeline import ConvertOptions, convert
+from frtc_data.convert.report import summary
+from frtc_data.convert.scan import MAX_UNSTAMPED_SHARE, TopicScan
 from frtc_data.convert.write import MAX_IN_FLIGHT
 from frtc_data.errors import FrtcUserError
 from frtc_data.readers.base import Message, SalvageInfo, TopicInfo
 
 MS = 1_000_000
+T0 = 1_000 * MS  # a start time for tests: a zero header stamp means "no stamp"
 IMG = "sensor_msgs/msg/Image"
 JOINTS = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
@@ -208,7 +211,7 @@ def gappy(t0: int, n: int = 30, gap: range = range(10, 18)) -> list[tuple]:
 
 
 def test_stale_hold_keeps_latest_and_counts(tmp_path: Path) -> None:
-    report, out = run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(max_age=0.25))
+    report, out = run(tmp_path, {"a.bag": gappy(T0)}, state_action_mapping(max_age=0.25))
     ds = load(out)
     assert ds.meta.total_frames == 30
     # ticks at k*100 ms; samples 10..17 missing -> ticks 10..17 hold sample 9.
@@ -233,10 +236,10 @@ def test_stale_hold_keeps_latest_and_counts(tmp_path: Path) -> None:
 
 
 def test_stale_drop_episode_keeps_the_good_input(tmp_path: Path) -> None:
-    good = arm_stream("/follower", 0, 100 * MS, 30) + arm_stream("/leader", 0, 10 * MS, 291)
+    good = arm_stream("/follower", T0, 100 * MS, 30) + arm_stream("/leader", T0, 10 * MS, 291)
     report, out = run(
         tmp_path,
-        {"bad.bag": gappy(0), "good.bag": good},
+        {"bad.bag": gappy(T0), "good.bag": good},
         state_action_mapping(on_stale="drop_episode"),
     )
     ds = load(out)
@@ -251,14 +254,14 @@ def test_stale_drop_episode_keeps_the_good_input(tmp_path: Path) -> None:
 
 def test_stale_error_names_stream_and_leaves_nothing(tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match=r"stale ticks in observation.state\[0\] <- /follower"):
-        run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(on_stale="error"))
+        run(tmp_path, {"a.bag": gappy(T0)}, state_action_mapping(on_stale="error"))
     assert not (tmp_path / "out").exists()
     assert [p.name for p in tmp_path.iterdir()] == []
 
 
 def test_every_episode_dropped_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match=r"no episode was written.*stale"):
-        run(tmp_path, {"a.bag": gappy(0)}, state_action_mapping(on_stale="drop_episode"))
+        run(tmp_path, {"a.bag": gappy(T0)}, state_action_mapping(on_stale="drop_episode"))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -308,7 +311,7 @@ def test_out_of_order_and_duplicate_stamps(tmp_path: Path) -> None:
 
 
 def test_action_from_state_shift(tmp_path: Path) -> None:
-    items = arm_stream("/follower", 0, 100 * MS, 20)
+    items = arm_stream("/follower", T0, 100 * MS, 20)
     mapping = {
         "fps": 10,
         "features": {
@@ -326,7 +329,7 @@ def test_action_from_state_shift(tmp_path: Path) -> None:
 
 
 def test_latched_topic_holds_and_does_not_bound_the_end(tmp_path: Path) -> None:
-    items = arm_stream("/follower", 0, 100 * MS, 20)
+    items = arm_stream("/follower", T0, 100 * MS, 20)
     items.append(("/scene", "std_msgs/msg/Float64MultiArray", 300 * MS, {"data": [7.0, 8.0]}))
     mapping = {
         "fps": 10,
@@ -374,8 +377,98 @@ def test_header_clock_falls_back_to_log_time_per_stream(tmp_path: Path) -> None:
     assert ds.meta.total_frames == 19
 
 
+SIM_LAG = 1_000_000 * MS  # sim-time header stamps run 1000 s behind the log time
+
+
+def unstamp(items: list[tuple], *indices: int) -> list[tuple]:
+    """Zero the header stamp of the messages at ``indices`` (before ``/clock`` arrived)."""
+    for i in indices:
+        items[i][3]["header"] = stamp(0)
+    return items
+
+
+def test_few_unstamped_messages_are_left_out_on_the_header_clock(tmp_path: Path) -> None:
+    t0 = 5_000 * MS
+    follower = unstamp(arm_stream("/follower", t0, 100 * MS, 20, skew=SIM_LAG), 0, 10)
+    cam = [
+        ("/cam", IMG, t0 + k * 100 * MS + SIM_LAG, image_msg(t0 + k * 100 * MS, k))
+        for k in range(20)
+    ]
+    items = follower + unstamp(cam, 0) + arm_stream("/leader", t0, 10 * MS, 191, skew=SIM_LAG)
+    mapping = state_action_mapping(
+        features={
+            "observation.images.front": {"topic": "/cam"},
+            "observation.state": [{"topic": "/follower", "field": "position"}],
+            "action": [{"topic": "/leader", "field": "position"}],
+        }
+    )
+    report, out = run(tmp_path, {"a.bag": items}, mapping)
+    ds = load(out)
+    # the first placed follower and camera samples are k = 1: ticks t0 + (f + 1) * 100 ms
+    assert ds.meta.total_frames == 19
+    expect = [k if k != 10 else 9 for k in range(1, 20)]  # unstamped sample 10: 9 is held
+    assert [int(ds[f]["observation.state"][0]) for f in range(19)] == expect
+    for f in (0, 9):
+        centre = (ds[f]["observation.images.front"].numpy() * 255)[:, 32:, 32:].mean()
+        assert abs(centre - 8 * (f + 1)) < 3, f
+    streams = {s["topic"]: s for s in report["episodes"][0]["streams"]}
+    assert {s["clock"] for s in streams.values()} == {"header"}
+    assert (streams["/follower"]["unstamped"], streams["/cam"]["unstamped"]) == (2, 1)
+    assert streams["/follower"]["clock_note"] == ""
+    topics = report["inputs"][0]["topics"]
+    assert topics["/follower"]["unused"]["no_capture_stamp"] == 2
+    assert topics["/leader"]["unused"]["no_capture_stamp"] == 0
+    for name, acc in topics.items():
+        assert acc["messages"] == acc["used"] + sum(acc["unused"].values()), name
+    text = summary(report)
+    assert "/follower: 2 of 20 messages have no capture stamp" in text
+    assert "/cam: 1 of 20 messages have no capture stamp" in text
+
+
+@pytest.mark.parametrize(("missing", "clock"), [(0, "header"), (4, "header"), (5, "log")])
+def test_header_clock_kept_below_the_unstamped_share(missing: int, clock: str) -> None:
+    assert MAX_UNSTAMPED_SHARE == 0.5
+    scan = TopicScan("/t", "/t", JOINTS, image=False)
+    scan.log_ns.extend(range(1_000, 11_000, 1_000))
+    scan.capture_ns.extend([0] * missing + list(range(1, 11 - missing)))
+    scan.finish("header")
+    assert scan.clock == clock and scan.times is not None
+    assert scan.unstamped == (missing if clock == "header" else 0)
+    assert scan.times.count == (10 - missing if clock == "header" else 10)
+    assert ("log time used" in scan.clock_note) == (clock == "log")
+
+
+def test_mostly_unstamped_stream_uses_log_time_and_the_error_names_it(tmp_path: Path) -> None:
+    t0 = 5_000 * MS
+    follower = unstamp(arm_stream("/follower", t0, 100 * MS, 20, skew=SIM_LAG), *range(15))
+    items = follower + arm_stream("/leader", t0, 10 * MS, 191, skew=SIM_LAG)
+    with pytest.raises(
+        FrtcUserError,
+        match=r"/follower starts at 1005\.000 s \(log clock\), after /leader ends at 6\.900 s "
+        r"\(header clock\); /follower: 15 of 20 messages have no capture stamp: log time used; "
+        r"check clock: header vs log",
+    ):
+        run(tmp_path, {"a.bag": items}, state_action_mapping())
+
+
+def test_nonfinite_values_are_counted_and_kept(tmp_path: Path) -> None:
+    follower = arm_stream("/follower", 1_000 * MS, 100 * MS, 20)
+    follower[5][3]["position"] = np.array([np.nan, -5.0])
+    leader = arm_stream("/leader", 1_000 * MS, 10 * MS, 191)
+    leader[3][3]["position"] = np.array([np.inf, 0.0])  # superseded: never written
+    report, out = run(tmp_path, {"a.bag": follower + leader}, state_action_mapping())
+    ds = load(out)
+    assert np.isnan(float(ds[5]["observation.state"][0]))
+    assert float(ds[5]["observation.state"][1]) == -5.0
+    assert report["episodes"][0]["nonfinite_values"] == {"observation.state": 1}
+    assert report["totals"]["nonfinite_values"] == {"observation.state": 1}
+    assert "warning: observation.state: 1 non-finite values (NaN/inf) in 1 of 1 episodes" in (
+        summary(report)
+    )
+
+
 def test_missing_topic_lists_closest(tmp_path: Path) -> None:
-    items = arm_stream("/follower/joint_states", 0, 100 * MS, 5)
+    items = arm_stream("/follower/joint_states", T0, 100 * MS, 5)
     mapping = {
         "fps": 10,
         "features": {
@@ -390,7 +483,7 @@ def test_missing_topic_lists_closest(tmp_path: Path) -> None:
 
 
 def test_existing_output_needs_overwrite(tmp_path: Path) -> None:
-    items = arm_stream("/follower", 0, 100 * MS, 5)
+    items = arm_stream("/follower", T0, 100 * MS, 5)
     mapping = {
         "fps": 10,
         "features": {"observation.state": [{"topic": "/follower", "field": "position"}]},
@@ -398,16 +491,20 @@ def test_existing_output_needs_overwrite(tmp_path: Path) -> None:
     run(tmp_path, {"a.bag": items}, mapping)
     with pytest.raises(FrtcUserError, match="already exists: pass --overwrite"):
         run(tmp_path, {"a.bag": items}, mapping)
-    items2 = arm_stream("/follower", 0, 100 * MS, 8)
+    items2 = arm_stream("/follower", T0, 100 * MS, 8)
     run(tmp_path, {"a.bag": items2}, mapping, overwrite=True)
     assert load(tmp_path / "out").meta.total_frames == 8
 
 
 def test_streams_that_never_overlap_fail_clearly(tmp_path: Path) -> None:
-    items = arm_stream("/follower", 0, 100 * MS, 5) + arm_stream(
+    items = arm_stream("/follower", T0, 100 * MS, 5) + arm_stream(
         "/leader", 10_000 * MS, 100 * MS, 5
     )
-    with pytest.raises(FrtcUserError, match="do not overlap in time"):
+    with pytest.raises(
+        FrtcUserError,
+        match=r"do not overlap in time: /leader starts at 10\.000 s \(header clock\), after "
+        r"/follower ends at 1\.400 s \(header clock\); check clock: header vs log$",
+    ):
         run(tmp_path, {"a.bag": items}, state_action_mapping())
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import re
 import struct
 from pathlib import Path
 from typing import Any
@@ -13,8 +14,9 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from rosbags.typesys import Stores, get_typestore
 
-from frtc_data.convert.images import decode_image, is_depth_image
+from frtc_data.convert.images import decode_image, decode_message, is_depth_image
 from frtc_data.errors import FrtcUserError
+from frtc_data.readers.base import Message
 
 TYPES = get_typestore(Stores.ROS2_HUMBLE)
 IMAGE = "sensor_msgs/msg/Image"
@@ -385,6 +387,56 @@ def test_truncated_raw_data_is_a_user_error():
 def test_corrupt_compressed_data_is_a_user_error():
     with pytest.raises(FrtcUserError, match="cannot decode CompressedImage"):
         decode_image(COMPRESSED, ros_compressed(b"\xff\xd8garbage" * 3, "jpeg"))
+
+
+@pytest.mark.parametrize("encoding", ["yuv422", "uyvy", "yuyv", "yuv422_yuy2"])
+def test_odd_width_4_2_2_is_a_user_error_naming_encoding_and_width(encoding):
+    msg = ros_image(np.zeros((2, 3, 2), np.uint8), encoding)
+    with pytest.raises(FrtcUserError, match=rf"'{encoding}' image 2x3 has an odd width.*even"):
+        decode_image(IMAGE, msg)
+
+
+@pytest.mark.parametrize(("height", "width"), [(1, 1), (3, 5), (5, 2)])
+def test_odd_sized_bayer_still_decodes(height, width):
+    out = decode_image(IMAGE, ros_image(np.full((height, width), 90, np.uint8), "bayer_rggb8"))
+    assert out.shape == (height, width, 3) and out.dtype == np.uint8
+
+
+def test_an_opencv_conversion_failure_is_a_user_error(monkeypatch):
+    def refuse(*_args):
+        raise cv2.error("OpenCV(4) x.hpp:1: error: (-215:Assertion failed) scn == 3")
+
+    monkeypatch.setattr(cv2, "cvtColor", refuse)
+    with pytest.raises(FrtcUserError, match=r"cannot convert raw 'bgr8' image 4x6 to RGB"):
+        decode_image(IMAGE, ros_image(CARD, "bgr8"))
+
+
+@pytest.mark.parametrize(
+    ("data", "said"),
+    [
+        (encode(".jpg", CARD)[:40], r"\(40 bytes\): its JPEG data is corrupt or truncated"),
+        (b"", r"\(0 bytes\): the message holds no image data"),
+        (b"garbage!" * 4, r"not a valid JPEG/PNG/WebP\); supported"),
+    ],
+)
+def test_a_message_that_does_not_decode_names_topic_index_and_log_time(data, said):
+    msg = Message(
+        "/cam",
+        COMPRESSED,
+        1_700_000_001_250_000_000,
+        b"",
+        lambda _raw: ros_compressed(data, "jpeg"),
+    )
+    with pytest.raises(FrtcUserError) as caught:
+        decode_message(msg, index=7)
+    text = str(caught.value)
+    assert text.startswith("image /cam message 7 (log time 1700000001.250000000 s): cannot decode")
+    assert re.search(said, text)
+
+
+def test_decode_message_returns_the_decoded_image():
+    msg = Message("/cam", IMAGE, 5, b"", lambda _raw: ros_image(CARD, "rgb8"))
+    np.testing.assert_array_equal(decode_message(msg, index=0), CARD)
 
 
 def test_non_image_type_is_a_user_error():

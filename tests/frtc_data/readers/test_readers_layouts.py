@@ -16,7 +16,8 @@ import zstandard
 from mcap.writer import CompressionType, IndexType, Writer
 from rosbags.typesys import Stores, get_types_from_idl, get_typestore
 
-from frtc_data.errors import TruncatedRecordingError
+from frtc_data.errors import FrtcUserError, TruncatedRecordingError
+from frtc_data.inspect import format_report, inspect_recording
 from frtc_data.readers.open import open_recording
 
 # log times written out of order, with a tie: (log time, channel, value)
@@ -160,6 +161,85 @@ def test_mcap_ros2idl_schema(tmp_path: Path, sectioned: bool) -> None:
         assert rec.topics()["/gripper"].definition_found
         values = [(m.decode().opening, m.decode().closed) for m in rec.messages()]
     assert values == [(0.0, False), (0.5, False), (1.0, True)]
+
+
+IDL_HEAD = (
+    "// generated from rosidl_adapter/resource/msg.idl.em\n"
+    "// with input from rig_msgs/msg/Hand.msg\n"
+    "// generated code does not contain a copyright notice\n\n"
+    '#include "rig_msgs/msg/Finger.idl"\n#pragma once\n\n'
+)
+HAND_IDL = """module rig_msgs {
+  module msg {
+    struct Hand {
+      rig_msgs::msg::Finger thumb;
+      double grip;
+    };
+  };
+};
+"""
+FINGER_IDL = """module rig_msgs {
+  module msg {
+    struct Finger {
+      float bend;
+    };
+  };
+};
+"""
+
+
+def _idl_section(name: str, text: str) -> str:
+    return "=" * 80 + f"\nIDL: rig_msgs/msg/{name}\n" + text
+
+
+def _write_hand_mcap(path: Path, schema_text: str) -> None:
+    """Two ``rig_msgs/msg/Hand`` messages (grip 0.25, 0.75) on /hand, schema ``ros2idl``."""
+    store = get_typestore(Stores.EMPTY)
+    store.register({**get_types_from_idl(FINGER_IDL), **get_types_from_idl(HAND_IDL)})
+    hand, finger = store.types["rig_msgs/msg/Hand"], store.types["rig_msgs/msg/Finger"]
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start(profile="ros2", library="frtc-test")
+        schema = writer.register_schema("rig_msgs/msg/Hand", "ros2idl", schema_text.encode())
+        channel = writer.register_channel("/hand", "cdr", schema)
+        for i, grip in enumerate([0.25, 0.75]):
+            raw = store.serialize_cdr(hand(thumb=finger(bend=0.5), grip=grip), "rig_msgs/msg/Hand")
+            writer.add_message(channel, 100 + i, bytes(raw), 100 + i)
+        writer.finish()
+
+
+@pytest.mark.parametrize("root_delimited", [True, False])
+def test_mcap_ros2idl_in_rosbag2_layout(tmp_path: Path, root_delimited: bool) -> None:
+    """rosbag2's sections with comments and ``#include`` lines; the root may lack a delimiter."""
+    root = IDL_HEAD + HAND_IDL
+    text = (_idl_section("Hand", root) if root_delimited else root) + _idl_section(
+        "Finger", FINGER_IDL
+    )
+    path = tmp_path / "hand.mcap"
+    _write_hand_mcap(path, text)
+    with open_recording(path) as rec:
+        info = rec.topics()["/hand"]
+        values = [(m.decode().thumb.bend, m.decode().grip) for m in rec.messages()]
+    assert info.definition_found and info.definition_error == ""
+    assert values == [(0.5, 0.25), (0.5, 0.75)]
+
+
+def test_unparsable_ros2idl_says_so_and_why(tmp_path: Path) -> None:
+    broken = HAND_IDL.replace("double grip;", "double grip")  # missing ';'
+    path = tmp_path / "hand.mcap"
+    _write_hand_mcap(path, _idl_section("Hand", broken) + _idl_section("Finger", FINGER_IDL))
+    said = (
+        r"definition of rig_msgs/msg/Hand could not be parsed \(ros2idl: "
+        r"IDL: rig_msgs/msg/Hand: could not parse line 3 'struct Hand {', expected.*--msg-dir"
+    )
+    with open_recording(path) as rec:
+        info = rec.topics()["/hand"]
+        with pytest.raises(FrtcUserError, match=said):
+            next(iter(rec.messages())).decode()
+    assert not info.definition_found and "expected" in info.definition_error
+    table = format_report(inspect_recording(path))
+    assert "unparsed definition" in table
+    assert "/hand: rig_msgs/msg/Hand (the recording's definition could not be parsed" in table
 
 
 def test_json_schema_base64_fields_become_bytes(tmp_path: Path) -> None:
