@@ -188,6 +188,7 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     episodes = [e.index for e in cache.manifest.episodes]
     train_eps, eval_eps = split_episodes(episodes, data.eval_episodes, f"the cache {cache.root}")
     cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else cache.cameras
+    check_finite_columns(cache)
     model = asdict(options.adapter)
     rollforward = model.pop("rollforward")
     check_rollforward(cache.manifest.robot_type, data.action_space, str(rollforward.get("mode")))
@@ -197,6 +198,7 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)
+    _check_widths(cache, policy, options.policy.checkpoint)
     _check_encoder(cache, policy, options.policy)
     # on CUDA, latents travel in their stored 16-bit dtype and become float32 on the device
     latent_output = "native" if context.device.type == "cuda" else "float32"
@@ -207,16 +209,63 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
     eval_sampler = None
     if eval_eps:
-        eval_sampler = DelaySampler(
-            cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=eval_eps,
-            seed=options.eval.seed, cameras=cameras, latent_output=latent_output,
-        )  # fmt: skip
+        try:
+            eval_sampler = DelaySampler(
+                cache, d_max=data.d_max, chunk_size=data.chunk_size, episodes=eval_eps,
+                seed=options.eval.seed, cameras=cameras, latent_output=latent_output,
+            )  # fmt: skip
+        except FrtcUserError as err:
+            shown = ", ".join(str(e) for e in eval_eps[:5]) + (", …" if len(eval_eps) > 5 else "")
+            raise FrtcUserError(
+                f"the held-out episodes ({shown}; data.eval_episodes): {err}, or hold out "
+                "longer episodes"
+            ) from err
     return AdapterTask(
         adapter, sampler, batch_size=context.batch_size, weights=options.loss, policy=policy,
         eval_sampler=eval_sampler, eval_batches=options.eval.batches,
         eval_batch_size=options.eval.batch_size, num_workers=context.num_workers,
         device=context.device,
     )  # fmt: skip
+
+
+FINITE_BLOCK = 1 << 20  # rows checked at once by check_finite_columns
+
+
+def check_finite_columns(cache: LatentCache) -> None:
+    """A cache whose state or action holds NaN or inf cannot be trained on (its statistics and
+    every loss become NaN): refuse it, naming the first bad value."""
+    for name, column in (("state", cache.state), ("action", cache.action)):
+        total, row, dim = 0, 0, 0
+        for start in range(0, column.shape[0], FINITE_BLOCK):  # memory-mapped: block by block
+            bad = ~np.isfinite(np.asarray(column[start : start + FINITE_BLOCK]))
+            if bad.any() and not total:
+                rows, dims = np.nonzero(bad)
+                row, dim = start + int(rows[0]), int(dims[0])
+            total += int(bad.sum())
+        if not total:
+            continue
+        raise FrtcUserError(
+            f"the latent cache {cache.root} holds {total} non-finite {name} values "
+            f"(the first: episode {int(cache.episode_index[row])}, frame "
+            f"{int(cache.frame_index[row])}, dimension {dim}); fix or drop those episodes in "
+            "the dataset (LeRobot's delete_episodes) and cache it again"
+        )
+
+
+def _check_widths(cache: LatentCache, policy: FrozenPolicy | None, checkpoint: object) -> None:
+    """The cache's state and action widths are the frozen policy's (0: not recorded)."""
+    if policy is None:
+        return
+    for what, ours, theirs in (
+        ("state", cache.manifest.state_dim, policy.state_dim),
+        ("action", cache.manifest.action_dim, policy.action_dim),
+    ):
+        if ours and theirs and ours != theirs:
+            raise FrtcUserError(
+                f"the latent cache {cache.root} has {what} width {ours} but the frozen policy "
+                f"({checkpoint}) reads {theirs}: cache the dataset the policy was trained on, or "
+                f"pick its {what} column with frtc-data cache-latents --{what}-key"
+            )
 
 
 def _check_encoder(

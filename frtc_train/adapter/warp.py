@@ -11,7 +11,7 @@ import torch
 
 def _axis(pos: torch.Tensor, size: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Lower index, upper index and weight of the upper one for positions on one axis."""
-    pos = pos.clamp(0.0, float(size - 1))
+    pos = torch.nan_to_num(pos, nan=0.0).clamp(0.0, float(size - 1))  # a NaN flow: no crash
     low = pos.floor().clamp(max=max(size - 2, 0))
     frac = (pos - low) if size > 1 else torch.zeros_like(pos)
     low_i = low.long()

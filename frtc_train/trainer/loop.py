@@ -50,6 +50,22 @@ def train_step(
     return {k: v.detach().float() for k, v in terms.items()}
 
 
+def check_finite_loss(values: dict[str, float], step: int, checkpoints: Path) -> None:
+    """Stop a run whose logged loss is NaN or infinite (the same on every rank), before it
+    checkpoints or exports weights that are not finite."""
+    loss = values.get("loss", 0.0)
+    if np.isfinite(loss):
+        return
+    bad = [k for k, v in values.items() if isinstance(v, float) and not np.isfinite(v)]
+    last = checkpoint.latest_checkpoint(checkpoints)
+    kept = f"the newest checkpoint is {last.name}" if last else "no checkpoint was written"
+    raise FrtcUserError(
+        f"training diverged: the loss is {loss} at step {step} (not finite: {', '.join(bad)}); "
+        f"{kept}. Check the cache's state and action for NaN (frtc-data cache-info) or lower "
+        "optim.lr"
+    )
+
+
 def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in data.items():
@@ -224,6 +240,7 @@ class Trainer:
         values = distributed.mean_over_ranks(window.summary(), self.info, self.device)
         values["lr"] = float(self.optimizer.param_groups[0]["lr"])
         self.logger.train(self.step, values)
+        check_finite_loss(values, self.step, self.ckpt_root)
 
     def evaluate(self) -> None:
         """Held-out evaluation on rank 0 (the others wait)."""

@@ -6,6 +6,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -18,7 +19,7 @@ from frtc_train.cli.main import main
 from frtc_train.policies.base import register_policy
 from frtc_train.recipe import load_recipe
 from frtc_train.trainer import checkpoint
-from frtc_train.trainer.loop import run
+from frtc_train.trainer.loop import check_finite_loss, run
 from tests.fixtures.latent_cache_factory import write_latent_cache
 
 DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
@@ -169,6 +170,27 @@ def test_policy_loss_without_a_policy_is_a_clear_error(
     assert "no frozen policy is configured" in err and "loss.policy=0" in err
 
 
+def test_a_cache_with_non_finite_state_is_refused_naming_the_value(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=CAMS, values="random")
+    state = np.load(root / "state.npy")
+    state[14, 1] = np.nan  # one reading of one joint, as a driver's NaN would give
+    np.save(root / "state.npy", state)
+    assert cli(root, tmp_path / "run", "train.steps=2") == 2
+    err = capsys.readouterr().err
+    assert "1 non-finite state values (the first: episode 1, frame 2, dimension 1)" in err
+    assert not (tmp_path / "run" / "model").exists()
+
+
+def test_a_loss_that_is_not_finite_stops_the_run() -> None:
+    check_finite_loss({"loss": 0.5, "state": 0.1}, 10, Path("/nonexistent"))
+    with pytest.raises(FrtcUserError, match=r"diverged: the loss is nan at step 7 \(not finite: "
+                       r"loss, obs\); no checkpoint was written"):  # fmt: skip
+        check_finite_loss({"loss": float("nan"), "obs": float("inf"), "state": 0.1}, 7,
+                          Path("/nonexistent"))  # fmt: skip
+
+
 def test_untrained_adapter_evaluates_to_its_baselines(cache: Path, tmp_path: Path) -> None:
     """Held-out rows per delay; an identity adapter (lr 0) scores its baselines exactly."""
     out = tmp_path / "run"
@@ -246,6 +268,12 @@ def test_policy_loss_through_the_demo_backend(tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match=r"set data\.chunk_size=4"):
         run(load_recipe(DEBUG, [f"data.cache={cache}", f"output_dir={tmp_path / 'bad'}",
                                 *policy, "data.chunk_size=6"]))  # fmt: skip
+    # a cache of another robot's widths is refused before training, naming both
+    wide = write_latent_cache(tmp_path / "wide", [12, 10, 9], cameras=cams, state_dim=7,
+                              action_dim=4, values="random", seed=5, encoder=identity)  # fmt: skip
+    with pytest.raises(FrtcUserError, match=r"has state width 7 but the frozen policy .* reads 4"):
+        run(load_recipe(DEBUG, [f"data.cache={wide}", f"output_dir={tmp_path / 'bad1'}",
+                                *policy]))  # fmt: skip
     # a cache of another encoder's latents is refused, naming both encoders
     other = write_latent_cache(tmp_path / "pixels", [12, 10, 9], cameras=cams, state_dim=4,
                                action_dim=4, values="random", seed=5)  # fmt: skip
@@ -268,3 +296,13 @@ def test_native_latents_become_the_same_float32_batch(cache: Path) -> None:
         for cam, value in wide[key].items():
             assert native[key][cam].dtype == torch.float32
             assert torch.equal(native[key][cam], value)
+
+
+def test_held_out_episodes_too_short_for_d_max_say_they_are_the_held_out_split(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = write_latent_cache(tmp_path / "cache", [12, 10, 3], cameras=CAMS, values="random")
+    assert cli(root, tmp_path / "run", "data.d_max=3", "data.eval_episodes=[2]") == 2
+    err = capsys.readouterr().err
+    assert "the held-out episodes (2; data.eval_episodes): no handoff with delay 3" in err
+    assert err.strip().endswith("or hold out longer episodes")
