@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,7 @@ from frtc_data.cache.format import (
     CacheManifest,
     CameraSpec,
     EpisodeSpan,
+    completed_episodes,
     read_manifest,
 )
 from frtc_data.cache.pipeline import (
@@ -32,7 +34,7 @@ from frtc_data.cache.pipeline import (
     episode_batches,
 )
 from frtc_data.cache.source import DatasetSource, SourceEpisode
-from frtc_data.cache.store import CacheStore, completed_episodes, disk_full_error, prepare_output
+from frtc_data.cache.store import CacheStore, disk_full_error, prepare_output
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
 from frtc_data.errors import FrtcUserError
 
@@ -87,6 +89,11 @@ def build_cache(request: CacheRequest) -> CacheReport:
         raise FrtcUserError(f"--batch-size must be at least 1, got {request.batch_size}")
     if request.encoder_threads is not None and request.encoder_threads < 1:
         raise FrtcUserError(f"--encoder-threads must be at least 1, got {request.encoder_threads}")
+    if request.state_key == request.action_key:
+        raise FrtcUserError(
+            f"--state-key and --action-key are both '{request.state_key}': name two different "
+            "features (default observation.state and action)"
+        )
     ranks = distributed.init_ranks()
     try:
         return _build(request, ranks)
@@ -104,11 +111,12 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     cameras = source.resolve_cameras(request.cameras)
     device = distributed.rank_device(request.device, ranks)
     encoder = build_encoder(request.encoder, request.checkpoint, **request.options).to(device)
+    if not request.cameras and source.image_camera_keys:
+        _check_image_cameras(source, encoder, cameras, ranks)
     specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
     manifest = _manifest(source, request, encoder, specs)
     root = Path(request.output)
-    if ranks.is_main:
-        root.mkdir(parents=True, exist_ok=True)
+    if ranks.is_main:  # creates the folder only once the columns are read and checked
         prepare_output(root, manifest, lambda: _columns(source, request))
     distributed.barrier(ranks)
     if not ranks.is_main:
@@ -141,6 +149,38 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     )
 
 
+def encoder_cameras(encoder: FrozenEncoder) -> list[str] | None:
+    """The cameras ``encoder`` has a net for (None: it encodes any camera).
+
+    A LeRobot policy encoder lists them as ``cameras``, the demo encoder in its config.
+    """
+    cameras = getattr(encoder, "cameras", None)
+    if cameras is None:
+        cameras = encoder.identity().config.get("cameras")
+    return None if cameras is None else [str(c) for c in cameras]
+
+
+def _check_image_cameras(
+    source: DatasetSource, encoder: FrozenEncoder, cameras: list[str], ranks: distributed.Ranks
+) -> None:
+    """Refuse an image-backed camera the encoder needs; announce the others the default skips."""
+    needed = encoder_cameras(encoder) or []
+    for key in source.image_camera_keys:
+        if key in needed:
+            raise FrtcUserError(
+                f"camera {key} is stored as images in the dataset; the encoder needs it: only "
+                "video cameras can be cached, so convert the dataset with that camera as video "
+                "or use a checkpoint built without it"
+            )
+    if ranks.is_main:
+        print(
+            f"note: skipping {', '.join(source.image_camera_keys)} (stored as images; only video "
+            f"cameras are cached); caching {', '.join(cameras)} (choose video cameras explicitly "
+            "with --cameras)",
+            file=sys.stderr,
+        )
+
+
 def _manifest(
     source: DatasetSource, request: CacheRequest, encoder: FrozenEncoder, specs: list[CameraSpec]
 ) -> CacheManifest:
@@ -159,6 +199,8 @@ def _manifest(
         action_dim=source.feature_dim(request.action_key),
         tasks=source.tasks(),
         robot_type=str(source.meta.robot_type or ""),
+        state_key=request.state_key,
+        action_key=request.action_key,
     )
 
 
@@ -177,9 +219,14 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
             f"dataset {source.root}: the episode_index/frame_index columns disagree with the "
             "episodes metadata; the dataset is corrupt (re-convert it)"
         )
+    state = cols[request.state_key].astype(np.float32)
+    action = cols[request.action_key].astype(np.float32)
+    where = (episode_index, frame_index)
+    _check_finite(source.root, "state", request.state_key, state, where)
+    _check_finite(source.root, "action", request.action_key, action, where)
     return {
-        "state.npy": cols[request.state_key].astype(np.float32),
-        "action.npy": cols[request.action_key].astype(np.float32),
+        "state.npy": state,
+        "action.npy": action,
         "episode_index.npy": cols["episode_index"].astype(np.int64),
         "frame_index.npy": frame_index.astype(np.int64),
         TASK_INDEX: (
@@ -188,6 +235,31 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
             else np.zeros(len(frame_index), np.int64)
         ),
     }
+
+
+def _check_finite(
+    root: Path, column: str, key: str, values: np.ndarray, where: tuple[np.ndarray, np.ndarray]
+) -> None:
+    """Refuse NaN or inf in a copied column ``[N, dim]``; ``where``: (episode, frame) ``[N]``."""
+    flat = values.reshape(len(values), -1)
+    bad = ~np.isfinite(flat)
+    count = int(bad.sum())
+    if count == 0:
+        return
+    row, dim = (int(i) for i in np.argwhere(bad)[0])
+    episode_index, frame_index = where
+    episodes = len(np.unique(episode_index[bad.any(axis=1)]))
+    raise FrtcUserError(
+        f"dataset {root}: {column} ('{key}') is {flat[row, dim]} at episode "
+        f"{episode_index[row]}, frame {frame_index[row]}, dimension {dim} (non-finite: "
+        f"{_count(count, 'value')} in {_count(episodes, 'episode')}): fix or drop those "
+        "episodes (e.g. with LeRobot's delete_episodes) and run cache-latents again"
+    )
+
+
+def _count(n: int, noun: str) -> str:
+    """``1 value``, ``3 values``."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
 
 
 def _probe(

@@ -9,6 +9,7 @@
     frame_index.npy          [N_frames] int64 (frame within its episode)
     task_index.npy           [N_frames] int64 (index into the manifest's ``tasks``)
     stats.json               per-dimension statistics of state, action and latents
+    .progress/episode-<index>.npz   an episode's completion marker while a build runs
 
 Frames are stored in dataset order; episode ``e`` occupies rows
 ``[start, start + length)``. ``T = gh * gw`` tokens on a row-major grid.
@@ -41,6 +42,9 @@ STATS = "stats.json"
 LATENT_DIR = "latents"
 LATENT_DTYPES = ("float16", "bfloat16")
 TASK_INDEX = "task_index.npy"
+PROGRESS_DIR = ".progress"
+DEFAULT_STATE_KEY = "observation.state"
+DEFAULT_ACTION_KEY = "action"
 
 
 @dataclass
@@ -81,6 +85,8 @@ class CacheManifest:
     action_dim: int = 0
     tasks: list[str] = field(default_factory=list)  # task_index -> instruction
     robot_type: str = ""  # the dataset's robot_type (info.json; says its action space)
+    state_key: str = DEFAULT_STATE_KEY  # dataset feature copied to state.npy
+    action_key: str = DEFAULT_ACTION_KEY  # dataset feature copied to action.npy
     format_version: int = FORMAT_VERSION
 
     @property
@@ -117,6 +123,8 @@ class CacheManifest:
             action_dim=int(data.get("action_dim", 0)),
             tasks=[str(t) for t in data.get("tasks", [])],
             robot_type=str(data.get("robot_type") or ""),
+            state_key=str(data.get("state_key") or DEFAULT_STATE_KEY),  # older: the defaults
+            action_key=str(data.get("action_key") or DEFAULT_ACTION_KEY),
             format_version=version,
         )
 
@@ -162,6 +170,30 @@ def read_manifest(root: Path) -> CacheManifest:
     return CacheManifest.from_json(data)
 
 
+def completed_episodes(root: Path) -> set[int]:
+    """Episodes finished so far: the manifest's list plus the progress markers."""
+    done = set(read_manifest(root).complete_episodes)
+    progress = Path(root) / PROGRESS_DIR
+    if progress.is_dir():
+        done |= {int(p.stem.split("-")[1]) for p in progress.glob("episode-*.npz")}
+    return done
+
+
+def incomplete_message(root: Path, manifest: CacheManifest) -> str:
+    """Why the cache at ``root`` cannot be read yet and what to do (its progress markers count)."""
+    every = {e.index for e in manifest.episodes}
+    missing = sorted(every - completed_episodes(root))
+    state = (
+        f"{len(missing)} of {len(every)} episodes missing, e.g. {missing[:5]}"
+        if missing
+        else "every episode is written, not finalised"
+    )
+    return (
+        f"latent cache {root} is incomplete ({state}): run 'frtc-data cache-latents' again "
+        "to finish it"
+    )
+
+
 def write_manifest(root: Path, manifest: CacheManifest) -> None:
     """Write ``manifest.json`` atomically (temp file + rename)."""
     path = Path(root) / MANIFEST
@@ -184,13 +216,7 @@ class LatentCache:
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         if require_complete and not self.manifest.is_complete:
-            missing = sorted(
-                {e.index for e in self.manifest.episodes} - set(self.manifest.complete_episodes)
-            )
-            raise FrtcUserError(
-                f"latent cache {self.root} is incomplete ({len(missing)} episodes missing, e.g. "
-                f"{missing[:5]}): run 'frtc-data cache-latents' again to finish it"
-            )
+            raise FrtcUserError(incomplete_message(self.root, self.manifest))
         self.latents = {
             cam.key: np.load(latent_path(self.root, cam.key), mmap_mode="r")
             for cam in self.manifest.cameras

@@ -6,8 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from frtc_data.cache.format import read_manifest
-from frtc_data.cache.store import completed_episodes
+from frtc_data.cache.format import completed_episodes, read_manifest
 
 
 def _disk_usage(root: Path) -> tuple[int, int]:
@@ -43,6 +42,8 @@ def cache_summary(root: str | Path) -> dict[str, Any]:
         "finalized": manifest.is_complete,
         "state_dim": manifest.state_dim,
         "action_dim": manifest.action_dim,
+        "state_key": manifest.state_key,
+        "action_key": manifest.action_key,
         "robot_type": manifest.robot_type,
         "tasks": list(manifest.tasks),
         "bytes_on_disk": allocated,
@@ -86,7 +87,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"episodes   {summary['episodes_complete']}/{summary['episodes']} complete",
         f"frames     {summary['frames_complete']}/{summary['frames']}",
         f"status     {state}",
-        f"state/act  {summary['state_dim']} / {summary['action_dim']} dims"
+        f"state/act  {summary['state_dim']} / {summary['action_dim']} dims "
+        f"({summary['state_key']} / {summary['action_key']})"
         + (f"  robot_type {summary['robot_type']}" if summary["robot_type"] else ""),
         f"tasks      {_tasks(summary['tasks'])}",
         f"on disk    {_size(summary['bytes_on_disk'])} "

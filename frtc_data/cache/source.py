@@ -56,6 +56,9 @@ class DatasetSource:
         self.fps = float(self.meta.fps)
         self.features: dict[str, dict] = dict(self.meta.features)
         self.camera_keys = [k for k in self.meta.video_keys if k not in self.meta.depth_keys]
+        image_keys = [k for k, f in self.features.items() if f.get("dtype") == "image"]
+        # RGB cameras stored as images: never cached
+        self.image_camera_keys = [k for k in image_keys if k not in self.meta.depth_keys]
         self.episodes = self._load_episodes()
 
     def _load_episodes(self) -> list[SourceEpisode]:
@@ -89,10 +92,16 @@ class DatasetSource:
         return sum(e.length for e in self.episodes)
 
     def resolve_cameras(self, names: list[str] | None) -> list[str]:
-        """Feature keys of the requested cameras (``front`` or ``observation.images.front``)."""
+        """Feature keys of the requested cameras (``front`` or ``observation.images.front``);
+        default: every RGB video camera (:attr:`image_camera_keys` are left out)."""
         if not names:
             if not self.camera_keys:
-                raise FrtcUserError(f"dataset {self.root} has no RGB video cameras to encode")
+                images = f" ({', '.join(self.image_camera_keys)} stored as images)"
+                raise FrtcUserError(
+                    f"dataset {self.root} has no RGB video cameras to encode"
+                    + (images if self.image_camera_keys else "")
+                    + ": only video cameras can be cached"
+                )
             return list(self.camera_keys)
         keys = []
         for name in names:
@@ -104,7 +113,7 @@ class DatasetSource:
                     reason = "is a depth camera (encoders take RGB frames)"
                 else:
                     short = [k.removeprefix(CAMERA_PREFIX) for k in self.camera_keys]
-                    hint = did_you_mean(name, [*short, *self.camera_keys])
+                    hint = did_you_mean(name, dict.fromkeys([*short, *self.camera_keys]))
                     reason = "is not a camera of the dataset" + hint
                 raise FrtcUserError(
                     f"camera '{name}' {reason}; cameras: {', '.join(self.camera_keys) or 'none'}"
@@ -135,7 +144,7 @@ class DatasetSource:
         files = sorted((self.root / "data").glob("*/*.parquet"))
         if not files:
             raise FrtcUserError(f"dataset {self.root} has no data parquet files under data/")
-        wanted = [*keys, "index"]
+        wanted = list(dict.fromkeys([*keys, "index"]))  # a field read twice is a pyarrow error
         tables = [pq.read_table(f, columns=wanted) for f in files]
         table = pa.concat_tables(tables).sort_by("index")
         n = table.num_rows

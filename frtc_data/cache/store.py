@@ -31,6 +31,7 @@ import numpy as np
 from frtc_data.cache.format import (
     LATENT_DIR,
     MANIFEST,
+    PROGRESS_DIR,
     STATS,
     TASK_INDEX,
     CacheManifest,
@@ -44,7 +45,6 @@ from frtc_data.cache.format import (
 from frtc_data.cache.stats import MOMENTS_DIR, Moments, moments_path, pack_moments
 from frtc_data.errors import FrtcUserError
 
-PROGRESS_DIR = ".progress"
 COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy", TASK_INDEX)
 _CACHE_NAMES = {
     MANIFEST, f"{MANIFEST}.tmp", STATS, LATENT_DIR, PROGRESS_DIR, MOMENTS_DIR, *COLUMN_FILES,
@@ -76,6 +76,8 @@ def manifest_differences(existing: CacheManifest, wanted: CacheManifest) -> list
         "state_dim": "state width",
         "action_dim": "action width",
         "tasks": "tasks",
+        "state_key": "state key",
+        "action_key": "action key",
     }
     return [
         label for key, label in checks.items() if _normalised(old[key]) != _normalised(new[key])
@@ -146,15 +148,6 @@ def _allocate(path: Path) -> None:
             raise
     finally:
         os.close(fd)
-
-
-def completed_episodes(root: Path) -> set[int]:
-    """Episodes finished so far: the manifest's list plus the progress markers."""
-    done = set(read_manifest(root).complete_episodes)
-    progress = root / PROGRESS_DIR
-    if progress.is_dir():
-        done |= {int(p.stem.split("-")[1]) for p in progress.glob("episode-*.npz")}
-    return done
 
 
 class CacheStore:

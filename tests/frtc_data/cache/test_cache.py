@@ -389,3 +389,159 @@ def test_per_episode_moments_give_exact_statistics_of_any_split(dataset, tmp_pat
     np.testing.assert_allclose(norm.latent_mean[0].numpy(), latents.mean(0), rtol=1e-5, atol=1e-6)
     everything = np.asarray(cache.stats()["state"]["mean"])
     assert not np.allclose(norm.state_mean.numpy(), everything, atol=1e-4)  # episode 1 left out
+
+
+def _killed(self: object) -> None:
+    """Stands in for CacheStore.finalize: the run dies after the last episode's marker."""
+    raise RuntimeError("killed")
+
+
+def _set_value(dataset: Path, copy: Path, key: str, row: int, dim: int, value: float) -> Path:
+    """A copy of ``dataset`` whose column ``key`` holds ``value`` at ``[row, dim]``."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if not copy.exists():
+        shutil.copytree(dataset, copy)
+    (path,) = sorted(copy.glob("data/*/*.parquet"))
+    table = pq.read_table(path)
+    column = table.column(key)
+    values = np.asarray(column.to_pylist(), np.float32)
+    values[row, dim] = value
+    field = table.schema.field(key)
+    changed = pa.array(values.tolist(), type=column.type)
+    pq.write_table(table.set_column(table.schema.get_field_index(key), field, changed), path)
+    return copy
+
+
+def test_non_finite_state_or_action_is_refused_before_writing(dataset, tmp_path, capsys) -> None:
+    bad = _set_value(dataset, tmp_path / "nan", "observation.state", 12 + 5, 2, float("nan"))
+    _set_value(dataset, bad, "observation.state", 21 + 3, 0, float("inf"))
+    out = tmp_path / "out" / "cache"
+    argv = ["cache-latents", str(bad), "--encoder", "pixels", "--output", str(out)]
+    err = _cli_error([*argv, "--no-progress"], capsys)
+    assert "state ('observation.state') is nan at episode 1, frame 5, dimension 2" in err
+    assert "2 values in 2 episodes" in err and "LeRobot's delete_episodes" in err
+    assert not (tmp_path / "out").exists()
+    bad_action = _set_value(dataset, tmp_path / "inf", "action", 3, 1, float("-inf"))
+    argv = ["cache-latents", str(bad_action), "--encoder", "pixels", "--output", str(out)]
+    err = _cli_error([*argv, "--no-progress"], capsys)
+    assert "action ('action') is -inf at episode 0, frame 3, dimension 1" in err
+    assert "1 value in 1 episode)" in err and not (tmp_path / "out").exists()
+
+
+def test_state_and_action_keys_are_part_of_the_cache(tmp_path, monkeypatch, capsys) -> None:
+    from frtc_data.cache.store import CacheStore
+
+    square = make_lerobot_dataset(tmp_path / "ds", episode_lengths=(5, 4), action_dim=4)
+    out = tmp_path / "cache"
+    argv = ["cache-latents", str(square), "--encoder", "pixels", "--output", str(out)]
+    assert main([*argv, "--no-progress"]) == 0
+    manifest = read_manifest(out)
+    assert (manifest.state_key, manifest.action_key) == ("observation.state", "action")
+    swapped = ["--state-key", "action", "--action-key", "observation.state", "--no-progress"]
+    capsys.readouterr()
+    err = _cli_error([*argv, *swapped], capsys)
+    assert "differs in: state key, action key" in err
+    # an interrupted cache is refused too
+    partial = tmp_path / "partial"
+    with monkeypatch.context() as patch:
+        patch.setattr(CacheStore, "finalize", _killed)
+        with pytest.raises(RuntimeError, match="killed"):
+            build_cache(CacheRequest(square, "pixels", partial, progress=False))
+    request = CacheRequest(square, "pixels", partial, progress=False)
+    request.state_key, request.action_key = "action", "observation.state"
+    with pytest.raises(FrtcUserError, match=r"differs in: state key, action key"):
+        build_cache(request)
+    # a cache written before the keys were recorded reads as the default keys
+    path = out / "manifest.json"
+    data = json.loads(path.read_text())
+    del data["state_key"], data["action_key"]
+    path.write_text(json.dumps(data))
+    assert LatentCache(out).manifest.state_key == "observation.state"
+    assert main([*argv, "--no-progress"]) == 0
+    assert "already complete (2 episodes)" in capsys.readouterr().out
+    err = _cli_error([*argv, *swapped], capsys)
+    assert "differs in: state key, action key" in err
+
+
+def _camera_dataset(root: Path, cameras: dict[str, str], lengths: tuple[int, ...]) -> Path:
+    """A LeRobot dataset whose cameras (feature key -> ``video`` | ``image``) are 32x32."""
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from tests.fixtures.dataset_factory import synthetic_frame
+
+    features: dict[str, dict] = {
+        key: {"dtype": dtype, "shape": (32, 32, 3), "names": ["height", "width", "channels"]}
+        for key, dtype in cameras.items()
+    }
+    features["observation.state"] = {"dtype": "float32", "shape": (2,), "names": ["s0", "s1"]}
+    features["action"] = {"dtype": "float32", "shape": (2,), "names": ["a0", "a1"]}
+    ds = LeRobotDataset.create(
+        "frtc/cams", fps=10, features=features, root=root, use_videos=True,
+        video_backend="pyav", rgb_encoder=RGBEncoderConfig(vcodec="h264"),
+    )  # fmt: skip
+    for episode, length in enumerate(lengths):
+        for step in range(length):
+            frame: dict = {
+                k: synthetic_frame(32, 32, step, episode, i) for i, k in enumerate(cameras)
+            }
+            frame["observation.state"] = np.full(2, step, np.float32)
+            frame["action"] = np.full(2, -step, np.float32)
+            frame["task"] = "push the block"
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def test_image_backed_cameras_are_announced_or_refused(tmp_path, capsys) -> None:
+    mixed = _camera_dataset(tmp_path / "ds", {FRONT: "video", WRIST: "image"}, (4, 3))
+    capsys.readouterr()  # LeRobot's writer logs
+    out = tmp_path / "pixels"
+    argv = ["cache-latents", str(mixed), "--output", str(out), "--no-progress"]
+    assert main([*argv, "--encoder", "pixels"]) == 0
+    notice = capsys.readouterr().err.strip()
+    assert len(notice.splitlines()) == 1 and f"skipping {WRIST} (stored as images" in notice
+    assert f"caching {FRONT}" in notice and "--cameras" in notice
+    assert LatentCache(out).cameras == [FRONT]
+    torch.manual_seed(0)
+    net = DemoEncoderNet(DemoEncoderConfig(cameras=[FRONT, WRIST], widths=[8, 8, 8], dim=8))
+    checkpoint = save_demo_encoder(net, tmp_path / "enc")
+    demo_out = tmp_path / "demo"
+    argv = ["cache-latents", str(mixed), "--output", str(demo_out), "--no-progress"]
+    err = _cli_error([*argv, "--encoder", "demo", "--checkpoint", str(checkpoint)], capsys)
+    assert f"camera {WRIST} is stored as images in the dataset; the encoder needs it" in err
+    assert not demo_out.exists()
+
+
+def test_small_mistakes_are_clear_and_write_nothing(dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "cache"
+    base = ["cache-latents", str(dataset), "--encoder", "pixels", "--output", str(out)]
+    err = _cli_error([*base, "--state-key", "action", "--no-progress"], capsys)
+    assert "--state-key and --action-key are both 'action'" in err and not out.exists()
+    single = _camera_dataset(tmp_path / "ds", {"observation.image": "video"}, (3,))
+    capsys.readouterr()
+    argv = ["cache-latents", str(single), "--encoder", "pixels", "--output", str(out)]
+    err = _cli_error([*argv, "--cameras", "image", "--no-progress"], capsys)
+    assert err.count("'observation.image'") == 1 and "did you mean" in err
+
+
+def test_an_interrupted_cache_counts_its_missing_episodes(dataset, tmp_path, monkeypatch) -> None:
+    from frtc_data.cache.store import PROGRESS_DIR, CacheStore
+
+    out = tmp_path / "cache"
+    with monkeypatch.context() as patch:
+        patch.setattr(CacheStore, "finalize", _killed)
+        with pytest.raises(RuntimeError, match="killed"):
+            build_cache(CacheRequest(dataset, "pixels", out, cameras=["wrist"], progress=False))
+    with pytest.raises(FrtcUserError, match=r"incomplete \(every episode is written, not final"):
+        LatentCache(out)
+    (out / PROGRESS_DIR / "episode-000001.npz").unlink()
+    with pytest.raises(
+        FrtcUserError, match=r"incomplete \(1 of 3 episodes missing, e\.g\. \[1\]\)"
+    ):
+        LatentCache(out)
