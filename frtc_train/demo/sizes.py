@@ -50,8 +50,8 @@ FULL = DemoSize(
     # the regime checks are claims at d = 8 too: 100 episodes there (and for the delay-free
     # reference), 50 at d = 2 and 4
     misalignment=["--delays", "2", "4", "8", "--episodes", "50", "50", "100", "--execute", "8"],
-    # where futurertc's time gap to oracle comes from, at the largest delay (about 70 s: oracle's
-    # rows are validate's)
+    # where futurertc's time gap to oracle comes from, at the largest delay (about 100 s with the
+    # robot and object rows; oracle's rows are validate's)
     gap=["--delays", "8", "--episodes", "100", "--execute", "8"],
 )
 
