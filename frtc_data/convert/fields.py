@@ -233,7 +233,7 @@ class Extractor:
         self._joints = JointOrder.of(payload, self.fields, values.size)
         if self._joints is None and any(isinstance(item, str) for item in self.select or ()):
             _check_joint_lengths(payload, self.fields, self.topic)
-        names = _joint_names(payload, self.fields, values.size) or names
+        names = self._joints.labels() if self._joints is not None else names
         if self.select is None:
             self.names = names
             return
@@ -307,11 +307,20 @@ class JointOrder:
             if joint is None or values is None or len(list(joint)) != len(values):
                 return None
             names.append(tuple(str(n) for n in joint))
-        if sum(len(n) for n in names) != size or any(len(set(n)) != len(n) for n in names):
+        if sum(len(n) for n in names) != size:
             return None
         parents = tuple(tuple(p for p in f.rpartition(".")[0].split(".") if p) for f in fields)
         sizes = tuple(len(n) for n in names)
         return cls(fields, tuple(names), sizes, parents, tuple(list(n) for n in names))
+
+    def labels(self) -> list[str]:
+        """Feature names: the joint names, suffixed by the field (``a.velocity``) for several."""
+        several = len(self.paths) > 1
+        return [
+            f"{n}.{path.rpartition('.')[2]}" if several else n
+            for path, names in zip(self.paths, self.names, strict=True)
+            for n in names
+        ]
 
     def reorder(self, payload: Any, values: np.ndarray, topic: str) -> np.ndarray:
         """``values [n]`` of ``payload`` in the first message's joint order."""
@@ -328,7 +337,7 @@ class JointOrder:
                 continue
             now = tuple(str(n) for n in joint or ())
             if now != first:
-                if sorted(now) != sorted(first):
+                if sorted(now) != sorted(first) or len(set(first)) != len(first):
                     missing = ", ".join(sorted(set(first) - set(now))) or "none"
                     new = ", ".join(sorted(set(now) - set(first))) or "none"
                     raise MappingError(
@@ -341,22 +350,6 @@ class JointOrder:
                 out[start : start + size] = block[[now.index(n) for n in first]]
             start += size
         return out
-
-
-def _joint_names(payload: Any, fields: tuple[str, ...], size: int) -> list[str] | None:
-    """Joint names for JointState-like fields (``position``/``velocity``/``effort``)."""
-    if not _joint_fields(fields):
-        return None
-    names: list[str] = []
-    for path in fields:
-        parent, leaf = _joint_parent(payload, path)
-        joint = get_member(parent, "name")
-        values = get_member(parent, leaf)
-        if joint is None or values is None or len(list(joint)) != len(values):
-            return None
-        suffix = f".{leaf}" if len(fields) > 1 else ""
-        names.extend(f"{n}{suffix}" for n in joint)
-    return names if len(names) == size else None
 
 
 _Leaf = tuple[tuple[str, ...], int]  # (attribute path, size; 0 = a scalar)

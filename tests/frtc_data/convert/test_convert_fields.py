@@ -131,6 +131,11 @@ def test_other_joints_empty_fields_and_unnamed_values_are_errors() -> None:
         velocity=np.zeros(0), effort=np.zeros(0),
     )  # fmt: skip
     assert extract(short, ("position",)) == ([1, 2], ["position[0]", "position[1]"])
+    twice = Extractor("/joints", ("position",), None)  # a repeated name cannot be reordered
+    twice.extract(joints(["a", "a", "b"], [1, 2, 3]))
+    assert twice.names == ["a", "a", "b"]
+    with pytest.raises(MappingError, match="changed between messages"):
+        twice.extract(joints(["a", "b", "a"], [1, 3, 2]))
     with pytest.raises(MappingError, match="3 joints but 'position' has 2 values"):
         extract(short, ("position",), ("a",))
 
