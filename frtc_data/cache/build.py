@@ -34,6 +34,7 @@ from frtc_data.cache.pipeline import (
     episode_batches,
 )
 from frtc_data.cache.source import DatasetSource, SourceEpisode
+from frtc_data.cache.stats import nonfinite
 from frtc_data.cache.store import CacheStore, disk_full_error, prepare_output
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
 from frtc_data.errors import FrtcUserError
@@ -241,18 +242,16 @@ def _check_finite(
     root: Path, column: str, key: str, values: np.ndarray, where: tuple[np.ndarray, np.ndarray]
 ) -> None:
     """Refuse NaN or inf in a copied column ``[N, dim]``; ``where``: (episode, frame) ``[N]``."""
-    flat = values.reshape(len(values), -1)
-    bad = ~np.isfinite(flat)
-    count = int(bad.sum())
-    if count == 0:
+    bad = nonfinite(values)
+    if bad is None:
         return
-    row, dim = (int(i) for i in np.argwhere(bad)[0])
+    row, dim = bad.row, bad.dim
     episode_index, frame_index = where
-    episodes = len(np.unique(episode_index[bad.any(axis=1)]))
+    episodes = len(np.unique(episode_index[bad.rows]))
     raise FrtcUserError(
-        f"dataset {root}: {column} ('{key}') is {flat[row, dim]} at episode "
-        f"{episode_index[row]}, frame {frame_index[row]}, dimension {dim} (non-finite: "
-        f"{_count(count, 'value')} in {_count(episodes, 'episode')}): fix or drop those "
+        f"dataset {root}: {column} ('{key}') is {values.reshape(len(values), -1)[row, dim]} at "
+        f"episode {episode_index[row]}, frame {frame_index[row]}, dimension {dim} (non-finite: "
+        f"{_count(bad.count, 'value')} in {_count(episodes, 'episode')}): fix or drop those "
         "episodes (e.g. with LeRobot's delete_episodes) and run cache-latents again"
     )
 

@@ -109,3 +109,30 @@ def summary_of_rows(packed: np.ndarray, rows: Sequence[int]) -> dict[str, Any]:
     mean = chosen[:, 1 : 1 + dim].sum(0) / count
     var = np.maximum(chosen[:, 1 + dim :].sum(0) / count - np.square(mean), 0.0)
     return {"mean": mean.tolist(), "std": np.sqrt(var).tolist(), "count": int(count)}
+
+
+@dataclass(frozen=True)
+class NonFinite:
+    """Where a column ``[N, dim]`` holds NaN or inf: how many values, the first one's row and
+    dimension, and which rows hold any (bool ``[N]``)."""
+
+    count: int
+    row: int
+    dim: int
+    rows: np.ndarray
+
+
+def nonfinite(values: np.ndarray, block: int = 1 << 20) -> NonFinite | None:
+    """The NaN and inf values of ``values [N, ...]`` (None when every value is finite), read
+    ``block`` rows at a time, so a memory-mapped column is never loaded whole."""
+    rows = np.zeros(len(values), dtype=bool)
+    count, first = 0, (0, 0)
+    for start in range(0, len(values), block):
+        chunk = np.asarray(values[start : start + block])
+        bad = ~np.isfinite(chunk.reshape(len(chunk), -1))
+        if bad.any() and not count:
+            r, d = np.argwhere(bad)[0]
+            first = (start + int(r), int(d))
+        count += int(bad.sum())
+        rows[start : start + len(bad)] = bad.any(axis=1)
+    return NonFinite(count, *first, rows) if count else None

@@ -13,6 +13,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.cache.stats import nonfinite
 from frtc_data.encoders.identity import mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_data.sampler import DelaySampler
@@ -228,27 +229,18 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
 
 
-FINITE_BLOCK = 1 << 20  # rows checked at once by check_finite_columns
-
-
 def check_finite_columns(cache: LatentCache) -> None:
     """A cache whose state or action holds NaN or inf cannot be trained on (its statistics and
     every loss become NaN): refuse it, naming the first bad value."""
     for name, column in (("state", cache.state), ("action", cache.action)):
-        total, row, dim = 0, 0, 0
-        for start in range(0, column.shape[0], FINITE_BLOCK):  # memory-mapped: block by block
-            bad = ~np.isfinite(np.asarray(column[start : start + FINITE_BLOCK]))
-            if bad.any() and not total:
-                rows, dims = np.nonzero(bad)
-                row, dim = start + int(rows[0]), int(dims[0])
-            total += int(bad.sum())
-        if not total:
+        bad = nonfinite(column)
+        if bad is None:
             continue
         raise FrtcUserError(
-            f"the latent cache {cache.root} holds {total} non-finite {name} values "
-            f"(the first: episode {int(cache.episode_index[row])}, frame "
-            f"{int(cache.frame_index[row])}, dimension {dim}); fix or drop those episodes in "
-            "the dataset (LeRobot's delete_episodes) and cache it again"
+            f"the latent cache {cache.root} holds {bad.count} non-finite {name} values "
+            f"(the first: episode {int(cache.episode_index[bad.row])}, frame "
+            f"{int(cache.frame_index[bad.row])}, dimension {bad.dim}); fix or drop those episodes "
+            "in the dataset (LeRobot's delete_episodes) and cache it again"
         )
 
 
