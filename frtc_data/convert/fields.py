@@ -230,9 +230,8 @@ class Extractor:
     def _first(self, payload: Any, values: np.ndarray, names: list[str]) -> None:
         self._width = int(values.size)
         self._leaves = _compile(payload, self.fields)
-        self._joints = JointOrder.of(payload, self.fields, values.size)
-        if self._joints is None and any(isinstance(item, str) for item in self.select or ()):
-            _check_joint_lengths(payload, self.fields, self.topic)
+        by_name = any(isinstance(item, str) for item in self.select or ())
+        self._joints = JointOrder.of(payload, self.fields, values.size, self.topic, by_name)
         names = self._joints.labels() if self._joints is not None else names
         if self.select is None:
             self.names = names
@@ -268,20 +267,6 @@ def _joint_parent(payload: Any, path: str) -> tuple[Any, str]:
     return parent, leaf
 
 
-def _check_joint_lengths(payload: Any, fields: tuple[str, ...], topic: str) -> None:
-    """Selecting by name from a JointState-like whose ``name`` list and value array differ in
-    length is an error that says so (its values are named by index)."""
-    for path in fields if _joint_fields(fields) else ():
-        parent, leaf = _joint_parent(payload, path)
-        joint, values = get_member(parent, "name"), get_member(parent, leaf)
-        if joint is not None and values is not None and len(list(joint)) != len(values):
-            raise MappingError(
-                f"topic {topic}: its name list has {len(list(joint))} joints but '{path}' has "
-                f"{len(values)} values in the first message, so they cannot be selected by "
-                "name; select them by index"
-            )
-
-
 @dataclasses.dataclass(frozen=True)
 class JointOrder:
     """The joint order of a JointState-like source's first message, one entry per field.
@@ -296,15 +281,32 @@ class JointOrder:
     lists: tuple[list[str], ...] = ()  # ``names`` as lists (compared without a copy)
 
     @classmethod
-    def of(cls, payload: Any, fields: tuple[str, ...], size: int) -> JointOrder | None:
-        """The order of ``payload``'s joints, or None for fields that are not joint arrays."""
+    def of(
+        cls,
+        payload: Any,
+        fields: tuple[str, ...],
+        size: int,
+        topic: str = "",
+        by_name: bool = False,
+    ) -> JointOrder | None:
+        """The order of ``payload``'s joints, or None for fields that are not joint arrays
+        (values then named by index); ``by_name`` (a ``select`` by joint name) makes a
+        ``name`` list whose length differs from its values' an error that says so."""
         if not _joint_fields(fields):
             return None
         names = []
         for path in fields:
             parent, leaf = _joint_parent(payload, path)
             joint, values = get_member(parent, "name"), get_member(parent, leaf)
-            if joint is None or values is None or len(list(joint)) != len(values):
+            if joint is None or values is None:
+                return None
+            if len(list(joint)) != len(values):
+                if by_name:
+                    raise MappingError(
+                        f"topic {topic}: its name list has {len(list(joint))} joints but "
+                        f"'{path}' has {len(values)} values in the first message, so they "
+                        "cannot be selected by name; select them by index"
+                    )
                 return None
             names.append(tuple(str(n) for n in joint))
         if sum(len(n) for n in names) != size:

@@ -139,15 +139,15 @@ class MujocoEnvironment:
 
     def render(self) -> dict[str, np.ndarray]:
         """Every configured camera (through the JPEG round trip when configured)."""
-        frames = self.sim.render()
-        if self.jpeg_quality is None:
-            return frames
-        return {k: jpeg_round_trip(v, self.jpeg_quality) for k, v in frames.items()}
+        return self._observed(self.sim.render())
 
     def render_mixed(self, robot: Any, objects: Any) -> dict[str, np.ndarray]:
         """Every camera with the arm as in snapshot ``robot`` and the objects as in snapshot
         ``objects`` (through the JPEG round trip when configured); leaves ``robot`` restored."""
-        frames = self.sim.render_mixed(robot, objects)
+        return self._observed(self.sim.render_mixed(robot, objects))
+
+    def _observed(self, frames: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``frames`` as the cameras deliver them (the JPEG round trip when configured)."""
         if self.jpeg_quality is None:
             return frames
         return {k: jpeg_round_trip(v, self.jpeg_quality) for k, v in frames.items()}
