@@ -2,6 +2,8 @@
 PYTHON ?= $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || ls /root/.pyenv/versions/3.12*/bin/python3.12 /usr/local/bin/python3.12 /usr/bin/python3.12 2>/dev/null | head -n1)
 VENV := .venv
 BIN := $(VENV)/bin
+# the free space `make setup` needs: .venv is 6.2 GB and pip unpacks the wheels beside it
+SETUP_FREE_KB ?= 8388608
 export HF_HUB_OFFLINE := 1
 export MUJOCO_GL ?= egl
 
@@ -9,6 +11,7 @@ export MUJOCO_GL ?= egl
 
 setup:  ## create .venv with python3.12 and install frtc (editable, dev and metaworld extras)
 	@test -n "$(PYTHON)" || { echo "python3.12 not found: install Python 3.12 (LeRobot 0.6.1 needs it)"; exit 2; }
+	@avail=$$(df -Pk . | awk 'NR==2 {print $$4}'); test "$${avail:-0}" -ge $(SETUP_FREE_KB) || { echo "make setup needs about $$(($(SETUP_FREE_KB) / 1048576)) GB free on this disk for .venv and pip's unpacking (torch's CUDA build is ~3 GB); $$((avail / 1048576)) GB are free: free space, then run it again"; exit 2; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -e ".[dev,metaworld]"
