@@ -23,68 +23,109 @@ from typing import Any, cast
 
 import torch
 
+from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE
 from frtc_data.errors import FrtcUserError, did_you_mean
 
-CONFIG_FILE = "config.json"
-WEIGHTS_FILE = "model.safetensors"
-PREPROCESSOR_FILE = "policy_preprocessor.json"
-POSTPROCESSOR_FILE = "policy_postprocessor.json"
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+EMPTY_CAMERA = "empty_camera_"  # LeRobot's name of the masked-out camera slots
+
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-
-
-def check_checkpoint_dir(checkpoint: Path | None, policy_type: str) -> Path:
-    """Validate a local LeRobot ``pretrained_model`` folder of ``policy_type``; return it."""
-    if checkpoint is None:
-        raise FrtcUserError(
-            f"the {policy_type} backend needs a checkpoint: pass --checkpoint DIR "
-            "(a LeRobot pretrained_model folder)"
-        )
-    path = Path(checkpoint).expanduser()
-    if not path.is_dir():
-        raise FrtcUserError(
-            f"checkpoint folder '{path}' does not exist: pass a local LeRobot pretrained_model "
-            "folder (the model hub is not used)"
-        )
-    for name in (CONFIG_FILE, WEIGHTS_FILE, PREPROCESSOR_FILE, POSTPROCESSOR_FILE):
-        if not (path / name).is_file():
-            raise FrtcUserError(
-                f"checkpoint folder '{path}' has no {name}: pass the LeRobot pretrained_model "
-                "folder saved with its policy and processors"
-            )
-    try:
-        found = json.loads((path / CONFIG_FILE).read_text()).get("type")
-    except (OSError, json.JSONDecodeError) as err:
-        raise FrtcUserError(f"cannot read {path / CONFIG_FILE}: {err}") from err
-    if found != policy_type:
-        raise FrtcUserError(
-            f"checkpoint '{path}' holds a '{found}' policy, not '{policy_type}': "
-            f"choose the backend matching the checkpoint"
-        )
-    return path
+DTYPE_ALIASES = {"fp32": "float32", "float": "float32", "bf16": "bfloat16"}
+TOKENIZER_STEP = "tokenizer_processor"  # LeRobot's registry name of the prompt tokenizer step
 
 
 def resolve_device(device: torch.device | str | None) -> torch.device:
-    """``None`` means CUDA when available, else CPU."""
+    """``None`` means CUDA when available, else CPU; a device this machine lacks is refused."""
     if device is None:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        target = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise FrtcUserError(
+            f"unknown device '{device}': use cpu, cuda or cuda:N (torch device names)"
+        ) from err
+    if target.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise FrtcUserError(
+                f"device '{device}' asked for, but CUDA is not available here: use cpu"
+            )
+        if target.index is not None and target.index >= count:
+            raise FrtcUserError(
+                f"device '{device}' asked for, but this machine has {count} CUDA device(s): "
+                f"use cuda:0 .. cuda:{count - 1}"
+            )
+    return target
 
 
-def resolve_dtype(dtype: str | None) -> torch.dtype:
-    """Name (``float32`` | ``bfloat16``, ``None`` = float32) -> torch dtype."""
-    name = dtype or "float32"
+def dtype_name(dtype: str | torch.dtype | None) -> str:
+    """The canonical compute-dtype name (``float32`` | ``bfloat16``; ``None`` = float32).
+
+    Also takes a ``torch.dtype`` and the short names ``fp32``, ``float``, ``bf16``.
+    """
+    if dtype is None:
+        return "float32"
+    name = str(dtype).removeprefix("torch.").lower()
+    name = DTYPE_ALIASES.get(name, name)
     if name not in DTYPES:
-        raise FrtcUserError(f"unsupported dtype '{name}': choose one of {', '.join(DTYPES)}")
-    return DTYPES[name]
+        raise FrtcUserError(f"unsupported dtype '{dtype}': choose one of {', '.join(DTYPES)}")
+    return name
+
+
+def resolve_dtype(dtype: str | torch.dtype | None) -> torch.dtype:
+    """Name or torch dtype (``float32`` | ``bfloat16``, ``None`` = float32) -> torch dtype."""
+    return DTYPES[dtype_name(dtype)]
 
 
 def load_policy_config(checkpoint: Path, device: torch.device) -> Any:
     """The checkpoint's ``PreTrainedConfig`` with ``device`` set to where it will run."""
+    from draccus.utils import DraccusException
     from lerobot.configs import PreTrainedConfig
 
-    config = PreTrainedConfig.from_pretrained(checkpoint, local_files_only=True)
+    try:
+        config = PreTrainedConfig.from_pretrained(checkpoint, local_files_only=True)
+    except (DraccusException, ValueError, TypeError) as err:
+        reason = str(err).strip().splitlines()[0][:300]
+        raise FrtcUserError(
+            f"{checkpoint / CONFIG_FILE} is not a valid LeRobot 0.6.1 config ({reason}): the "
+            "checkpoint was saved by another LeRobot version or edited; re-save it with "
+            "LeRobot 0.6.1"
+        ) from err
     config.device = device.type if device.index is None else str(device)
     return config
+
+
+def check_policy_features(config: Any, label: str, *, state_padded: bool) -> None:
+    """The config declares a state, an action and a camera that the model can take.
+
+    ``state_padded``: the model pads the state to ``max_state_dim`` (SmolVLA's projection),
+    so a wider one cannot run.
+    """
+    where = f"the {label} checkpoint's {CONFIG_FILE}"
+    for key, group in ((STATE_KEY, "input_features"), (ACTION_KEY, "output_features")):
+        if key not in getattr(config, group):
+            raise FrtcUserError(
+                f"{where} declares no '{key}' in {group}: frtc needs the state and action "
+                "features the policy was trained with; re-save the checkpoint from its training run"
+            )
+    if not real_cameras(config):
+        raise FrtcUserError(f"{where} declares no camera (no VISUAL input feature)")
+    widths = [("action", ACTION_KEY, config.output_features, "max_action_dim")]
+    if state_padded:
+        widths.append(("state", STATE_KEY, config.input_features, "max_state_dim"))
+    for what, key, group, limit in widths:
+        width, most = int(group[key].shape[0]), int(getattr(config, limit))
+        if width > most:
+            raise FrtcUserError(
+                f"{where} declares {width} {what} values but {limit} is {most}: LeRobot "
+                "cannot run it; the checkpoint's config does not match its training"
+            )
+
+
+def real_cameras(config: Any) -> list[str]:
+    """The policy's real camera keys in its own order (LeRobot's empty cameras excluded)."""
+    return [key for key in config.image_features if EMPTY_CAMERA not in key]
 
 
 def load_processors(
@@ -96,7 +137,7 @@ def load_processors(
 ) -> tuple[Any, Any]:
     """The checkpoint's own pre-/post-processor pipelines, preprocessing onto ``device``.
 
-    ``hint`` ends the error message when they cannot be loaded (e.g. a missing tokenizer).
+    ``hint`` ends the error message when the prompt tokenizer cannot be loaded.
     """
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -108,11 +149,24 @@ def load_processors(
             pretrained_path=str(checkpoint),
             preprocessor_overrides=overrides,
         )
-    except (OSError, ValueError) as err:
-        reason = str(err).splitlines()[0][-300:]
-        raise FrtcUserError(
-            f"cannot load the processors of checkpoint '{checkpoint}' offline ({reason}){hint}"
-        ) from err
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError) as err:
+        raise processor_error(checkpoint, err, hint) from err
+
+
+def processor_error(checkpoint: Path, err: Exception, hint: str) -> FrtcUserError:
+    """One line for a processor pipeline LeRobot could not build (tokenizer: with ``hint``)."""
+    text = " ".join(str(err).split())
+    reason = text.rpartition("Error: ")[2] if "Error: " in text else text
+    reason = reason[:300]
+    if f"'{TOKENIZER_STEP}'" in text:
+        return FrtcUserError(
+            f"cannot load the prompt tokenizer of checkpoint '{checkpoint}' offline "
+            f"({reason}){hint}"
+        )
+    return FrtcUserError(
+        f"cannot load the processors of checkpoint '{checkpoint}' ({reason}): re-save the "
+        "checkpoint with LeRobot 0.6.1"
+    )
 
 
 def processor_step(pipeline: Any, step_type: type) -> Any:

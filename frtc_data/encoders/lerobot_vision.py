@@ -14,7 +14,12 @@ from typing import Any
 import torch
 
 from frtc_data.encoders.identity import EncoderIdentity
-from frtc_data.encoders.lerobot_common import LatentSlot, frames_to_images, weights_digest
+from frtc_data.encoders.lerobot_common import (
+    LatentSlot,
+    dtype_name,
+    frames_to_images,
+    weights_digest,
+)
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 
@@ -31,7 +36,7 @@ class LeRobotVisionEncoder(ABC):
         self.policy = policy
         self.checkpoint = checkpoint
         self.cameras = cameras
-        self.dtype_name = dtype or "float32"
+        self.dtype_name = dtype_name(dtype)
         self._digest: str | None = None
 
     @property
@@ -63,9 +68,12 @@ class LeRobotVisionEncoder(ABC):
     def check_camera(self, camera: str) -> None:
         """Raise a user error for a camera the policy does not know."""
         if camera not in self.cameras:
+            names = " ".join(self.cameras)
             raise FrtcUserError(
                 f"camera '{camera}' is not an input of this {self.label} checkpoint"
-                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}"
+                f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}: "
+                f"encode only those (cache-latents --cameras {names}), or use a checkpoint "
+                "trained on this camera"
             )
 
     @torch.no_grad()

@@ -14,9 +14,9 @@ from typing import Any
 import torch
 
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.lerobot_checkpoint import WEIGHTS_FILE, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
-    WEIGHTS_FILE,
-    check_checkpoint_dir,
+    check_policy_features,
     drop_submodules,
     install_latent_slot,
     load_policy_config,
@@ -38,23 +38,30 @@ NOT_VISION = [
 ]
 
 
-def load_pi05_policy(
-    checkpoint: Path | None,
-    device: torch.device | str | None = None,
-    dtype: str | None = None,
-) -> Any:
-    """A frozen ``PI05Policy`` from a local folder, loaded strictly (every key must match).
+def load_pi05_config(
+    checkpoint: Path | None, device: torch.device | str | None = None, dtype: str | None = None
+) -> tuple[Path, Any]:
+    """``(pretrained_model folder, PI05Config)`` of a checked local checkpoint."""
+    import lerobot.policies.pi05.configuration_pi05  # noqa: F401 (registers the type)
 
-    ``dtype="bfloat16"`` builds it with pi0.5's own mixed precision (vision path, norms
-    float32; the rest bfloat16).
+    path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
+    compute_dtype = resolve_dtype(dtype)
+    config = load_policy_config(path, resolve_device(device))
+    check_policy_features(config, "pi0.5", state_padded=False)
+    config.dtype = "bfloat16" if compute_dtype == torch.bfloat16 else "float32"
+    return path, config
+
+
+def load_pi05_weights(path: Path, config: Any) -> Any:
+    """A frozen ``PI05Policy`` of ``config`` from ``path``, loaded strictly (every key must match).
+
+    ``config.dtype == "bfloat16"`` builds it with pi0.5's own mixed precision (vision path,
+    norms float32; the rest bfloat16).
     """
     from lerobot.policies.pi05.modeling_pi05 import PI05Policy
     from safetensors.torch import load_file
 
-    path = check_checkpoint_dir(checkpoint, POLICY_TYPE)
-    target = resolve_device(device)
-    config = load_policy_config(path, target)
-    config.dtype = "bfloat16" if resolve_dtype(dtype) == torch.bfloat16 else "float32"
+    target = torch.device(config.device)
     spec = tiny_spec(path)
     if spec is None:
         policy = PI05Policy(config)  # LeRobot's own construction, nothing substituted
@@ -66,7 +73,13 @@ def load_pi05_policy(
     saved = load_file(str(path / WEIGHTS_FILE), device=str(target))
     fixed = policy._fix_pytorch_state_dict_keys(saved, config)
     state = {key if key.startswith("model.") else f"model.{key}": v for key, v in fixed.items()}
-    missing, unexpected = policy.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = policy.load_state_dict(state, strict=False)
+    except RuntimeError as err:  # tensors of another shape than the config's
+        reason = " ".join(str(err).split())[:300]
+        raise FrtcUserError(
+            f"checkpoint '{path}' does not match its pi0.5 config: {reason}"
+        ) from err
     if missing or unexpected:
         raise FrtcUserError(
             f"checkpoint '{path}' does not match its pi0.5 config: {len(missing)} missing "
@@ -74,6 +87,16 @@ def load_pi05_policy(
         )
     policy.to(target).eval().requires_grad_(False)
     return policy
+
+
+def load_pi05_policy(
+    checkpoint: Path | None,
+    device: torch.device | str | None = None,
+    dtype: str | None = None,
+) -> Any:
+    """A frozen ``PI05Policy`` from a local folder (see :func:`load_pi05_weights`)."""
+    path, config = load_pi05_config(checkpoint, device, dtype)
+    return load_pi05_weights(path, config)
 
 
 class Pi05Encoder(LeRobotVisionEncoder):
@@ -117,7 +140,7 @@ def build_pi05_encoder(
     the projector. Option ``dtype``: float32 | bfloat16 (the vision path stays float32).
     """
     reject_options("pi05 encoder", unknown, ["device", "dtype"])
-    policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
+    path, config = load_pi05_config(checkpoint, device, dtype)
+    policy = load_pi05_weights(path, config)
     drop_submodules(policy, NOT_VISION)
-    assert checkpoint is not None  # checked by load_pi05_policy
-    return Pi05Encoder(policy, Path(checkpoint).expanduser(), dtype=dtype)
+    return Pi05Encoder(policy, path, dtype=dtype)

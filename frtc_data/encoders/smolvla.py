@@ -14,11 +14,13 @@ from typing import Any
 import torch
 
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
-    check_checkpoint_dir,
+    check_policy_features,
     drop_submodules,
     install_latent_slot,
     load_policy_config,
+    real_cameras,
     reject_options,
     resolve_device,
     resolve_dtype,
@@ -28,7 +30,10 @@ from frtc_data.errors import FrtcUserError
 
 POLICY_TYPE = "smolvla"
 VLM_SUBDIR = "vlm"  # optional local copy of the VLM config/processor/tokenizer in a checkpoint
-EMPTY_CAMERA = "empty_camera_"
+VLM_FIX = (
+    "pass vlm=DIR, a folder with SmolVLA's VLM config.json, processor and tokenizer (e.g. "
+    "save_pretrained of the vlm_model_name the checkpoint names)"
+)
 # what the encoder never runs (dropped by the registered builder to save memory)
 NOT_VISION = [
     "model.vlm_with_expert.vlm.model.text_model",
@@ -42,17 +47,65 @@ def resolve_vlm(config: Any, checkpoint: Path, vlm: str | Path | None) -> str:
 
     ``vlm`` if given, else the checkpoint's ``vlm_model_name`` when that is a local folder,
     else ``<checkpoint>/vlm`` when present, else the name as saved (resolved from HF_HOME).
+    A local folder must hold a config and a tokenizer.
     """
     if vlm is not None:
         path = Path(vlm).expanduser()
-        if not path.is_dir():
-            raise FrtcUserError(f"VLM folder '{path}' does not exist: pass a local folder")
-        return str(path.resolve())
-    saved = str(config.vlm_model_name)
-    if Path(saved).is_dir():
-        return saved
-    local = checkpoint / VLM_SUBDIR
-    return str(local.resolve()) if local.is_dir() else saved
+    elif Path(str(config.vlm_model_name)).is_dir():
+        path = Path(str(config.vlm_model_name))
+    elif (checkpoint / VLM_SUBDIR).is_dir():
+        path = checkpoint / VLM_SUBDIR
+    else:
+        return str(config.vlm_model_name)
+    check_tokenizer_dir(path, "VLM", VLM_FIX)
+    if not (path / "config.json").is_file():
+        raise FrtcUserError(f"VLM folder '{path}' has no config.json: {VLM_FIX}")
+    return str(path.resolve())
+
+
+def load_smolvla_config(
+    checkpoint: Path | None, device: torch.device | str | None = None, vlm: str | Path | None = None
+) -> tuple[Path, Any]:
+    """``(pretrained_model folder, SmolVLAConfig)`` of a checked local checkpoint.
+
+    The config reads its VLM from a local folder (:func:`resolve_vlm`) and loads no VLM
+    weights of its own: every weight comes from the checkpoint's safetensors.
+    """
+    import lerobot.policies.smolvla.configuration_smolvla  # noqa: F401 (registers the type)
+
+    path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
+    config = load_policy_config(path, resolve_device(device))
+    check_policy_features(config, "SmolVLA", state_padded=True)
+    config.vlm_model_name = resolve_vlm(config, path, vlm)
+    config.load_vlm_weights = False
+    return path, config
+
+
+def load_smolvla_weights(path: Path, config: Any, dtype: str | None = None) -> Any:
+    """A frozen (eval, no-grad parameters) ``SmolVLAPolicy`` of ``config`` from ``path``.
+
+    ``dtype="bfloat16"`` casts the VLM (vision + text model) as LeRobot does when it loads
+    VLM weights; the action expert and projections stay float32.
+    """
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+
+    compute_dtype = resolve_dtype(dtype)
+    try:
+        policy = SmolVLAPolicy.from_pretrained(path, config=config, strict=True)
+    except (OSError, ValueError) as err:
+        reason = " ".join(str(err).split())[:300]
+        raise FrtcUserError(
+            f"SmolVLA's VLM '{config.vlm_model_name}' is not available offline ({reason}); "
+            f"{VLM_FIX}"
+        ) from err
+    except RuntimeError as err:
+        if "state_dict" not in str(err):
+            raise
+        reason = " ".join(str(err).split())[:300]
+        raise FrtcUserError(f"checkpoint '{path}' does not match its config: {reason}") from err
+    policy.model.vlm_with_expert.vlm.to(compute_dtype)
+    policy.eval().requires_grad_(False)
+    return policy
 
 
 def load_smolvla_policy(
@@ -61,36 +114,14 @@ def load_smolvla_policy(
     dtype: str | None = None,
     vlm: str | Path | None = None,
 ) -> Any:
-    """A frozen (eval, no-grad parameters) ``SmolVLAPolicy`` from a local folder.
-
-    ``dtype="bfloat16"`` casts the VLM (vision + text model) as LeRobot does when it loads
-    VLM weights; the action expert and projections stay float32.
-    """
-    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
-
-    path = check_checkpoint_dir(checkpoint, POLICY_TYPE)
-    target = resolve_device(device)
-    config = load_policy_config(path, target)
-    config.vlm_model_name = resolve_vlm(config, path, vlm)
-    config.load_vlm_weights = False  # all weights come from the checkpoint's safetensors
-    try:
-        policy = SmolVLAPolicy.from_pretrained(path, config=config, strict=True)
-    except OSError as err:
-        raise FrtcUserError(
-            f"SmolVLA's VLM '{config.vlm_model_name}' is not available offline ({err}); "
-            "pass vlm=DIR (a folder with its config, processor and tokenizer)"
-        ) from err
-    except RuntimeError as err:
-        reason = str(err).replace("\n", " ")[:300]
-        raise FrtcUserError(f"checkpoint '{path}' does not match its config: {reason}") from err
-    policy.model.vlm_with_expert.vlm.to(resolve_dtype(dtype))
-    policy.eval().requires_grad_(False)
-    return policy
+    """A frozen ``SmolVLAPolicy`` from a local folder (see :func:`load_smolvla_weights`)."""
+    path, config = load_smolvla_config(checkpoint, device, vlm)
+    return load_smolvla_weights(path, config, dtype)
 
 
 def policy_cameras(config: Any) -> list[str]:
     """The policy's real camera keys in its own order (LeRobot's empty cameras excluded)."""
-    return [key for key in config.image_features if EMPTY_CAMERA not in key]
+    return real_cameras(config)
 
 
 class SmolVLAEncoder(LeRobotVisionEncoder):
@@ -137,7 +168,8 @@ def build_smolvla_encoder(
     model and connector. Options: ``dtype`` (float32 | bfloat16), ``vlm`` (local VLM folder).
     """
     reject_options("smolvla encoder", unknown, ["device", "dtype", "vlm"])
-    policy = load_smolvla_policy(checkpoint, device=device, dtype=dtype, vlm=vlm)
+    resolve_dtype(dtype)  # a bad dtype is refused before anything loads
+    path, config = load_smolvla_config(checkpoint, device, vlm)
+    policy = load_smolvla_weights(path, config, dtype)
     drop_submodules(policy, NOT_VISION)
-    assert checkpoint is not None  # checked by load_smolvla_policy
-    return SmolVLAEncoder(policy, Path(checkpoint).expanduser(), dtype=dtype)
+    return SmolVLAEncoder(policy, path, dtype=dtype)

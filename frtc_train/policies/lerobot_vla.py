@@ -33,6 +33,31 @@ TOKENS_KEY = "observation.language.tokens"
 TOKEN_MASK_KEY = "observation.language.attention_mask"
 
 
+def is_per_dim_statistic(name: str) -> bool:
+    """A statistic with one value per feature dim (not ``count``): mean, std, min, max, qNN."""
+    return name in ("mean", "std", "min", "max") or (name[:1] == "q" and name[1:].isdigit())
+
+
+def check_statistics_widths(step: Any, widths: dict[str, int], checkpoint: Any) -> None:
+    """The (un)normaliser's statistics of each feature have the width its config declares.
+
+    A processor saved for another dataset than the config's features fails here, not with a
+    shape error at the first call.
+    """
+    for key, width in widths.items():
+        for name, value in (step.stats or {}).get(key, {}).items():
+            if not is_per_dim_statistic(name):
+                continue
+            found = int(torch.as_tensor(value).reshape(-1).shape[0])
+            if found != width:
+                raise FrtcUserError(
+                    f"checkpoint '{checkpoint}': the processor's '{name}' statistics of '{key}' "
+                    f"have {found} values but config.json declares {width}; the processor and "
+                    "the config come from different trainings: copy the whole pretrained_model "
+                    "folder of one run"
+                )
+
+
 class LeRobotVLABackend(ABC):
     """A frozen LeRobot flow-matching VLA behind frtc's ``FrozenPolicy`` protocol.
 
@@ -54,6 +79,11 @@ class LeRobotVLABackend(ABC):
         self.preprocessor = preprocessor
         self._normalizer = processor_step(preprocessor, NormalizerProcessorStep)
         self._unnormalizer = processor_step(postprocessor, UnnormalizerProcessorStep)
+        widths = {STATE_KEY: self.state_dim, ACTION_KEY: self.action_dim}
+        check_statistics_widths(self._normalizer, widths, encoder.checkpoint)
+        check_statistics_widths(
+            self._unnormalizer, {ACTION_KEY: self.action_dim}, encoder.checkpoint
+        )
         self._blank: torch.Tensor | None = None
 
     # --- subclass hooks -------------------------------------------------------------

@@ -15,11 +15,17 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import load_processors, reject_options
-from frtc_data.encoders.pi05 import Pi05Encoder, load_pi05_policy
+from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, processor_setting
+from frtc_data.encoders.lerobot_common import TOKENIZER_STEP, load_processors, reject_options
+from frtc_data.encoders.pi05 import Pi05Encoder, load_pi05_config, load_pi05_weights
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import register_policy
 from frtc_train.policies.lerobot_vla import TOKEN_MASK_KEY, TOKENS_KEY, LeRobotVLABackend
+
+TOKENIZER_SUBDIR = "tokenizer"  # optional local copy of the prompt tokenizer in a checkpoint
+TOKENIZER_FIX = (
+    "pass tokenizer=DIR (a local copy of the prompt tokenizer, PaliGemma's for real checkpoints)"
+)
 
 
 class Pi05Backend(LeRobotVLABackend):
@@ -85,21 +91,35 @@ def build_pi05_policy(
     checkpoint names is not in HF_HOME; ``task``: default instruction.
     """
     reject_options("pi05 policy", unknown, ["device", "dtype", "tokenizer", "task"])
-    policy = load_pi05_policy(checkpoint, device=device, dtype=dtype)
-    if policy.config.use_relative_actions:
+    path, config = load_pi05_config(checkpoint, device, dtype)
+    if config.use_relative_actions:
         raise FrtcUserError(
             "pi0.5 checkpoints with use_relative_actions=true are not supported by frtc yet: "
             "their action space depends on the state at inference time"
         )
-    path = Path(checkpoint).expanduser()
-    overrides = {}
-    if tokenizer is not None:
-        folder = Path(tokenizer).expanduser()
-        if not folder.is_dir():
-            raise FrtcUserError(f"tokenizer folder '{folder}' does not exist")
-        overrides = {"tokenizer_processor": {"tokenizer_name": str(folder.resolve())}}
-    hint = "; pass tokenizer=DIR (a local copy of the prompt tokenizer)"
+    folder = prompt_tokenizer(path, tokenizer)
+    overrides = {TOKENIZER_STEP: {"tokenizer_name": folder}} if folder else {}
+    policy = load_pi05_weights(path, config)
     model_device = next(policy.parameters()).device
-    pre, post = load_processors(policy.config, path, model_device, overrides, hint=hint)
+    pre, post = load_processors(config, path, model_device, overrides, hint=f"; {TOKENIZER_FIX}")
     encoder = Pi05Encoder(policy, path, dtype=dtype)
     return Pi05Backend(encoder, pre, post, task=task)
+
+
+def prompt_tokenizer(checkpoint: Path, tokenizer: str | Path | None) -> str | None:
+    """A local prompt-tokenizer folder to use instead of the one the preprocessor names.
+
+    ``tokenizer`` if given; else ``<checkpoint>/tokenizer`` when the saved name is not a local
+    folder (a moved checkpoint that carries its tokenizer); else None (the saved name, which
+    transformers resolves from HF_HOME).
+    """
+    if tokenizer is not None:
+        folder = Path(tokenizer).expanduser()
+    else:
+        saved = processor_setting(checkpoint, TOKENIZER_STEP, "tokenizer_name")
+        bundled = checkpoint / TOKENIZER_SUBDIR
+        if (saved and Path(str(saved)).is_dir()) or not bundled.is_dir():
+            return None
+        folder = bundled
+    check_tokenizer_dir(folder, "prompt tokenizer", TOKENIZER_FIX)
+    return str(folder.resolve())

@@ -13,8 +13,13 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import load_processors, reject_options
-from frtc_data.encoders.smolvla import SmolVLAEncoder, load_smolvla_policy
+from frtc_data.encoders.lerobot_common import load_processors, reject_options, resolve_dtype
+from frtc_data.encoders.smolvla import (
+    VLM_FIX,
+    SmolVLAEncoder,
+    load_smolvla_config,
+    load_smolvla_weights,
+)
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import register_policy
 from frtc_train.policies.lerobot_vla import TOKEN_MASK_KEY, TOKENS_KEY, LeRobotVLABackend
@@ -72,16 +77,16 @@ def build_smolvla_policy(
     ``vlm_model_name`` is a hub id; ``task``: default instruction.
     """
     reject_options("smolvla policy", unknown, ["device", "dtype", "vlm", "task"])
-    policy = load_smolvla_policy(checkpoint, device=device, dtype=dtype, vlm=vlm)
-    if policy.config.adapt_to_pi_aloha:
+    resolve_dtype(dtype)  # a bad dtype is refused before anything loads
+    path, config = load_smolvla_config(checkpoint, device, vlm)
+    if config.adapt_to_pi_aloha:
         raise FrtcUserError(
             "SmolVLA checkpoints with adapt_to_pi_aloha=true are not supported by frtc: "
             "its Aloha action remapping has no raw-unit inverse here"
         )
-    path = Path(checkpoint).expanduser()
-    tokenizer = {"tokenizer_processor": {"tokenizer_name": policy.config.vlm_model_name}}
-    hint = "; pass vlm=DIR (a folder with the VLM's tokenizer)"
+    policy = load_smolvla_weights(path, config, dtype)
+    tokenizer = {"tokenizer_processor": {"tokenizer_name": config.vlm_model_name}}
     model_device = next(policy.parameters()).device
-    pre, post = load_processors(policy.config, path, model_device, tokenizer, hint=hint)
+    pre, post = load_processors(config, path, model_device, tokenizer, hint=f"; {VLM_FIX}")
     encoder = SmolVLAEncoder(policy, path, dtype=dtype)
     return SmolVLABackend(encoder, pre, post, task=task)

@@ -16,7 +16,9 @@ class ServeSettings:
     ``delay``: d, control steps of ``1 / fps`` s between an observation and the step its chunk
     starts at; ``mode``: a :data:`~frtc_train.runtime.futurertc.RUNTIME_MODES` entry; ``task``: the
     instruction used when a client sends none (VLA backends); ``noise_scale``: the flow's initial
-    noise scale (1: the policy's own sampling; 0: deterministic chunks).
+    noise scale (1: the policy's own sampling; 0: deterministic chunks); ``policy_options``: the
+    policy builder's options (``vlm``, ``tokenizer``, ``dtype``; None: the training run's
+    ``policy.options`` when it trained the same backend, see :func:`recipe_policy_options`).
     """
 
     policy_backend: str
@@ -34,6 +36,7 @@ class ServeSettings:
     rtc_beta: float = 5.0
     noise_scale: float = 1.0
     obs_queue_timeout: float = 2.0
+    policy_options: dict[str, Any] | None = None
 
 
 def build_runtime(settings: ServeSettings) -> Any:
@@ -42,12 +45,9 @@ def build_runtime(settings: ServeSettings) -> Any:
     from frtc_train.policies.base import build_policy
     from frtc_train.runtime.futurertc import FutureRTCRuntime
 
-    options: dict[str, Any] = {"device": settings.device}
-    if settings.task is not None:
-        if settings.policy_backend == "demo":
-            raise FrtcUserError("the demo policy takes no --task; drop it")
-        options["task"] = settings.task
-    policy = build_policy(settings.policy_backend, Path(settings.policy_dir), **options)
+    policy = build_policy(
+        settings.policy_backend, Path(settings.policy_dir), **policy_options(settings)
+    )
     adapter = (
         FutureRTCAdapter.from_pretrained(settings.adapter_dir) if settings.adapter_dir else None
     )
@@ -56,6 +56,44 @@ def build_runtime(settings: ServeSettings) -> Any:
         steps=settings.steps, seed=settings.seed, rtc_beta=settings.rtc_beta,
         noise_scale=settings.noise_scale,
     )  # fmt: skip
+
+
+def policy_options(settings: ServeSettings) -> dict[str, Any]:
+    """The served policy's builder options: ``policy_options`` (or the run's), device, task."""
+    chosen = settings.policy_options
+    options = dict(recipe_policy_options(settings) if chosen is None else chosen)
+    options["device"] = settings.device
+    if settings.task is not None:
+        if settings.policy_backend == "demo":
+            raise FrtcUserError("the demo policy takes no --task; drop it")
+        options["task"] = settings.task
+    return options
+
+
+def recipe_policy_options(settings: ServeSettings) -> dict[str, Any]:
+    """``policy.options`` of the run that trained the adapter, when it trained this backend.
+
+    They say where the checkpoint's VLM / tokenizer live offline (``vlm=DIR``,
+    ``tokenizer=DIR``), its compute ``dtype`` and default ``task`` (``--task`` overrides it);
+    ``device`` is the server's own.
+    """
+    import yaml
+
+    from frtc_train.recipe.loader import RESOLVED_FILE
+
+    if settings.adapter_dir is None:
+        return {}
+    adapter = Path(settings.adapter_dir)
+    runs = (adapter.parent, adapter.parent.parent.parent)  # run/model, run/checkpoints/N/model
+    recipe = next((r / RESOLVED_FILE for r in runs if (r / RESOLVED_FILE).is_file()), None)
+    if recipe is None:
+        return {}
+    policy = (yaml.safe_load(recipe.read_text()) or {}).get("policy") or {}
+    if policy.get("backend") != settings.policy_backend:
+        return {}
+    options = dict(policy.get("options") or {})
+    options.pop("device", None)
+    return options
 
 
 def build_server(settings: ServeSettings, runtime: Any | None = None) -> tuple[Any, Any, int]:

@@ -1,0 +1,74 @@
+"""``frtc-train serve`` loads the frozen policy with the options its adapter was trained with.
+
+A real SmolVLA checkpoint names its VLM by hub id; offline, training needs
+``policy.options.vlm=DIR``. The server reads the same options from the run's ``recipe.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from frtc_data.errors import FrtcUserError
+from frtc_train.serving.setup import ServeSettings, build_runtime, policy_options
+from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+
+HUB_VLM = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
+
+
+def hub_named_smolvla(root: Path) -> tuple[Path, Path]:
+    """``(checkpoint naming its VLM by hub id, the VLM's local folder elsewhere)``."""
+    checkpoint = build_tiny_smolvla(root / "pretrained_model")
+    vlm = root / "local_vlm"
+    shutil.move(checkpoint / "vlm", vlm)
+    config = json.loads((checkpoint / "config.json").read_text())
+    config["vlm_model_name"] = HUB_VLM
+    (checkpoint / "config.json").write_text(json.dumps(config))
+    return checkpoint, vlm
+
+
+def training_run(root: Path, checkpoint: Path, options: dict[str, object]) -> Path:
+    """A run folder as ``frtc-train`` leaves it: ``recipe.yaml`` and the exported ``model/``."""
+    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+
+    config = AdapterConfig(
+        cameras=[CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS],
+        state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16, motion_layers=1,
+        motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
+        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
+    )  # fmt: skip
+    run = root / "run"
+    FutureRTCAdapter(config).save_pretrained(run / "model")
+    policy = {"backend": "smolvla", "checkpoint": str(checkpoint), "options": options}
+    (run / "recipe.yaml").write_text(yaml.safe_dump({"kind": "adapter", "policy": policy}))
+    return run
+
+
+@pytest.mark.integration
+def test_the_server_loads_the_policy_with_the_runs_policy_options(tmp_path: Path) -> None:
+    checkpoint, vlm = hub_named_smolvla(tmp_path)
+    run = training_run(tmp_path, checkpoint, {"vlm": str(vlm), "device": "cuda", "task": "stack"})
+    settings = ServeSettings("smolvla", str(checkpoint), str(run / "model"), delay=2)
+    assert policy_options(settings) == {"vlm": str(vlm), "device": "cpu", "task": "stack"}
+    runtime = build_runtime(settings)
+    assert runtime.policy.cameras == list(DEFAULT_CAMERAS)
+    assert runtime.policy.policy.config.vlm_model_name == str(vlm.resolve())
+    explicit = ServeSettings(
+        "smolvla", str(checkpoint), str(run / "model"), delay=2, policy_options={}
+    )
+    with pytest.raises(FrtcUserError, match=f"VLM '{HUB_VLM}' is not available offline"):
+        build_runtime(explicit)
+
+
+def test_a_run_of_another_backend_lends_no_options(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "model").mkdir(parents=True)
+    recipe = {"policy": {"backend": "pi05", "options": {"tokenizer": "/tok"}}}
+    (run / "recipe.yaml").write_text(yaml.safe_dump(recipe))
+    settings = ServeSettings("smolvla", "ckpt", str(run / "model"), delay=2, task="pick")
+    assert policy_options(settings) == {"device": "cpu", "task": "pick"}
+    assert policy_options(ServeSettings("demo", "ckpt", None, delay=2)) == {"device": "cpu"}
