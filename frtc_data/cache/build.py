@@ -114,6 +114,7 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     encoder = build_encoder(request.encoder, request.checkpoint, **request.options).to(device)
     if not request.cameras and source.image_camera_keys:
         _check_image_cameras(source, encoder, cameras, ranks)
+    cameras = _encoder_cameras_of(source, encoder, cameras, ranks, explicit=bool(request.cameras))
     specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
     manifest = _manifest(source, request, encoder, specs)
     root = Path(request.output)
@@ -159,6 +160,42 @@ def encoder_cameras(encoder: FrozenEncoder) -> list[str] | None:
     if cameras is None:
         cameras = encoder.identity().config.get("cameras")
     return None if cameras is None else [str(c) for c in cameras]
+
+
+def _encoder_cameras_of(
+    source: DatasetSource,
+    encoder: FrozenEncoder,
+    cameras: list[str],
+    ranks: distributed.Ranks,
+    *,
+    explicit: bool,
+) -> list[str]:
+    """The cameras to cache: by default the dataset's video cameras the encoder reads.
+
+    An encoder camera the dataset lacks is refused before anything is written (the frozen
+    policy needs every one of them); a default camera the encoder has no net for is left out
+    with a note.
+    """
+    needed = encoder_cameras(encoder)
+    if needed is None:
+        return cameras
+    missing = [k for k in needed if k not in source.camera_keys]
+    if missing:
+        raise FrtcUserError(
+            f"the encoder reads camera(s) {', '.join(missing)}, which dataset {source.root} "
+            f"does not have as video (its video cameras: {', '.join(source.camera_keys) or 'none'}): "
+            "convert the recordings with those camera names (the mapping's feature keys), or "
+            "use the checkpoint trained on this dataset's cameras"
+        )
+    if explicit:
+        return cameras
+    unused = [k for k in cameras if k not in needed]
+    if unused and ranks.is_main:
+        print(
+            f"note: skipping {', '.join(unused)} (the encoder reads only {', '.join(needed)})",
+            file=sys.stderr,
+        )
+    return [k for k in cameras if k in needed]
 
 
 def _check_image_cameras(

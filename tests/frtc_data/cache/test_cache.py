@@ -518,6 +518,25 @@ def test_image_backed_cameras_are_announced_or_refused(tmp_path, capsys) -> None
     assert not demo_out.exists()
 
 
+def test_default_cameras_are_the_encoders_and_a_missing_one_is_refused(tmp_path, capsys) -> None:
+    side = "observation.images.side"
+    three = _camera_dataset(tmp_path / "ds3", {FRONT: "video", side: "video", WRIST: "video"}, (3,))
+    front_only = _camera_dataset(tmp_path / "ds1", {FRONT: "video"}, (3,))
+    capsys.readouterr()  # LeRobot's writer logs
+    torch.manual_seed(0)
+    net = DemoEncoderNet(DemoEncoderConfig(cameras=[FRONT, WRIST], widths=[8, 8, 8], dim=8))
+    checkpoint = save_demo_encoder(net, tmp_path / "enc")
+    demo = ["--encoder", "demo", "--checkpoint", str(checkpoint), "--no-progress"]
+    out = tmp_path / "cache"
+    assert main(["cache-latents", str(three), "--output", str(out), *demo]) == 0
+    assert LatentCache(out).cameras == [FRONT, WRIST]
+    assert f"skipping {side} (the encoder reads only" in capsys.readouterr().err
+    refused = tmp_path / "refused"
+    err = _cli_error(["cache-latents", str(front_only), "--output", str(refused), *demo], capsys)
+    assert f"the encoder reads camera(s) {WRIST}, which dataset" in err and FRONT in err
+    assert not refused.exists()
+
+
 def test_small_mistakes_are_clear_and_write_nothing(dataset, tmp_path, capsys) -> None:
     out = tmp_path / "cache"
     base = ["cache-latents", str(dataset), "--encoder", "pixels", "--output", str(out)]
