@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--task", default=None,
         help="instruction when a client sends none (VLA backends; default: the checkpoint's)",
     )  # fmt: skip
+    parser.add_argument(
+        "--option", action="append", default=[], metavar="KEY=VALUE",
+        help="policy option (VALUE parsed as JSON) over the run's recipe policy.options, e.g. "
+        "--option vlm=ckpt/SmolVLM2-500M --option tokenizer=ckpt/paligemma --option dtype=bfloat16",
+    )  # fmt: skip
     parser.add_argument("--rtc-beta", type=float, default=5.0, help="RTC guidance clip (5)")
     parser.add_argument(
         "--noise-scale", type=float, default=1.0, metavar="S",
@@ -54,8 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load the models, listen, serve until interrupted."""
+    from frtc_data.cli.cache_latents import parse_options
     from frtc_train.cli.validate import resolve_adapter, resolve_policy
-    from frtc_train.serving.setup import ServeSettings, build_server
+    from frtc_train.serving.setup import ServeSettings, build_server, with_policy_options
 
     adapter_dir, run_dir = (
         (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)
@@ -68,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, device=args.device, task=args.task, rtc_beta=args.rtc_beta,
         noise_scale=args.noise_scale,
     )  # fmt: skip
+    if args.option:
+        settings = with_policy_options(settings, parse_options(args.option))
     server, servicer, port = build_server(settings)
     print(
         f"serving {backend} policy {policy_dir} + {adapter_dir or 'no adapter'} "

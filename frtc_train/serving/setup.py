@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +68,16 @@ def policy_options(settings: ServeSettings) -> dict[str, Any]:
             raise FrtcUserError("the demo policy takes no --task; drop it")
         options["task"] = settings.task
     return options
+
+
+def with_policy_options(settings: ServeSettings, given: dict[str, Any]) -> ServeSettings:
+    """``settings`` whose policy options are the run's ``policy.options`` updated by ``given``
+    (``serve --option KEY=VALUE``); ``device`` and ``task`` stay the server's own flags."""
+    for key in ("device", "task"):
+        if key in given:
+            raise FrtcUserError(f"--option {key}=... is a flag of serve: pass --{key} instead")
+    merged = {**recipe_policy_options(settings), **given}
+    return replace(settings, policy_options=merged)
 
 
 def recipe_policy_options(settings: ServeSettings) -> dict[str, Any]:

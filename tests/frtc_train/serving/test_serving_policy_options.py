@@ -72,3 +72,28 @@ def test_a_run_of_another_backend_lends_no_options(tmp_path: Path) -> None:
     settings = ServeSettings("smolvla", "ckpt", str(run / "model"), delay=2, task="pick")
     assert policy_options(settings) == {"device": "cpu", "task": "pick"}
     assert policy_options(ServeSettings("demo", "ckpt", None, delay=2)) == {"device": "cpu"}
+
+
+def test_serve_options_update_the_runs_and_leave_device_and_task_to_their_flags(
+    tmp_path: Path,
+) -> None:
+    from frtc_train.serving.setup import with_policy_options
+
+    run = training_run(tmp_path, tmp_path / "ckpt", {"vlm": "/run/vlm", "dtype": "float32"})
+    settings = ServeSettings("smolvla", "ckpt", str(run / "model"), delay=2, device="cpu")
+    given = with_policy_options(settings, {"dtype": "bfloat16"})
+    assert policy_options(given) == {"vlm": "/run/vlm", "dtype": "bfloat16", "device": "cpu"}
+    with pytest.raises(FrtcUserError, match="--option device=... is a flag of serve"):
+        with_policy_options(settings, {"device": "cuda"})
+
+
+def test_the_serve_command_parses_policy_options() -> None:
+    import argparse
+
+    from frtc_data.cli.cache_latents import parse_options
+    from frtc_train.cli.serve import add_arguments
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--delay", "4", "--option", "vlm=/v", "--option", "steps_hint=3"])
+    assert parse_options(args.option) == {"vlm": "/v", "steps_hint": 3}
