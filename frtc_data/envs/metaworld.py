@@ -18,6 +18,7 @@ Images: ``uint8 [H, W, 3]`` per camera, rendered only when asked (``observe`` wi
 from __future__ import annotations
 
 import copy
+import re
 import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from frtc_data.envs.compat import ensure_metaworld_compat, mujoco
-from frtc_data.errors import FrtcUserError, closest
+from frtc_data.errors import FrtcUserError, closest, did_you_mean
 from frtc_data.sim.env import Observation
 from frtc_data.sim.gl import gl_error
 
@@ -54,9 +55,7 @@ class MetaWorldConfig:
         height, width = self.image_size
         if not (8 <= height <= 1024 and 8 <= width <= 1024):
             raise FrtcUserError(f"image size {height}x{width} is outside 8..1024 pixels")
-        unknown = [c for c in self.cameras if c not in CAMERAS]
-        if unknown:
-            raise FrtcUserError(f"unknown MetaWorld camera {unknown[0]!r}; it has {CAMERAS}")
+        check_cameras(self.cameras)
 
     @property
     def hold_steps(self) -> int:
@@ -71,6 +70,18 @@ class MetaWorldConfig:
         return np.array([0.0, 0.0, 0.0, grip])
 
 
+def check_cameras(cameras: tuple[str, ...]) -> None:
+    """Refuse an unknown camera (naming the nearest) or one named twice (one line)."""
+    for camera in cameras:
+        if camera not in CAMERAS:
+            hint = did_you_mean(camera, CAMERAS)
+            raise FrtcUserError(
+                f"unknown MetaWorld camera {camera!r}{hint}; it has {', '.join(CAMERAS)}"
+            )
+    if len(set(cameras)) != len(cameras):
+        raise FrtcUserError(f"cameras {', '.join(cameras)} name a camera twice")
+
+
 def lerobot_config(task: str) -> Any:
     """LeRobot's ``MetaworldEnv`` env config for ``task`` (``episode_length``, ``fps``)."""
     from lerobot.envs.factory import make_env_config
@@ -79,14 +90,46 @@ def lerobot_config(task: str) -> Any:
 
 
 def check_task(task: str) -> str:
-    """``task`` if LeRobot knows it, else a one-line error with the nearest names."""
+    """``task`` if LeRobot knows it, else a one-line error with the nearest names and the list."""
     ensure_metaworld_compat()
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
 
-    if task not in TASK_DESCRIPTIONS:
-        hint = ", ".join(closest(task, TASK_DESCRIPTIONS)) or "push-v3"
-        raise FrtcUserError(f"unknown MetaWorld task {task!r}; did you mean {hint}?")
-    return task
+    if task in TASK_DESCRIPTIONS:
+        return task
+    known = sorted(TASK_DESCRIPTIONS)
+    raise FrtcUserError(
+        f"{task_problem(task)}; the {len(known)} MetaWorld v3 tasks are {', '.join(known)}"
+    )
+
+
+def task_problem(task: str) -> str:
+    """What is wrong with the unknown task name ``task``, with the nearest valid names."""
+    from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
+
+    group = DIFFICULTY_TO_TASKS.get(task.strip().lower())
+    if group:
+        return (
+            f"{task!r} is LeRobot's group of {len(group)} tasks and frtc runs one task "
+            f"(metaworld:TASK), e.g. {', '.join(group[:3])}"
+        )
+    near = nearest_tasks(task)
+    hint = f" (did you mean {', '.join(near)}?)" if near else ""
+    if re.search(r"-v(?!3$)\d+$", task.strip().lower()):
+        hint += "; MetaWorld 3.0 has v3 tasks only"
+    return f"unknown MetaWorld task {task!r}{hint}"
+
+
+def nearest_tasks(task: str, n: int = 3) -> list[str]:
+    """Up to ``n`` known task names nearest ``task``: its spelling as a v3 name first (case,
+    ``_`` for ``-``, ``-v2`` or no version, LeRobot's ``metaworld-`` prefix), then by spelling."""
+    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+
+    stem = task.strip().lower().replace("_", "-").removeprefix("metaworld-")
+    stem = re.sub(r"-v\d+$", "", stem)
+    stems = {name.removesuffix("-v3"): name for name in TASK_DESCRIPTIONS}
+    exact = [stems[stem]] if stem in stems else []
+    near = [stems[found] for found in closest(stem, stems, n=n)]
+    return list(dict.fromkeys(exact + near))[:n]
 
 
 def metaworld_config(task: str, **kwargs: Any) -> MetaWorldConfig:
@@ -131,9 +174,12 @@ class MetaWorldEnv:
     # -- episode --------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None) -> Observation:
-        """Start an episode; ``seed`` draws the object and goal placement (LeRobot's seeding)."""
+        """Start an episode; ``seed`` draws the object and goal placement (LeRobot's seeding).
+
+        ``seed``: a non-negative integer (numpy's generator refuses others), or None to go on
+        from the current random state."""
         if seed is not None:
-            self.inner.seed(int(seed))
+            self.inner.seed(check_seed(seed))
         raw, _ = self.inner.reset(seed=seed)
         self._raw = np.asarray(raw, np.float64)
         self._step, self._success = 0, False
@@ -220,6 +266,7 @@ class MetaWorldEnv:
     def _ensure_renderer(self) -> Any:
         if self._renderer is None:
             height, width = self.config.image_size
+            fit_offscreen_buffer(self.model, height, width)
             try:
                 self._renderer = mujoco.Renderer(self.model, height, width)
             except Exception as err:
@@ -309,3 +356,17 @@ def _build_inner(config: MetaWorldConfig) -> Any:
     wrapper = LeRobotMetaworldEnv(task=config.task, camera_name="corner2", **cfg.gym_kwargs)
     wrapper._ensure_env()  # what its reset() runs first; its reset would render 480x480
     return wrapper._env
+
+
+def check_seed(seed: Any) -> int:
+    """``seed`` as an int if it is a non-negative integer, else a one-line error."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise FrtcUserError(f"a MetaWorld seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def fit_offscreen_buffer(model: Any, height: int, width: int) -> None:
+    """Grow the model's offscreen framebuffer (MetaWorld's XML: 640x480) to ``width x height``,
+    which MuJoCo's renderer needs before it opens its context."""
+    buffer = model.vis.global_
+    buffer.offwidth, buffer.offheight = max(buffer.offwidth, width), max(buffer.offheight, height)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, closest
 
 ENV_SUITES = ("metaworld", "libero")
 
@@ -23,14 +23,35 @@ class EnvSpec:
 
 
 def parse_env_name(name: str) -> EnvSpec:
-    """``"metaworld:push-v3"`` -> ``EnvSpec("metaworld", "push-v3")`` (one-line error else)."""
-    suite, sep, task = str(name).strip().partition(":")
+    """``"metaworld:push-v3"`` -> ``EnvSpec("metaworld", "push-v3")``.
+
+    A MetaWorld task is checked here too (so a misspelt name fails before anything loads);
+    every mistake is a one-line :class:`FrtcUserError` with the nearest valid names.
+    """
+    suite, sep, task = (part.strip() for part in str(name).strip().partition(":"))
     if not sep or not task or suite not in ENV_SUITES:
         raise FrtcUserError(
-            f"--env {name!r} is not SUITE:TASK with SUITE one of {', '.join(ENV_SUITES)} "
-            "(e.g. metaworld:push-v3)"
+            f"--env {name!r} is not SUITE:TASK with SUITE one of {', '.join(ENV_SUITES)}"
+            f"{_suite_hint(suite, sep, task)}"
         )
+    if suite == "metaworld":
+        from frtc_data.envs.metaworld import check_task
+
+        check_task(task)
     return EnvSpec(suite, task)
+
+
+def _suite_hint(suite: str, sep: str, task: str) -> str:
+    """ " (did you mean metaworld:push-v3?)" for a misspelt suite or LeRobot's
+    ``metaworld-push-v3`` spelling; the generic example otherwise."""
+    if not sep:
+        head, dash, rest = suite.partition("-")
+        if dash and head.lower() in ENV_SUITES and rest:
+            return f" (did you mean {head.lower()}:{rest}?)"
+    found = closest(suite.lower(), ENV_SUITES, n=1) if suite else []
+    if found and task:
+        return f" (did you mean {found[0]}:{task}?)"
+    return " (e.g. metaworld:push-v3)"
 
 
 def make_env(

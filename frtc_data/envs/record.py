@@ -44,6 +44,10 @@ class ExpertRecording:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise FrtcUserError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.seed < 0:
+            raise FrtcUserError(f"--seed must be a non-negative integer, got {self.seed}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise FrtcUserError(f"--cameras {' '.join(self.cameras)} names a camera twice")
         if not 0.0 <= self.noise <= 1.0:
             raise FrtcUserError(f"--noise must be in 0..1, got {self.noise}")
         if min(self.image_size) < MIN_VIDEO_SIZE:
@@ -161,7 +165,10 @@ def record_expert_dataset(
     env_spec = parse_env_name(spec.env)
     if env_spec.suite != "metaworld":
         raise FrtcUserError(f"record-env has scripted experts for MetaWorld only, not {spec.env}")
-    config = metaworld_config(env_spec.task)
+    # the whole config here, so a bad camera or size fails in this process, not in a worker
+    config = metaworld_config(
+        env_spec.task, image_size=tuple(spec.image_size), cameras=tuple(spec.cameras)
+    )
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
 
     task = TASK_DESCRIPTIONS[env_spec.task]
@@ -184,6 +191,8 @@ def record_expert_dataset(
                 kept += 1
             if progress is not None:
                 progress(n, spec.episodes)
+        if not kept:
+            raise FrtcUserError(no_success_message(spec, config.episode_length))
         sink.finalize()
     frames = int(sum(lengths))
     return {
@@ -195,3 +204,14 @@ def record_expert_dataset(
         "physics_ms_per_step": 1000 * physics / max(steps, 1),  # expert + MuJoCo, all episodes
         "render_ms_per_frame": 1000 * render / max(steps * len(spec.cameras), 1),
     }  # fmt: skip
+
+
+def no_success_message(spec: ExpertRecording, limit: int) -> str:
+    """Why a recording wrote nothing: the expert solved none of its episodes."""
+    last = spec.seed + spec.episodes - 1
+    noise = f" with --noise {spec.noise}" if spec.noise else ""
+    return (
+        f"the scripted expert solved none of the {spec.episodes} episode(s) of {spec.env} "
+        f"(seeds {spec.seed}..{last}, {limit} steps each{noise}) and only successful episodes "
+        "are kept, so nothing was written: record more --episodes or another --seed"
+    )

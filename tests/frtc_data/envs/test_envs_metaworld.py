@@ -33,11 +33,24 @@ def test_weld_reset_fits_this_mujoco() -> None:
 
 
 def test_env_names() -> None:
-    spec = parse_env_name("metaworld:push-v3")
-    assert (spec.suite, spec.task, spec.name) == ("metaworld", "push-v3", "metaworld:push-v3")
     for bad in ("push-v3", "gym:push", "metaworld:"):
         with pytest.raises(FrtcUserError, match="SUITE:TASK"):
             parse_env_name(bad)
+
+
+@pytest.mark.parametrize("bad", ["MetaWorld:push-v3", "metaword:push-v3", "metaworld-push-v3"])
+def test_a_misspelt_suite_names_the_right_env(bad: str) -> None:
+    with pytest.raises(FrtcUserError, match=r"did you mean metaworld:push-v3\?"):
+        parse_env_name(bad)
+
+
+def test_cameras_are_checked_by_name() -> None:
+    from frtc_data.envs.metaworld import MetaWorldConfig
+
+    with pytest.raises(FrtcUserError, match="'Corner2' \\(did you mean 'corner2'"):
+        MetaWorldConfig(cameras=("Corner2",))
+    with pytest.raises(FrtcUserError, match="twice"):
+        MetaWorldConfig(cameras=("corner2", "topview", "corner2"))
 
 
 def test_libero_is_refused_with_the_reason() -> None:
@@ -59,6 +72,32 @@ def test_unknown_task_names_the_nearest() -> None:
     pytest.importorskip("metaworld")
     with pytest.raises(FrtcUserError, match="push-v3"):
         make_env("metaworld:psh-v3")
+    spec = parse_env_name(" metaworld: push-v3 ")
+    assert (spec.suite, spec.task, spec.name) == ("metaworld", "push-v3", "metaworld:push-v3")
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize(
+    ("bad", "first"),
+    [("PUSH-V3", "push-v3"), ("push-v2", "push-v3"), ("door_open_v3", "door-open-v3"),
+     ("pick-place", "pick-place-v3"), ("metaworld-push-back-v3", "push-back-v3")],
+)  # fmt: skip
+def test_a_wrong_task_name_fails_early_with_the_valid_names(bad: str, first: str) -> None:
+    """Wrong case, ``_``, an old version, no version or LeRobot's prefix: the v3 name comes
+    first, then the whole list; ``parse_env_name`` already refuses it (before any model loads)."""
+    pytest.importorskip("metaworld")
+    with pytest.raises(FrtcUserError, match=rf"did you mean {first}[,?]") as err:
+        parse_env_name(f"metaworld:{bad}")
+    message = str(err.value)
+    assert "the 50 MetaWorld v3 tasks are assembly-v3," in message and "window-open-v3" in message
+    assert "\n" not in message
+
+
+@pytest.mark.integration
+def test_a_difficulty_group_is_not_a_task() -> None:
+    pytest.importorskip("metaworld")
+    with pytest.raises(FrtcUserError, match="'easy' is LeRobot's group of 28 tasks"):
+        parse_env_name("metaworld:easy")
 
 
 @pytest.mark.integration
@@ -78,6 +117,22 @@ def test_scripted_expert_succeeds(env, seed: int) -> None:  # type: ignore[no-un
         obs = env.step(env.expert_action(expert))
     assert obs.success and obs.step < 150
     assert obs.state.shape == (4,)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("seed", [-1, 1.5, "3"])
+def test_a_bad_seed_is_a_user_error(env, seed: object) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(FrtcUserError, match="non-negative integer"):
+        env.reset(seed=seed)
+
+
+@pytest.mark.integration
+def test_frames_wider_than_metaworlds_framebuffer_render() -> None:
+    """MetaWorld's XML sets a 640x480 offscreen buffer; sizes up to 1024 still render."""
+    pytest.importorskip("metaworld")
+    with make_env("metaworld:reach-v3", image_size=(8, 1024), cameras=("topview",)) as wide:
+        frame = wide.observe().images["topview"]
+    assert frame.shape == (8, 1024, 3) and frame.std() > 1
 
 
 @pytest.mark.integration
@@ -145,3 +200,32 @@ def test_other_experts_succeed(task: str) -> None:
         while not obs.success and obs.step < other.config.episode_length:
             obs = other.step(other.expert_action(expert))
         assert obs.success and obs.step < 200
+
+
+def _mt50() -> list[str]:
+    try:
+        from metaworld.env_dict import MT50_V3
+    except ImportError:
+        return []
+    return sorted(MT50_V3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", _mt50())
+def test_every_mt50_task_runs_by_name(task: str) -> None:
+    """Each MT50 task by name: seeded placement (same seed, same scene; another seed, another
+    scene), state ``[4]``, a non-blank frame, an exact fork (about 1 s per task)."""
+    with make_env(f"metaworld:{task}", image_size=(16, 16), render=False) as env:
+        first = env.reset(seed=0).state, env.object_xy(), env.goal_xy(), env.get_state().physics
+        again = env.reset(seed=0).state, env.object_xy(), env.goal_xy(), env.get_state().physics
+        for a, b in zip(first, again, strict=True):
+            np.testing.assert_array_equal(a, b)
+        other = env.reset(seed=1).state, env.object_xy(), env.goal_xy(), env.get_state().physics
+        assert any(not np.array_equal(a, b) for a, b in zip(first, other, strict=True))
+        rng = np.random.default_rng(0)
+        actions = [rng.uniform(-1, 1, 4) for _ in range(3)]
+        with env.fork() as twin:
+            state_a, _ = _run(twin, actions)
+        state_b, frame = _run(env, actions)
+        np.testing.assert_array_equal(state_a, state_b)
+        assert state_b.shape == (4,) and frame.shape == (16, 16, 3) and frame.std() > 5

@@ -71,3 +71,33 @@ def test_bad_requests_fail_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
     err = capsys.readouterr().err
     assert "--episodes must be at least 1" in err and "crashes on smaller frames" in err
     assert "MetaWorld only" in err and "Traceback" not in err
+
+
+def test_bad_seeds_and_cameras_fail_before_any_worker(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """With --workers 2 these used to crash a pool worker (a traceback, or BrokenProcessPool);
+    a camera named twice used to store every frame twice, out of step with the states."""
+    argv = ["record-env", "--env", ENV, "--episodes", "2", "--workers", "2", "--size", "32", "32"]
+    argv += ["--output", str(tmp_path / "x")]
+    assert main([*argv, "--seed", "-1"]) == 2
+    assert main([*argv, "--cameras", "nope"]) == 2
+    assert main([*argv, "--cameras", "corner2", "corner2"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed must be a non-negative integer, got -1" in err
+    assert "unknown MetaWorld camera 'nope'" in err and "names a camera twice" in err
+    assert "Traceback" not in err and not (tmp_path / "x").exists()
+
+
+def test_an_expert_that_never_succeeds_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """soccer-v3's expert misses with seed 0 (400 steps): the one line names the expert and
+    the seeds (it used to blame a mapping's topics), and no dataset is left behind."""
+    out = tmp_path / "soccer"
+    argv = ["record-env", "--env", "metaworld:soccer-v3", "--episodes", "1", "--seed", "0"]
+    assert main([*argv, "--size", "32", "32", "--output", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the scripted expert solved none of the 1 episode(s) of metaworld:soccer-v3" in err
+    assert "seeds 0..0, 400 steps each" in err and "mapping" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []

@@ -154,3 +154,20 @@ def test_cli_record_rollouts_in_metaworld(models: tuple[Path, Path], tmp_path: P
     with make_env(ENV, render=False) as env:
         first = env.reset(seed=evaluation_scene(5, 0)).state
     np.testing.assert_allclose(ds[0]["observation.state"].numpy(), first, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("env", "seed", "message"),
+    [("metaworld:psh-v3", 1, "did you mean push-v3"), (ENV, -1, "non-negative integer, got -1")],
+)
+def test_record_rollouts_refuses_a_bad_env_or_seed_before_loading(
+    tmp_path: Path, env: str, seed: int, message: str
+) -> None:
+    """No policy at POLICY: the env name and the seed are checked first (a misspelt task used
+    to cost the policy's load, a negative seed crashed in numpy after it)."""
+    from frtc_train.simeval.env_rollouts import record_env_rollouts
+
+    pytest.importorskip("metaworld")
+    with pytest.raises(FrtcUserError, match=message):
+        record_env_rollouts(tmp_path / "no-policy", tmp_path / "out", 1, env=env, seed=seed)
+    assert not (tmp_path / "out").exists()
