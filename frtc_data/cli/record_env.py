@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from frtc_data.cli.runner import seed_arg
+
 HELP = "record scripted-expert episodes of an env by name (metaworld:TASK) as a LeRobot dataset"
 EXAMPLE = (
     "frtc-data record-env --env metaworld:push-v3 --episodes 50 --output data/mw-push "
@@ -19,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", required=True, help="SUITE:TASK, e.g. metaworld:push-v3")
     parser.add_argument("--episodes", type=int, required=True, help="expert episodes to run")
     parser.add_argument("--output", type=Path, required=True, help="dataset folder to write")
-    parser.add_argument("--seed", type=int, default=0, help="episode i resets with seed + i")
+    parser.add_argument("--seed", type=seed_arg, default=0, help="episode i resets with seed + i")
     parser.add_argument(
         "--size", type=int, nargs=2, default=(64, 64), metavar=("H", "W"), help="camera size"
     )

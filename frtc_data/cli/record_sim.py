@@ -7,6 +7,8 @@ import functools
 import time
 from pathlib import Path
 
+from frtc_data.cli.runner import seed_arg
+
 HELP = "record scripted teleop episodes of the built-in MuJoCo push scene as rig recordings"
 EXAMPLE = "frtc-data record-sim --episodes 20 --output rec/sim --format mcap --seed 0 --workers 2"
 
@@ -21,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--format", default="mcap", choices=RECORDING_FORMATS, help="recording format (mcap)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="base seed (episode i: (seed, i))")
+    parser.add_argument("--seed", type=seed_arg, default=0, help="base seed (episode i: (seed, i))")
     parser.add_argument(
         "--size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"), help="camera size"
     )

@@ -19,6 +19,17 @@ from frtc_data.errors import FrtcUserError
 USER_ERROR_EXIT = 2
 
 
+def seed_arg(text: str) -> int:
+    """An argparse ``type`` for ``--seed``: a non-negative integer (numpy's seeds are)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
 def _load_verb(module_path: str) -> ModuleType:
     return importlib.import_module(module_path)
 

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from frtc_data.cli.main import main as frtc_data_main
+from frtc_data.cli.runner import seed_arg
 from frtc_data.recording import RECORDING_FORMATS
 
 
@@ -25,7 +26,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=6, help="episodes to record (6)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (2)")
     parser.add_argument("--format", default="mcap", choices=RECORDING_FORMATS)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_arg, default=0)
     args = parser.parse_args(argv)
     out: Path = args.outdir
     recordings, dataset = out / "recordings", out / "dataset"

@@ -9,6 +9,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options
 from frtc_train.recipe.validate_section import (
     EPISODE_SECONDS,
@@ -33,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="episodes run side by side in a process, their policy calls batched (as validate)",
     )  # fmt: skip
     parser.add_argument(
-        "--seed", type=int, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
+        "--seed", type=seed_arg, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
     )
     parser.add_argument("--execute", type=int, default=8, help="actions executed per chunk (8)")
     parser.add_argument(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options
 
 HELP = "record the frozen policy's asynchronous rollouts in MuJoCo, laid out like record-sim"
@@ -32,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="inference delay d drawn per chunk from [D_MIN, D_MAX] (1 8; D_MAX <= K)",
     )  # fmt: skip
     parser.add_argument(
-        "--seed", type=int, default=1, help="scene seed (1; record-sim's teleop scenes use 0)"
+        "--seed", type=seed_arg, default=1, help="scene seed (1; record-sim's teleop scenes use 0)"
     )
     parser.add_argument(
         "--size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),

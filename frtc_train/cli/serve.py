@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from frtc_data.cli.runner import seed_arg
+
 HELP = "serve a frozen policy + adapter over LeRobot's async-inference gRPC protocol"
 EXAMPLE = (
     "frtc-train serve outputs/demo_adapter --policy outputs/demo_policy/model --port 8080 "
@@ -39,7 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mode", choices=RUNTIME_MODES, default="futurertc", help="runtime mode (futurertc)"
     )
     parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
-    parser.add_argument("--seed", type=int, default=0, help="flow noise seed per connection (0)")
+    parser.add_argument(
+        "--seed", type=seed_arg, default=0, help="flow noise seed per connection (0)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device of the policy (cpu)")
     parser.add_argument(
         "--task", default=None,

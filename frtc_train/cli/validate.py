@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options
 
 if TYPE_CHECKING:
@@ -145,7 +146,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"actions K executed per chunk ({section.execute})",
     )  # fmt: skip
     parser.add_argument(
-        "--seed", type=int, default=section.seed, help=f"scene seed ({section.seed})"
+        "--seed", type=seed_arg, default=section.seed, help=f"scene seed ({section.seed})"
     )
     parser.add_argument("--steps", type=int, default=None, help="Euler steps (policy default)")
     parser.add_argument(
