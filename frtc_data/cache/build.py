@@ -181,9 +181,10 @@ def _encoder_cameras_of(
         return cameras
     missing = [k for k in needed if k not in source.camera_keys]
     if missing:
+        videos = ", ".join(source.camera_keys) or "none"
         raise FrtcUserError(
             f"the encoder reads camera(s) {', '.join(missing)}, which dataset {source.root} "
-            f"does not have as video (its video cameras: {', '.join(source.camera_keys) or 'none'}): "
+            f"does not have as video (its video cameras: {videos}): "
             "convert the recordings with those camera names (the mapping's feature keys), or "
             "use the checkpoint trained on this dataset's cameras"
         )

@@ -83,7 +83,7 @@ def test_serve_options_update_the_runs_and_leave_device_and_task_to_their_flags(
     settings = ServeSettings("smolvla", "ckpt", str(run / "model"), delay=2, device="cpu")
     given = with_policy_options(settings, {"dtype": "bfloat16"})
     assert policy_options(given) == {"vlm": "/run/vlm", "dtype": "bfloat16", "device": "cpu"}
-    with pytest.raises(FrtcUserError, match="--option device=... is a flag of serve"):
+    with pytest.raises(FrtcUserError, match=r"--option device=\.\.\. is a flag of serve"):
         with_policy_options(settings, {"device": "cuda"})
 
 
