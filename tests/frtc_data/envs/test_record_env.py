@@ -80,11 +80,13 @@ def test_bad_seeds_and_cameras_fail_before_any_worker(
     a camera named twice used to store every frame twice, out of step with the states."""
     argv = ["record-env", "--env", ENV, "--episodes", "2", "--workers", "2", "--size", "32", "32"]
     argv += ["--output", str(tmp_path / "x")]
-    assert main([*argv, "--seed", "-1"]) == 2
+    with pytest.raises(SystemExit) as stop:  # argparse refuses it (tests/frtc_data/test_cli_seeds)
+        main([*argv, "--seed", "-1"])
+    assert stop.value.code == 2
     assert main([*argv, "--cameras", "nope"]) == 2
     assert main([*argv, "--cameras", "corner2", "corner2"]) == 2
     err = capsys.readouterr().err
-    assert "--seed must be a non-negative integer, got -1" in err
+    assert "--seed: must be a non-negative integer, got '-1'" in err
     assert "unknown MetaWorld camera 'nope'" in err and "names a camera twice" in err
     assert "Traceback" not in err and not (tmp_path / "x").exists()
 
