@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import yaml
 
+from frtc_data.errors import FrtcUserError
 from frtc_train.recipe import Recipe, load_recipe, recipe_to_data
 
 HELP = "train an adapter or the demo policy from a recipe (key=value overrides)"
@@ -30,11 +32,77 @@ def run(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(yaml.safe_dump(recipe_to_data(recipe), sort_keys=False), end="")
         return 0
+    check_validate_section(recipe)
     from frtc_train.trainer.loop import run as train
 
-    out = train(recipe)
+    try:
+        out = train(recipe)
+    except KeyboardInterrupt:
+        say_how_to_resume(recipe)
+        raise
     print(f"frtc-train: done; run folder {out}")
     return validate_after_training(recipe, out)
+
+
+def say_how_to_resume(recipe: Recipe) -> None:
+    """After Ctrl-C (rank 0): where the run stands and that the same command continues it."""
+    from frtc_train.trainer import checkpoint
+    from frtc_train.trainer.distributed import from_environment
+    from frtc_train.trainer.loop import CHECKPOINT_DIR
+
+    if not from_environment().is_main:
+        return
+    last = checkpoint.latest_checkpoint(Path(recipe.output_dir) / CHECKPOINT_DIR)
+    if last is None:
+        print("frtc-train: stopped before the first checkpoint; the same command starts again")
+    else:
+        print(f"frtc-train: stopped; the same command resumes from {last} (resume: auto)")
+
+
+def check_validate_section(recipe: Recipe) -> None:
+    """Refuse, before training, what the recipe's ``validate:`` section would refuse after it:
+    mode and scene names, compared adapters, and delays the policy's chunk or the adapter's
+    ``d_max`` cannot serve."""
+    section = getattr(recipe.task, "validate", None)
+    if section is None or not section.enabled:
+        return
+    from frtc_data.sim.scenes import scene_variant
+    from frtc_train.cli.validate import parse_compare
+    from frtc_train.simeval.modes import DEFAULT_MODES, resolve_modes
+
+    if section.scene is not None:
+        scene_variant(section.scene)
+    labels = parse_compare([f"{label}={folder}" for label, folder in section.compare.items()])
+    modes = resolve_modes(list(section.modes or DEFAULT_MODES), tuple(labels))
+    data = recipe.task.data
+    check_validation_delays(section, modes, chunk_size=data.chunk_size, d_max=data.d_max)
+
+
+def check_validation_delays(section: Any, modes: list[Any], *, chunk_size: int, d_max: int) -> None:
+    """Each validated delay ``d`` fits: ``K <= H``, ``d <= K`` (asynchronous modes), ``d + K <= H``
+    (modes that execute ``A[d:d+K]``) and ``d <= data.d_max`` (modes that run the adapter)."""
+    from frtc_train.runtime.futurertc import SHIFTED_MODES
+
+    execute, delay = section.execute, max(section.delays)
+    if execute > chunk_size:
+        raise FrtcUserError(
+            f"validate.execute is {execute} but the policy's chunk has data.chunk_size="
+            f"{chunk_size} actions; lower validate.execute"
+        )
+    problems = [
+        (any(m.name != "sync" for m in modes) and delay > execute,
+         f"above validate.execute={execute}: the next chunk must be requested within the current "
+         "one; lower validate.delays or raise validate.execute"),
+        (any(m.runtime in SHIFTED_MODES for m in modes) and delay + execute > chunk_size,
+         f"but naive_async and rtc execute A[d:d+K], which needs d + validate.execute ({execute}) "
+         f"<= data.chunk_size ({chunk_size}); lower validate.delays or validate.execute"),
+        (any(m.needs_adapter and not m.adapter for m in modes) and delay > d_max,
+         f"above data.d_max={d_max}, the largest delay the adapter trains for; raise data.d_max "
+         "or lower validate.delays"),
+    ]  # fmt: skip
+    for bad, why in problems:
+        if bad:
+            raise FrtcUserError(f"validate.delays holds {delay}, {why}")
 
 
 def validate_after_training(recipe: Recipe, run_dir: Path) -> int:

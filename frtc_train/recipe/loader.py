@@ -10,26 +10,35 @@ import yaml
 
 from frtc_data.schema import read_yaml_text
 from frtc_train.recipe.kinds import get_task_kind
-from frtc_train.recipe.overrides import apply_overrides, load_yaml
+from frtc_train.recipe.overrides import apply_overrides, load_yaml, yaml_problem
 from frtc_train.recipe.schema import COMMON_KEYS, Recipe
 from frtc_train.recipe.typed import RecipeError, build, field_names, to_data, unknown_key_error
 
 RESOLVED_FILE = "recipe.yaml"
+RECIPE_HEADER = "# Resolved recipe of this run (defaults and overrides applied); re-run with it.\n"
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """The mapping stored in a recipe file."""
     file = Path(path)
+    if file.is_dir():
+        raise RecipeError(f"recipe {file} is a folder; pass a recipe YAML file (see recipes/)")
     if not file.is_file():
         raise RecipeError(f"recipe {file} does not exist; pass a recipe YAML (see recipes/)")
     text = read_yaml_text(file, "recipe", RecipeError)  # UTF-8 or a one-line error
     try:
         data = load_yaml(text)
     except yaml.YAMLError as err:
-        raise RecipeError(f"recipe {file} is not valid YAML: {err}".splitlines()[0]) from err
+        raise RecipeError(f"recipe {file} is not valid YAML: {yaml_problem(err)}") from err
     if not isinstance(data, dict):
-        raise RecipeError(f"recipe {file} must be a mapping of sections (kind, output_dir, ...)")
+        raise RecipeError(f"recipe {file} {_not_a_mapping(data)}")
     return data
+
+
+def _not_a_mapping(data: object) -> str:
+    """Why a parsed recipe document that is not a mapping cannot be a recipe."""
+    shape = "is empty" if data is None else f"holds a {type(data).__name__}, not a mapping"
+    return f"{shape}: a recipe is a mapping of sections (kind, output_dir, ...); see recipes/"
 
 
 def recipe_from_data(data: dict[str, Any]) -> Recipe:
@@ -72,7 +81,6 @@ def save_recipe(recipe: Recipe, folder: str | Path) -> Path:
     path = Path(folder) / RESOLVED_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".yaml.tmp")
-    header = "# Resolved recipe of this run (defaults and overrides applied); re-run with it.\n"
-    tmp.write_text(header + yaml.safe_dump(recipe_to_data(recipe), sort_keys=False))
+    tmp.write_text(RECIPE_HEADER + yaml.safe_dump(recipe_to_data(recipe), sort_keys=False))
     tmp.replace(path)
     return path

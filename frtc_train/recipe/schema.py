@@ -9,9 +9,13 @@ Defaults are the paper's (Adam, lr 3e-4 cosine to 1e-6 with warmup, batch 128, 2
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
-from frtc_train.recipe.typed import RecipeError
+from frtc_data.errors import did_you_mean
+from frtc_train.recipe.typed import RecipeError, expand_home
+
+RESUME_MODES = ("auto", "never")
 
 
 def _at_least(owner: str, name: str, value: float, low: float) -> None:
@@ -60,6 +64,14 @@ class OptimConfig:
         _at_least("optim", "lr", self.lr, 0)
         _at_least("optim", "final_lr", self.final_lr, 0)
         _at_least("optim", "warmup_steps", self.warmup_steps, 0)
+        _at_least("optim", "weight_decay", self.weight_decay, 0)
+        if self.eps <= 0:
+            raise RecipeError(f"optim.eps must be > 0, got {self.eps:g}")
+        if self.schedule == "cosine" and self.final_lr > self.lr:
+            raise RecipeError(
+                f"optim.final_lr ({self.final_lr:g}) is above optim.lr ({self.lr:g}): the cosine "
+                "schedule would raise the learning rate; lower optim.final_lr"
+            )
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
             raise RecipeError(f"optim.betas must be two numbers in [0, 1), got {self.betas}")
 
@@ -96,6 +108,21 @@ class Recipe:
             raise RecipeError(f"seed must be >= 0, got {self.seed}")
         if not self.output_dir:
             raise RecipeError("output_dir is empty; name the run folder")
+        self.output_dir = expand_home(self.output_dir)
+        self.resume = resume_setting(self.resume)
+
+
+def resume_setting(value: str) -> str:
+    """``auto``, ``never`` or a checkpoint folder (``~`` expanded); a near miss of a mode is
+    refused rather than read as a folder."""
+    if value in RESUME_MODES:
+        return value
+    hint = did_you_mean(value, RESUME_MODES)
+    if not value or (hint and "/" not in value and not Path(value).exists()):
+        raise RecipeError(
+            f"resume must be auto, never or a checkpoints/step_* folder, got {value!r}{hint}"
+        )
+    return expand_home(value)
 
 
 COMMON_KEYS = ("kind", "output_dir", "seed", "resume", "device", "precision", "train", "optim")

@@ -8,12 +8,15 @@ dataclasses, ``int``, ``float`` (an int is accepted), ``str``, ``bool``, ``Any``
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from frtc_data.errors import FrtcUserError
 from frtc_data.schema import Schema, field_names, to_data
 
-__all__ = ["RecipeError", "build", "convert", "field_names", "to_data", "unknown_key_error"]
+__all__ = [
+    "RecipeError", "build", "convert", "expand_home", "field_names", "to_data", "unknown_key_error",
+]  # fmt: skip
 
 
 class RecipeError(FrtcUserError):
@@ -41,3 +44,9 @@ def unknown_key_error(key: str, path: str, valid: list[str]) -> RecipeError:
     error = _SCHEMA.unknown_key_error(key, path, valid)
     assert isinstance(error, RecipeError)
     return error
+
+
+def expand_home(path: str) -> str:
+    """A recipe path with a leading ``~`` expanded (the shell does not expand it in YAML or in
+    ``key=~/x``); other paths are kept as written (relative ones: to the current directory)."""
+    return str(Path(path).expanduser()) if path.startswith("~") else path

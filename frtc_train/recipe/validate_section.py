@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from frtc_train.recipe.typed import RecipeError
+from frtc_train.recipe.typed import RecipeError, expand_home
 
 ANALYSES = ("misalignment", "gap")
 EVALUATION_SEED = 12345  # scene seed of every simulated evaluation (record-sim trains on seed 0)
@@ -46,6 +46,9 @@ class ValidateConfig:
     videos: int = 0  # side-by-side mode videos of the first N initial states (largest delay)
 
     def __post_init__(self) -> None:
+        if self.output is not None:
+            self.output = expand_home(self.output)
+        self.compare = {label: expand_home(path) for label, path in self.compare.items()}
         if not self.delays or any(d < 0 for d in self.delays):
             raise RecipeError(f"validate.delays must be delays >= 0, got {self.delays}")
         if self.videos < 0:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -178,6 +179,39 @@ def read_state(folder: Path) -> dict[str, Any]:
     return state
 
 
+def check_resumable(folder: Path, info: DistInfo, steps: int) -> dict[str, Any]:
+    """The state of checkpoint ``folder`` if this run (``info``, ``steps``) can continue it."""
+    state = read_state(folder)
+    _check_world_size(folder, state, info)
+    if int(state["step"]) > steps:
+        raise FrtcUserError(
+            f"checkpoint {folder} is at step {state['step']}, past train.steps={steps}; set "
+            f"train.steps to at least {state['step']} to continue that run, or train into "
+            "another output_dir"
+        )
+    return state
+
+
+def _check_world_size(folder: Path, state: dict[str, Any], info: DistInfo) -> None:
+    """Resume needs the number of processes that wrote the checkpoint (its sampler shards)."""
+    if state["world_size"] != info.world_size:
+        raise FrtcUserError(
+            f"checkpoint {folder} was written by a run of {state['world_size']} process(es) but "
+            f"this one has {info.world_size}; resume with torchrun --nproc-per-node "
+            f"{state['world_size']} (or without torchrun for 1), or train into another output_dir"
+        )
+
+
+def recipe_mismatch(folder: Path, what: str, changed: Sequence[str]) -> FrtcUserError:
+    """The error for a checkpoint that the current recipe cannot load (``what`` does not fit)."""
+    since = f"; the recipe changed since then in {', '.join(changed)}" if changed else ""
+    recipe = folder.parent.parent / "recipe.yaml"
+    return FrtcUserError(
+        f"checkpoint {folder} does not fit this recipe ({what}){since}: resume with the recipe "
+        f"it was trained with ({recipe}) or train into another output_dir"
+    )
+
+
 def load_checkpoint(
     folder: Path,
     *,
@@ -186,14 +220,14 @@ def load_checkpoint(
     task: Task,
     info: DistInfo,
     device: torch.device,
+    changed: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Restore weights, optimiser, RNG and task state from ``folder``; return its state JSON."""
+    """Restore weights, optimiser, RNG and task state from ``folder``; return its state JSON.
+
+    ``changed``: the recipe keys that differ from the checkpoint's (named when it does not fit).
+    """
     state = read_state(folder)
-    if state["world_size"] != info.world_size:
-        raise FrtcUserError(
-            f"checkpoint {folder} was written by {state['world_size']} processes but this run "
-            f"has {info.world_size}; resume with the same number or set resume=never"
-        )
+    _check_world_size(folder, state, info)
     try:
         weights = load_file(str(folder / WEIGHTS_FILE), device=str(device))
         opt_tensors = load_file(str(folder / OPTIMIZER_FILE))
@@ -205,14 +239,27 @@ def load_checkpoint(
     try:
         model.load_state_dict(weights)
     except RuntimeError as err:
-        first = str(err).strip().splitlines()[0]
-        raise FrtcUserError(
-            f"checkpoint {folder} does not fit this recipe's model ({first}); use the recipe it "
-            "was trained with (its recipe.yaml) or set resume=never"
-        ) from err
+        raise recipe_mismatch(folder, f"its weights: {_first_problem(err)}", changed) from err
     optimizer_from_files(optimizer, opt_tensors, state["optimizer"])
     torch.set_rng_state(rng["torch"])
     if "cuda" in rng and device.type == "cuda":
         torch.cuda.set_rng_state(rng["cuda"], device)
-    task.load_state_dict(state["task"])
+    try:
+        task.load_state_dict(state["task"])
+    except ValueError as err:  # e.g. the sampler's seed, d_max or episodes differ
+        raise recipe_mismatch(folder, str(err), changed) from err
     return state
+
+
+def _first_problem(err: RuntimeError) -> str:
+    """The first specific line of torch's ``load_state_dict`` error (not its heading)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    return (lines[1:] or lines or ["state_dict mismatch"])[0].rstrip(".")
+
+
+def remove_partial(root: Path) -> None:
+    """Delete the temp folders of checkpoint writes that a killed run left behind."""
+    if not root.is_dir():
+        return
+    for folder in (*root.glob(".tmp-step_*"), *root.glob(".old-step_*")):
+        shutil.rmtree(folder, ignore_errors=True)

@@ -37,6 +37,8 @@ class RunLogger:
         if not enabled:
             return
         folder.mkdir(parents=True, exist_ok=True)
+        for name in (TRAIN_LOG, EVAL_LOG):
+            keep_rows_until(folder / name, start)
         from torch.utils.tensorboard import SummaryWriter
 
         self._tb = SummaryWriter(str(folder / TB_DIR), purge_step=start + 1 if start else None)
@@ -95,6 +97,24 @@ class RunLogger:
             self._tb.close()
         if self._bar is not None:
             self._bar.close()
+
+
+def keep_rows_until(path: Path, step: int) -> None:
+    """Drop the rows of JSONL log ``path`` after ``step`` (and torn lines): a run that restarts
+    from a checkpoint, or afresh, logs those steps again."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # the last line of a run killed mid-write
+        if isinstance(row, dict) and isinstance(row.get("step"), int) and row["step"] <= step:
+            kept.append(line + "\n")
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(kept))
+    tmp.replace(path)
 
 
 def _eval_line(rows: list[dict[str, Any]]) -> str:

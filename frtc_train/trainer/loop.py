@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from frtc_data.errors import FrtcUserError
-from frtc_train.recipe.loader import recipe_to_data, save_recipe
+from frtc_train.recipe.loader import RECIPE_HEADER, RESOLVED_FILE, recipe_to_data, save_recipe
 from frtc_train.recipe.schema import Recipe
 from frtc_train.trainer import checkpoint, distributed
 from frtc_train.trainer.logs import RunLogger
@@ -125,6 +125,7 @@ class Trainer:
     def setup(self) -> None:
         """Process group, device, task, optimiser, resume, logs."""
         r, info = self.recipe, self.info
+        check_output_dir(self.out)  # before anything is written
         # Denormal floats (tiny gate weights after a few hundred steps) make CPU kernels up to
         # 6x slower; flush them to zero while training (restored in cleanup). NumPy computes
         # (and caches) its float limits on first use and warns when subnormals read as zero:
@@ -156,37 +157,48 @@ class Trainer:
         if resume_from is not None:
             self._resume(resume_from)
         if info.is_main:
+            checkpoint.remove_partial(self.ckpt_root)
             save_recipe(r, self.out)
         self.forward = distributed.wrap(self.model, info, self.device)
         self.logger = RunLogger(self.out, total=self._stop(), start=self.step,
                                 enabled=info.is_main, progress=r.train.progress)  # fmt: skip
         if resume_from is not None:
             self.logger.message(f"resumed from {resume_from} at step {self.step}")
+        if self.step >= self._stop():
+            limit = "train.steps" if self._stop() == r.train.steps else "train.stop_at"
+            self.logger.message(
+                f"nothing to train: the run is already at step {self.step} ({limit} "
+                f"{self._stop()}); raise {limit} to train on"
+            )
 
     def _resume_target(self) -> Path | None:
-        """The checkpoint to continue from, or None to start fresh."""
-        mode = self.recipe.resume
+        """The checkpoint to continue from, or None to start fresh (checked before the task
+        is built: the world size and the step against ``train.steps``)."""
+        mode, steps = self.recipe.resume, self.recipe.train.steps
         if mode == "auto":
-            return checkpoint.latest_checkpoint(self.ckpt_root)
-        if mode == "never":
+            target = checkpoint.latest_checkpoint(self.ckpt_root)
+        elif mode == "never":
             if checkpoint.list_checkpoints(self.ckpt_root):
                 raise FrtcUserError(
                     f"{self.out} already holds checkpoints; set resume=auto to continue it or "
                     "choose another output_dir"
                 )
-            return None
-        target = Path(mode)
-        checkpoint.read_state(target)  # a clear error when it is not a checkpoint
+            target = None
+        else:
+            target = checkpoint_folder(Path(mode), self.out)
+        if target is not None:
+            checkpoint.check_resumable(target, self.info, steps)
         return target
 
     def _resume(self, folder: Path) -> None:
         assert self.task is not None
+        saved = checkpoint.read_state(folder).get("recipe", {})
+        changed = changed_keys(saved, recipe_to_data(self.recipe))
         state = checkpoint.load_checkpoint(
             folder, model=self.model, optimizer=self.optimizer, task=self.task,
-            info=self.info, device=self.device,
+            info=self.info, device=self.device, changed=changed,
         )  # fmt: skip
         self.step = int(state["step"])
-        changed = changed_keys(state.get("recipe", {}), recipe_to_data(self.recipe))
         if changed and self.info.is_main:
             print(f"frtc-train: note: the recipe changed since {folder.name}: {', '.join(changed)}")
 
@@ -290,6 +302,38 @@ class Trainer:
             self.task.close()
         distributed.cleanup(self.info)
         torch.set_flush_denormal(False)
+
+
+def checkpoint_folder(path: Path, out: Path) -> Path:
+    """``resume=PATH``: a checkpoint folder as given, or relative to the run folder ``out``."""
+    path = path.expanduser()
+    if not path.is_absolute() and not path.exists() and (out / path).exists():
+        return out / path
+    return path
+
+
+def is_run_folder(folder: Path) -> bool:
+    """Whether ``folder`` is a frtc-train run: its resolved recipe or its checkpoints."""
+    recipe = folder / RESOLVED_FILE
+    if (folder / CHECKPOINT_DIR).is_dir() or recipe.with_suffix(".yaml.tmp").is_file():
+        return True  # (the temp file: a run killed while it wrote its recipe)
+    return recipe.is_file() and recipe.read_text(errors="replace").startswith(RECIPE_HEADER)
+
+
+def check_output_dir(out: Path) -> None:
+    """Refuse an ``output_dir`` that is a file, or a folder holding files of something other
+    than a frtc-train run (the trainer would write into it and replace its ``model/``)."""
+    if out.exists() and not out.is_dir():
+        raise FrtcUserError(f"output_dir {out} is a file; name a folder for the run")
+    if not out.is_dir() or is_run_folder(out):
+        return
+    entries = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    if entries:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise FrtcUserError(
+            f"output_dir {out} holds files that are not a frtc-train run ({shown}); "
+            "choose a new or empty folder"
+        )
 
 
 def cache_numpy_float_limits() -> None:
