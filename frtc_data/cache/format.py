@@ -159,6 +159,12 @@ def read_manifest(root: Path) -> CacheManifest:
     """Load ``manifest.json`` with a clear error when the folder is not a cache."""
     path = Path(root) / MANIFEST
     if not path.is_file():
+        if (Path(root) / "meta" / "info.json").is_file():
+            raise FrtcUserError(
+                f"{root} is a LeRobot dataset, not a latent cache: build the cache from it with "
+                f"'frtc-data cache-latents {root} --encoder ENCODER --checkpoint POLICY "
+                "--output CACHE' and pass CACHE"
+            )
         raise FrtcUserError(
             f"{root} is not a latent cache (no {MANIFEST}): build one with "
             "'frtc-data cache-latents'"

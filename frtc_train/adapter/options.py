@@ -30,6 +30,12 @@ class AdapterDataConfig:
             raise RecipeError(
                 f"data.d_max ({self.d_max}) and data.chunk_size ({self.chunk_size}) must be >= 1"
             )
+        if self.d_max > self.chunk_size:
+            raise RecipeError(
+                f"data.d_max ({self.d_max}) is above data.chunk_size ({self.chunk_size}): a "
+                "chunk must cover the delay it is computed during (d <= K <= H), so no runtime "
+                f"could use such delays; set data.d_max <= {self.chunk_size}"
+            )
         if isinstance(self.eval_episodes, int) and self.eval_episodes < 0:
             raise RecipeError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
 

@@ -27,6 +27,7 @@ for the ``d`` real actions, first), tangent ``[B, S']``. Raw dataset units throu
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -395,10 +396,26 @@ def build_rollforward(mode: str, state_dim: int, action_dim: int, **options: Any
             f"unknown rollforward mode '{mode}'{did_you_mean(mode, _MODES)}; choose one of "
             f"{', '.join(rollforward_names())}"
         )
+    check_options(mode, options)
     try:
         return _MODES[mode](state_dim, action_dim, **options)
     except TypeError as err:
         raise FrtcUserError(f"rollforward {mode}: bad option ({err})") from err
+
+
+def check_options(mode: str, options: dict[str, Any]) -> None:
+    """Refuse an option the ``mode``'s builder does not take, naming the nearest one."""
+    params = inspect.signature(_MODES[mode]).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return
+    known = [n for n in params if n not in ("self", "state_dim", "action_dim")]
+    for key in options:
+        if key not in known:
+            raise FrtcUserError(
+                f"adapter.rollforward.{key} is not an option of mode '{mode}'"
+                f"{did_you_mean(key, [*known, 'mode'])}; its options are "
+                f"{', '.join(['mode', *known])}"
+            )
 
 
 def from_json(data: dict[str, Any]) -> RollForward:

@@ -200,6 +200,12 @@ def test_cli_errors_are_one_line(dataset, tmp_path, capsys) -> None:
     assert "not a latent cache" in err
 
 
+def test_a_dataset_given_for_a_cache_says_how_to_build_one(dataset) -> None:
+    with pytest.raises(FrtcUserError, match="is a LeRobot dataset, not a latent cache") as err:
+        read_manifest(dataset)
+    assert f"frtc-data cache-latents {dataset} --encoder" in str(err.value)
+
+
 def test_full_disk_is_a_user_error(dataset, tmp_path, monkeypatch, capsys) -> None:
     def no_space(fd: int, offset: int, length: int) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

@@ -260,3 +260,10 @@ def test_a_roll_forward_that_does_not_fit_the_datasets_actions_is_refused(tmp_pa
     argv = [str(debug), f"data.cache={cache}", f"output_dir={tmp_path / 'run'}"]
     assert main(argv) == 2  # debug.yaml rolls forward absolute targets
     assert main([*argv, "adapter.rollforward.mode=delta", "train.steps=1"]) == 0
+
+
+def test_a_mistyped_rollforward_option_names_the_nearest_one() -> None:
+    with pytest.raises(FrtcUserError, match=r"adapter\.rollforward\.gian .*did you mean 'gain'"):
+        build_rollforward("delta", 4, 4, gian="auto")
+    with pytest.raises(FrtcUserError, match=r"rollforward\.mdoe .*did you mean 'mode'"):
+        build_rollforward("absolute", 4, 4, mdoe="delta")

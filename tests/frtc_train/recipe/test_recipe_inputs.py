@@ -119,3 +119,11 @@ def test_a_home_relative_path_is_expanded(monkeypatch: pytest.MonkeyPatch, tmp_p
 def test_relative_paths_stay_relative_to_the_current_directory() -> None:
     recipe = load_recipe(DEBUG, ["output_dir=runs/a", "resume=auto"])
     assert recipe.output_dir == "runs/a" and recipe.task.data.cache == "outputs/debug_cache"
+
+
+def test_a_delay_longer_than_the_chunk_is_refused() -> None:
+    # a chunk is computed while the previous one runs, so d <= K <= H: d_max > H is never usable
+    with pytest.raises(RecipeError, match=r"data\.d_max \(20\) is above data\.chunk_size \(16\)"):
+        recipe_from_data(minimal() | {"data": {"cache": "c", "d_max": 20, "chunk_size": 16}})
+    equal = recipe_from_data(minimal() | {"data": {"cache": "c", "d_max": 16, "chunk_size": 16}})
+    assert equal.task.data.d_max == 16

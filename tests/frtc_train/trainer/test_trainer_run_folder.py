@@ -99,7 +99,7 @@ def test_a_finished_run_says_there_is_nothing_to_train(
 
 @pytest.mark.parametrize(
     ("change", "named"),
-    [("seed=1", "seed"), ("data.chunk_size=3", "data.chunk_size"), ("data.d_max=3", "data.d_max")],
+    [("seed=1", "seed"), ("data.chunk_size=5", "data.chunk_size"), ("data.d_max=3", "data.d_max")],
 )
 def test_a_recipe_change_that_does_not_fit_the_checkpoint_names_the_key(
     cache: Path, tmp_path: Path, change: str, named: str
