@@ -343,3 +343,17 @@ def build_tiny_pi05(
     save_checkpoint(policy, pre, post, folder)
     (folder / TINY_SPEC_FILE).write_text(json.dumps(spec, indent=2))
     return folder
+
+
+def tiny_vla_adapter(state_dim: int = 6, action_dim: int = 5) -> Any:
+    """A randomly initialised FutureRTC adapter for a tiny VLA built with the default cameras
+    (4 x 4 latent grid, D = 32): absolute roll-forward of the first ``action_dim`` state dims."""
+    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+
+    config = AdapterConfig(
+        cameras=[CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS],
+        state_dim=state_dim, action_dim=action_dim, d_max=4, hidden=16, motion_dim=16,
+        motion_layers=1, motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
+        rollforward={"mode": "absolute", "state_dims": list(range(action_dim))},
+    )  # fmt: skip
+    return FutureRTCAdapter(config)

@@ -219,19 +219,12 @@ def test_missing_camera_is_named(policy):
 @pytest.mark.integration
 def test_runtime_drives_a_lerobot_smolvla_backend(tmp_path):
     """The same runtime serves LeRobot SmolVLA through frtc's backend (tiny random model)."""
-    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
     from frtc_train.policies.base import build_policy
-    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla, tiny_vla_adapter
 
     folder = build_tiny_smolvla(tmp_path / "smolvla", chunk_size=8, state_dim=6, action_dim=5)
     vla = build_policy("smolvla", folder, device="cpu", task="push the puck")
-    layout = [CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS]
-    config = AdapterConfig(
-        cameras=layout, state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16,
-        motion_layers=1, motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
-        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
-    )  # fmt: skip
-    adapter = FutureRTCAdapter(config)
+    adapter = tiny_vla_adapter()
     rng = np.random.default_rng(0)
     images = {c: rng.integers(0, 255, (24, 40, 3), dtype=np.uint8) for c in DEFAULT_CAMERAS}
     state = rng.normal(size=6)

@@ -303,20 +303,13 @@ def test_serve_passes_the_noise_scale_and_refuses_a_bad_one(tmp_path: Path, monk
 def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) -> None:
     """SmolVLA + adapter: aligned chunks, and the observation's task conditions the policy."""
     # served: its own server is not used; it moves LeRobot's ./logs into a temp folder
-    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
     from frtc_train.policies.base import build_policy
     from frtc_train.serving.setup import ServeSettings, build_server
-    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+    from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla, tiny_vla_adapter
 
     folder = build_tiny_smolvla(tmp_path / "smolvla", chunk_size=8, state_dim=6, action_dim=5)
     vla = build_policy("smolvla", folder, device="cpu", task="do nothing")
-    config = AdapterConfig(
-        cameras=[CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS],
-        state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16, motion_layers=1,
-        motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
-        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
-    )  # fmt: skip
-    adapter = FutureRTCAdapter(config)
+    adapter = tiny_vla_adapter()
 
     def runtime() -> FutureRTCRuntime:
         return FutureRTCRuntime(vla, adapter, execute=1, delay=D, mode="futurertc")

@@ -15,7 +15,7 @@ import yaml
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.serving.setup import ServeSettings, build_runtime, policy_options
-from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
+from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla, tiny_vla_adapter
 
 HUB_VLM = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
 
@@ -33,16 +33,8 @@ def hub_named_smolvla(root: Path) -> tuple[Path, Path]:
 
 def training_run(root: Path, checkpoint: Path, options: dict[str, object]) -> Path:
     """A run folder as ``frtc-train`` leaves it: ``recipe.yaml`` and the exported ``model/``."""
-    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
-
-    config = AdapterConfig(
-        cameras=[CameraLayout(key=c, grid=[4, 4], dim=32) for c in DEFAULT_CAMERAS],
-        state_dim=6, action_dim=5, d_max=4, hidden=16, motion_dim=16, motion_layers=1,
-        motion_heads=2, synth_dim=8, fuse_blocks=1, scm_hidden=16,
-        rollforward={"mode": "absolute", "state_dims": [0, 1, 2, 3, 4]},
-    )  # fmt: skip
     run = root / "run"
-    FutureRTCAdapter(config).save_pretrained(run / "model")
+    tiny_vla_adapter().save_pretrained(run / "model")
     policy = {"backend": "smolvla", "checkpoint": str(checkpoint), "options": options}
     (run / "recipe.yaml").write_text(yaml.safe_dump({"kind": "adapter", "policy": policy}))
     return run
