@@ -142,7 +142,7 @@ class Schema:
         try:
             return cls(**values)
         except (FrtcUserError, ValueError) as err:
-            raise self.error(f"'{where}': {err}") from err
+            raise self.error(located(str(err), path)) from err
 
     def convert(self, tp: Any, value: Any, path: str) -> Any:
         """Check/convert one YAML value against the annotation ``tp``."""
@@ -215,3 +215,12 @@ class Schema:
     def _wrong_type(self, path: str, tp: Any, value: Any) -> FrtcUserError:
         want = " or ".join(type_name(t) for t in tp) if isinstance(tp, tuple) else type_name(tp)
         return self.error(f"'{path}' must be {want}, got {value!r} ({type_name(type(value))})")
+
+
+def located(message: str, path: str) -> str:
+    """A section's own error, prefixed with its dotted ``path`` unless it already names a key
+    there (``train.steps must be >= 1``) or the section is the top level."""
+    named = message.split(" ", 1)[0].strip("'`(")
+    if not path or named == path or named.startswith(f"{path}."):
+        return message
+    return f"'{path}': {message}"

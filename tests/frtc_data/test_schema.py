@@ -26,9 +26,21 @@ class Inner:
 
 
 @dataclass
+class Checked:
+    steps: int = 1
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise DocError(f"checked.steps must be >= 1, got {self.steps}")
+        if self.steps > 9:
+            raise DocError(f"at most 9 steps, got {self.steps}")
+
+
+@dataclass
 class Doc:
     name: str
     inner: Inner = field(default_factory=Inner)
+    checked: Checked = field(default_factory=Checked)
     sizes: int | list[int] = 1
     extra: dict[str, int] = field(default_factory=dict)
 
@@ -44,7 +56,7 @@ def failure(data: object) -> str:
 
 def test_a_valid_document_builds_typed_values():
     doc = SCHEMA.build(Doc, {"name": "x", "inner": {"lr": 1}, "sizes": [2, 3], "extra": {"k": 4}})
-    assert doc == Doc("x", Inner(lr=1.0), [2, 3], {"k": 4})
+    assert doc == Doc("x", Inner(lr=1.0), Checked(), [2, 3], {"k": 4})
     assert isinstance(doc.inner.lr, float)
 
 
@@ -52,7 +64,9 @@ def test_errors_name_the_dotted_path_and_the_nearest_key():
     assert failure({"name": "x", "inner": {"lrr": 1}}).startswith(
         "unknown key 'inner.lrr' (did you mean 'inner.lr'"
     )
-    assert failure({"name": "x", "zzz": 1}).endswith("(valid keys: name, inner, sizes, extra)")
+    assert failure({"name": "x", "zzz": 1}).endswith(
+        "(valid keys: name, inner, checked, sizes, extra)"
+    )
     assert failure({"inner": {}}) == "missing required key 'name'"
     assert "'inner.mode' must be one of a, b, got 'c'" in failure(
         {"name": "x", "inner": {"mode": "c"}}
@@ -60,6 +74,12 @@ def test_errors_name_the_dotted_path_and_the_nearest_key():
     assert failure({"name": "x", "sizes": [1, "2"]}).startswith("'sizes' must be int or list[int]")
     assert failure({"name": "x", "extra": {"k": True}}) == "'extra.k' must be int, got True (bool)"
     assert failure([1]) == "'the doc' must be a mapping of keys, got list"
+
+
+def test_a_sections_own_check_is_located_once():
+    # the section's message already names its key: no second "'checked': " in front of it
+    assert failure({"name": "x", "checked": {"steps": 0}}) == "checked.steps must be >= 1, got 0"
+    assert failure({"name": "x", "checked": {"steps": 10}}) == "'checked': at most 9 steps, got 10"
 
 
 def test_path_and_hint_helpers():
