@@ -10,7 +10,7 @@ import torch
 import torch.distributed as dist
 
 from frtc_data.cache.source import SourceEpisode
-from frtc_data.errors import FrtcUserError
+from frtc_data.devices import checked_device
 
 # ranks wait for the slowest one at the final barrier: allow long shards
 _BARRIER_TIMEOUT = timedelta(hours=48)
@@ -71,18 +71,4 @@ def shard(episodes: list[SourceEpisode], ranks: Ranks) -> list[SourceEpisode]:
 
 def rank_device(device: str, ranks: Ranks) -> torch.device:
     """The compute device of this rank: ``auto`` picks CUDA when present; ranks get their GPU."""
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    try:
-        chosen = torch.device(device)
-    except RuntimeError as err:
-        raise FrtcUserError(
-            f"--device {device} is not a device (use auto, cpu, cuda, cuda:N)"
-        ) from err
-    if chosen.type == "cuda" and not torch.cuda.is_available():
-        raise FrtcUserError(
-            f"--device {device}: no CUDA device is available here; use --device cpu"
-        )
-    if chosen.type == "cuda" and chosen.index is None and ranks.world > 1:
-        chosen = torch.device("cuda", ranks.local_rank)
-    return chosen
+    return checked_device(device, local_rank=ranks.local_rank, per_rank=ranks.world > 1)

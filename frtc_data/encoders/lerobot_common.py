@@ -23,6 +23,7 @@ from typing import Any, cast
 
 import torch
 
+from frtc_data.devices import checked_device
 from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE
 from frtc_data.errors import FrtcUserError, did_you_mean
 
@@ -37,26 +38,7 @@ TOKENIZER_STEP = "tokenizer_processor"  # LeRobot's registry name of the prompt 
 
 def resolve_device(device: torch.device | str | None) -> torch.device:
     """``None`` means CUDA when available, else CPU; a device this machine lacks is refused."""
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        target = torch.device(device)
-    except (RuntimeError, TypeError) as err:
-        raise FrtcUserError(
-            f"unknown device '{device}': use cpu, cuda or cuda:N (torch device names)"
-        ) from err
-    if target.type == "cuda":
-        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if count == 0:
-            raise FrtcUserError(
-                f"device '{device}' asked for, but CUDA is not available here: use cpu"
-            )
-        if target.index is not None and target.index >= count:
-            raise FrtcUserError(
-                f"device '{device}' asked for, but this machine has {count} CUDA device(s): "
-                f"use cuda:0 .. cuda:{count - 1}"
-            )
-    return target
+    return checked_device(device)
 
 
 def dtype_name(dtype: str | torch.dtype | None) -> str:

@@ -20,13 +20,13 @@ from frtc_data.encoders.lerobot_common import (
     drop_submodules,
     install_latent_slot,
     load_policy_config,
+    real_cameras,
     reject_options,
     resolve_device,
     resolve_dtype,
     tiny_spec,
 )
 from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
-from frtc_data.encoders.smolvla import policy_cameras
 from frtc_data.errors import FrtcUserError
 
 POLICY_TYPE = "pi05"
@@ -106,7 +106,7 @@ class Pi05Encoder(LeRobotVisionEncoder):
     label = "pi0.5"
 
     def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        super().__init__(policy, checkpoint, policy_cameras(policy.config), dtype)
+        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype)
         vision = policy.model.paligemma_with_expert.paligemma.config.vision_config
         side = vision.image_size // vision.patch_size
         self.grid = (side, side)

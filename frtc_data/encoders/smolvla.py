@@ -119,11 +119,6 @@ def load_smolvla_policy(
     return load_smolvla_weights(path, config, dtype)
 
 
-def policy_cameras(config: Any) -> list[str]:
-    """The policy's real camera keys in its own order (LeRobot's empty cameras excluded)."""
-    return real_cameras(config)
-
-
 class SmolVLAEncoder(LeRobotVisionEncoder):
     """Frozen SmolVLA vision path of a loaded ``SmolVLAPolicy``: uint8 frames -> ``[B, T, D]``."""
 
@@ -131,7 +126,7 @@ class SmolVLAEncoder(LeRobotVisionEncoder):
     label = "SmolVLA"
 
     def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        super().__init__(policy, checkpoint, policy_cameras(policy.config), dtype)
+        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype)
         vlm = policy.model.vlm_with_expert
         vision = vlm.config.vision_config
         side = vision.image_size // vision.patch_size // vlm.config.scale_factor

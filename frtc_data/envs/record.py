@@ -44,10 +44,10 @@ class ExpertRecording:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise FrtcUserError(f"--episodes must be at least 1, got {self.episodes}")
-        if self.seed < 0:
-            raise FrtcUserError(f"--seed must be a non-negative integer, got {self.seed}")
-        if len(set(self.cameras)) != len(self.cameras):
-            raise FrtcUserError(f"--cameras {' '.join(self.cameras)} names a camera twice")
+        from frtc_data.envs.metaworld import check_cameras, check_seed
+
+        check_seed(self.seed)
+        check_cameras(tuple(self.cameras))
         if not 0.0 <= self.noise <= 1.0:
             raise FrtcUserError(f"--noise must be in 0..1, got {self.noise}")
         if min(self.image_size) < MIN_VIDEO_SIZE:

@@ -79,30 +79,25 @@ def check_validate_section(recipe: Recipe) -> None:
 
 
 def check_validation_delays(section: Any, modes: list[Any], *, chunk_size: int, d_max: int) -> None:
-    """Each validated delay ``d`` fits: ``K <= H``, ``d <= K`` (asynchronous modes), ``d + K <= H``
-    (modes that execute ``A[d:d+K]``) and ``d <= data.d_max`` (modes that run the adapter)."""
-    from frtc_train.runtime.futurertc import SHIFTED_MODES
+    """The validation's own window rules (:func:`delay_problem`, :func:`window_problem`) for
+    the section's delays and the policy's chunk, and ``d <= data.d_max`` for the adapter's
+    modes."""
+    from frtc_train.runtime.futurertc import window_problem
+    from frtc_train.simeval.validation import delay_problem
 
     execute, delay = section.execute, max(section.delays)
-    if execute > chunk_size:
-        raise FrtcUserError(
-            f"validate.execute is {execute} but the policy's chunk has data.chunk_size="
-            f"{chunk_size} actions; lower validate.execute"
-        )
     problems = [
-        (any(m.name != "sync" for m in modes) and delay > execute,
-         f"above validate.execute={execute}: the next chunk must be requested within the current "
-         "one; lower validate.delays or raise validate.execute"),
-        (any(m.runtime in SHIFTED_MODES for m in modes) and delay + execute > chunk_size,
-         f"but naive_async and rtc execute A[d:d+K], which needs d + validate.execute ({execute}) "
-         f"<= data.chunk_size ({chunk_size}); lower validate.delays or validate.execute"),
-        (any(m.needs_adapter and not m.adapter for m in modes) and delay > d_max,
-         f"above data.d_max={d_max}, the largest delay the adapter trains for; raise data.d_max "
-         "or lower validate.delays"),
-    ]  # fmt: skip
-    for bad, why in problems:
-        if bad:
-            raise FrtcUserError(f"validate.delays holds {delay}, {why}")
+        delay_problem(section.delays, execute, any(m.name != "sync" for m in modes)),
+        *(window_problem(m.runtime, chunk_size, execute, delay) for m in modes),
+    ]
+    if any(m.needs_adapter and not m.adapter for m in modes) and delay > d_max:
+        problems.append(
+            f"delay {delay} is above data.d_max={d_max}, the largest delay the adapter trains "
+            "for; raise data.d_max or lower validate.delays"
+        )
+    found = next((p for p in problems if p), None)
+    if found:
+        raise FrtcUserError(f"validate: {found}")
 
 
 def validate_after_training(recipe: Recipe, run_dir: Path) -> int:

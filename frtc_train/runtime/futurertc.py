@@ -113,6 +113,18 @@ class EpisodeState:
     z_init: Latents | None = None  # camera -> [1, T, D], the adapter's z[0]
 
 
+def window_problem(mode: str, chunk: int, execute: int, delay: int) -> str | None:
+    """Why ``mode`` cannot execute ``K = execute`` actions of an ``H = chunk`` chunk at delay
+    ``d`` (``A[d:d+K]`` for :data:`SHIFTED_MODES`, ``A[0:K]`` otherwise), or None."""
+    shift = delay if mode in SHIFTED_MODES else 0
+    if shift + execute <= chunk:
+        return None
+    return (
+        f"mode {mode} executes A[{shift}:{shift + execute}] but the policy's chunk has only "
+        f"{chunk} actions; lower --execute or the delay"
+    )
+
+
 class FutureRTCRuntime:
     """Aligns a frozen policy's chunks to execution time under an inference delay of ``d`` steps.
 
@@ -161,12 +173,9 @@ class FutureRTCRuntime:
                 f"noise scale must be in [0, 10] (1: the policy's own sampling), got "
                 f"{self.noise_scale:g}"
             )
-        shift = d if self.mode in SHIFTED_MODES else 0
-        if shift + k > h:
-            raise FrtcUserError(
-                f"mode {self.mode} executes A[{shift}:{shift + k}] but the policy's chunk has only "
-                f"{h} actions; lower --execute or the delay"
-            )
+        problem = window_problem(self.mode, h, k, d)
+        if problem:
+            raise FrtcUserError(problem)
         if self.mode in ADAPTER_MODES and self.adapter is None:
             raise FrtcUserError(f"mode {self.mode} needs an adapter; pass the exported adapter")
         if self.mode == "vlash" and self.rollforward is None:

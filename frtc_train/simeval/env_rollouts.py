@@ -70,14 +70,13 @@ def record_env_rollouts(
     """Record ``episodes`` rollouts into the dataset ``output``; returns a JSON-able summary."""
     from frtc_data.convert.sink import DatasetSink
     from frtc_data.envs import parse_env_name
-    from frtc_data.envs.metaworld import ROBOT_TYPE
+    from frtc_data.envs.metaworld import ROBOT_TYPE, check_seed
     from frtc_data.envs.record import ExpertRecording, dataset_features
 
     low, high = int(delays[0]), int(delays[1])
     if not 1 <= low <= high <= execute:
         raise FrtcUserError(f"delays {low}..{high} must satisfy 1 <= d_min <= d_max <= K={execute}")
-    if seed < 0:
-        raise FrtcUserError(f"--seed must be a non-negative integer, got {seed}")
+    check_seed(seed)
     parse_env_name(env)  # a misspelt env fails before the policy loads
     policy = build_policy(backend, Path(policy_dir))
     settings = ValidationSettings(

@@ -94,12 +94,9 @@ class ValidationSettings:
                 f"--episodes {' '.join(map(str, counts))}: give one count, or one count >= 1 "
                 f"for each of the {len(self.delays)} delays ({' '.join(map(str, self.delays))})"
             )
-        bad = [d for d in self.delays if d < 0 or (d > self.execute and self.asynchronous)]
-        if bad:
-            raise FrtcUserError(
-                f"delay {bad[0]} is outside 0..K={self.execute}: the next chunk must be requested "
-                "within the current window (raise --execute or lower --delays)"
-            )
+        problem = delay_problem(self.delays, self.execute, self.asynchronous)
+        if problem:
+            raise FrtcUserError(problem)
         if self.videos < 0:
             raise FrtcUserError(f"--videos must be >= 0, got {self.videos}")
         if self.videos and not self.shown_modes():
@@ -371,3 +368,15 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
         "settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light,
         "reuse_key": reuse_key(settings), FULL_EPISODES: episodes,
     }  # fmt: skip
+
+
+def delay_problem(delays: list[int], execute: int, asynchronous: bool) -> str | None:
+    """Why ``delays`` do not fit ``K = execute`` (an asynchronous mode requests the next chunk
+    within the current one: ``0 <= d <= K``), or None."""
+    bad = [d for d in delays if d < 0 or (d > execute and asynchronous)]
+    if not bad:
+        return None
+    return (
+        f"delay {bad[0]} is outside 0..K={execute}: the next chunk must be requested within the "
+        "current window (raise --execute or lower --delays)"
+    )

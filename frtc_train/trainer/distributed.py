@@ -9,7 +9,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from frtc_data.errors import FrtcUserError
+from frtc_data.devices import checked_device
 
 
 @dataclass
@@ -42,32 +42,11 @@ def from_environment() -> DistInfo:
 
 
 def resolve_device(name: str, info: DistInfo) -> torch.device:
-    """``auto`` -> this rank's GPU when CUDA is available, else the CPU."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    device = parse_device(name)
+    """``auto`` -> this rank's GPU when CUDA is available, else the CPU (made current)."""
+    device = checked_device(name, local_rank=info.local_rank, per_rank=True)
     if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise FrtcUserError(f"device '{name}' was asked for but CUDA is not available here")
-        if device.index is None:
-            device = torch.device("cuda", info.local_rank)
-        if device.index >= torch.cuda.device_count():
-            raise FrtcUserError(
-                f"device '{device}' does not exist: this machine has "
-                f"{torch.cuda.device_count()} GPU(s); use device=auto or cuda:0"
-            )
         torch.cuda.set_device(device)
     return device
-
-
-def parse_device(name: str) -> torch.device:
-    """``torch.device(name)``; a name torch does not know is a one-line user error."""
-    try:
-        return torch.device(name)
-    except RuntimeError as err:
-        raise FrtcUserError(
-            f"device '{name}' is not a torch device; use auto, cpu, cuda or cuda:N"
-        ) from err
 
 
 def init(info: DistInfo, device: torch.device) -> None:

@@ -184,9 +184,9 @@ def test_cli_errors_are_one_line(dataset, tmp_path, capsys) -> None:
     assert "no feature 'observation.stat'" in err
     if not torch.cuda.is_available():
         err = _cli_error([*base, "--encoder", "pixels", "--device", "cuda"], capsys)
-        assert "no CUDA device is available" in err
+        assert "CUDA is not available here" in err
     err = _cli_error([*base, "--encoder", "pixels", "--device", "gpu0"], capsys)
-    assert "is not a device" in err
+    assert "is not a torch device" in err
     err = _cli_error(
         ["cache-latents", str(tmp_path), "--encoder", "pixels", "--output", "x"], capsys
     )

@@ -87,7 +87,7 @@ def test_bad_seeds_and_cameras_fail_before_any_worker(
     assert main([*argv, "--cameras", "corner2", "corner2"]) == 2
     err = capsys.readouterr().err
     assert "--seed: must be a non-negative integer, got '-1'" in err
-    assert "unknown MetaWorld camera 'nope'" in err and "names a camera twice" in err
+    assert "unknown MetaWorld camera 'nope'" in err and "name a camera twice" in err
     assert "Traceback" not in err and not (tmp_path / "x").exists()
 
 

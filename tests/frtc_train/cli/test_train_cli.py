@@ -44,12 +44,12 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (["validate.modes=[futurtc]"], "unknown mode 'futurtc' (did you mean 'futurertc'"),
         (["validate.scene=pushh"], "unknown scene 'pushh' (did you mean 'push'"),
         (["validate.compare={old: /nonexistent}"], "/nonexistent holds no exported adapter"),
-        (["validate.execute=8"], "validate.execute is 8 but the policy's chunk has data.chunk"),
-        (["validate.execute=2", "validate.delays=[3]"], "holds 3, above validate.execute=2"),
+        (["validate.execute=8"], "executes A[0:8] but the policy's chunk has only 4 actions"),
+        (["validate.execute=2", "validate.delays=[3]"], "delay 3 is outside 0..K=2"),
         (["validate.execute=3", "validate.delays=[2]", "validate.modes=[naive_async]"],
-         "needs d + validate.execute (3) <= data.chunk_size (4)"),
+         "mode naive_async executes A[2:5] but the policy's chunk has only 4 actions"),
         (["validate.execute=4", "validate.delays=[4]", "data.d_max=3", "validate.modes=[scm]"],
-         "holds 4, above data.d_max=3"),
+         "delay 4 is above data.d_max=3"),
     ],
 )  # fmt: skip
 def test_the_validate_section_is_checked_before_training(

@@ -159,7 +159,7 @@ def test_another_policy_type_says_what_frtc_reads(
 
 
 def test_a_device_this_machine_lacks_is_refused(tiny: dict[str, Path], backend: str) -> None:
-    with pytest.raises(FrtcUserError, match="unknown device 'gpu'"):
+    with pytest.raises(FrtcUserError, match="device 'gpu' is not a torch device"):
         build_policy(backend, tiny[backend], device="gpu")
     if not torch.cuda.is_available():
         with pytest.raises(FrtcUserError, match="CUDA is not available here: use cpu"):
