@@ -23,7 +23,6 @@ from typing import Any, cast
 
 import torch
 
-from frtc_data.devices import checked_device
 from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE
 from frtc_data.errors import FrtcUserError, did_you_mean
 
@@ -34,11 +33,6 @@ EMPTY_CAMERA = "empty_camera_"  # LeRobot's name of the masked-out camera slots
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 DTYPE_ALIASES = {"fp32": "float32", "float": "float32", "bf16": "bfloat16"}
 TOKENIZER_STEP = "tokenizer_processor"  # LeRobot's registry name of the prompt tokenizer step
-
-
-def resolve_device(device: torch.device | str | None) -> torch.device:
-    """``None`` means CUDA when available, else CPU; a device this machine lacks is refused."""
-    return checked_device(device)
 
 
 def dtype_name(dtype: str | torch.dtype | None) -> str:

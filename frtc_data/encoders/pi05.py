@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from frtc_data.devices import checked_device
 from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_checkpoint import WEIGHTS_FILE, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
@@ -22,7 +23,6 @@ from frtc_data.encoders.lerobot_common import (
     load_policy_config,
     real_cameras,
     reject_options,
-    resolve_device,
     resolve_dtype,
     tiny_spec,
 )
@@ -46,7 +46,7 @@ def load_pi05_config(
 
     path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
     compute_dtype = resolve_dtype(dtype)
-    config = load_policy_config(path, resolve_device(device))
+    config = load_policy_config(path, checked_device(device))
     check_policy_features(config, "pi0.5", state_padded=False)
     config.dtype = "bfloat16" if compute_dtype == torch.bfloat16 else "float32"
     return path, config

@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from frtc_data.devices import checked_device
 from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
@@ -22,7 +23,6 @@ from frtc_data.encoders.lerobot_common import (
     load_policy_config,
     real_cameras,
     reject_options,
-    resolve_device,
     resolve_dtype,
 )
 from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
@@ -74,7 +74,7 @@ def load_smolvla_config(
     import lerobot.policies.smolvla.configuration_smolvla  # noqa: F401 (registers the type)
 
     path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
-    config = load_policy_config(path, resolve_device(device))
+    config = load_policy_config(path, checked_device(device))
     check_policy_features(config, "SmolVLA", state_padded=True)
     config.vlm_model_name = resolve_vlm(config, path, vlm)
     config.load_vlm_weights = False
