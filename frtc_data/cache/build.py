@@ -258,8 +258,9 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
             f"dataset {source.root}: the episode_index/frame_index columns disagree with the "
             "episodes metadata; the dataset is corrupt (re-convert it)"
         )
-    state = cols[request.state_key].astype(np.float32)
-    action = cols[request.action_key].astype(np.float32)
+    # [N, dim]: LeRobot stores a feature of shape (1,) as a plain column, read as [N]
+    state = cols[request.state_key].astype(np.float32).reshape(len(frame_index), -1)
+    action = cols[request.action_key].astype(np.float32).reshape(len(frame_index), -1)
     where = (episode_index, frame_index)
     _check_finite(source.root, "state", request.state_key, state, where)
     _check_finite(source.root, "action", request.action_key, action, where)

@@ -208,6 +208,12 @@ def write_manifest(root: Path, manifest: CacheManifest) -> None:
     tmp.replace(path)
 
 
+def _as_rows(values: np.ndarray) -> np.ndarray:
+    """``[N, S]`` as stored; ``[N]`` (a 1-wide feature in a cache written before such columns
+    were stored ``[N, 1]``) as a view ``[N, 1]``."""
+    return values[:, None] if values.ndim == 1 else values
+
+
 class LatentCache:
     """Read-only, zero-copy view of a cache directory.
 
@@ -227,8 +233,8 @@ class LatentCache:
             cam.key: np.load(latent_path(self.root, cam.key), mmap_mode="r")
             for cam in self.manifest.cameras
         }
-        self.state = np.load(self.root / "state.npy", mmap_mode="r")
-        self.action = np.load(self.root / "action.npy", mmap_mode="r")
+        self.state = _as_rows(np.load(self.root / "state.npy", mmap_mode="r"))
+        self.action = _as_rows(np.load(self.root / "action.npy", mmap_mode="r"))
         self.episode_index = np.load(self.root / "episode_index.npy", mmap_mode="r")
         self.frame_index = np.load(self.root / "frame_index.npy", mmap_mode="r")
         task_file = self.root / TASK_INDEX

@@ -7,7 +7,9 @@ columns are read straight from the data parquet files with pyarrow.
 
 from __future__ import annotations
 
+import json
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +20,9 @@ import pyarrow.parquet as pq
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 CAMERA_PREFIX = "observation.images."
+INFO = "meta/info.json"
+EPISODES = "meta/episodes/*/*.parquet"  # LeRobot v3: meta/episodes/chunk-XXX/file-XXX
+TASKS = "meta/tasks.parquet"
 
 
 @dataclass(frozen=True)
@@ -44,15 +49,18 @@ class DatasetSource:
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
-        if not (self.root / "meta" / "info.json").is_file():
-            raise FrtcUserError(
-                f"{self.root} is not a LeRobot v3 dataset (no meta/info.json): pass the dataset's "
-                "root folder (e.g. the output of 'frtc-data convert')"
-            )
+        check_layout(self.root)
         from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
         logging.getLogger("lerobot").setLevel(logging.WARNING)
-        self.meta = LeRobotDatasetMetadata(f"local/{self.root.name}", root=self.root)
+        try:
+            self.meta = LeRobotDatasetMetadata(f"local/{self.root.name}", root=self.root)
+        except (pa.ArrowException, OSError, ValueError, TypeError) as err:
+            raise FrtcUserError(
+                f"dataset {self.root}: LeRobot cannot read its metadata ({_first_line(err)}): "
+                "the dataset is corrupt or was not finalised (LeRobotDataset.finalize()); "
+                "re-create or re-download it"
+            ) from err
         self.fps = float(self.meta.fps)
         self.features: dict[str, dict] = dict(self.meta.features)
         self.camera_keys = [k for k in self.meta.video_keys if k not in self.meta.depth_keys]
@@ -145,7 +153,7 @@ class DatasetSource:
         if not files:
             raise FrtcUserError(f"dataset {self.root} has no data parquet files under data/")
         wanted = list(dict.fromkeys([*keys, "index"]))  # a field read twice is a pyarrow error
-        tables = [pq.read_table(f, columns=wanted) for f in files]
+        tables = [_read_table(f, wanted) for f in files]
         table = pa.concat_tables(tables).sort_by("index")
         n = table.num_rows
         if n != self.num_frames or not np.array_equal(
@@ -156,6 +164,85 @@ class DatasetSource:
                 f"lists {self.num_frames}; the dataset is incomplete or corrupt"
             )
         return {key: _column_array(table.column(key), n) for key in keys}
+
+
+def check_layout(root: Path) -> None:
+    """Refuse (one line) what is not a readable LeRobot v3 dataset root, before LeRobot sees it.
+
+    LeRobot's metadata reader would download a dataset whose ``meta/`` files are missing from
+    the hub (a traceback offline) and has a multi-line message for older formats.
+    """
+    info_path = root / INFO
+    if not info_path.is_file():
+        raise FrtcUserError(f"{root} is not a LeRobot v3 dataset (no {INFO}): " + _root_hint(root))
+    try:
+        info = json.loads(info_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FrtcUserError(
+            f"{info_path} is corrupt ({_first_line(err)}): restore it from the dataset's "
+            "source, or re-create the dataset"
+        ) from err
+    fields = ("codebase_version", "fps", "features")
+    missing = [k for k in fields if k not in info] if isinstance(info, dict) else list(fields)
+    if missing:
+        raise FrtcUserError(
+            f"{info_path} is not LeRobot dataset info (no {', '.join(missing)}): "
+            "restore it from the dataset's source, or re-create the dataset"
+        )
+    _check_version(root, str(info["codebase_version"]))
+    needed = {"meta/episodes/": EPISODES, TASKS: TASKS}
+    counts = {"meta/episodes/": "total_episodes", TASKS: "total_tasks"}
+    absent = [
+        name
+        for name, pattern in needed.items()
+        if int(info.get(counts[name]) or 0) > 0 and not any(root.glob(pattern))
+    ]
+    if absent:
+        raise FrtcUserError(
+            f"dataset {root} has no {' or '.join(absent)}: it was not finalised "
+            "(call LeRobotDataset.finalize() after the last save_episode) or is incomplete; "
+            "re-create or re-download it"
+        )
+
+
+def _check_version(root: Path, version: str) -> None:
+    """Refuse a dataset in a LeRobot format before v3.0, naming LeRobot's converter."""
+    match = re.match(r"v?(\d+)", version)
+    if match and int(match.group(1)) >= 3:
+        return
+    older = "" if version == "v2.1" else "; it takes v2.1, so bring older formats to v2.1 first"
+    raise FrtcUserError(
+        f"dataset {root} is in LeRobot format {version} (meta/info.json codebase_version); "
+        "frtc reads v3.0: convert it with LeRobot's own converter, 'python -m "
+        f"lerobot.scripts.convert_dataset_v21_to_v30 --repo-id=local/{root.name} --root={root} "
+        f"--push-to-hub=false' (it converts in place){older}"
+    )
+
+
+def _root_hint(root: Path) -> str:
+    """What to pass instead of ``root``: the enclosing dataset root when there is one."""
+    if not root.exists():
+        return f"{root} does not exist; pass the dataset's root folder"
+    for parent in root.parents:
+        if (parent / INFO).is_file():
+            return f"pass the dataset's root folder {parent}, not a path inside it"
+    return "pass the dataset's root folder (e.g. the output of 'frtc-data convert')"
+
+
+def _first_line(err: BaseException) -> str:
+    """An exception's message on one line."""
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _read_table(path: Path, columns: list[str]) -> pa.Table:
+    """``columns`` of one data parquet file; a damaged file is a one-line error naming it."""
+    try:
+        return pq.read_table(path, columns=columns)
+    except pa.ArrowException as err:
+        raise FrtcUserError(
+            f"data file {path} cannot be read ({_first_line(err)}): the dataset is corrupt or "
+            "was not finalised (LeRobotDataset.finalize()); re-create or re-download it"
+        ) from err
 
 
 def _column_array(column: pa.ChunkedArray, n: int) -> np.ndarray:

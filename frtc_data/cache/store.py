@@ -98,7 +98,10 @@ def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Colu
     if root.exists():
         if not root.is_dir():
             raise FrtcUserError(f"--output {root} is a file: choose a folder")
-        stray = sorted(p.name for p in root.iterdir() if p.name not in _CACHE_NAMES)
+        names = {p.name for p in root.iterdir()}
+        # what an interrupted creation leaves (``latents/`` comes first) is rewritten; a folder
+        # of someone's own files (state.npy, stats.json) without ``latents/`` is not a cache
+        stray = sorted(names - _CACHE_NAMES) or sorted(names if LATENT_DIR not in names else [])
         if stray:
             raise FrtcUserError(
                 f"--output {root} is a non-empty folder that is not a latent cache (it holds "
