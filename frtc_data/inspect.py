@@ -205,6 +205,8 @@ def format_report(report: InspectReport) -> str:
 
 
 def _missing_line(topic: TopicReport) -> str:
+    if not topic.msgtype:  # an MCAP channel without a schema: no type to look up
+        return f"  {topic.name}: no schema, message type unknown (--msg-dir cannot help)"
     if not topic.definition_error:
         return f"  {topic.name}: {topic.msgtype}"
     why = f"the recording's definition could not be parsed: {topic.definition_error}"

@@ -28,6 +28,7 @@ from tqdm._monitor import TMonitor
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.report import combine
 from frtc_data.convert.sequential import ConvertOptions, NoEpisodesError, convert_sequential
+from frtc_data.convert.sink import check_output
 from frtc_data.errors import FrtcUserError
 from frtc_data.video import quiet_ffmpeg
 
@@ -37,7 +38,7 @@ def convert_parallel(
 ) -> dict[str, Any]:
     """Convert each input in a worker process, then merge the parts into ``output``."""
     output = Path(output).expanduser().absolute()
-    refuse_existing(output, options.overwrite)
+    check_output(output, options.overwrite)
     output.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{output.name}.parts-", dir=output.parent))
     try:
@@ -110,22 +111,6 @@ def _convert_shard(
         return err.report
 
 
-def refuse_existing(output: Path, overwrite: bool) -> None:
-    """An existing output needs ``overwrite``, and must then be a LeRobot dataset (or empty)."""
-    if not (output.exists() or output.is_symlink()):
-        return
-    if not overwrite:
-        raise FrtcUserError(
-            f"output {output} already exists: pass --overwrite to replace it, or choose "
-            "another --output"
-        )
-    if output.is_dir() and any(output.iterdir()) and not (output / "meta" / "info.json").is_file():
-        raise FrtcUserError(
-            f"refusing to overwrite {output}: it is a non-empty folder that is not a LeRobot "
-            "dataset (no meta/info.json); remove it yourself or choose another --output"
-        )
-
-
 def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = False) -> Path:
     """Merge LeRobot datasets (same fps, robot_type and features) into ``output``, atomically.
 
@@ -136,7 +121,7 @@ def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = Fal
     output = Path(output).expanduser().absolute()
     if not parts:
         raise FrtcUserError(f"nothing to merge into {output}: no input produced an episode")
-    refuse_existing(output, overwrite)
+    check_output(output, overwrite)
     output.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{output.name}.merge-", dir=output.parent))
     try:

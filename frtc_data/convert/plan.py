@@ -112,6 +112,7 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     streams = [t.times for t in bounding if t.times is not None]
     if not streams:
         raise FrtcUserError(f"{where}: every source is latched; at least one must bound the grid")
+    check_spans(bounding, where)
     t_start, t_end = bounds(streams)
     if t_end < t_start:
         raise no_overlap_error(bounding, where)
@@ -122,6 +123,26 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
         episode.window = (start, stop)
         plan.episodes.append(episode)
     return plan
+
+
+def check_spans(streams: list[TopicScan], where: str) -> None:
+    """Refuse a stream whose samples all sit at one time while another stream spans longer.
+
+    The grid runs from the latest first sample to the earliest last one, so such a stream
+    (a topic published once but not marked ``latched``) would make every episode one frame.
+    """
+    timed = [s for s in streams if s.times is not None]
+    if all(s.times.first == s.times.last for s in timed if s.times is not None):
+        return  # a recording this short everywhere: one frame is all there is
+    for scan in timed:
+        times = scan.times
+        if times is not None and times.first == times.last:
+            raise MappingError(
+                f"{where}: {scan.name} has {times.count} message(s), all at "
+                f"{times.first / NS:.3f} s ({scan.clock} clock), so every episode would be one "
+                "frame: mark its source `latched: true` if it is published once (a "
+                "calibration, an initial state), or map a topic that runs through the recording"
+            )
 
 
 def no_overlap_error(streams: list[TopicScan], where: str) -> FrtcUserError:

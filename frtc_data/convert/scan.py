@@ -89,22 +89,38 @@ class TopicScan:
 
         Under ``clock: header`` a stream keeps the header clock while fewer than
         ``MAX_UNSTAMPED_SHARE`` of its messages lack a capture stamp; those are left out
-        (``unstamped``). Otherwise it falls back to log time, with a ``clock_note``.
+        (``unstamped``). Otherwise, and when every stamped message carries the same stamp
+        while the log times move (a driver that never updates ``header.stamp``: on that clock
+        the stream would collapse the grid to one tick), it falls back to log time, with a
+        ``clock_note``.
         """
         cap = np.asarray(self.capture_ns, dtype=np.int64)
         log = np.asarray(self.log_ns, dtype=np.int64)
         stamped = cap != 0
         missing = int(cap.size - stamped.sum())
-        if clock == "header" and missing < MAX_UNSTAMPED_SHARE * cap.size:
+        frozen = _frozen_stamp(cap[stamped], log[stamped])
+        if clock == "header" and missing < MAX_UNSTAMPED_SHARE * cap.size and frozen is None:
             self.clock, self.unstamped = "header", missing
             self.times = StreamTimes.from_stamps(cap, stamped if missing else None)
             return
         self.clock = "log"
-        if clock == "header":
+        if clock == "header" and frozen is not None:
+            self.clock_note = (
+                f"all {int(stamped.sum())} stamped messages have the same capture stamp "
+                f"({frozen / 1e9:.3f} s), the header stamp never changes: log time used"
+            )
+        elif clock == "header":
             self.clock_note = (
                 f"{missing} of {cap.size} messages have no capture stamp: log time used"
             )
         self.times = StreamTimes.from_stamps(log)
+
+
+def _frozen_stamp(capture: np.ndarray, log: np.ndarray) -> int | None:
+    """The one capture stamp (ns) of two or more messages whose log times differ, else None."""
+    if capture.size < 2 or capture.min() != capture.max() or log.min() == log.max():
+        return None
+    return int(capture[0])
 
 
 @dataclass

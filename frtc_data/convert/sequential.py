@@ -84,8 +84,7 @@ def _convert_sequential(
                 apply_stale_policy(plan, mapping, str(path))
                 these = lerobot_features(mapping, scan)
                 if sink is None:
-                    if "rgb_encoder" not in options.sink_args:
-                        check_video_sizes(these)
+                    check_video_sizes(these, options.sink_args)
                     features = these
                     sink = DatasetSink(
                         output,
@@ -142,18 +141,35 @@ def _bar(options: ConvertOptions, total: int, desc: str, unit: str) -> tqdm:
 
 MIN_AV1_WIDTH = 32
 """Narrower colour frames crash LeRobot's default encoder (SVT-AV1 dies below ~26 px)."""
+MIN_AV1_HEIGHT = 4
+"""SVT-AV1 refuses to open for colour frames lower than this."""
+MIN_HEVC_SIZE = 16
+"""x265 (LeRobot's default depth encoder) refuses frames under 16 px in either dimension."""
 
 
-def check_video_sizes(features: dict[str, Any]) -> None:
-    """Refuse colour cameras too narrow for the default AV1 encoder (it would crash the run)."""
+def check_video_sizes(features: dict[str, Any], sink_args: dict[str, Any] | None = None) -> None:
+    """Refuse cameras too small for the default video encoders (they would stop the run
+    with a codec error after the first frame); custom encoders in ``sink_args`` are trusted."""
+    sink_args = sink_args or {}
     for key, ft in features.items():
         if ft["dtype"] != "video":
             continue
         h, w, c = tuple(ft["shape"])
-        if c == 3 and w < MIN_AV1_WIDTH:
+        if c == 3 and "rgb_encoder" not in sink_args and w < MIN_AV1_WIDTH:
             raise MappingError(
                 f"camera {key} is {w} px wide; the AV1 video encoder needs at least "
                 f"{MIN_AV1_WIDTH}: set resize: [{h}, {MIN_AV1_WIDTH}] (or wider) for it"
+            )
+        if c == 3 and "rgb_encoder" not in sink_args and h < MIN_AV1_HEIGHT:
+            raise MappingError(
+                f"camera {key} is {h} px high; the AV1 video encoder needs at least "
+                f"{MIN_AV1_HEIGHT}: set resize: [{MIN_AV1_HEIGHT}, {w}] (or higher) for it"
+            )
+        if c == 1 and "depth_encoder" not in sink_args and min(h, w) < MIN_HEVC_SIZE:
+            big = [max(h, MIN_HEVC_SIZE), max(w, MIN_HEVC_SIZE)]
+            raise MappingError(
+                f"depth camera {key} is {h}x{w} px; the HEVC depth video encoder needs at "
+                f"least {MIN_HEVC_SIZE}x{MIN_HEVC_SIZE}: set resize: {big} (or larger) for it"
             )
 
 

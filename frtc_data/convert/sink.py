@@ -104,7 +104,7 @@ class DatasetSink:
     ) -> None:
         self.output = Path(output).expanduser().absolute()
         self.overwrite = overwrite
-        _check_output(self.output, overwrite)
+        check_output(self.output, overwrite)
         self.features = _normalise_features(features)
         self.fps = int(fps)
         self.output.parent.mkdir(parents=True, exist_ok=True)
@@ -256,7 +256,7 @@ class DatasetSink:
     def _move_into_place(self) -> None:
         old = None
         if self.output.exists() or self.output.is_symlink():
-            _check_output(self.output, self.overwrite)
+            check_output(self.output, self.overwrite)
             old = self.output.with_name(f".{self.output.name}.old-{self._tmp.name[-8:]}")
             self.output.rename(old)
         self.root.rename(self.output)
@@ -276,14 +276,20 @@ def _quiet_codecs() -> None:
     datasets.disable_progress_bars()
 
 
-def _check_output(output: Path, overwrite: bool) -> None:
-    """Refuse an existing output unless ``overwrite``; never overwrite a non-dataset folder."""
+def check_output(output: Path, overwrite: bool) -> None:
+    """Refuse an existing output unless ``overwrite``; never overwrite a file (a recording
+    given as ``--output`` by mistake) or a non-dataset folder."""
     if not (output.exists() or output.is_symlink()):
         return
     if not overwrite:
         raise FrtcUserError(
             f"output {output} already exists: pass --overwrite to replace it, or choose "
             "another --output"
+        )
+    if output.exists() and not output.is_dir():
+        raise FrtcUserError(
+            f"refusing to overwrite {output}: it is a file, not a LeRobot dataset folder "
+            "(--overwrite replaces datasets only); remove it yourself or choose another --output"
         )
     is_dataset = (output / "meta" / "info.json").is_file()
     if output.is_dir() and not is_dataset and any(output.iterdir()):

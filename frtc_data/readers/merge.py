@@ -245,6 +245,12 @@ def _route(channel: Channel, resolver: TypeResolver) -> _Route:
     topic, msgtype, encoding = channel.topic, channel.msgtype, channel.encoding
     decoder: Decoder | None
     if encoding in ROS_ENCODINGS:
+        if not msgtype:  # an MCAP channel with schema id 0: no type name to look up
+            why = (
+                f"its channel has no schema, so the type of its {encoding} messages is unknown "
+                "(--msg-dir cannot help); record the topic with its message definition"
+            )
+            return _Route(topic, msgtype, missing_decoder(msgtype, topic, why), False)
         if resolver.has_definition(encoding, msgtype):
             return _Route(topic, msgtype, resolver.decoder(encoding, msgtype, topic), True)
         why = resolver.parse_error(encoding, msgtype)

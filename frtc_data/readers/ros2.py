@@ -58,8 +58,10 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
         return files
     found = [p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES)]
     if not found:
+        bags = any(p.is_file() and p.suffix == ".bag" for p in folder.iterdir())
+        hint = f"; it holds ROS1 bags: pass them as INPUTs ({folder}/*.bag)" if bags else ""
         raise RecordingError(
-            f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files"
+            f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files{hint}"
         )
     return sorted(found, key=natural_key)
 

@@ -210,7 +210,7 @@ def missing_decoder(
     pkg, _, name = normalize_msgtype(msgtype).partition("/msg/")
     hint = f"pass --msg-dir DIR holding {pkg}/msg/{name}.msg"
     if reason:
-        text = f"cannot decode topic {topic} ({msgtype}): {reason}"
+        text = f"cannot decode topic {topic}{f' ({msgtype})' if msgtype else ''}: {reason}"
     elif parse_error:
         text = (
             f"cannot decode topic {topic}: the recording's definition of {msgtype} "
