@@ -40,7 +40,10 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         say_how_to_resume(recipe)
         raise
-    print(f"frtc-train: done; run folder {out}")
+    from frtc_train.trainer.distributed import from_environment
+
+    if from_environment().is_main:  # torchrun: one line, not one per rank
+        print(f"frtc-train: done; run folder {out}")
     return validate_after_training(recipe, out)
 
 

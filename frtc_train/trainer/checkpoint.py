@@ -194,11 +194,13 @@ def check_resumable(folder: Path, info: DistInfo, steps: int) -> dict[str, Any]:
 
 def _check_world_size(folder: Path, state: dict[str, Any], info: DistInfo) -> None:
     """Resume needs the number of processes that wrote the checkpoint (its sampler shards)."""
-    if state["world_size"] != info.world_size:
+    saved = state["world_size"]
+    if saved != info.world_size:
+        how = "without torchrun" if saved == 1 else f"with torchrun --nproc-per-node {saved}"
         raise FrtcUserError(
-            f"checkpoint {folder} was written by a run of {state['world_size']} process(es) but "
-            f"this one has {info.world_size}; resume with torchrun --nproc-per-node "
-            f"{state['world_size']} (or without torchrun for 1), or train into another output_dir"
+            f"checkpoint {folder} was written by a run of {saved} process(es) but this one has "
+            f"{info.world_size}; resume {how} (each rank's data stream and RNG state belong to "
+            "its rank), or train afresh into another output_dir"
         )
 
 

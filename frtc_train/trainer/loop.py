@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
+import os
 import shutil
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,6 +27,7 @@ from frtc_train.trainer.task import Batch, Task, TaskContext, build_task, to_dev
 
 CHECKPOINT_DIR = "checkpoints"
 EXPORT_DIR = "model"
+LOCK_FILE = ".frtc-train.lock"  # held by rank 0 while a run trains in its output_dir
 RESUME_IGNORED = ("resume", "device", "train.steps", "train.stop_at", "train.progress",
                   "train.num_workers", "train.log_every", "train.eval_every",
                   "train.checkpoint_every", "train.keep_checkpoints")  # fmt: skip
@@ -120,12 +125,15 @@ class Trainer:
         self.device = torch.device("cpu")
         self.task: Task | None = None
         self.logger: RunLogger | None = None
+        self.lock: RunLock | None = None
 
     # -- setup ---------------------------------------------------------------------------
     def setup(self) -> None:
         """Process group, device, task, optimiser, resume, logs."""
         r, info = self.recipe, self.info
         check_output_dir(self.out)  # before anything is written
+        if info.is_main:  # one run at a time per output_dir (before reading its checkpoints)
+            self.lock = RunLock(self.out)
         # Denormal floats (tiny gate weights after a few hundred steps) make CPU kernels up to
         # 6x slower; flush them to zero while training (restored in cleanup). NumPy computes
         # (and caches) its float limits on first use and warns when subnormals read as zero:
@@ -302,6 +310,8 @@ class Trainer:
             self.task.close()
         distributed.cleanup(self.info)
         torch.set_flush_denormal(False)
+        if self.lock is not None:
+            self.lock.release()
 
 
 def checkpoint_folder(path: Path, out: Path) -> Path:
@@ -334,6 +344,52 @@ def check_output_dir(out: Path) -> None:
             f"output_dir {out} holds files that are not a frtc-train run ({shown}); "
             "choose a new or empty folder"
         )
+
+
+class RunLock:
+    """Exclusive lock on ``output_dir`` (``flock`` of its ``.frtc-train.lock``) while a run lasts.
+
+    A second run into the same folder is refused instead of writing checkpoints and logs over
+    the first one's. The OS drops the lock when the process ends, however it ends (a SIGKILLed
+    run does not leave the folder locked). A folder that this run created and that holds only
+    the lock when it ends (a run refused during setup) is removed again.
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.out, self.created = out, not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+        self.path = out / LOCK_FILE
+        self._file: Any = self.path.open("a+")
+        try:
+            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.seek(0)
+            holder = self._file.read().strip() or "unknown process"
+            self._file.close()
+            self._file = None
+            raise FrtcUserError(
+                f"output_dir {out} is in use by another frtc-train run ({holder}); wait for it "
+                "to end or stop it, then run this command again (resume: auto continues it), "
+                "or choose another output_dir"
+            ) from None
+        except OSError as err:  # a file system without locks: train unlocked
+            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                raise
+        self._file.seek(0)
+        self._file.truncate()
+        self._file.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+        self._file.flush()
+
+    def release(self) -> None:
+        """Unlock (and remove the folder this run created if it holds nothing but the lock)."""
+        if self._file is None:
+            return
+        if self.created and [p.name for p in self.out.iterdir()] == [LOCK_FILE]:
+            self.path.unlink()  # while still locked: a run that opened it now is refused
+            with contextlib.suppress(OSError):
+                self.out.rmdir()
+        self._file.close()  # closing the file drops the lock
+        self._file = None
 
 
 def cache_numpy_float_limits() -> None:
