@@ -35,7 +35,7 @@ from frtc_data.cache.pipeline import (
 )
 from frtc_data.cache.source import DatasetSource, SourceEpisode
 from frtc_data.cache.stats import nonfinite
-from frtc_data.cache.store import CacheStore, disk_full_error, prepare_output
+from frtc_data.cache.store import CacheStore, disk_full_error, output_lock, prepare_output
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
 from frtc_data.errors import FrtcUserError
 
@@ -118,27 +118,28 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
     manifest = _manifest(source, request, encoder, specs)
     root = Path(request.output)
-    if ranks.is_main:  # creates the folder only once the columns are read and checked
-        prepare_output(root, manifest, lambda: _columns(source, request))
-    distributed.barrier(ranks)
-    if not ranks.is_main:
-        prepare_output(root, manifest, lambda: {})  # validates; rank 0 created it
-    done = completed_episodes(root)
-    distributed.barrier(ranks)  # every rank has read the same markers before any writes more
-    pending = [e for e in source.episodes if e.index not in done]
-    mine = distributed.shard(pending, ranks)
-    frames, loop_started, loop_cpu = 0, time.perf_counter(), time.process_time()
-    if mine:
-        with core_budget(device, request.encoder_threads) as decode_threads:
-            frames = _encode(
-                root, mine, cameras, source.fps, encoder, device, request, ranks, decode_threads
-            )
-    loop_seconds = time.perf_counter() - loop_started
-    loop_cpu = time.process_time() - loop_cpu
-    distributed.barrier(ranks)
-    if ranks.is_main and not read_manifest(root).is_complete:
-        CacheStore(root).finalize()  # also when a kill came after the last episode's marker
-    distributed.barrier(ranks)
+    with output_lock(root, enabled=ranks.is_main):  # one run per folder; rank 0 holds it
+        if ranks.is_main:  # creates the folder only once the columns are read and checked
+            prepare_output(root, manifest, lambda: _columns(source, request))
+        distributed.barrier(ranks)
+        if not ranks.is_main:
+            prepare_output(root, manifest, lambda: {})  # validates; rank 0 created it
+        done = completed_episodes(root)
+        distributed.barrier(ranks)  # every rank has read the same markers before any writes
+        pending = [e for e in source.episodes if e.index not in done]
+        mine = distributed.shard(pending, ranks)
+        frames, loop_started, loop_cpu = 0, time.perf_counter(), time.process_time()
+        if mine:
+            with core_budget(device, request.encoder_threads) as decode_threads:
+                frames = _encode(
+                    root, mine, cameras, source.fps, encoder, device, request, ranks, decode_threads
+                )
+        loop_seconds = time.perf_counter() - loop_started
+        loop_cpu = time.process_time() - loop_cpu
+        distributed.barrier(ranks)
+        if ranks.is_main and not read_manifest(root).is_complete:
+            CacheStore(root).finalize()  # also when a kill came after the last episode's marker
+        distributed.barrier(ranks)
     return CacheReport(
         output=root,
         episodes_total=len(source.episodes),

@@ -43,6 +43,7 @@ LATENT_DIR = "latents"
 LATENT_DTYPES = ("float16", "bfloat16")
 TASK_INDEX = "task_index.npy"
 PROGRESS_DIR = ".progress"
+LOCK_FILE = ".frtc-cache.lock"  # held by cache-latents (rank 0) while it writes; not cache data
 DEFAULT_STATE_KEY = "observation.state"
 DEFAULT_ACTION_KEY = "action"
 

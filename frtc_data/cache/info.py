@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from frtc_data.cache.format import completed_episodes, read_manifest
+from frtc_data.cache.format import LOCK_FILE, completed_episodes, read_manifest
 
 
 def _disk_usage(root: Path) -> tuple[int, int]:
@@ -14,6 +14,8 @@ def _disk_usage(root: Path) -> tuple[int, int]:
     allocated = apparent = 0
     for dirpath, _, files in os.walk(root):
         for name in files:
+            if name == LOCK_FILE and dirpath == str(root):
+                continue  # a running cache-latents' lock, not cache data
             stat = (Path(dirpath) / name).stat()
             allocated += stat.st_blocks * 512
             apparent += stat.st_size

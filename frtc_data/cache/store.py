@@ -18,11 +18,12 @@ Life of a cache:
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ import numpy as np
 
 from frtc_data.cache.format import (
     LATENT_DIR,
+    LOCK_FILE,
     MANIFEST,
     PROGRESS_DIR,
     STATS,
@@ -44,6 +46,7 @@ from frtc_data.cache.format import (
 )
 from frtc_data.cache.stats import MOMENTS_DIR, Moments, moments_path, pack_moments
 from frtc_data.errors import FrtcUserError
+from frtc_data.locks import FolderLock, LockHeldError
 
 COLUMN_FILES = ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy", TASK_INDEX)
 _CACHE_NAMES = {
@@ -84,6 +87,57 @@ def manifest_differences(existing: CacheManifest, wanted: CacheManifest) -> list
     ]
 
 
+def check_output_folder(root: Path) -> None:
+    """Refuse an ``--output`` that is a file or a folder of something other than a cache (or
+    what an interrupted creation of one leaves); the lock file does not count."""
+    if (root / MANIFEST).is_file() or not root.exists():
+        return
+    if not root.is_dir():
+        raise FrtcUserError(f"--output {root} is a file: choose a folder")
+    names = {p.name for p in root.iterdir()} - {LOCK_FILE}
+    # what an interrupted creation leaves (``latents/`` comes first) is rewritten; a folder
+    # of someone's own files (state.npy, stats.json) without ``latents/`` is not a cache
+    stray = sorted(names - _CACHE_NAMES) or sorted(names if LATENT_DIR not in names else [])
+    if stray:
+        raise FrtcUserError(
+            f"--output {root} is a non-empty folder that is not a latent cache (it holds "
+            f"{', '.join(stray[:3])}): choose a new folder"
+        )
+
+
+@contextlib.contextmanager
+def output_lock(root: Path, *, enabled: bool = True) -> Iterator[None]:
+    """Hold the lock of cache folder ``root`` (``flock`` of its ``.frtc-cache.lock``) while a
+    run writes it: a second run into the same folder is refused, naming the holder.
+
+    A folder of something else is refused first (no lock file is put into it). The lock file is
+    removed when the run ends (a killed run leaves it, unlocked), and so are the folders the
+    run created when they hold nothing else (a run refused before it wrote anything).
+    ``enabled=False`` (ranks other than 0) holds nothing.
+    """
+    if not enabled:
+        yield
+        return
+    check_output_folder(root)
+    created = [p for p in (root, *root.parents) if not p.exists()]  # deepest first
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        lock = FolderLock(root / LOCK_FILE)
+    except LockHeldError as held:
+        raise FrtcUserError(
+            f"--output {root} is in use by another cache-latents run ({held.holder}); wait for "
+            "it to end or stop it, then run the same command again (it resumes), or choose "
+            "another --output"
+        ) from None
+    try:
+        yield
+    finally:
+        lock.release(remove=True)
+        with contextlib.suppress(OSError):  # only empty ones: a run refused before writing
+            for folder in created:
+                folder.rmdir()
+
+
 def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Columns]) -> bool:
     """Create the cache at ``root`` or check that it is ``wanted``; True when it is complete."""
     if (root / MANIFEST).is_file():
@@ -95,18 +149,7 @@ def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Colu
                 f"{', '.join(differences)}): delete it or choose another --output"
             )
         return existing.is_complete
-    if root.exists():
-        if not root.is_dir():
-            raise FrtcUserError(f"--output {root} is a file: choose a folder")
-        names = {p.name for p in root.iterdir()}
-        # what an interrupted creation leaves (``latents/`` comes first) is rewritten; a folder
-        # of someone's own files (state.npy, stats.json) without ``latents/`` is not a cache
-        stray = sorted(names - _CACHE_NAMES) or sorted(names if LATENT_DIR not in names else [])
-        if stray:
-            raise FrtcUserError(
-                f"--output {root} is a non-empty folder that is not a latent cache (it holds "
-                f"{', '.join(stray[:3])}): choose a new folder"
-            )
+    check_output_folder(root)
     try:
         _create(root, wanted, columns())
     except OSError as err:

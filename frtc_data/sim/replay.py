@@ -19,6 +19,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from frtc_data.cache.source import check_layout
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import scene
 from frtc_data.sim.env import SimConfig, SimEnv
@@ -87,11 +88,9 @@ def dataset_sim_options(root: Path) -> dict[str, Any]:
 
 
 def dataset_fps(root: Path) -> int:
-    """The dataset's fps from ``meta/info.json``."""
-    info_path = root / "meta" / "info.json"
-    if not info_path.is_file():
-        raise FrtcUserError(f"{root} is not a LeRobot dataset (no meta/info.json)")
-    info = json.loads(info_path.read_text())
+    """The dataset's fps from ``meta/info.json`` (a replayable frtc-sim dataset, checked)."""
+    check_layout(root)  # not a v3 dataset root, an older LeRobot format, corrupt, unfinalised
+    info = json.loads((root / "meta" / "info.json").read_text())
     features = info.get("features", {})
     if INITIAL_STATE_KEY not in features:
         raise FrtcUserError(

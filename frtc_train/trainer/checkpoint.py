@@ -162,6 +162,35 @@ def prune(root: Path, keep: int) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def step_of(folder: Path) -> int:
+    """The step of checkpoint folder ``step_XXXXXXXX``."""
+    return int(folder.name.removeprefix("step_"))
+
+
+def move_later(root: Path, step: int, dest: Path) -> list[str]:
+    """Move the checkpoints of ``root`` after ``step`` into ``dest`` (a branch that a run
+    resumed from ``step`` leaves); return their names, oldest first.
+
+    ``latest`` is pointed at the newest checkpoint left (or removed when none is left).
+    """
+    found = [p for p in list_checkpoints(root) if p.name.removeprefix("step_").isdigit()]
+    later = [p for p in found if step_of(p) > step]
+    if not later:
+        return []
+    dest.mkdir(parents=True, exist_ok=True)
+    for folder in later:
+        folder.replace(dest / folder.name)
+    left = list_checkpoints(root)
+    pointer = root / LATEST_FILE
+    if left:
+        tmp = root / (LATEST_FILE + ".tmp")
+        tmp.write_text(left[-1].name + "\n")
+        tmp.replace(pointer)
+    else:
+        pointer.unlink(missing_ok=True)
+    return [p.name for p in later]
+
+
 def read_state(folder: Path) -> dict[str, Any]:
     """``trainer_state.json`` of a checkpoint, checked."""
     path = folder / STATE_FILE

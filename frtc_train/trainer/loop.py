@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-import errno
-import fcntl
-import os
 import shutil
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,14 +14,16 @@ import torch
 from torch import nn
 
 from frtc_data.errors import FrtcUserError
+from frtc_data.locks import FolderLock, LockHeldError
 from frtc_train.recipe.loader import RECIPE_HEADER, RESOLVED_FILE, recipe_to_data, save_recipe
 from frtc_train.recipe.schema import Recipe
 from frtc_train.trainer import checkpoint, distributed
-from frtc_train.trainer.logs import RunLogger
+from frtc_train.trainer.logs import EVAL_LOG, TRAIN_LOG, RunLogger
 from frtc_train.trainer.optim import build_optimizer, lr_at, set_lr
 from frtc_train.trainer.task import Batch, Task, TaskContext, build_task, to_device
 
 CHECKPOINT_DIR = "checkpoints"
+SUPERSEDED_DIR = "superseded"  # checkpoints (and logs) of a branch left by a resume
 EXPORT_DIR = "model"
 LOCK_FILE = ".frtc-train.lock"  # held by rank 0 while a run trains in its output_dir
 RESUME_IGNORED = ("resume", "device", "train.steps", "train.stop_at", "train.progress",
@@ -166,6 +164,8 @@ class Trainer:
             self._resume(resume_from)
         if info.is_main:
             checkpoint.remove_partial(self.ckpt_root)
+            if resume_from is not None:
+                self._set_aside_later(resume_from)
             save_recipe(r, self.out)
         self.forward = distributed.wrap(self.model, info, self.device)
         self.logger = RunLogger(self.out, total=self._stop(), start=self.step,
@@ -209,6 +209,35 @@ class Trainer:
         self.step = int(state["step"])
         if changed and self.info.is_main:
             print(f"frtc-train: note: the recipe changed since {folder.name}: {', '.join(changed)}")
+
+    def _set_aside_later(self, resumed: Path) -> None:
+        """Move the checkpoints after the resumed step (a branch this run leaves) out of
+        ``checkpoints/``, with a copy of that branch's logs and recipe, and say where.
+
+        The logs are cut back to the resumed step, so those checkpoints no longer match them:
+        left in place, pruning could keep them over this run's own and ``resume: auto`` would
+        continue from them.
+        """
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        dest = self.out / SUPERSEDED_DIR / f"after_step_{self.step:08d}-{stamp}"
+        suffix = 1
+        while dest.exists():
+            suffix += 1
+            dest = dest.with_name(f"after_step_{self.step:08d}-{stamp}-{suffix}")
+        moved = checkpoint.move_later(self.ckpt_root, self.step, dest / CHECKPOINT_DIR)
+        if not moved:
+            return
+        for name in (TRAIN_LOG, EVAL_LOG, RESOLVED_FILE):  # before this run rewrites them
+            if (self.out / name).is_file():
+                shutil.copy2(self.out / name, dest / name)
+        print(
+            f"frtc-train: note: resuming from {resumed} at step {self.step} starts a new "
+            f"branch; the later checkpoints {', '.join(moved)} no longer match the logs and "
+            f"were moved, with that branch's logs and recipe, to {dest} (nothing was deleted: "
+            f"remove that folder when you no longer need it, or train with output_dir={dest} "
+            "to continue that branch)",
+            flush=True,
+        )
 
     def _stop(self) -> int:
         train = self.recipe.train
@@ -359,37 +388,25 @@ class RunLock:
         self.out, self.created = out, not out.exists()
         out.mkdir(parents=True, exist_ok=True)
         self.path = out / LOCK_FILE
-        self._file: Any = self.path.open("a+")
         try:
-            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._file.seek(0)
-            holder = self._file.read().strip() or "unknown process"
-            self._file.close()
-            self._file = None
+            self._lock: FolderLock | None = FolderLock(self.path)
+        except LockHeldError as busy:
             raise FrtcUserError(
-                f"output_dir {out} is in use by another frtc-train run ({holder}); wait for it "
-                "to end or stop it, then run this command again (resume: auto continues it), "
+                f"output_dir {out} is in use by another frtc-train run ({busy.holder}); wait for "
+                "it to end or stop it, then run this command again (resume: auto continues it), "
                 "or choose another output_dir"
             ) from None
-        except OSError as err:  # a file system without locks: train unlocked
-            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
-                raise
-        self._file.seek(0)
-        self._file.truncate()
-        self._file.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
-        self._file.flush()
 
     def release(self) -> None:
         """Unlock (and remove the folder this run created if it holds nothing but the lock)."""
-        if self._file is None:
+        if self._lock is None:
             return
-        if self.created and [p.name for p in self.out.iterdir()] == [LOCK_FILE]:
-            self.path.unlink()  # while still locked: a run that opened it now is refused
+        empty = self.created and [p.name for p in self.out.iterdir()] == [LOCK_FILE]
+        self._lock.release(remove=empty)  # removed while still locked: a new run is refused
+        self._lock = None
+        if empty:
             with contextlib.suppress(OSError):
                 self.out.rmdir()
-        self._file.close()  # closing the file drops the lock
-        self._file = None
 
 
 def cache_numpy_float_limits() -> None:

@@ -137,7 +137,7 @@ def test_unknown_episode_and_foreign_dataset_are_user_errors(
     foreign = _write_dataset(tmp_path / "foreign", [frames])
     with pytest.raises(FrtcUserError, match=r"sim\.initial_state"):
         replay_dataset(foreign)
-    with pytest.raises(FrtcUserError, match="not a LeRobot dataset"):
+    with pytest.raises(FrtcUserError, match="not a LeRobot v3 dataset"):
         replay_dataset(tmp_path)
 
 
