@@ -8,33 +8,22 @@ checkpoints and a later ``resume: auto`` continued from a step whose log rows we
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
-from frtc_train.recipe import load_recipe
 from frtc_train.trainer import checkpoint
-from frtc_train.trainer.loop import run
-from tests.fixtures.latent_cache_factory import write_latent_cache
-
-DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
-CAMS = {"observation.images.front": ((2, 3), 8, "float16")}
+from tests.fixtures.debug_runs import debug_cache, steps_logged, train_debug
 
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("cache") / "cache"
-    return write_latent_cache(root, [12, 10, 9], cameras=CAMS, values="random", seed=3)
+    return debug_cache(root, [12, 10, 9])
 
 
 def train(cache: Path, out: Path, *extra: str) -> None:
-    run(load_recipe(DEBUG, [f"data.cache={cache}", f"output_dir={out}", "train.eval_every=0",
-                            *extra]))  # fmt: skip
-
-
-def steps_logged(out: Path) -> list[int]:
-    return [json.loads(line)["step"] for line in (out / "train.jsonl").read_text().splitlines()]
+    train_debug(cache, out, "train.eval_every=0", *extra)
 
 
 def names(folder: Path) -> list[str]:

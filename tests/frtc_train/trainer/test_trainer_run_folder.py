@@ -16,27 +16,17 @@ import pytest
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.cli.main import main
-from frtc_train.recipe import load_recipe
 from frtc_train.trainer import checkpoint
-from frtc_train.trainer.loop import run
-from tests.fixtures.latent_cache_factory import write_latent_cache
-
-DEBUG = Path(__file__).resolve().parents[3] / "recipes" / "debug.yaml"
-CAMS = {"observation.images.front": ((2, 3), 8, "float16")}
+from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
 
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("cache") / "cache"
-    return write_latent_cache(root, [12, 10, 9], cameras=CAMS, values="random", seed=3)
+    return debug_cache(root, [12, 10, 9])
 
 
-def train(cache: Path, out: Path, *extra: str) -> None:
-    run(load_recipe(DEBUG, [f"data.cache={cache}", f"output_dir={out}", *extra]))
-
-
-def steps_logged(out: Path, name: str = "train.jsonl") -> list[int]:
-    return [json.loads(line)["step"] for line in (out / name).read_text().splitlines()]
+train = train_debug
 
 
 def test_an_unrelated_folder_is_refused_and_left_untouched(cache: Path, tmp_path: Path) -> None:
