@@ -181,7 +181,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--task",
         default=None,
-        help="language instruction sent with every chunk (default: the scene's preset task)",
+        help="language instruction sent with every chunk (default: the scene's preset task; "
+        "with --env, the env's own, e.g. LeRobot's MetaWorld task description)",
     )
     parser.add_argument(
         "--no-errors",
@@ -437,7 +438,8 @@ def run(args: argparse.Namespace) -> int:
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
     if args.env:
-        settings.task = args.task
+        if args.task is not None:
+            settings.task = args.task  # else the env's own instruction (ValidationSettings)
     else:
         scene = resolve_scene(models[0], args.scene)
         settings.scene = scene.name

@@ -86,6 +86,13 @@ class LeRobotVLABackend(ABC):
         )
         self._blank: torch.Tensor | None = None
 
+    @property
+    def frame_size(self) -> list[int]:
+        """``[H, W]`` of the training frames: the first camera's feature in config.json
+        (LeRobot's ``(C, H, W)``); closed-loop rendering defaults to it (``--size``)."""
+        shape = self.policy.config.input_features[self.cameras[0]].shape
+        return [int(shape[-2]), int(shape[-1])]
+
     # --- subclass hooks -------------------------------------------------------------
     @property
     @abstractmethod

@@ -21,7 +21,7 @@ import numpy as np
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
 from frtc_train.simeval.cameras import sim_camera
-from frtc_train.simeval.envs import NamedEnvironment, episode_limit
+from frtc_train.simeval.envs import episode_limit
 from frtc_train.simeval.loop import EpisodeTrace, LoopConfig, run_episode
 from frtc_train.simeval.sync_eval import evaluation_scene
 from frtc_train.simeval.validation import ValidationSettings, Validator
@@ -89,9 +89,7 @@ def record_env_rollouts(
     cameras = tuple(sim_camera(k) for k in policy.cameras)
     features = dataset_features(ExpertRecording(env, 1, image_size=image_size, cameras=cameras))
     rng, started, wins, frames_written = np.random.default_rng(seed), time.perf_counter(), 0, 0
-    named = validator.env
-    inner = named.inner if isinstance(named, NamedEnvironment) else named
-    task = getattr(inner, "task_description", env)
+    task = settings.task or env  # the env's own instruction: the policy's and every frame's
     try:
         validator.check()
         fps = int(validator.env.fps)

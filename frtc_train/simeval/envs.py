@@ -17,6 +17,8 @@ from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, Observation, SimConfig, sce
 from frtc_train.simeval.cameras import sim_camera
 from frtc_train.simeval.environment import Environment, MujocoEnvironment, episode_steps
 
+LEROBOT_IMAGE = "observation.image"  # LeRobot's key of MetaWorld's one camera (corner2)
+
 
 class NamedEnvironment:
     """An env of :mod:`frtc_data.envs` (``reset``/``step``/``render``/``get_state``/``set_state``/
@@ -94,6 +96,7 @@ def build_environment(settings: Any, cameras: list[str]) -> Environment:
     if getattr(settings, "env", None):
         from frtc_data.envs import make_env
 
+        check_env_cameras(settings.env, cameras)
         names = tuple(dict.fromkeys(sim_camera(k) for k in cameras)) or None
         return NamedEnvironment(
             make_env(settings.env, image_size=size, cameras=names, render=False)
@@ -103,6 +106,27 @@ def build_environment(settings: Any, cameras: list[str]) -> Environment:
         **scene_variant(settings.scene).sim_options(),
     )  # fmt: skip
     return MujocoEnvironment(sim)
+
+
+def check_env_cameras(env: str, cameras: list[str]) -> None:
+    """Refuse policy camera keys that name no camera of the env ``env`` (one line, before the
+    env is built): ``observation.images.<name>`` reads the env's camera ``<name>``."""
+    from frtc_data.envs import parse_env_name
+
+    if parse_env_name(env).suite != "metaworld":
+        return
+    from frtc_data.envs.metaworld import CAMERAS
+
+    missing = [k for k in cameras if sim_camera(k) not in CAMERAS]
+    if missing:
+        key = missing[0]
+        lerobot = " (LeRobot's MetaWorld datasets call corner2 so)" if key == LEROBOT_IMAGE else ""
+        raise FrtcUserError(
+            f"the policy reads camera {key}{lerobot}: unknown MetaWorld camera "
+            f"'{sim_camera(key)}'; {env} has {', '.join(CAMERAS)}, and a policy camera "
+            "observation.images.<name> reads the env's camera <name>: validate a policy trained "
+            "on a dataset with those keys (frtc-data record-env --cameras ...)"
+        )
 
 
 def episode_limit(max_seconds: float, env: Environment) -> int:
@@ -121,6 +145,20 @@ def env_fps(settings: Any) -> float:
 
         return float(metaworld_config(parse_env_name(settings.env).task).fps)
     return float(SimConfig().fps)
+
+
+def env_task(name: str) -> str | None:
+    """The language instruction of the env ``name``: LeRobot's description of the MetaWorld task
+    (``lerobot.envs.metaworld.TASK_DESCRIPTIONS``, what ``lerobot-eval`` sends and
+    ``record-env`` writes as every frame's task); None for a suite without one."""
+    from frtc_data.envs import parse_env_name
+
+    spec = parse_env_name(name)
+    if spec.suite != "metaworld":
+        return None
+    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+
+    return str(TASK_DESCRIPTIONS[spec.task])
 
 
 def check_policy_fits(policy: Any, env: Environment, settings: Any) -> None:

@@ -34,7 +34,13 @@ from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY, ValidateConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.simeval.environment import Environment
-from frtc_train.simeval.envs import build_environment, check_policy_fits, env_fps, episode_limit
+from frtc_train.simeval.envs import (
+    build_environment,
+    check_policy_fits,
+    env_fps,
+    env_task,
+    episode_limit,
+)
 from frtc_train.simeval.loop import LoopConfig, episode_loop
 from frtc_train.simeval.metrics import aggregate, episode_summary
 from frtc_train.simeval.modes import ExecMode, resolve_modes
@@ -77,11 +83,14 @@ class ValidationSettings:
     env: str | None = None  # an env by name (frtc_data.envs, e.g. metaworld:push-v3) instead
     videos: int = _SECTION.videos  # side-by-side videos of the first N initial states (largest d)
     video_modes: list[str] = field(default_factory=lambda: list(DEFAULT_VIDEO_MODES))  # their tiles
-    task: str | None = None  # instruction given with every chunk (None: the policy's default)
+    task: str | None = None  # instruction given with every chunk (None: the env's own, in the
+    # built-in scene the policy's default)
     delay_free: int = 0  # episodes of sync at d = 0 (no delay, no stall: the paper's Sync.)
     batch: int = _SECTION.batch  # episodes of one (mode, delay) run side by side (1: one by one)
 
     def __post_init__(self) -> None:
+        if self.env and self.task is None:  # what the env's datasets and lerobot-eval carry
+            self.task = env_task(self.env)
         if self.episodes < 1 or not self.delays or not self.modes:
             raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
         if self.batch < 1:
