@@ -27,6 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--cameras", nargs="+", default=["corner2"], help="cameras (corner2)")
     parser.add_argument(
+        "--lerobot-keys", action="store_true",
+        help="write corner2 as observation.image, the key of LeRobot's MetaWorld datasets and of "
+        "the checkpoints fine-tuned on them (default: observation.images.corner2)",
+    )  # fmt: skip
+    parser.add_argument(
         "--noise", type=float, default=0.0, help="std of noise added to the expert's actions"
     )
     parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel")
@@ -41,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     spec = ExpertRecording(
         env=args.env, episodes=args.episodes, seed=args.seed,
         image_size=(args.size[0], args.size[1]), cameras=tuple(args.cameras), noise=args.noise,
+        lerobot_keys=args.lerobot_keys,
     )  # fmt: skip
 
     def progress(done: int, total: int) -> None:

@@ -8,8 +8,10 @@ processes (each builds its env once) and are written in index order by
 :class:`frtc_data.convert.sink.DatasetSink` (atomic, streaming video).
 
 Dataset: ``observation.state`` float32 ``[4]`` (hand xyz, gripper opening), ``action`` float32
-``[4]`` (relative EEF ``dx dy dz`` and gripper effort), ``observation.images.<camera>`` video,
-``robot_type`` :data:`frtc_data.envs.metaworld.ROBOT_TYPE`, ``fps`` the env's (80 for MetaWorld).
+``[4]`` (relative EEF ``dx dy dz`` and gripper effort), ``observation.images.<camera>`` video
+(with ``lerobot_keys``, ``corner2`` as ``observation.image``, the key of LeRobot's MetaWorld
+datasets and checkpoints: :mod:`frtc_data.envs.keys`), ``robot_type``
+:data:`frtc_data.envs.metaworld.ROBOT_TYPE`, ``fps`` the env's (80 for MetaWorld).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.envs.keys import LEROBOT_CAMERA, LEROBOT_IMAGE, camera_key
 from frtc_data.errors import FrtcUserError
 
 Progress = Callable[[int, int], None]  # (episodes done, total)
@@ -40,6 +43,7 @@ class ExpertRecording:
     image_size: tuple[int, int] = (64, 64)
     cameras: tuple[str, ...] = ("corner2",)
     noise: float = 0.0  # std of Gaussian noise added to the expert's actions (executed, stored)
+    lerobot_keys: bool = False  # write corner2 as observation.image (LeRobot's MetaWorld key)
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -48,6 +52,12 @@ class ExpertRecording:
 
         check_seed(self.seed)
         check_cameras(tuple(self.cameras))
+        if self.lerobot_keys and LEROBOT_CAMERA not in self.cameras:
+            raise FrtcUserError(
+                f"--lerobot-keys writes {LEROBOT_CAMERA} as {LEROBOT_IMAGE}, and --cameras "
+                f"{' '.join(self.cameras)} does not record it: add {LEROBOT_CAMERA} or drop "
+                "--lerobot-keys"
+            )
         if not 0.0 <= self.noise <= 1.0:
             raise FrtcUserError(f"--noise must be in 0..1, got {self.noise}")
         if min(self.image_size) < MIN_VIDEO_SIZE:
@@ -55,6 +65,10 @@ class ExpertRecording:
                 f"--size {self.image_size[0]} {self.image_size[1]} is below {MIN_VIDEO_SIZE}x"
                 f"{MIN_VIDEO_SIZE}: the dataset's AV1 encoder (SVT-AV1) crashes on smaller frames"
             )
+
+    def key(self, camera: str) -> str:
+        """The dataset key of ``camera`` (``observation.images.<camera>``, or LeRobot's)."""
+        return camera_key(camera, self.lerobot_keys)
 
 
 @dataclass
@@ -110,7 +124,7 @@ def dataset_features(spec: ExpertRecording) -> dict[str, Any]:
         "action": {"dtype": "float32", "shape": (4,), "names": list(ACTION_NAMES)},
     }
     for camera in spec.cameras:
-        features[f"observation.images.{camera}"] = video_feature(*spec.image_size)
+        features[spec.key(camera)] = video_feature(*spec.image_size)
     return features
 
 
@@ -185,7 +199,7 @@ def record_expert_dataset(
                 for t in range(len(episode.actions)):
                     frame = {"observation.state": episode.states[t], "action": episode.actions[t]}
                     for camera, images in episode.images.items():
-                        frame[f"observation.images.{camera}"] = images[t]
+                        frame[spec.key(camera)] = images[t]
                     sink.add_frame(frame, task)
                 lengths.append(sink.save_episode())
                 kept += 1

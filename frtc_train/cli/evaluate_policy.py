@@ -7,7 +7,7 @@ import json
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options
@@ -17,6 +17,9 @@ from frtc_train.recipe.validate_section import (
     JPEG_QUALITY,
     ValidateConfig,
 )
+
+if TYPE_CHECKING:
+    from frtc_train.simeval.validation import ValidationSettings
 
 HELP = "closed-loop synchronous success rate of a frozen policy in the MuJoCo scene"
 EXAMPLE = "frtc-train evaluate-policy outputs/demo_policy/model --episodes 50 --workers 2"
@@ -58,19 +61,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "an env by name through LeRobot's env config (e.g. metaworld:push-v3) instead of the "
         "built-in scene (runs validate's sync mode there)",
     )
+    parser.add_argument(
+        "--task", default=None,
+        help="language instruction sent with every chunk (default: the scene's preset task; "
+        "with --env, the env's own, e.g. LeRobot's MetaWorld task description), as validate",
+    )  # fmt: skip
     parser.add_argument("--report", type=Path, default=None, help="write per-episode JSON here")
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 
 
-def _episodes(
-    args: argparse.Namespace, policy: Any, described: dict[str, Any]
-) -> list[dict[str, Any]]:
+def validation_settings(args: argparse.Namespace, policy: Any) -> ValidationSettings:
     """Validate's ``sync`` mode at ``--delay`` (observe, hold ``d`` steps, execute ``K``) in the
-    built-in scene or ``--env``: the same episodes, side by side, as ``validate --modes sync``.
-    ``described``: what :func:`_settings` made of the options."""
+    built-in scene or ``--env``: the same episodes, side by side, and the same instruction
+    (``--task``, else the scene's preset task or the env's own) as ``validate --modes sync``."""
     from frtc_train.simeval.sync_eval import resolve_scene
-    from frtc_train.simeval.validation import ValidationSettings, run_validation
+    from frtc_train.simeval.validation import ValidationSettings
 
+    described = _settings(args, policy)
     size = described["image_size"] if args.env else described["sim"]["image_size"]
     settings = ValidationSettings(
         policy_backend=args.backend, policy_dir=str(args.checkpoint), adapter_dir=None,
@@ -81,11 +88,12 @@ def _episodes(
         measure_errors=False, env=args.env, batch=args.batch,
         scene="push" if args.env else resolve_scene(policy, args.scene).name,
     )  # fmt: skip
-    models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None
-    return run_validation(settings, workers=args.workers, models=models)["episodes"]
+    settings.use_task(args.task)
+    return settings
 
 
 def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
+    """The options as the report's summary records them (checked: one line on a bad one)."""
     from frtc_data.errors import FrtcUserError
     from frtc_train.simeval.sync_eval import RolloutConfig, resolve_scene
 
@@ -108,11 +116,15 @@ def run(args: argparse.Namespace) -> int:
     """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
     from frtc_train.policies.base import build_policy
     from frtc_train.simeval.sync_eval import wilson_interval
+    from frtc_train.simeval.validation import run_validation
 
     policy = build_policy(args.backend, str(args.checkpoint))
-    settings = _settings(args, policy)
+    described = _settings(args, policy)
+    validation = validation_settings(args, policy)
+    described["task"] = validation.task  # the instruction every chunk carried
+    models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None
     started = time.perf_counter()
-    rows = _episodes(args, policy, settings)
+    rows = run_validation(validation, workers=args.workers, models=models)["episodes"]
     rows.sort(key=lambda r: r["index"])
     wall = time.perf_counter() - started
     if not args.quiet:
@@ -127,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "checkpoint": str(args.checkpoint), "mode": "sync", "episodes": len(rows),
         "successes": wins, "success_rate": wins / len(rows), "ci95": [low, high],
-        "mean_success_step": mean_steps, "wall_s": wall, **settings,
+        "mean_success_step": mean_steps, "wall_s": wall, **described,
     }  # fmt: skip
     print(
         f"sync success {wins}/{len(rows)} = {100 * wins / len(rows):.1f} % "

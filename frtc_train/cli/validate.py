@@ -370,7 +370,6 @@ def run(args: argparse.Namespace) -> int:
         return run_expert(args)
 
     from frtc_data.errors import FrtcUserError
-    from frtc_data.presets import load_preset
     from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes, misalignment_modes, resolve_modes
     from frtc_train.simeval.report import write_outputs
     from frtc_train.simeval.sync_eval import resolve_scene
@@ -437,15 +436,9 @@ def run(args: argparse.Namespace) -> int:
     models = load_models(settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
-    if args.env:
-        if args.task is not None:
-            settings.task = args.task  # else the env's own instruction (ValidationSettings)
-    else:
-        scene = resolve_scene(models[0], args.scene)
-        settings.scene = scene.name
-        settings.task = (
-            args.task if args.task is not None else load_preset(scene.preset).get("task")
-        )
+    if not args.env:
+        settings.scene = resolve_scene(models[0], args.scene).name
+    settings.use_task(args.task)  # else the env's own instruction or the scene preset's task
     started = time.perf_counter()
     clips: Clips = {}
     results = run_validation(

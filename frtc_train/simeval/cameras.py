@@ -1,15 +1,20 @@
-"""Camera keys: a policy's ``observation.images.<name>`` keys and an environment's camera names."""
+"""Camera keys: a policy's camera keys and an environment's camera names.
+
+``observation.images.<name>`` reads the camera ``<name>``; LeRobot's MetaWorld key
+``observation.image`` reads ``corner2`` (the mapping is :mod:`frtc_data.envs.keys`).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-CAMERA_PREFIX = "observation.images."  # the dataset's image key prefix (frtc_data.sim.DATASET_KEYS)
+from frtc_data.envs.keys import env_camera
 
 
 def sim_camera(key: str) -> str:
-    """Environment camera of a policy camera key (``observation.images.scene`` -> ``scene``)."""
-    return key.removeprefix(CAMERA_PREFIX)
+    """Environment camera of a policy camera key (``observation.images.scene`` -> ``scene``,
+    ``observation.image`` -> ``corner2``)."""
+    return env_camera(key)
 
 
 def policy_images(keys: list[str], frames: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

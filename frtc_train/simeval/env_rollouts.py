@@ -5,7 +5,9 @@ Episode ``i`` resets as validation episode ``i`` of ``seed`` does and runs the `
 (as ``record-rollouts`` does in the built-in scene) with one delay ``d`` drawn from
 ``[d_min, d_max]`` for the whole episode (the built-in scene's recorder draws it per chunk; the
 harness's loop takes one delay per episode). Frame ``t`` is the observation before executed
-action ``t`` and that action, the policy's cameras rendered at every step. Every episode is kept
+action ``t`` and that action, the policy's cameras rendered at every step and stored under the
+keys the policy read (LeRobot's ``observation.image`` included), so a cache of the dataset fits
+the policy. Every episode is kept
 (the policy's failures are data too); the summary counts the successes.
 """
 
@@ -18,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.envs.keys import LEROBOT_IMAGE
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
 from frtc_train.simeval.cameras import sim_camera
@@ -87,7 +90,11 @@ def record_env_rollouts(
     )  # fmt: skip
     validator = Validator(policy, {}, settings)
     cameras = tuple(sim_camera(k) for k in policy.cameras)
-    features = dataset_features(ExpertRecording(env, 1, image_size=image_size, cameras=cameras))
+    spec = ExpertRecording(  # the dataset keys the policy read: a cache of it fits the policy
+        env, 1, image_size=image_size, cameras=cameras,
+        lerobot_keys=LEROBOT_IMAGE in policy.cameras,
+    )  # fmt: skip
+    features = dataset_features(spec)
     rng, started, wins, frames_written = np.random.default_rng(seed), time.perf_counter(), 0, 0
     task = settings.task or env  # the env's own instruction: the policy's and every frame's
     try:
@@ -100,7 +107,7 @@ def record_env_rollouts(
                 trace, frames = _rollout(validator, i, int(rng.integers(low, high + 1)))
                 for t, action in enumerate(trace.actions):
                     row = {"observation.state": trace.states[t], "action": action}
-                    row |= {f"observation.images.{c}": frames[t][c] for c in cameras}
+                    row |= {spec.key(c): frames[t][c] for c in cameras}
                     sink.add_frame(row, task)
                 frames_written += sink.save_episode()
                 wins += int(trace.success)

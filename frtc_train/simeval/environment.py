@@ -40,8 +40,8 @@ class Environment(Protocol):
         ...
 
     def render(self) -> dict[str, np.ndarray]:
-        """Camera frames now, camera name -> uint8 ``[H, W, 3]`` (the policy's key without the
-        ``observation.images.`` prefix)."""
+        """Camera frames now, camera name -> uint8 ``[H, W, 3]`` (the camera a policy key reads:
+        :func:`frtc_train.simeval.cameras.sim_camera`)."""
         ...
 
     def hold_action(self, state: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:

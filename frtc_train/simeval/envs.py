@@ -12,12 +12,11 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.envs.keys import LEROBOT_CAMERA, LEROBOT_IMAGE
 from frtc_data.errors import FrtcUserError
 from frtc_data.sim import CAMERA_NAMES, JOINT_NAMES, Observation, SimConfig, scene_variant
 from frtc_train.simeval.cameras import sim_camera
 from frtc_train.simeval.environment import Environment, MujocoEnvironment, episode_steps
-
-LEROBOT_IMAGE = "observation.image"  # LeRobot's key of MetaWorld's one camera (corner2)
 
 
 class NamedEnvironment:
@@ -110,7 +109,8 @@ def build_environment(settings: Any, cameras: list[str]) -> Environment:
 
 def check_env_cameras(env: str, cameras: list[str]) -> None:
     """Refuse policy camera keys that name no camera of the env ``env`` (one line, before the
-    env is built): ``observation.images.<name>`` reads the env's camera ``<name>``."""
+    env is built): ``observation.images.<name>`` reads the env's camera ``<name>``, LeRobot's
+    ``observation.image`` reads ``corner2`` (:mod:`frtc_data.envs.keys`)."""
     from frtc_data.envs import parse_env_name
 
     if parse_env_name(env).suite != "metaworld":
@@ -120,12 +120,12 @@ def check_env_cameras(env: str, cameras: list[str]) -> None:
     missing = [k for k in cameras if sim_camera(k) not in CAMERAS]
     if missing:
         key = missing[0]
-        lerobot = " (LeRobot's MetaWorld datasets call corner2 so)" if key == LEROBOT_IMAGE else ""
         raise FrtcUserError(
-            f"the policy reads camera {key}{lerobot}: unknown MetaWorld camera "
-            f"'{sim_camera(key)}'; {env} has {', '.join(CAMERAS)}, and a policy camera "
-            "observation.images.<name> reads the env's camera <name>: validate a policy trained "
-            "on a dataset with those keys (frtc-data record-env --cameras ...)"
+            f"the policy reads camera {key}: unknown MetaWorld camera '{sim_camera(key)}'; {env} "
+            f"has {', '.join(CAMERAS)}, and a policy camera observation.images.<name> reads the "
+            f"env's camera <name> ({LEROBOT_IMAGE}, LeRobot's MetaWorld key, reads "
+            f"{LEROBOT_CAMERA}): validate a policy trained on a dataset with those keys "
+            "(frtc-data record-env --cameras ...)"
         )
 
 
@@ -161,6 +161,18 @@ def env_task(name: str) -> str | None:
     return str(TASK_DESCRIPTIONS[spec.task])
 
 
+def default_task(settings: Any) -> str | None:
+    """The instruction every chunk carries when no ``--task`` is given (``ValidationSettings``:
+    ``env``, ``scene``): under an env its own (:func:`env_task`), in the built-in scene its
+    preset's ``task`` (``frtc-data convert --preset``, what every frame of its datasets carries)."""
+    if getattr(settings, "env", None):
+        return env_task(settings.env)
+    from frtc_data.presets import load_preset
+
+    task = load_preset(scene_variant(settings.scene).preset).get("task")
+    return None if task is None else str(task)
+
+
 def check_policy_fits(policy: Any, env: Environment, settings: Any) -> None:
     """Refuse a policy whose cameras, state or action do not fit the env (one line)."""
     if not getattr(settings, "env", None):
@@ -178,10 +190,20 @@ def check_policy_fits(policy: Any, env: Environment, settings: Any) -> None:
     state = env.reset(seed=0).state
     action = env.hold_action(state)
     missing = [k for k in policy.cameras if sim_camera(k) not in frames]
-    if missing or policy.state_dim != len(state) or policy.action_dim != len(action):
+    differs = [
+        part
+        for part, bad in (
+            ("cameras", missing),
+            ("state", policy.state_dim != len(state)),
+            ("action", policy.action_dim != len(action)),
+        )
+        if bad
+    ]
+    if differs:
         raise FrtcUserError(
             f"the policy (cameras {', '.join(policy.cameras)}; state {policy.state_dim}, action "
             f"{policy.action_dim}) does not fit {settings.env} (cameras "
-            f"{', '.join(frames) or 'none'}; state {len(state)}, action {len(action)}): validate "
-            "a policy trained on that env's dataset (frtc-data record-env)"
+            f"{', '.join(frames) or 'none'}; state {len(state)}, action {len(action)}): the "
+            f"{' and the '.join(differs)} do not match; validate a policy trained on that env's "
+            "dataset (frtc-data record-env)"
         )

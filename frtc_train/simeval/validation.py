@@ -37,8 +37,8 @@ from frtc_train.simeval.environment import Environment
 from frtc_train.simeval.envs import (
     build_environment,
     check_policy_fits,
+    default_task,
     env_fps,
-    env_task,
     episode_limit,
 )
 from frtc_train.simeval.loop import LoopConfig, episode_loop
@@ -90,7 +90,7 @@ class ValidationSettings:
 
     def __post_init__(self) -> None:
         if self.env and self.task is None:  # what the env's datasets and lerobot-eval carry
-            self.task = env_task(self.env)
+            self.task = default_task(self)
         if self.episodes < 1 or not self.delays or not self.modes:
             raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
         if self.batch < 1:
@@ -113,6 +113,11 @@ class ValidationSettings:
                 f"--videos: none of the video modes ({' '.join(self.video_modes)}) is validated; "
                 "pass --video-modes with some of --modes"
             )
+
+    def use_task(self, task: str | None) -> None:
+        """Send ``task`` with every chunk (``--task``); None: :func:`default_task`, the env's
+        own instruction or the built-in :attr:`scene`'s preset task."""
+        self.task = task if task is not None else default_task(self)
 
     @property
     def asynchronous(self) -> bool:

@@ -129,14 +129,12 @@ def test_a_vla_of_other_dims_is_refused_before_any_episode(
     assert not out.exists()
 
 
-@pytest.mark.parametrize(
-    ("camera", "hint"),
-    [("observation.images.front", "'front'"), ("observation.image", "call corner2 so")],
-)
+@pytest.mark.parametrize(("camera", "hint"), [("observation.images.front", "'front'")])
 def test_a_vla_camera_the_env_lacks_is_refused_with_the_fix(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], camera: str, hint: str
 ) -> None:
-    """The policy's key, the env's cameras and how keys map to them, in one line."""
+    """The policy's key, the env's cameras and how keys map to them, in one line (LeRobot's
+    ``observation.image`` reads corner2: test_edge_lerobot_metaworld_keys.py)."""
     pytest.importorskip("metaworld")
     from frtc_train.cli.main import main
     from frtc_train.testing.tiny_vla import build_tiny_smolvla
