@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from frtc_data.cli.runner import seed_arg
@@ -62,9 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Load the models, listen, serve until interrupted."""
+    """Listen, load the models, serve until Ctrl-C or SIGTERM (exit 0)."""
     from frtc_data.cli.cache_latents import parse_options
     from frtc_train.cli.validate import resolve_adapter, resolve_policy
+    from frtc_train.serving.server import stop_server
     from frtc_train.serving.setup import ServeSettings, build_server, with_policy_options
 
     adapter_dir, run_dir = (
@@ -87,8 +90,21 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        server.wait_for_termination()
+        wait_for_stop()
     finally:
-        server.stop(grace=1.0)
-        print(f"served {servicer.chunks_sent} chunks", file=sys.stderr)
+        stop_server(servicer, server)
+        print(f"stopped; served {servicer.chunks_sent} chunks", file=sys.stderr)
     return 0
+
+
+def wait_for_stop() -> None:
+    """Block until Ctrl-C (SIGINT) or SIGTERM: both are the normal way to stop the server."""
+    stop = threading.Event()
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in signals}
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -76,9 +76,10 @@ def check_spec(specs: Any, cameras: list[str], state_dim: int) -> ClientSpec:
             f"the client's '{STATE_KEY}' has {len(state['names'])} values but the served policy "
             f"reads {state_dim}; serve the policy trained for this robot"
         )
-    if int(specs.actions_per_chunk) < 1:
+    per_chunk = specs.actions_per_chunk
+    if not isinstance(per_chunk, (int, np.integer)) or per_chunk < 1:
         raise ObservationError(
-            f"actions_per_chunk must be >= 1, got {specs.actions_per_chunk}; set "
+            f"actions_per_chunk must be an int >= 1, got {per_chunk!r}; set "
             "--actions_per_chunk on the client"
         )
     spec = ClientSpec(features, dict(specs.rename_map or {}), int(specs.actions_per_chunk))
@@ -115,7 +116,7 @@ def _frame(raw: dict[str, Any], source: str, camera: str) -> np.ndarray:
         )
     value = raw[source]
     frame = value.numpy() if hasattr(value, "numpy") else np.asarray(value)
-    if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
+    if frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8 or 0 in frame.shape:
         raise ObservationError(
             f"frame '{source}' is {frame.dtype} of shape {tuple(frame.shape)}; send uint8 "
             "[H, W, 3] (RGB) as LeRobot's cameras return"
@@ -160,6 +161,12 @@ def decode(observation: Any, spec: ClientSpec, cameras: list[str]) -> DecodedObs
     if not isinstance(observation.get_timestep(), (int, np.integer)) or observation.timestep < 0:
         raise ObservationError(
             f"the observation's timestep must be an int >= 0, got {observation.timestep!r}"
+        )
+    stamp = observation.get_timestamp()
+    if not isinstance(stamp, (int, float, np.integer, np.floating)) or not np.isfinite(stamp):
+        raise ObservationError(
+            f"the observation's timestamp must be a finite number of seconds, got {stamp!r}; "
+            "send time.time() as LeRobot's RobotClient does"
         )
     sources = spec.camera_sources()
     images = {c: _frame(raw, sources[c], c) for c in cameras}

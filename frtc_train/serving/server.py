@@ -36,7 +36,7 @@ from lerobot.transport import services_pb2, services_pb2_grpc
 from lerobot.transport.utils import receive_bytes_in_chunks
 
 from frtc_data.errors import FrtcUserError
-from frtc_train.runtime.futurertc import GUIDED_MODES, FutureRTCRuntime
+from frtc_train.runtime.futurertc import GUIDED_MODES, SHIFTED_MODES, FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
 
@@ -104,8 +104,26 @@ class FutureRTCPolicyServer(PolicyServer):
             f"{', '.join(spec.camera_sources())}; {spec.actions_per_chunk} actions per chunk "
             f"(its policy '{specs.policy_type}' is ignored: this server serves its own)"
         )
+        self._warn_about_chunk_length(spec.actions_per_chunk)
         self._new_connection(spec)
         return services_pb2.Empty()
+
+    def _warn_about_chunk_length(self, per_chunk: int) -> None:
+        """Log when ``actions_per_chunk`` cannot be met, or cannot keep the robot moving."""
+        d = self.runtime.delay
+        h = self.runtime.policy.chunk_size - (d if self.runtime.mode in SHIFTED_MODES else 0)
+        if per_chunk > h:
+            self.logger.warning(
+                f"the client asks for {per_chunk} actions per chunk but the policy's chunk gives "
+                f"{h} (mode {self.runtime.mode}, d = {d}): each chunk carries {h}; set "
+                f"--actions_per_chunk={h} on the client"
+            )
+        if per_chunk <= d:
+            self.logger.warning(
+                f"actions_per_chunk {per_chunk} is at most the delay d = {d}: each chunk runs out "
+                "before the next one can arrive, so the robot stops between chunks; set "
+                f"--actions_per_chunk above {d} on the client"
+            )
 
     def SendObservations(self, request_iterator: Any, context: Any) -> Any:  # noqa: N802
         """Receive one observation; refuse a malformed one with ``INVALID_ARGUMENT``."""
@@ -185,18 +203,31 @@ class FutureRTCPolicyServer(PolicyServer):
         ]  # fmt: skip
 
 
-def start_server(
-    servicer: FutureRTCPolicyServer, *, host: str, port: int, workers: int = 4
-) -> tuple[grpc.Server, int]:
-    """Serve ``servicer`` on ``host:port`` (0: a free port); ``(server, bound port)``."""
+def listen(host: str, port: int, workers: int = 4) -> tuple[grpc.Server, int]:
+    """A gRPC server bound to ``host:port`` (0: a free port), not started: ``(server, port)``.
+
+    Binding comes before loading the models, so a taken port fails in a second, not after a
+    VLA has loaded.
+    """
     pool = futures.ThreadPoolExecutor(max_workers=workers)
     server = grpc.server(pool, options=[("grpc.so_reuseport", 0)])  # a taken port fails
-    services_pb2_grpc.add_AsyncInferenceServicer_to_server(servicer, server)
     try:
         bound = server.add_insecure_port(f"{host}:{port}")
     except RuntimeError:
         bound = 0
     if not bound:
+        server.stop(grace=None)
         raise FrtcUserError(f"cannot listen on {host}:{port} (in use?); pick another --port")
-    server.start()
     return server, bound
+
+
+def start_server(servicer: FutureRTCPolicyServer, server: grpc.Server) -> None:
+    """Serve ``servicer`` on ``server`` (from :func:`listen`)."""
+    services_pb2_grpc.add_AsyncInferenceServicer_to_server(servicer, server)
+    server.start()
+
+
+def stop_server(servicer: FutureRTCPolicyServer, server: grpc.Server, grace: float = 1.0) -> None:
+    """Stop taking calls, end the calls in flight (at most ``grace`` s) and wait for them."""
+    servicer.shutdown_event.set()  # LeRobot's chunked receive loops stop reading
+    server.stop(grace=grace).wait(timeout=grace + 5.0)

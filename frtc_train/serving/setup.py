@@ -45,17 +45,37 @@ def build_runtime(settings: ServeSettings) -> Any:
     from frtc_train.policies.base import build_policy
     from frtc_train.runtime.futurertc import FutureRTCRuntime
 
-    policy = build_policy(
-        settings.policy_backend, Path(settings.policy_dir), **policy_options(settings)
-    )
+    if settings.delay < 0:
+        raise FrtcUserError(f"--delay must be >= 0 control steps, got {settings.delay}")
     adapter = (
         FutureRTCAdapter.from_pretrained(settings.adapter_dir) if settings.adapter_dir else None
     )
+    if adapter is not None and settings.delay > adapter.config.d_max:  # before the policy loads
+        raise FrtcUserError(
+            f"--delay {settings.delay} is above the adapter's d_max ({adapter.config.d_max}); "
+            f"lower --delay to at most {adapter.config.d_max} or serve an adapter trained with "
+            "a larger d_max"
+        )
+    policy = build_policy(
+        settings.policy_backend, Path(settings.policy_dir), **policy_options(settings)
+    )
+    check_shifted_delay(settings.mode, settings.delay, int(policy.chunk_size))
     return FutureRTCRuntime(
         policy, adapter, execute=1, delay=settings.delay, mode=settings.mode,
         steps=settings.steps, seed=settings.seed, rtc_beta=settings.rtc_beta,
         noise_scale=settings.noise_scale,
     )  # fmt: skip
+
+
+def check_shifted_delay(mode: str, delay: int, chunk_size: int) -> None:
+    """Refuse a ``--delay`` that leaves nothing of the chunk in a mode that skips ``A[0:d]``."""
+    from frtc_train.runtime.futurertc import SHIFTED_MODES
+
+    if mode in SHIFTED_MODES and delay >= chunk_size:
+        raise FrtcUserError(
+            f"--delay {delay} leaves no action of the policy's {chunk_size}-action chunk in mode "
+            f"{mode} (it drops the first d); lower --delay below {chunk_size}"
+        )
 
 
 def policy_options(settings: ServeSettings) -> dict[str, Any]:
@@ -107,17 +127,30 @@ def recipe_policy_options(settings: ServeSettings) -> dict[str, Any]:
 
 
 def build_server(settings: ServeSettings, runtime: Any | None = None) -> tuple[Any, Any, int]:
-    """``(grpc server, FutureRTCPolicyServer, bound port)``, already listening."""
+    """``(grpc server, FutureRTCPolicyServer, bound port)``, already listening.
+
+    The port is bound before the models load (``runtime`` None: :func:`build_runtime`), so a
+    taken port or a bad flag fails at once.
+    """
     from lerobot.async_inference.configs import PolicyServerConfig
 
-    from frtc_train.serving.server import FutureRTCPolicyServer, start_server
+    from frtc_train.serving.server import FutureRTCPolicyServer, listen, start_server
 
     if settings.fps < 1:
         raise FrtcUserError(f"--fps must be >= 1, got {settings.fps}")
+    if not 0 <= settings.port <= 65535:
+        raise FrtcUserError(f"--port must be in 0..65535 (0: any free port), got {settings.port}")
     config = PolicyServerConfig(
         host=settings.host, port=max(1, settings.port), fps=settings.fps, inference_latency=0.0,
         obs_queue_timeout=settings.obs_queue_timeout,
     )  # fmt: skip
-    servicer = FutureRTCPolicyServer(config, runtime or build_runtime(settings), seed=settings.seed)
-    server, port = start_server(servicer, host=settings.host, port=settings.port)
+    server, port = listen(settings.host, settings.port)
+    try:
+        servicer = FutureRTCPolicyServer(
+            config, runtime or build_runtime(settings), seed=settings.seed
+        )
+        start_server(servicer, server)
+    except BaseException:
+        server.stop(grace=None)  # free the port
+        raise
     return server, servicer, port

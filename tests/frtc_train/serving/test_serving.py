@@ -23,40 +23,23 @@ from frtc_train.adapter.rollforward import build_rollforward
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog, hold_action
 from tests.fixtures.serving_client import LeRobotClient, robot_features, stacked
+from tests.fixtures.serving_robot import (
+    CHUNK,
+    FEATURES,
+    JOINTS,
+    SOURCES,
+    D,
+    H,
+    as_runtime_inputs,
+    connected,
+    make_runtime,
+    raw_observation,
+    serving,
+)
 from tests.fixtures.validation_factory import (
-    CAMERAS,
     FRAME,
-    identity_adapter,
-    tiny_policy,
     write_models,
 )
-
-D, H, CHUNK = 2, 12, 8
-JOINTS = ["shoulder.pos", "elbow.pos", "lift.pos", "wrist.pos"]
-STATE = [-1.1, 2.3, 0.07, 0.0]
-SOURCES = [c.removeprefix("observation.images.") for c in CAMERAS]  # the robot's camera names
-
-
-def raw_observation(seed: int = 0, **override: object) -> dict[str, object]:
-    """What a LeRobot robot's ``get_observation()`` returns (plus the client's task)."""
-    rng = np.random.default_rng(seed)
-    raw: dict[str, object] = {j: float(v) for j, v in zip(JOINTS, STATE, strict=True)}
-    raw.update({s: rng.integers(0, 255, (*FRAME, 3), dtype=np.uint8) for s in SOURCES})
-    raw["task"] = ""
-    raw.update(override)
-    return raw
-
-
-def as_runtime_inputs(raw: dict[str, object]) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    images = {c: np.asarray(raw[s]) for c, s in zip(CAMERAS, SOURCES, strict=True)}
-    return images, np.array([raw[j] for j in JOINTS], dtype=np.float64)
-
-
-FEATURES = robot_features(JOINTS, {s: tuple(FRAME) for s in SOURCES})  # type: ignore[misc]
-
-
-def make_runtime(mode: str = "futurertc") -> FutureRTCRuntime:
-    return FutureRTCRuntime(tiny_policy(H), identity_adapter(), execute=1, delay=D, mode=mode)
 
 
 @pytest.fixture(scope="module")
@@ -64,23 +47,17 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[object, s
     """``(servicer, address)`` of a server on a free loopback port (LeRobot logs in a temp dir)."""
     cwd = Path.cwd()
     os.chdir(tmp_path_factory.mktemp("serve"))  # LeRobot's server logs into ./logs
-    from frtc_train.serving.setup import ServeSettings, build_server
-
-    settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=5.0)
-    server, servicer, port = build_server(settings, make_runtime())
     try:
-        yield servicer, f"127.0.0.1:{port}"
+        with serving(obs_queue_timeout=5.0) as served:
+            yield served
     finally:
-        server.stop(grace=None)
         os.chdir(cwd)
 
 
 @pytest.fixture()
 def client(served: tuple[object, str]) -> Iterator[LeRobotClient]:
-    connection = LeRobotClient(served[1])
-    connection.connect(FEATURES, actions_per_chunk=CHUNK)
-    yield connection
-    connection.close()
+    with connected(served[1]) as connection:
+        yield connection
 
 
 def test_chunks_start_at_g_plus_d_and_come_from_the_runtime(client, served) -> None:
