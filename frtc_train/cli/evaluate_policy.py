@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
     parser.add_argument(
         "--batch", type=int, default=ValidateConfig().batch, metavar="N",
-        help="episodes run side by side in a process, their policy calls batched (as validate)",
+        help=f"episodes run side by side in a process, their policy calls batched "
+        f"({ValidateConfig().batch}, as validate)",
     )  # fmt: skip
     parser.add_argument(
         "--seed", type=seed_arg, default=DEFAULT_SEED, help=f"scene seed ({DEFAULT_SEED})"
