@@ -136,15 +136,16 @@ def run(args: argparse.Namespace) -> int:
     wins = sum(r["success"] for r in rows)
     low, high = wilson_interval(wins, len(rows))
     times = [r["success_step"] for r in rows if r["success"]]
-    mean_steps = sum(times) / len(times) if times else float("nan")
+    mean_steps = sum(times) / len(times) if times else None  # JSON null, not NaN
     summary = {
         "checkpoint": str(args.checkpoint), "mode": "sync", "episodes": len(rows),
         "successes": wins, "success_rate": wins / len(rows), "ci95": [low, high],
         "mean_success_step": mean_steps, "wall_s": wall, **described,
     }  # fmt: skip
+    steps = "no success" if mean_steps is None else f"mean steps to success {mean_steps:.0f}"
     print(
         f"sync success {wins}/{len(rows)} = {100 * wins / len(rows):.1f} % "
-        f"(95 % CI {100 * low:.1f}-{100 * high:.1f} %), mean steps to success {mean_steps:.0f}, "
+        f"(95 % CI {100 * low:.1f}-{100 * high:.1f} %), {steps}, "
         f"K={args.execute}, d={args.delay}, seed {args.seed}, {wall:.0f} s"
     )
     if args.report is not None:

@@ -250,7 +250,9 @@ def test_evaluate_policy_runs_short_episodes(tmp_path: Path, capsys: pytest.Capt
     assert frtc_train(argv) == 0
     printed = capsys.readouterr().out
     assert "sync success 0/2" in printed and "episode 1:" in printed
-    data = json.loads(report.read_text())
+    assert "no success," in printed and "nan" not in printed
+    data = json.loads(report.read_text(), parse_constant=pytest.fail)  # strict JSON: no NaN
+    assert data["summary"]["mean_success_step"] is None
     assert data["summary"]["episodes"] == 2 and data["summary"]["ci95"][0] == 0.0
     assert [e["steps"] for e in data["episodes"]] == [12, 12]
     assert [e["chunks"] for e in data["episodes"]] == [4, 4]
