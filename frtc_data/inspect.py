@@ -230,4 +230,8 @@ def _row(topic: TopicReport) -> tuple[str, ...]:
 
 
 def _stamp(value: int | None) -> str:
-    return "-" if value is None else f"{value / 1e9:.9f}"
+    """Integer nanoseconds as exact seconds with nine decimals (a float would round them)."""
+    if value is None:
+        return "-"
+    sec, nsec = divmod(abs(value), 1_000_000_000)
+    return f"{'-' if value < 0 else ''}{sec}.{nsec:09d}"

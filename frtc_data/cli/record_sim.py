@@ -16,7 +16,7 @@ EXAMPLE = "frtc-data record-sim --episodes 20 --output rec/sim --format mcap --s
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the verb's arguments."""
     from frtc_data.recording import RECORDING_FORMATS
-    from frtc_data.sim.scenes import OPERATORS
+    from frtc_data.sim.scenes import DEFAULT_SCENE, OPERATORS, SCENES
 
     parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
     parser.add_argument("--output", type=Path, required=True, help="folder for the recordings")
@@ -25,12 +25,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=seed_arg, default=0, help="base seed (episode i: (seed, i))")
     parser.add_argument(
-        "--size", type=int, nargs=2, default=(96, 96), metavar=("H", "W"), help="camera size"
+        "--size",
+        type=int,
+        nargs=2,
+        default=(96, 96),
+        metavar=("H", "W"),
+        help="camera size (96 96)",
     )
     parser.add_argument("--fps", type=int, default=30, help="control and camera rate (30)")
     parser.add_argument(
-        "--scene", default="push",
-        help="built-in scene (push, push-relative): the same recordings, a different preset",
+        "--scene", default=DEFAULT_SCENE,
+        help=f"built-in scene ({', '.join(SCENES)}; default {DEFAULT_SCENE}): push-relative "
+        "records as push, with another preset; push-slide changes the puck's friction",
     )  # fmt: skip
     parser.add_argument(
         "--operator", default="human", choices=OPERATORS,

@@ -22,6 +22,8 @@ counts ``no_capture_stamp`` (left out of a stream on the header clock: see
 ``superseded`` (inside an episode, but a newer sample was taken at every tick),
 ``before_first_tick``, ``after_last_tick``, ``between_episodes`` and ``dropped_episodes``.
 ``nonfinite_values`` counts NaN / inf values written, per numeric feature that has any.
+The ``split_on`` marker's topic entry also holds its ``clock`` and ``clock_note`` (how a
+marker without capture stamps was placed on the header clock).
 """
 
 from __future__ import annotations
@@ -231,6 +233,8 @@ def _accounting(scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, 
             "used": int(used.sum()),
             "unused": _why_unused(topic, plan, ~used),
         }
+        if mapping.episodes is not None and name == mapping.episodes.split_on:
+            out[name] |= {"clock": topic.clock, "clock_note": topic.clock_note}
     return out
 
 
