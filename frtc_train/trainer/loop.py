@@ -398,11 +398,12 @@ class RunLock:
             ) from None
 
     def release(self) -> None:
-        """Unlock (and remove the folder this run created if it holds nothing but the lock)."""
+        """Unlock and remove the lock file (and the folder this run created if it holds nothing
+        but the lock): a run that ended leaves only its outputs."""
         if self._lock is None:
             return
         empty = self.created and [p.name for p in self.out.iterdir()] == [LOCK_FILE]
-        self._lock.release(remove=empty)  # removed while still locked: a new run is refused
+        self._lock.release(remove=True)  # removed while still locked: a new run is refused
         self._lock = None
         if empty:
             with contextlib.suppress(OSError):

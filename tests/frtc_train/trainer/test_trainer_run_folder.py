@@ -17,6 +17,7 @@ import pytest
 from frtc_data.errors import FrtcUserError
 from frtc_train.cli.main import main
 from frtc_train.trainer import checkpoint
+from frtc_train.trainer.loop import LOCK_FILE
 from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
 
 
@@ -174,3 +175,12 @@ def test_ctrl_c_says_how_to_resume_and_the_same_command_resumes(
     step = int(reached.name.removeprefix("step_"))
     assert main([*argv[3:-3], f"train.steps={step + 2}", "train.eval_every=0"]) == 0
     assert steps_logged(out) == list(range(1, step + 3))
+
+
+def test_a_finished_run_leaves_no_lock_file(cache: Path, tmp_path: Path) -> None:
+    """The lock lasts as long as the run: afterwards the folder holds only the run's outputs."""
+    out = tmp_path / "run"
+    train(cache, out, "train.steps=2")
+    assert not (out / LOCK_FILE).exists()
+    train(cache, out, "train.steps=3")  # and the same command continues it
+    assert steps_logged(out) == [1, 2, 3] and not (out / LOCK_FILE).exists()
