@@ -4,7 +4,7 @@ Writes three synthetic teleop recordings (a ROS1 bag, a rosbag2 folder with MCAP
 standalone MCAP; two cameras and two 6-joint arms, with log-time jitter and a header/log skew)
 into ``OUTDIR/recordings``, converts them into one LeRobot dataset at ``OUTDIR/dataset`` (one
 episode each), writes ``OUTDIR/report.json`` and ``OUTDIR/mapping.yaml``, then loads the
-dataset with ``LeRobotDataset`` and checks every camera frame against the recordings' truth.
+dataset with ``LeRobotDataset`` and checks every 7th camera frame against the recordings' truth.
 Rerunning replaces what an earlier run wrote (and nothing else).
 """
 
