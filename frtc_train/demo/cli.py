@@ -8,16 +8,19 @@ Finished stages are reused when the demo runs again (see ``frtc_train.demo.reuse
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from frtc_data.errors import FrtcUserError
+from frtc_data.locks import FolderLock, LockHeldError
 
 PROG = "python -m frtc_train.demo"
 DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
+LOCK_FILE = ".frtc-demo.lock"  # in ROOT/stages/, held while a demo run uses ROOT
 STAGE_NAMES = (
     "record", "convert", "policy", "misalignment", "cache", "adapter", "ablation", "validate",
     "gap",
@@ -109,10 +112,10 @@ def run(args: argparse.Namespace) -> int:
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
-    _claim(root, f"{size.name} {scene}")
-    print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
-    results = run_stages(stages, root, rerun=args.rerun)
-    print(format_summary(root, write_summary(root, size.name, results)))
+    with _claim(root, f"{size.name} {scene}"):
+        print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
+        results = run_stages(stages, root, rerun=args.rerun)
+        print(format_summary(root, write_summary(root, size.name, results)))
     return 0
 
 
@@ -138,33 +141,70 @@ def _run_env(args: argparse.Namespace) -> int:
         for number, d in enumerate(plan(stages, root, args.rerun), start=1):
             print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
         return 0
-    _claim(root, f"{size.name} {spec.name}")
-    print(f"frtc demo ({size.name} size, {spec.name}) in {root}", flush=True)
-    results = run_stages(stages, root, rerun=args.rerun)
-    write_summary(root, f"{size.name} {spec.name}", results)  # ROOT/demo.json
-    print(format_metaworld_summary(root, [asdict(r) for r in results]))
+    with _claim(root, f"{size.name} {spec.name}"):
+        print(f"frtc demo ({size.name} size, {spec.name}) in {root}", flush=True)
+        results = run_stages(stages, root, rerun=args.rerun)
+        write_summary(root, f"{size.name} {spec.name}", results)  # ROOT/demo.json
+        print(format_metaworld_summary(root, [asdict(r) for r in results]))
     return 0
 
 
 def _refuse_other(root: Path, size: str) -> Path:
-    """Refuse a folder holding another demo (another size, scene or env: running there would
-    replace its finished stages); the marker file that says which demo a folder holds."""
+    """Refuse a folder the demo must not run in (what :func:`_claim` would say, creating
+    nothing): a file; a folder of other things (a fresh run deletes the stages' folders, such
+    as ``dataset/``, before writing them); one holding another demo (another size, scene or env:
+    running there would replace its finished stages); one another demo run is using. The
+    marker file that says which demo a folder holds."""
     from frtc_train.demo.reuse import MARKER_DIR
 
     tag = root / MARKER_DIR / "size"
+    existing = next((p for p in (root, *root.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise FrtcUserError(f"--output {root}: {existing} is a file; pass a folder")
+    if root.is_dir() and any(root.iterdir()) and not (root / MARKER_DIR).is_dir():
+        raise FrtcUserError(
+            f"--output {root} holds other things and no demo (no {MARKER_DIR}/ folder); a demo "
+            "run deletes and rewrites folders such as dataset/ there: pass a new or empty folder"
+        )
     if tag.is_file() and tag.read_text().strip() != size:
         raise FrtcUserError(
             f"{root} holds the {tag.read_text().strip()!r} demo; running the {size!r} one there "
             "would replace it: pass another --output (or delete the folder)"
         )
+    lock = root / MARKER_DIR / LOCK_FILE
+    if lock.is_file():  # left by a run that ended without cleaning up, or held by one running
+        _lock(root, lock).release()
     return tag
 
 
-def _claim(root: Path, size: str) -> None:
-    """Mark ``root`` as a demo of ``size`` (:func:`_refuse_other` first)."""
+@contextlib.contextmanager
+def _claim(root: Path, size: str) -> Iterator[None]:
+    """Mark ``root`` as a demo of ``size`` (:func:`_refuse_other` first) and hold its lock while
+    the block runs: a second demo run into the same folder is refused instead of cleaning the
+    stages this one is writing."""
     tag = _refuse_other(root, size)
-    tag.parent.mkdir(parents=True, exist_ok=True)
-    tag.write_text(size + "\n")
+    try:
+        tag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise FrtcUserError(f"--output {root}: cannot create it ({err.strerror})") from None
+    lock = _lock(root, tag.parent / LOCK_FILE)
+    try:
+        tag.write_text(size + "\n")
+        yield
+    finally:
+        lock.release(remove=True)
+
+
+def _lock(root: Path, path: Path) -> FolderLock:
+    """Hold ``path``, the demo folder's lock; one line naming the holder when another has it."""
+    try:
+        return FolderLock(path)
+    except LockHeldError as held:
+        raise FrtcUserError(
+            f"{root} is in use by another demo run ({held.holder}); wait for it to end or stop "
+            "it, then run the same command again (finished stages are reused), or pass another "
+            "--output"
+        ) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,11 +1,12 @@
 """Stage markers and the reuse decision: which stages of a pipeline can be skipped.
 
 Every stage writes ``ROOT/stages/<name>.json`` (a *marker*) holding the fingerprint of its
-settings, a fresh ``run_id`` per execution and the ``run_id`` of each upstream stage it consumed.
-A stage is **finished** when its marker says ``done``, its fingerprint equals the one its current
-settings give, the upstream run ids it recorded are those of the upstream stages as they stand,
-and its output files exist. Anything else reruns it, and a stage that reruns gets a new run id,
-so every stage downstream of it reruns too.
+settings, a fresh ``run_id`` per execution, the ``run_id`` of each upstream stage it consumed
+and the sha256 of each output file it wrote. A stage is **finished** when its marker says
+``done``, its fingerprint equals the one its current settings give, the upstream run ids it
+recorded are those of the upstream stages as they stand, and its output files exist unchanged.
+Anything else reruns it, and a stage that reruns gets a new run id, so every stage downstream
+of it reruns too.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class Marker:
     config: dict[str, Any] = field(default_factory=dict)  # the settings, for people to read
     started: float = 0.0  # Unix time the execution started
     seconds: float = 0.0  # wall time of the execution (0 while running)
+    outputs: dict[str, str] = field(default_factory=dict)  # output path -> sha256 when done
     version: int = MARKER_VERSION
 
 
@@ -83,12 +85,32 @@ def start_marker(root: Path, stage: Stage, upstream_runs: dict[str, str]) -> Mar
     return marker
 
 
-def finish_marker(root: Path, marker: Marker) -> Marker:
-    """Mark ``marker``'s execution ``done`` with its wall time."""
+def finish_marker(root: Path, marker: Marker, outputs: Sequence[Path] = ()) -> Marker:
+    """Mark ``marker``'s execution ``done`` with its wall time and the digests of ``outputs``
+    (a later edit or corruption of one of them makes the stage run again)."""
     marker.status = "done"
     marker.seconds = time.time() - marker.started
+    files = [path for path in outputs if path.is_file()]
+    marker.outputs = {_output_key(root, path): file_digest(path) for path in files}
     write_marker(root, marker)
     return marker
+
+
+def file_digest(path: Path) -> str:
+    """``sha256:<hex>`` of a file's bytes."""
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return "sha256:" + digest.hexdigest()
+
+
+def _output_key(root: Path, path: Path) -> str:
+    """``path`` relative to ``root`` (moving the demo folder keeps reuse)."""
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
 
 
 @dataclass(frozen=True)
@@ -110,14 +132,18 @@ def plan(stages: Sequence[Stage], root: Path, rerun: Sequence[str] = ()) -> list
     decisions = []
     for stage in stages:
         marker = read_marker(root, stage.name)
-        action, reason = _decide(stage, marker, current, rerun)
+        action, reason = _decide(stage, root, marker, current, rerun)
         decisions.append(Decision(stage.name, action, reason, marker))
         current[stage.name] = marker.run_id if action == "reuse" and marker else None
     return decisions
 
 
 def _decide(
-    stage: Stage, marker: Marker | None, current: dict[str, str | None], rerun: Sequence[str]
+    stage: Stage,
+    root: Path,
+    marker: Marker | None,
+    current: dict[str, str | None],
+    rerun: Sequence[str],
 ) -> tuple[Action, str]:
     """``(action, reason)`` for one stage given the upstream run ids as they will be."""
     if stage.name in rerun:
@@ -136,4 +162,8 @@ def _decide(
     missing = [p for p in stage.outputs if not p.exists()]
     if missing:
         return "run", f"its output {missing[0]} is missing"
+    for path in stage.outputs:  # markers from before the digests were kept have none
+        recorded = marker.outputs.get(_output_key(root, path))
+        if recorded is not None and path.is_file() and recorded != file_digest(path):
+            return "run", f"its output {path} changed since it ran"
     return "reuse", "finished earlier with the same inputs"

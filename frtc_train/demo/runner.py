@@ -12,7 +12,14 @@ from pathlib import Path
 from typing import TextIO
 
 from frtc_data.errors import FrtcUserError
-from frtc_train.demo.reuse import Decision, finish_marker, plan, read_marker, start_marker
+from frtc_train.demo.reuse import (
+    Decision,
+    finish_marker,
+    marker_path,
+    plan,
+    read_marker,
+    start_marker,
+)
 from frtc_train.demo.stage import Stage
 
 
@@ -25,6 +32,9 @@ class StageResult:
     status: str
     seconds: float  # wall time of the execution that produced the output (reused: that run's)
     reason: str
+
+
+INTERRUPTED = 130  # the exit status of a verb stopped by Ctrl-C
 
 
 class StageFailedError(FrtcUserError):
@@ -55,6 +65,9 @@ def run_stages(
         _say(stream, f"{tag}: {_verb(decision)} ({decision.reason})\n    $ {stage.command}")
         try:
             seconds = _execute(stage, root, decision)
+        except KeyboardInterrupt:
+            _say(stream, f"{tag}: interrupted")
+            raise
         except StageFailedError as err:
             _say(stream, f"{tag}: FAILED")
             results.append(StageResult(stage.name, stage.title, "failed", 0.0, str(err)))
@@ -74,6 +87,9 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
             f"module {missing[0]} is missing"
         )
     if decision.action == "run":
+        # the old marker goes first: a run stopped while cleaning must not leave a "done"
+        # marker over half-deleted outputs (nor a "running" one that would resume there)
+        marker_path(root, stage.name).unlink(missing_ok=True)
         for path in stage.clean:
             _remove(path, root)
     upstream = {}
@@ -84,6 +100,8 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
     marker = start_marker(root, stage, upstream)
     started = time.perf_counter()
     status = stage.run()
+    if status == INTERRUPTED:  # an in-process verb caught Ctrl-C: the demo was interrupted
+        raise KeyboardInterrupt
     if status != 0:
         raise StageFailedError(
             f"stage '{stage.name}' ({stage.title}) exited with status {status}; "
@@ -92,7 +110,7 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
     absent = [p for p in stage.outputs if not p.exists()]
     if absent:
         raise StageFailedError(f"stage '{stage.name}' finished but did not write {absent[0]}")
-    finish_marker(root, marker)
+    finish_marker(root, marker, stage.outputs)
     return time.perf_counter() - started
 
 

@@ -13,6 +13,8 @@ Layout of the demo folder ``ROOT``::
     validation/        results.json, results.csv, results.md, *.png, videos/
     gap/               where futurertc's gap to oracle comes from (validate --analysis gap)
     stages/<name>.json stage markers (see frtc_train.demo.reuse)
+    stages/size        which demo the folder holds (size and scene, or env)
+    stages/.frtc-demo.lock  held by the demo run using the folder
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +44,9 @@ RECIPES = (Path(__file__).resolve().parents[1] / "recipes").resolve()
 POLICY_RECIPE = "demo_policy.yaml"
 ADAPTER_RECIPE = "demo_adapter.yaml"
 RECORD_SEED = 0
+# what an exported policy / adapter folder holds (all of it: a removed weights file reruns)
+POLICY_FILES = ("config.json", "model.safetensors", "stats.json")
+ADAPTER_FILES = ("adapter_config.json", "adapter.safetensors")
 ABLATION_LABEL = "no_lpolicy"  # validate's futurertc[no_lpolicy] row: no L_policy, no L_readout
 
 
@@ -177,7 +183,8 @@ def policy_stage(
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
-        outputs=(p.policy / "model" / "config.json",), clean=(p.policy,), upstream=(data_stage,),
+        outputs=tuple(p.policy / "model" / name for name in POLICY_FILES), clean=(p.policy,),
+        upstream=(data_stage,),
         resumable=True,
         requires=("frtc_train.policies.demo_policy.task", "frtc_train.policies.demo_policy.model"),
     )  # fmt: skip
@@ -222,7 +229,7 @@ def adapter_stage(
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
         config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
-        outputs=(out / "model" / "adapter_config.json",), clean=(out,),
+        outputs=tuple(out / "model" / name for name in ADAPTER_FILES), clean=(out,),
         upstream=("cache", "policy"), resumable=True,
         requires=("frtc_train.trainer", "frtc_train.adapter"),
     )  # fmt: skip
@@ -324,10 +331,13 @@ def _trainer(argv: Callable[[], list[str]], workers: int, device: str) -> Callab
 def run_process_group(command: list[str], env: dict[str, str]) -> int:
     """Run ``command`` in its own process group and wait; if this process is interrupted (or
     fails) while waiting, the whole group ends with it: torchrun's ranks are its children,
-    and killing torchrun alone would leave them training on."""
+    and killing torchrun alone would leave them training on. ``kill`` (SIGTERM) and a closed
+    terminal (SIGHUP) count as an interruption: the group is in a session of its own, so they
+    do not reach it, and this process would otherwise end without stopping it."""
     process = subprocess.Popen(command, env=env, start_new_session=True)
     try:
-        return process.wait()
+        with _interrupt_on(signal.SIGTERM, signal.SIGHUP):
+            return process.wait()
     except BaseException:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGTERM)
@@ -337,6 +347,28 @@ def run_process_group(command: list[str], env: dict[str, str]) -> int:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(process.pid, signal.SIGKILL)
         raise
+
+
+@contextlib.contextmanager
+def _interrupt_on(*signals: signal.Signals) -> Iterator[None]:
+    """Turn ``signals`` into :class:`KeyboardInterrupt` while the block runs, then restore the
+    previous handlers. Only signals whose default action (ending the process) is in force: one
+    that is ignored (``nohup``) or handled stays so; and only in the main thread, where Python
+    can install handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    default = [s for s in signals if signal.getsignal(s) == signal.SIG_DFL]
+    previous = {s: signal.signal(s, interrupt) for s in default}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _cpu_only(device: str) -> bool:
