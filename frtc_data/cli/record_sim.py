@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.quiet,
         driver=functools.partial(teleop_driver, operator=args.operator),
-        notes={"operator": args.operator},
+        notes={"operator": args.operator, "scene": variant.name, "preset": variant.preset},
     )
     if not args.quiet:
         seconds = time.perf_counter() - started

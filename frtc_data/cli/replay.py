@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 HELP = "replay a converted frtc-sim dataset in MuJoCo and report follower-state errors"
@@ -20,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tolerance",
         type=float,
-        help="exit 1 when a state error exceeds this or a recorded success is not reproduced",
+        help="exit 1 (with a line on stderr saying what failed) when a state error exceeds "
+        "this (>= 0, dataset units) or a recorded success is not reproduced",
     )
     parser.add_argument("--workers", type=int, default=1, help="episodes replayed in parallel")
     parser.add_argument("--quiet", action="store_true", help="print the summary line only")
@@ -29,10 +31,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Replay, print one line per episode and the summary, optionally check a tolerance."""
     from frtc_data.errors import FrtcUserError
-    from frtc_data.sim.replay import format_episode, format_summary, replay_dataset
+    from frtc_data.sim.replay import (
+        format_episode,
+        format_summary,
+        replay_dataset,
+        tolerance_failure,
+    )
 
     if args.workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    if args.tolerance is not None and not args.tolerance >= 0:  # NaN passes no comparison
+        raise FrtcUserError(f"--tolerance must be a number >= 0, got {args.tolerance}")
+    if args.report is not None and args.report.is_dir():
+        raise FrtcUserError(f"--report {args.report} is a folder: give a .json file name")
     results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
     if not args.quiet:
         for result in results:
@@ -44,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
         args.report.write_text(json.dumps(payload, indent=1) + "\n")
     if args.tolerance is None:
         return 0
-    too_large = any(float(r.max_error.max()) > args.tolerance for r in results)
-    lost = any(r.success_reproduced is False for r in results)
-    return 1 if too_large or lost else 0
+    failure = tolerance_failure(results, args.tolerance)
+    if failure is None:
+        return 0
+    print(f"frtc-data replay: {args.dataset} {failure}", file=sys.stderr)
+    return 1

@@ -23,7 +23,9 @@ import heapq
 import itertools
 import json
 import multiprocessing
+import re
 import shutil
+import tempfile
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -58,6 +60,8 @@ JOINT_TYPE = "sensor_msgs/msg/JointState"
 BASE_TIME_NS = 1_767_225_600 * 10**9  # 2026-01-01 00:00 UTC: episode i starts i * 10 min later
 JPEG_QUALITY = 90
 SUMMARY_FILE = "record_sim.json"
+RECORDING_NAME = re.compile(r"episode_\d{6,}(\.mcap|\.bag)?")  # what episode_path names
+STAGING_PREFIX = ".record-partial-"  # the hidden folder a run records into, inside --output
 
 
 @dataclass(frozen=True)
@@ -255,6 +259,9 @@ def summary_dict(
     }
 
 
+_Job = tuple[Path, str, int, int, SimConfig, Driver | None]  # record_episode's arguments
+
+
 def record_run(
     output: Path,
     episodes: int,
@@ -273,44 +280,96 @@ def record_run(
 
     ``driver`` (picklable when ``workers`` > 1) moves the arm; default: the scripted teleop.
     ``notes`` (for example the operator) are added to the summary's top level.
+
+    Episodes are written to a hidden folder inside ``output`` and moved into place once all of
+    them are complete, ``record_sim.json`` last: a run that fails or is interrupted leaves
+    ``output`` as it was (earlier recordings included, even with ``overwrite``). With
+    ``overwrite`` only earlier recordings (``episode_NNNNNN[.mcap|.bag]``, ``record_sim.json``)
+    are replaced; other files in ``output`` are kept.
     """
+    if episodes < 1:
+        raise FrtcUserError(f"--episodes must be at least 1, got {episodes}")
     config = config or SimConfig()
-    _prepare_output(output, overwrite)
-    jobs = [(episode_path(output, fmt, i), fmt, seed, i, config, driver) for i in range(episodes)]
+    old = _prepare_output(output, overwrite)
+    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=output))
+    try:
+        jobs = [
+            (episode_path(staging, fmt, i), fmt, seed, i, config, driver) for i in range(episodes)
+        ]
+        records = _record_all(jobs, workers, progress, label)
+        final = [replace(r, path=str(output / Path(r.path).name)) for r in records]
+        for path in old:
+            _remove(path)
+        for record, placed in zip(records, final, strict=True):
+            Path(record.path).rename(placed.path)
+        summary = {**summary_dict(final, seed=seed, fmt=fmt, config=config), **(notes or {})}
+        (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return final
+
+
+def _record_all(jobs: list[_Job], workers: int, progress: bool, label: str) -> list[EpisodeRecord]:
+    """Run :func:`record_episode` on every job, in index order, in ``workers`` processes."""
+    episodes = len(jobs)
     records: list[EpisodeRecord] = []
     with tqdm(total=episodes, desc=label, unit="ep", disable=not progress) as bar:
         if workers <= 1:
             for job in jobs:
                 records.append(record_episode(*job))
                 bar.update()
-        else:
-            context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            return records
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context) as pool:
+            try:
                 for record in pool.map(_record_job, jobs):
                     records.append(record)
                     bar.update()
-    summary = {**summary_dict(records, seed=seed, fmt=fmt, config=config), **(notes or {})}
-    (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+            except BaseException:
+                pool.shutdown(cancel_futures=True)  # Ctrl-C: run no further queued episodes
+                raise
     return records
 
 
-def _record_job(job: tuple[Path, str, int, int, SimConfig, Driver | None]) -> EpisodeRecord:
+def _record_job(job: _Job) -> EpisodeRecord:
     return record_episode(*job)
 
 
-def _prepare_output(output: Path, overwrite: bool) -> None:
-    """Create ``output``; earlier record-sim outputs there are an error unless ``overwrite``."""
+def _prepare_output(output: Path, overwrite: bool) -> list[Path]:
+    """Create ``output``; return the earlier record-sim outputs there, to be replaced.
+
+    They are an error unless ``overwrite``; other files are not record-sim's and are kept.
+    """
     if output.exists() and not output.is_dir():
         raise FrtcUserError(f"--output {output} is a file: give a folder")
-    old = [*output.glob("episode_*"), *output.glob(SUMMARY_FILE)] if output.is_dir() else []
-    if old and not overwrite:
+    old = earlier_outputs(output)
+    recordings = [p for p in old if not p.name.startswith(STAGING_PREFIX)]
+    if recordings and not overwrite:
         raise FrtcUserError(
-            f"{output} already holds recordings ({old[0].name}, ...): pass --overwrite to replace "
-            "them or choose another --output"
+            f"{output} already holds recordings ({recordings[0].name}, ...): pass --overwrite "
+            "to replace them or choose another --output"
         )
-    for path in old:
-        if path.is_dir():
-            shutil.rmtree(path)
-        else:
-            path.unlink()
     output.mkdir(parents=True, exist_ok=True)
+    return old
+
+
+def earlier_outputs(output: Path) -> list[Path]:
+    """What an earlier record run left in ``output``: episode recordings (the names
+    :func:`episode_path` gives, in any format), ``record_sim.json`` and the hidden staging
+    folder of a run that was killed; sorted."""
+    if not output.is_dir():
+        return []
+    return sorted(
+        p
+        for p in output.iterdir()
+        if RECORDING_NAME.fullmatch(p.name)
+        or p.name == SUMMARY_FILE
+        or (p.name.startswith(STAGING_PREFIX) and p.is_dir())
+    )
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)

@@ -245,5 +245,31 @@ def format_summary(results: list[EpisodeReplay]) -> str:
     )
 
 
+def tolerance_failure(results: list[EpisodeReplay], tolerance: float) -> str | None:
+    """Why ``results`` fail ``--tolerance`` (one line, naming the worst episode and joint and
+    the episodes whose success was not reproduced), or None when they pass."""
+    over = [r for r in results if float(r.max_error.max()) > tolerance]
+    lost = [r.index for r in results if r.success_reproduced is False]
+    if not over and not lost:
+        return None
+    reasons = []
+    if over:
+        worst = max(over, key=lambda r: float(r.max_error.max()))
+        joint = int(np.argmax(worst.max_error))
+        reasons.append(
+            f"state error exceeds --tolerance {tolerance:g} in {len(over)}/{len(results)} "
+            f"episodes (worst: episode {worst.index}, {scene.JOINT_NAMES[joint]} "
+            f"{worst.max_error[joint]:.3g} {JOINT_UNITS[joint]})"
+        )
+    if lost:
+        shown = ", ".join(str(e) for e in lost[:5]) + (", ..." if len(lost) > 5 else "")
+        reasons.append(f"recorded success not reproduced in episode(s) {shown}")
+    return (
+        f"does not replay within tolerance: {'; '.join(reasons)}: check that it was converted "
+        "with the preset of the scene it was recorded in (record_sim.json names both) and at "
+        "the recorded fps"
+    )
+
+
 def _yes(flag: bool) -> str:
     return "yes" if flag else "no"
