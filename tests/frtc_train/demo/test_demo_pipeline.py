@@ -592,9 +592,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_an_interrupted_trainer_launch_ends_every_process_it_started(tmp_path: Path) -> None:
-    """Ctrl-C while torchrun trains must stop its ranks too, not only torchrun (they are its
-    children and would train on, unseen, against the next run's checkpoints)."""
+@pytest.mark.parametrize(
+    ("signum", "handler"),
+    [("SIGINT", "signal.default_int_handler"), ("SIGTERM", "signal.SIG_DFL")],
+)
+def test_an_interrupted_trainer_launch_ends_every_process_it_started(
+    tmp_path: Path, signum: str, handler: str
+) -> None:
+    """Ctrl-C (or ``kill``: SIGTERM) while torchrun trains must stop its ranks too, not only
+    torchrun: its group is in a session of its own, so the ranks would train on, unseen, and
+    hold the trainer's lock against the next run."""
     import os
     import signal
     import subprocess
@@ -608,9 +615,9 @@ def test_an_interrupted_trainer_launch_ends_every_process_it_started(tmp_path: P
         f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
         "time.sleep(120)\n"
     )
-    driver = (  # SIGINT as in a terminal: a background job (CI) inherits it ignored
+    driver = (  # the signal as in a terminal: a background job (CI) inherits SIGINT ignored
         "import os, signal, sys\n"
-        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        f"signal.signal(signal.{signum}, {handler})\n"
         "from frtc_train.demo.stages import run_process_group\n"
         f"run_process_group([sys.executable, '-c', {launcher!r}], dict(os.environ))\n"
     )
@@ -621,7 +628,7 @@ def test_an_interrupted_trainer_launch_ends_every_process_it_started(tmp_path: P
         time.sleep(0.1)
     grandchild = int(pid_file.read_text())
     assert _alive(grandchild)
-    os.kill(proc.pid, signal.SIGINT)
+    os.kill(proc.pid, getattr(signal, signum))
     assert proc.wait(timeout=60) != 0
     deadline = time.monotonic() + 10
     while _alive(grandchild) and time.monotonic() < deadline:

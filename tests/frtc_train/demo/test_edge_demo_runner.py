@@ -8,9 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -213,48 +210,6 @@ def test_output_pointing_at_a_folder_of_other_things_is_refused(
     assert not (tmp_path / "stages").exists()
     (tmp_path / "empty").mkdir()
     assert demo_main(["--quick", "--output", str(tmp_path / "empty"), "--plan"]) == 0
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
-    except FileNotFoundError:
-        return False
-
-
-def test_a_killed_demo_stops_the_trainer_processes_it_started(tmp_path: Path) -> None:
-    """``kill`` (SIGTERM) of the demo while torchrun trains: torchrun's group is in a session
-    of its own, so without the demo stopping it the ranks would train on, unseen, and hold the
-    trainer's lock against the next run."""
-    pid_file = tmp_path / "grandchild"
-    launcher = (
-        "import subprocess, sys, time\n"
-        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'])\n"
-        f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
-        "time.sleep(120)\n"
-    )
-    driver = (
-        "import os, signal, sys\n"
-        "signal.signal(signal.SIGTERM, signal.SIG_DFL)\n"
-        "from frtc_train.demo.stages import run_process_group\n"
-        f"run_process_group([sys.executable, '-c', {launcher!r}], dict(os.environ))\n"
-    )
-    root = Path(__file__).resolve().parents[3]
-    proc = subprocess.Popen([sys.executable, "-c", driver], cwd=root, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
-    while not (pid_file.exists() and pid_file.read_text()) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    grandchild = int(pid_file.read_text())
-    try:
-        os.kill(proc.pid, signal.SIGTERM)
-        assert proc.wait(timeout=60) != 0
-        deadline = time.monotonic() + 10
-        while _alive(grandchild) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not _alive(grandchild)
-    finally:
-        if _alive(grandchild):
-            os.kill(grandchild, signal.SIGKILL)
 
 
 def test_an_ignored_hangup_stays_ignored_while_the_trainer_runs() -> None:
