@@ -41,3 +41,9 @@ def did_you_mean(name: str, candidates: Iterable[str]) -> str:
     if not found:
         return ""
     return " (did you mean " + " or ".join(f"'{c}'" for c in found) + "?)"
+
+
+def one_line(err: BaseException, limit: int | None = None) -> str:
+    """An exception's message on one line (whitespace folded), at most ``limit`` characters;
+    its type's name when it has no message. For quoting a library's error inside ours."""
+    return " ".join(str(err).split())[:limit] or type(err).__name__

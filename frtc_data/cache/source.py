@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.errors import FrtcUserError, did_you_mean, one_line
 
 CAMERA_PREFIX = "observation.images."
 INFO = "meta/info.json"
@@ -57,7 +57,7 @@ class DatasetSource:
             self.meta = LeRobotDatasetMetadata(f"local/{self.root.name}", root=self.root)
         except (pa.ArrowException, OSError, ValueError, TypeError) as err:
             raise FrtcUserError(
-                f"dataset {self.root}: LeRobot cannot read its metadata ({_first_line(err)}): "
+                f"dataset {self.root}: LeRobot cannot read its metadata ({one_line(err)}): "
                 "the dataset is corrupt or was not finalised (LeRobotDataset.finalize()); "
                 "re-create or re-download it"
             ) from err
@@ -179,7 +179,7 @@ def check_layout(root: Path) -> None:
         info = json.loads(info_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise FrtcUserError(
-            f"{info_path} is corrupt ({_first_line(err)}): restore it from the dataset's "
+            f"{info_path} is corrupt ({one_line(err)}): restore it from the dataset's "
             "source, or re-create the dataset"
         ) from err
     fields = ("codebase_version", "fps", "features")
@@ -229,18 +229,13 @@ def _root_hint(root: Path) -> str:
     return "pass the dataset's root folder (e.g. the output of 'frtc-data convert')"
 
 
-def _first_line(err: BaseException) -> str:
-    """An exception's message on one line."""
-    return " ".join(str(err).split()) or type(err).__name__
-
-
 def _read_table(path: Path, columns: list[str]) -> pa.Table:
     """``columns`` of one data parquet file; a damaged file is a one-line error naming it."""
     try:
         return pq.read_table(path, columns=columns)
     except pa.ArrowException as err:
         raise FrtcUserError(
-            f"data file {path} cannot be read ({_first_line(err)}): the dataset is corrupt or "
+            f"data file {path} cannot be read ({one_line(err)}): the dataset is corrupt or "
             "was not finalised (LeRobotDataset.finalize()); re-create or re-download it"
         ) from err
 

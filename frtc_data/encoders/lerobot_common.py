@@ -24,7 +24,7 @@ from typing import Any, cast
 import torch
 
 from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE
-from frtc_data.errors import FrtcUserError, did_you_mean
+from frtc_data.errors import FrtcUserError, did_you_mean, one_line
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -131,7 +131,7 @@ def load_processors(
 
 def processor_error(checkpoint: Path, err: Exception, hint: str) -> FrtcUserError:
     """One line for a processor pipeline LeRobot could not build (tokenizer: with ``hint``)."""
-    text = " ".join(str(err).split())
+    text = one_line(err)
     reason = text.rpartition("Error: ")[2] if "Error: " in text else text
     reason = reason[:300]
     if f"'{TOKENIZER_STEP}'" in text:

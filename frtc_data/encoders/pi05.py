@@ -27,7 +27,7 @@ from frtc_data.encoders.lerobot_common import (
     tiny_spec,
 )
 from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, one_line
 
 POLICY_TYPE = "pi05"
 # what the encoder never runs (dropped by the registered builder to save memory)
@@ -76,7 +76,7 @@ def load_pi05_weights(path: Path, config: Any) -> Any:
     try:
         missing, unexpected = policy.load_state_dict(state, strict=False)
     except RuntimeError as err:  # tensors of another shape than the config's
-        reason = " ".join(str(err).split())[:300]
+        reason = one_line(err, 300)
         raise FrtcUserError(
             f"checkpoint '{path}' does not match its pi0.5 config: {reason}"
         ) from err

@@ -26,7 +26,7 @@ from frtc_data.encoders.lerobot_common import (
     resolve_dtype,
 )
 from frtc_data.encoders.lerobot_vision import LeRobotVisionEncoder
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, one_line
 
 POLICY_TYPE = "smolvla"
 VLM_SUBDIR = "vlm"  # optional local copy of the VLM config/processor/tokenizer in a checkpoint
@@ -93,7 +93,7 @@ def load_smolvla_weights(path: Path, config: Any, dtype: str | None = None) -> A
     try:
         policy = SmolVLAPolicy.from_pretrained(path, config=config, strict=True)
     except (OSError, ValueError) as err:
-        reason = " ".join(str(err).split())[:300]
+        reason = one_line(err, 300)
         raise FrtcUserError(
             f"SmolVLA's VLM '{config.vlm_model_name}' is not available offline ({reason}); "
             f"{VLM_FIX}"
@@ -101,7 +101,7 @@ def load_smolvla_weights(path: Path, config: Any, dtype: str | None = None) -> A
     except RuntimeError as err:
         if "state_dict" not in str(err):
             raise
-        reason = " ".join(str(err).split())[:300]
+        reason = one_line(err, 300)
         raise FrtcUserError(f"checkpoint '{path}' does not match its config: {reason}") from err
     policy.model.vlm_with_expert.vlm.to(compute_dtype)
     policy.eval().requires_grad_(False)

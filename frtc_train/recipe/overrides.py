@@ -9,6 +9,7 @@ from typing import Any
 
 import yaml
 
+from frtc_data.errors import one_line
 from frtc_train.recipe.typed import RecipeError
 
 MERGE_TAG = "tag:yaml.org,2002:merge"
@@ -51,7 +52,7 @@ def yaml_problem(err: yaml.YAMLError) -> str:
         mark = err.problem_mark
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
         return f"{err.problem}{where}"
-    return " ".join(str(err).split())
+    return one_line(err)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
