@@ -13,6 +13,7 @@ numpy fancy indexing on the memmaps; bfloat16 latents are decoded.
 
 from __future__ import annotations
 
+import operator
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,10 +23,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from frtc_data.cache.format import LatentCache
-from frtc_data.errors import FrtcUserError
+from frtc_data.cache.format import LatentCache, completed_episodes
+from frtc_data.errors import FrtcUserError, did_you_mean
 
 LATENT_OUTPUTS = ("float32", "native")
+CAMERA_PREFIX = "observation.images."  # ``front`` names ``observation.images.front``
 
 
 @dataclass
@@ -101,10 +103,49 @@ def decode_rows(
         torch.from_numpy(dest[lo : lo + part.size]).copy_(src)  # vectorised upcast
 
 
-def _positive(name: str, value: int) -> int:
-    if int(value) != value or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+def _integer(name: str, value: Any, low: int) -> int:
+    """``value`` as an int ``>= low``; ``ValueError`` naming it otherwise (1.5, "2", True)."""
+    number: int | None = None
+    if isinstance(value, (float, np.floating)):
+        number = int(value) if float(value).is_integer() else None
+    elif not isinstance(value, (bool, np.bool_)):
+        try:
+            number = operator.index(value)  # int, numpy and 0-d torch integers
+        except TypeError:
+            number = None
+    if number is None or number < low:
+        kind = "a positive integer" if low == 1 else f"an integer >= {low}"
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    return number
+
+
+def _positive(name: str, value: Any) -> int:
+    return _integer(name, value, 1)
+
+
+def _camera_keys(cache: LatentCache, cameras: Sequence[str] | str | None) -> list[str]:
+    """The cache's camera keys for ``cameras`` (keys or short names such as ``front``)."""
+    if cameras is None:
+        return cache.cameras
+    names = [cameras] if isinstance(cameras, str) else list(cameras)
+    if not names:
+        raise ValueError(
+            f"cameras is empty: name at least one of {', '.join(cache.cameras)} (or pass None "
+            "for all)"
+        )
+    short = {key.removeprefix(CAMERA_PREFIX): key for key in cache.cameras}
+    keys = []
+    for name in names:
+        key = short.get(name, name) if isinstance(name, str) else name
+        if key not in cache.cameras:
+            hint = did_you_mean(str(name), [*cache.cameras, *short])
+            raise FrtcUserError(
+                f"camera {name!r} is not in the latent cache {cache.root}{hint}; it has: "
+                f"{', '.join(cache.cameras)}"
+            )
+        if key not in keys:
+            keys.append(key)
+    return keys
 
 
 class DelaySampler:
@@ -132,25 +173,27 @@ class DelaySampler:
         seed: int = 0,
         rank: int = 0,
         world_size: int = 1,
-        cameras: Sequence[str] | None = None,
+        cameras: Sequence[str] | str | None = None,
         latent_output: str = "float32",
     ) -> None:
         self.cache = cache if isinstance(cache, LatentCache) else LatentCache(cache)
         self.d_max = _positive("d_max", d_max)
         self.chunk_size = _positive("chunk_size", chunk_size)
         self.world_size = _positive("world_size", world_size)
-        if not 0 <= rank < self.world_size:
-            raise ValueError(f"rank must be in [0, {self.world_size}), got {rank!r}")
+        bad_rank = ValueError(f"rank must be in [0, {self.world_size}) (an integer), got {rank!r}")
+        try:
+            rank = _integer("rank", rank, 0)
+        except ValueError:
+            raise bad_rank from None
+        if rank >= self.world_size:
+            raise bad_rank
         if latent_output not in LATENT_OUTPUTS:
             raise ValueError(
                 f"latent_output must be one of {LATENT_OUTPUTS}, got {latent_output!r}"
             )
-        if int(seed) != seed or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self.rank, self.seed, self.latent_output = int(rank), int(seed), latent_output
-        self.cameras = list(cameras) if cameras is not None else self.cache.cameras
-        for key in self.cameras:
-            self.cache.camera(key)  # raises a clear error for an unknown camera
+        self.seed = _integer("seed", seed, 0)
+        self.rank, self.latent_output = int(rank), latent_output
+        self.cameras = _camera_keys(self.cache, cameras)
         self._set_episodes(episodes)
         self._build_tables()
         self._pool = BufferPool()
@@ -160,7 +203,18 @@ class DelaySampler:
 
     def _set_episodes(self, episodes: Sequence[int] | None) -> None:
         spans = {e.index: e for e in self.cache.manifest.episodes}
-        chosen = sorted(spans) if episodes is None else [int(e) for e in episodes]
+        if not spans:
+            raise FrtcUserError(
+                f"the latent cache {self.cache.root} has no episodes: build it from a dataset "
+                "with episodes"
+            )
+        if isinstance(episodes, (int, np.integer, str)) or (
+            episodes is not None and not hasattr(episodes, "__iter__")
+        ):
+            raise ValueError(f"episodes must be a list of episode indices, got {episodes!r}")
+        chosen = (
+            sorted(spans) if episodes is None else [_integer("episode", e, 0) for e in episodes]
+        )
         missing = [e for e in chosen if e not in spans]
         if missing:
             raise FrtcUserError(
@@ -169,6 +223,16 @@ class DelaySampler:
             )
         if len(set(chosen)) != len(chosen) or not chosen:
             raise FrtcUserError(f"the episode list must be non-empty and unique, got {chosen[:10]}")
+        if not self.cache.manifest.is_complete:  # opened with require_complete=False
+            done = completed_episodes(self.cache.root)
+            unwritten = [e for e in chosen if e not in done]
+            if unwritten:
+                raise FrtcUserError(
+                    f"{len(unwritten)} of the chosen episodes of latent cache {self.cache.root} "
+                    f"are not written yet, e.g. {unwritten[:5]} (their latents are not there): "
+                    "finish the cache with 'frtc-data cache-latents', or pass episodes= of "
+                    "written ones only"
+                )
         self.episodes = chosen
         self._ep_index = np.array(chosen, dtype=np.int64)
         self._ep_start = np.array([spans[e].start for e in chosen], dtype=np.int64)
@@ -197,13 +261,14 @@ class DelaySampler:
 
     def set_epoch(self, epoch: int) -> None:
         """Start epoch ``epoch`` at its first batch."""
-        self.epoch, self.step = int(epoch), 0
+        self.epoch, self.step = _integer("epoch", epoch, 0), 0
 
     def indices(self, batch_size: int, step: int, epoch: int | None = None) -> TupleIndex:
         """Row indices of batch ``step`` of ``epoch`` (default: the current one); pure."""
         batch_size = _positive("batch_size", batch_size)
-        ep = self.epoch if epoch is None else int(epoch)
-        rng = np.random.default_rng([self.seed, ep, self.rank, int(step)])
+        ep = self.epoch if epoch is None else _integer("epoch", epoch, 0)
+        step = _integer("step", step, 0)
+        rng = np.random.default_rng([self.seed, ep, self.rank, step])
         delay = rng.integers(1, self.d_max + 1, size=batch_size)
         k = rng.integers(0, self.handoffs_per_delay[delay - 1])
         flat = np.searchsorted(self._cum_flat, k + self._big * (delay - 1), side="right")
@@ -275,6 +340,12 @@ class DelaySampler:
         self.step += 1
         return out
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the reusable buffers (the cache pickles as its folder)."""
+        state = dict(self.__dict__)
+        state["_pool"], state["_scratch"] = BufferPool(), {}
+        return state
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue the exact same stream."""
         return {
@@ -296,4 +367,5 @@ class DelaySampler:
                 raise ValueError(
                     f"sampler state has {key}={state.get(key)!r} but this sampler has {mine!r}"
                 )
-        self.epoch, self.step = int(state["epoch"]), int(state["step"])
+        self.epoch = _integer("sampler state epoch", state.get("epoch"), 0)
+        self.step = _integer("sampler state step", state.get("step"), 0)

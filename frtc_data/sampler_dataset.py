@@ -15,7 +15,8 @@ from typing import Any
 
 from torch.utils.data import IterableDataset, get_worker_info
 
-from frtc_data.sampler import DelaySampler
+from frtc_data.cache.format import LatentCache
+from frtc_data.sampler import DelaySampler, _integer, _positive
 
 
 class DelayBatches(IterableDataset):
@@ -27,7 +28,7 @@ class DelayBatches(IterableDataset):
 
     def __init__(
         self,
-        cache_root: str | Path,
+        cache_root: str | Path | LatentCache,
         *,
         batch_size: int,
         d_max: int,
@@ -39,20 +40,39 @@ class DelayBatches(IterableDataset):
         **sampler_options: Any,
     ) -> None:
         super().__init__()
-        if num_batches is not None and num_batches < 0:
-            raise ValueError(f"num_batches must be >= 0 or None, got {num_batches!r}")
-        self.cache_root = Path(cache_root)
-        self.batch_size, self.epoch, self.start_step = batch_size, epoch, start_step
+        if num_batches is not None:
+            num_batches = _integer("num_batches", num_batches, 0)
+        # checked here: in a worker a bad value would surface as that worker's traceback
+        self.batch_size = _positive("batch_size", batch_size)
+        self.epoch = _integer("epoch", epoch, 0)
+        self.start_step = _integer("start_step", start_step, 0)
         self.num_batches = num_batches
+        opened = cache_root if isinstance(cache_root, LatentCache) else None
+        # each worker opens the folder the way the caller did (require_complete included)
+        if isinstance(cache_root, LatentCache):
+            self.cache_root, self.require_complete = cache_root.root, cache_root.require_complete
+        else:
+            self.cache_root, self.require_complete = Path(cache_root), True
         self.options: dict[str, Any] = dict(
             sampler_options, d_max=d_max, chunk_size=chunk_size, episodes=episodes
         )
-        DelaySampler(self.cache_root, **self.options)  # validate arguments in the parent
+        self._open(opened)  # validate every argument in the parent
+
+    def _open(self, cache: LatentCache | None = None) -> DelaySampler:
+        if cache is None:
+            cache = LatentCache(self.cache_root, require_complete=self.require_complete)
+        return DelaySampler(cache, **self.options)
+
+    def __len__(self) -> int:
+        """``num_batches`` (a ``TypeError`` for an endless stream, as ``len`` of one)."""
+        if self.num_batches is None:
+            raise TypeError("an endless DelayBatches (num_batches=None) has no length")
+        return self.num_batches
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         info = get_worker_info()
         worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
-        sampler = DelaySampler(self.cache_root, **self.options)
+        sampler = self._open()
         stop = None if self.num_batches is None else self.start_step + self.num_batches
         for step in itertools.count(self.start_step + worker, workers):
             if stop is not None and step >= stop:

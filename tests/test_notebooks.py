@@ -11,6 +11,11 @@ from tests.fixtures.demo_factory import quick_demo  # noqa: F401  (session fixtu
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 NAMES = ["01_dataset", "02_latent_cache", "03_adapter_gates", "04_async_kinematics"]
+CHECK_MODE_COLOURS = """
+drawn = [line for line in fig.axes[0].lines if line.get_label() in modes]
+assert len(drawn) == len(modes), (len(drawn), modes)
+assert len({line.get_color() for line in drawn}) == len(modes), "two modes share a colour"
+"""
 
 
 def _read(name: str) -> nbformat.NotebookNode:
@@ -41,6 +46,8 @@ def test_notebook_runs_headless_on_the_quick_demo(
     monkeypatch.setenv("FRTC_DEMO_DIR", str(root))  # the kernel inherits the environment
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     book = _read(name)
+    if name == "04_async_kinematics":  # every mode of the kinematics figure has its own colour
+        book.cells.append(nbformat.v4.new_code_cell(CHECK_MODE_COLOURS))
     client = NotebookClient(
         book, kernel_name="python3", timeout=300, resources={"metadata": {"path": str(NOTEBOOKS)}}
     )
@@ -51,3 +58,8 @@ def test_notebook_runs_headless_on_the_quick_demo(
     assert len(figures) >= 3, f"{name} drew {len(figures)} figures"
     printed = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     assert str(root) in printed or name != "01_dataset"
+    warned = [o.text for o in outputs if o.get("name") == "stderr" and "UserWarning" in o.text]
+    assert not warned, f"{name} warned: {warned[0][:300]}"
+    if name == "04_async_kinematics":  # the table's columns line up whatever the mode names
+        table = [line for line in printed.splitlines() if "%" in line]
+        assert len(table) > 1 and len({line.index("%") for line in table}) == 1, table

@@ -32,7 +32,7 @@ import numpy as np
 
 from frtc_data.cache.stats import moments_path, summary_of_rows
 from frtc_data.encoders.identity import EncoderIdentity, mismatch_message
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, one_line
 
 __all__ = ["CacheManifest", "CameraSpec", "EncoderIdentity", "EpisodeSpan", "LatentCache"]
 
@@ -106,7 +106,10 @@ class CacheManifest:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> CacheManifest:
-        """Inverse of :meth:`to_json`."""
+        """Inverse of :meth:`to_json`; ``KeyError``/``TypeError``/``ValueError`` when ``data``
+        is not a manifest (see :func:`read_manifest` for the user-facing error)."""
+        if not isinstance(data, dict):
+            raise TypeError(f"a JSON {type(data).__name__}, not an object")
         version = int(data.get("format_version", -1))
         if version != FORMAT_VERSION:
             raise FrtcUserError(
@@ -160,6 +163,16 @@ def read_manifest(root: Path) -> CacheManifest:
     """Load ``manifest.json`` with a clear error when the folder is not a cache."""
     path = Path(root) / MANIFEST
     if not path.is_file():
+        if Path(root).name == MANIFEST and Path(root).is_file():
+            raise FrtcUserError(
+                f"{root} is the cache's manifest file: pass the cache folder {Path(root).parent}"
+            )
+        if (Path(root) / LATENT_DIR).is_dir():
+            raise FrtcUserError(
+                f"{root} holds no {MANIFEST} yet: a cache-latents run is creating it or was "
+                "interrupted while creating it; wait for it, or run the same cache-latents "
+                "command again"
+            )
         if (Path(root) / "meta" / "info.json").is_file():
             raise FrtcUserError(
                 f"{root} is a LeRobot dataset, not a latent cache: build the cache from it with "
@@ -172,18 +185,40 @@ def read_manifest(root: Path) -> CacheManifest:
         )
     try:
         data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise FrtcUserError(f"{path} is corrupt ({err}): rebuild the cache") from err
-    return CacheManifest.from_json(data)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FrtcUserError(f"{path} is corrupt ({one_line(err)}): rebuild the cache") from err
+    try:
+        return CacheManifest.from_json(data)
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        what = f"no field {err}" if isinstance(err, KeyError) else one_line(err)
+        raise FrtcUserError(
+            f"{path} is not a latent cache manifest ({what}): rebuild the cache with "
+            "'frtc-data cache-latents'"
+        ) from err
+
+
+def _marked_episodes(root: Path) -> set[int]:
+    """Episodes with a progress marker (``.progress/episode-<index>.npz``); a folder removed
+    while it is read (a run finalising) gives what was seen."""
+    found = set()
+    try:
+        for p in (Path(root) / PROGRESS_DIR).glob("episode-*.npz"):
+            number = p.stem.split("-", 1)[1]
+            if number.isdigit():
+                found.add(int(number))
+    except OSError:
+        pass
+    return found
 
 
 def completed_episodes(root: Path) -> set[int]:
-    """Episodes finished so far: the manifest's list plus the progress markers."""
-    done = set(read_manifest(root).complete_episodes)
-    progress = Path(root) / PROGRESS_DIR
-    if progress.is_dir():
-        done |= {int(p.stem.split("-")[1]) for p in progress.glob("episode-*.npz")}
-    return done
+    """Episodes finished so far: the manifest's list plus the progress markers.
+
+    The markers are read before the manifest: a run that finalises in between (writes the
+    complete manifest, then removes the markers) is then seen either way, never as neither.
+    """
+    marked = _marked_episodes(root)
+    return marked | set(read_manifest(root).complete_episodes)
 
 
 def incomplete_message(root: Path, manifest: CacheManifest) -> str:
@@ -209,6 +244,40 @@ def write_manifest(root: Path, manifest: CacheManifest) -> None:
     tmp.replace(path)
 
 
+def _array_problem(root: Path, path: Path, rows: int, width: tuple[int, ...] | None) -> str | None:
+    """Why the ``.npy`` file at ``path`` is not ``[rows, *width]`` (None when it is; ``width``
+    None: any trailing shape). Reads only the header."""
+    name = path.relative_to(root).as_posix()
+    try:
+        array = np.load(path, mmap_mode="r")
+    except FileNotFoundError:
+        return f"{name} is missing"
+    except (OSError, ValueError, EOFError) as err:  # a truncated or overwritten file
+        return f"{name} is unreadable ({one_line(err, 80)})"
+    shape = tuple(array.shape)
+    del array
+    if not shape or shape[0] != rows or (width is not None and shape[1:] != width):
+        wanted = [rows, *width] if width is not None else [rows, "..."]
+        return f"{name} has shape {list(shape)}, expected {wanted}"
+    return None
+
+
+def layout_problems(root: Path, manifest: CacheManifest) -> list[str]:
+    """What is missing or the wrong size among the arrays ``manifest`` says ``root`` holds
+    (empty when the layout is whole); only the ``.npy`` headers are read."""
+    root, n = Path(root), manifest.num_frames
+    expected: list[tuple[Path, tuple[int, ...] | None]] = [
+        (latent_path(root, c.key), (c.tokens, c.dim)) for c in manifest.cameras
+    ]
+    for name, dim in (("state.npy", manifest.state_dim), ("action.npy", manifest.action_dim)):
+        expected.append((root / name, None if dim <= 1 else (dim,)))  # [N] or [N, 1] when 1
+    expected += [(root / "episode_index.npy", ()), (root / "frame_index.npy", ())]
+    if manifest.tasks:
+        expected.append((root / TASK_INDEX, ()))
+    problems = [_array_problem(root, path, n, width) for path, width in expected]
+    return [p for p in problems if p is not None]
+
+
 def _as_rows(values: np.ndarray) -> np.ndarray:
     """``[N, S]`` as stored; ``[N]`` (a 1-wide feature in a cache written before such columns
     were stored ``[N, 1]``) as a view ``[N, 1]``."""
@@ -227,9 +296,16 @@ class LatentCache:
 
     def __init__(self, root: str | Path, *, require_complete: bool = True) -> None:
         self.root = Path(root)
+        self.require_complete = require_complete
         self.manifest = read_manifest(self.root)
         if require_complete and not self.manifest.is_complete:
             raise FrtcUserError(incomplete_message(self.root, self.manifest))
+        problems = layout_problems(self.root, self.manifest)
+        if problems:
+            raise FrtcUserError(
+                f"latent cache {self.root} is damaged ({'; '.join(problems[:3])}): delete the "
+                "folder and build it again with 'frtc-data cache-latents'"
+            )
         self.latents = {
             cam.key: np.load(latent_path(self.root, cam.key), mmap_mode="r")
             for cam in self.manifest.cameras
@@ -245,6 +321,14 @@ class LatentCache:
         else:  # written before tasks were recorded
             self.tasks = [""]
             self.task_index = np.zeros(self.episode_index.shape[0], np.int64)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle the folder, not the memmaps (pickling those copies every row of the cache)."""
+        return {"root": self.root, "require_complete": self.require_complete}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Open the folder again (in a DataLoader worker, another process...)."""
+        LatentCache.__init__(self, state["root"], require_complete=state["require_complete"])
 
     def task_of(self, rows: np.ndarray) -> list[str]:
         """The instruction of each row: ``[n]`` int rows -> ``n`` strings."""

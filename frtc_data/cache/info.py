@@ -6,7 +6,12 @@ import os
 from pathlib import Path
 from typing import Any
 
-from frtc_data.cache.format import LOCK_FILE, completed_episodes, read_manifest
+from frtc_data.cache.format import (
+    LOCK_FILE,
+    completed_episodes,
+    layout_problems,
+    read_manifest,
+)
 
 
 def _disk_usage(root: Path) -> tuple[int, int]:
@@ -16,7 +21,10 @@ def _disk_usage(root: Path) -> tuple[int, int]:
         for name in files:
             if name == LOCK_FILE and dirpath == str(root):
                 continue  # a running cache-latents' lock, not cache data
-            stat = (Path(dirpath) / name).stat()
+            try:
+                stat = (Path(dirpath) / name).stat()
+            except FileNotFoundError:  # renamed or removed by a cache-latents run meanwhile
+                continue
             allocated += stat.st_blocks * 512
             apparent += stat.st_size
     return allocated, apparent
@@ -41,6 +49,7 @@ def cache_summary(root: str | Path) -> dict[str, Any]:
         "frames": manifest.num_frames,
         "frames_complete": complete_frames,
         "complete": len(done) == len(manifest.episodes),
+        "problems": layout_problems(root, manifest),  # missing or wrong-size arrays
         "finalized": manifest.is_complete,
         "state_dim": manifest.state_dim,
         "action_dim": manifest.action_dim,
@@ -75,7 +84,12 @@ def _tasks(tasks: list[str]) -> str:
 
 def format_summary(summary: dict[str, Any]) -> str:
     """Human-readable lines of :func:`cache_summary`."""
-    if summary["complete"] and summary["finalized"]:
+    if summary.get("problems"):
+        state = (
+            f"DAMAGED ({'; '.join(summary['problems'][:3])}): delete the folder and build it "
+            "again with cache-latents"
+        )
+    elif summary["complete"] and summary["finalized"]:
         state = "complete"
     elif summary["complete"]:
         state = "all episodes written, not finalised (rerun cache-latents to finish)"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -185,3 +187,114 @@ def test_batches_carry_each_tuples_task_and_old_caches_read_as_no_task(tmp_path)
         next(iter(workers))["task"]
         == DelaySampler(root, d_max=3, chunk_size=4, seed=2).draw(6, 0)["task"]
     )
+
+
+def test_cameras_by_key_short_name_or_one_string(tmp_path: Path) -> None:
+    cams = {"observation.images.front": ((1, 2), 3, "float16"),
+            "observation.images.wrist": ((1, 2), 3, "float16")}  # fmt: skip
+    root = write_latent_cache(tmp_path / "c", [5, 5], cameras=cams)
+    one = DelaySampler(root, d_max=2, chunk_size=2, cameras="observation.images.wrist")
+    assert one.cameras == ["observation.images.wrist"]  # a string is one camera, not letters
+    assert DelaySampler(root, d_max=2, chunk_size=2, cameras=["front"]).cameras == [CAM]
+    with pytest.raises(ValueError, match="cameras is empty"):
+        DelaySampler(root, d_max=2, chunk_size=2, cameras=[])
+    with pytest.raises(FrtcUserError, match=r"camera 'fornt' .*did you mean 'front'"):
+        DelaySampler(root, d_max=2, chunk_size=2, cameras=["fornt"])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"episodes": [1.5]}, "episode must be an integer >= 0, got 1.5"),  # was episode 1
+        ({"episodes": 3}, "episodes must be a list of episode indices, got 3"),
+        ({"rank": 0.5, "world_size": 2}, r"rank must be in \[0, 2\) \(an integer\), got 0.5"),
+        ({"d_max": True}, "d_max must be a positive integer, got True"),
+    ],
+)
+def test_non_integer_arguments_are_refused_not_truncated(
+    cache: LatentCache, kwargs: dict, message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        DelaySampler(cache, **{"d_max": 2, "chunk_size": 2, **kwargs})
+
+
+def test_bad_step_or_epoch_names_itself(cache: LatentCache) -> None:
+    sampler = DelaySampler(cache, d_max=2, chunk_size=2, episodes=torch.tensor([1, 3]))
+    assert sampler.episodes == [1, 3]
+    for call, message in [
+        (lambda: sampler.draw(2, -1), "step must be an integer >= 0, got -1"),
+        (lambda: sampler.indices(2, 1.5), "step must be an integer >= 0, got 1.5"),
+        (lambda: sampler.draw(2, 0, epoch=-1), "epoch must be an integer >= 0, got -1"),
+        (lambda: sampler.set_epoch(-2), "epoch must be an integer >= 0, got -2"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            call()
+
+
+def test_a_pickled_sampler_reopens_the_cache_instead_of_copying_it(tmp_path: Path) -> None:
+    cams = {CAM: ((4, 4), 64, "bfloat16")}
+    root = write_latent_cache(tmp_path / "c", [400, 300], cameras=cams, values="random")
+    sampler = DelaySampler(root, d_max=3, chunk_size=4, seed=4)
+    sampler.batch(8)
+    blob = pickle.dumps(sampler)
+    assert len(blob) < 20_000 < (root / "latents" / f"{CAM}.npy").stat().st_size
+    again = pickle.loads(blob)
+    assert isinstance(again.cache.latents[CAM], np.memmap) and again.step == 1
+    assert torch.equal(again.batch(8)["z_stale"][CAM], sampler.batch(8)["z_stale"][CAM])
+
+
+def _unfinished(root: Path, written: list[int]) -> Path:
+    """Turn a complete cache into one whose run stopped after ``written`` episodes."""
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["complete_episodes"] = []
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    (root / ".progress").mkdir()
+    for e in written:
+        (root / ".progress" / f"episode-{e:06d}.npz").write_bytes(b"")
+    return root
+
+
+def test_an_unfinished_cache_opened_anyway_refuses_unwritten_episodes(tmp_path: Path) -> None:
+    root = _unfinished(write_latent_cache(tmp_path / "c", LENGTHS), written=[1, 3])
+    cache = LatentCache(root, require_complete=False)
+    with pytest.raises(
+        FrtcUserError, match=r"2 of the chosen episodes .* not written yet, e\.g\. \[0, 2\]"
+    ):
+        DelaySampler(cache, d_max=2, chunk_size=2)
+    assert set(
+        DelaySampler(cache, d_max=2, chunk_size=2, episodes=[1, 3])
+        .batch(64)["episode_index"]
+        .tolist()
+    ) == {1, 3}
+    ds = DelayBatches(cache, batch_size=4, d_max=2, chunk_size=2, episodes=[1, 3], num_batches=2)
+    got = list(DataLoader(ds, batch_size=None, num_workers=1))  # the worker opens it the same way
+    assert len(got) == len(ds) == 2
+
+
+def test_a_cache_without_episodes_is_a_clear_error(tmp_path: Path) -> None:
+    root = write_latent_cache(tmp_path / "c", [2])
+    for name in ("state.npy", "action.npy", "episode_index.npy", "frame_index.npy"):
+        np.save(root / name, np.load(root / name)[:0])
+    np.save(root / "latents" / f"{CAM}.npy", np.load(root / "latents" / f"{CAM}.npy")[:0])
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["episodes"], manifest["complete_episodes"] = [], []
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    for episodes in (None, [0]):
+        with pytest.raises(FrtcUserError, match="has no episodes: build it from a dataset"):
+            DelaySampler(root, d_max=1, chunk_size=1, episodes=episodes)
+
+
+def test_worker_dataset_checks_its_arguments_in_the_parent(cache: LatentCache) -> None:
+    base = {"batch_size": 4, "d_max": 2, "chunk_size": 2}
+    for bad, message in [
+        ({"batch_size": 0}, "batch_size must be a positive integer, got 0"),
+        ({"start_step": -1}, "start_step must be an integer >= 0, got -1"),
+        ({"epoch": -1}, "epoch must be an integer >= 0, got -1"),
+        ({"num_batches": 2.5}, "num_batches must be an integer >= 0, got 2.5"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            DelayBatches(cache.root, **{**base, **bad})
+    endless = DelayBatches(cache, **base)  # an open LatentCache, as DelaySampler takes
+    with pytest.raises(TypeError, match="endless"):
+        len(endless)
+    assert len(DataLoader(DelayBatches(cache, **base, num_batches=3), batch_size=None)) == 3
