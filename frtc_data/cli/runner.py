@@ -17,6 +17,7 @@ from types import ModuleType
 from frtc_data.errors import FrtcUserError
 
 USER_ERROR_EXIT = 2
+BROKEN_PIPE_EXIT = 141  # what a shell reports for a process ended by SIGPIPE (128 + 13)
 
 
 def seed_arg(text: str) -> int:
@@ -69,3 +70,14 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) 
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _stdout_closed()
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``frtc-data inspect x --json | head``): stop quietly, as
+    other command-line tools do, instead of a traceback (and another at exit's flush)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return BROKEN_PIPE_EXIT

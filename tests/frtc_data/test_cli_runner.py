@@ -1,0 +1,45 @@
+"""The CLI runner's exits that every verb shares."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from frtc_data.cli.runner import BROKEN_PIPE_EXIT
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_reader_that_stops_early_gets_no_traceback(tmp_path: Path) -> None:
+    """``frtc-data VERB ... | head``: the verb ends quietly with SIGPIPE's status once its
+    reader has gone, for a short output as for a long one."""
+    # a verb whose output outgrows what a pipe buffers, run through the shared runner
+    script = (
+        "import sys\n"
+        "from frtc_data.cli import runner\n"
+        "sys.exit(runner.run_cli(runner.build_parser('frtc-data', 'x', {'spam': 'spam_verb'})))\n"
+    )
+    (tmp_path / "spam_verb.py").write_text(
+        "HELP = 'print a lot'\n"
+        "EXAMPLE = 'frtc-data spam'\n"
+        "def add_arguments(parser):\n"
+        "    pass\n"
+        "def run(args):\n"
+        "    for i in range(200_000):\n"
+        "        print(f'line {i}')\n"
+        "    return 0\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, "spam"],
+        cwd=tmp_path,
+        env={"PYTHONPATH": f"{tmp_path}:{ROOT}", "PATH": "/usr/bin:/bin"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    assert proc.stdout.readline() == b"line 0\n"
+    proc.stdout.close()  # the reader goes away, as `head -1` does
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == BROKEN_PIPE_EXIT
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
