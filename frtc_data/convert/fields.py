@@ -199,10 +199,12 @@ class Extractor:
         values = None
         if self._leaves is not None:
             values = _read_leaves(payload, self._leaves, self._width or 0)
-        if values is None:
+        if self._joints is not None:  # by joint name (also when the arrays changed size)
+            values = self._joints.reorder(
+                payload, values, self.topic, extra_ok=self.select is not None
+            )
+        elif values is None:
             values = self._extract_slow(payload)
-        if self._joints is not None:
-            values = self._joints.reorder(payload, values, self.topic)
         return values if self._index is None else values[self._index]
 
     def _extract_slow(self, payload: Any) -> np.ndarray:
@@ -324,34 +326,69 @@ class JointOrder:
             for n in names
         ]
 
-    def reorder(self, payload: Any, values: np.ndarray, topic: str) -> np.ndarray:
-        """``values [n]`` of ``payload`` in the first message's joint order."""
+    def reorder(
+        self, payload: Any, values: np.ndarray | None, topic: str, *, extra_ok: bool = False
+    ) -> np.ndarray:
+        """``payload``'s values ``[n]`` in the first message's joint order.
+
+        ``values`` is the message's flat vector when its arrays have the first message's
+        sizes (None when not). ``extra_ok`` (the source has a ``select``): joints the first
+        message did not have are left out instead of being an error.
+        """
         out, start = values, 0
-        for path, first, size, parts, listed in zip(
-            self.paths, self.names, self.sizes, self.parents, self.lists, strict=True
+        for i, (first, size, parts, listed) in enumerate(
+            zip(self.names, self.sizes, self.parents, self.lists, strict=True)
         ):
             parent = payload
             for part in parts:
                 parent = get_member(parent, part)
             joint = get_member(parent, "name")
-            if joint == listed:
+            if values is not None and joint == listed:
                 start += size
                 continue
             now = tuple(str(n) for n in joint or ())
-            if now != first:
-                if sorted(now) != sorted(first) or len(set(first)) != len(first):
-                    missing = ", ".join(sorted(set(first) - set(now))) or "none"
-                    new = ", ".join(sorted(set(now) - set(first))) or "none"
-                    raise MappingError(
-                        f"topic {topic}: the joints of '{path}' changed between messages "
-                        f"(missing: {missing}; new: {new}); map one joint set per topic"
-                    )
-                if out is values:
-                    out = values.copy()
-                block = values[start : start + size]
-                out[start : start + size] = block[[now.index(n) for n in first]]
+            if values is not None and now == first:
+                start += size
+                continue
+            if out is None or out is values:
+                out = np.zeros(sum(self.sizes), np.float32) if values is None else values.copy()
+            out[start : start + size] = self._by_name(i, parent, now, topic, extra_ok)
             start += size
+        assert out is not None
         return out
+
+    def _by_name(
+        self, i: int, parent: Any, now: tuple[str, ...], topic: str, extra_ok: bool
+    ) -> np.ndarray:
+        """Field ``i`` of a message listing joints ``now``, read into the first order."""
+        path, first = self.paths[i], self.names[i]
+        raw = get_member(parent, path.rpartition(".")[2])
+        items = raw if isinstance(raw, np.ndarray) else list(raw if raw is not None else ())
+        array = np.asarray(items, dtype=np.float32).reshape(-1)
+        if array.size != len(now):
+            raise MappingError(
+                f"topic {topic}: a message lists {len(now)} joints but '{path}' has "
+                f"{array.size} values (the first message had {len(first)}); drop '{path}' "
+                "from the mapping's field list if the driver leaves it empty"
+            )
+        if now == first:
+            return array
+        index = {name: pos for pos, name in enumerate(now)}
+        missing = [n for n in first if n not in index]
+        new = [n for n in now if n not in set(first)]
+        repeated = len(index) != len(now) or len(set(first)) != len(first)
+        if missing or repeated or (new and not extra_ok):
+            keep = (
+                f"; to keep the first message's joints add select: [{', '.join(first)}]"
+                if new and not missing and not repeated
+                else "; map one joint set per topic"
+            )
+            raise MappingError(
+                f"topic {topic}: the joints of '{path}' changed between messages "
+                f"(missing: {', '.join(sorted(missing)) or 'none'}; "
+                f"new: {', '.join(sorted(new)) or 'none'}){keep}"
+            )
+        return array[[index[n] for n in first]]
 
 
 _Leaf = tuple[tuple[str, ...], int]  # (attribute path, size; 0 = a scalar)

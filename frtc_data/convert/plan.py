@@ -113,6 +113,7 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     if not streams:
         raise FrtcUserError(f"{where}: every source is latched; at least one must bound the grid")
     check_spans(bounding, where)
+    check_jumps([scan.topics[r.source.topic] for r in refs], where)
     t_start, t_end = bounds(streams)
     if t_end < t_start:
         raise no_overlap_error(bounding, where)
@@ -143,6 +144,23 @@ def check_spans(streams: list[TopicScan], where: str) -> None:
                 "frame: mark its source `latched: true` if it is published once (a "
                 "calibration, an initial state), or map a topic that runs through the recording"
             )
+
+
+def check_jumps(streams: list[TopicScan], where: str) -> None:
+    """Refuse a stream on the header clock whose capture stamps jump back (see
+    :data:`~frtc_data.convert.scan.MAX_BACKWARD_JUMP_NS`)."""
+    for stream in streams:
+        jump = stream.backward_jump() if stream.clock == "header" else None
+        if jump is None:
+            continue
+        index, log_ns, back = jump
+        sec, nsec = divmod(log_ns, NS)
+        raise FrtcUserError(
+            f"{where}: the header stamps of {stream.name} jump back {back / NS:.3f} s at its "
+            f"message {index} (log time {sec}.{nsec:09d} s), a simulator reset or a clock "
+            "step: on the header clock the samples from before and after it would interleave; "
+            "convert with clock: log, or split the recording at that time"
+        )
 
 
 def no_overlap_error(streams: list[TopicScan], where: str) -> FrtcUserError:

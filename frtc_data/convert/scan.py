@@ -35,6 +35,13 @@ def is_image_type(msgtype: str) -> bool:
     return msgtype.replace("::", "/").split("/")[-1].split(".")[-1] in IMAGE_TYPES
 
 
+MAX_BACKWARD_JUMP_NS = 1_000_000_000
+"""Under ``clock: header`` a stream whose capture stamp, message to message in log order, goes
+back by more than this (a simulator reset, a clock step) is refused: on the header clock its
+samples from before and after the jump would interleave. Smaller steps back (messages
+captured out of order) are sorted."""
+
+
 @dataclass(frozen=True)
 class SourceRef:
     """A source of a feature, addressed by position in the mapping."""
@@ -83,6 +90,26 @@ class TopicScan:
             "min": float(skew.min()),
             "max": float(skew.max()),
         }
+
+    def backward_jump(self) -> tuple[int, int, int] | None:
+        """The largest step back of the capture stamps between consecutive stamped messages
+        (in log order) beyond ``MAX_BACKWARD_JUMP_NS``: ``(message index, its log time, ns
+        back)``, or None. The step down after a lone stamp far ahead of both neighbours (a
+        glitch, sorted to its place) does not count."""
+        cap = np.asarray(self.capture_ns, dtype=np.int64)
+        stamped = np.flatnonzero(cap)
+        if stamped.size < 2:
+            return None
+        times = cap[stamped]
+        back = times[:-1] - times[1:]  # back[j]: how far message j + 1 steps back from j
+        glitch = np.zeros(back.size, dtype=bool)
+        glitch[1:] = times[2:] >= times[:-2] - MAX_BACKWARD_JUMP_NS
+        back[glitch] = 0
+        worst = int(np.argmax(back))
+        if back[worst] <= MAX_BACKWARD_JUMP_NS:
+            return None
+        index = int(stamped[worst + 1])
+        return index, int(self.log_ns[index]), int(back[worst])
 
     def finish(self, clock: str) -> None:
         """Choose this stream's clock and build its sorted times.
@@ -220,7 +247,10 @@ def _scan_recording(
                 if ref not in images:
                     images[ref] = _image_info(msg, len(scan.log_ns) - 1, ref)
             else:
-                rows[ref].append(extractors[ref].extract(payload))
+                try:
+                    rows[ref].append(extractors[ref].extract(payload))
+                except MappingError as err:
+                    raise _at_message(err, msg, len(scan.log_ns) - 1, ref.source.topic) from err
         if msg.topic == split_name and split is not None:
             scan.texts.append(_marker_text(msg.decode(), split.task_field, split.split_on))
         pending += 1
@@ -320,6 +350,16 @@ def _stamped_offsets(scan: TopicScan) -> np.ndarray:
     """Capture minus log time (ns) of the messages that have a capture stamp, int64 ``[k]``."""
     cap = np.asarray(scan.capture_ns, dtype=np.int64)
     return cap[cap != 0] - np.asarray(scan.log_ns, dtype=np.int64)[cap != 0]
+
+
+def _at_message(err: MappingError, msg: Message, index: int, topic: str) -> MappingError:
+    """``err`` (which begins ``topic {topic}: ``) of message ``index`` of a topic, saying
+    which message it is; the first message's errors (about the mapping) pass unchanged."""
+    if index == 0:
+        return err
+    sec, nsec = divmod(msg.log_time_ns, 1_000_000_000)
+    where = f"topic {msg.topic} message {index} (log time {sec}.{nsec:09d} s)"
+    return MappingError(f"{where}: {str(err).removeprefix(f'topic {topic}: ')}")
 
 
 def _image_info(msg: Message, index: int, ref: SourceRef) -> ImageInfo:

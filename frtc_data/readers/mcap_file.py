@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -127,11 +127,42 @@ def _sort_key(entry: Entry) -> tuple[int, int]:
     return entry[0], entry[2]
 
 
+def _lists_channels(summary: Summary) -> bool:
+    """Whether the summary has statistics and repeats every channel and schema the file uses.
+
+    Writers may leave channels and schemas out of the summary (the C++ writer's
+    ``noRepeatedChannels`` / ``noRepeatedSchemas``, offered by rosbag2's mcap storage
+    options); they are then only in the data section, which is scanned instead.
+    """
+    stats = summary.statistics
+    if stats is None:
+        return False
+    used = set(stats.channel_message_counts)
+    for index in summary.chunk_indexes:
+        used.update(index.message_index_offsets)
+    schemas = {ch.schema_id for ch in summary.channels.values()} - {0}
+    return (
+        len(summary.channels) >= stats.channel_count
+        and used <= set(summary.channels)
+        and len(summary.schemas) >= stats.schema_count
+        and schemas <= set(summary.schemas)
+    )
+
+
 class McapFile:
     """One MCAP file as a source of :mod:`frtc_data.readers.merge`."""
 
-    def __init__(self, path: Path, *, salvage: bool = False, file_index: int = 0) -> None:
+    def __init__(
+        self,
+        path: Path,
+        *,
+        salvage: bool = False,
+        file_index: int = 0,
+        decompress: Callable[[bytes], bytes] | None = None,
+    ) -> None:
+        """``decompress``: applied to every payload (rosbag2 ``compression_mode: MESSAGE``)."""
         self.path = path
+        self._decompress = decompress
         self._file: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
         self._order_base = file_index << FILE_ORDER_SHIFT
@@ -174,7 +205,7 @@ class McapFile:
                 raise RecordingError(f"{self.path} has a corrupt MCAP summary ({err})") from err
             self._scan(damaged=f"its summary is unreadable ({err})")
             return
-        if summary is None or summary.statistics is None or not summary.chunk_indexes:
+        if summary is None or not summary.chunk_indexes or not _lists_channels(summary):
             self._scan(damaged="")
         else:
             self._use_summary(summary)
@@ -321,7 +352,11 @@ class McapFile:
             )
             for info in self._blocks
         ]
-        return merge_blocks(blocks, keys)
+        merged = merge_blocks(blocks, keys)
+        unpack = self._decompress
+        if unpack is None:
+            return merged
+        return ((t, o, p, k, unpack(bytes(raw))) for t, o, p, k, raw in merged)
 
     def _load(self, info: _BlockInfo, wanted: dict[int, int], _keys: frozenset[int]) -> list[Entry]:
         order = self._order_base | info.pos

@@ -112,7 +112,7 @@ def _open_file(
     file: Path, index: int, salvage: bool, unpack: Callable[[bytes], bytes] | None
 ) -> Source:
     if file.name.endswith(".mcap"):
-        return McapFile(file, salvage=salvage, file_index=index)
+        return McapFile(file, salvage=salvage, file_index=index, decompress=unpack)
     return Sqlite3File(file, salvage=salvage, file_index=index, decompress=unpack)
 
 

@@ -41,6 +41,13 @@ def _declared_size(path: Path) -> int | None:
     return int(page_size) * int(pages)
 
 
+def pending_wal(path: Path) -> Path | None:
+    """``path``'s write-ahead log when it holds data (a recorder in WAL mode, such as
+    rosbag2's ``resilient`` preset, that stopped before checkpointing), else None."""
+    wal = path.with_name(path.name + "-wal")
+    return wal if wal.is_file() and wal.stat().st_size > 0 else None
+
+
 class Sqlite3File:
     """One ``.db3`` file as a source of :mod:`frtc_data.readers.merge`."""
 
@@ -66,10 +73,13 @@ class Sqlite3File:
                 "the rows that are still intact"
             )
         self._scratch: Path | None = None
+        wal = pending_wal(path)
         target = path
-        if self._cut and declared is not None:
-            target = self._padded_copy(declared)
-        uri = f"file:{pathname2url(str(target.resolve()))}?mode=ro&immutable=1"
+        if (self._cut and declared is not None) or wal is not None:
+            target = self._scratch_copy(declared if self._cut else None, wal)
+        # immutable: no lock or -shm file beside the user's bag (a WAL is read from the copy)
+        flags = "mode=ro" if wal is not None else "mode=ro&immutable=1"
+        uri = f"file:{pathname2url(str(target.resolve()))}?{flags}"
         self._db = sqlite3.connect(uri, uri=True, check_same_thread=False)
         try:
             self.channels, self._by_id = self._read_topics()
@@ -85,17 +95,23 @@ class Sqlite3File:
             self.close()
             raise
 
-    def _padded_copy(self, declared: int) -> Path:
-        """Salvage: a temporary copy zero-padded to the size its header declares.
+    def _scratch_copy(self, declared: int | None, wal: Path | None) -> Path:
+        """A temporary copy of the file (and of its write-ahead log, ``wal``).
 
-        sqlite refuses a file shorter than its page count; padded, the intact pages read
-        and the missing ones fail only when a query reaches them.
+        ``declared`` (salvage): zero-pad the copy to the size its header declares; sqlite
+        refuses a file shorter than its page count, padded the intact pages read and the
+        missing ones fail only when a query reaches them. A WAL holds the rows a recorder
+        committed but never checkpointed into the file; sqlite reads them from the copied
+        log (an immutable open of the original would skip them).
         """
-        self._scratch = Path(tempfile.mkdtemp(prefix="frtc-salvage-"))
+        self._scratch = Path(tempfile.mkdtemp(prefix="frtc-sqlite-"))
         target = self._scratch / self.path.name
         with self.path.open("rb") as src, target.open("wb") as dst:
             shutil.copyfileobj(src, dst)
-            dst.truncate(declared)
+            if declared is not None:
+                dst.truncate(declared)
+        if wal is not None:
+            shutil.copyfile(wal, self._scratch / wal.name)
         return target
 
     def _read_topics(self) -> tuple[list[Channel], dict[int, Channel]]:

@@ -140,6 +140,28 @@ def test_other_joints_empty_fields_and_unnamed_values_are_errors() -> None:
         extract(short, ("position",), ("a",))
 
 
+def test_a_joint_added_later_is_named_and_a_select_leaves_it_out() -> None:
+    """A gripper joint that appears mid-recording used to fail with "changed size from 2 to 3
+    values", naming neither the joint nor a way out, even with a select by name."""
+    ex = Extractor("/joints", ("position",), None)
+    ex.extract(joints(["a", "b"], [1, 2]))
+    with pytest.raises(MappingError, match=r"\(missing: none; new: grip\); to keep the first "
+                       r"message's joints add select: \[a, b\]"):  # fmt: skip
+        ex.extract(joints(["b", "grip", "a"], [2, 9, 1]))
+    with pytest.raises(MappingError, match=r"\(missing: b; new: none\); map one joint set"):
+        ex.extract(joints(["a"], [1]))
+    chosen = Extractor("/joints", ("position", "velocity"), ("b.position", "a.velocity"))
+    chosen.extract(joints(["a", "b"], [1, 2]))
+    later = chosen.extract(joints(["grip", "b", "a"], [9, 2.5, 1.5]))
+    np.testing.assert_allclose(later, [2.5, 15])
+    empty = T["sensor_msgs/msg/JointState"](
+        header=header(), name=["a", "b"], position=np.array([1.0, 2.0]),
+        velocity=np.zeros(0), effort=np.zeros(0),
+    )  # fmt: skip
+    with pytest.raises(MappingError, match="lists 2 joints but 'velocity' has 0 values"):
+        chosen.extract(empty)
+
+
 def test_dicts_bools_ints_and_lists_of_paths() -> None:
     msg = {
         "x": 1,

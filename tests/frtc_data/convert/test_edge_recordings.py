@@ -1,11 +1,13 @@
 """``frtc-data convert`` on recordings written by rosbags' own writers, with the quirks real
-rigs bring: frozen header stamps, a topic published once, tiny depth cameras, and an
-``--output`` that names a recording."""
+rigs bring: frozen header stamps, a topic published once, tiny depth cameras, an
+``--output`` that names a recording, a joint added mid-recording and header stamps that
+jump back."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from array import array
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +20,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
+from frtc_data.convert.scan import TopicScan
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
@@ -44,10 +47,12 @@ def _header(store: Any, stamp_ns: int) -> Any:
     return header(stamp=time, frame_id="base")
 
 
-def joint_state(store: Any, stamp_ns: int, position: list[float]) -> Any:
+def joint_state(
+    store: Any, stamp_ns: int, position: list[float], names: list[str] | None = None
+) -> Any:
     return store.types[JOINTS](
         header=_header(store, stamp_ns),
-        name=[f"j{i}" for i in range(len(position))],
+        name=names or [f"j{i}" for i in range(len(position))],
         position=np.asarray(position, dtype=np.float64),
         velocity=np.zeros(0),
         effort=np.zeros(0),
@@ -255,3 +260,80 @@ def test_too_low_colour_camera_is_a_clear_error_not_a_crash(
     code, err = convert(tmp_path, capsys, [bag], output, mapping)
     one_line_error(code, err, "camera observation.images.cam is 2 px high", "resize: [4, 64]")
     nothing_written(output)
+
+
+# --- a joint added mid-recording --------------------------------------------------------
+
+
+def test_a_joint_added_mid_recording_is_named_and_select_keeps_the_first_joints(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A gripper joint appearing at message 10 used to stop the run with "field position
+    changed size from 2 to 3 values between messages", even with a select by joint name."""
+    msgs = arm_messages(ROS1)
+    for i in range(10, 30):  # /joints gains a joint "grip", listed first, from message 10
+        topic, msgtype, log, _ = msgs[i]
+        msgs[i] = (topic, msgtype, log, joint_state(ROS1, log, [0.5, i, -i], ["grip", "j0", "j1"]))
+    bag = write_ros1(tmp_path / "grip.bag", msgs)
+    output = tmp_path / "data"
+    code, err = convert(tmp_path, capsys, [bag], output)
+    one_line_error(
+        code,
+        err,
+        "topic /joints message 10 (log time 1700000001.000000000 s)",
+        "(missing: none; new: grip); to keep the first message's joints add select: [j0, j1]",
+    )
+    nothing_written(output)
+
+    chosen = json.loads(json.dumps(MAPPING))
+    chosen["features"]["observation.state"][0]["select"] = ["j0", "j1"]
+    code, err = convert(tmp_path, capsys, [bag], output, chosen)
+    assert code == 0, err
+    dataset = LeRobotDataset("local/grip", root=output, video_backend="pyav")
+    assert dataset.meta.features["observation.state"]["names"] == ["j0", "j1"]
+    state = column(dataset, "observation.state")
+    np.testing.assert_array_equal(state, np.stack([np.arange(30), -np.arange(30)], axis=1))
+
+
+# --- header stamps that jump back -------------------------------------------------------
+
+
+def test_header_stamps_jumping_back_are_refused_and_log_time_converts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A simulator reset sent /joints' header stamps 2.5 s back at message 20: on the header
+    clock its two halves interleaved and the run wrote frames mixing both, exit 0."""
+    msgs = arm_messages(ROS2, joints_stamp=lambda i, log: log - (25 * NS // 10 if i >= 20 else 0))
+    bag = write_ros2(tmp_path / "reset", msgs)
+    output = tmp_path / "data"
+    code, err = convert(tmp_path, capsys, [bag], output)
+    one_line_error(
+        code,
+        err,
+        "the header stamps of /joints jump back 2.400 s at its message 20",
+        "(log time 1700000002.000000000 s)",
+        "convert with clock: log",
+    )
+    nothing_written(output)
+
+    code, err = convert(tmp_path, capsys, [bag], output, {**MAPPING, "clock": "log"})
+    assert code == 0, err
+    dataset = LeRobotDataset("local/reset", root=output, video_backend="pyav")
+    assert len(dataset) == 30
+    np.testing.assert_array_equal(column(dataset, "observation.state")[:, 0], np.arange(30))
+
+
+def test_a_lone_stamp_far_ahead_is_not_a_jump_back() -> None:
+    """One glitched stamp (sorted to its place, never on the grid) is no clock reset; a step
+    back that the following messages keep is, and unstamped messages are skipped."""
+
+    def jump(seconds: list[float]) -> tuple[int, int, int] | None:
+        stamps = array("q", [int(s * NS) for s in seconds])
+        scan = TopicScan("/a", "/a", JOINTS, False, array("q", range(len(seconds))), stamps)
+        return scan.backward_jump()
+
+    assert jump([1, 2, 3, 4]) is None
+    assert jump([1, 2, 3.5, 3, 4]) is None  # out of order by less than 1 s: sorted
+    assert jump([1, 2, 100, 3, 4]) is None  # a glitch
+    assert jump([10, 11, 12, 1, 2]) == (3, 3, 11 * NS)
+    assert jump([10, 11, 0, 1, 2]) == (3, 3, 10 * NS)
