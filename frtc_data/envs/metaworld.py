@@ -12,7 +12,8 @@ Action ``[4]``: relative end-effector motion ``dx, dy, dz`` in ``[-1, 1]`` (x ``
 1 cm per step) and the gripper effort (``-1`` open .. ``1`` closed), as MetaWorld takes it.
 State ``[4]``: LeRobot's ``agent_pos`` (hand xyz in metres, gripper opening 0..1).
 Images: ``uint8 [H, W, 3]`` per camera, rendered only when asked (``observe`` with
-``config.render``, or :meth:`render`), with shadows, reflections, skybox and multisampling off.
+``config.render``, or :meth:`render`), with shadows, reflections and multisampling off (the
+skybox stays: LeRobot's frames have its grey background, and it costs no measurable time).
 """
 
 from __future__ import annotations
@@ -31,7 +32,11 @@ from frtc_data.sim.env import Observation
 from frtc_data.sim.gl import gl_error
 
 CAMERAS = ("corner2", "corner", "corner3", "topview", "behindGripper", "gripperPOV")
-FLIPPED = ("corner2",)  # LeRobot turns this camera's frames by 180 degrees (mounted upside down)
+# MetaWorld's XML mounts its three fixed corner cameras upside down (their image "up" axis points
+# at the floor: written for mujoco-py, which read pixels bottom-up); MuJoCo's renderer draws them
+# upside down, so their frames are turned by 180 degrees: corner2 as LeRobot turns it (its
+# observation.image), corner and corner3 the same way. topview and the gripper cameras are upright.
+FLIPPED = ("corner2", "corner", "corner3")
 STATE_NAMES = ("hand_x", "hand_y", "hand_z", "gripper_open")
 ACTION_NAMES = ("dx", "dy", "dz", "gripper")
 ROBOT_TYPE = "sawyer_metaworld_relative_eef"  # info.json robot_type: relative EEF actions
@@ -74,12 +79,30 @@ def check_cameras(cameras: tuple[str, ...]) -> None:
     """Refuse an unknown camera (naming the nearest) or one named twice (one line)."""
     for camera in cameras:
         if camera not in CAMERAS:
-            hint = did_you_mean(camera, CAMERAS)
             raise FrtcUserError(
-                f"unknown MetaWorld camera {camera!r}{hint}; it has {', '.join(CAMERAS)}"
+                f"unknown MetaWorld camera {camera!r}{camera_hint(camera)}; it has "
+                f"{', '.join(CAMERAS)}"
             )
     if len(set(cameras)) != len(cameras):
         raise FrtcUserError(f"cameras {', '.join(cameras)} name a camera twice")
+
+
+def camera_hint(camera: str) -> str:
+    """What the unknown camera name ``camera`` most likely meant: several cameras in one
+    argument, a dataset key instead of a camera, or the nearest spelling."""
+    from frtc_data.envs.keys import LEROBOT_CAMERA, LEROBOT_IMAGE, env_camera
+
+    parts = [part for part in re.split(r"[,\s]+", camera) if part]
+    if len(parts) > 1:
+        return f" (name each camera on its own, separated by spaces: {' '.join(parts)})"
+    if camera == LEROBOT_IMAGE:
+        return (
+            f" ({LEROBOT_IMAGE} is LeRobot's key of the camera {LEROBOT_CAMERA}: name "
+            f"{LEROBOT_CAMERA}, and record-env --lerobot-keys writes it under that key)"
+        )
+    if env_camera(camera) in CAMERAS:
+        return f" ({camera} is the dataset key of the camera {env_camera(camera)!r}: name that)"
+    return did_you_mean(camera, CAMERAS)
 
 
 def lerobot_config(task: str) -> Any:
@@ -194,7 +217,7 @@ class MetaWorldEnv:
             )
         if self._step >= self.inner.max_path_length:
             raise ValueError(f"MetaWorld episodes end at {self.inner.max_path_length} steps")
-        raw, _, _, _, info = self.inner.step(action.astype(np.float32))
+        raw, _, _, _, info = self.inner.step(self.executed_action(action).astype(np.float32))
         self._raw = np.asarray(raw, np.float64)
         self._step += 1
         self._success = self._success or bool(info.get("success", 0.0))
@@ -223,10 +246,15 @@ class MetaWorldEnv:
             action = expert.get_action(self._raw)
         return np.clip(np.asarray(action, np.float64), -1.0, 1.0)
 
+    def executed_action(self, action: np.ndarray) -> np.ndarray:
+        """The action ``[4]`` MetaWorld executes for ``action``: each value clipped to its action
+        space ``[-1, 1]`` (MetaWorld clips the motion, MuJoCo the gripper's control range)."""
+        return np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+
     def target_of(self, action: np.ndarray) -> np.ndarray:
         """The absolute target ``[4]`` that ``action`` commands now: the mocap position it
         moves to (metres, clipped to MetaWorld's box) and the gripper effort."""
-        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        a = self.executed_action(action)
         pos = self.data.mocap_pos[0] + a[:3] * self.inner.action_scale
         pos = np.clip(pos, self.inner.mocap_low, self.inner.mocap_high)
         return np.concatenate([pos, a[3:4]])
@@ -272,7 +300,7 @@ class MetaWorldEnv:
             except Exception as err:
                 raise gl_error(err) from err
             flags = self._renderer.scene.flags
-            for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX"):
+            for flag in ("mjRND_SHADOW", "mjRND_REFLECTION"):  # the skybox stays, as LeRobot's
                 flags[getattr(mujoco.mjtRndFlag, flag)] = 0
         return self._renderer
 

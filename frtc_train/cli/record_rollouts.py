@@ -13,6 +13,7 @@ EXAMPLE = (
     "frtc-train record-rollouts outputs/demo/policy/model --episodes 100 --output "
     "outputs/rollouts --workers 2"
 )
+SCENE_SIZE = (64, 64)  # the built-in scene's default camera size (the demo policy's frames)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,8 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seed", type=seed_arg, default=1, help="scene seed (1; record-sim's teleop scenes use 0)"
     )
     parser.add_argument(
-        "--size", type=int, nargs=2, default=[64, 64], metavar=("H", "W"),
-        help="camera size (64 64: the demo policy's frames)",
+        "--size", type=int, nargs=2, default=None, metavar=("H", "W"),
+        help="camera size (default: with --env the policy's training frames, as validate; "
+        "64 64 in the built-in scene)",
     )  # fmt: skip
     add_scene_options(
         parser,
@@ -70,10 +72,11 @@ def run(args: argparse.Namespace) -> int:
             )
         return _run_env(args)
     adapter = None if args.adapter is None else resolve_adapter(args.adapter)[0]
+    height, width = args.size or SCENE_SIZE
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
-        image_size=(args.size[0], args.size[1]), scene=args.scene, fmt=args.format,
+        image_size=(height, width), scene=args.scene, fmt=args.format,
         workers=args.workers, overwrite=args.overwrite, progress=not args.quiet,
         adapter_dir=adapter,
     )  # fmt: skip
@@ -95,7 +98,8 @@ def _run_env(args: argparse.Namespace) -> int:
     summary = record_env_rollouts(
         args.policy, args.output, args.episodes, env=args.env, backend=args.backend,
         execute=args.execute, delays=(args.delays[0], args.delays[1]), seed=args.seed,
-        image_size=(args.size[0], args.size[1]), max_seconds=args.max_seconds,
+        image_size=None if args.size is None else (args.size[0], args.size[1]),
+        max_seconds=args.max_seconds,
         overwrite=args.overwrite,
     )  # fmt: skip
     print(

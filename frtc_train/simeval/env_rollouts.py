@@ -5,9 +5,10 @@ Episode ``i`` resets as validation episode ``i`` of ``seed`` does and runs the `
 (as ``record-rollouts`` does in the built-in scene) with one delay ``d`` drawn from
 ``[d_min, d_max]`` for the whole episode (the built-in scene's recorder draws it per chunk; the
 harness's loop takes one delay per episode). Frame ``t`` is the observation before executed
-action ``t`` and that action, the policy's cameras rendered at every step and stored under the
-keys the policy read (LeRobot's ``observation.image`` included), so a cache of the dataset fits
-the policy. Every episode is kept
+action ``t`` and that action as the env executed it (clipped to its action space, as
+``record-env`` stores the expert's), the policy's cameras rendered at every step, at the policy's
+training frame size unless asked otherwise, and stored under the keys the policy read (LeRobot's
+``observation.image`` included), so a cache of the dataset fits the policy. Every episode is kept
 (the policy's failures are data too); the summary counts the successes.
 """
 
@@ -24,7 +25,8 @@ from frtc_data.envs.keys import LEROBOT_IMAGE
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
 from frtc_train.simeval.cameras import sim_camera
-from frtc_train.simeval.envs import episode_limit
+from frtc_train.simeval.environment import Environment
+from frtc_train.simeval.envs import NamedEnvironment, episode_limit
 from frtc_train.simeval.loop import EpisodeTrace, LoopConfig, run_episode
 from frtc_train.simeval.sync_eval import evaluation_scene
 from frtc_train.simeval.validation import ValidationSettings, Validator
@@ -65,12 +67,15 @@ def record_env_rollouts(
     execute: int = 8,
     delays: tuple[int, int] = (1, 8),
     seed: int = 1,
-    image_size: tuple[int, int] = (64, 64),
+    image_size: tuple[int, int] | None = None,
     max_seconds: float = 15.0,
     overwrite: bool = False,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Record ``episodes`` rollouts into the dataset ``output``; returns a JSON-able summary."""
+    """Record ``episodes`` rollouts into the dataset ``output``; returns a JSON-able summary.
+
+    ``image_size`` None: the policy's training frame size (its ``frame_size``, as ``validate``
+    and ``evaluate-policy`` render), else 64x64."""
     from frtc_data.convert.sink import DatasetSink
     from frtc_data.envs import parse_env_name
     from frtc_data.envs.metaworld import ROBOT_TYPE, check_seed
@@ -82,16 +87,17 @@ def record_env_rollouts(
     check_seed(seed)
     parse_env_name(env)  # a misspelt env fails before the policy loads
     policy = build_policy(backend, Path(policy_dir))
+    size = policy_frame_size(policy, image_size)
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=None, modes=["stale"],
         delays=[high], episodes=episodes, execute=execute, seed=seed,
-        image_size=[int(image_size[0]), int(image_size[1])], jpeg_quality=None,
+        image_size=list(size), jpeg_quality=None,
         measure_errors=False, env=env, max_seconds=max_seconds,
     )  # fmt: skip
     validator = Validator(policy, {}, settings)
     cameras = tuple(sim_camera(k) for k in policy.cameras)
     spec = ExpertRecording(  # the dataset keys the policy read: a cache of it fits the policy
-        env, 1, image_size=image_size, cameras=cameras,
+        env, 1, image_size=size, cameras=cameras,
         lerobot_keys=LEROBOT_IMAGE in policy.cameras,
     )  # fmt: skip
     features = dataset_features(spec)
@@ -105,8 +111,9 @@ def record_env_rollouts(
         ) as sink:
             for i in range(episodes):
                 trace, frames = _rollout(validator, i, int(rng.integers(low, high + 1)))
-                for t, action in enumerate(trace.actions):
-                    row = {"observation.state": trace.states[t], "action": action}
+                for t, action in enumerate(trace.actions):  # stored as executed (in range)
+                    row = {"observation.state": trace.states[t]}
+                    row["action"] = executed_action(validator.env, action)
                     row |= {spec.key(c): frames[t][c] for c in cameras}
                     sink.add_frame(row, task)
                 frames_written += sink.save_episode()
@@ -118,6 +125,19 @@ def record_env_rollouts(
         validator.close()
     return {
         "env": env, "episodes": episodes, "successes": wins, "frames": frames_written,
-        "delays": [low, high], "execute": execute, "seed": seed,
+        "delays": [low, high], "execute": execute, "seed": seed, "image_size": list(size),
         "seconds": time.perf_counter() - started,
     }  # fmt: skip
+
+
+def policy_frame_size(policy: Any, image_size: tuple[int, int] | None) -> tuple[int, int]:
+    """The frame size to render: ``image_size`` if given, else the policy's training frames
+    (``frame_size``, what ``validate --env`` renders), else 64x64."""
+    size = image_size or getattr(policy, "frame_size", None) or (64, 64)
+    return int(size[0]), int(size[1])
+
+
+def executed_action(env: Environment, action: np.ndarray) -> np.ndarray:
+    """``action`` ``[A]`` as the env ``env`` executes it (a named env clips it to its action
+    space, e.g. MetaWorld's ``[-1, 1]``): what the dataset stores, as ``record-env`` does."""
+    return env.executed_action(action) if isinstance(env, NamedEnvironment) else action

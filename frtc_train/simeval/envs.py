@@ -62,6 +62,11 @@ class NamedEnvironment:
         action: np.ndarray = self.inner.config.hold_action(state, last=last)
         return action
 
+    def executed_action(self, action: np.ndarray) -> np.ndarray:
+        """What the env executes for ``action`` ``[A]`` (MetaWorld: clipped to ``[-1, 1]``)."""
+        executed: np.ndarray = self.inner.executed_action(action)
+        return executed
+
     def target_of(self, action: np.ndarray) -> np.ndarray:
         """The absolute command ``action`` gives from now."""
         target: np.ndarray = self.inner.target_of(action)

@@ -6,6 +6,8 @@ The MetaWorld tests need ``pip install frtc[metaworld]`` and build one env per m
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -51,6 +53,21 @@ def test_cameras_are_checked_by_name() -> None:
         MetaWorldConfig(cameras=("Corner2",))
     with pytest.raises(FrtcUserError, match="twice"):
         MetaWorldConfig(cameras=("corner2", "topview", "corner2"))
+
+
+@pytest.mark.parametrize(
+    ("bad", "hint"),
+    [("corner2,topview", "separated by spaces: corner2 topview"),
+     ("observation.image", "LeRobot's key of the camera corner2: name corner2"),
+     ("observation.images.corner3", "the dataset key of the camera 'corner3'")],
+)  # fmt: skip
+def test_a_camera_list_or_key_names_the_cameras(bad: str, hint: str) -> None:
+    """Several cameras in one argument or a dataset key used to get a spelling guess (or none,
+    for observation.image); the line now says what was meant."""
+    from frtc_data.envs.metaworld import check_cameras
+
+    with pytest.raises(FrtcUserError, match=re.escape(hint)):
+        check_cameras((bad,))
 
 
 def test_libero_is_refused_with_the_reason() -> None:
@@ -229,3 +246,49 @@ def test_every_mt50_task_runs_by_name(task: str) -> None:
         state_b, frame = _run(env, actions)
         np.testing.assert_array_equal(state_a, state_b)
         assert state_b.shape == (4,) and frame.shape == (16, 16, 3) and frame.std() > 5
+
+
+@pytest.mark.integration
+def test_every_camera_renders_upright() -> None:
+    """Each camera's frame has the world's up at its top: MuJoCo's camera y axis (the image's
+    up), turned over where frtc turns the frame by 180 degrees, points away from the floor.
+    MetaWorld's XML mounts corner, corner2 and corner3 upside down; only corner2 used to be
+    turned (as LeRobot turns it), so corner and corner3 were recorded upside down."""
+    from frtc_data.envs.metaworld import CAMERAS
+
+    pytest.importorskip("metaworld")
+    with make_env("metaworld:reach-v3", image_size=(24, 24), cameras=CAMERAS) as env:
+        frames = env.reset(seed=0).images
+        renderer = env._renderer  # the same renderer, so the same pixels before any turn
+        for camera in CAMERAS:
+            renderer.update_scene(env.data, camera=camera)
+            raw = renderer.render()
+            turned = np.array_equal(frames[camera], raw[::-1, ::-1])
+            assert turned or np.array_equal(frames[camera], raw), camera
+            axis = env.data.camera(camera).xmat.reshape(3, 3)[:, 1]  # image up, unturned
+            up = -axis if turned else axis
+            assert up[2] > -1e-6, f"{camera} renders upside down (image up {up.round(2)})"
+
+
+@pytest.mark.integration
+def test_corner2_looks_like_lerobots_frame() -> None:
+    """frtc's corner2 frame is LeRobot's ``observation.image`` of the same seed (its wrapper
+    renders 480x480 with MuJoCo's defaults) up to shadows, reflections and anti-aliasing: the
+    same orientation and the same grey skybox behind the scene. The skybox used to be off,
+    which left a black background no LeRobot-trained checkpoint had seen (mean difference 41
+    of 255 instead of 8)."""
+    pytest.importorskip("metaworld")
+    from frtc_data.envs.compat import ensure_metaworld_compat
+
+    ensure_metaworld_compat()  # MetaWorld 3.0 on MuJoCo 4, for LeRobot's wrapper too
+    from lerobot.envs.metaworld import MetaworldEnv as LeRobotMetaworldEnv
+
+    wrapper = LeRobotMetaworldEnv(task="reach-v3")
+    try:
+        reference = wrapper.reset(seed=3)[0]["pixels"].astype(np.float64)
+    finally:
+        wrapper.close()
+    with make_env("metaworld:reach-v3", image_size=reference.shape[:2]) as env:
+        frame = env.reset(seed=3).images["corner2"].astype(np.float64)
+    assert np.abs(frame - reference).mean() < 15
+    assert np.abs(frame[::-1, ::-1] - reference).mean() > 30  # orientation matters here
