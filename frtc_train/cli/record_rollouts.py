@@ -50,8 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--max-seconds", type=float, default=15.0,
         help="with --env: episode time-out, at most the env's episode limit (15)",
     )  # fmt: skip
-    parser.add_argument("--format", default="mcap", help="recording format (mcap)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
+    parser.add_argument(
+        "--format", default=None, help="recording format in the built-in scene (mcap)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None,
+        help="parallel processes in the built-in scene (1; --env records in one)",
+    )  # fmt: skip
     parser.add_argument("--overwrite", action="store_true", help="replace earlier recordings")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -62,9 +67,14 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.cli.validate import resolve_adapter
     from frtc_train.simeval.recording import record_rollouts
 
-    if args.episodes < 1 or args.workers < 1:
+    if args.episodes < 1 or (args.workers is not None and args.workers < 1):
         raise FrtcUserError("--episodes and --workers must be at least 1")
     if args.env:
+        if args.format is not None or (args.workers or 1) > 1:
+            raise FrtcUserError(
+                "--format and --workers apply to the built-in scene's recordings; with --env "
+                "the rollouts are one LeRobot dataset written by one process: drop them"
+            )
         if args.adapter is not None:
             raise FrtcUserError(
                 "--adapter runs in the built-in scene only; drop --env, or record the env's "
@@ -76,8 +86,8 @@ def run(args: argparse.Namespace) -> int:
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
-        image_size=(height, width), scene=args.scene, fmt=args.format,
-        workers=args.workers, overwrite=args.overwrite, progress=not args.quiet,
+        image_size=(height, width), scene=args.scene, fmt=args.format or "mcap",
+        workers=args.workers or 1, overwrite=args.overwrite, progress=not args.quiet,
         adapter_dir=adapter,
     )  # fmt: skip
     wins = sum(r.success for r in records)

@@ -165,3 +165,15 @@ def test_adapter_options_are_checked_before_recording(tmp_path: Path, capsys) ->
     assert frtc_train([*base, "--adapter", str(tmp_path), "--env", "metaworld:push-v3"]) == 2
     assert "--adapter runs in the built-in scene only" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_scene_only_options_are_refused_with_an_env(tmp_path: Path, capsys) -> None:
+    """--format and --workers shape the built-in scene's recordings; with --env they would be
+    ignored, so they are refused before anything loads."""
+    policy, _ = write_models(tmp_path / "models")
+    out = tmp_path / "o"
+    base = ["record-rollouts", str(policy), "--episodes", "1", "--output", str(out)]
+    for extra in (["--workers", "2"], ["--format", "bag"]):
+        assert frtc_train([*base, "--env", "metaworld:push-v3", *extra]) == 2
+        assert "apply to the built-in scene's recordings" in capsys.readouterr().err
+    assert not out.exists()
