@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any
 
 from frtc_data.cache.format import LatentCache
@@ -55,6 +55,7 @@ class AdapterConfig(AdapterSettings):
     action_dim: int  # A (raw action width)
     d_max: int  # largest delay the adapter is trained for
     encoder: dict[str, Any] | None = None  # EncoderIdentity (JSON) of the latents it was trained on
+    chunk_size: int | None = None  # H of the frozen policy it was trained with (None: not recorded)
 
     def __post_init__(self) -> None:
         self.cameras = [
@@ -74,6 +75,8 @@ class AdapterConfig(AdapterSettings):
         for name in ("state_dim", "action_dim", "d_max", "hidden", "motion_dim", "synth_dim"):
             if int(getattr(self, name)) < 1:
                 raise FrtcUserError(f"adapter config: {name} must be >= 1")
+        if self.chunk_size is not None and int(self.chunk_size) < 1:
+            raise FrtcUserError("adapter config: chunk_size must be >= 1 (or null)")
         if self.motion_dim % self.motion_heads:
             raise FrtcUserError(
                 f"adapter config: motion_heads ({self.motion_heads}) must divide motion_dim "
@@ -106,13 +109,13 @@ class AdapterConfig(AdapterSettings):
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> AdapterConfig:
-        """Inverse of :meth:`to_json`; an unknown key names the nearest valid one."""
-        names = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in names:
-                raise FrtcUserError(
-                    f"adapter config: unknown key '{key}'{did_you_mean(key, names)}"
-                )
+        """Inverse of :meth:`to_json`; an unknown key names the nearest valid one, a missing
+        or ill-typed one is named."""
+        _check_keys("adapter config", data, cls)
+        for i, camera in enumerate(data["cameras"]):
+            if not isinstance(camera, dict):
+                raise FrtcUserError(f"adapter config: cameras[{i}] is not a {{key, grid, dim}} map")
+            _check_keys(f"adapter config: cameras[{i}]", camera, CameraLayout)
         return cls(**data)
 
     @classmethod
@@ -145,3 +148,35 @@ class AdapterConfig(AdapterSettings):
     def encoder_identity(self) -> EncoderIdentity | None:
         """The encoder of the latents this adapter was trained on (None: not recorded)."""
         return EncoderIdentity.from_json(self.encoder) if self.encoder else None
+
+
+_JSON_TYPES: dict[str, tuple[type, ...]] = {
+    "int": (int,), "bool": (bool,), "str": (str,), "list[int]": (list,),
+    "list[CameraLayout]": (list,), "dict[str, Any]": (dict,),
+    "dict[str, Any] | None": (dict, type(None)), "int | None": (int, type(None)),
+}  # fmt: skip
+
+
+def _check_keys(where: str, data: dict[str, Any], schema: type) -> None:
+    """``data`` has every required field of the dataclass ``schema``, no other key, and JSON
+    values of the declared types (a bool is no int, a string no number)."""
+    known = {f.name: f for f in fields(schema)}
+    for key in data:
+        if key not in known:
+            raise FrtcUserError(
+                f"{where}: unknown key '{key}'{did_you_mean(key, known)}; it may come from "
+                "another frtc version: export the adapter again with this one"
+            )
+    for name, spec in known.items():
+        required = spec.default is MISSING and spec.default_factory is MISSING
+        if name not in data:
+            if required:
+                raise FrtcUserError(f"{where}: the required key '{name}' is missing")
+            continue
+        allowed = _JSON_TYPES.get(str(spec.type), (object,))
+        value = data[name]
+        wrong = not isinstance(value, allowed) or (isinstance(value, bool) and bool not in allowed)
+        if wrong:
+            raise FrtcUserError(
+                f"{where}: '{name}' is {value!r} ({type(value).__name__}), not {spec.type}"
+            )

@@ -191,12 +191,17 @@ class FutureRTCAdapter(nn.Module):
     ) -> AdapterOutput:
         """Latents per camera ``[B, T, D]``, ``s_stale [B, S]``, committed ``actions
         [B, d_max, A]`` with ``mask [B, d_max]``, ``delay [B]`` -> :class:`AdapterOutput`."""
+        self._check_inputs(z_stale, z_init, s_stale, actions, mask)
         actions, mask = self._pad_committed(actions, mask)
         keys = self.config.camera_keys
         z_stale = {k: z_stale[k].float() for k in keys}  # half-precision batches upcast here
         z_init = {k: z_init[k].float() for k in keys}
         ratio = delay.float() / self.config.d_max
         s_tilde, s_delta, s_hat = self.correct_state(s_stale, actions, mask, ratio)
+        # [B] rows with nothing committed are already at execution time (no host sync here)
+        now = ~mask.any(1)
+        s_hat = torch.where(now[:, None], s_stale.to(s_hat.dtype), s_hat)
+        s_delta = torch.where(now[:, None], torch.zeros_like(s_delta), s_delta)
         if self.opm is None or self.motion is None:
             z_hat = {k: z_stale[k] for k in keys}
             gates = {k: z_stale[k].new_zeros(z_stale[k].shape[:2]) for k in keys}
@@ -206,7 +211,46 @@ class FutureRTCAdapter(nn.Module):
         motion = self.motion(u, mask, ratio)
         cond = torch.cat([motion, self.norm.state(s_hat)], dim=-1)
         z_hat, alpha, beta, flow = self._predict_latents(z_stale, z_init, cond)
+        z_hat = {k: torch.where(now[:, None, None], z_stale[k], v) for k, v in z_hat.items()}
         return AdapterOutput(z_hat, s_hat, s_tilde, s_delta, alpha, beta, flow)
+
+    def _check_inputs(
+        self, z_stale: Latents, z_init: Latents, s_stale: torch.Tensor, actions: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> None:  # fmt: skip
+        """Refuse inputs laid out for another policy, naming the input and both shapes."""
+        c = self.config
+        b = s_stale.shape[0]
+        if s_stale.ndim != 2 or s_stale.shape[1] != c.state_dim:
+            raise FrtcUserError(
+                f"adapter input: s_stale has shape {list(s_stale.shape)} but the adapter was "
+                f"trained on {c.state_dim}-value states ([B, {c.state_dim}])"
+            )
+        if actions.ndim != 3 or actions.shape[0] != b or actions.shape[2] != c.action_dim:
+            raise FrtcUserError(
+                f"adapter input: actions have shape {list(actions.shape)} but the adapter expects "
+                f"[{b}, d, {c.action_dim}] ({c.action_dim}-value actions)"
+            )
+        if tuple(mask.shape) != tuple(actions.shape[:2]):
+            raise FrtcUserError(
+                f"adapter input: mask has shape {list(mask.shape)}, not the actions' "
+                f"{list(actions.shape[:2])}"
+            )
+        for name, latents in (("z_stale", z_stale), ("z_init", z_init)):
+            for cam in c.cameras:
+                if cam.key not in latents:
+                    raise FrtcUserError(
+                        f"adapter input: {name} has no latents of camera '{cam.key}' (it has "
+                        f"{', '.join(latents) or 'none'}); encode every camera the adapter predicts"
+                    )
+                shape = list(latents[cam.key].shape)
+                if shape != [b, cam.tokens, cam.dim]:
+                    raise FrtcUserError(
+                        f"adapter input: {name} of camera '{cam.key}' has shape {shape} but the "
+                        f"adapter was trained on [{b}, {cam.tokens}, {cam.dim}] latents (a "
+                        f"{cam.grid[0]}x{cam.grid[1]} grid of width {cam.dim}); give it latents "
+                        "of the encoder it was trained on"
+                    )
 
     def predict(self, batch: dict[str, Any]) -> AdapterOutput:
         """Run on a :class:`frtc_data.sampler.DelaySampler` batch."""
@@ -221,9 +265,10 @@ class FutureRTCAdapter(nn.Module):
         """Pad committed actions to ``d_max`` columns; refuse longer delays."""
         d_max, have = self.config.d_max, actions.shape[1]
         if have > d_max and bool(mask[:, d_max:].any()):
+            longest = int(mask.long().sum(1).max())
             raise FrtcUserError(
-                f"a delay above the adapter's d_max ({d_max}) was given; train the adapter "
-                "with a larger d_max"
+                f"a delay of {longest} committed actions is above the adapter's d_max ({d_max}); "
+                "pass at most d_max or train the adapter with a larger d_max"
             )
         if have >= d_max:
             return actions[:, :d_max], mask[:, :d_max]
@@ -254,21 +299,42 @@ class FutureRTCAdapter(nn.Module):
         folder = Path(directory)
         config_path, weights_path = folder / CONFIG_FILE, folder / WEIGHTS_FILE
         if not config_path.is_file() or not weights_path.is_file():
+            inner = folder / "model"
+            hint = (
+                f"; a training run keeps it in {inner}"
+                if (inner / CONFIG_FILE).is_file()
+                else "; point at the folder frtc-train exported"
+            )
             raise FrtcUserError(
-                f"{folder} is not an adapter folder (needs {CONFIG_FILE} and {WEIGHTS_FILE}); "
-                "point at the folder frtc-train exported"
+                f"{folder} is not an adapter folder (needs {CONFIG_FILE} and {WEIGHTS_FILE}){hint}"
             )
         try:
             meta = json.loads(config_path.read_text())
-        except json.JSONDecodeError as err:
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise FrtcUserError(
                 f"{config_path} is corrupt ({err}); export the adapter again"
             ) from err
-        if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise FrtcUserError(
-                f"{config_path} is not a version-{FORMAT_VERSION} {FORMAT} config; export it again"
+                f"{config_path} is not an {FORMAT} config; point at the folder frtc-train exported"
             )
-        return AdapterConfig.from_json(meta["config"])
+        version = meta.get("version")
+        if isinstance(version, int) and not isinstance(version, bool) and version > FORMAT_VERSION:
+            raise FrtcUserError(
+                f"{config_path} is {FORMAT} version {version}, written by a newer frtc (this one "
+                f"reads version {FORMAT_VERSION}); upgrade frtc to load it"
+            )
+        if version != FORMAT_VERSION:
+            raise FrtcUserError(
+                f"{config_path} has {FORMAT} version {version!r}, not {FORMAT_VERSION}; export "
+                "the adapter again"
+            )
+        if not isinstance(meta.get("config"), dict):
+            raise FrtcUserError(f"{config_path} has no 'config' map; export the adapter again")
+        try:
+            return AdapterConfig.from_json(meta["config"])
+        except FrtcUserError as err:
+            raise FrtcUserError(f"{config_path}: {err}") from err
 
     @classmethod
     def from_pretrained(
@@ -277,9 +343,10 @@ class FutureRTCAdapter(nn.Module):
         """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
         folder = Path(directory)
         weights_path = folder / WEIGHTS_FILE
+        device = _device(map_location)
         adapter = cls(cls.load_config(folder))
         try:
-            weights = load_file(str(weights_path), device=str(map_location))
+            weights = load_file(str(weights_path), device="cpu")
         except (SafetensorError, OSError) as err:
             raise FrtcUserError(f"{weights_path} cannot be read ({err}); export it again") from err
         expected = {k: tuple(v.shape) for k, v in adapter.state_dict().items()}
@@ -291,4 +358,28 @@ class FutureRTCAdapter(nn.Module):
                 f"another shape, e.g. {wrong[:3]}); export the adapter again"
             )
         adapter.load_state_dict(weights)
-        return adapter.to(map_location)
+        return adapter.to(device)
+
+
+def _device(where: str | torch.device) -> torch.device:
+    """``map_location`` as a device this machine has (one clear line otherwise)."""
+    try:
+        device = torch.device(where)
+    except (RuntimeError, TypeError) as err:
+        raise FrtcUserError(f"map_location {where!r} is not a device; use 'cpu' or 'cuda'") from err
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise FrtcUserError(
+                f"map_location {str(device)!r}: this machine has no CUDA GPU that torch can use; "
+                "load the adapter with map_location='cpu'"
+            )
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise FrtcUserError(
+                f"map_location {str(device)!r}: this machine has only "
+                f"{torch.cuda.device_count()} CUDA device(s); pick one of them"
+            )
+    elif device.type == "mps" and not torch.backends.mps.is_available():
+        raise FrtcUserError("map_location 'mps': torch has no MPS device here; use 'cpu'")
+    elif device.type not in ("cpu", "mps"):
+        raise FrtcUserError(f"map_location {str(device)!r}: frtc loads adapters on 'cpu' or 'cuda'")
+    return device

@@ -71,6 +71,18 @@ def committed_action(actions: torch.Tensor, mask: torch.Tensor, back: int = 0) -
     return actions[torch.arange(actions.shape[0], device=actions.device), index]
 
 
+def last_target(
+    state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor, state_dims: list[int],
+    action_dims: list[int],
+) -> torch.Tensor:  # fmt: skip
+    """``state [B, S]`` with ``state_dims`` set to the last committed action's ``action_dims``;
+    a row with nothing committed (``d = 0``) keeps its state."""
+    out = state.clone()
+    value = committed_action(actions, mask)[:, action_dims].to(state.dtype)
+    out[:, state_dims] = torch.where(mask.any(1)[:, None], value, state[:, state_dims])
+    return out
+
+
 class RollForward:
     """Base: ``roll``, ``oplus`` and ``ominus``; subclasses set the mode's maths."""
 
@@ -149,11 +161,7 @@ class AbsoluteRollForward(_Mapped):
     name = "absolute"
 
     def roll(self, state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        out = state.clone()
-        out[:, self.state_dims] = committed_action(actions, mask)[:, self.action_dims].to(
-            state.dtype
-        )
-        return out
+        return last_target(state, actions, mask, self.state_dims, self.action_dims)
 
 
 class DeltaRollForward(_Mapped):
@@ -311,15 +319,12 @@ class DeltaPoseRollForward(RollForward):
 
     def roll(self, state: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         weight = mask[..., None].to(actions.dtype)
-        out = state.clone()
+        out = last_target(state, actions, mask, self.gripper_state, self.gripper_action)
         position_scale = torch.tensor(
             self.position_scale, dtype=actions.dtype, device=actions.device
         )
         moved = (actions[..., self.position_action] * weight).sum(1) * position_scale
         out[:, self.position_state] = state[:, self.position_state] + moved.to(state.dtype)
-        if self.gripper_state:
-            last = committed_action(actions, mask)[:, self.gripper_action]
-            out[:, self.gripper_state] = last.to(state.dtype)
         rotation_scale = torch.tensor(
             self.rotation_scale, dtype=actions.dtype, device=actions.device
         )

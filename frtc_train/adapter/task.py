@@ -199,6 +199,8 @@ def build_adapter_task(options: AdapterTaskOptions, context: TaskContext) -> Ada
     )  # fmt: skip
     policy = load_frozen_policy(options.policy, context.device)
     _check_policy(policy, options, cameras)
+    if policy is not None:  # the runtime refuses a policy with another chunk (None: no policy)
+        adapter.config.chunk_size = int(policy.chunk_size)
     _check_widths(cache, policy, options.policy.checkpoint)
     _check_encoder(cache, policy, options.policy)
     # on CUDA, latents travel in their stored 16-bit dtype and become float32 on the device

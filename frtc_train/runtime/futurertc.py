@@ -30,11 +30,22 @@ The language instruction is an argument of each call (``task=``): it goes to the
 ``sample`` (and RTC's guidance); None uses the policy's default instruction.
 An adapter trained on another encoder's latents than the policy's is refused.
 Units: states and actions in raw dataset units; images uint8 ``[H, W, 3]`` per camera key.
+
+Inputs (:mod:`frtc_train.runtime.inputs`): numpy arrays, CPU torch tensors or lists of any
+float width; ``state`` ``[S]`` (or ``[1, S]``), ``committed`` ``[d, A]`` (or ``[1, d, A]``, one
+``[A]`` action, an empty list). Frames of any size (the policy's encoder resizes them); extra
+cameras are ignored. Refused in one line naming the input: a missing camera, a frame that is
+not uint8 ``[H, W, 3]`` (channels-first, float, RGBA), a state or action of another width, a
+non-finite value, and a call whose delay ``d = len(committed)`` is above the adapter's d_max
+(adapter modes) or leaves fewer than ``K`` actions (shifted modes). The delay may change from
+call to call; ``d = 0`` uses the observation as given. At construction an adapter or roll-forward
+built for another state or action width, or (when the adapter recorded it) another chunk size,
+is refused naming both.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -52,6 +63,7 @@ from frtc_train.policies.base import (
     policy_device,
 )
 from frtc_train.recipe.validate_section import RTC_BETA
+from frtc_train.runtime.inputs import check_actions, check_frame, check_state, count
 from frtc_train.runtime.reveal import Reveal, apply_reveals
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
@@ -152,7 +164,7 @@ class FutureRTCRuntime:
         if mode not in RUNTIME_MODES:
             raise FrtcUserError(f"unknown runtime mode '{mode}'; choose one of {RUNTIME_MODES}")
         self.policy, self.adapter, self.mode = policy, adapter, mode
-        self.execute, self.delay = int(execute), int(delay)
+        self.execute, self.delay = count("execute (K)", execute, 1), count("delay (d)", delay, 0)
         self.steps = euler_steps(policy, steps)
         self.rtc_beta = float(rtc_beta)
         self.noise_scale = float(noise_scale)
@@ -180,6 +192,7 @@ class FutureRTCRuntime:
             raise FrtcUserError(f"mode {self.mode} needs an adapter; pass the exported adapter")
         if self.mode == "vlash" and self.rollforward is None:
             raise FrtcUserError("mode vlash needs a roll-forward (pass an adapter or rollforward=)")
+        self._check_widths()
         if self.adapter is not None:
             missing = [c for c in self.adapter.config.camera_keys if c not in self.policy.cameras]
             if missing:
@@ -192,6 +205,29 @@ class FutureRTCRuntime:
                 raise FrtcUserError(
                     f"delay {d} is above the adapter's d_max ({self.adapter.config.d_max}); "
                     "validate smaller delays or train the adapter with a larger d_max"
+                )
+
+    def _check_widths(self) -> None:
+        """Refuse an adapter or roll-forward laid out for another policy's state, actions or
+        chunk (naming both sizes)."""
+        p = self.policy
+        sizes = []
+        if self.adapter is not None:
+            c = self.adapter.config
+            sizes += [("the adapter", "state", c.state_dim, p.state_dim)]
+            sizes += [("the adapter", "action", c.action_dim, p.action_dim)]
+            if c.chunk_size is not None:  # recorded by adapters trained since it was added
+                sizes += [("the adapter", "chunk", c.chunk_size, p.chunk_size)]
+        if self.rollforward is not None:
+            rf = self.rollforward
+            sizes += [("the roll-forward", "state", rf.state_dim, p.state_dim)]
+            sizes += [("the roll-forward", "action", rf.action_dim, p.action_dim)]
+        for who, what, theirs, ours in sizes:
+            if int(theirs) != int(ours):
+                unit = "actions" if what == "chunk" else "values"
+                raise FrtcUserError(
+                    f"{who} was built for {what}s of {theirs} {unit} but the policy's {what}s "
+                    f"have {ours}; pair the adapter with the policy it was trained for"
                 )
 
     def _check_encoder(self) -> None:
@@ -246,9 +282,18 @@ class FutureRTCRuntime:
             missing = [images for images in frames if key not in images]
             if missing:
                 got = ", ".join(missing[0]) or "no camera"
-                raise FrtcUserError(f"the policy needs camera '{key}' (got {got})")
-            stacked = np.stack([np.ascontiguousarray(images[key]) for images in frames])
-            batch[key] = torch.from_numpy(stacked).to(self.device)
+                raise FrtcUserError(
+                    f"the policy needs camera '{key}' (got {got}); pass a frame for every camera "
+                    f"the policy reads ({', '.join(self.policy.cameras)})"
+                )
+            shown = [check_frame(key, images[key]) for images in frames]
+            sizes = {f.shape for f in shown}
+            if len(sizes) > 1:
+                raise FrtcUserError(
+                    f"camera '{key}': frames of different sizes {sorted(sizes)} in one batch; "
+                    "give every episode's camera the same size"
+                )
+            batch[key] = torch.from_numpy(np.stack(shown)).to(self.device)
         return self.policy.encode(batch)
 
     # -- one chunk ---------------------------------------------------------------------------
@@ -282,6 +327,7 @@ class FutureRTCRuntime:
         rounding (batched matrix products may round differently in the last bit)."""
         if len(requests) != len(episodes):
             raise ValueError(f"{len(requests)} requests for {len(episodes)} episodes")
+        requests = [self._checked(r) for r in requests]
         groups: dict[tuple[int, int, str | None], list[int]] = {}
         for i, request in enumerate(requests):
             groups.setdefault(request.batch_key(), []).append(i)
@@ -292,6 +338,38 @@ class FutureRTCRuntime:
                 plans[i] = plan
         return [plan for plan in plans if plan is not None]
 
+    def _checked(self, request: ChunkRequest) -> ChunkRequest:
+        """``request`` with its state ``[S]``, committed ``[d, A]`` and pending ``[m, A]``
+        checked (float32 numpy), and its delay ``d = len(committed)`` within what the mode and
+        the adapter can serve."""
+        p = self.policy
+        state = check_state(request.state, p.state_dim)
+        committed = check_actions("committed", request.committed, p.action_dim)
+        pending = request.pending
+        if pending is not None:
+            pending = check_actions("pending", pending, p.action_dim)
+        self._check_delay(len(committed))
+        return replace(request, state=state, committed=committed, pending=pending)
+
+    def _check_delay(self, d: int) -> None:
+        """Refuse a call's delay (its committed actions) that the mode cannot serve."""
+        if d == 0:
+            return  # the observation is used as given
+        adapter = self.adapter if self.mode in ADAPTER_MODES else None
+        if adapter is not None and d > adapter.config.d_max:
+            raise FrtcUserError(
+                f"{d} committed actions (delay d = {d}) is above the adapter's d_max "
+                f"({adapter.config.d_max}); pass at most {adapter.config.d_max} or train the "
+                "adapter with a larger d_max"
+            )
+        if self.mode in SHIFTED_MODES and d + self.execute > self.policy.chunk_size:
+            raise FrtcUserError(
+                f"mode {self.mode} drops the first d = {d} of the policy's "
+                f"{self.policy.chunk_size} actions, leaving fewer than execute (K) = "
+                f"{self.execute}; pass at most {self.policy.chunk_size - self.execute} committed "
+                "actions"
+            )
+
     def _plan_batch(self, requests: list[ChunkRequest], episodes: list[EpisodeState]) -> list[Plan]:
         """Requests that share ``d``, the pending length and the task, as one batch."""
         first = requests[0]
@@ -300,10 +378,9 @@ class FutureRTCRuntime:
         for i, episode in enumerate(episodes):
             if episode.z_init is None:
                 episode.z_init = latent_row(z, i)
-        states = np.stack([np.asarray(r.state, np.float32).reshape(-1) for r in requests])
+        states = np.stack([r.state for r in requests])  # checked: [S] and [d, A] float32
         s = torch.from_numpy(states).to(self.device)
-        a = self.policy.action_dim
-        acts = np.stack([np.asarray(r.committed, np.float32).reshape(-1, a) for r in requests])
+        acts = np.stack([r.committed for r in requests])
         z_used, s_used = self._condition(z, s, acts, episodes)
         if first.reveal is not None:
             reveals = [r.reveal for r in requests if r.reveal is not None]

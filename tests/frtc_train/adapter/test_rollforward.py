@@ -84,6 +84,19 @@ def test_absolute_replaces_mapped_dims_with_last_action() -> None:
     assert out.tolist() == [[1.0, 22.0, 3.0, 12.0]]  # padding (99) never used
 
 
+@pytest.mark.parametrize("mode", ["absolute", "delta", "delta_pose"])
+def test_a_row_with_nothing_committed_keeps_its_state(mode: str) -> None:
+    """d = 0 (the observation is at execution time): no padding value becomes a target."""
+    options = POSE if mode == "delta_pose" else {}
+    rf = build_rollforward(mode, 7, 7, **options)
+    state = _pose_state([1.0, 2.0, 3.0], np.array([0.1, -0.2, 0.3]), 0.5).repeat(2, 1)
+    a, mask = _committed([[0.01] * 7, [0.02] * 7], d_max=3)
+    a, mask = a.repeat(2, 1, 1), torch.cat([torch.zeros_like(mask), mask])
+    out = rf.roll(state, a, mask)
+    np.testing.assert_allclose(out[0].numpy(), state[0].numpy(), atol=1e-12)
+    assert not torch.allclose(out[1], state[1])  # the row with two committed actions moved
+
+
 def test_delta_sums_only_real_actions() -> None:
     rf = build_rollforward("delta", 3, 2)  # default map: action k -> state k
     s = torch.tensor([[1.0, 2.0, 3.0]], dtype=torch.float64)
