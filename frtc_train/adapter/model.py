@@ -19,6 +19,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from frtc_data.cache.format import LatentCache
+from frtc_data.devices import checked_device
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter.config import AdapterConfig
 from frtc_train.adapter.motion import MotionEncoder, physical_features
@@ -343,7 +344,7 @@ class FutureRTCAdapter(nn.Module):
         """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
         folder = Path(directory)
         weights_path = folder / WEIGHTS_FILE
-        device = _device(map_location)
+        device = checked_device(map_location)
         adapter = cls(cls.load_config(folder))
         try:
             weights = load_file(str(weights_path), device="cpu")
@@ -359,27 +360,3 @@ class FutureRTCAdapter(nn.Module):
             )
         adapter.load_state_dict(weights)
         return adapter.to(device)
-
-
-def _device(where: str | torch.device) -> torch.device:
-    """``map_location`` as a device this machine has (one clear line otherwise)."""
-    try:
-        device = torch.device(where)
-    except (RuntimeError, TypeError) as err:
-        raise FrtcUserError(f"map_location {where!r} is not a device; use 'cpu' or 'cuda'") from err
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise FrtcUserError(
-                f"map_location {str(device)!r}: this machine has no CUDA GPU that torch can use; "
-                "load the adapter with map_location='cpu'"
-            )
-        if device.index is not None and device.index >= torch.cuda.device_count():
-            raise FrtcUserError(
-                f"map_location {str(device)!r}: this machine has only "
-                f"{torch.cuda.device_count()} CUDA device(s); pick one of them"
-            )
-    elif device.type == "mps" and not torch.backends.mps.is_available():
-        raise FrtcUserError("map_location 'mps': torch has no MPS device here; use 'cpu'")
-    elif device.type not in ("cpu", "mps"):
-        raise FrtcUserError(f"map_location {str(device)!r}: frtc loads adapters on 'cpu' or 'cuda'")
-    return device

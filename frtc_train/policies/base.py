@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import torch
 
+from frtc_data.devices import checked_device
 from frtc_data.registry import LazyRegistry
 
 Latents = dict[str, torch.Tensor]  # camera key -> [B, T, D]
@@ -101,7 +102,10 @@ def policy_names() -> list[str]:
 
 
 def build_policy(name: str, checkpoint: str | Path, **options: Any) -> FrozenPolicy:
-    """Load the frozen policy ``name`` from a local checkpoint folder."""
+    """Load the frozen policy ``name`` from a local checkpoint folder (``device=``: a device
+    this machine has, checked before anything loads)."""
+    if options.get("device") is not None:
+        options["device"] = checked_device(options["device"])
     return POLICIES.get(name)(Path(checkpoint), **options)
 
 

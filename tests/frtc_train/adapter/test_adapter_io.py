@@ -136,17 +136,31 @@ def test_a_config_this_frtc_cannot_read_is_one_line(tmp_path: Path, edit, messag
 
 def test_a_device_this_machine_lacks_is_refused(tmp_path: Path) -> None:
     folder = identity_adapter().save_pretrained(tmp_path / "model")
-    with pytest.raises(FrtcUserError, match=r"map_location 'tpu' is not a device; use 'cpu'"):
+    with pytest.raises(FrtcUserError, match=r"device 'tpu' is not a torch device"):
         FutureRTCAdapter.from_pretrained(folder, map_location="tpu")
     if not torch.cuda.is_available():
-        with pytest.raises(FrtcUserError, match=r"map_location 'cuda': this machine has no CUDA"):
+        with pytest.raises(FrtcUserError, match=r"CUDA is not available here: use cpu"):
             FutureRTCAdapter.from_pretrained(folder, map_location="cuda")
     else:
         many = torch.cuda.device_count()
-        with pytest.raises(FrtcUserError, match=rf"has only {many} CUDA device"):
+        with pytest.raises(FrtcUserError, match=rf"this machine has {many} CUDA device"):
             FutureRTCAdapter.from_pretrained(folder, map_location=f"cuda:{many}")
     loaded = FutureRTCAdapter.from_pretrained(folder, map_location=torch.device("cpu"))
     assert next(loaded.parameters()).device.type == "cpu"
+
+
+def test_a_policy_on_a_device_this_machine_lacks_is_refused(tmp_path: Path) -> None:
+    """build_policy checks device= before loading (torch's raw error came from deep inside)."""
+    from frtc_train.policies.base import build_policy
+    from tests.fixtures.validation_factory import write_models
+
+    policy_dir, _ = write_models(tmp_path / "models")
+    with pytest.raises(FrtcUserError, match=r"device 'tpu' is not a torch device"):
+        build_policy("demo", policy_dir, device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(FrtcUserError, match=r"CUDA is not available here: use cpu"):
+            build_policy("demo", policy_dir, device="cuda")
+    assert build_policy("demo", policy_dir, device="cpu").device.type == "cpu"
 
 
 def test_training_records_the_policys_chunk(tmp_path: Path) -> None:
