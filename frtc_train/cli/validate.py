@@ -246,9 +246,10 @@ def resolve_adapter(path: Path) -> tuple[Path, Path | None]:
             runs = (candidate.parent, candidate.parent.parent.parent)  # run/model, .../step_N/model
             run = next((p for p in runs if (p / RECIPE_FILE).is_file()), None)
             return candidate, run
+    missing = "" if path.exists() else " (no such folder)"
     raise FrtcUserError(
-        f"{path} holds no exported adapter ({CONFIG_FILE}); pass the adapter folder or the "
-        "training run folder (its model/ is the export)"
+        f"{path} holds no exported adapter ({CONFIG_FILE}){missing}; pass the adapter folder or "
+        "the training run folder (its model/ is the export)"
     )
 
 
@@ -307,12 +308,20 @@ def parse_compare(items: list[str]) -> dict[str, str]:
     """``["LABEL=DIR", ...]`` -> ``{label: adapter folder}`` (each folder checked)."""
     from frtc_data.errors import FrtcUserError
 
-    out = {}
+    out: dict[str, str] = {}
     for item in items:
         label, sep, folder = item.partition("=")
         if not sep or not label or not folder or "[" in label or "]" in label:
             raise FrtcUserError(f"--compare {item!r} must be LABEL=DIR (a plain label)")
-        out[label] = str(resolve_adapter(Path(folder))[0])
+        if label in out:
+            raise FrtcUserError(
+                f"--compare {item}: the label '{label}' is given twice; give each compared "
+                "adapter its own label"
+            )
+        try:
+            out[label] = str(resolve_adapter(Path(folder))[0])
+        except FrtcUserError as err:
+            raise FrtcUserError(f"--compare {item}: {err}") from err
     return out
 
 
@@ -335,7 +344,7 @@ def run_expert(args: argparse.Namespace) -> int:
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.scenes import DEFAULT_SCENE, scene_variant
     from frtc_train.simeval.expert import expert_misalignment, expert_settings
-    from frtc_train.simeval.report import write_outputs
+    from frtc_train.simeval.report import check_output, write_outputs
 
     if args.analysis != "misalignment" or args.checkpoint or args.policy or args.env:
         raise FrtcUserError(
@@ -352,10 +361,11 @@ def run_expert(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if args.delay_free is not None:
         settings.delay_free = int(args.delay_free)
+    output = args.output or Path("outputs") / f"expert_{scene}_{args.expert}"
+    check_output(output)
     started = time.perf_counter()
     results = expert_misalignment(settings, args.expert, args.horizon)
     results["wall_s"] = time.perf_counter() - started
-    output = args.output or Path("outputs") / f"expert_{scene}_{args.expert}"
     paths = write_outputs(results, output)
     print(paths["markdown"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")
@@ -371,9 +381,14 @@ def run(args: argparse.Namespace) -> int:
 
     from frtc_data.errors import FrtcUserError
     from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes, misalignment_modes, resolve_modes
-    from frtc_train.simeval.report import write_outputs
+    from frtc_train.simeval.report import check_output, write_outputs
     from frtc_train.simeval.sync_eval import resolve_scene
-    from frtc_train.simeval.validation import ValidationSettings, load_models, run_validation
+    from frtc_train.simeval.validation import (
+        ValidationSettings,
+        available_cpus,
+        load_models,
+        run_validation,
+    )
     from frtc_train.simeval.videos import Clips
 
     def needs_adapter(name: str) -> bool:
@@ -384,6 +399,8 @@ def run(args: argparse.Namespace) -> int:
         (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)
     )
     backend, policy_dir = resolve_policy(args, run_dir)
+    output = args.output or (adapter_dir or Path(policy_dir)).parent / "validation"
+    check_output(output)  # a file in the way fails now, not after every episode
     compare = parse_compare(args.compare)
     defaults = [m for m in DEFAULT_MODES if adapter_dir is not None or not needs_adapter(m)]
     modes = list(args.modes) if args.modes else ([] if args.analysis else defaults)
@@ -439,16 +456,21 @@ def run(args: argparse.Namespace) -> int:
     if not args.env:
         settings.scene = resolve_scene(models[0], args.scene).name
     settings.use_task(args.task)  # else the env's own instruction or the scene preset's task
+    if args.workers > available_cpus() and not args.quiet:
+        print(
+            f"validate: --workers {args.workers} is above the {available_cpus()} CPUs here; "
+            f"running at most {available_cpus()} worker processes",
+            file=sys.stderr,
+        )
     started = time.perf_counter()
     clips: Clips = {}
     results = run_validation(
-        settings, workers=args.workers, models=models if args.workers == 1 else None,
+        settings, workers=args.workers, models=models,
         progress=_progress(args.quiet), clips=clips, reuse=args.reuse,
     )  # fmt: skip
     results["wall_s"] = time.perf_counter() - started
     if "reused" in results:
         print(_reused_line(results["reused"]))
-    output = args.output or (adapter_dir or Path(policy_dir)).parent / "validation"
     paths = write_outputs(results, output, clips)
     print(paths["markdown"].read_text())
     print(f"wrote {', '.join(str(p) for p in paths.values())} in {results['wall_s']:.0f} s")

@@ -66,7 +66,10 @@ def _row(
     paired = compare(table, mode, REFERENCE, d)
     ran = table.get((mode, d), {})
     ours, ref, target = steps.get(mode, {}), steps.get(REFERENCE, {}), steps.get(TARGET, {})
-    shared = sorted(set(ours) & set(ref) & (set(target) if target else set(ref)))
+    # the states all three solve (an oracle that ran and solved none leaves none; without an
+    # oracle, the states the row and futurertc solve)
+    ran_target = (TARGET, d) in table
+    shared = sorted(set(ours) & set(ref) & (set(target) if ran_target else set(ref)))
 
     def mean(solved: dict[int, int]) -> float | None:
         return sum(solved[i] for i in shared) / len(shared) / fps if shared and solved else None

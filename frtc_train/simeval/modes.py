@@ -149,6 +149,13 @@ def resolve_modes(names: list[str], labels: tuple[str, ...] = ()) -> list[ExecMo
     out = []
     for name in names:
         mode = known.get(name) or gap_mode(name)
+        base, bracket, label = name.partition("[")
+        if mode is None and bracket and base in ADAPTER_MODES and label.endswith("]"):
+            given = f" (the labels given are {', '.join(labels)})" if labels else ""
+            raise FrtcUserError(
+                f"mode {name} runs the adapter labelled '{label[:-1]}', which no --compare "
+                f"names{given}: pass --compare {label[:-1]}=DIR"
+            )
         if mode is None:
             hint = did_you_mean(name, [*known, *(GAP_PREFIX + n for n in GAP_REVEALS)])
             raise FrtcUserError(

@@ -54,7 +54,7 @@ def mcnemar_exact(a_only: int, b_only: int) -> float:
     if n == 0:
         return 1.0
     tail = sum(math.comb(n, j) for j in range(min(a_only, b_only) + 1))
-    return min(1.0, 2.0 * tail / 2.0**n)
+    return min(1.0, 2 * tail / 2**n)  # exact integers: 2.0**n overflows beyond 1023 pairs
 
 
 def format_p(p: float) -> str:

@@ -22,10 +22,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+from frtc_data.errors import FrtcUserError
 from frtc_train.simeval.gap import gap_markdown, gap_summary
 from frtc_train.simeval.metrics import CHUNK_ERRORS, ORDERS
 from frtc_train.simeval.paired import compare, format_p, outcomes
-from frtc_train.simeval.reuse import write_episodes
+from frtc_train.simeval.reuse import EPISODES_FILE, write_episodes
 from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
 
 FULL_EPISODES = "full_episodes"  # results key of every episode's full row (episodes.jsonl)
@@ -36,6 +37,10 @@ CSV_FIELDS = [
     *CHUNK_ERRORS,
 ]  # fmt: skip
 MISALIGNMENT_PREFIXES = ("stale_obs/", "true_obs/")
+OUTPUT_FILES = {  # write_outputs' paths by name (and episodes.jsonl)
+    "json": "results.json", "csv": "results.csv", "markdown": "results.md",
+    "success_plot": "success_vs_delay.png", "kinematics_plot": "kinematics.png",
+}  # fmt: skip
 
 
 def write_outputs(
@@ -45,14 +50,12 @@ def write_outputs(
 
     Sets ``results["videos"]``: the video files relative to ``folder``.
     """
+    check_output(folder)
     folder.mkdir(parents=True, exist_ok=True)
     videos = write_videos(clips, results, folder / VIDEO_DIR) if clips else []
+    _remove_earlier_videos(folder / VIDEO_DIR, videos)
     results["videos"] = [str(p.relative_to(folder)) for p in videos]
-    paths = {
-        "json": folder / "results.json", "csv": folder / "results.csv",
-        "markdown": folder / "results.md", "success_plot": folder / "success_vs_delay.png",
-        "kinematics_plot": folder / "kinematics.png",
-    }  # fmt: skip
+    paths = {name: folder / file for name, file in OUTPUT_FILES.items()}
     gap = gap_summary(results)
     if gap:
         results["gap"] = gap
@@ -69,6 +72,38 @@ def write_outputs(
     plot_success(results, paths["success_plot"])
     plot_kinematics(results, paths["kinematics_plot"])
     return paths
+
+
+def check_output(folder: Path) -> None:
+    """Refuse an output folder the outputs cannot be written into (a file, or a folder holding
+    a folder where an output file goes), before any episode runs."""
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        where = "" if existing == folder else f" ({existing} is a file)"
+        raise FrtcUserError(
+            f"--output {folder}{where} is no folder: pass a folder (it is created if missing)"
+        )
+    if existing != folder:
+        return
+    names = [*OUTPUT_FILES.values(), EPISODES_FILE]
+    blocked = [n for n in names if (folder / n).is_dir()]
+    blocked += (
+        [VIDEO_DIR] if (folder / VIDEO_DIR).exists() and not (folder / VIDEO_DIR).is_dir() else []
+    )
+    if blocked:
+        raise FrtcUserError(
+            f"--output {folder}: {folder / blocked[0]} is in the way of an output of that name; "
+            "move it or pass another --output"
+        )
+
+
+def _remove_earlier_videos(folder: Path, written: list[Path]) -> None:
+    """Delete the videos an earlier validation left in ``folder`` (``state_<i>_d<d>.mp4``)
+    that this one did not write: results.json lists only its own."""
+    if folder.is_dir():
+        for path in folder.glob("state_*_d*.mp4"):
+            if path not in written:
+                path.unlink()
 
 
 def _json_default(value: Any) -> Any:

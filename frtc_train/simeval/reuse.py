@@ -7,7 +7,9 @@ task_groups`) is taken over when the earlier run
 - had the same reuse key: the settings that shape an episode (scene, seed, K, time-out, camera
   size, JPEG quality, Euler steps, batch, instruction, ...), the same policy folder (every
   file's name, size and modification time) and the same frtc code for the loop, the runtime,
-  the policies, the encoders and the simulators (a hash of their source);
+  the policies, the encoders and the simulators (a hash of their source), and the same
+  versions of the libraries they compute with (:data:`LIBRARIES`) on the same kind of GPU
+  (or none);
 - ran a mode that executes the same way (:func:`mode_signature`: what the policy conditions on,
   which rows run, stall, ensembling, whether errors are scored). Modes served by an adapter are
   never taken over: the adapter may have been retrained;
@@ -24,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import defaultdict
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +44,11 @@ CODE_PACKAGES = (
     "frtc_train/simeval", "frtc_train/runtime", "frtc_train/policies", "frtc_data/sim",
     "frtc_data/envs", "frtc_data/encoders",
 )  # fmt: skip
+# the distributions an episode computes through: another version may round or step differently
+LIBRARIES = (
+    "mujoco", "numpy", "torch", "opencv-python", "opencv-python-headless", "metaworld",
+    "gymnasium", "lerobot",
+)  # fmt: skip
 Signature = tuple[str, str, str, bool, bool, bool]
 
 
@@ -49,7 +57,27 @@ def reuse_key(settings: Any) -> dict[str, Any]:
     key = {name: getattr(settings, name) for name in KEY_FIELDS}
     key["policy_files"] = folder_signature(Path(settings.policy_dir))
     key["code"] = code_signature()
+    key["libraries"] = library_versions()
+    key["accelerator"] = accelerator()
     return key
+
+
+def accelerator() -> str:
+    """The GPU a policy may compute on here (a VLA picks it up by default), else ``cpu``."""
+    import torch
+
+    return torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
+
+
+def library_versions() -> dict[str, str | None]:
+    """The installed version of each of :data:`LIBRARIES` (None: not installed)."""
+    versions: dict[str, str | None] = {}
+    for name in LIBRARIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
 
 
 def folder_signature(folder: Path) -> str:
@@ -80,13 +108,18 @@ def mode_signature(mode: ExecMode) -> Signature | None:
 
 
 class EarlierRun:
-    """The episodes of the validation in ``folder``, ready to be taken over group by group."""
+    """The episodes of the validation in ``folder``, ready to be taken over group by group.
+
+    A results.json or episodes.jsonl that cannot be read is refused (:class:`FrtcUserError`);
+    one of another run or another frtc version takes nothing over (``refused`` says why).
+    """
 
     def __init__(self, folder: Path, key: dict[str, Any]) -> None:
         self.folder = folder
-        self.refused = self._refusal(folder, key)
         self.rows: dict[tuple[Signature, int, int], dict[str, Any]] = {}
-        self.counts: dict[tuple[Signature, int], int] = defaultdict(int)
+        self.indices: dict[tuple[Signature, int], set[int]] = defaultdict(set)
+        self._full: list[dict[str, Any]] = []  # every earlier episode's full row
+        self.refused = self._refusal(folder, key)
         if self.refused is None:
             self._index()
 
@@ -94,23 +127,28 @@ class EarlierRun:
         results, episodes = folder / "results.json", folder / EPISODES_FILE
         if not results.is_file() or not episodes.is_file():
             return f"{folder} has no {results.name} and {episodes.name} of a validation"
-        earlier = json.loads(results.read_text()).get("reuse_key") or {}
-        changed = [name for name, value in key.items() if earlier.get(name) != _jsonable(value)]
+        earlier = _read_json(results)
+        if not isinstance(earlier, dict) or not isinstance(earlier.get("reuse_key"), dict):
+            return f"its {results.name} has no reuse key (not a validation of this frtc version)"
+        changed = [n for n, v in key.items() if earlier["reuse_key"].get(n) != _jsonable(v)]
         if changed:
             verb = "differs" if len(changed) == 1 else "differ"
             return f"its {', '.join(changed)} {verb} from this run's"
+        self._full = _read_rows(episodes)
+        listed = {_outcome(r) for r in earlier.get("episodes") or [] if isinstance(r, dict)}
+        if {_outcome(r) for r in self._full} != listed:
+            return f"its {episodes.name} is not the episodes its {results.name} lists"
         return None
 
     def _index(self) -> None:
         known = {**MODES, **misalignment_modes()}  # compared adapters' modes are never reused
-        with (self.folder / EPISODES_FILE).open() as handle:
-            rows = [json.loads(line) for line in handle if line.strip()]
-        for row in rows:
+        for row in self._full:
             mode = known.get(row["mode"])
             signature = None if mode is None else mode_signature(mode)
             if signature is not None:
-                self.rows[(signature, int(row["delay"]), int(row["index"]))] = row
-                self.counts[(signature, int(row["delay"]))] += 1
+                delay, index = int(row["delay"]), int(row["index"])
+                self.rows[(signature, delay, index)] = row
+                self.indices[(signature, delay)].add(index)  # two modes may share a signature
 
     def take(self, group: list[Task], mode: ExecMode, batch: int) -> list[dict[str, Any]] | None:
         """The rows of ``group`` (one mode and delay, consecutive indices) as the earlier run
@@ -119,7 +157,7 @@ class EarlierRun:
         if self.refused is not None or signature is None:
             return None
         delay, start, stop = group[0][1], group[0][2], group[-1][2] + 1
-        ran = self.counts.get((signature, delay), 0)
+        ran = len(self.indices.get((signature, delay), ()))
         if start % batch or min(start + batch, ran) != stop:
             return None
         rows = [self.rows.get((signature, delay, index)) for _, _, index in group]
@@ -133,6 +171,48 @@ def load_earlier(folder: Path, settings: Any) -> EarlierRun:
     if not folder.is_dir():
         raise FrtcUserError(f"--reuse {folder}: no such folder (a validate output folder)")
     return EarlierRun(folder, reuse_key(settings))
+
+
+FULL_ROW_KEYS = ("mode", "delay", "index", "success", "success_step", "steps", "stall_steps",
+                 "kinematics", "profile")  # fmt: skip
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise FrtcUserError(
+            f"--reuse {path.parent}: {path.name} is not readable JSON ({err}); pass the output "
+            "folder of an earlier frtc-train validate, or drop --reuse"
+        ) from err
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]]:
+    """The full episode rows of ``episodes.jsonl`` (one bad line is refused, naming it)."""
+    rows = []
+    with path.open() as handle:
+        for number, line in enumerate(handle, 1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError as err:
+                row, problem = None, f"is not JSON ({err.msg})"
+            else:
+                missing = [k for k in FULL_ROW_KEYS if not isinstance(row, dict) or k not in row]
+                problem = f"lacks '{missing[0]}'" if missing else ""
+            if problem:
+                raise FrtcUserError(
+                    f"--reuse {path.parent}: line {number} of {path.name} {problem}; pass the "
+                    "output folder of an earlier frtc-train validate, or drop --reuse"
+                )
+            rows.append(row)
+    return rows
+
+
+def _outcome(row: dict[str, Any]) -> tuple[Any, ...]:
+    """What results.json's light row and episodes.jsonl's full row of an episode share."""
+    return tuple(row.get(k) for k in ("mode", "delay", "index", "success", "success_step", "steps"))
 
 
 def write_episodes(rows: list[dict[str, Any]], folder: Path) -> Path:

@@ -18,7 +18,9 @@ process runs them; rendering leaves the simulation as it is, so their rows do no
 
 from __future__ import annotations
 
+import math
 import multiprocessing
+import os
 from collections import defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -32,7 +34,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY, ValidateConfig
-from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.runtime.futurertc import SHIFTED_MODES, FutureRTCRuntime
 from frtc_train.simeval.environment import Environment
 from frtc_train.simeval.envs import (
     build_environment,
@@ -91,8 +93,21 @@ class ValidationSettings:
     def __post_init__(self) -> None:
         if self.env and self.task is None:  # what the env's datasets and lerobot-eval carry
             self.task = default_task(self)
-        if self.episodes < 1 or not self.delays or not self.modes:
-            raise FrtcUserError("validate needs >= 1 episode, at least one delay and one mode")
+        if not self.delays or not self.modes:
+            raise FrtcUserError("validate needs at least one delay and one mode")
+        if self.episodes < 1:
+            raise FrtcUserError(f"--episodes must be >= 1 per mode and delay, got {self.episodes}")
+        for option, values, what in (
+            ("--delays", self.delays, "delay"),
+            ("--modes", self.modes, "mode"),
+        ):
+            twice = next((v for n, v in enumerate(values) if v in values[:n]), None)
+            if twice is not None:  # the cell would pool the same episodes twice
+                raise FrtcUserError(
+                    f"{option}: {what} {twice} is given twice (its cell would count the same "
+                    f"episodes twice); give each {what} once"
+                )
+        self._check_numbers()
         if self.batch < 1:
             raise FrtcUserError(f"--batch must be >= 1 episode, got {self.batch}")
         if self.delay_free < 0:
@@ -113,6 +128,21 @@ class ValidationSettings:
                 f"--videos: none of the video modes ({' '.join(self.video_modes)}) is validated; "
                 "pass --video-modes with some of --modes"
             )
+
+    def _check_numbers(self) -> None:
+        """The loop's numeric options: a positive finite time-out, >= 1 Euler step, finite
+        baseline parameters (RTC's clip >= 0)."""
+        if not (math.isfinite(self.max_seconds) and self.max_seconds > 0):
+            raise FrtcUserError(
+                f"--max-seconds must be a positive number of simulated seconds, got "
+                f"{self.max_seconds:g}"
+            )
+        if self.steps is not None and self.steps < 1:
+            raise FrtcUserError(f"--steps must be >= 1 Euler step (or left out), got {self.steps}")
+        if not math.isfinite(self.te_decay):
+            raise FrtcUserError(f"--te-decay must be a finite number, got {self.te_decay:g}")
+        if not (math.isfinite(self.rtc_beta) and self.rtc_beta >= 0):
+            raise FrtcUserError(f"--rtc-beta must be a number >= 0, got {self.rtc_beta:g}")
 
     def use_task(self, task: str | None) -> None:
         """Send ``task`` with every chunk (``--task``); None: :func:`default_task`, the env's
@@ -244,10 +274,20 @@ class Validator:
 
     def check(self) -> None:
         """Fail before any episode: the policy must fit the scene, every runtime must build."""
-        check_policy_fits(self.policy, self.env, self.settings)
+        s = self.settings
+        check_policy_fits(self.policy, self.env, s)
         for mode in self.modes.values():
-            for delay in self.settings.delays:
-                self.runtime(mode, delay)
+            for delay in s.delays:
+                problem = window_problem(mode, self.policy.chunk_size, s.execute, delay)
+                if problem:
+                    raise FrtcUserError(problem)
+                try:
+                    self.runtime(mode, delay)
+                except FrtcUserError as err:
+                    if not mode.adapter:
+                        raise
+                    where = f"--compare {mode.adapter}={s.compare[mode.adapter]}"
+                    raise FrtcUserError(f"{where}: {err}") from err
 
     def close(self) -> None:
         """Release the GL contexts."""
@@ -295,7 +335,7 @@ def run_validation(
 ) -> dict[str, Any]:
     """Run every (mode, delay, episode); return ``{"settings", "rows", "episodes", ...}``.
 
-    ``models`` reuses an already loaded policy and adapter in this process (``workers == 1``).
+    ``models`` reuses an already loaded policy and adapter in this process (workers load their own).
     ``clips``, when given, receives the frames of ``settings.video_tasks()``. ``reuse``: an
     earlier validation's folder whose episodes are taken over where running them again would
     repeat them exactly (:mod:`frtc_train.simeval.reuse`; ``results["reused"]`` says how many).
@@ -318,6 +358,7 @@ def run_validation(
         else:
             taken.extend(rows)
     total = sum(len(group) for group, _ in jobs)
+    workers = pool_size(workers, len(jobs))
     episodes: list[dict[str, Any]] = []
     try:
         if workers == 1:
@@ -337,6 +378,18 @@ def run_validation(
             "from": str(earlier.folder), "episodes": len(taken), "refused": earlier.refused,
         }  # fmt: skip
     return results
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else os.cpu_count() or 1
+
+
+def pool_size(workers: int, groups: int) -> int:
+    """The worker processes worth starting for ``groups`` groups of episodes: at most one per
+    group and one per CPU (each loads the models; the rows do not depend on the count)."""
+    return max(1, min(workers, groups, available_cpus()))
 
 
 def _keep_clips(group: list[Task], frames: Recorded, clips: Clips | None) -> None:
@@ -382,6 +435,21 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
         "settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light,
         "reuse_key": reuse_key(settings), FULL_EPISODES: episodes,
     }  # fmt: skip
+
+
+def window_problem(mode: ExecMode, chunk: int, execute: int, delay: int) -> str | None:
+    """Why ``mode`` cannot execute ``K = execute`` actions of the policy's ``H = chunk``
+    actions at delay ``d`` (``A[d:d+K]`` for the shifted modes, ``A[0:K]`` otherwise), or None."""
+    shift = delay if mode.runtime in SHIFTED_MODES else 0
+    if shift + execute <= chunk:
+        return None
+    return (
+        f"mode {mode.name} executes A[{shift}:{shift + execute}] at d = {delay} but the policy's "
+        f"chunks have {chunk} actions; lower --execute or the delay (K + d <= {chunk})"
+        if shift
+        else f"mode {mode.name} executes A[0:{execute}] but the policy's chunks have {chunk} "
+        f"actions; lower --execute to at most {chunk}"
+    )
 
 
 def delay_problem(delays: list[int], execute: int, asynchronous: bool) -> str | None:

@@ -50,3 +50,19 @@ def test_nothing_without_gap_modes_and_the_table_otherwise() -> None:
 def test_the_largest_delay_with_a_gap_mode_is_the_one_reported() -> None:
     episodes = [*_episodes(), _ep("futurertc", 0, 50, delay=2), _ep("oracle", 0, 40, delay=2)]
     assert {r.delay for r in gap_rows(episodes, fps=20.0)} == {8}
+
+
+def test_an_oracle_that_solves_nothing_leaves_no_state_to_time() -> None:
+    """The times are on the states futurertc, oracle and the row all solve: none here, not the
+    states futurertc and the row solve."""
+    episodes = [e for e in _episodes() if e["mode"] != "oracle"]
+    episodes += [_ep("oracle", i, None) for i in range(4)]
+    rows = {r.mode: r for r in gap_rows(episodes, fps=20.0)}
+    wrist = rows["futurertc/true_wrist"]
+    assert wrist.shared_solved == 0 and wrist.time_s is None and wrist.closed is None
+    assert (wrist.sooner, wrist.later) == (2, 0)  # on the states it and futurertc solve
+    text = "\n".join(gap_markdown({"episodes": episodes, "fps": 20.0}))
+    assert "| futurertc/true_wrist | 75 | +0 (1.00) | – | – |" in text
+    # without an oracle the times are on the states the row and futurertc solve
+    alone = {r.mode: r for r in gap_rows([e for e in episodes if e["mode"] != "oracle"], 20.0)}
+    assert alone["futurertc/true_wrist"].shared_solved == 2

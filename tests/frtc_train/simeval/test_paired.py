@@ -23,6 +23,13 @@ def test_mcnemar_exact_edge_cases() -> None:
         mcnemar_exact(-1, 2)
 
 
+@pytest.mark.parametrize(("a", "b"), [(600, 500), (1100, 1000), (2500, 2400), (3000, 0)])
+def test_mcnemar_exact_holds_for_more_than_1023_discordant_states(a: int, b: int) -> None:
+    """2.0 ** n overflows a float at n = 1024 (e.g. the gap table's sign test on 2000 states)."""
+    expected = binomtest(a, a + b, 0.5, alternative="two-sided").pvalue
+    assert mcnemar_exact(a, b) == pytest.approx(expected, rel=1e-6, abs=1e-300)
+
+
 def _episode(mode: str, index: int, success: bool, delay: int = 8) -> dict[str, object]:
     return {"mode": mode, "delay": delay, "index": index, "success": success}
 

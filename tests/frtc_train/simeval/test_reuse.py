@@ -107,3 +107,62 @@ def test_the_cli_says_what_it_reused(models, tmp_path, capsys):
     capsys.readouterr()
     assert main(argv) == 0
     assert f"reused 6 episodes from {tmp_path / 'misalignment'}" in capsys.readouterr().out
+
+
+def _copy(earlier: Path, folder: Path) -> Path:
+    import shutil
+
+    shutil.copytree(earlier, folder)
+    return folder
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "message"),
+    [
+        ("results.json", "{broken", "results.json is not readable JSON"),
+        (EPISODES_FILE, "{broken\n", "line 13 of episodes.jsonl is not JSON"),
+        (EPISODES_FILE, '{"mode": "sync"}\n', "line 13 of episodes.jsonl lacks 'delay'"),
+    ],
+)
+def test_an_unreadable_earlier_run_is_refused_naming_the_file(
+    models, earlier, tmp_path, name, text, message
+):
+    folder = _copy(earlier, tmp_path / "corrupt")
+    path = folder / name
+    path.write_text(text if name == "results.json" else path.read_text() + text)
+    with pytest.raises(FrtcUserError, match=message):
+        run_validation(_settings(models, ["sync"]), reuse=folder)
+
+
+def test_episodes_of_another_run_or_no_reuse_key_take_nothing_over(models, earlier, tmp_path):
+    settings = _settings(models, ["sync", "oracle"])
+    mixed = _copy(earlier, tmp_path / "mixed")  # episodes.jsonl of another run
+    rows = [json.loads(line) for line in (mixed / EPISODES_FILE).read_text().splitlines()]
+    rows[0]["success"], rows[0]["success_step"] = not rows[0]["success"], 5
+    (mixed / EPISODES_FILE).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    reused = run_validation(settings, reuse=mixed)["reused"]
+    assert reused["episodes"] == 0
+    assert reused["refused"] == "its episodes.jsonl is not the episodes its results.json lists"
+    keyless = _copy(earlier, tmp_path / "keyless")  # e.g. another command's results.json
+    (keyless / "results.json").write_text(json.dumps({"settings": {}}))
+    reused = run_validation(settings, reuse=keyless)["reused"]
+    assert reused["episodes"] == 0 and "has no reuse key" in reused["refused"]
+
+
+def test_two_earlier_modes_of_one_signature_do_not_hide_its_last_group(models, tmp_path):
+    """stale and the stale pair with A[0:K] execute alike: the earlier run's 3 episodes of
+    each are one set of 3 (groups [0, 1] and [2]), so all 3 are taken over."""
+    first = tmp_path / "both"
+    _run(_settings(models, ["stale", "stale_obs/stale_state/A[0:K]"]), first)
+    results = run_validation(_settings(models, ["stale"]), reuse=first)
+    assert results["reused"]["episodes"] == 3
+
+
+def test_a_run_made_with_other_library_versions_takes_nothing_over(models, earlier, tmp_path):
+    """Another MuJoCo or torch steps or rounds differently: its episodes need not repeat."""
+    folder = _copy(earlier, tmp_path / "old_torch")
+    results = json.loads((folder / "results.json").read_text())
+    results["reuse_key"]["libraries"]["torch"] = "1.0.0"
+    (folder / "results.json").write_text(json.dumps(results))
+    reused = run_validation(_settings(models, ["sync"]), reuse=folder)["reused"]
+    assert reused["episodes"] == 0 and reused["refused"] == "its libraries differs from this run's"

@@ -168,14 +168,90 @@ def test_policy_comes_from_the_runs_recipe_and_output_defaults_next_to_it(
         (["--delays", "2", "--modes", "futurertc/true_top"], "its cameras are scene, wrist"),
         (["--delays", "2", "--modes", "futurertc/true_robot_top"], "no camera 'top'"),
         (["--delays", "2", "--modes", "futurertc/true_stat"], "'futurertc/true_state'"),
+        # a repeated delay or mode would pool the same episodes twice into one cell
+        (["--delays", "2", "2", "--modes", "stale"], "--delays: delay 2 is given twice"),
+        (["--delays", "2", "--modes", "stale", "sync", "stale"], "mode stale is given twice"),
+        (["--delays", "2", "--episodes", "0"], "--episodes must be >= 1 per mode and delay"),
+        (["--delays", "2", "--max-seconds", "0"], "--max-seconds must be a positive number"),
+        (["--delays", "2", "--max-seconds", "inf"], "--max-seconds must be a positive number"),
+        (["--delays", "2", "--steps", "0"], "--steps must be >= 1 Euler step"),
+        (["--delays", "2", "--rtc-beta", "-1"], "--rtc-beta must be a number >= 0"),
+        (["--delays", "2", "--te-decay", "nan"], "--te-decay must be a finite number"),
+        # the validated mode is named, not the runtime mode that serves it
+        (
+            ["--execute", "10", "--delays", "4", "--modes", "te"],
+            "mode te executes A[4:14] at d = 4",
+        ),
+        (["--execute", "13", "--delays", "0", "--modes", "sync"], "mode sync executes A[0:13]"),
+        # a compared adapter's mode without its --compare says which option is missing
+        (["--delays", "2", "--modes", "futurertc[nolp]"], "pass --compare nolp=DIR"),
     ],
 )
 def test_user_errors_are_one_line_with_exit_2(models, tmp_path, capsys, extra, message):
     policy, adapter = models
-    argv = [str(adapter), "--policy", str(policy), *FAST, "--output", str(tmp_path), *extra]
+    out = tmp_path / "out"
+    argv = [str(adapter), "--policy", str(policy), *FAST, "--output", str(out), *extra]
     assert _validate(*argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+    assert not out.exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("where", ["file", "under_file", "blocked"])
+def test_an_output_that_cannot_be_written_is_refused_before_any_episode(
+    models, tmp_path, capsys, where
+):
+    policy, adapter = models
+    file = tmp_path / "taken"
+    file.write_text("someone's notes\n")
+    out = {"file": file, "under_file": file / "out", "blocked": tmp_path / "out"}[where]
+    if where == "blocked":  # a folder where results.json goes
+        (out / "results.json").mkdir(parents=True)
+    argv = [str(adapter), "--policy", str(policy), "--delays", "1", "--modes", "stale"]
+    assert _validate(*argv, *FAST, "--output", str(out)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--output {out}" in err
+    assert "validate:" not in err  # no episode ran (their progress lines)
+    assert file.read_text() == "someone's notes\n"
+
+
+def test_an_existing_output_keeps_other_files_and_drops_earlier_videos(models, tmp_path):
+    """Another file stays; a video of an earlier validation that this one does not make goes
+    (results.json lists this run's videos only)."""
+    policy, adapter = models
+    out = tmp_path / "out"
+    (out / "videos").mkdir(parents=True)
+    (out / "notes.txt").write_text("keep me\n")
+    (out / "videos" / "state_4_d8.mp4").write_bytes(b"an earlier run's video")
+    (out / "videos" / "mine.mp4").write_bytes(b"the user's")
+    argv = [str(adapter), "--policy", str(policy), "--delays", "1", "--modes", "stale"]
+    assert _validate(*argv, *FAST, "--output", str(out)) == 0
+    assert (out / "notes.txt").read_text() == "keep me\n"
+    assert not (out / "videos" / "state_4_d8.mp4").exists()
+    assert (out / "videos" / "mine.mp4").exists()
+    assert json.loads((out / "results.json").read_text())["videos"] == []
+
+
+def test_compare_errors_name_the_compared_adapter(models, tmp_path, capsys):
+    from tests.fixtures.validation_factory import identity_adapter
+
+    policy, adapter = models
+    short = identity_adapter(d_max=2).save_pretrained(tmp_path / "short" / "model")
+    argv = [str(adapter), "--policy", str(policy), "--delays", "3", "--modes", "stale", *FAST,
+            "--output", str(tmp_path / "out")]  # fmt: skip
+    none = tmp_path / "none"
+    cases = [
+        (["--compare", f"short={short}"], f"--compare short={short}: delay 3 is above the "
+         "adapter's d_max (2)"),
+        (["--compare", f"x={none}"], f"--compare x={none}: {none} holds no exported adapter "
+         "(adapter_config.json) (no such folder)"),
+        (["--compare", f"x={short}", "--compare", f"x={adapter}"], "the label 'x' is given twice"),
+    ]  # fmt: skip
+    for extra, message in cases:
+        assert _validate(*argv, *extra) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
 
 
 def test_episodes_can_be_given_per_delay(models, tmp_path):
@@ -253,6 +329,28 @@ def test_workers_give_the_same_results_as_one_process(models, tmp_path):
         outs.append(json.loads((out / "results.json").read_text()))
     assert outs[0]["rows"] == outs[1]["rows"]
     assert outs[0]["episodes"] == outs[1]["episodes"]
+
+
+def test_the_pool_starts_no_more_workers_than_groups_or_cpus():
+    from frtc_train.simeval.validation import available_cpus, pool_size
+
+    cpus = available_cpus()
+    assert pool_size(64, 3) == min(3, cpus)
+    assert pool_size(64, 1000) == cpus
+    assert pool_size(4, 0) == 1  # everything was reused
+    assert pool_size(1, 50) == 1
+
+
+def test_workers_above_the_cpus_run_what_one_process_runs(models, tmp_path, capsys):
+    """--workers 64 with one group of episodes runs it here (no pool of idle workers)."""
+    policy, adapter = models
+    argv = [str(adapter), "--policy", str(policy), "--delays", "2", "--modes", "stale",
+            "--episodes", "2", "--max-seconds", "0.6", "--execute", "4"]  # fmt: skip
+    assert _validate(*argv, "--workers", "64", "--output", str(tmp_path / "many")) == 0
+    assert "--workers 64 is above the" in capsys.readouterr().err
+    assert _validate(*argv, "--quiet", "--output", str(tmp_path / "one")) == 0
+    many, one = (json.loads((tmp_path / n / "results.json").read_text()) for n in ("many", "one"))
+    assert many["rows"] == one["rows"]
 
 
 def test_recipe_path_helper_points_at_model_folder(models):
