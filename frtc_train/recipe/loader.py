@@ -8,6 +8,7 @@ from typing import Any
 
 import yaml
 
+from frtc_data.errors import FrtcUserError
 from frtc_data.schema import read_yaml_text
 from frtc_train.recipe.kinds import get_task_kind
 from frtc_train.recipe.overrides import apply_overrides, load_yaml, yaml_problem
@@ -47,7 +48,10 @@ def recipe_from_data(data: dict[str, Any]) -> Recipe:
         raise RecipeError("missing required key 'kind' (adapter or policy)")
     if not isinstance(data["kind"], str):
         raise RecipeError(f"'kind' must be a string, got {data['kind']!r}")
-    kind = get_task_kind(data["kind"])
+    try:
+        kind = get_task_kind(data["kind"])
+    except FrtcUserError as err:  # an unknown kind: the recipe error names the file and key
+        raise RecipeError(f"'kind': {err}") from err
     own = field_names(kind.options)
     clash = sorted(set(own) & set(COMMON_KEYS))
     if clash:

@@ -29,6 +29,10 @@ LOCK_FILE = ".frtc-train.lock"  # held by rank 0 while a run trains in its outpu
 RESUME_IGNORED = ("resume", "device", "train.steps", "train.stop_at", "train.progress",
                   "train.num_workers", "train.log_every", "train.eval_every",
                   "train.checkpoint_every", "train.keep_checkpoints")  # fmt: skip
+# Recipe keys a checkpoint cannot take although its tensors would still load: the weights and
+# normalisation buffers were learnt for the roll-forward's targets and per camera slot, so a
+# resume with another one would export a model whose config says what it was not trained as.
+RESUME_FIXED = ("adapter.rollforward", "data.cameras")
 
 
 def train_step(
@@ -85,6 +89,22 @@ def changed_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     a, b = _flatten(old), _flatten(new)
     keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
     return [k for k in keys if k not in RESUME_IGNORED]
+
+
+def fixed_changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The :data:`RESUME_FIXED` keys (and their sub-keys) that differ between the checkpoint's
+    recipe ``old`` and ``new``. A ``null`` on either side (``data.cameras: null``: the cache's
+    cameras, which the recipe alone cannot resolve) is not counted as a change."""
+    a, b = _flatten(old), _flatten(new)
+    out = []
+    for key in sorted(a.keys() | b.keys()):
+        if not any(key == f or key.startswith(f + ".") for f in RESUME_FIXED):
+            continue
+        if a.get(key) != b.get(key) and not (
+            key in RESUME_FIXED and None in (a.get(key), b.get(key))
+        ):
+            out.append(key)
+    return out
 
 
 class Window:
@@ -202,6 +222,11 @@ class Trainer:
         assert self.task is not None
         saved = checkpoint.read_state(folder).get("recipe", {})
         changed = changed_keys(saved, recipe_to_data(self.recipe))
+        fixed = fixed_changes(saved, recipe_to_data(self.recipe))
+        if fixed:
+            was, now = _flatten(saved), _flatten(recipe_to_data(self.recipe))
+            learnt = "; ".join(f"{k} {was.get(k)!r}, not {now.get(k)!r}" for k in fixed)
+            raise checkpoint.recipe_mismatch(folder, f"its weights were learnt for {learnt}", ())
         state = checkpoint.load_checkpoint(
             folder, model=self.model, optimizer=self.optimizer, task=self.task,
             info=self.info, device=self.device, changed=changed,

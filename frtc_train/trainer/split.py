@@ -23,6 +23,12 @@ def split_episodes(
             )
         chosen = episodes[len(episodes) - held_out :] if held_out else []
     else:
+        twice = sorted({e for e in held_out if held_out.count(e) > 1})
+        if twice:
+            raise FrtcUserError(
+                f"data.eval_episodes lists episode {twice[0]} more than once ({held_out}); "
+                "name each held-out episode once"
+            )
         missing = sorted(set(held_out) - set(episodes))
         if missing:
             raise FrtcUserError(

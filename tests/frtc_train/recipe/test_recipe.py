@@ -70,6 +70,13 @@ def test_unknown_kind_suggests() -> None:
         recipe_from_data(minimal() | {"kind": "adaptor"})
 
 
+def test_an_unknown_kind_names_the_recipe_file_and_the_key() -> None:
+    with pytest.raises(
+        RecipeError, match=rf"^recipe {DEBUG}: 'kind': unknown recipe kind 'adaptr'"
+    ):
+        load_recipe(DEBUG, ["kind=adaptr"])
+
+
 def test_overrides_are_dotted_and_yaml_typed() -> None:
     assert parse_override("optim.lr=1e-4") == (["optim", "lr"], 1e-4)
     data = apply_overrides(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -227,6 +228,27 @@ def test_info_prints_parameters_and_latency(
     assert f"parameters  {expected:,}" in printed
     assert "latency" in printed and "ms per forward" in printed
     assert "observation.images.front 2x3x8" in printed
+
+
+def test_info_reads_camera_short_names_and_checks_as_training_does(
+    cache: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``data.cameras`` short names (as docs/training.md allows) resolve as in training; a
+    roll-forward that does not fit the action space, a device that is not one and a batch of 0
+    are one-line errors (exit 2), not tracebacks."""
+    base = ["info", str(DEBUG), f"data.cache={cache}", "--repeats", "1"]
+    assert main([*base, "data.cameras=[wrist, front]"]) == 0
+    printed = capsys.readouterr().out
+    assert "cameras [observation.images.wrist 2x2x8, observation.images.front 2x3x8]" in printed
+    for extra, message in [
+        (["data.action_space=delta"], "data.action_space is delta but adapter.rollforward.mode"),
+        (["--device", "gpu"], "device 'gpu' is not a torch device"),
+        (["--batch", "0"], "--batch: expected an integer >= 1, got 0"),
+    ]:
+        with pytest.raises(SystemExit) if extra[0] == "--batch" else contextlib.nullcontext():
+            assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert message in err[-1] and "Traceback" not in "".join(err), (extra, err)
 
 
 def test_bf16_autocast_trains(cache: Path, tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ import pytest
 from frtc_data.errors import FrtcUserError
 from frtc_train.cli.main import main
 from frtc_train.trainer import checkpoint
-from frtc_train.trainer.loop import LOCK_FILE
+from frtc_train.trainer.loop import LOCK_FILE, fixed_changes
 from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
 
 
@@ -90,7 +90,12 @@ def test_a_finished_run_says_there_is_nothing_to_train(
 
 @pytest.mark.parametrize(
     ("change", "named"),
-    [("seed=1", "seed"), ("data.chunk_size=5", "data.chunk_size"), ("data.d_max=3", "data.d_max")],
+    [
+        ("seed=1", "seed"),
+        ("data.chunk_size=5", "data.chunk_size"),
+        ("data.d_max=3", "data.d_max"),
+        ("adapter.rollforward.mode=delta", "adapter.rollforward.mode"),  # same shapes
+    ],
 )
 def test_a_recipe_change_that_does_not_fit_the_checkpoint_names_the_key(
     cache: Path, tmp_path: Path, change: str, named: str
@@ -101,7 +106,9 @@ def test_a_recipe_change_that_does_not_fit_the_checkpoint_names_the_key(
         train(cache, out, "train.steps=4", change)
     message = str(info.value)
     assert "does not fit this recipe" in message
-    assert f"the recipe changed since then in {named}" in message
+    assert f"the recipe changed since then in {named}" in message or (
+        f"its weights were learnt for {named} 'absolute', not 'delta'" in message
+    )
     assert str(out / "recipe.yaml") in message and "resume=never" not in message
 
 
@@ -184,3 +191,15 @@ def test_a_finished_run_leaves_no_lock_file(cache: Path, tmp_path: Path) -> None
     assert not (out / LOCK_FILE).exists()
     train(cache, out, "train.steps=3")  # and the same command continues it
     assert steps_logged(out) == [1, 2, 3] and not (out / LOCK_FILE).exists()
+
+
+def test_the_roll_forward_and_the_camera_order_are_fixed_on_resume() -> None:
+    """A checkpoint's weights load under another roll-forward or camera order (the same
+    shapes), but were not trained for them; ``null`` cameras (the cache's) are not compared."""
+    old = {"data": {"cameras": ["front", "wrist"]}, "adapter": {"rollforward": {"mode": "delta"}}}
+    swapped = {**old, "data": {"cameras": ["wrist", "front"]}}
+    body = {**old, "adapter": {"rollforward": {"mode": "delta", "frame": "body"}}}
+    assert fixed_changes(old, swapped) == ["data.cameras"]
+    assert fixed_changes(old, body) == ["adapter.rollforward.frame"]
+    assert fixed_changes(old, {**old, "data": {"cameras": None}}) == []
+    assert fixed_changes(old, {**old, "optim": {"lr": 1.0}}) == []

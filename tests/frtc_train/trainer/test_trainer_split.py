@@ -1,5 +1,7 @@
 """The held-out split both tasks use (frtc_train.trainer.split)."""
 
+import re
+
 import pytest
 
 from frtc_data.errors import FrtcUserError
@@ -21,8 +23,9 @@ def test_a_list_holds_out_those_ids():
         (4, "data.eval_episodes=4 leaves no training episode (the cache c has 4)"),
         ([6], "names episode 6, which the cache c does not have (it has 4 episodes)"),
         ([3, 5, 7, 9], "holds out every episode"),
+        ([7, 7], "lists episode 7 more than once ([7, 7]); name each held-out episode once"),
     ],
 )
 def test_impossible_splits_are_user_errors(held_out, message):
-    with pytest.raises(FrtcUserError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(FrtcUserError, match=re.escape(message)):
         split_episodes([3, 5, 7, 9], held_out, "the cache c")
