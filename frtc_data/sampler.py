@@ -249,10 +249,12 @@ class DelaySampler:
         self.handoffs_per_delay = count.sum(1)  # [d_max]
         if (self.handoffs_per_delay == 0).any():
             bad = int(np.argmax(self.handoffs_per_delay == 0)) + 1
+            fits = f"use d_max <= {bad - 1}" if bad > 1 else "no delay fits"
             raise FrtcUserError(
-                f"no handoff with delay {bad} on rank {r} of {w}: the longest episode has "
-                f"{int(self._ep_len.max())} frames, a delay of d needs more than d (and more "
-                "frames per rank when sharding); lower d_max or add episodes"
+                f"d_max {self.d_max} is too large for these episodes: no handoff has delay {bad} "
+                f"on rank {r} of {w} (the longest episode has {int(self._ep_len.max())} frames; "
+                "a delay d needs more than d frames, and more per rank when sharding); "
+                f"{fits} (data.d_max in a recipe) or add longer episodes"
             )
         cum = np.cumsum(count, axis=1)
         self._big = int(cum[:, -1].max()) + 1

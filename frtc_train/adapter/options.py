@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from frtc_data.errors import did_you_mean
+from frtc_train.adapter.action_space import ACTION_SPACES
 from frtc_train.adapter.config import AdapterSettings
 from frtc_train.adapter.losses import LossWeights
 from frtc_train.recipe.schema import HeldOutConfig
@@ -38,6 +40,17 @@ class AdapterDataConfig:
             )
         if isinstance(self.eval_episodes, int) and self.eval_episodes < 0:
             raise RecipeError(f"data.eval_episodes must be >= 0, got {self.eval_episodes}")
+        spaces = ("auto", *ACTION_SPACES)
+        if self.action_space not in spaces:  # caught here, not when the task is built
+            raise RecipeError(
+                f"data.action_space '{self.action_space}' is not one of {', '.join(spaces)}"
+                f"{did_you_mean(str(self.action_space), spaces)}"
+            )
+        twice = [c for n, c in enumerate(self.cameras or []) if c in (self.cameras or [])[:n]]
+        if twice:
+            raise RecipeError(
+                f"data.cameras lists '{twice[0]}' twice ({self.cameras}); name each camera once"
+            )
 
 
 @dataclass

@@ -139,6 +139,13 @@ class _Mapped(RollForward):
         action_dims: Sequence[int] | None = None,
     ) -> None:
         super().__init__(state_dim, action_dim)
+        if state_dims is None and action_dims is None and action_dim > state_dim:
+            raise FrtcUserError(
+                f"rollforward {self.name}: the default map (action k -> state k) needs actions no "
+                f"wider than the state, but the actions have {action_dim} values and the state "
+                f"{state_dim}; give adapter.rollforward.state_dims and action_dims (the pairs of "
+                "state and action indices that the committed actions move)"
+            )
         if action_dims is None:
             action_dims = range(action_dim if state_dims is None else len(state_dims))
         if state_dims is None:

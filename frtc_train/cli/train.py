@@ -91,7 +91,7 @@ def check_validation_delays(section: Any, modes: list[Any], *, chunk_size: int, 
     execute, delay = section.execute, max(section.delays)
     problems = [
         delay_problem(section.delays, execute, any(m.name != "sync" for m in modes)),
-        *(window_problem(m.runtime, chunk_size, execute, delay) for m in modes),
+        *(window_problem(m.runtime, chunk_size, execute, delay, name=m.name) for m in modes),
     ]
     if any(m.needs_adapter and not m.adapter for m in modes) and delay > d_max:
         problems.append(

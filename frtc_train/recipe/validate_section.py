@@ -51,6 +51,12 @@ class ValidateConfig:
         self.compare = {label: expand_home(path) for label, path in self.compare.items()}
         if not self.delays or any(d < 0 for d in self.delays):
             raise RecipeError(f"validate.delays must be delays >= 0, got {self.delays}")
+        for name, values in (("delays", self.delays), ("modes", self.modes or [])):
+            twice = [v for n, v in enumerate(values) if v in values[:n]]
+            if twice:  # validate refuses it too, but only after training has finished
+                raise RecipeError(
+                    f"validate.{name} lists {twice[0]!r} twice ({values}); give each once"
+                )
         if self.videos < 0:
             raise RecipeError(f"validate.videos must be >= 0, got {self.videos}")
         for name in ("episodes", "workers", "batch", "execute"):

@@ -125,15 +125,25 @@ class EpisodeState:
     z_init: Latents | None = None  # camera -> [1, T, D], the adapter's z[0]
 
 
-def window_problem(mode: str, chunk: int, execute: int, delay: int) -> str | None:
-    """Why ``mode`` cannot execute ``K = execute`` actions of an ``H = chunk`` chunk at delay
-    ``d`` (``A[d:d+K]`` for :data:`SHIFTED_MODES`, ``A[0:K]`` otherwise), or None."""
+def window_problem(
+    mode: str, chunk: int, execute: int, delay: int, *, name: str | None = None
+) -> str | None:
+    """Why runtime ``mode`` cannot execute ``K = execute`` actions of an ``H = chunk`` chunk at
+    delay ``d`` (``A[d:d+K]`` for :data:`SHIFTED_MODES`, ``A[0:K]`` otherwise), or None;
+    ``name``: the mode the user named (``te`` and ``sync`` run on other runtime modes)."""
     shift = delay if mode in SHIFTED_MODES else 0
     if shift + execute <= chunk:
         return None
+    shown = name or mode
+    if shift:
+        return (
+            f"mode {shown} executes A[{shift}:{shift + execute}] at d = {delay} but the "
+            f"policy's chunk has only {chunk} actions; lower --execute or the delay "
+            f"(K + d <= {chunk})"
+        )
     return (
-        f"mode {mode} executes A[{shift}:{shift + execute}] but the policy's chunk has only "
-        f"{chunk} actions; lower --execute or the delay"
+        f"mode {shown} executes A[0:{execute}] but the policy's chunk has only {chunk} actions; "
+        f"lower --execute to at most {chunk}"
     )
 
 

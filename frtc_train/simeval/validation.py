@@ -34,7 +34,7 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy, build_policy
 from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY, ValidateConfig
-from frtc_train.runtime.futurertc import SHIFTED_MODES, FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime, window_problem
 from frtc_train.simeval.environment import Environment
 from frtc_train.simeval.envs import (
     build_environment,
@@ -278,7 +278,9 @@ class Validator:
         check_policy_fits(self.policy, self.env, s)
         for mode in self.modes.values():
             for delay in s.delays:
-                problem = window_problem(mode, self.policy.chunk_size, s.execute, delay)
+                problem = window_problem(
+                    mode.runtime, self.policy.chunk_size, s.execute, delay, name=mode.name
+                )
                 if problem:
                     raise FrtcUserError(problem)
                 try:
@@ -435,21 +437,6 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
         "settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light,
         "reuse_key": reuse_key(settings), FULL_EPISODES: episodes,
     }  # fmt: skip
-
-
-def window_problem(mode: ExecMode, chunk: int, execute: int, delay: int) -> str | None:
-    """Why ``mode`` cannot execute ``K = execute`` actions of the policy's ``H = chunk``
-    actions at delay ``d`` (``A[d:d+K]`` for the shifted modes, ``A[0:K]`` otherwise), or None."""
-    shift = delay if mode.runtime in SHIFTED_MODES else 0
-    if shift + execute <= chunk:
-        return None
-    return (
-        f"mode {mode.name} executes A[{shift}:{shift + execute}] at d = {delay} but the policy's "
-        f"chunks have {chunk} actions; lower --execute or the delay (K + d <= {chunk})"
-        if shift
-        else f"mode {mode.name} executes A[0:{execute}] but the policy's chunks have {chunk} "
-        f"actions; lower --execute to at most {chunk}"
-    )
 
 
 def delay_problem(delays: list[int], execute: int, asynchronous: bool) -> str | None:

@@ -136,7 +136,11 @@ def test_episode_subset(cache: LatentCache) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "error", "message"),
     [
-        ({"d_max": 10}, FrtcUserError, "no handoff with delay 10"),
+        (
+            {"d_max": 10},
+            FrtcUserError,
+            "d_max 10 is too large for these episodes: no handoff has delay 10",
+        ),
         ({"episodes": [9]}, FrtcUserError, "episode 9 is not in the latent cache"),
         ({"rank": 2, "world_size": 2}, ValueError, "rank must be in"),
         ({"d_max": 0}, ValueError, "d_max must be a positive integer, got 0"),

@@ -280,3 +280,13 @@ def test_a_mistyped_rollforward_option_names_the_nearest_one() -> None:
         build_rollforward("delta", 4, 4, gian="auto")
     with pytest.raises(FrtcUserError, match=r"rollforward\.mdoe .*did you mean 'mode'"):
         build_rollforward("absolute", 4, 4, mdoe="delta")
+
+
+@pytest.mark.parametrize("mode", ["absolute", "delta"])
+def test_actions_wider_than_the_state_need_a_map(mode: str) -> None:
+    """With no map written, actions wider than the state are named with both widths and the
+    keys to set (it said an index was outside a map the user never wrote)."""
+    with pytest.raises(FrtcUserError, match=r"actions have 7 values and the state 3; give adapter"):
+        build_rollforward(mode, 3, 7)
+    fitted = build_rollforward(mode, 3, 7, state_dims=[0, 1, 2], action_dims=[0, 1, 2])
+    assert fitted.options()["action_dims"] == [0, 1, 2]

@@ -326,5 +326,6 @@ def test_held_out_episodes_too_short_for_d_max_say_they_are_the_held_out_split(
     root = write_latent_cache(tmp_path / "cache", [12, 10, 3], cameras=CAMS, values="random")
     assert cli(root, tmp_path / "run", "data.d_max=3", "data.eval_episodes=[2]") == 2
     err = capsys.readouterr().err
-    assert "the held-out episodes (2; data.eval_episodes): no handoff with delay 3" in err
+    assert "the held-out episodes (2; data.eval_episodes): d_max 3 is too large" in err
+    assert "use d_max <= 2 (data.d_max in a recipe)" in err  # the 3-frame episode fits d = 2
     assert err.strip().endswith("or hold out longer episodes")
