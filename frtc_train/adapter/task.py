@@ -155,11 +155,23 @@ class AdapterTask:
         self.adapter.save_pretrained(folder)
 
     def state_dict(self) -> dict[str, Any]:
-        """The training sampler's position."""
-        return {"sampler": self.sampler.state_dict()}
+        """The training sampler's position, and the cameras (resolved keys, in the adapter's
+        slot order) the weights are learnt for."""
+        return {"sampler": self.sampler.state_dict(), "cameras": list(self.sampler.cameras)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Continue the sampler stream (saved by rank 0; this rank keeps its own shard)."""
+        """Continue the sampler stream (saved by rank 0; this rank keeps its own shard).
+
+        A checkpoint learnt for other cameras, or the same ones in another order, is refused:
+        its tensors would load (the same shapes) into the wrong camera slots.
+        """
+        saved = state.get("cameras")  # None: a checkpoint written before they were recorded
+        if saved is not None and list(saved) != list(self.sampler.cameras):
+            raise FrtcUserError(
+                f"the checkpoint's weights were learnt for the cameras {list(saved)} in that "
+                f"order, not {list(self.sampler.cameras)} (data.cameras): resume with the "
+                "recipe it was trained with, or train into another output_dir"
+            )
         self.sampler.load_state_dict({**state["sampler"], "rank": self.sampler.rank})
 
     def close(self) -> None:

@@ -30,9 +30,10 @@ RESUME_IGNORED = ("resume", "device", "train.steps", "train.stop_at", "train.pro
                   "train.num_workers", "train.log_every", "train.eval_every",
                   "train.checkpoint_every", "train.keep_checkpoints")  # fmt: skip
 # Recipe keys a checkpoint cannot take although its tensors would still load: the weights and
-# normalisation buffers were learnt for the roll-forward's targets and per camera slot, so a
-# resume with another one would export a model whose config says what it was not trained as.
-RESUME_FIXED = ("adapter.rollforward", "data.cameras")
+# normalisation buffers were learnt for the roll-forward's targets, so a resume with another one
+# would export a model whose config says what it was not trained as. (The camera order is
+# checked by the adapter task on the resolved keys: the recipe's names may be short or null.)
+RESUME_FIXED = ("adapter.rollforward",)
 
 
 def train_step(
@@ -93,18 +94,13 @@ def changed_keys(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 def fixed_changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """The :data:`RESUME_FIXED` keys (and their sub-keys) that differ between the checkpoint's
-    recipe ``old`` and ``new``. A ``null`` on either side (``data.cameras: null``: the cache's
-    cameras, which the recipe alone cannot resolve) is not counted as a change."""
+    recipe ``old`` and ``new``."""
     a, b = _flatten(old), _flatten(new)
-    out = []
-    for key in sorted(a.keys() | b.keys()):
-        if not any(key == f or key.startswith(f + ".") for f in RESUME_FIXED):
-            continue
-        if a.get(key) != b.get(key) and not (
-            key in RESUME_FIXED and None in (a.get(key), b.get(key))
-        ):
-            out.append(key)
-    return out
+    fixed = sorted(
+        key for key in a.keys() | b.keys()
+        if any(key == f or key.startswith(f + ".") for f in RESUME_FIXED)
+    )  # fmt: skip
+    return [key for key in fixed if a.get(key) != b.get(key)]
 
 
 class Window:

@@ -19,6 +19,7 @@ from frtc_train.cli.main import main
 from frtc_train.trainer import checkpoint
 from frtc_train.trainer.loop import LOCK_FILE, fixed_changes
 from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
+from tests.fixtures.latent_cache_factory import write_latent_cache
 
 
 @pytest.fixture(scope="module")
@@ -193,13 +194,25 @@ def test_a_finished_run_leaves_no_lock_file(cache: Path, tmp_path: Path) -> None
     assert steps_logged(out) == [1, 2, 3] and not (out / LOCK_FILE).exists()
 
 
-def test_the_roll_forward_and_the_camera_order_are_fixed_on_resume() -> None:
-    """A checkpoint's weights load under another roll-forward or camera order (the same
-    shapes), but were not trained for them; ``null`` cameras (the cache's) are not compared."""
-    old = {"data": {"cameras": ["front", "wrist"]}, "adapter": {"rollforward": {"mode": "delta"}}}
-    swapped = {**old, "data": {"cameras": ["wrist", "front"]}}
+def test_the_roll_forward_is_fixed_on_resume() -> None:
+    """A checkpoint's weights load under another roll-forward (the same shapes), but were not
+    trained for it."""
+    old = {"data": {"cameras": ["front"]}, "adapter": {"rollforward": {"mode": "delta"}}}
     body = {**old, "adapter": {"rollforward": {"mode": "delta", "frame": "body"}}}
-    assert fixed_changes(old, swapped) == ["data.cameras"]
     assert fixed_changes(old, body) == ["adapter.rollforward.frame"]
-    assert fixed_changes(old, {**old, "data": {"cameras": None}}) == []
     assert fixed_changes(old, {**old, "optim": {"lr": 1.0}}) == []
+
+
+def test_the_camera_order_is_fixed_on_resume_whatever_the_spelling(tmp_path: Path) -> None:
+    """The cameras are compared as the keys they resolve to: short names or null (the cache's
+    order) resume a run of the same order, and another order is refused."""
+    two = {"observation.images.front": ((2, 3), 8, "float16"),
+           "observation.images.wrist": ((2, 3), 8, "float16")}  # fmt: skip
+    cache = write_latent_cache(tmp_path / "cache", [12, 10, 9], cameras=two, values="random")
+    out = tmp_path / "run"
+    train(cache, out, "train.steps=2", "data.cameras=null")
+    train(cache, out, "train.steps=3", "data.cameras=[front, wrist]")  # the same order
+    with pytest.raises(FrtcUserError, match=r"learnt for the cameras \['observation.images.front'"):
+        train(cache, out, "train.steps=4", "data.cameras=[wrist, front]")
+    train(cache, out, "train.steps=4", "data.cameras=[observation.images.front, wrist]")
+    assert steps_logged(out) == [1, 2, 3, 4]
