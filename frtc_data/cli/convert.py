@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import FrameType
 
 HELP = "convert recordings (.bag, rosbag2 folders, .mcap) into a LeRobot v3 dataset"
 EXAMPLE = (
@@ -52,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.quiet,
     )
-    report = convert(args.inputs, mapping, args.output, options)
+    with _sigterm_interrupts():
+        report = convert(args.inputs, mapping, args.output, options)
     if args.report is not None:
         write_report(report, args.report)
     if not args.quiet:
@@ -61,3 +67,22 @@ def run(args: argparse.Namespace) -> int:
             print(f"report: {args.report}")
     sys.stdout.flush()
     return 0
+
+
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (``kill``, a job scheduler, ``docker stop``) interrupts like Ctrl-C, so the
+    partial dataset and the worker processes are cleaned up instead of left behind."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -13,6 +13,7 @@ The same merge serves fleets of recordings converted on different machines:
 from __future__ import annotations
 
 import itertools
+import json
 import multiprocessing
 import shutil
 import tempfile
@@ -27,7 +28,12 @@ from tqdm._monitor import TMonitor
 
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.report import combine
-from frtc_data.convert.sequential import ConvertOptions, NoEpisodesError, convert_sequential
+from frtc_data.convert.sequential import (
+    ConvertOptions,
+    NoEpisodesError,
+    check_same_features,
+    convert_sequential,
+)
 from frtc_data.convert.sink import check_output
 from frtc_data.errors import FrtcUserError
 from frtc_data.video import quiet_ffmpeg
@@ -46,17 +52,42 @@ def convert_parallel(
         shards = contiguous_shards([Path(p) for p in inputs], options.workers)
         parts = [tmp / f"part-{i:05d}" for i in range(len(shards))]
         context = _context()
-        with ProcessPoolExecutor(max_workers=len(shards), mp_context=context) as pool:
+        pool = ProcessPoolExecutor(max_workers=len(shards), mp_context=context)
+        try:
             jobs = [
                 pool.submit(_convert_shard, shard, mapping, part, child)
                 for shard, part in zip(shards, parts, strict=True)
             ]
             reports = [job.result() for job in jobs]
-        written = [p for p, r in zip(parts, reports, strict=True) if r["totals"]["episodes"]]
-        merge_datasets(written, output, overwrite=options.overwrite)
+        except BaseException:
+            _stop_workers(pool)  # before the parts folder goes: a worker may still write there
+            raise
+        pool.shutdown()
+        kept = [i for i, r in enumerate(reports) if r["totals"]["episodes"]]
+        _check_parts_agree([parts[i] for i in kept], [shards[i][0] for i in kept])
+        merge_datasets([parts[i] for i in kept], output, overwrite=options.overwrite)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return combine(str(output), mapping, reports)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End the workers of a failed or interrupted run and wait until they are gone.
+
+    Left alone, the pool would let every shard run to its end (``shutdown`` waits) and a
+    parent killed by SIGTERM would leave them running as orphans, writing into a folder it
+    was about to remove.
+    """
+    processes = list((pool._processes or {}).values())  # no public handle before Python 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=30)
+        if process.is_alive():
+            process.kill()
+            process.join()
 
 
 def contiguous_shards(inputs: Sequence[Path], count: int) -> list[list[Path]]:
@@ -102,6 +133,44 @@ def _context() -> multiprocessing.context.BaseContext:
     return context
 
 
+def _check_parts_agree(parts: Sequence[Path], firsts: Sequence[Path]) -> None:
+    """Every part must have the first part's feature shapes and names (a shard's own inputs
+    were checked against its first input), with the error a sequential run gives."""
+    features = [json.loads((p / "meta" / "info.json").read_text())["features"] for p in parts]
+    for these, first in zip(features[1:], firsts[1:], strict=True):
+        check_same_features(features[0], these, firsts[0], first)
+
+
+_SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")
+
+
+def merged_stats(parts: Sequence[Path]) -> dict[str, Any] | None:
+    """The dataset-wide stats of ``parts`` merged in order, as a single dataset has them.
+
+    ``aggregate_datasets`` combines the parts' ``meta/stats.json`` as they are, but ``index``
+    and ``episode_index`` count from 0 in every part (max index 10 where a single run has 43);
+    here they are first shifted by the frames and episodes of the parts before, as LeRobot
+    shifts the per-episode stats. None when a part has no stats.
+    """
+    from lerobot.datasets.compute_stats import aggregate_stats
+    from lerobot.datasets.io_utils import load_stats
+
+    stats_list, frames, episodes = [], 0, 0
+    for part in parts:
+        stats = load_stats(Path(part))
+        if stats is None:
+            return None
+        for name, offset in (("index", frames), ("episode_index", episodes)):
+            for key in _SHIFTED_STATS:
+                if key in stats.get(name, {}):
+                    stats[name][key] = stats[name][key] + offset
+        stats_list.append(stats)
+        info = json.loads((Path(part) / "meta" / "info.json").read_text())
+        frames += int(info["total_frames"])
+        episodes += int(info["total_episodes"])
+    return aggregate_stats(stats_list)
+
+
 def _convert_shard(
     paths: list[Path], mapping: MappingSpec, part: Path, options: ConvertOptions
 ) -> dict[str, Any]:
@@ -136,6 +205,11 @@ def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = Fal
                 )
         except ValueError as err:
             raise FrtcUserError(f"cannot merge datasets: {str(err)[:300]}") from err
+        stats = merged_stats(parts)
+        if stats is not None:
+            from lerobot.datasets.io_utils import write_stats
+
+            write_stats(stats, merged)
         if output.exists():
             shutil.rmtree(output)
         merged.rename(output)

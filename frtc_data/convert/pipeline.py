@@ -18,7 +18,9 @@ from frtc_data.convert.parallel import convert_parallel
 from frtc_data.convert.sequential import ConvertOptions, NoEpisodesError, convert_sequential
 from frtc_data.errors import FrtcUserError
 
-__all__ = ["ConvertOptions", "NoEpisodesError", "convert"]
+__all__ = ["ConvertOptions", "NoEpisodesError", "check_inputs", "convert"]
+
+_GLOB_CHARS = frozenset("*?[")
 
 
 def convert(
@@ -32,6 +34,41 @@ def convert(
     inputs = [Path(p) for p in inputs]
     if not inputs:
         raise FrtcUserError("no INPUT given: name one or more recordings to convert")
+    check_inputs(inputs, must_exist=options.opener is None)
     if options.workers > 1 and len(inputs) > 1:
         return convert_parallel(inputs, mapping, output, options)
     return convert_sequential(inputs, mapping, output, options)
+
+
+def check_inputs(inputs: Sequence[Path], *, must_exist: bool = True) -> None:
+    """Refuse, before anything is converted, an input that does not exist (an unmatched shell
+    glob is passed on as it is) and a recording named twice (it would be two equal episodes)."""
+    seen: dict[Path, Path] = {}  # resolved path -> as given
+    holders: dict[Path, Path] = {}  # every folder above an input -> that input, as given
+    for path in inputs:
+        if must_exist and not (path.exists() or path.is_symlink()):
+            if _GLOB_CHARS & set(str(path)):
+                raise FrtcUserError(
+                    f"input {path} does not exist: no file matches this pattern (the shell "
+                    "passes a pattern that matches nothing on as it is); check the folder and "
+                    "the pattern"
+                )
+            raise FrtcUserError(f"input {path} does not exist: check the path")
+        real = path.expanduser().resolve()
+        if real in seen:
+            also = "" if seen[real] == path else f" (also as {seen[real]})"
+            raise FrtcUserError(
+                f"input {path} is given twice{also}: it would become two identical episodes; "
+                "name each recording once"
+            )
+        outer = next((seen[p] for p in real.parents if p in seen), None)
+        inner = holders.get(real)
+        if outer is not None or inner is not None:
+            inside, holder = (path, outer) if outer is not None else (inner, path)
+            raise FrtcUserError(
+                f"input {inside} is inside input {holder}: the same recording twice; name the "
+                "rosbag2 folder or its storage file, not both"
+            )
+        seen[real] = path
+        for parent in real.parents:
+            holders.setdefault(parent, path)

@@ -155,10 +155,11 @@ def test_overwrite_never_replaces_a_file_given_as_output(
     """``--output run2.bag --overwrite`` (a recording named by mistake) used to delete the
     file and put a dataset in its place (one worker), or crash after converting (workers)."""
     bag = write_ros1(tmp_path / "run1.bag", arm_messages(ROS1))
+    again = shutil.copy(bag, tmp_path / "run1b.bag")  # two inputs, so two workers start
     victim = shutil.copy(bag, tmp_path / "run2.bag")
     before = Path(victim).read_bytes()
     flags = ("--overwrite", "--workers", str(workers))
-    code, err = convert(tmp_path, capsys, [bag, bag], Path(victim), MAPPING, *flags)
+    code, err = convert(tmp_path, capsys, [bag, Path(again)], Path(victim), MAPPING, *flags)
     one_line_error(code, err, "refusing to overwrite", "run2.bag", "is a file")
     assert Path(victim).is_file() and Path(victim).read_bytes() == before
     assert not list(tmp_path.glob(".run2.bag.*")), "a temporary folder was left"
