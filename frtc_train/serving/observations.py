@@ -138,9 +138,16 @@ def _state(raw: dict[str, Any], names: list[str]) -> np.ndarray:
         raise ObservationError(
             f"the observation's state is not numeric ({err}); send floats"
         ) from None
-    if not np.all(np.isfinite(state)):
-        bad = names[int(np.flatnonzero(~np.isfinite(state))[0])]
-        raise ObservationError(f"the observation's '{bad}' is not finite; send finite values")
+    top = np.finfo(np.float32).max  # the policy computes in float32
+    finite = np.isfinite(state) & (np.abs(state) <= top)
+    if not np.all(finite):
+        bad = int(np.flatnonzero(~finite)[0])
+        raise ObservationError(
+            f"the observation's '{names[bad]}' is not finite ({state[bad]:g}, beyond float32's "
+            "range); send finite values"
+            if np.isfinite(state[bad])
+            else f"the observation's '{names[bad]}' is not finite; send finite values"
+        )
     return state
 
 
@@ -169,6 +176,12 @@ def decode(observation: Any, spec: ClientSpec, cameras: list[str]) -> DecodedObs
             "send time.time() as LeRobot's RobotClient does"
         )
     sources = spec.camera_sources()
+    unread = [s for c, s in sources.items() if c not in cameras and s not in raw]
+    if unread:  # the policy does not read it, but LeRobot's filter builds the announced frame
+        raise ObservationError(
+            f"the observation has no frame '{unread[0]}' (a camera the client announced); send "
+            "every camera the client announced"
+        )
     images = {c: _frame(raw, sources[c], c) for c in cameras}
     task = raw.get("task")
     if task is not None and not isinstance(task, str):

@@ -28,6 +28,7 @@ from concurrent import futures
 from typing import Any, NoReturn
 
 import grpc
+import numpy as np
 import torch
 from lerobot.async_inference.configs import PolicyServerConfig
 from lerobot.async_inference.helpers import TimedAction, TimedObservation
@@ -39,6 +40,10 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.runtime.futurertc import GUIDED_MODES, SHIFTED_MODES, FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
+
+
+class NonFiniteChunkError(Exception):
+    """The policy produced a NaN or infinite action: the chunk is not sent to the robot."""
 
 
 def _abort(context: Any, code: grpc.StatusCode, message: str) -> NoReturn:
@@ -68,6 +73,7 @@ class FutureRTCPolicyServer(PolicyServer):
         self.spec: ClientSpec | None = None
         self.takes_task = "task" in inspect.signature(policy.sample).parameters
         self.chunks_sent = 0
+        self.owed = False  # a must-go observation was refused or failed: the next one must go
         self._lock = threading.Lock()
 
     def _new_connection(self, spec: ClientSpec | None = None) -> None:
@@ -78,6 +84,7 @@ class FutureRTCPolicyServer(PolicyServer):
             self.last_processed_obs = None
             self.fps_tracker.reset()
             self.spec = spec
+            self.owed = False
             self.lerobot_features = None if spec is None else spec.features
             self.actions_per_chunk = None if spec is None else spec.actions_per_chunk
 
@@ -126,7 +133,14 @@ class FutureRTCPolicyServer(PolicyServer):
             )
 
     def SendObservations(self, request_iterator: Any, context: Any) -> Any:  # noqa: N802
-        """Receive one observation; refuse a malformed one with ``INVALID_ARGUMENT``."""
+        """Receive one observation; refuse a malformed one with ``INVALID_ARGUMENT``.
+
+        LeRobot's client clears its must-go flag when it sends a must-go observation and sets it
+        again only when a chunk arrives. So after a refused must-go observation, the next good
+        one goes past LeRobot's filter: otherwise a robot standing still (its queue is empty)
+        sends observations the filter skips as too similar, and never gets a chunk again.
+        """
+        observation: Any = None
         try:
             payload = receive_bytes_in_chunks(
                 request_iterator, None, self.shutdown_event, self.logger
@@ -135,19 +149,32 @@ class FutureRTCPolicyServer(PolicyServer):
                 return services_pb2.Empty()
             observation = pickle.loads(payload)  # nosec B301: LeRobot's protocol
         except Exception as err:  # any undecodable payload is the client's error
-            _abort(context, grpc.StatusCode.INVALID_ARGUMENT,
-                   f"the observation is not a pickled TimedObservation ({err})")  # fmt: skip
+            self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT,
+                         f"the observation is not a pickled TimedObservation ({err})")  # fmt: skip
         if self.spec is None:
-            message = "no policy instructions yet: send them (SendPolicyInstructions) first"
+            message = (
+                "no policy instructions yet: send them (SendPolicyInstructions) first; "
+                "LeRobot's RobotClient sends them when it starts, so restart it"
+            )
             _abort(context, grpc.StatusCode.FAILED_PRECONDITION, message)
         try:
             assert self.spec is not None
             decode(observation, self.spec, self.cameras)
         except ObservationError as err:
-            _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(err))
+            self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT, str(err), observation)
+        if self.owed:
+            observation.must_go, self.owed = True, False
         self.fps_tracker.calculate_fps_metrics(observation.get_timestamp())
         self._enqueue_observation(observation)  # LeRobot's own filter (must_go, similarity)
         return services_pb2.Empty()
+
+    def _refuse(
+        self, context: Any, code: grpc.StatusCode, message: str, observation: Any = None
+    ) -> NoReturn:
+        """End an observation's call; a must-go one (or one unread) leaves a chunk owed."""
+        if getattr(observation, "must_go", True) is not False:
+            self.owed = True
+        _abort(context, code, message)
 
     def GetActions(self, request: Any, context: Any) -> Any:  # noqa: N802
         """The chunk for the latest queued observation (``Empty`` if none came in time)."""
@@ -164,10 +191,12 @@ class FutureRTCPolicyServer(PolicyServer):
         try:
             chunk = self._predict_action_chunk(observation)
         except FrtcUserError as err:
-            _abort(context, grpc.StatusCode.FAILED_PRECONDITION, str(err))
+            self._refuse(context, grpc.StatusCode.FAILED_PRECONDITION, str(err), observation)
+        except NonFiniteChunkError as err:
+            self._refuse(context, grpc.StatusCode.INTERNAL, str(err), observation)
         except Exception as err:  # report it to the client, keep serving
             self.logger.exception("inference failed")
-            _abort(context, grpc.StatusCode.INTERNAL, f"inference failed: {err}")
+            self._refuse(context, grpc.StatusCode.INTERNAL, f"inference failed: {err}", observation)
         time.sleep(max(0.0, self.config.inference_latency - (time.perf_counter() - started)))
         return services_pb2.Actions(data=pickle.dumps(chunk))
 
@@ -185,6 +214,11 @@ class FutureRTCPolicyServer(PolicyServer):
             task = obs.task if self.takes_task else None
             plan = self.runtime.next_chunk(obs.images, obs.state, committed, pending, task=task)
             actions = plan.actions[: self.spec.actions_per_chunk]
+            if not np.all(np.isfinite(actions)):
+                raise NonFiniteChunkError(
+                    f"the policy returned a non-finite action for the observation of step {g}; "
+                    "nothing was sent (check the checkpoint and its dtype)"
+                )
             self.log.record(g + d, actions)
             self.log.forget_before(g)
             self.last_processed_obs = observation_t

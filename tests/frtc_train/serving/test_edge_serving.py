@@ -154,6 +154,52 @@ def test_an_unusable_observation_is_invalid_argument(
     assert client.actions()[0].get_timestep() == 4 + D
 
 
+def test_a_missing_frame_of_a_camera_the_policy_does_not_read_is_invalid_argument(served) -> None:
+    """The client announced a third camera ('top'); an observation without it was an UNKNOWN
+    KeyError from LeRobot's similarity filter, which builds every announced frame."""
+    import grpc
+    from lerobot.async_inference.helpers import TimedObservation
+
+    from tests.fixtures.serving_client import robot_features
+    from tests.fixtures.serving_robot import JOINTS, SOURCES
+
+    features = robot_features(JOINTS, dict.fromkeys([*SOURCES, "top"], (32, 32)))
+    connection = LeRobotClient(served[1])
+    try:
+        connection.connect(features, actions_per_chunk=CHUNK)
+        top = np.zeros((32, 32, 3), np.uint8)
+        connection.send(raw_observation(top=top), timestep=0)
+        assert len(connection.actions()) == CHUNK  # the extra camera is fine when it is sent
+        late = TimedObservation(100.2, 3, raw_observation(1), must_go=False)  # no 'top'
+        with pytest.raises(grpc.RpcError) as err:
+            connection.send_bytes(pickle.dumps(late))
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "no frame 'top' (a camera the client announced)" in err.value.details()
+    finally:
+        connection.close()
+
+
+def test_a_chunk_with_a_non_finite_action_is_never_sent(served, client) -> None:
+    """A policy that returns NaN (a broken checkpoint or dtype): INTERNAL with one line, no
+    NaN target reaches the robot, and nothing is logged as sent (the next chunk's committed
+    actions stay finite)."""
+    import grpc
+    import torch
+
+    servicer = served[0]
+    with torch.no_grad():
+        for weight in servicer.runtime.policy.net.head.parameters():
+            weight.fill_(float("nan"))
+    client.send(raw_observation(), timestep=0)
+    with pytest.raises(grpc.RpcError) as err:
+        client.actions()
+    assert err.value.code() == grpc.StatusCode.INTERNAL
+    assert "non-finite action for the observation of step 0; nothing was sent" in (
+        err.value.details()
+    )
+    assert servicer.log.sent == {}
+
+
 def test_frames_of_another_size_are_resized_by_the_policy(client) -> None:
     """A camera at 48 x 64 (the policy was trained at 32 x 32) is served, as LeRobot's own
     server serves it (it resizes too)."""

@@ -32,6 +32,7 @@ from tests.fixtures.serving_robot import (
     H,
     as_runtime_inputs,
     connected,
+    drive_robot_client,
     make_runtime,
     raw_observation,
     serving,
@@ -148,9 +149,10 @@ def test_a_reconnecting_client_starts_a_fresh_connection(client, served) -> None
         ("drop elbow.pos", "has no 'elbow.pos'"),
         ("float scene", "frame 'scene' is float32"),
         ("nan lift.pos", "'lift.pos' is not finite"),
+        ("huge lift.pos", "'lift.pos' is not finite (1e+39, beyond float32's range)"),
         ("drop wrist", "no frame 'wrist'"),
     ],
-    ids=["bytes", "dict", "motor", "dtype", "nan", "camera"],
+    ids=["bytes", "dict", "motor", "dtype", "nan", "float32_overflow", "camera"],
 )
 def test_a_malformed_observation_is_refused_and_the_server_keeps_serving(
     client, payload, message
@@ -165,6 +167,8 @@ def test_a_malformed_observation_is_refused_and_the_server_keeps_serving(
             del raw[key]
         elif action == "float":
             raw[key] = np.zeros((*FRAME, 3), np.float32)
+        elif action == "huge":
+            raw[key] = 1e39  # finite in float64, not in the policy's float32
         else:
             raw[key] = float("nan")
         payload = pickle.dumps(TimedObservation(1.0, 0, raw, must_go=True))
@@ -324,12 +328,7 @@ def test_a_tiny_smolvla_is_served_with_the_clients_task(tmp_path: Path, served) 
 def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, monkeypatch) -> None:
     """LeRobot's RobotClient (its threads, queue and latest_only aggregation) on a loopback
     robot: every executed action is one the server sent, for increasing timesteps."""
-    import threading
-
     monkeypatch.chdir(tmp_path)  # LeRobot's client and server log into ./logs
-    from lerobot.async_inference.configs import RobotClientConfig
-    from lerobot.async_inference.robot_client import RobotClient
-
     from frtc_train.serving.setup import ServeSettings, build_server
     from tests.fixtures.loopbackrobot import LoopbackRobotConfig
 
@@ -343,29 +342,10 @@ def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, mon
         record(first, actions)
 
     servicer.log.record = keep
-    config = RobotClientConfig(
-        policy_type="smolvla", pretrained_name_or_path="unused",
-        robot=LoopbackRobotConfig(calibration_dir=tmp_path / "calibration"), actions_per_chunk=8,
-        server_address=f"127.0.0.1:{port}", fps=30, chunk_size_threshold=0.5,
-        aggregate_fn_name="latest_only",
-    )  # fmt: skip
-    client = RobotClient(config)
-    threads: list[threading.Thread] = []
     try:
-        assert client.start()
-        threads += [
-            threading.Thread(target=client.receive_actions, daemon=True),
-            threading.Thread(target=client.control_loop, args=("",), daemon=True),
-        ]
-        for thread in threads:
-            thread.start()
-        deadline = time.monotonic() + 60
-        while len(client.robot.executed) < 40 and time.monotonic() < deadline:
-            time.sleep(0.1)
+        robot = LoopbackRobotConfig(calibration_dir=tmp_path / "calibration")
+        client = drive_robot_client(port, robot)
     finally:
-        client.stop()
-        for thread in threads:
-            thread.join(timeout=10)
         server.stop(grace=None)
     executed = client.robot.executed
     assert len(executed) >= 40, f"the robot executed {len(executed)} actions in 60 s"
@@ -375,3 +355,36 @@ def test_lerobots_robot_client_executes_what_the_server_sent(tmp_path: Path, mon
         later = [t for t, a in sent if t > last and np.allclose(a, action, atol=1e-5)]
         assert later, "the robot executed an action the server never sent (after its last one)"
         last = min(later)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize(
+    "fault, message",
+    [("nan", "'elbow.pos' is not finite"), ("no_wrist", "no frame 'wrist'")],
+    ids=["nan_joint", "missing_camera"],
+)
+def test_lerobots_robot_client_goes_on_after_a_refused_must_go_observation(
+    tmp_path: Path, monkeypatch, caplog, fault: str, message: str
+) -> None:
+    """The robot's queue runs dry (threshold 0: every observation is sent with an empty queue)
+    and that must-go observation is refused. LeRobot's client clears its must-go flag anyway,
+    so its next observations would be skipped by LeRobot's filter as similar (the robot stands
+    still) and no chunk would ever come; the server lets the next good one through."""
+    monkeypatch.chdir(tmp_path)  # LeRobot's client and server log into ./logs
+    from frtc_train.serving.setup import ServeSettings, build_server
+    from tests.fixtures.loopbackrobot import LoopbackRobotConfig
+
+    settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=1.0)
+    server, _, port = build_server(settings, make_runtime())
+    try:
+        robot = LoopbackRobotConfig(
+            calibration_dir=tmp_path / "calibration", fault=fault, fault_after=CHUNK
+        )
+        client = drive_robot_client(port, robot, executed=3 * CHUNK, chunk_size_threshold=0.0)
+    finally:
+        server.stop(grace=None)
+    assert not client.robot.fault  # the faulty observation was made
+    refused = [r.getMessage() for r in caplog.records if "INVALID_ARGUMENT" in r.getMessage()]
+    assert refused and message in refused[0]  # what LeRobot's client logs: status and reason
+    executed = len(client.robot.executed)
+    assert executed >= 3 * CHUNK, f"the robot stopped after {executed} actions"
