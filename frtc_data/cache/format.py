@@ -32,7 +32,7 @@ import numpy as np
 
 from frtc_data.cache.stats import moments_path, summary_of_rows
 from frtc_data.encoders.identity import EncoderIdentity, mismatch_message
-from frtc_data.errors import FrtcUserError, one_line
+from frtc_data.errors import FrtcUserError, did_you_mean, one_line
 
 __all__ = ["CacheManifest", "CameraSpec", "EncoderIdentity", "EpisodeSpan", "LatentCache"]
 
@@ -344,8 +344,10 @@ class LatentCache:
         for cam in self.manifest.cameras:
             if cam.key == key:
                 return cam
+        short = [k.rsplit(".", 1)[-1] for k in self.cameras]  # ``front`` of ...images.front
         raise FrtcUserError(
-            f"camera '{key}' is not in the cache (it has: {', '.join(self.cameras)})"
+            f"camera '{key}' is not in the cache{did_you_mean(str(key), [*self.cameras, *short])} "
+            f"(it has: {', '.join(self.cameras)})"
         )
 
     def require_match(

@@ -114,3 +114,11 @@ def test_cache_info_skips_a_file_renamed_while_it_counts(tmp_path, monkeypatch, 
     monkeypatch.setattr(cache_info.os, "walk", walk_with_a_vanished_marker)
     assert main(["cache-info", str(root), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["bytes_apparent"] > 0
+
+
+def test_a_misspelt_camera_names_the_nearest(tmp_path: Path) -> None:
+    """``data.cameras=[frnt]`` in a recipe ends here: the nearest key or short name is named."""
+    cams = {"observation.images.front": ((1, 2), 3, "float16")}
+    cache = LatentCache(write_latent_cache(tmp_path / "c", [4], cameras=cams))
+    with pytest.raises(FrtcUserError, match=r"camera 'frnt' is not in the cache \(did you mean"):
+        cache.camera("frnt")
