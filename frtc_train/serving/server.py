@@ -21,6 +21,7 @@ Like LeRobot's server, this one unpickles what clients send: listen on a trusted
 from __future__ import annotations
 
 import inspect
+import math
 import pickle  # nosec B403: LeRobot's protocol is pickled dataclasses
 import threading
 import time
@@ -74,6 +75,7 @@ class FutureRTCPolicyServer(PolicyServer):
         self.takes_task = "task" in inspect.signature(policy.sample).parameters
         self.chunks_sent = 0
         self.owed = False  # a must-go observation was refused or failed: the next one must go
+        self.slow_chunks = 0  # chunks slower than the delay on this connection
         self._lock = threading.Lock()
 
     def _new_connection(self, spec: ClientSpec | None = None) -> None:
@@ -84,7 +86,7 @@ class FutureRTCPolicyServer(PolicyServer):
             self.last_processed_obs = None
             self.fps_tracker.reset()
             self.spec = spec
-            self.owed = False
+            self.owed, self.slow_chunks = False, 0
             self.lerobot_features = None if spec is None else spec.features
             self.actions_per_chunk = None if spec is None else spec.actions_per_chunk
 
@@ -225,10 +227,13 @@ class FutureRTCPolicyServer(PolicyServer):
             self.chunks_sent += 1
         took = time.perf_counter() - started
         if took > d * self.config.environment_dt:
-            self.logger.warning(
-                f"chunk for step {g} took {took * 1000:.0f} ms, more than the delay d = {d} "
-                f"steps ({d * self.config.environment_dt * 1000:.0f} ms): raise --delay"
-            )
+            self.slow_chunks += 1
+            if math.log10(self.slow_chunks).is_integer():  # the 1st, 10th, 100th...: not a flood
+                self.logger.warning(
+                    f"chunk for step {g} took {took * 1000:.0f} ms, more than the delay d = {d} "
+                    f"steps ({d * self.config.environment_dt * 1000:.0f} ms; "
+                    f"{self.slow_chunks} such chunks on this connection): raise --delay"
+                )
         t0, dt = observation_t.get_timestamp(), self.config.environment_dt
         return [
             TimedAction(timestamp=t0 + (d + i) * dt, timestep=g + d + i,

@@ -317,3 +317,19 @@ def test_ctrl_c_and_sigterm_stop_the_server_cleanly(tmp_path: Path, stop: signal
     assert proc.returncode == 0, err[-2000:]
     assert "stopped; served 1 chunks" in err
     assert "Traceback" not in err
+
+
+def test_chunks_slower_than_the_delay_are_logged_without_a_flood(served, client, monkeypatch):
+    """Every chunk of a too-small --delay is late (with --delay 0, all of them): the log says so
+    on the 1st, 10th, 100th... slow chunk of a connection, with the count, not on each one."""
+    servicer = served[0]
+    monkeypatch.setattr(servicer.config, "fps", 10**9)  # any chunk takes longer than d steps
+    logged: list[str] = []
+    monkeypatch.setattr(servicer.logger, "warning", lambda message, *a, **k: logged.append(message))
+    for g in range(12):
+        client.send(raw_observation(), timestep=g)
+        client.actions()
+    slow = [m for m in logged if "raise --delay" in m]
+    assert len(slow) == 2, slow
+    assert "; 1 such chunks on this connection" in slow[0]
+    assert "10 such chunks on this connection" in slow[1]
