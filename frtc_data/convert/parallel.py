@@ -12,13 +12,16 @@ The same merge serves fleets of recordings converted on different machines:
 
 from __future__ import annotations
 
+import contextlib
+import io
 import itertools
 import json
 import multiprocessing
 import shutil
+import sys
 import tempfile
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -65,7 +68,10 @@ def convert_parallel(
         pool.shutdown()
         kept = [i for i, r in enumerate(reports) if r["totals"]["episodes"]]
         _check_parts_agree([parts[i] for i in kept], [shards[i][0] for i in kept])
-        merge_datasets([parts[i] for i in kept], output, overwrite=options.overwrite)
+        merge_datasets(
+            [parts[i] for i in kept], output, overwrite=options.overwrite,
+            progress=options.progress,
+        )  # fmt: skip
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return combine(str(output), mapping, reports)
@@ -180,10 +186,29 @@ def _convert_shard(
         return err.report
 
 
-def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = False) -> Path:
+@contextlib.contextmanager
+def _progress_shown(shown: bool) -> Iterator[None]:
+    """Hide what LeRobot writes to stderr (its progress bars) unless ``shown``; if the block
+    fails, what it wrote is passed on, so nothing that explains the failure is lost."""
+    if shown:
+        yield
+        return
+    held = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(held):
+            yield
+    except BaseException:
+        sys.stderr.write(held.getvalue())
+        raise
+
+
+def merge_datasets(
+    parts: Sequence[Path], output: Path, *, overwrite: bool = False, progress: bool = True
+) -> Path:
     """Merge LeRobot datasets (same fps, robot_type and features) into ``output``, atomically.
 
-    Episodes keep the order of ``parts``. Uses LeRobot 0.6.1's ``aggregate_datasets``.
+    Episodes keep the order of ``parts``. Uses LeRobot 0.6.1's ``aggregate_datasets``, whose
+    progress bars are hidden when ``progress`` is False (``convert --quiet``).
     """
     from lerobot.datasets.aggregate import aggregate_datasets
 
@@ -196,7 +221,7 @@ def merge_datasets(parts: Sequence[Path], output: Path, *, overwrite: bool = Fal
     try:
         merged = tmp / "dataset"
         try:
-            with quiet_ffmpeg():  # its mp4 muxer logs a line per file it rewrites
+            with quiet_ffmpeg(), _progress_shown(progress):  # ffmpeg: a line per file it muxes
                 aggregate_datasets(
                     repo_ids=[f"frtc/part{i}" for i in range(len(parts))],
                     aggr_repo_id="frtc/merged",

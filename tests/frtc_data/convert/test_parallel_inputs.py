@@ -44,6 +44,18 @@ def test_merged_stats_count_index_and_episodes_across_parts(tmp_path: Path) -> N
     assert stats["observation.state"]["max"] == [4.0, 0.0]
 
 
+def test_a_quiet_merge_shows_no_progress_bars(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """``convert --quiet --workers N`` printed LeRobot's merge progress bars."""
+    parts = [_dataset(tmp_path / "a", [3]), _dataset(tmp_path / "b", [4])]
+    capfd.readouterr()
+    merge_datasets(parts, tmp_path / "quiet", progress=False)
+    assert capfd.readouterr().err == ""
+    merge_datasets(parts, tmp_path / "shown")
+    assert capfd.readouterr().err != ""  # the bars a user sees without --quiet
+
+
 def test_missing_repeated_and_nested_inputs_are_refused_up_front(tmp_path: Path) -> None:
     bag = tmp_path / "run.bag"
     bag.write_bytes(b"x")
