@@ -94,6 +94,14 @@ class Sqlite3File:
         except BaseException:
             self.close()
             raise
+        journal = path.with_name(path.name + "-journal")
+        if not self.channels and journal.is_file() and journal.stat().st_size > 0:
+            self.close()
+            raise RecordingError(
+                f"{path} holds no topics, and its rollback journal {journal.name} is beside it: "
+                "the recorder stopped before it committed anything (it was killed while "
+                "writing), so none of its messages were saved; record it again"
+            )
 
     def _scratch_copy(self, declared: int | None, wal: Path | None) -> Path:
         """A temporary copy of the file (and of its write-ahead log, ``wal``).

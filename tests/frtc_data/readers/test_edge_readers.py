@@ -188,3 +188,33 @@ def test_mcap_summary_without_its_channels_is_scanned(tmp_path: Path) -> None:
         assert rec.topics()["/joints"].count == 5
         assert rec.topics()["/joints"].definition_found
         assert [m.decode().position[0] for m in rec.messages(["/joints"])] == list(range(5))
+
+
+def test_a_sqlite3_bag_whose_recorder_was_killed_before_committing_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A recorder killed before its first commit leaves a .db3 with no topics and a rollback
+    journal beside it; inspect printed an empty recording with exit 0."""
+    import subprocess
+    import sys
+
+    folder = tmp_path / "killed"
+    script = (
+        "import os, sys\n"
+        "from pathlib import Path\n"
+        "from rosbags.rosbag2 import StoragePlugin, Writer\n"
+        "from rosbags.typesys import Stores, get_typestore\n"
+        "ts = get_typestore(Stores.ROS2_HUMBLE)\n"
+        "w = Writer(Path(sys.argv[1]), version=8, storage_plugin=StoragePlugin.SQLITE3)\n"
+        "w.open()\n"
+        "c = w.add_connection('/j', 'std_msgs/msg/String', typestore=ts)\n"
+        "m = ts.serialize_cdr(ts.types['std_msgs/msg/String'](data='hi'), 'std_msgs/msg/String')\n"
+        "for i in range(5):\n"
+        "    w.write(c, 1_700_000_000_000_000_000 + i, m)\n"
+        "os._exit(0)  # killed: the writer never closes\n"
+    )
+    subprocess.run([sys.executable, "-c", script, str(folder)], check=True)
+    assert not (folder / "metadata.yaml").exists()
+    assert main(["inspect", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no topics, and its rollback journal" in err and "record it again" in err
