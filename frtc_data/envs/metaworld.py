@@ -244,7 +244,7 @@ class MetaWorldEnv:
         with warnings.catch_warnings():  # MetaWorld warns at every call that it clips to [-1, 1]
             warnings.simplefilter("ignore", UserWarning)
             action = expert.get_action(self._raw)
-        return np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        return self.executed_action(action)  # what is stored is what MetaWorld executes
 
     def executed_action(self, action: np.ndarray) -> np.ndarray:
         """The action ``[4]`` MetaWorld executes for ``action``: each value clipped to its action
