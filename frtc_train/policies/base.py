@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import torch
 
 from frtc_data.devices import checked_device
+from frtc_data.errors import FrtcUserError
 from frtc_data.registry import LazyRegistry
 
 Latents = dict[str, torch.Tensor]  # camera key -> [B, T, D]
@@ -122,5 +123,27 @@ def noise_dim(policy: FrozenPolicy) -> int:
 
 
 def euler_steps(policy: FrozenPolicy, steps: int | None = None) -> int:
-    """Integration steps of a sample: ``steps``, else the policy's ``num_steps``, else 10."""
-    return int(steps or getattr(policy, "num_steps", None) or 10)
+    """Integration steps of a sample: ``steps``, else the policy's ``num_steps``, else 10.
+
+    ``steps`` must be a whole number >= 1: with none (0 or fewer) the Euler loop never runs and
+    the "chunk" would be the noise itself.
+    """
+    if steps is None:
+        return int(getattr(policy, "num_steps", None) or 10)
+    return checked_steps(steps)
+
+
+def checked_steps(steps: Any) -> int:
+    """``steps`` as an int >= 1 (Euler steps of a sample), or a user error naming it."""
+    try:
+        whole = int(steps)
+    except (TypeError, ValueError, OverflowError):
+        whole = None
+    if isinstance(steps, bool) or whole is None or whole != steps:
+        raise FrtcUserError(f"Euler steps must be a whole number >= 1, got {steps!r}")
+    if whole < 1:
+        raise FrtcUserError(
+            f"Euler steps must be >= 1, got {steps}: with none the chunk would be the noise "
+            "itself (leave steps out for the policy's own number)"
+        )
+    return whole

@@ -23,8 +23,10 @@ from typing import Any
 import torch
 
 from frtc_data.encoders.identity import EncoderIdentity
+from frtc_data.encoders.lerobot_checkpoint import POSTPROCESSOR_FILE, PREPROCESSOR_FILE
 from frtc_data.encoders.lerobot_common import check_latents, processor_step
 from frtc_data.errors import FrtcUserError
+from frtc_train.policies.base import checked_steps
 
 Latents = dict[str, torch.Tensor]
 STATE_KEY = "observation.state"
@@ -58,6 +60,45 @@ def check_statistics_widths(step: Any, widths: dict[str, int], checkpoint: Any) 
                 )
 
 
+# the statistics each LeRobot normalisation mode reads (NormalizationMode values)
+MODE_STATISTICS = {
+    "MEAN_STD": ("mean", "std"),
+    "MIN_MAX": ("min", "max"),
+    "QUANTILES": ("q01", "q99"),
+    "QUANTILE10": ("q10", "q90"),
+}
+
+
+def check_statistics_present(step: Any, keys: list[str], checkpoint: Any, file: str) -> None:
+    """The (un)normaliser holds the statistics its mode reads for each of ``keys``.
+
+    LeRobot raises only at the first call when a mode's statistics are incomplete, and passes
+    a feature with no statistics at all through unnormalised (raw units into a policy trained
+    on normalised ones): both are refused here, before anything runs.
+    """
+    from lerobot.configs import FeatureType
+
+    stats = step.stats or {}
+    for key in keys:
+        feature = (step.features or {}).get(key)
+        kind = FeatureType.ACTION if key == ACTION_KEY else getattr(feature, "type", None)
+        if kind is None:
+            continue  # not among the normaliser's features: LeRobot leaves it as it is
+        mode = str(getattr(step.norm_map.get(kind), "value", "IDENTITY"))
+        needed = MODE_STATISTICS.get(mode, ())
+        missing = [name for name in needed if name not in stats.get(key, {})]
+        if not missing:
+            continue
+        held = ", ".join(sorted(stats.get(key, {}))) or "none"
+        names = " and ".join(f"'{name}'" for name in missing)
+        raise FrtcUserError(
+            f"checkpoint '{checkpoint}': {file} normalises '{key}' with {mode}, which needs the "
+            f"{names} statistics, but its statistics of '{key}' are: {held}; "
+            "copy the whole pretrained_model folder (with its *_normalizer_processor.safetensors) "
+            "of the training run, or re-save the processors with the dataset's statistics"
+        )
+
+
 class LeRobotVLABackend(ABC):
     """A frozen LeRobot flow-matching VLA behind frtc's ``FrozenPolicy`` protocol.
 
@@ -83,6 +124,12 @@ class LeRobotVLABackend(ABC):
         check_statistics_widths(self._normalizer, widths, encoder.checkpoint)
         check_statistics_widths(
             self._unnormalizer, {ACTION_KEY: self.action_dim}, encoder.checkpoint
+        )
+        check_statistics_present(
+            self._normalizer, [STATE_KEY, ACTION_KEY], encoder.checkpoint, PREPROCESSOR_FILE
+        )
+        check_statistics_present(
+            self._unnormalizer, [ACTION_KEY], encoder.checkpoint, POSTPROCESSOR_FILE
         )
         self._blank: torch.Tensor | None = None
 
@@ -160,9 +207,15 @@ class LeRobotVLABackend(ABC):
 
         Differentiable in ``latents`` (and, for SmolVLA, ``state``).
         """
+        self._check_flow("x_tau", x_tau, state)
+        tau = torch.as_tensor(tau, dtype=torch.float32)
+        if tau.numel() not in (1, x_tau.shape[0]):
+            raise FrtcUserError(
+                f"tau must be one value or one per row [{x_tau.shape[0]}], got {tuple(tau.shape)}"
+            )
         pad_masks, cache = self._context(latents, state, task)
         device = pad_masks.device
-        tau = torch.as_tensor(tau, dtype=torch.float32, device=device).expand(x_tau.shape[0])
+        tau = tau.to(device).reshape(-1).expand(x_tau.shape[0])
         return self.policy.model.denoise_step(
             prefix_pad_masks=pad_masks,
             past_key_values=cache,
@@ -186,13 +239,15 @@ class LeRobotVLABackend(ABC):
         """
         from lerobot.policies.common.flow_matching import euler_integrate
 
+        count = self.num_steps if steps is None else checked_steps(steps)
+        self._check_flow("noise", noise, state)
         pad_masks, cache = self._context(latents, state, task)
         x = euler_integrate(
             lambda x_t, t: self.policy.model.denoise_step(
                 prefix_pad_masks=pad_masks, past_key_values=cache, x_t=x_t, timestep=t
             ),
             noise.to(pad_masks.device, torch.float32),
-            steps or self.num_steps,
+            count,
         )
         return self.from_policy_actions(x)
 
@@ -214,13 +269,43 @@ class LeRobotVLABackend(ABC):
     ) -> tuple[torch.Tensor, Any]:
         """Check inputs, run the checkpoint's preprocessor, build the prefix cache."""
         check_latents(latents, self.cameras)
-        if state.ndim != 2 or state.shape[1] != self.state_dim:
-            raise FrtcUserError(f"state must be [B, {self.state_dim}], got {tuple(state.shape)}")
+        self._check_state(state)
         batch_size = state.shape[0]
+        tokens = self.encoder.grid[0] * self.encoder.grid[1]
+        for camera in self.cameras:
+            found = tuple(latents[camera].shape)
+            if found != (batch_size, tokens, self.encoder.dim):
+                raise FrtcUserError(
+                    f"the latent of camera '{camera}' is {list(found)} but this checkpoint's "
+                    f"encoder gives [B, {tokens}, {self.encoder.dim}] (a {self.encoder.grid[0]} x "
+                    f"{self.encoder.grid[1]} grid) and the state has B = {batch_size} rows: pass "
+                    "this policy's own latents (policy.encode, or a cache made with its checkpoint)"
+                )
         tasks = self._tasks(task, batch_size)
         batch = self.preprocessor({STATE_KEY: self.preprocess_state(state), "task": tasks})
         images, masks = self._image_inputs(latents, batch_size)
         return self.prefix(images, masks, batch)
+
+    def _check_state(self, state: torch.Tensor) -> None:
+        """``state`` is a ``[B, S]`` tensor of this policy's width."""
+        if (
+            not isinstance(state, torch.Tensor)
+            or state.ndim != 2
+            or state.shape[1] != self.state_dim
+        ):
+            found = tuple(state.shape) if hasattr(state, "shape") else type(state).__name__
+            raise FrtcUserError(f"state must be [B, {self.state_dim}], got {found}")
+
+    def _check_flow(self, name: str, x: torch.Tensor, state: torch.Tensor) -> None:
+        """``x`` (noise, x_tau) is ``[B, H, A']``: the state's rows, the chunk, the flow's width."""
+        self._check_state(state)
+        expected = (int(state.shape[0]), self.chunk_size, self.policy_action_dim)
+        if tuple(x.shape) != expected:
+            raise FrtcUserError(
+                f"{name} must be [B, H, A'] = {list(expected)} (the state's rows, the chunk size, "
+                f"the flow's padded action width policy_action_dim), got {list(x.shape)}; "
+                "to_policy_actions maps a raw [B, H, A] chunk into that space"
+            )
 
     def _tasks(self, task: str | Sequence[str] | None, batch_size: int) -> list[str]:
         """One instruction per batch row."""
@@ -230,6 +315,12 @@ class LeRobotVLABackend(ABC):
         tasks = list(chosen)
         if len(tasks) != batch_size:
             raise FrtcUserError(f"got {len(tasks)} tasks for a batch of {batch_size}")
+        bad = [i for i, one in enumerate(tasks) if not isinstance(one, str)]
+        if bad:
+            raise FrtcUserError(
+                f"task of row {bad[0]} is {tasks[bad[0]]!r}, not a string: pass one instruction "
+                "per row (an empty string for none)"
+            )
         return tasks
 
     def _image_inputs(

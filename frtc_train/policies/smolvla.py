@@ -84,6 +84,10 @@ def build_smolvla_policy(
             "SmolVLA checkpoints with adapt_to_pi_aloha=true are not supported by frtc: "
             "its Aloha action remapping has no raw-unit inverse here"
         )
+    # LeRobot 0.6.1 samples without the prefix when use_cache=false (its expert then gets no
+    # VLM keys and fails with an AttributeError); the key/value cache is the same computation
+    # (training's joint prefix + suffix pass), so the frozen policy always uses it.
+    config.use_cache = True
     policy = load_smolvla_weights(path, config, dtype)
     tokenizer = {"tokenizer_processor": {"tokenizer_name": config.vlm_model_name}}
     model_device = next(policy.parameters()).device
