@@ -14,6 +14,7 @@ from typing import Any
 import torch
 
 from frtc_data.encoders.identity import EncoderIdentity
+from frtc_data.encoders.lerobot_cameras import camera_map
 from frtc_data.encoders.lerobot_common import (
     LatentSlot,
     dtype_name,
@@ -33,9 +34,13 @@ class LeRobotVisionEncoder(ABC):
     slot: LatentSlot
 
     def __init__(self, policy: Any, checkpoint: Path, cameras: list[str], dtype: str | None):
+        """``cameras``: the policy's real camera keys in its order; :attr:`cameras` becomes the
+        names frtc gives them (the dataset's, through the checkpoint's rename map) of those
+        its training fed (``frtc_data.encoders.lerobot_cameras``)."""
         self.policy = policy
         self.checkpoint = checkpoint
-        self.cameras = cameras
+        self.camera_map = camera_map(cameras, checkpoint)
+        self.cameras = self.camera_map.names
         self.dtype_name = dtype_name(dtype)
         self._digest: str | None = None
 
@@ -62,6 +67,7 @@ class LeRobotVisionEncoder(ABC):
             "dtype": self.dtype_name,
             "grid": list(self.grid),
             "dim": self.dim,
+            **self.camera_map.identity(),
         }
         return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
 
@@ -69,6 +75,20 @@ class LeRobotVisionEncoder(ABC):
         """Raise a user error for a camera the policy does not know."""
         if camera not in self.cameras:
             names = " ".join(self.cameras)
+            mapped = self.camera_map
+            if camera in mapped.unfed:
+                raise FrtcUserError(
+                    f"camera '{camera}' of this {self.label} checkpoint was never fed in its "
+                    "training (its statistics hold no such camera; LeRobot filled it as a "
+                    f"missing camera), so frtc does not feed it either: encode its cameras "
+                    f"{', '.join(self.cameras)} (cache-latents --cameras {names})"
+                )
+            if camera in mapped.policy_keys:
+                raise FrtcUserError(
+                    f"this {self.label} checkpoint reads its camera '{camera}' from the dataset's "
+                    f"'{mapped.names[mapped.policy_keys.index(camera)]}' (the rename_map of its "
+                    f"preprocessor): give the dataset's name (cache-latents --cameras {names})"
+                )
             raise FrtcUserError(
                 f"camera '{camera}' is not an input of this {self.label} checkpoint"
                 f"{did_you_mean(camera, self.cameras)}; its cameras are {', '.join(self.cameras)}: "
@@ -81,7 +101,8 @@ class LeRobotVisionEncoder(ABC):
         """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]``."""
         self.check_camera(camera)
         images = frames_to_images(frames, self.device)
-        return self.slot.embed_image(self._prepare(images, camera)).float()
+        prepared = self._prepare(images, self.camera_map.policy_key(camera))
+        return self.slot.embed_image(prepared).float()
 
     def to(self, device: torch.device | str) -> LeRobotVisionEncoder:
         """Move the model to ``device``; returns self."""

@@ -147,3 +147,12 @@ def checked_steps(steps: Any) -> int:
             "itself (leave steps out for the policy's own number)"
         )
     return whole
+
+
+def camera_aliases(policy: Any) -> dict[str, str]:
+    """The checkpoint's own key -> frtc's name of each renamed camera (a LeRobot fine-tune's
+    rename map, ``frtc_data.encoders.lerobot_cameras``; empty for every other policy)."""
+    mapped = getattr(getattr(policy, "encoder", None), "camera_map", None)
+    if mapped is None:
+        return {}
+    return {p: n for n, p in zip(mapped.names, mapped.policy_keys, strict=True) if p != n}

@@ -137,7 +137,8 @@ class LeRobotVLABackend(ABC):
     def frame_size(self) -> list[int]:
         """``[H, W]`` of the training frames: the first camera's feature in config.json
         (LeRobot's ``(C, H, W)``); closed-loop rendering defaults to it (``--size``)."""
-        shape = self.policy.config.input_features[self.cameras[0]].shape
+        first = self.encoder.camera_map.policy_keys[0]
+        shape = self.policy.config.input_features[first].shape
         return [int(shape[-2]), int(shape[-1])]
 
     # --- subclass hooks -------------------------------------------------------------
@@ -155,6 +156,11 @@ class LeRobotVLABackend(ABC):
         self, images: list[torch.Tensor], masks: list[torch.Tensor], batch: dict[str, Any]
     ) -> tuple[torch.Tensor, Any]:
         """Latents per camera + preprocessed batch -> ``(prefix_pad_masks [B, L], kv cache)``."""
+
+    def blank_count(self) -> int:
+        """Masked blank images after the real ones: LeRobot's pi0.5 pads every camera missing
+        from the batch, its empty cameras and the cameras training never fed alike."""
+        return int(self.policy.config.empty_cameras) + len(self.encoder.camera_map.unfed)
 
     def preprocess_state(self, state: torch.Tensor) -> torch.Tensor:
         """The raw state ``[B, S]`` as handed to the checkpoint's preprocessor (float32)."""
@@ -326,11 +332,12 @@ class LeRobotVLABackend(ABC):
     def _image_inputs(
         self, latents: Latents, batch_size: int
     ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Latents in the policy's camera order, then LeRobot's empty cameras (masked)."""
+        """Latents in the policy's camera order, then masked blanks where LeRobot puts them
+        (its empty cameras, and cameras training never fed: :meth:`blank_count`)."""
         device = self.device
         images = [latents[camera].to(device) for camera in self.cameras]
         masks = [torch.ones(batch_size, dtype=torch.bool, device=device) for _ in images]
-        for _ in range(int(self.policy.config.empty_cameras)):
+        for _ in range(self.blank_count()):
             if self._blank is None:
                 with torch.no_grad():
                     self._blank = self.encoder.slot.embed_image(self.blank_image().to(device))

@@ -33,6 +33,11 @@ class SmolVLABackend(LeRobotVLABackend):
         """The checkpoint's number of Euler steps."""
         return int(self.policy.config.num_steps)
 
+    def blank_count(self) -> int:
+        """LeRobot's SmolVLA pads at most ``empty_cameras`` of the cameras missing from the
+        batch (its empty cameras are among them), so a camera training never fed adds none."""
+        return int(self.policy.config.empty_cameras)
+
     def blank_image(self) -> torch.Tensor:
         """SmolVLA's empty camera: -1 everywhere at ``resize_imgs_with_padding`` (w, h)."""
         width, height = self.policy.config.resize_imgs_with_padding

@@ -11,7 +11,7 @@ Every problem is an :class:`ObservationError` whose message names the field and 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,12 +31,15 @@ class ClientSpec:
     """The client's description of its robot, checked against the policy.
 
     features: LeRobot dataset features of the observation; rename: client key -> policy key;
-    actions_per_chunk: how many actions the client wants per chunk.
+    actions_per_chunk: how many actions the client wants per chunk; aliases: the checkpoint's
+    own camera key -> frtc's name of that camera (a fine-tune's rename map, so a client whose
+    ``rename_map`` targets the checkpoint's keys, as LeRobot's own server needs, works too).
     """
 
     features: dict[str, dict[str, Any]]
     rename: dict[str, str]
     actions_per_chunk: int
+    aliases: dict[str, str] = field(default_factory=dict)
 
     @property
     def state_names(self) -> list[str]:
@@ -48,14 +51,18 @@ class ClientSpec:
         out = {}
         for key, feature in self.features.items():
             if key.startswith(IMAGE_PREFIX) and feature.get("dtype") in ("image", "video"):
-                out[self.rename.get(key, key)] = key.removeprefix(IMAGE_PREFIX)
+                named = self.rename.get(key, key)
+                out[self.aliases.get(named, named)] = key.removeprefix(IMAGE_PREFIX)
         return out
 
 
-def check_spec(specs: Any, cameras: list[str], state_dim: int) -> ClientSpec:
+def check_spec(
+    specs: Any, cameras: list[str], state_dim: int, aliases: dict[str, str] | None = None
+) -> ClientSpec:
     """A ``RemotePolicyConfig`` -> :class:`ClientSpec`, or an :class:`ObservationError`.
 
-    ``cameras``: the policy's camera keys; ``state_dim``: its state size ``S``.
+    ``cameras``: the policy's camera keys; ``state_dim``: its state size ``S``; ``aliases``:
+    see :class:`ClientSpec`.
     """
     from lerobot.async_inference.helpers import RemotePolicyConfig
 
@@ -82,7 +89,9 @@ def check_spec(specs: Any, cameras: list[str], state_dim: int) -> ClientSpec:
             f"actions_per_chunk must be an int >= 1, got {per_chunk!r}; set "
             "--actions_per_chunk on the client"
         )
-    spec = ClientSpec(features, dict(specs.rename_map or {}), int(specs.actions_per_chunk))
+    spec = ClientSpec(
+        features, dict(specs.rename_map or {}), int(specs.actions_per_chunk), dict(aliases or {})
+    )
     sources = spec.camera_sources()
     missing = [c for c in cameras if c not in sources]
     if missing:

@@ -38,6 +38,7 @@ from lerobot.transport import services_pb2, services_pb2_grpc
 from lerobot.transport.utils import receive_bytes_in_chunks
 
 from frtc_data.errors import FrtcUserError
+from frtc_train.policies.base import camera_aliases
 from frtc_train.runtime.futurertc import GUIDED_MODES, SHIFTED_MODES, FutureRTCRuntime
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
@@ -105,7 +106,9 @@ class FutureRTCPolicyServer(PolicyServer):
             _abort(context, grpc.StatusCode.INVALID_ARGUMENT,
                    f"policy instructions are not a pickled RemotePolicyConfig ({err})")  # fmt: skip
         try:
-            spec = check_spec(specs, self.cameras, self.state_dim)
+            spec = check_spec(
+                specs, self.cameras, self.state_dim, camera_aliases(self.runtime.policy)
+            )
         except ObservationError as err:
             _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(err))
         self.logger.info(

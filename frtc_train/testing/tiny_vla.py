@@ -102,6 +102,29 @@ def jitter_(module: torch.nn.Module, std: float, seed: int) -> None:
             param.add_(noise.to(param.dtype))
 
 
+def fine_tune_stats(
+    stats: dict[str, dict[str, torch.Tensor]], dataset_cameras: Sequence[str]
+) -> dict[str, dict[str, torch.Tensor]]:
+    """``stats`` plus image statistics under the training dataset's own camera keys, as a
+    LeRobot fine-tune's normaliser keeps them (``dataset.meta.stats``, not renamed)."""
+    image = {
+        "mean": torch.full((3, 1, 1), 0.45), "std": torch.full((3, 1, 1), 0.25),
+        "min": torch.zeros(3, 1, 1), "max": torch.ones(3, 1, 1),
+        "q01": torch.full((3, 1, 1), 0.02), "q99": torch.full((3, 1, 1), 0.98),
+    }  # fmt: skip
+    return {**stats, **{camera: dict(image) for camera in dataset_cameras}}
+
+
+def set_rename_map(pre: Any, rename_map: dict[str, str] | None) -> None:
+    """Give ``pre``'s rename step ``rename_map`` (dataset key -> policy key), as
+    ``lerobot-train --rename_map`` saves it with a fine-tune."""
+    from lerobot.processor import RenameObservationsProcessorStep
+
+    for step in pre.steps:
+        if isinstance(step, RenameObservationsProcessorStep) and rename_map:
+            step.rename_map = dict(rename_map)
+
+
 def save_checkpoint(policy: Any, pre: Any, post: Any, folder: Path) -> Path:
     """Write a LeRobot ``pretrained_model`` folder (policy + both processors)."""
     policy.save_pretrained(folder)
@@ -212,12 +235,16 @@ def build_tiny_smolvla(
     vlm_shape: str = "tiny",
     text_layers: int | None = None,
     tokenizer_max_length: int = 24,
+    rename_map: dict[str, str] | None = None,
+    dataset_cameras: Sequence[str] = (),
 ) -> Path:
     """Write a random SmolVLA checkpoint folder; return it.
 
     ``vlm_shape="tiny"``: grid 4 x 4, D = 32; ``"smolvlm2-500m"``: grid 8 x 8, D = 960.
     ``text_layers`` cuts the VLM (and so the action expert) to that depth (benchmarks).
     ``max_state_dim`` / ``max_action_dim`` are 8, so raw states and actions are padded.
+    ``rename_map`` and ``dataset_cameras`` make it a fine-tune (:func:`fine_tune_stats`,
+    :func:`set_rename_map`).
     """
     from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
@@ -243,7 +270,9 @@ def build_tiny_smolvla(
     torch.manual_seed(seed)
     policy = SmolVLAPolicy(config)
     jitter_(policy, jitter, seed)
-    pre, post = make_smolvla_pre_post_processors(config, random_stats(state_dim, action_dim, seed))
+    stats = fine_tune_stats(random_stats(state_dim, action_dim, seed), dataset_cameras)
+    pre, post = make_smolvla_pre_post_processors(config, stats)
+    set_rename_map(pre, rename_map)
     return save_checkpoint(policy, pre, post, folder)
 
 
@@ -299,11 +328,14 @@ def build_tiny_pi05(
     spec: dict[str, Any] | None = None,
     image_size: int = IMAGE_SIZE,
     tokenizer_max_length: int = 96,
+    rename_map: dict[str, str] | None = None,
+    dataset_cameras: Sequence[str] = (),
 ) -> Path:
     """Write a tiny random pi0.5 checkpoint folder (grid 4 x 4, D = 32); return it.
 
     ``spec`` (default :func:`pi05_tiny_spec`; its ``vocab_size`` is set here), ``image_size``
-    and ``tokenizer_max_length`` set other sizes (benchmarks).
+    and ``tokenizer_max_length`` set other sizes (benchmarks). ``rename_map`` and
+    ``dataset_cameras`` make it a fine-tune (:func:`fine_tune_stats`, :func:`set_rename_map`).
     """
     from lerobot.policies.pi05 import processor_pi05
     from lerobot.policies.pi05.configuration_pi05 import PI05Config
@@ -336,10 +368,11 @@ def build_tiny_pi05(
     processor_pi05.TokenizerProcessorStep = _with_tokenizer(original, tokenizer_dir)
     try:
         pre, post = processor_pi05.make_pi05_pre_post_processors(
-            config, random_stats(state_dim, action_dim, seed)
+            config, fine_tune_stats(random_stats(state_dim, action_dim, seed), dataset_cameras)
         )
     finally:
         processor_pi05.TokenizerProcessorStep = original
+    set_rename_map(pre, rename_map)
     save_checkpoint(policy, pre, post, folder)
     (folder / TINY_SPEC_FILE).write_text(json.dumps(spec, indent=2))
     return folder
