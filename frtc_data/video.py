@@ -116,10 +116,19 @@ class VideoFileDecoder:
         self._pending = None
 
     def episode(self, from_ts: float, length: int, fps: float) -> Iterator[np.ndarray]:
-        """Yield the ``length`` uint8 RGB frames ``[H, W, 3]`` starting at ``from_ts``."""
+        """Yield the ``length`` uint8 RGB frames ``[H, W, 3]`` starting at ``from_ts``.
+
+        Frame ``k`` is the decoded frame nearest to ``from_ts + k / fps`` among those within
+        half a frame of it (LeRobot's reader takes the nearest frame too): a video with more
+        frames than the dataset's fps (a 20 fps file in a 10 fps dataset) gives the frames at
+        the dataset's timestamps, not the ones in between. The nearest is known once the next
+        frame is decoded; that frame is kept for the next episode of the file.
+        """
         tolerance = 0.5 / fps
         self._position(from_ts, tolerance)
         wanted = 0
+        best: av.VideoFrame | None = None  # nearest frame to ``wanted`` so far
+        best_distance = 0.0
         while wanted < length:
             try:
                 frame = self._next()
@@ -131,21 +140,25 @@ class VideoFileDecoder:
             if frame is None:
                 break
             offset = self._time(frame) - from_ts
-            if offset < -tolerance:
-                continue  # before the episode (decoded from the preceding keyframe)
-            k = round(offset * fps)
-            if k >= length:
-                self._pending = frame
-                break
-            if k < wanted:
-                continue  # duplicate timestamp
-            if k > wanted:
-                raise FrtcUserError(
-                    f"video {self.path} has no frame at {from_ts + wanted / fps:.4f} s "
-                    f"(frame {wanted} of the episode starting at {from_ts:.4f} s): the video is "
-                    "missing frames; re-encode or re-convert the dataset"
-                )
-            yield self._rgb_view(frame)
+            while wanted < length:
+                ahead = offset - wanted / fps  # of frame ``wanted``'s timestamp
+                if ahead < tolerance:  # a candidate (or before it: earlier than the episode,
+                    # or a later duplicate of a timestamp already taken)
+                    if ahead >= -tolerance and (best is None or abs(ahead) < best_distance):
+                        best, best_distance = frame, abs(ahead)
+                    break
+                if best is None:
+                    raise FrtcUserError(
+                        f"video {self.path} has no frame at {from_ts + wanted / fps:.4f} s "
+                        f"(frame {wanted} of the episode starting at {from_ts:.4f} s): the video "
+                        "is missing frames; re-encode or re-convert the dataset"
+                    )
+                yield self._rgb_view(best)
+                wanted, best = wanted + 1, None
+            if wanted == length:
+                self._pending = frame  # the first frame after the episode
+        if best is not None:  # the file ended right after the episode's last frame
+            yield self._rgb_view(best)
             wanted += 1
         if wanted < length:
             raise FrtcUserError(

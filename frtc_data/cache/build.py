@@ -35,7 +35,13 @@ from frtc_data.cache.pipeline import (
 )
 from frtc_data.cache.source import DatasetSource, SourceEpisode
 from frtc_data.cache.stats import nonfinite
-from frtc_data.cache.store import CacheStore, disk_full_error, output_lock, prepare_output
+from frtc_data.cache.store import (
+    CacheStore,
+    disk_full_error,
+    drop_unreadable_markers,
+    output_lock,
+    prepare_output,
+)
 from frtc_data.encoders.base import FrozenEncoder, build_encoder
 from frtc_data.errors import FrtcUserError
 
@@ -121,6 +127,13 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     with output_lock(root, enabled=ranks.is_main):  # one run per folder; rank 0 holds it
         if ranks.is_main:  # creates the folder only once the columns are read and checked
             prepare_output(root, manifest, lambda: _columns(source, request))
+            redo = drop_unreadable_markers(root)
+            if redo:
+                print(
+                    f"note: encoding episode(s) {', '.join(map(str, redo))} again (their "
+                    "completion markers were unreadable)",
+                    file=sys.stderr,
+                )
         distributed.barrier(ranks)
         if not ranks.is_main:
             prepare_output(root, manifest, lambda: {})  # validates; rank 0 created it

@@ -23,6 +23,8 @@ CAMERA_PREFIX = "observation.images."
 INFO = "meta/info.json"
 EPISODES = "meta/episodes/*/*.parquet"  # LeRobot v3: meta/episodes/chunk-XXX/file-XXX
 TASKS = "meta/tasks.parquet"
+# feature dtypes that are not numbers in the data parquet files (never a state or action)
+NOT_NUMERIC = {"video": "a video camera", "image": "an image camera", "string": "text"}
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,7 @@ class DatasetSource:
                     + ": only video cameras can be cached"
                 )
             return list(self.camera_keys)
-        keys = []
+        keys: list[str] = []
         for name in names:
             key = name if name in self.features else CAMERA_PREFIX + name
             if key not in self.camera_keys:
@@ -126,6 +128,10 @@ class DatasetSource:
                 raise FrtcUserError(
                     f"camera '{name}' {reason}; cameras: {', '.join(self.camera_keys) or 'none'}"
                 )
+            if key in keys:  # its latents would be written twice into one file
+                first = names[keys.index(key)]
+                twice = f"'{name}' twice" if first == name else f"'{first}' and '{name}'"
+                raise FrtcUserError(f"camera {key} is named twice ({twice}): name each camera once")
             keys.append(key)
         return keys
 
@@ -143,6 +149,13 @@ class DatasetSource:
         if key not in self.features:
             raise FrtcUserError(
                 f"dataset {self.root} has no feature '{key}'{did_you_mean(key, self.features)}"
+            )
+        kind = NOT_NUMERIC.get(str(self.features[key].get("dtype")))
+        if kind is not None:
+            numeric = [k for k, f in self.features.items() if f.get("dtype") not in NOT_NUMERIC]
+            raise FrtcUserError(
+                f"feature '{key}' of dataset {self.root} is {kind}, not a vector of numbers: "
+                f"name a numeric feature ({', '.join(numeric[:6]) or 'none'})"
             )
         shape = self.features[key]["shape"]
         return int(np.prod(shape))

@@ -23,6 +23,7 @@ import errno
 import json
 import os
 import shutil
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ from frtc_data.cache.format import (
     EpisodeSpan,
     bfloat16_bits_to_float32,
     latent_path,
+    layout_problems,
     read_manifest,
     storage_dtype,
     write_manifest,
@@ -148,6 +150,12 @@ def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Colu
                 f"{root} already holds a different latent cache (differs in: "
                 f"{', '.join(differences)}): delete it or choose another --output"
             )
+        problems = layout_problems(root, existing)  # a resume would write into or read them
+        if problems:
+            raise FrtcUserError(
+                f"latent cache {root} is damaged ({'; '.join(problems[:3])}): delete the folder "
+                "and run the same command again"
+            )
         return existing.is_complete
     check_output_folder(root)
     try:
@@ -194,6 +202,26 @@ def _allocate(path: Path) -> None:
             raise
     finally:
         os.close(fd)
+
+
+def drop_unreadable_markers(root: Path) -> list[int]:
+    """Remove the completion markers of ``root`` that cannot be read back (a power cut or an
+    interrupted copy can leave a marker empty: its episode's rows are not to be trusted
+    either); returns those episodes, which the run then encodes again."""
+    manifest = read_manifest(root)
+    dropped = []
+    for episode in manifest.episodes:
+        marker = root / PROGRESS_DIR / f"episode-{episode.index:06d}.npz"
+        if not marker.is_file():
+            continue
+        try:
+            with np.load(marker) as arrays:
+                for cam in manifest.cameras:
+                    Moments.from_arrays(arrays, cam.key)
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+            marker.unlink()
+            dropped.append(episode.index)
+    return dropped
 
 
 class CacheStore:
