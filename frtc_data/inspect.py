@@ -17,6 +17,7 @@ from typing import Any
 from frtc_data.errors import FrtcUserError
 from frtc_data.readers.base import capture_stamp_ns
 from frtc_data.readers.open import open_recording
+from frtc_data.readers.types import ROS_ENCODINGS  # the ones whose definitions --msg-dir gives
 
 DEFAULT_SAMPLE = 200
 
@@ -109,19 +110,27 @@ def inspect_recording(
     """Inspect ``path`` (any container :func:`open_recording` reads)."""
     with open_recording(path, msg_dirs=msg_dirs, salvage=salvage) as rec:
         infos = rec.topics()
-        tallies = {
-            name: _Tally(stride=max(1, -(-info.count // max(sample, 1))))
-            for name, info in infos.items()
+        strides = {name: max(1, -(-info.count // max(sample, 1))) for name, info in infos.items()}
+        # by topic, then by message type: one topic name can carry several types (channels)
+        tallies: dict[str, dict[str, _Tally]] = {
+            name: {info.msgtype: _Tally(stride=strides[name])} for name, info in infos.items()
         }
         for message in rec.messages():
-            tally = tallies[message.topic]
+            by_type = tallies[message.topic]
+            tally = by_type.get(message.msgtype)
+            if tally is None:
+                tally = by_type[message.msgtype] = _Tally(stride=strides[message.topic])
             if tally.first is None:
                 tally.first = message.log_time_ns
             tally.last = message.log_time_ns
             if tally.count % tally.stride == 0 and infos[message.topic].definition_found:
                 _sample_skew(tally, message.decode, message.log_time_ns)
             tally.count += 1
-        topics = [_topic_report(infos[name], tallies[name]) for name in infos]
+        topics = [
+            _topic_report(infos[name], msgtype, tally)
+            for name in infos
+            for msgtype, tally in _shown(tallies[name])
+        ]
         damaged = rec.salvage.damaged
         return InspectReport(
             path=str(path),
@@ -149,7 +158,12 @@ def _sample_skew(tally: _Tally, decode: Any, log_time_ns: int) -> None:
         tally.skews.append(stamp - log_time_ns)
 
 
-def _topic_report(info: Any, tally: _Tally) -> TopicReport:
+def _shown(by_type: dict[str, _Tally]) -> list[tuple[str, _Tally]]:
+    """The rows of one topic: its listed type, then each other type its messages have."""
+    return list(by_type.items())
+
+
+def _topic_report(info: Any, msgtype: str, tally: _Tally) -> TopicReport:
     rate = None
     if tally.count > 1 and tally.first is not None and tally.last is not None:
         span = tally.last - tally.first
@@ -165,7 +179,7 @@ def _topic_report(info: Any, tally: _Tally) -> TopicReport:
         )
     return TopicReport(
         name=info.name,
-        msgtype=info.msgtype,
+        msgtype=msgtype,
         encoding=info.encoding,
         count=tally.count,
         rate_hz=rate,
@@ -183,7 +197,7 @@ def format_report(report: InspectReport) -> str:
     lines = [
         f"path:       {report.path}",
         f"container:  {report.container}" + (f" ({report.detail})" if report.detail else ""),
-        f"messages:   {report.message_count} on {len(report.topics)} topics",
+        f"messages:   {report.message_count} on {len({t.name for t in report.topics})} topics",
         f"duration:   {report.duration_s:.3f} s",
         f"start/end:  {_stamp(report.start_ns)} / {_stamp(report.end_ns)}",
     ]
@@ -195,18 +209,46 @@ def format_report(report: InspectReport) -> str:
     lines.append("")
     for row in rows:
         lines.append("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+    shared = _shared_topics(report.topics)
+    if shared:
+        lines.append("")
+        lines.append(
+            f"topics with several message types ({len(shared)}), one row per type above: a "
+            "mapping that reads one gets messages of every type on it"
+        )
+        lines.extend(f"  {name}: {', '.join(types)}" for name, types in shared.items())
+    noted = [t for t in report.topics if t.note]
+    if noted:
+        lines.append("")
+        lines.append(f"messages that do not decode ({len(noted)} topics):")
+        lines.extend(f"  {t.name}: {t.note}" for t in noted)
     missing = report.missing_definitions
     if missing:
         lines.append("")
-        hint = "pass --msg-dir DIR with their .msg files"
-        lines.append(f"missing definitions ({len(missing)}): {hint}")
+        ros = any(t.encoding in ROS_ENCODINGS and t.msgtype for t in report._undecodable())
+        hint = ": pass --msg-dir DIR with their .msg files" if ros else ""
+        lines.append(f"missing definitions ({len(missing)}){hint}")
         lines.extend(_missing_line(t) for t in report.topics if not t.definition_found)
     return "\n".join(lines)
+
+
+def _shared_topics(topics: list[TopicReport]) -> dict[str, list[str]]:
+    """Topic name -> its message types, for the names that carry more than one."""
+    types: dict[str, list[str]] = {}
+    for topic in topics:
+        types.setdefault(topic.name, []).append(topic.msgtype)
+    return {name: found for name, found in types.items() if len(found) > 1}
 
 
 def _missing_line(topic: TopicReport) -> str:
     if not topic.msgtype:  # an MCAP channel without a schema: no type to look up
         return f"  {topic.name}: no schema, message type unknown (--msg-dir cannot help)"
+    if topic.encoding == "protobuf":
+        why = "its protobuf schema is missing or unreadable in the recording"
+        return f"  {topic.name}: {topic.msgtype} ({why}; --msg-dir cannot help)"
+    if topic.encoding not in ROS_ENCODINGS:
+        why = f"message encoding {topic.encoding!r} is not supported: cdr, ros1, protobuf, json are"
+        return f"  {topic.name}: {topic.msgtype} ({why}; --msg-dir cannot help)"
     if not topic.definition_error:
         return f"  {topic.name}: {topic.msgtype}"
     why = f"the recording's definition could not be parsed: {topic.definition_error}"
@@ -222,7 +264,7 @@ def _row(topic: TopicReport) -> tuple[str, ...]:
             sampled = topic.skew.sampled + topic.skew.without_stamp
             spread += f", {topic.skew.without_stamp} of {sampled} sampled without stamp"
     else:
-        median = "no stamp"
+        median = "undecodable" if topic.note else "no stamp"
         if not topic.definition_found:
             median = "unparsed definition" if topic.definition_error else "no definition"
         spread = "-"

@@ -8,12 +8,17 @@ from pathlib import Path
 
 HELP = "list a recording's topics: type, count, rate, capture/log skew, missing definitions"
 EXAMPLE = "frtc-data inspect run1.bag --msg-dir ~/ws/src --json"
+_GLOB_CHARS = set("*?[")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the verb's arguments."""
     parser.add_argument(
-        "path", type=Path, metavar="PATH", help="a .bag, .mcap, .db3 or rosbag2 folder"
+        "paths",
+        type=Path,
+        nargs="+",
+        metavar="PATH",
+        help="a .bag, .mcap, .db3 or rosbag2 folder; several (DIR/*.bag) are inspected in turn",
     )
     parser.add_argument(
         "--msg-dir",
@@ -24,7 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="folder of .msg definitions for types the recording lacks (repeatable)",
     )
-    parser.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print machine-readable JSON (one object; a list of them for several PATHs)",
+    )
     parser.add_argument(
         "--salvage", action="store_true", help="inspect the readable part of a cut-off recording"
     )
@@ -38,17 +47,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Inspect and print."""
+    """Inspect and print each PATH (all are checked to exist before the first is read)."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.inspect import format_report, inspect_recording
 
     if args.sample < 1:
         raise FrtcUserError(f"--sample must be at least 1, got {args.sample}")
-    report = inspect_recording(
-        args.path, msg_dirs=args.msg_dirs, salvage=args.salvage, sample=args.sample
-    )
+    for path in args.paths:
+        if path.exists():
+            continue
+        if _GLOB_CHARS & set(str(path)):
+            raise FrtcUserError(
+                f"{path} does not exist: no file matches this pattern (the shell passes a "
+                "pattern that matches nothing on as it is); check the folder and the pattern"
+            )
+        raise FrtcUserError(f"{path} does not exist")
+    payload = []
+    for i, path in enumerate(args.paths):
+        report = inspect_recording(
+            path, msg_dirs=args.msg_dirs, salvage=args.salvage, sample=args.sample
+        )
+        if args.json:
+            payload.append(report.to_dict())
+        else:
+            print(("\n" if i else "") + format_report(report), flush=True)
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
-    else:
-        print(format_report(report))
+        print(json.dumps(payload[0] if len(payload) == 1 else payload, indent=2))
     return 0

@@ -32,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar=("H", "W"),
         help="camera size (96 96)",
     )
-    parser.add_argument("--fps", type=int, default=30, help="control and camera rate (30)")
+    parser.add_argument(
+        "--fps", type=int, default=30, help="control and camera rate, a divisor of 600 (30)"
+    )
     parser.add_argument(
         "--scene", default=DEFAULT_SCENE,
         help=f"built-in scene ({', '.join(SCENES)}; default {DEFAULT_SCENE}): push-relative "
@@ -59,6 +61,13 @@ def run(args: argparse.Namespace) -> int:
         raise FrtcUserError(f"--episodes must be at least 1, got {args.episodes}")
     if args.workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    physics_hz = SimConfig.physics_hz
+    if args.fps > 0 and physics_hz % args.fps:
+        rates = ", ".join(str(r) for r in range(1, physics_hz + 1) if physics_hz % r == 0)
+        raise FrtcUserError(
+            f"--fps {args.fps} does not divide the simulator's {physics_hz} Hz physics rate: "
+            f"choose one of {rates}"
+        )
     variant = scene_variant(args.scene)
     config = SimConfig(
         fps=args.fps, image_size=(args.size[0], args.size[1]), **variant.sim_options()

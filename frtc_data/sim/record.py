@@ -290,9 +290,14 @@ def record_run(
     if episodes < 1:
         raise FrtcUserError(f"--episodes must be at least 1, got {episodes}")
     config = config or SimConfig()
+    created = _first_missing(output)  # removed again (when empty) unless the run completes
     old = _prepare_output(output, overwrite)
-    staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=output))
+    staging, done = None, False
     try:
+        try:
+            staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=output))
+        except OSError as err:
+            raise FrtcUserError(f"cannot write into --output {output}: {err.strerror}") from err
         jobs = [
             (episode_path(staging, fmt, i), fmt, seed, i, config, driver) for i in range(episodes)
         ]
@@ -304,8 +309,12 @@ def record_run(
             Path(record.path).rename(placed.path)
         summary = {**summary_dict(final, seed=seed, fmt=fmt, config=config), **(notes or {})}
         (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+        done = True
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
+        if created is not None and not done:
+            _remove_created(output, created)
     return final
 
 
@@ -349,8 +358,35 @@ def _prepare_output(output: Path, overwrite: bool) -> list[Path]:
             f"{output} already holds recordings ({recordings[0].name}, ...): pass --overwrite "
             "to replace them or choose another --output"
         )
-    output.mkdir(parents=True, exist_ok=True)
+    try:
+        output.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file on the way (NotADirectoryError), no permission, read-only
+        raise FrtcUserError(f"cannot create --output {output}: {err.strerror}") from err
     return old
+
+
+def _first_missing(output: Path) -> Path | None:
+    """The outermost folder of ``output`` (itself included) that does not exist yet."""
+    missing = None
+    for folder in (output, *output.parents):
+        if folder.exists():
+            break
+        missing = folder
+    return missing
+
+
+def _remove_created(output: Path, top: Path) -> None:
+    """Remove the folders from ``output`` up to ``top`` that a failed or interrupted run
+    created, as long as they are empty (anything put there meanwhile is kept)."""
+    folder = output
+    while True:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+        if folder == top:
+            return
+        folder = folder.parent
 
 
 def earlier_outputs(output: Path) -> list[Path]:

@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from frtc_data.cache.source import check_layout
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, one_line
 from frtc_data.sim import scene
 from frtc_data.sim.env import SimConfig, SimEnv
 from frtc_data.sim.scenes import scene_for_robot_type
@@ -105,19 +105,42 @@ def dataset_fps(root: Path) -> int:
                 f"{root}: '{key}' has shape {shape}; the sim arm has {len(scene.JOINT_NAMES)} "
                 "joints"
             )
-    return int(info["fps"])
+    fps = info.get("fps")
+    if not isinstance(fps, int) or fps < 1 or SimConfig.physics_hz % fps:
+        raise FrtcUserError(
+            f"{root}: fps {fps!r} in meta/info.json cannot be replayed: the simulator steps at "
+            f"{SimConfig.physics_hz} Hz, so record-sim datasets have an fps that divides it"
+        )
+    return fps
 
 
 def load_episodes(root: Path, episodes: list[int] | None = None) -> list[EpisodeData]:
-    """Read the replay columns of ``episodes`` (default: all) straight from the parquet files."""
+    """Read the replay columns of ``episodes`` (default: all) straight from the parquet files.
+
+    A damaged dataset (an unreadable or cut-off data file, a missing column, episodes that
+    ``meta/info.json`` lists but no data file holds, missing or repeated frames, values that
+    are not finite or not 4 wide) is a :class:`FrtcUserError` naming what is wrong.
+    """
+    repeated = sorted({e for e in episodes if episodes.count(e) > 1}) if episodes else []
+    if repeated:  # it would be replayed, and counted in the summary, twice
+        raise FrtcUserError(f"episode {repeated[0]} is named more than once: name each once")
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise FrtcUserError(f"{root} has no data/*/*.parquet files: is the dataset finalized?")
     columns = ["episode_index", "frame_index", STATE_KEY, ACTION_KEY, INITIAL_STATE_KEY]
-    has_success = SUCCESS_KEY in pq.read_schema(files[0]).names
-    table = pq.read_table(files, columns=[*columns, SUCCESS_KEY] if has_success else columns)
+    has_success = all(SUCCESS_KEY in _file_columns(f, columns) for f in files)
+    try:
+        table = pq.read_table(files, columns=[*columns, SUCCESS_KEY] if has_success else columns)
+    except (pa.ArrowException, OSError) as err:
+        raise FrtcUserError(
+            f"the data files of {root} cannot be read ({one_line(err, 200)}): the dataset is "
+            "damaged; convert it again"
+        ) from err
+    if table.num_rows == 0:
+        raise FrtcUserError(f"{root} holds no frames: convert it again")
     episode_col = table.column("episode_index").to_numpy()
     available = sorted({int(e) for e in np.unique(episode_col)})
+    _check_complete(root, available, table.num_rows)
     wanted = available if episodes is None else episodes
     missing = [e for e in wanted if e not in available]
     if missing:
@@ -129,6 +152,43 @@ def load_episodes(root: Path, episodes: list[int] | None = None) -> list[Episode
     return [_episode(table, e, episode_col, frame_col, has_success) for e in wanted]
 
 
+def _file_columns(path: Path, needed: list[str]) -> list[str]:
+    """The column names of one data file, which must hold every ``needed`` one."""
+    try:
+        names = pq.read_schema(path).names
+    except (pa.ArrowException, OSError) as err:
+        raise FrtcUserError(
+            f"{path} is not a readable parquet file ({one_line(err, 200)}): the dataset is "
+            "damaged or was cut off; convert it again"
+        ) from err
+    absent = [c for c in needed if c not in names]
+    if absent:
+        raise FrtcUserError(
+            f"{path} has no '{absent[0]}' column: the data file was edited or is not from this "
+            "dataset; convert it again"
+        )
+    return list(names)
+
+
+def _check_complete(root: Path, available: list[int], rows: int) -> None:
+    """Every episode and frame ``meta/info.json`` counts is in the data files (none lost)."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    total = info.get("total_episodes")
+    if isinstance(total, int) and total != len(available):
+        absent = [e for e in range(total) if e not in set(available)]
+        which = f" (episode {absent[0]} is missing)" if absent else ""
+        raise FrtcUserError(
+            f"{root}: meta/info.json lists {total} episodes but its data files hold "
+            f"{len(available)}{which}: the dataset is incomplete; convert it again"
+        )
+    frames = info.get("total_frames")
+    if isinstance(frames, int) and frames != rows:
+        raise FrtcUserError(
+            f"{root}: meta/info.json lists {frames} frames but its data files hold {rows}: "
+            "the dataset is incomplete or was edited; convert it again"
+        )
+
+
 def _episode(
     table: pa.Table,
     index: int,
@@ -138,20 +198,48 @@ def _episode(
 ) -> EpisodeData:
     rows = np.flatnonzero(episode_col == index)
     rows = rows[np.argsort(frame_col[rows], kind="stable")]
-
-    def column(key: str) -> np.ndarray:
-        return np.stack(table.column(key).take(rows).to_numpy(zero_copy_only=False)).astype(
-            np.float32
+    frames = frame_col[rows]
+    if not np.array_equal(frames, np.arange(len(rows))):
+        at = int(np.flatnonzero(frames != np.arange(len(rows)))[0])
+        raise FrtcUserError(
+            f"episode {index} has frame_index {int(frames[at])} where frame {at} belongs: its "
+            "frames are not 0, 1, 2, ... (rows missing or repeated); convert the dataset again"
         )
 
+    def column(key: str) -> np.ndarray:
+        values = table.column(key).take(rows).to_numpy(zero_copy_only=False)
+        try:
+            array = np.stack(values).astype(np.float32)
+        except (TypeError, ValueError) as err:  # rows of different widths, nulls
+            raise FrtcUserError(
+                f"episode {index}: '{key}' does not hold one number list per frame "
+                f"({one_line(err, 120)}); convert the dataset again"
+            ) from err
+        return array.reshape(len(rows), -1)
+
+    arrays = {key: column(key) for key in (STATE_KEY, ACTION_KEY, INITIAL_STATE_KEY)}
+    joints = len(scene.JOINT_NAMES)
+    for key in (STATE_KEY, ACTION_KEY):
+        if arrays[key].shape[1] != joints:
+            raise FrtcUserError(
+                f"episode {index}: '{key}' is {arrays[key].shape[1]} wide; the sim arm has "
+                f"{joints} joints"
+            )
+    for key, array in arrays.items():
+        bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
+        if len(bad):
+            raise FrtcUserError(
+                f"episode {index}: '{key}' at frame {int(bad[0])} is not finite "
+                f"({array[bad[0]].tolist()}); the dataset was edited or damaged"
+            )
     success = None
     if has_success:
-        success = column(SUCCESS_KEY).reshape(len(rows), -1)[:, 0] > 0.5
+        success = column(SUCCESS_KEY)[:, 0] > 0.5
     return EpisodeData(
         index=index,
-        states=column(STATE_KEY),
-        actions=column(ACTION_KEY),
-        initial_state=column(INITIAL_STATE_KEY)[0].astype(np.float64),
+        states=arrays[STATE_KEY],
+        actions=arrays[ACTION_KEY],
+        initial_state=arrays[INITIAL_STATE_KEY][0].astype(np.float64),
         success=success,
     )
 

@@ -1,0 +1,70 @@
+"""``frtc-data record-sim`` options a user gets wrong: an --output that cannot be created, an
+--fps the simulator cannot step at, a run stopped before its first recording is in place."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from frtc_data.cli.main import main as frtc_data
+from frtc_data.sim import SimConfig
+from frtc_data.sim.record import record_run, teleop_driver
+from frtc_data.sim.rollout import RolloutResult
+
+
+def _record_sim(out: Path, *extra: str) -> int:
+    argv = ["record-sim", "--episodes", "1", "--output", str(out), "--size", "16", "16"]
+    return frtc_data([*argv, "--quiet", *extra])
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in captured.err, captured.err
+    return lines[0]
+
+
+def test_an_output_below_a_file_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "notes.txt").write_text("mine")
+    out = tmp_path / "notes.txt" / "rec"
+    assert _record_sim(out) == 2
+    assert "cannot create --output" in _one_line_error(capsys)
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_an_fps_that_does_not_divide_the_physics_rate_names_the_rates_that_do(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "rec"
+    assert _record_sim(out, "--fps", "7") == 2
+    line = _one_line_error(capsys)
+    assert line.startswith("frtc-data: error: --fps 7 ") and "600 Hz" in line
+    assert "10, 12, 15, 20, 24, 25, 30" in line and "physics_hz" not in line
+    assert not out.exists()
+    assert _record_sim(out, "--fps", "20") == 0  # one it names records
+
+
+def _interrupt_at_start(*args: Any) -> RolloutResult:
+    del args
+    raise KeyboardInterrupt
+
+
+def test_an_interrupted_run_removes_the_folders_it_created(tmp_path: Path) -> None:
+    """Ctrl-C before any recording is in place leaves no empty --output (nor the parents the
+    run made for it) behind; a folder that was there before stays."""
+    out = tmp_path / "new" / "rec"
+    config = SimConfig(image_size=(16, 16))
+    with pytest.raises(KeyboardInterrupt):
+        record_run(out, 2, config=config, progress=False, driver=_interrupt_at_start)
+    assert not (tmp_path / "new").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(KeyboardInterrupt):
+        record_run(kept, 2, config=config, progress=False, driver=_interrupt_at_start)
+    assert kept.is_dir() and list(kept.iterdir()) == []
+    records = record_run(out, 1, config=config, progress=False, driver=teleop_driver)
+    assert [Path(r.path).name for r in records] == ["episode_000000.mcap"]
