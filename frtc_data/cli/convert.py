@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=not args.quiet,
     )
-    with _sigterm_interrupts():
+    with sigterm_interrupts():
         report = convert(args.inputs, mapping, args.output, options)
     if args.report is not None:
         write_report(report, args.report)
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 @contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
+def sigterm_interrupts() -> Iterator[None]:
     """SIGTERM (``kill``, a job scheduler, ``docker stop``) interrupts like Ctrl-C, so the
     partial dataset and the worker processes are cleaned up instead of left behind."""
     if threading.current_thread() is not threading.main_thread():

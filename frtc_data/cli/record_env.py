@@ -41,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Record, write the summary next to the dataset, print it."""
+    from frtc_data.cli.convert import sigterm_interrupts
     from frtc_data.envs.record import ExpertRecording, record_expert_dataset
 
     spec = ExpertRecording(
@@ -52,10 +53,11 @@ def run(args: argparse.Namespace) -> int:
     def progress(done: int, total: int) -> None:
         print(f"\repisodes {done}/{total}", end="\n" if done == total else "", flush=True)
 
-    summary = record_expert_dataset(
-        spec, args.output, workers=args.workers, overwrite=args.overwrite,
-        progress=None if args.quiet else progress,
-    )  # fmt: skip
+    with sigterm_interrupts():  # kill or a scheduler: the workers end, no partial dataset stays
+        summary = record_expert_dataset(
+            spec, args.output, workers=args.workers, overwrite=args.overwrite,
+            progress=None if args.quiet else progress,
+        )  # fmt: skip
     path = summary_path(args.output)
     path.write_text(json.dumps(summary, indent=2) + "\n")
     if not args.quiet:

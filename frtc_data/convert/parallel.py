@@ -63,7 +63,7 @@ def convert_parallel(
             ]
             reports = [job.result() for job in jobs]
         except BaseException:
-            _stop_workers(pool)  # before the parts folder goes: a worker may still write there
+            stop_workers(pool)  # before the parts folder goes: a worker may still write there
             raise
         pool.shutdown()
         kept = [i for i, r in enumerate(reports) if r["totals"]["episodes"]]
@@ -77,7 +77,7 @@ def convert_parallel(
     return combine(str(output), mapping, reports)
 
 
-def _stop_workers(pool: ProcessPoolExecutor) -> None:
+def stop_workers(pool: ProcessPoolExecutor) -> None:
     """End the workers of a failed or interrupted run and wait until they are gone.
 
     Left alone, the pool would let every shard run to its end (``shutdown`` waits) and a

@@ -129,6 +129,15 @@ def task_problem(task: str) -> str:
     """What is wrong with the unknown task name ``task``, with the nearest valid names."""
     from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
 
+    parts = [part for part in re.split(r"[,\s]+", task) if part]
+    if len(parts) > 1:  # LeRobot's --env.task takes a comma list
+        names = [(nearest_tasks(part, n=1) or [part])[0] for part in parts]
+        return (
+            f"{task!r} names {len(parts)} tasks and frtc runs one task per --env "
+            f"(metaworld:TASK): run each on its own, {', '.join(f'metaworld:{n}' for n in names)}"
+        )
+    if re.fullmatch(r"m[lt]\d+", task.strip().lower()):
+        return f"{task!r} is a MetaWorld benchmark and frtc runs one task (metaworld:TASK)"
     group = DIFFICULTY_TO_TASKS.get(task.strip().lower())
     if group:
         return (

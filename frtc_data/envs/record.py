@@ -4,8 +4,9 @@ Episode ``i`` starts from ``reset(seed=seed + i)``; frame ``t`` holds the observ
 action ``t`` and that action (what the env executed: the expert's, plus optional Gaussian noise
 ``noise`` clipped to ``[-1, 1]``). An episode ends at the env's success flag (that frame is the
 last) and is kept only if it succeeded within the episode limit. Episodes run in ``workers``
-processes (each builds its env once) and are written in index order by
-:class:`frtc_data.convert.sink.DatasetSink` (atomic, streaming video).
+processes (each builds its env once; no more than there are episodes) and are written in index
+order by :class:`frtc_data.convert.sink.DatasetSink` (atomic, streaming video). Ctrl-C, SIGTERM
+(``frtc-data record-env``) or a failing episode ends every worker and leaves no dataset behind.
 
 Dataset: ``observation.state`` float32 ``[4]`` (hand xyz, gripper opening), ``action`` float32
 ``[4]`` (relative EEF ``dx dy dz`` and gripper effort), ``observation.images.<camera>`` video
@@ -17,9 +18,12 @@ datasets and checkpoints: :mod:`frtc_data.envs.keys`), ``robot_type``
 from __future__ import annotations
 
 import multiprocessing
+import signal
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -146,19 +150,43 @@ def _run_worker(index: int) -> ExpertEpisode:
     return run_expert_episode(_WORKER["env"], index, _WORKER["spec"])
 
 
-def _episodes(spec: ExpertRecording, workers: int) -> Iterator[ExpertEpisode]:
+def _episodes(spec: ExpertRecording, workers: int) -> Generator[ExpertEpisode]:
     """Every episode in index order, from this process or a pool."""
     if workers == 1:
         with _build(spec) as env:
             for i in range(spec.episodes):
                 yield run_expert_episode(env, i, spec)
         return
+    from frtc_data.convert.parallel import stop_workers
+
     context = multiprocessing.get_context("spawn")
     args = {**asdict(spec), "image_size": tuple(spec.image_size), "cameras": tuple(spec.cameras)}
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(args,)
-    ) as pool:
-        yield from pool.map(_run_worker, range(spec.episodes))
+    )
+    try:
+        with _sigint_ignored():  # map starts the workers, which inherit it (see below)
+            results = pool.map(_run_worker, range(spec.episodes))
+        yield from results
+    except BaseException:  # Ctrl-C, SIGTERM, a failed episode or a failed write
+        stop_workers(pool)  # shutdown() would run every episode left; kill would orphan them
+        raise
+    pool.shutdown()
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while worker processes start: they inherit it, so a Ctrl-C at the terminal
+    (sent to every process of the group) interrupts this process alone, which ends the workers,
+    instead of printing a traceback from each worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def record_expert_dataset(
@@ -176,6 +204,7 @@ def record_expert_dataset(
 
     if workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {workers}")
+    workers = min(workers, spec.episodes)  # each worker builds its env (MT1: 5-15 s)
     env_spec = parse_env_name(spec.env)
     if env_spec.suite != "metaworld":
         raise FrtcUserError(f"record-env has scripted experts for MetaWorld only, not {spec.env}")
@@ -188,11 +217,14 @@ def record_expert_dataset(
     task = TASK_DESCRIPTIONS[env_spec.task]
     started, kept, lengths, steps = time.perf_counter(), 0, [], 0
     physics = render = 0.0
-    with DatasetSink(
-        Path(output), fps=config.fps, robot_type=ROBOT_TYPE, features=dataset_features(spec),
-        overwrite=overwrite,
-    ) as sink:  # fmt: skip
-        for n, episode in enumerate(_episodes(spec, workers), 1):
+    with (
+        DatasetSink(
+            Path(output), fps=config.fps, robot_type=ROBOT_TYPE,
+            features=dataset_features(spec), overwrite=overwrite,
+        ) as sink,
+        closing(_episodes(spec, workers)) as episodes,  # closed on any error: the workers end
+    ):  # fmt: skip
+        for n, episode in enumerate(episodes, 1):
             physics, render = physics + episode.physics_s, render + episode.render_s
             steps += len(episode.actions)
             if episode.success:

@@ -121,7 +121,9 @@ def test_parts_that_disagree_fail_like_a_sequential_run(tmp_path: Path) -> None:
 def test_sigterm_during_a_parallel_convert_leaves_nothing_and_stops_the_workers(
     tmp_path: Path,
 ) -> None:
-    inputs = [_arm_recording(tmp_path / f"r{i}.bag", 7, seconds=120) for i in range(2)]
+    # long enough that the workers are still converting when SIGTERM comes (on an idle
+    # machine 120 s of joints converted before the parts were seen)
+    inputs = [_arm_recording(tmp_path / f"r{i}.bag", 7, seconds=300) for i in range(2)]
     mapping = tmp_path / "m.yaml"
     mapping.write_text(json.dumps({**ARM_MAPPING, "fps": 50}))
     out = tmp_path / "out"
@@ -129,9 +131,12 @@ def test_sigterm_during_a_parallel_convert_leaves_nothing_and_stops_the_workers(
     cmd += ["--mapping", str(mapping), "--output", str(out), "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not any(tmp_path.glob(".out.parts-*/part-*/meta")) and time.monotonic() < deadline:
-        time.sleep(0.2)  # the workers have started writing their parts
-    children = _children(proc.pid)
+    children: list[int] = []
+    while time.monotonic() < deadline:  # the workers have started writing their parts
+        children = sorted(set(children) | set(_children(proc.pid)))
+        if any(tmp_path.glob(".out.parts-*/part-*/meta")):
+            break
+        time.sleep(0.1)
     assert children, "no worker process was started"
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=60)

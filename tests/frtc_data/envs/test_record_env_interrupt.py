@@ -1,0 +1,100 @@
+"""``frtc-data record-env --workers 2`` stopped part way: by ``kill`` (SIGTERM to the parent
+alone) or by Ctrl-C at a terminal (SIGINT to every process of the group).
+
+Before: SIGTERM killed the parent outright, leaving the hidden ``.OUT.partial-*`` folder beside
+the output and both spawned workers running on as orphans; Ctrl-C printed a
+``KeyboardInterrupt`` traceback from each worker still importing or building its env.
+Needs ``pip install frtc[metaworld]``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], list[int], list[str]]:
+    """record-env with 2 workers, returned once the first episode is written (``written``) or
+    while both workers still import and build their envs (the first 5-15 s)."""
+    pytest.importorskip("metaworld")
+    cmd = [sys.executable, "-m", "frtc_data.cli.main", "record-env", "--env", "metaworld:reach-v3"]
+    cmd += ["--episodes", "40", "--output", str(tmp_path / "ds"), "--size", "32", "32"]
+    cmd += ["--workers", "2"]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    shown: dict[str, list[str]] = {"stdout": [], "stderr": []}
+    for name, text in shown.items():  # both read as they come (a full pipe would stall it)
+        stream = getattr(proc, name)
+        threading.Thread(
+            target=lambda s=stream, t=text: t.extend(iter(s.readline, "")), daemon=True
+        ).start()
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if written and "episodes 1/" in "".join(shown["stdout"]):
+            break
+        if not written and len(_children(proc.pid)) >= 3:  # the resource tracker and 2 workers
+            time.sleep(1.0)  # past the pool's start (SIGINT is ignored while workers spawn)
+            break
+        time.sleep(0.2)
+    children = _children(proc.pid)
+    assert proc.poll() is None and len(children) >= 2, "the workers did not start"
+    assert any(tmp_path.glob(".ds.partial-*")), "the dataset is not being written"
+    return proc, children, shown["stderr"]
+
+
+def _check_stopped(
+    proc: subprocess.Popen[str], children: list[int], stderr_parts: list[str], tmp_path: Path
+) -> str:
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        pytest.fail("record-env still ran 60 s after the signal")
+    time.sleep(0.5)  # the reader thread takes the last of stderr
+    stderr = "".join(stderr_parts)
+    assert proc.returncode == 130, stderr[-800:]
+    assert "frtc-data: interrupted" in stderr.splitlines(), stderr[-800:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no dataset, no partial folder
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() for c in children):
+        time.sleep(0.2)
+    assert not [c for c in children if Path(f"/proc/{c}").exists()], "workers left running"
+    return stderr
+
+
+def test_sigterm_stops_the_workers_and_leaves_no_partial_dataset(tmp_path: Path) -> None:
+    proc, children, stderr = _start(tmp_path, written=True)
+    proc.send_signal(signal.SIGTERM)
+    _check_stopped(proc, children, stderr, tmp_path)
+
+
+def test_ctrl_c_is_one_line_without_worker_tracebacks(tmp_path: Path) -> None:
+    proc, children, stderr = _start(tmp_path, written=False)
+    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
+    text = _check_stopped(proc, children, stderr, tmp_path)
+    # each worker used to print its KeyboardInterrupt traceback (a worker ended while glfw's
+    # library probe, a grandchild, writes to it may still print that probe's BrokenPipeError)
+    assert "KeyboardInterrupt" not in text, text[-800:]
