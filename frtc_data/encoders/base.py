@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
-
-import torch
+from typing import TYPE_CHECKING, Any, Protocol
 
 from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.registry import LazyRegistry
+
+if TYPE_CHECKING:  # torch is imported by the encoders themselves: every verb's --help lists
+    import torch  # the encoder names, and importing torch there cost every verb 2-3 s
 
 
 class FrozenEncoder(Protocol):

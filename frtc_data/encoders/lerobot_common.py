@@ -62,7 +62,7 @@ def load_policy_config(checkpoint: Path, device: torch.device) -> Any:
     try:
         config = PreTrainedConfig.from_pretrained(checkpoint, local_files_only=True)
     except (DraccusException, ValueError, TypeError) as err:
-        reason = str(err).strip().splitlines()[0][:300]
+        reason = config_error_reason(err)
         raise FrtcUserError(
             f"{checkpoint / CONFIG_FILE} is not a valid LeRobot 0.6.1 config ({reason}): the "
             "checkpoint was saved by another LeRobot version or edited; re-save it with "
@@ -70,6 +70,18 @@ def load_policy_config(checkpoint: Path, device: torch.device) -> Any:
         ) from err
     config.device = device.type if device.index is None else str(device)
     return config
+
+
+def config_error_reason(err: BaseException) -> str:
+    """A config loading error on one line: draccus's decoding errors carry ``(message,
+    field path)`` and print the message with a dot between every letter, so say
+    ``field: message`` instead."""
+    args: tuple[Any, ...] = tuple(getattr(err, "args", ()))
+    if len(args) >= 2 and isinstance(args[0], str) and isinstance(args[1], tuple):
+        where = ".".join(str(part) for part in args[1])
+        return f"{where}: {one_line(ValueError(args[0]), 300)}" if where else args[0][:300]
+    text = str(err).strip()
+    return " ".join(text.splitlines()[0].split())[:300] if text else type(err).__name__
 
 
 def check_policy_features(config: Any, label: str, *, state_padded: bool) -> None:

@@ -43,3 +43,19 @@ def test_a_reader_that_stops_early_gets_no_traceback(tmp_path: Path) -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == BROKEN_PIPE_EXIT
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+def test_frtc_data_help_does_not_import_torch() -> None:
+    """Every verb's parser is built for ``--help`` (and before any error); importing torch
+    there cost each frtc-data call 2-3 s before it printed anything."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from frtc_data.cli.main import VERBS, build_parser\n"
+        "build_parser('frtc-data', '', VERBS)\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr[-400:]

@@ -197,3 +197,17 @@ def test_euler_steps_below_one_are_refused(
         euler_steps(policy, steps)  # type: ignore[arg-type]
     assert euler_steps(policy) == policy.num_steps == 4
     assert euler_steps(policy, 2) == 2
+
+
+def test_a_config_value_lerobot_cannot_decode_is_named_readably(tmp_path: Path) -> None:
+    """draccus prints its decoding errors with a dot between letters ("V.a.l.u.e"); the
+    refusal names the field and the message as written."""
+    folder = build_tiny_smolvla(tmp_path / "ckpt")
+    config = json.loads((folder / "config.json").read_text())
+    config["resize_imgs_with_padding"] = None
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(FrtcUserError) as err:
+        build_policy("smolvla", folder, device="cpu")
+    message = str(err.value)
+    assert "resize_imgs_with_padding: Value must not be None" in message
+    assert "V.a.l" not in message
