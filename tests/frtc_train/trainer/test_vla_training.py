@@ -177,3 +177,37 @@ def test_training_refuses_a_cache_of_another_encoder(
     assert _train("pi05", checkpoint, built["smolvla"][1], tmp_path / "run") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "encoder smolvla" in err[0] and "encoder pi05" in err[0], err
+
+
+def test_a_renamed_smolvla_fine_tune_trains_and_runs_on_the_dataset_cameras(
+    dataset: Path, tmp_path: Path
+) -> None:
+    """SmolVLA's base cameras ``camera1..3`` fine-tuned on the dataset's ``front``/``wrist``
+    (``lerobot-train --rename_map``): cache-latents, frtc-train with ``L_policy`` and the
+    runtime all take the dataset's camera names; ``camera3`` is never asked for."""
+    from frtc_data.cli.main import main as frtc_data
+    from frtc_train.adapter import FutureRTCAdapter
+    from frtc_train.policies.base import build_policy
+    from frtc_train.runtime.futurertc import FutureRTCRuntime
+    from frtc_train.testing.tiny_vla import build_tiny_smolvla
+
+    front, wrist = "observation.images.front", "observation.images.wrist"
+    base = tuple(f"observation.images.camera{i}" for i in (1, 2, 3))
+    checkpoint = build_tiny_smolvla(
+        tmp_path / "ckpt", cameras=base, rename_map={front: base[0], wrist: base[1]},
+        dataset_cameras=(front, wrist),
+    )  # fmt: skip
+    cache = tmp_path / "cache"
+    argv = ["cache-latents", str(dataset), "--encoder", "smolvla", "--checkpoint",
+            str(checkpoint), "--output", str(cache), "--device", "cpu",
+            "--no-progress"]  # fmt: skip
+    assert frtc_data(argv) == 0
+    assert LatentCache(cache).cameras == [front, wrist]
+    assert _train("smolvla", checkpoint, cache, tmp_path / "run") == 0
+    adapter = FutureRTCAdapter.from_pretrained(tmp_path / "run" / "model")
+    assert adapter.config.camera_keys == [front, wrist]
+    policy = build_policy("smolvla", checkpoint, device="cpu")
+    runtime = FutureRTCRuntime(policy, adapter, execute=4, delay=2)
+    frames = {k: np.zeros((24, 40, 3), np.uint8) for k in (front, wrist)}
+    chunk = runtime.next_chunk(frames, np.zeros(6), np.zeros((2, 5)), task="stack")
+    assert np.isfinite(chunk.actions).all() and chunk.actions.shape[1] == 5
