@@ -18,6 +18,7 @@ from frtc_data.convert.pipeline import ConvertOptions, check_inputs, convert
 from frtc_data.convert.sink import DatasetSink
 from frtc_data.errors import FrtcUserError
 from frtc_data.recording import RecordingWriter
+from tests.fixtures.processes import child_pids
 
 T0 = 1_700_000_000_000_000_000
 FEATURES = {"observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]}}
@@ -133,7 +134,7 @@ def test_sigterm_during_a_parallel_convert_leaves_nothing_and_stops_the_workers(
     deadline = time.monotonic() + 60
     children: list[int] = []
     while time.monotonic() < deadline:  # the workers have started writing their parts
-        children = sorted(set(children) | set(_children(proc.pid)))
+        children = sorted(set(children) | set(child_pids(proc.pid)))
         if any(tmp_path.glob(".out.parts-*/part-*/meta")):
             break
         time.sleep(0.1)
@@ -144,15 +145,3 @@ def test_sigterm_during_a_parallel_convert_leaves_nothing_and_stops_the_workers(
     assert stderr.strip().splitlines()[-1] == "frtc-data: interrupted"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.yaml", "r0.bag", "r1.bag"]
     assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out

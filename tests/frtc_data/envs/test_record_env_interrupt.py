@@ -19,19 +19,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.fixtures.processes import child_pids
+
 pytestmark = pytest.mark.integration
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
 
 
 def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], list[int], list[str]]:
@@ -54,11 +44,11 @@ def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], lis
     while time.monotonic() < deadline and proc.poll() is None:
         if written and "episodes 1/" in "".join(shown["stdout"]):
             break
-        if not written and len(_children(proc.pid)) >= 3:  # the resource tracker and 2 workers
+        if not written and len(child_pids(proc.pid)) >= 3:  # the resource tracker and 2 workers
             time.sleep(1.0)  # past the pool's start (SIGINT is ignored while workers spawn)
             break
         time.sleep(0.2)
-    children = _children(proc.pid)
+    children = child_pids(proc.pid)
     assert proc.poll() is None and len(children) >= 2, "the workers did not start"
     assert any(tmp_path.glob(".ds.partial-*")), "the dataset is not being written"
     return proc, children, shown["stderr"]
