@@ -77,11 +77,36 @@ def resolve(payload: Any, path: str, topic: str) -> Any:
         if nxt is None:
             names = member_names(value)
             where = ".".join(walked) or "the message"
+            indexed = _index_hint(value, part, path, topic)
+            if indexed:
+                raise MappingError(indexed)
             hint = did_you_mean(part, names) or (f" (fields: {', '.join(names)})" if names else "")
             raise MappingError(f"topic {topic}: {where} has no field '{part}'{hint}")
         walked.append(part)
         value = nxt
     return value
+
+
+def _index_hint(value: Any, part: str, path: str, topic: str) -> str:
+    """The error for an indexed path (``position[0:3]``) into an existing field, else ""."""
+    name, bracket, rest = part.partition("[")
+    member = get_member(value, name) if bracket else None
+    if member is None:
+        return ""
+    inner = rest.rstrip("]")
+    size = len(member) if hasattr(member, "__len__") else 0
+    try:
+        pieces = [int(p) if p.strip() else None for p in inner.split(":")]
+        picked = list(range(size))[slice(*pieces)] if ":" in inner else [int(inner)]
+    except (TypeError, ValueError):
+        picked = []
+    fix = f"select: [{', '.join(str(i) for i in picked[:8])}{', ...' if len(picked) > 8 else ''}]"
+    head = path.rpartition(part)[0] + name
+    return (
+        f"topic {topic}: field '{path}' indexes '{name}', but a field is a path of names "
+        f"without [...]: use field: {head}"
+        + (f" with {fix}" if picked and path.endswith(part) else " and select: [indices]")
+    )
 
 
 def flatten(value: Any, label: str, topic: str) -> tuple[np.ndarray, list[str]]:
@@ -193,6 +218,7 @@ class Extractor:
         self._width: int | None = None
         self._leaves: list[_Leaf] | None = None  # compiled from the first message
         self._joints: JointOrder | None = None  # the first message's joint order, if named
+        self._frames: tuple[str, ...] | None = None  # child frames of lists of transforms
 
     def extract(self, payload: Any) -> np.ndarray:
         """The source's flat float32 vector ``[n]`` of one message."""
@@ -214,6 +240,17 @@ class Extractor:
             value = resolve(payload, path, self.topic) if path else payload
             parts.append(flatten(value, path, self.topic))
         values, names = _concat(parts)
+        frames = _child_frames(payload, paths)
+        if self._frames is None:
+            self._frames = frames
+        elif frames != self._frames:
+            raise MappingError(
+                f"topic {self.topic}: its {'/'.join(self.fields) or 'message'} hold frames "
+                f"{', '.join(frames) or 'none'} but the first message's held "
+                f"{', '.join(self._frames) or 'none'} (several tf publishers on one topic), "
+                "so the feature's values would switch frames from message to message; map a "
+                "topic that carries only that frame (e.g. the end-effector's PoseStamped)"
+            )
         if self._width is None:
             for path, (part, _) in zip(paths, parts, strict=True):
                 if part.size == 0:
@@ -253,6 +290,19 @@ class Extractor:
                 index.append(item % values.size)
         self._index = np.asarray(index, dtype=np.intp)
         self.names = [names[i] for i in index]
+
+
+def _child_frames(payload: Any, paths: tuple[str, ...]) -> tuple[str, ...]:
+    """The ``child_frame_id`` of every element of the lists of messages the paths point at
+    (a ``TFMessage``'s ``transforms``), in order; () when there are none."""
+    out: list[str] = []
+    for path in paths:
+        value = payload
+        for part in (p for p in path.split(".") if p):
+            value = get_member(value, part)
+        if isinstance(value, list | tuple):
+            out.extend(str(f) for v in value if (f := get_member(v, "child_frame_id")) is not None)
+    return tuple(out)
 
 
 def _joint_fields(fields: tuple[str, ...]) -> bool:

@@ -45,18 +45,44 @@ def lerobot_features(mapping: MappingSpec, scan: Scan) -> dict[str, dict[str, An
 
 
 def _check_relative_widths(feature: Feature, mapping: MappingSpec, scan: Scan) -> None:
-    """A ``relative_to`` source must have as many values as the feature it is relative to."""
+    """A ``relative_to`` source must be matched value by value to the feature it is relative
+    to (:func:`relative_columns` raises when it cannot be)."""
     for ref in feature_refs(feature):
-        base_key = ref.source.relative_to
-        if base_key is None:
-            continue
-        width = len(scan.values[ref].names)
-        base = sum(len(scan.values[r].names) for r in feature_refs(mapping.feature(base_key)))
-        if base != width:
-            raise MappingError(
-                f"features.{feature.key}: relative_to '{base_key}' has {base} values but "
-                f"{ref.label} has {width}; make them match with select: [...]"
-            )
+        if ref.source.relative_to is not None:
+            relative_columns(ref, mapping, scan)
+
+
+def relative_columns(ref: SourceRef, mapping: MappingSpec, scan: Scan) -> np.ndarray:
+    """Which of the ``relative_to`` feature's values each of ``ref``'s values is taken from
+    -> intp ``[n]``.
+
+    By name where the names allow it: a leader and a follower that list the same joints in
+    other orders (common across drivers), or a source naming a subset of the base's values
+    (the arm joints of a state that ends with a gripper on its own topic), are matched joint
+    by joint. Otherwise by position, which needs equal widths.
+    """
+    base_key = ref.source.relative_to
+    assert base_key is not None
+    names = scan.values[ref].names
+    base = [n for r in feature_refs(mapping.feature(base_key)) for n in scan.values[r].names]
+    unique = len(set(names)) == len(names) and len(set(base)) == len(base)
+    if unique and set(names) <= set(base) and names != base:
+        return np.asarray([base.index(n) for n in names], dtype=np.intp)
+    if len(base) != len(names):
+        raise MappingError(
+            f"features.{ref.feature}: relative_to '{base_key}' has {len(base)} values but "
+            f"{ref.label} has {len(names)}, and its names ({', '.join(names[:4])}"
+            f"{', ...' if len(names) > 4 else ''}) are not all among the base's; make them "
+            "match with select: [...]"
+        )
+    moved = [n for i, n in enumerate(names) if n in base and base.index(n) != i] if unique else []
+    if moved:
+        raise MappingError(
+            f"features.{ref.feature}: {ref.label} and relative_to '{base_key}' both name "
+            f"'{moved[0]}' but at different positions, while their other names differ; "
+            "select the same values by name on both sides"
+        )
+    return np.arange(len(base), dtype=np.intp)
 
 
 def _feature_names(feature: Feature, scan: Scan) -> list[str]:
@@ -83,10 +109,14 @@ def numeric_columns(
             ]
     full: dict[str, np.ndarray] = {}
     for key, values in parts.items():
-        sources = mapping.feature(key).sources
         relative = [
-            v if s.relative_to is None else v - np.concatenate(parts[s.relative_to], axis=1)
-            for s, v in zip(sources, values, strict=True)
+            v
+            if ref.source.relative_to is None
+            else v
+            - np.concatenate(parts[ref.source.relative_to], axis=1)[
+                :, relative_columns(ref, mapping, scan)
+            ]
+            for ref, v in zip(feature_refs(mapping.feature(key)), values, strict=True)
         ]  # relative_to: the difference in float64, before the dataset's float32 rounding
         full[key] = np.concatenate(relative, axis=1).astype(np.float32)
     cols = {key: grid_values[lo : lo + count] for key, grid_values in full.items()}

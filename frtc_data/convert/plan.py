@@ -211,7 +211,13 @@ def _pick(
 ) -> EpisodePlan:
     """Choose samples on ``grid`` (int64 ``[G]``); frames are ``grid[lo : G - hi]``."""
     lo, hi = shift_pad(mapping)
+    short = ""
     if grid.size <= lo + hi:
+        if grid.size:
+            short = (
+                f"its {grid.size} ticks leave no frame once the derived features' shifts "
+                f"({lo} before, {hi} after) are taken off"
+            )
         grid = grid[:0]
         lo = hi = 0
     frames = slice(lo, grid.size - hi)
@@ -227,7 +233,7 @@ def _pick(
         stale[ref] = int(mask.sum())
         any_stale |= mask
     return EpisodePlan(
-        position, task, grid[frames], picks, stale, int(any_stale.sum()), pad=(lo, hi)
+        position, task, grid[frames], picks, stale, int(any_stale.sum()), short, pad=(lo, hi)
     )
 
 
@@ -235,7 +241,7 @@ def apply_stale_policy(plan: InputPlan, mapping: MappingSpec, where: str) -> Non
     """``drop_episode`` marks episodes with stale ticks dropped; ``error`` raises on the first."""
     for episode in plan.episodes:
         if episode.frames == 0:
-            episode.dropped = "no ticks (the episode is shorter than one frame)"
+            episode.dropped = episode.dropped or "no ticks (the episode is shorter than one frame)"
             continue
         if episode.stale_any == 0 or mapping.on_stale == "hold":
             continue

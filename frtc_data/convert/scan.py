@@ -388,6 +388,12 @@ def _check_sources(
             raise MappingError(f"{ref.label}: an image topic takes no field/select (use resize)")
         if not scan.image and ref.source.resize is not None:
             raise MappingError(f"{ref.label}: resize applies to image topics only ({scan.msgtype})")
+        base = ref.source.relative_to
+        if base is not None and any(topics[s.topic].image for s in mapping.feature(base).sources):
+            raise MappingError(
+                f"{ref.label}: relative_to '{base}' is an image feature; name a numeric one "
+                "(e.g. observation.state)"
+            )
     for feat in mapping.features:
         kinds = {topics[s.topic].image for s in feat.sources}
         if True in kinds and len(feat.sources) > 1:
