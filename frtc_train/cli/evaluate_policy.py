@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 from dataclasses import asdict
@@ -119,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.simeval.sync_eval import wilson_interval
     from frtc_train.simeval.validation import run_validation
 
+    if args.report is not None:
+        _check_report(args.report)
     policy = build_policy(args.backend, str(args.checkpoint))
     described = _settings(args, policy)
     validation = validation_settings(args, policy)
@@ -149,6 +152,32 @@ def run(args: argparse.Namespace) -> int:
         f"K={args.execute}, d={args.delay}, seed {args.seed}, {wall:.0f} s"
     )
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps({"summary": summary, "episodes": rows}, indent=1) + "\n")
+        _write_report(args.report, {"summary": summary, "episodes": rows})
     return 0
+
+
+def _check_report(path: Path) -> None:
+    """Refuse a ``--report`` that cannot be a file before any episode runs (it was written,
+    or failed with a traceback, only after all of them)."""
+    from frtc_data.errors import FrtcUserError
+
+    if path.is_dir():
+        raise FrtcUserError(f"--report {path} is a folder: pass a file name, e.g. {path}/eval.json")
+    blocker = next((p for p in path.parents if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise FrtcUserError(f"--report {path}: {blocker} is a file, not a folder")
+
+
+def _write_report(path: Path, report: dict[str, Any]) -> None:
+    """Write ``report`` to ``path`` whole (temp file + rename: never half a JSON file)."""
+    from frtc_data.errors import FrtcUserError
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(report, indent=1) + "\n")
+        tmp.replace(path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise FrtcUserError(f"--report {path}: cannot write it ({err.strerror})") from None

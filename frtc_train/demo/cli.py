@@ -14,9 +14,14 @@ import sys
 import traceback
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from frtc_data.cli.runner import _stdout_closed as stdout_closed
 from frtc_data.errors import FrtcUserError
 from frtc_data.locks import FolderLock, LockHeldError
+
+if TYPE_CHECKING:
+    from frtc_train.demo.stage import Stage
 
 PROG = "python -m frtc_train.demo"
 DEFAULT_OUTPUT = {"full": Path("outputs/demo"), "quick": Path("outputs/demo-quick")}
@@ -87,7 +92,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Build the stages for the chosen size, run them, print the summary."""
-    from frtc_train.demo.reuse import plan
     from frtc_train.demo.runner import run_stages
     from frtc_train.demo.scenes import DEFAULT_DEMO_SCENE, get_demo_scene
     from frtc_train.demo.sizes import get_size
@@ -108,10 +112,7 @@ def run(args: argparse.Namespace) -> int:
         policy_set=args.policy_set, adapter_set=args.adapter_set,
     )  # fmt: skip
     if args.plan:
-        _refuse_other(root, f"{size.name} {scene}")  # what a run would say
-        for number, d in enumerate(plan(stages, root, args.rerun), start=1):
-            print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
-        return 0
+        return _plan(stages, root, f"{size.name} {scene}", args.rerun)
     with _claim(root, f"{size.name} {scene}"):
         print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
         results = run_stages(stages, root, rerun=args.rerun)
@@ -125,7 +126,6 @@ def _run_env(args: argparse.Namespace) -> int:
 
     from frtc_data.envs import parse_env_name
     from frtc_train.demo.metaworld import SIZES, build_metaworld_stages, format_metaworld_summary
-    from frtc_train.demo.reuse import plan
     from frtc_train.demo.runner import run_stages
     from frtc_train.demo.summary import write_summary
 
@@ -135,17 +135,29 @@ def _run_env(args: argparse.Namespace) -> int:
     size = SIZES["quick" if args.quick else "full"]
     default = DEFAULT_OUTPUT[size.name].with_name(f"{DEFAULT_OUTPUT[size.name].name}-{spec.task}")
     root: Path = (args.output or default).absolute()
-    stages = build_metaworld_stages(size, root, spec.name, device=args.device, quiet=args.quiet)
+    stages = build_metaworld_stages(
+        size, root, spec.name, device=args.device, quiet=args.quiet,
+        policy_set=args.policy_set, adapter_set=args.adapter_set,
+    )  # fmt: skip
     if args.plan:
-        _refuse_other(root, f"{size.name} {spec.name}")  # what a run would say
-        for number, d in enumerate(plan(stages, root, args.rerun), start=1):
-            print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})")
-        return 0
+        return _plan(stages, root, f"{size.name} {spec.name}", args.rerun)
     with _claim(root, f"{size.name} {spec.name}"):
         print(f"frtc demo ({size.name} size, {spec.name}) in {root}", flush=True)
         results = run_stages(stages, root, rerun=args.rerun)
         write_summary(root, f"{size.name} {spec.name}", results)  # ROOT/demo.json
         print(format_metaworld_summary(root, [asdict(r) for r in results]))
+    return 0
+
+
+def _plan(stages: Sequence[Stage], root: Path, size: str, rerun: Sequence[str]) -> int:
+    """``--plan``: what each stage would do, or the one line a run would be refused with."""
+    from frtc_train.demo.reuse import plan
+    from frtc_train.demo.runner import check_rerun
+
+    _refuse_other(root, size)
+    check_rerun(stages, rerun)
+    for number, d in enumerate(plan(stages, root, rerun), start=1):
+        print(f"[{number}/{len(stages)}] {d.stage}: {d.action} ({d.reason})", flush=True)
     return 0
 
 
@@ -221,3 +233,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; finished stages are reused next time", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `--plan | head`: end quietly, as the frtc verbs do
+        return stdout_closed()

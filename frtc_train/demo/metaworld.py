@@ -29,6 +29,7 @@ from frtc_train.demo.stages import (
     _show,
     adapter_stage,
     cache_stage,
+    check_overrides,
     policy_stage,
 )
 
@@ -84,10 +85,23 @@ SIZES = {s.name: s for s in (FULL, QUICK)}
 
 
 def build_metaworld_stages(
-    size: MetaWorldDemoSize, root: Path, env: str, *, device: str = "auto", quiet: bool = False
+    size: MetaWorldDemoSize,
+    root: Path,
+    env: str,
+    *,
+    device: str = "auto",
+    quiet: bool = False,
+    policy_set: list[str] | None = None,
+    adapter_set: list[str] | None = None,
 ) -> list[Stage]:
-    """record-env -> policy -> misalignment -> cache -> adapter -> ablation -> validate."""
+    """record-env -> policy -> misalignment -> cache -> adapter -> ablation -> validate.
+
+    ``policy_set``/``adapter_set``: recipe overrides applied after the env's and the size's.
+    """
     p = DemoPaths(root)
+    check_overrides(policy_set or [], adapter_set or [])
+    policy = [*POLICY, *size.policy, *(policy_set or [])]
+    adapter = [*ADAPTER, *size.adapter, *(adapter_set or [])]
     return [
         _record(size, env, p, quiet),
         policy_stage(
@@ -95,14 +109,14 @@ def build_metaworld_stages(
             device,
             quiet,
             size.workers,
-            [*POLICY, *size.policy],
+            policy,
             data_stage="record",
             title="train the demo policy on the expert episodes",
         ),
         _validate(size, env, p, quiet, misalignment=True),
         cache_stage(p, device, quiet, data_stage="record"),
-        adapter_stage(p, device, quiet, size.workers, [*ADAPTER, *size.adapter]),
-        adapter_stage(p, device, quiet, size.workers, [*ADAPTER, *size.adapter], True),
+        adapter_stage(p, device, quiet, size.workers, adapter),
+        adapter_stage(p, device, quiet, size.workers, adapter, True),
         _validate(size, env, p, quiet),
     ]
 

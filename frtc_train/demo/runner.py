@@ -49,10 +49,7 @@ def run_stages(
 ) -> list[StageResult]:
     """Run ``stages`` under ``root``; raises :class:`StageFailedError` when one fails."""
     stream = out or sys.stdout
-    names = [s.name for s in stages]
-    unknown = [n for n in rerun if n not in names]
-    if unknown:
-        raise FrtcUserError(f"unknown stage {unknown[0]!r} in --rerun; stages: {', '.join(names)}")
+    check_rerun(stages, rerun)
     decisions = plan(stages, root, rerun)
     results: list[StageResult] = []
     for number, (stage, decision) in enumerate(zip(stages, decisions, strict=True), start=1):
@@ -76,6 +73,15 @@ def run_stages(
         _say(stream, f"{tag}: done in {_duration(seconds)}")
         results.append(StageResult(stage.name, stage.title, status, seconds, decision.reason))
     return results
+
+
+def check_rerun(stages: Sequence[Stage], rerun: Sequence[str]) -> None:
+    """Refuse a ``--rerun`` name that is not one of ``stages`` (the env demo has no
+    ``convert`` or ``gap``)."""
+    names = [s.name for s in stages]
+    unknown = [n for n in rerun if n not in names]
+    if unknown:
+        raise FrtcUserError(f"unknown stage {unknown[0]!r} in --rerun; stages: {', '.join(names)}")
 
 
 def _execute(stage: Stage, root: Path, decision: Decision) -> float:

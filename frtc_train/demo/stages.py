@@ -113,6 +113,7 @@ def build_stages(
     ``policy_set``/``adapter_set``: recipe overrides applied after the scene's and the size's.
     """
     p, s = DemoPaths(root), get_demo_scene(scene)
+    check_overrides(policy_set or [], adapter_set or [])
     policy = [*s.policy, *size.policy, *(policy_set or [])]
     adapter = [*s.adapter, *size.adapter, *(adapter_set or [])]
     return [
@@ -176,13 +177,18 @@ def policy_stage(
     """Train the demo policy on ``p.dataset`` (made by the stage ``data_stage``) with the
     shipped recipe and ``overrides``."""
     recipe = _recipe(POLICY_RECIPE)
-    argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
-    argv += [f"device={device}", *overrides]
+
+    def arguments(device: str) -> list[str]:
+        argv = [str(recipe), f"output_dir={p.policy}", f"data.dataset={p.dataset}"]
+        return [*argv, f"device={device}", *overrides]
+
+    argv, digest = arguments(device), recipe_digest(recipe)
+    _check_recipe(argv, "--policy-set")
     return Stage(
         name="policy", title=title,
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
+        config={**_config(p, arguments(device_key(device))), "recipe_settings": digest},
         outputs=tuple(p.policy / "model" / name for name in POLICY_FILES), clean=(p.policy,),
         upstream=(data_stage,),
         resumable=True,
@@ -194,11 +200,11 @@ def cache_stage(p: DemoPaths, device: str, quiet: bool, data_stage: str = "conve
     """Cache the policy encoder's latents of ``p.dataset`` (made by ``data_stage``)."""
     argv = ["cache-latents", str(p.dataset), "--encoder", "demo"]
     argv += ["--checkpoint", str(p.policy / "model"), "--output", str(p.cache)]
-    argv += ["--device", device]
     return Stage(
         name="cache", title="cache the policy encoder's latents",
-        run=_frtc_data(lambda: argv + _flag(quiet, "--no-progress")),
-        command=_show("frtc-data", argv), config=_config(p, argv),
+        run=_frtc_data(lambda: [*argv, "--device", device, *_flag(quiet, "--no-progress")]),
+        command=_show("frtc-data", [*argv, "--device", device]),
+        config=_config(p, [*argv, "--device", device_key(device)]),
         outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
         upstream=(data_stage, "policy"), resumable=True,
         requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
@@ -218,17 +224,22 @@ def adapter_stage(
     paper's +OPM row, L_state + L_obs only)."""
     recipe = _recipe(ADAPTER_RECIPE)
     out = p.ablation if ablation else p.adapter
-    argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
-    argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *overrides]
-    argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
-    argv += ["loss.policy=0", "loss.readout=0"] if ablation else []
+
+    def arguments(device: str) -> list[str]:
+        argv = [str(recipe), f"output_dir={out}", f"data.cache={p.cache}"]
+        argv += [f"policy.checkpoint={p.policy / 'model'}", f"device={device}", *overrides]
+        argv += ["validate.enabled=false"]  # the demo validates both adapters in its own stage
+        return argv + (["loss.policy=0", "loss.readout=0"] if ablation else [])
+
+    argv, digest = arguments(device), recipe_digest(recipe)
+    _check_recipe(argv, "--adapter-set")
     title = "train the adapter"
     title += " without L_policy and L_readout (ablation)" if ablation else ""
     return Stage(
         name="ablation" if ablation else "adapter", title=title,
         run=_trainer(lambda: argv + _flag(quiet, "train.progress=false"), workers, device),
         command=_show("frtc-train", argv),
-        config={**_config(p, argv), "recipe_settings": recipe_digest(recipe)},
+        config={**_config(p, arguments(device_key(device))), "recipe_settings": digest},
         outputs=tuple(out / "model" / name for name in ADAPTER_FILES), clean=(out,),
         upstream=("cache", "policy"), resumable=True,
         requires=("frtc_train.trainer", "frtc_train.adapter"),
@@ -369,6 +380,76 @@ def _interrupt_on(*signals: signal.Signals) -> Iterator[None]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def device_key(device: str) -> str:
+    """``device`` as the training and caching stages' fingerprints hold it: ``auto`` when it is
+    the device ``auto`` picks on this machine (so ``--device cpu`` on a CPU-only machine reuses
+    the stages of a default run instead of training them again), else the device it resolves
+    to. A name torch does not know or a device the machine lacks is one line, here, before any
+    stage runs (not when the first training stage starts)."""
+    from frtc_data.devices import checked_device
+
+    chosen = checked_device(device, per_rank=True)
+    return "auto" if chosen == checked_device("auto", per_rank=True) else str(chosen)
+
+
+# recipe keys the demo sets itself on the training stages' command lines, and from what
+DEMO_KEYS = {
+    "output_dir": "from --output",
+    "device": "from --device",
+    "data.dataset": "to its convert stage's dataset",
+    "data.cache": "to its cache stage's latents",
+    "policy.checkpoint": "to its policy stage's model",
+    "validate.enabled": "to false: its validate stage validates both adapters",
+}
+OWN_KEYS = {
+    "--policy-set": ("output_dir", "device", "data.dataset"),
+    "--adapter-set": (
+        "output_dir",
+        "device",
+        "data.cache",
+        "policy.checkpoint",
+        "validate.enabled",
+    ),
+}
+
+
+def check_overrides(policy_set: list[str], adapter_set: list[str]) -> None:
+    """Refuse an override of a key the demo sets itself: the run would train elsewhere or
+    read other data than the demo's stages chain (or be overridden by the demo's own value)."""
+    from frtc_train.recipe.overrides import parse_override
+
+    for option, overrides in (("--policy-set", policy_set), ("--adapter-set", adapter_set)):
+        for text in overrides:
+            with _named(option):
+                key = ".".join(parse_override(text)[0])
+            if key in OWN_KEYS[option]:
+                raise FrtcUserError(
+                    f"{option} {text}: the demo sets {key} itself ({DEMO_KEYS[key]}): drop "
+                    "it, or run the stage's command by hand (each stage prints it)"
+                )
+
+
+def _check_recipe(argv: list[str], option: str) -> None:
+    """Load the recipe ``argv[0]`` with the stage's overrides now, so that a mistyped key or
+    value of ``option`` is refused before any stage runs (not when its training stage starts,
+    after recording and conversion)."""
+    from frtc_train.recipe import load_recipe
+
+    with _named(option):
+        load_recipe(argv[0], argv[1:])
+
+
+@contextlib.contextmanager
+def _named(option: str) -> Iterator[None]:
+    """A recipe error in the block as one line naming the demo option it came from."""
+    from frtc_train.recipe.typed import RecipeError
+
+    try:
+        yield
+    except RecipeError as err:
+        raise FrtcUserError(f"{option}: {err}") from None
 
 
 def _cpu_only(device: str) -> bool:

@@ -564,15 +564,15 @@ def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_finger
     tuned = {
         s.name: s
         for s in build_stages(
-            QUICK, tmp_path, policy_set=["train.steps=90"], adapter_set=["loss.latent=2"]
+            QUICK, tmp_path, policy_set=["train.steps=90"], adapter_set=["loss.obs=2"]
         )
     }
     assert tuned["policy"].command.endswith(" train.steps=90")
     assert tuned["policy"].command.index("train.steps=80") < tuned["policy"].command.index(
         "train.steps=90"
     )  # the later override wins
-    assert "loss.latent=2" in tuned["adapter"].command
-    assert "loss.latent=2" in tuned["ablation"].command
+    assert "loss.obs=2" in tuned["adapter"].command
+    assert "loss.obs=2" in tuned["ablation"].command
     assert tuned["record"].config == plain["record"].config
     finish_marker(tmp_path, start_marker(tmp_path, plain["policy"], {}))
     decisions = {d.stage: d for d in plan(list(tuned.values()), tmp_path)}
