@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -49,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
+    check_sim_preset(args.inputs, args.preset)
     mapping = resolve_mapping(args.mapping, args.preset)
     options = ConvertOptions(
         overwrite=args.overwrite,
@@ -67,6 +69,32 @@ def run(args: argparse.Namespace) -> int:
             print(f"report: {args.report}")
     sys.stdout.flush()
     return 0
+
+
+def check_sim_preset(inputs: list[str], preset: str | None) -> None:
+    """Built-in scene recordings converted with another scene's preset are refused: the
+    preset decides how the action is stored and the ``robot_type`` that tells replay and
+    validation which physics to rebuild (push-slide recordings as ``frtc-sim`` would claim the
+    push scene's friction and absolute targets). Read from the ``record_sim.json`` that
+    ``record-sim`` and ``record-rollouts`` write beside the recordings."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.sim.scenes import SCENES
+
+    sim_presets = {v.preset for v in SCENES.values()}
+    if preset not in sim_presets:
+        return
+    for folder in sorted({Path(i).parent for i in inputs}):
+        summary = folder / "record_sim.json"
+        try:
+            recorded = json.loads(summary.read_text()).get("preset")
+        except (OSError, ValueError, AttributeError):
+            continue  # no summary (recordings copied elsewhere), or not ours: nothing to say
+        if isinstance(recorded, str) and recorded in sim_presets and recorded != preset:
+            scene = json.loads(summary.read_text()).get("scene", "?")
+            raise FrtcUserError(
+                f"{folder} holds recordings of the built-in scene {scene} ({summary}), whose "
+                f"preset is {recorded}, not {preset}: convert them with --preset {recorded}"
+            )
 
 
 @contextmanager

@@ -151,10 +151,11 @@ def record_rollouts(
     adapter = None if adapter_dir is None else str(adapter_dir)
     driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed, adapter)
     policy = driver.runtime().policy  # fail early on a wrong checkpoint, before any episode
-    options = resolve_scene(policy, scene).sim_options()
+    variant = resolve_scene(policy, scene)
     return record_run(
         output, episodes, fmt=fmt, seed=seed,
-        config=SimConfig(image_size=image_size, **options),
+        config=SimConfig(image_size=image_size, **variant.sim_options()),
         workers=workers, overwrite=overwrite, progress=progress, driver=driver,
         label="record-rollouts",
+        notes={"scene": variant.name, "preset": variant.preset},  # as record-sim's summary
     )  # fmt: skip

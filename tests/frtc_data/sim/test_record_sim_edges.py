@@ -68,3 +68,21 @@ def test_an_interrupted_run_removes_the_folders_it_created(tmp_path: Path) -> No
     assert kept.is_dir() and list(kept.iterdir()) == []
     records = record_run(out, 1, config=config, progress=False, driver=teleop_driver)
     assert [Path(r.path).name for r in records] == ["episode_000000.mcap"]
+
+
+def test_recordings_of_a_scene_converted_with_another_scenes_preset_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """push-slide recordings as ``frtc-sim`` would claim the push scene's physics and
+    absolute targets (its robot_type); the summary beside them says which preset is theirs."""
+    out = tmp_path / "rec"
+    argv = ["record-sim", "--episodes", "1", "--output", str(out), "--size", "32", "32"]
+    assert frtc_data([*argv, "--quiet", "--scene", "push-slide", "--operator", "steady"]) == 0
+    data = tmp_path / "ds"
+    recording = str(next(out.glob("episode_*")))
+    argv = ["convert", recording, "--preset", "frtc-sim", "--output", str(data), "--quiet"]
+    capsys.readouterr()
+    assert frtc_data(argv) == 2
+    assert "convert them with --preset frtc-sim-slide" in _one_line_error(capsys)
+    assert not data.exists()
+    assert frtc_data([*argv[:3], "frtc-sim-slide", *argv[4:]]) == 0

@@ -30,6 +30,7 @@ def test_rollouts_convert_and_replay_exactly(tmp_path: Path, capsys) -> None:
     assert [Path(e["path"]).name for e in summary["episodes"]] == [
         "episode_000000.mcap", "episode_000001.mcap",
     ]  # fmt: skip
+    assert (summary["scene"], summary["preset"]) == ("push", "frtc-sim")  # as record-sim's
     dataset = tmp_path / "dataset"
     inputs = sorted(str(p) for p in out.glob("episode_*"))
     assert frtc_data(["convert", *inputs, "--preset", "frtc-sim", "--output", str(dataset),
