@@ -72,28 +72,30 @@ def run(args: argparse.Namespace) -> int:
 
 
 def check_sim_preset(inputs: list[str], preset: str | None) -> None:
-    """Built-in scene recordings converted with another scene's preset are refused: the
-    preset decides how the action is stored and the ``robot_type`` that tells replay and
-    validation which physics to rebuild (push-slide recordings as ``frtc-sim`` would claim the
-    push scene's friction and absolute targets). Read from the ``record_sim.json`` that
-    ``record-sim`` and ``record-rollouts`` write beside the recordings."""
+    """Built-in scene recordings converted with the preset of a scene of other physics are
+    refused: the preset's ``robot_type`` tells replay and validation which physics to rebuild,
+    so push-slide recordings as ``frtc-sim`` would claim the push scene's friction. (push and
+    push-relative are the same recordings, stored as absolute or relative actions: either
+    preset is right for both.) Read from the ``record_sim.json`` that ``record-sim`` and
+    ``record-rollouts`` write beside the recordings."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.scenes import SCENES
 
-    sim_presets = {v.preset for v in SCENES.values()}
-    if preset not in sim_presets:
+    by_preset = {v.preset: v for v in SCENES.values()}
+    if preset not in by_preset:
         return
     for folder in sorted({Path(i).parent for i in inputs}):
         summary = folder / "record_sim.json"
         try:
-            recorded = json.loads(summary.read_text()).get("preset")
-        except (OSError, ValueError, AttributeError):
-            continue  # no summary (recordings copied elsewhere), or not ours: nothing to say
-        if isinstance(recorded, str) and recorded in sim_presets and recorded != preset:
-            scene = json.loads(summary.read_text()).get("scene", "?")
+            recorded = json.loads(summary.read_text())
+        except (OSError, ValueError):
+            continue  # no summary (recordings copied elsewhere): nothing to say
+        scene = SCENES.get(recorded.get("scene")) if isinstance(recorded, dict) else None
+        if scene is not None and scene.sliding_friction != by_preset[preset].sliding_friction:
             raise FrtcUserError(
-                f"{folder} holds recordings of the built-in scene {scene} ({summary}), whose "
-                f"preset is {recorded}, not {preset}: convert them with --preset {recorded}"
+                f"{folder} holds recordings of the built-in scene {scene.name} ({summary}), "
+                f"whose physics differ from {by_preset[preset].name}'s that --preset {preset} "
+                f"claims: convert them with --preset {scene.preset}"
             )
 
 

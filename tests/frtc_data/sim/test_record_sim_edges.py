@@ -76,8 +76,9 @@ def test_recordings_of_a_scene_converted_with_another_scenes_preset_are_refused(
     """push-slide recordings as ``frtc-sim`` would claim the push scene's physics and
     absolute targets (its robot_type); the summary beside them says which preset is theirs."""
     out = tmp_path / "rec"
-    argv = ["record-sim", "--episodes", "1", "--output", str(out), "--size", "32", "32"]
-    assert frtc_data([*argv, "--quiet", "--scene", "push-slide", "--operator", "steady"]) == 0
+    assert (
+        frtc_data([*argv_rec(out), "--quiet", "--scene", "push-slide", "--operator", "steady"]) == 0
+    )
     data = tmp_path / "ds"
     recording = str(next(out.glob("episode_*")))
     argv = ["convert", recording, "--preset", "frtc-sim", "--output", str(data), "--quiet"]
@@ -86,3 +87,13 @@ def test_recordings_of_a_scene_converted_with_another_scenes_preset_are_refused(
     assert "convert them with --preset frtc-sim-slide" in _one_line_error(capsys)
     assert not data.exists()
     assert frtc_data([*argv[:3], "frtc-sim-slide", *argv[4:]]) == 0
+    # push and push-relative are the same recordings: either preset converts them
+    push = tmp_path / "push"
+    assert frtc_data([*argv_rec(push), "--quiet", "--scene", "push-relative"]) == 0
+    recording = str(next(push.glob("episode_*")))
+    assert frtc_data(["convert", recording, "--preset", "frtc-sim", "--output",
+                      str(tmp_path / "ds-abs"), "--quiet"]) == 0  # fmt: skip
+
+
+def argv_rec(out: Path) -> list[str]:
+    return ["record-sim", "--episodes", "1", "--output", str(out), "--size", "32", "32"]
