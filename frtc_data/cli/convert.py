@@ -90,7 +90,8 @@ def check_sim_preset(inputs: list[str], preset: str | None) -> None:
             recorded = json.loads(summary.read_text())
         except (OSError, ValueError):
             continue  # no summary (recordings copied elsewhere): nothing to say
-        scene = SCENES.get(recorded.get("scene")) if isinstance(recorded, dict) else None
+        name = recorded.get("scene") if isinstance(recorded, dict) else None
+        scene = SCENES.get(name) if isinstance(name, str) else None
         if scene is not None and scene.sliding_friction != by_preset[preset].sliding_friction:
             raise FrtcUserError(
                 f"{folder} holds recordings of the built-in scene {scene.name} ({summary}), "
