@@ -91,10 +91,15 @@ def test_summary_names_the_scene_and_its_preset(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def slide_as_push(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A push-slide recording converted with the push scene's preset (the wrong one)."""
+    """A push-slide recording converted with the push scene's preset (the wrong one): moved
+    away from its record_sim.json first, which convert would refuse it by."""
     root = tmp_path_factory.mktemp("wrong-preset")
     assert _record(root / "rec", "--scene", "push-slide") == 0
-    recordings = [str(p) for p in sorted((root / "rec").glob("episode_*"))]
+    moved = root / "moved"
+    moved.mkdir()
+    for recording in (root / "rec").glob("episode_*"):
+        recording.rename(moved / recording.name)
+    recordings = [str(p) for p in sorted(moved.glob("episode_*"))]
     argv = ["convert", *recordings, "--preset", "frtc-sim", "--output", str(root / "data")]
     assert frtc_data(argv) == 0
     return root / "data"
