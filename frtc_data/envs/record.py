@@ -165,7 +165,7 @@ def _episodes(spec: ExpertRecording, workers: int) -> Generator[ExpertEpisode]:
         workers, mp_context=context, initializer=_init_worker, initargs=(args,)
     )
     try:
-        with _sigint_ignored():  # map starts the workers, which inherit it (see below)
+        with _sigint_blocked():  # map starts the workers, which inherit it (see below)
             results = pool.map(_run_worker, range(spec.episodes))
         yield from results
     except BaseException:  # Ctrl-C, SIGTERM, a failed episode or a failed write
@@ -175,18 +175,19 @@ def _episodes(spec: ExpertRecording, workers: int) -> Generator[ExpertEpisode]:
 
 
 @contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ignore SIGINT while worker processes start: they inherit it, so a Ctrl-C at the terminal
-    (sent to every process of the group) interrupts this process alone, which ends the workers,
-    instead of printing a traceback from each worker."""
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT while worker processes start: they inherit the signal mask, so a Ctrl-C at
+    the terminal (sent to every process of the group) never reaches them and they print no
+    traceback; this process gets it as soon as the block ends (a blocked signal waits, it is
+    not lost) and then ends the workers."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def record_expert_dataset(
