@@ -47,12 +47,24 @@ class ClientSpec:
         return [str(n) for n in self.features[STATE_KEY]["names"]]
 
     def camera_sources(self) -> dict[str, str]:
-        """policy camera key -> the raw observation key that holds its frame."""
-        out = {}
+        """policy camera key -> the raw observation key that holds its frame.
+
+        Two client cameras that land on one key (a camera renamed onto another's name, or one
+        named after the checkpoint's key beside one named after the dataset's) are an
+        :class:`ObservationError`: either frame could reach the policy.
+        """
+        out: dict[str, str] = {}
         for key, feature in self.features.items():
             if key.startswith(IMAGE_PREFIX) and feature.get("dtype") in ("image", "video"):
                 named = self.rename.get(key, key)
-                out[self.aliases.get(named, named)] = key.removeprefix(IMAGE_PREFIX)
+                target, source = self.aliases.get(named, named), key.removeprefix(IMAGE_PREFIX)
+                if target in out:
+                    raise ObservationError(
+                        f"the client's cameras '{out[target]}' and '{source}' both feed camera "
+                        f"'{target}' (after rename_map); rename the one not to use to another "
+                        "name in the client's rename_map, or drop it from the robot"
+                    )
+                out[target] = source
         return out
 
 
@@ -133,6 +145,15 @@ def _frame(raw: dict[str, Any], source: str, camera: str) -> np.ndarray:
     return frame
 
 
+def _describe(value: Any) -> str:
+    """A motor value that is no number, for a message: an array's shape, else its repr."""
+    shape = getattr(value, "shape", None)
+    if shape is not None:
+        return f"{type(value).__name__} of shape {tuple(shape)}"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _state(raw: dict[str, Any], names: list[str]) -> np.ndarray:
     """The state ``[S]`` from the motor values ``raw[name]``."""
     missing = [n for n in names if n not in raw]
@@ -141,12 +162,19 @@ def _state(raw: dict[str, Any], names: list[str]) -> np.ndarray:
             f"the observation has no '{missing[0]}' (part of the announced state); send every "
             "motor value the client announced"
         )
-    try:
-        state = np.array([float(raw[n]) for n in names], dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        raise ObservationError(
-            f"the observation's state is not numeric ({err}); send floats"
-        ) from None
+    values = []
+    for name in names:
+        value = raw[name]
+        try:
+            if isinstance(value, (str, bytes)):  # float("0.5") would pass: not a motor reading
+                raise TypeError
+            values.append(float(value))
+        except (TypeError, ValueError):
+            raise ObservationError(
+                f"the observation's '{name}' is not a number ({_describe(value)}); send one "
+                "float per motor"
+            ) from None
+    state = np.array(values, dtype=np.float64)
     top = np.finfo(np.float32).max  # the policy computes in float32
     finite = np.isfinite(state) & (np.abs(state) <= top)
     if not np.all(finite):
