@@ -6,7 +6,8 @@ when complete; ``checkpoints/latest`` names the newest)::
     trainer_state.json        step, world size, optimiser param groups, task (sampler) state
     weights.safetensors       the trainable module's state_dict (what resume loads)
     optimizer.safetensors     optimiser tensors, keys "state.<param index>.<name>"
-    rng_rank<r>.safetensors   torch (and CUDA) RNG state of every rank
+    rng_rank<r>.safetensors   torch (and CUDA) RNG state of every rank, and its loss sums since
+                              the last log row ("window.*": the next row averages the same steps)
     model/                    the task's export (for kind adapter: a from_pretrained folder)
 """
 
@@ -35,6 +36,7 @@ WEIGHTS_FILE = "weights.safetensors"
 OPTIMIZER_FILE = "optimizer.safetensors"
 EXPORT_DIR = "model"
 LATEST_FILE = "latest"
+WINDOW_PREFIX = "window."  # this rank's log-window sums in its rng file
 
 
 def _rng_file(rank: int) -> str:
@@ -95,15 +97,20 @@ def save_checkpoint(
     info: DistInfo,
     device: torch.device,
     extra: dict[str, Any],
+    window: dict[str, torch.Tensor] | None = None,
 ) -> Path:
-    """Write ``root/step_<step>`` atomically (every rank calls it; rank 0 writes the files)."""
+    """Write ``root/step_<step>`` atomically (every rank calls it; rank 0 writes the files).
+
+    ``window``: this rank's loss sums since the last log row (CPU tensors), kept beside its RNG.
+    """
     name = f"step_{step:08d}"
     final, tmp = root / name, root / f".tmp-{name}"
     if info.is_main:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
     distributed.barrier(info)
-    save_file(_rng_tensors(device), str(tmp / _rng_file(info.rank)))
+    own = {f"{WINDOW_PREFIX}{k}": v for k, v in (window or {}).items()}
+    save_file({**_rng_tensors(device), **own}, str(tmp / _rng_file(info.rank)))
     distributed.barrier(info)
     if info.is_main:
         weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -253,7 +260,8 @@ def load_checkpoint(
     device: torch.device,
     changed: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Restore weights, optimiser, RNG and task state from ``folder``; return its state JSON.
+    """Restore weights, optimiser, RNG and task state from ``folder``; return its state JSON
+    with this rank's log-window sums under ``"window"`` (empty for a checkpoint without them).
 
     ``changed``: the recipe keys that differ from the checkpoint's (named when it does not fit).
     """
@@ -279,6 +287,9 @@ def load_checkpoint(
         task.load_state_dict(state["task"])
     except ValueError as err:  # e.g. the sampler's seed, d_max or episodes differ
         raise recipe_mismatch(folder, str(err), changed) from err
+    state["window"] = {
+        k.removeprefix(WINDOW_PREFIX): v for k, v in rng.items() if k.startswith(WINDOW_PREFIX)
+    }
     return state
 
 

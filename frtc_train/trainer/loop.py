@@ -104,13 +104,19 @@ def fixed_changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 class Window:
-    """Timing and loss sums between two log rows."""
+    """Timing and loss sums between two log rows.
+
+    The loss sums (and their step counts) are part of a checkpoint written between two rows
+    (:meth:`state`, :meth:`restore`): a resumed run's next row then averages the same steps as
+    an uninterrupted run's. Timing (``it_s``, ``data_wait``) covers this process's steps only.
+    """
 
     def __init__(self) -> None:
         self.start = time.perf_counter()
-        self.steps = 0
+        self.steps = 0  # steps timed by this process
         self.data_s = 0.0
         self.sums: dict[str, torch.Tensor] = {}
+        self.counts: dict[str, int] = {}  # steps in each sum (with those carried over)
 
     def add(self, terms: dict[str, torch.Tensor], data_s: float) -> None:
         """Account one step."""
@@ -118,13 +124,31 @@ class Window:
         self.data_s += data_s
         for key, value in terms.items():
             self.sums[key] = self.sums[key] + value if key in self.sums else value.clone()
+            self.counts[key] = self.counts.get(key, 0) + 1
 
     def summary(self) -> dict[str, float]:
         """Mean loss terms, it/s and the share of wall time spent waiting for data."""
         wall = max(time.perf_counter() - self.start, 1e-9)
-        out = {k: float(v) / self.steps for k, v in self.sums.items()}
+        out = {k: float(v) / self.counts[k] for k, v in self.sums.items()}
         out.update(it_s=self.steps / wall, data_wait=self.data_s / wall)
         return out
+
+    def state(self) -> dict[str, torch.Tensor]:
+        """The loss sums and their step counts as CPU tensors (``sum.<term>``, ``count.<term>``)."""
+        out = {f"sum.{k}": v.detach().cpu().contiguous() for k, v in self.sums.items()}
+        out.update({f"count.{k}": torch.tensor(n, dtype=torch.int64)
+                    for k, n in self.counts.items()})  # fmt: skip
+        return out
+
+    @classmethod
+    def restore(cls, state: dict[str, torch.Tensor], device: torch.device) -> Window:
+        """A window continuing the sums of :meth:`state` (an empty one for an empty state)."""
+        window = cls()
+        for key, value in state.items():
+            if key.startswith("sum.") and f"count.{key[4:]}" in state:
+                window.sums[key[4:]] = value.to(device)
+                window.counts[key[4:]] = int(state[f"count.{key[4:]}"])
+        return window
 
 
 class Trainer:
@@ -139,6 +163,7 @@ class Trainer:
         self.device = torch.device("cpu")
         self.task: Task | None = None
         self.logger: RunLogger | None = None
+        self.window = Window()  # the loss sums since the last log row (resume: the checkpoint's)
         self.lock: RunLock | None = None
 
     # -- setup ---------------------------------------------------------------------------
@@ -228,6 +253,7 @@ class Trainer:
             info=self.info, device=self.device, changed=changed,
         )  # fmt: skip
         self.step = int(state["step"])
+        self.window = Window.restore(state["window"], self.device)
         if changed and self.info.is_main:
             print(f"frtc-train: note: the recipe changed since {folder.name}: {', '.join(changed)}")
 
@@ -278,7 +304,8 @@ class Trainer:
         assert self.task is not None and self.logger is not None
         train, stop = self.recipe.train, self._stop()
         batches: Iterator[Batch] = iter(self.task.batches(self.step))
-        window, saved, evaluated = Window(), self.step, self.step
+        saved, evaluated = self.step, self.step
+        self.window = Window.restore(self.window.state(), self.device)  # restart its clock
         self.model.train()
         while self.step < stop:
             t0 = time.perf_counter()
@@ -288,11 +315,11 @@ class Trainer:
             terms = train_step(self.forward, self.task, batch, self.step, self.optimizer,
                                grad_clip=train.grad_clip, autocast=self._autocast())  # fmt: skip
             self.step += 1
-            window.add(terms, data_s)
+            self.window.add(terms, data_s)
             self.logger.advance()
             if self.step % train.log_every == 0 or self.step == stop:
-                self._log(window)
-                window = Window()
+                self._log(self.window)
+                self.window = Window()
             if train.eval_every and self.step % train.eval_every == 0:
                 self.evaluate()
                 evaluated = self.step
@@ -331,6 +358,7 @@ class Trainer:
         folder = checkpoint.save_checkpoint(
             self.ckpt_root, self.step, model=self.model, optimizer=self.optimizer,
             task=self.task, info=self.info, device=self.device, extra=extra,
+            window=self.window.state(),
         )  # fmt: skip
         if self.info.is_main:
             checkpoint.prune(self.ckpt_root, self.recipe.train.keep_checkpoints)
