@@ -7,9 +7,7 @@ slot), checked by the frames' content; and a motor value that is no number, name
 
 from __future__ import annotations
 
-import os
 import pickle
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +23,6 @@ from tests.fixtures.serving_robot import (
     D,
     connected,
     raw_observation,
-    serving,
 )
 
 FRONT, WRIST = "observation.images.front", "observation.images.wrist"
@@ -39,17 +36,6 @@ def instructions(features: dict[str, Any], rename: dict[str, str], per_chunk: in
 
     specs = RemotePolicyConfig("smolvla", "unused", features, per_chunk, rename_map=rename)
     return services_pb2.PolicySetup(data=pickle.dumps(specs))
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, str]]:
-    cwd = Path.cwd()
-    os.chdir(tmp_path_factory.mktemp("serve"))  # LeRobot's server logs into ./logs
-    try:
-        with serving(obs_queue_timeout=5.0) as served:
-            yield served
-    finally:
-        os.chdir(cwd)
 
 
 def test_two_client_cameras_renamed_onto_one_policy_camera_are_refused(served) -> None:
