@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import child_pids
+from tests.fixtures.processes import child_pids, default_sigint
 
 pytestmark = pytest.mark.integration
 
@@ -32,8 +32,9 @@ def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], lis
     cmd += ["--episodes", "40", "--output", str(tmp_path / "ds"), "--size", "32", "32"]
     cmd += ["--workers", "2"]
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
-    )
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=default_sigint,  # a shell's background job ignores SIGINT; Ctrl-C does not
+    )  # fmt: skip
     shown: dict[str, list[str]] = {"stdout": [], "stderr": []}
     for name, text in shown.items():  # both read as they come (a full pipe would stall it)
         stream = getattr(proc, name)

@@ -20,6 +20,7 @@ from frtc_train.trainer import checkpoint
 from frtc_train.trainer.loop import LOCK_FILE, fixed_changes
 from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
 from tests.fixtures.latent_cache_factory import write_latent_cache
+from tests.fixtures.processes import default_sigint
 
 
 @pytest.fixture(scope="module")
@@ -151,10 +152,6 @@ def test_a_restart_from_an_earlier_checkpoint_logs_each_step_once(
 def test_a_bad_device_name_is_a_user_error(cache: Path, tmp_path: Path) -> None:
     with pytest.raises(FrtcUserError, match="device 'gpu' is not a torch device"):
         train(cache, tmp_path / "run", "device=gpu")
-
-
-def default_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.mark.integration
