@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Load, validate, train (torchrun: one call per rank)."""
     recipe = load_recipe(args.recipe, args.overrides)
+    check_rollforward_settings(recipe)
     if args.dry_run:
         print(yaml.safe_dump(recipe_to_data(recipe), sort_keys=False), end="")
         return 0
@@ -60,6 +61,25 @@ def say_how_to_resume(recipe: Recipe) -> None:
         print("frtc-train: stopped before the first checkpoint; the same command starts again")
     else:
         print(f"frtc-train: stopped; the same command resumes from {last} (resume: auto)")
+
+
+def check_rollforward_settings(recipe: Recipe) -> None:
+    """An adapter recipe's ``adapter.rollforward`` mode and option names, checked without the
+    cache (the widths they apply to are the cache's, checked when training starts): a
+    ``--dry-run`` must not call a misspelt mode or option valid."""
+    settings = getattr(getattr(recipe.task, "adapter", None), "rollforward", None)
+    if not isinstance(settings, dict):
+        return
+    from frtc_data.errors import did_you_mean
+    from frtc_train.adapter.rollforward import check_options, rollforward_names
+
+    mode, names = str(settings.get("mode")), rollforward_names()
+    if mode not in names:
+        raise FrtcUserError(
+            f"adapter.rollforward.mode '{mode}' is unknown{did_you_mean(mode, names)}; choose "
+            f"one of {', '.join(names)}"
+        )
+    check_options(mode, {k: v for k, v in settings.items() if k != "mode"})
 
 
 def check_validate_section(recipe: Recipe) -> None:

@@ -80,3 +80,19 @@ def test_delays_a_sync_only_validation_may_use(cache: Path, tmp_path: Path) -> N
          "validate.delays=[6]"],
     )  # fmt: skip
     check_validate_section(recipe)  # no error
+
+
+@pytest.mark.parametrize(
+    ("override", "said"),
+    [
+        ("adapter.rollforward.mode=absolut", "mode 'absolut' is unknown (did you mean 'absolute'"),
+        ("adapter.rollforward.gian=auto", "adapter.rollforward.gian is not an option of mode"),
+    ],
+)
+def test_a_dry_run_refuses_a_misspelt_rollforward(
+    override: str, said: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The roll-forward's names need no cache: a dry run that called them valid let the
+    mistake through to the training run."""
+    assert main([str(DEBUG), override, "--dry-run"]) == 2
+    assert said in capsys.readouterr().err
