@@ -202,6 +202,8 @@ class Schema:
         elif tp is int:
             if isinstance(value, int) and not isinstance(value, bool):
                 return value
+            if isinstance(value, float) and value.is_integer() and abs(value) <= 2**53:
+                return int(value)  # 1e3 or 2.0e5 on a command line or in YAML: a whole number
         elif tp is float:
             if isinstance(value, int | float) and not isinstance(value, bool):
                 return float(value)

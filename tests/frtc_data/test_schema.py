@@ -129,3 +129,10 @@ def test_a_utf8_file_with_a_byte_order_mark_reads(tmp_path: Path):
     path = tmp_path / "bom.yaml"
     path.write_bytes("\ufeffname: caf\u00e9\n".encode())
     assert read_yaml_text(path, "doc", DocError) == "name: caf\u00e9\n"
+
+
+def test_a_whole_number_written_as_a_float_is_an_int() -> None:
+    """``train.steps=1e3`` (or ``2.0e5`` in YAML) is a whole number; ``2.5`` stays refused."""
+    assert SCHEMA.build(Doc, {"name": "x", "sizes": 1e3}).sizes == 1000
+    assert isinstance(SCHEMA.build(Doc, {"name": "x", "sizes": 4.0}).sizes, int)
+    assert failure({"name": "x", "sizes": 2.5}).startswith("'sizes' must be int or list[int]")
