@@ -17,7 +17,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from frtc_data.encoders.lerobot_checkpoint import PREPROCESSOR_FILE, read_json
+from frtc_data.encoders.lerobot_checkpoint import (
+    PREPROCESSOR_FILE,
+    preprocessor_step,
+    processor_setting,
+)
 from frtc_data.errors import FrtcUserError
 
 RENAME_STEP = "rename_observations_processor"  # LeRobot's registry name of the rename step
@@ -77,8 +81,7 @@ def camera_map(real: list[str], checkpoint: Path) -> CameraMap:
 def camera_renames(checkpoint: Path, real: list[str]) -> dict[str, str]:
     """The preprocessor's renames onto the policy's cameras ``real``: dataset key -> policy
     key (renames of other keys, such as the state, are left to LeRobot's own step)."""
-    step = _step(checkpoint, RENAME_STEP)
-    given = (step.get("config") or {}).get("rename_map") if step else None
+    given = processor_setting(checkpoint, RENAME_STEP, "rename_map")
     if not given:
         return {}
     if not isinstance(given, dict) or not all(
@@ -106,7 +109,7 @@ def trained_cameras(checkpoint: Path) -> set[str] | None:
     or None when it holds none (nothing to say which cameras training fed)."""
     from safetensors import safe_open
 
-    step = _step(checkpoint, NORMALIZER_STEP)
+    step = preprocessor_step(checkpoint, NORMALIZER_STEP)
     state_file = step.get("state_file") if step else None
     if not state_file or not (checkpoint / state_file).is_file():
         return None
@@ -114,13 +117,3 @@ def trained_cameras(checkpoint: Path) -> set[str] | None:
         keys = {k.rsplit(".", 1)[0] for k in handle.keys() if "." in k}  # noqa: SIM118
     cameras = {k for k in keys if k.startswith(IMAGE_PREFIX)}
     return cameras or None
-
-
-def _step(checkpoint: Path, registry_name: str) -> dict[str, Any] | None:
-    """The preprocessor step registered as ``registry_name`` (None without one)."""
-    if not (checkpoint / PREPROCESSOR_FILE).is_file():
-        return None
-    for step in read_json(checkpoint / PREPROCESSOR_FILE).get("steps", []):
-        if isinstance(step, dict) and step.get("registry_name") == registry_name:
-            return step
-    return None

@@ -173,12 +173,21 @@ def check_processor_files(path: Path, name: str) -> None:
         check_safetensors(path / state_file, f"statistics of {name}")
 
 
-def processor_setting(path: Path, step_name: str, key: str) -> Any:
-    """``config[key]`` of the preprocessor step registered as ``step_name`` (None if absent)."""
+def preprocessor_step(path: Path, step_name: str) -> dict[str, Any] | None:
+    """The preprocessor step registered as ``step_name`` (None without one, or without a
+    preprocessor file)."""
+    if not (path / PREPROCESSOR_FILE).is_file():
+        return None
     for step in read_json(path / PREPROCESSOR_FILE).get("steps", []):
         if isinstance(step, dict) and step.get("registry_name") == step_name:
-            return (step.get("config") or {}).get(key)
+            return step
     return None
+
+
+def processor_setting(path: Path, step_name: str, key: str) -> Any:
+    """``config[key]`` of the preprocessor step registered as ``step_name`` (None if absent)."""
+    step = preprocessor_step(path, step_name)
+    return None if step is None else (step.get("config") or {}).get(key)
 
 
 def check_tokenizer_dir(folder: Path, what: str, fix: str) -> None:
