@@ -3,7 +3,9 @@
 The protocol is LeRobot 0.6.1's own (``lerobot.transport.services.proto``, service
 ``AsyncInference``; its generated servicer and LeRobot's ``PolicyServer`` are the base):
 
-- ``Ready``: a client (re)connects; the server forgets the previous connection.
+- ``Ready``: a client (re)connects; the server forgets the previous connection. A client
+  replaced that way (another peer's ``Ready`` came after its own) is refused with
+  ``FAILED_PRECONDITION`` from then on, so a robot left running cannot mix into the new one.
 - ``SendPolicyInstructions``: a pickled ``RemotePolicyConfig``. Its ``lerobot_features`` are
   checked against the served policy; its policy type and path are ignored (this server serves
   the frozen policy and adapter it was started with), ``actions_per_chunk`` caps each chunk.
@@ -43,6 +45,8 @@ from frtc_train.runtime.futurertc import GUIDED_MODES, SHIFTED_MODES, FutureRTCR
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
 
+REPLACED_PEERS_KEPT = 64  # the replaced clients remembered (one per Ready from a new robot)
+
 
 class NonFiniteChunkError(Exception):
     """The policy produced a NaN or infinite action: the chunk is not sent to the robot."""
@@ -77,6 +81,8 @@ class FutureRTCPolicyServer(PolicyServer):
         self.chunks_sent = 0
         self.owed = False  # a must-go observation was refused or failed: the next one must go
         self.slow_chunks = 0  # chunks slower than the delay on this connection
+        self.peer: str | None = None  # the gRPC peer whose Ready opened this connection
+        self.replaced: dict[str, str] = {}  # replaced peer -> the peer that replaced it
         self._lock = threading.Lock()
 
     def _new_connection(self, spec: ClientSpec | None = None) -> None:
@@ -95,11 +101,42 @@ class FutureRTCPolicyServer(PolicyServer):
     def Ready(self, request: Any, context: Any) -> Any:  # noqa: N802
         """A client connects (or reconnects): start from a clean connection."""
         reply = super().Ready(request, context)
+        self._take_over(None if context is None else context.peer())
         self._new_connection()
         return reply
 
+    def _take_over(self, peer: str | None) -> None:
+        """``peer`` owns the connection now; the previous owner, if another, is replaced."""
+        with self._lock:
+            if self.peer is not None and peer is not None and self.peer != peer:
+                self.replaced[self.peer] = peer
+                while len(self.replaced) > REPLACED_PEERS_KEPT:
+                    del self.replaced[next(iter(self.replaced))]
+            if peer is not None:
+                self.replaced.pop(peer, None)
+            self.peer = peer
+
+    def _refuse_replaced(self, context: Any) -> None:
+        """End the call of a client another client's ``Ready`` replaced.
+
+        LeRobot's messages carry no client id, so clients are told apart by their gRPC peer
+        (address and port of the connection). Only peers that were replaced are refused: a
+        channel that reconnects on its own (a new port, no ``Ready``) is still served.
+        """
+        peer = None if context is None else context.peer()
+        newer = self.replaced.get(peer) if peer is not None else None
+        if newer is not None:
+            _abort(
+                context,
+                grpc.StatusCode.FAILED_PRECONDITION,
+                f"client {peer} was replaced: client {newer} connected (Ready) after it, and "
+                "the server serves one robot at a time; stop this RobotClient (or restart it "
+                "to take the connection back)",
+            )
+
     def SendPolicyInstructions(self, request: Any, context: Any) -> Any:  # noqa: N802
         """Check the client's robot description against the served policy."""
+        self._refuse_replaced(context)
         try:
             specs = pickle.loads(request.data)  # nosec B301: LeRobot's protocol
         except Exception as err:  # any undecodable payload is the client's error
@@ -146,6 +183,7 @@ class FutureRTCPolicyServer(PolicyServer):
         sends observations the filter skips as too similar, and never gets a chunk again.
         """
         observation: Any = None
+        self._refuse_replaced(context)
         try:
             payload = receive_bytes_in_chunks(
                 request_iterator, None, self.shutdown_event, self.logger
@@ -186,6 +224,7 @@ class FutureRTCPolicyServer(PolicyServer):
         del request  # google.protobuf Empty
         from queue import Empty
 
+        self._refuse_replaced(context)
         started = time.perf_counter()
         try:
             observation = self.observation_queue.get(timeout=self.config.obs_queue_timeout)

@@ -277,6 +277,54 @@ def test_a_client_that_leaves_mid_episode_leaks_nothing_into_the_next(served) ->
     np.testing.assert_allclose(stacked(chunk), expected, atol=1e-5)
 
 
+def test_a_replaced_client_still_running_is_refused_and_mixes_nothing_in(served) -> None:
+    """A second robot's Ready replaces the first; the first's calls then fail, one line each.
+
+    Before, the old client's observations and chunk requests went into the new connection
+    (its committed actions and its chunks), silently.
+    """
+    import grpc
+
+    servicer, address = served
+    committed: list[np.ndarray] = []
+    inner = servicer.runtime.next_chunk
+
+    def spy(images, state, done, pending=None, **kw):  # type: ignore[no-untyped-def]
+        committed.append(np.asarray(done))
+        return inner(images, state, done, pending, **kw)
+
+    servicer.runtime.next_chunk = spy
+    old, new = LeRobotClient(address), LeRobotClient(address)
+    try:
+        old.connect(FEATURES, actions_per_chunk=CHUNK)
+        old.send(raw_observation(5), timestep=0)
+        assert old.actions()
+        new.connect(FEATURES, actions_per_chunk=CHUNK)
+        for call in (lambda: old.send(raw_observation(6), timestep=3), old.actions):
+            with pytest.raises(grpc.RpcError) as refused:
+                call()
+            assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+            assert "was replaced" in refused.value.details()
+            assert "stop this RobotClient" in refused.value.details()
+        new.send(raw_observation(), timestep=3)
+        chunk = new.actions()
+        assert [a.get_timestep() for a in chunk] == list(range(3 + D, 3 + D + CHUNK))
+        _, state = as_runtime_inputs(raw_observation())
+        np.testing.assert_allclose(committed[-1], np.repeat(state[None], D, 0))  # not old's
+        new.connect(FEATURES, actions_per_chunk=CHUNK)  # the same robot reconnecting: served
+        new.send(raw_observation(), timestep=0)
+        assert new.actions()
+        old.connect(FEATURES, actions_per_chunk=CHUNK)  # a restarted old client takes it back
+        old.send(raw_observation(), timestep=0)
+        assert old.actions()
+        with pytest.raises(grpc.RpcError, match="was replaced"):
+            new.actions()
+    finally:
+        old.close()
+        new.close()
+        del servicer.runtime.next_chunk
+
+
 def test_observations_faster_than_inference_serve_the_latest(client) -> None:
     """Four observations before one GetActions: the chunk answers the last of them."""
     for timestep in range(4):
