@@ -279,7 +279,7 @@ class Extractor:
         for item in self.select:
             if isinstance(item, str):
                 if item not in names:
-                    hint = did_you_mean(item, names)
+                    hint = did_you_mean(item, names) or _names_hint(names, self._joints)
                     raise MappingError(f"topic {self.topic}: select name '{item}' not found{hint}")
                 index.append(names.index(item))
             elif not -values.size <= item < values.size:
@@ -290,6 +290,18 @@ class Extractor:
                 index.append(item % values.size)
         self._index = np.asarray(index, dtype=np.intp)
         self.names = [names[i] for i in index]
+
+
+def _names_hint(names: list[str], joints: JointOrder | None) -> str:
+    """What the first message does name, for a ``select`` name it lacks."""
+    shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
+    if joints is None:
+        return f"; the values are named {shown or 'by index only'}"
+    return (
+        f" in the first message, which lists the joints {shown or '(none)'}; names are taken "
+        "from that message, and one topic fed by publishers of different joints (an arm and "
+        "a gripper on one joint_states) is not merged"
+    )
 
 
 def _child_frames(payload: Any, paths: tuple[str, ...]) -> tuple[str, ...]:

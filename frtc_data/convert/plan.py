@@ -147,7 +147,8 @@ def check_spans(streams: list[TopicScan], where: str) -> None:
 
 
 def check_jumps(streams: list[TopicScan], where: str) -> None:
-    """Refuse a stream on the header clock whose capture stamps jump back (see
+    """Refuse a stream on the header clock whose capture stamps jump back, and one whose
+    time goes back in the order it was written (see
     :data:`~frtc_data.convert.scan.MAX_BACKWARD_JUMP_NS`)."""
     for stream in streams:
         jump = stream.backward_jump() if stream.clock == "header" else None
@@ -160,6 +161,21 @@ def check_jumps(streams: list[TopicScan], where: str) -> None:
             f"message {index} (log time {sec}.{nsec:09d} s), a simulator reset or a clock "
             "step: on the header clock the samples from before and after it would interleave; "
             "convert with clock: log, or split the recording at that time"
+        )
+    for stream in streams:
+        reset = stream.reset_in_file()
+        if reset is None:
+            continue
+        index, log_ns, back = reset
+        sec, nsec = divmod(log_ns, NS)
+        raise FrtcUserError(
+            f"{where}: the {'header stamps' if stream.clock == 'header' else 'log times'} of "
+            f"{stream.name} go back {back / NS:.3f} s "
+            f"where its message at log time {sec}.{nsec:09d} s was written, and run on over "
+            "times already recorded: the recorder's clock was reset mid-recording (a "
+            "simulator reset under use_sim_time), so the samples from before and after the "
+            "reset interleave on the header and the log clock alike; split the recording "
+            "at the reset into two recordings, or record on wall-clock time"
         )
 
 

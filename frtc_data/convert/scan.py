@@ -66,6 +66,8 @@ class TopicScan:
     image: bool
     log_ns: array = field(default_factory=lambda: array("q"))  # int64 per message
     capture_ns: array = field(default_factory=lambda: array("q"))  # 0 where a message has none
+    file_order: array = field(default_factory=lambda: array("q"))  # Message.file_order
+    file_position: array = field(default_factory=lambda: array("q"))  # Message.file_position
     times: StreamTimes | None = None  # the clock the grid uses, after finish()
     clock: str = "log"  # "header" or "log" (what ``times`` holds)
     clock_note: str = ""  # why the clock differs from the mapping's, if it does
@@ -110,6 +112,39 @@ class TopicScan:
             return None
         index = int(stamped[worst + 1])
         return index, int(self.log_ns[index]), int(back[worst])
+
+    def reset_in_file(self) -> tuple[int, int, int] | None:
+        """Where this stream's time, in the order its messages were written, steps back by
+        more than ``MAX_BACKWARD_JUMP_NS`` and then runs on into the time it had already
+        covered: ``(message index, its log time, ns back)``, or None.
+
+        A recorder on simulation time (``use_sim_time``) whose simulator is reset writes its
+        later messages with the earlier times again, on its log clock and in their headers
+        alike; ``messages()`` yields them sorted by time, interleaved with the earlier ones,
+        on either clock. A step back whose later messages stay before everything already
+        written (chunks merely written out of time order) does not count, nor does the step
+        down after a lone time far ahead of both neighbours. Uses the stream's own clock
+        (call after :meth:`finish`).
+        """
+        times = np.asarray(self.capture_ns if self.clock == "header" else self.log_ns, np.int64)
+        written = np.lexsort((np.asarray(self.file_position), np.asarray(self.file_order)))
+        written = written[times[written] != 0] if self.clock == "header" else written
+        if written.size < 2:
+            return None
+        seq = times[written]
+        back = seq[:-1] - seq[1:]  # back[j]: how far the (j + 1)-th written steps back from j
+        back[1:][seq[2:] >= seq[:-2] - MAX_BACKWARD_JUMP_NS] = 0
+        steps = np.flatnonzero(back > MAX_BACKWARD_JUMP_NS) + 1
+        if steps.size == 0:
+            return None
+        earliest_before = np.minimum.accumulate(seq)[steps - 1]
+        latest_after = np.maximum.accumulate(seq[::-1])[::-1][steps]
+        resets = steps[latest_after > earliest_before + MAX_BACKWARD_JUMP_NS]
+        if resets.size == 0:
+            return None
+        step = int(resets[0])
+        index = int(written[step])
+        return index, int(self.log_ns[index]), int(back[step - 1])
 
     def finish(self, clock: str) -> None:
         """Choose this stream's clock and build its sorted times.
@@ -196,9 +231,24 @@ def resolve_topics(mapping: MappingSpec, available: dict[str, Any], where: str) 
             )
             raise MappingError(f"topic '{topic}' not found in {where}{hint}")
         if available[found].count == 0:
-            raise MappingError(f"topic '{topic}' has no messages in {where}")
+            raise MappingError(_no_messages(mapping, topic, available, where))
         out[topic] = found
     return out
+
+
+def _no_messages(mapping: MappingSpec, topic: str, available: dict[str, Any], where: str) -> str:
+    """Why a mapped topic that the recording lists but never recorded on cannot be used."""
+    split = mapping.episodes
+    if split is not None and topic == split.split_on:
+        fix = "drop episodes: to convert the recording as one episode, or map another split_on"
+    else:
+        fix = "remove it from the mapping, or convert a recording in which it was published"
+    busy = sorted(name for name, info in available.items() if info.count)
+    listed = f" (topics with messages: {', '.join(busy[:8])})" if busy else ""
+    return (
+        f"topic '{topic}' has no messages in {where}: it is listed, but nothing was recorded "
+        f"on it; {fix}{listed}"
+    )
 
 
 def scan_recording(
@@ -235,6 +285,8 @@ def _scan_recording(
     for msg in rec.messages(list(scans)):
         scan = scans[msg.topic]
         scan.log_ns.append(msg.log_time_ns)
+        scan.file_order.append(msg.file_order)
+        scan.file_position.append(msg.file_position)
         users = by_topic.get(msg.topic, ())
         if scan.image:  # pixels stay undecoded; the stamp comes from the raw bytes if it can
             payload = None

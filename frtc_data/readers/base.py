@@ -40,7 +40,12 @@ class TopicInfo:
 
 @dataclass
 class Message:
-    """One message: raw bytes plus a decoder bound by the reader."""
+    """One message: raw bytes plus a decoder bound by the reader.
+
+    ``file_order`` and ``file_position`` give its place in the files (split file and
+    block, then position within the block): sorting by them restores the order in which
+    the recorder wrote the messages, which ``messages()``'s log-time order hides.
+    """
 
     topic: str
     msgtype: str
@@ -48,6 +53,8 @@ class Message:
     raw: bytes | memoryview
     decoder: Callable[[bytes | memoryview], Any] = field(repr=False)
     _decoded: Any = field(default=None, repr=False)
+    file_order: int = field(default=0, repr=False)
+    file_position: int = field(default=0, repr=False)
 
     def decode(self) -> Any:
         """The deserialised payload (cached)."""

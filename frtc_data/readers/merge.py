@@ -183,9 +183,11 @@ class MergedRecording:
         merged = streams[0] if len(streams) == 1 else heapq.merge(*streams)
         routes = self._routes
         yielded = 0
-        for log_time, _order, _pos, key, raw in merged:
+        for log_time, order, pos, key, raw in merged:
             route = routes[key]
-            yield Message(route.topic, route.msgtype, log_time, raw, route.decoder)
+            yield Message(
+                route.topic, route.msgtype, log_time, raw, route.decoder, None, order, pos
+            )
             yielded += 1
         self.salvage = self._combined_salvage()
         if self.salvage.damaged and everything:

@@ -49,7 +49,7 @@ def read_metadata(folder: Path) -> dict[str, Any] | None:
 def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
     """The storage files of a bag folder, from its metadata or its contents."""
     if info is not None and info.get("relative_file_paths"):
-        files = [folder / str(name) for name in info["relative_file_paths"]]
+        files = [_storage_path(folder, str(name)) for name in info["relative_file_paths"]]
         missing = [f.name for f in files if not f.is_file()]
         if missing:
             raise RecordingError(
@@ -64,6 +64,19 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
             f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files{hint}"
         )
     return sorted(found, key=natural_key)
+
+
+def _storage_path(folder: Path, name: str) -> Path:
+    """Where ``metadata.yaml``'s ``relative_file_paths`` entry ``name`` lies.
+
+    Since metadata version 4 the entries are relative to the bag folder; Dashing and
+    Eloquent (versions 1-3) prefixed them with the folder's name as it was recorded
+    (``my_bag/my_bag_0.db3``), which a renamed folder no longer matches, so an entry not
+    found as written is looked up by its file name in the folder.
+    """
+    path = folder / name
+    by_name = folder / Path(name).name
+    return by_name if not path.is_file() and by_name.is_file() else path
 
 
 def storage_kind(files: Iterable[Path]) -> str:
