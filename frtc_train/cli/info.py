@@ -1,21 +1,33 @@
-"""``frtc-train info RECIPE.yaml``: parameter count and measured forward latency."""
+"""``frtc-train info RECIPE.yaml | RUN``: the model a recipe trains, or what a run has trained
+(its progress, checkpoints and last held-out row): parameter count and measured latency.
+
+The heavy imports (torch, through the adapter) wait until ``run``: building the parser for
+``frtc-train --help`` must stay fast.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from frtc_data.cache.format import LatentCache
-from frtc_train.adapter import AdapterConfig, adapter_summary, count_parameters
-from frtc_train.adapter.action_space import check_rollforward
-from frtc_train.adapter.options import AdapterTaskOptions
-from frtc_train.adapter.task import camera_key
+from frtc_data.errors import FrtcUserError
 from frtc_train.recipe import Recipe, load_recipe
 
-HELP = "print a recipe's model size and measured forward latency"
+if TYPE_CHECKING:
+    from frtc_train.adapter import AdapterConfig
+    from frtc_train.adapter.options import AdapterTaskOptions
+    from frtc_train.trainer.run_info import RunStatus
+
+HELP = "print a recipe's or a trained run's model: size, measured latency, a run's progress"
 EXAMPLE = "frtc-train info recipes/smolvla_adapter.yaml data.cache=outputs/cache --device cuda"
+POINT_AT = (
+    "pass a recipe YAML, a run folder (its output_dir), one of its checkpoints/step_* folders "
+    "or an exported model/ folder"
+)
 
 
 def positive_int(text: str) -> int:
@@ -30,11 +42,15 @@ def positive_int(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """RECIPE, overrides, --batch, --device, --repeats (flags also among the overrides)."""
-    parser.add_argument("recipe", help="recipe YAML")
+    """RECIPE (or a run, checkpoint or model folder), overrides, --batch, --device, --repeats
+    (flags also among the overrides)."""
+    parser.add_argument(
+        "recipe", metavar="RECIPE|RUN",
+        help="recipe YAML, or a run folder, a checkpoints/step_* folder or an exported model/",
+    )  # fmt: skip
     parser.add_argument(  # REMAINDER: argparse cannot gather positionals a flag interrupts
         "overrides", nargs=argparse.REMAINDER, metavar="key=value",
-        help="dotted overrides; the flags may come among them",
+        help="dotted overrides of a recipe; the flags may come among them",
     )  # fmt: skip
     add_flags(parser)
 
@@ -67,6 +83,11 @@ def adapter_config(options: AdapterTaskOptions) -> AdapterConfig:
     """The adapter config a recipe trains (shapes from the cache manifest); camera short
     names and the roll-forward's fit to the data's action space are resolved and checked as
     training does them."""
+    from frtc_data.cache.format import LatentCache
+    from frtc_train.adapter import AdapterConfig
+    from frtc_train.adapter.action_space import check_rollforward
+    from frtc_train.adapter.task import camera_key
+
     data = options.data
     cache = LatentCache(Path(data.cache).expanduser(), require_complete=False)
     cameras = [camera_key(cache, c) for c in data.cameras] if data.cameras else None
@@ -78,19 +99,31 @@ def adapter_config(options: AdapterTaskOptions) -> AdapterConfig:
     )
 
 
-def describe(recipe: Recipe, *, batch: int, device: str, repeats: int) -> dict[str, Any]:
-    """Summary figures of the recipe's model (kind adapter: :func:`adapter_summary`)."""
+def summarise_adapter(
+    config: AdapterConfig, *, batch: int, device: str, repeats: int
+) -> dict[str, Any]:
+    """:func:`adapter_summary` of ``config`` and its ``shape`` line."""
+    from frtc_train.adapter import adapter_summary
     from frtc_train.trainer.distributed import DistInfo, resolve_device
 
     torch_device = resolve_device(device, DistInfo())  # one line for "gpu" or a missing CUDA
+    summary = adapter_summary(config, batch=batch, repeats=repeats, device=str(torch_device))
+    cams = ", ".join(f"{c.key} {c.grid[0]}x{c.grid[1]}x{c.dim}" for c in config.cameras)
+    shape = f"cameras [{cams}], state {config.state_dim}, action {config.action_dim}"
+    return {**summary, "shape": f"{shape}, d_max {config.d_max}"}
+
+
+def describe(recipe: Recipe, *, batch: int, device: str, repeats: int) -> dict[str, Any]:
+    """Summary figures of the recipe's model (kind adapter: :func:`adapter_summary`)."""
+    from frtc_train.adapter import count_parameters
+    from frtc_train.trainer.distributed import DistInfo, resolve_device
+
     if recipe.kind == "adapter":
         config = adapter_config(recipe.task)
-        summary = adapter_summary(config, batch=batch, repeats=repeats, device=str(torch_device))
-        cams = ", ".join(f"{c.key} {c.grid[0]}x{c.grid[1]}x{c.dim}" for c in config.cameras)
-        shape = f"cameras [{cams}], state {config.state_dim}, action {config.action_dim}"
-        return {**summary, "shape": f"{shape}, d_max {config.d_max}"}
+        return summarise_adapter(config, batch=batch, device=device, repeats=repeats)
     from frtc_train.trainer.task import TaskContext, build_task
 
+    torch_device = resolve_device(device, DistInfo())
     context = TaskContext(device=torch_device, rank=0, world_size=1,
                           seed=recipe.seed, batch_size=recipe.train.batch_size, num_workers=0,
                           output_dir=Path(recipe.output_dir))  # fmt: skip
@@ -101,12 +134,129 @@ def describe(recipe: Recipe, *, batch: int, device: str, repeats: int) -> dict[s
         task.close()
 
 
-def run(args: argparse.Namespace) -> int:
-    """Print the summary."""
-    args = split_flags(args)
-    recipe = load_recipe(args.recipe, args.overrides)
-    info = describe(recipe, batch=args.batch, device=args.device, repeats=args.repeats)
-    print(f"recipe      {args.recipe} (kind {recipe.kind})")
+def what_it_is(path: Path) -> str:
+    """``recipe``, ``run``, ``checkpoint`` or ``model`` for what ``info`` describes; anything
+    else a user may point at (a cache, a dataset, a policy checkpoint, an empty folder) is a
+    one-line error naming what it is and the command that describes it."""
+    from frtc_train.adapter.model import CONFIG_FILE
+    from frtc_train.trainer.checkpoint import STATE_FILE
+    from frtc_train.trainer.loop import is_run_folder
+
+    if not path.is_dir():
+        return "recipe"  # a file (or nothing): the recipe loader words its errors
+    if path.name.startswith(".tmp-step_"):
+        raise FrtcUserError(
+            f"{path} is a checkpoint that was still being written (by a run killed mid-write, "
+            f"or one writing now), not a checkpoint; the next run deletes it: pass the run "
+            f"folder {path.parent.parent} or a complete step_* folder"
+        )
+    if (path / STATE_FILE).is_file() or path.name.startswith("step_"):
+        return "checkpoint"
+    if (path / CONFIG_FILE).is_file():
+        return "model"
+    if is_run_folder(path):
+        return "run"
+    raise FrtcUserError(f"{path} {not_a_run(path)}; {POINT_AT}")
+
+
+def not_a_run(path: Path) -> str:
+    """What folder ``path`` is, when it is none of the folders ``info`` describes."""
+    if (path / "manifest.json").is_file():
+        return (
+            "is a latent cache, not a recipe or run: frtc-data cache-info describes it, and "
+            f"frtc-train info RECIPE data.cache={path} the adapter a recipe trains on it"
+        )
+    if (path / "meta" / "info.json").is_file():
+        return (
+            "is a LeRobot dataset, not a recipe or run: frtc-data cache-latents makes the latent "
+            "cache an adapter recipe trains on"
+        )
+    config = path / "config.json"
+    kind = ""
+    if config.is_file():
+        try:
+            data = json.loads(config.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            data = {}
+        kind = str(data.get("type") or data.get("kind") or "") if isinstance(data, dict) else ""
+    if kind:
+        return (
+            f"is a {kind} policy checkpoint, not a recipe or run: an adapter recipe names it as "
+            "policy.checkpoint (frtc-train info RECIPE policy.checkpoint=... describes the "
+            "adapter)"
+        )
+    if not any(path.iterdir()):
+        return "is an empty folder (a run that has not started writes nothing there)"
+    return "is not a frtc-train run, checkpoint or exported model"
+
+
+def describe_trained(path: Path, what: str, args: argparse.Namespace) -> int:
+    """Print what run, checkpoint or exported model ``path`` holds."""
+    from frtc_train.trainer.run_info import checkpoint_status, run_status
+
+    if args.overrides:
+        raise FrtcUserError(
+            f"{path} is a {what} folder, not a recipe: key=value overrides apply to a recipe "
+            "only (the run's recipe.yaml is one)"
+        )
+    flags = {"batch": args.batch, "device": args.device, "repeats": args.repeats}
+    if what == "model":
+        print(f"model       {path}")
+        return print_model(path, flags)
+    status = run_status(path) if what == "run" else checkpoint_status(path)
+    print_status(status, what)
+    if status.model is None:
+        return 0
+    if status.kind and status.kind != "adapter":
+        print(f"model       {status.model} ({status.kind})")
+        return 0
+    print(f"model       {status.model}")
+    return print_model(status.model, flags)
+
+
+def print_status(status: RunStatus, what: str) -> None:
+    """The run's lines: kind, progress, checkpoints, the last held-out row."""
+    print(f"run         {status.folder} (kind {status.kind or 'unknown'})")
+    total = f" of {status.total}" if status.total is not None else ""
+    step = "no checkpoint yet" if status.checkpoint is None else f"step {status.step}{total}"
+    if status.holder:
+        state = f"training now ({status.holder})"
+    elif status.checkpoint is None:
+        state = "its training command starts it again"
+    elif status.finished:
+        state = "finished"
+    elif what == "checkpoint":
+        state = f"resume={status.checkpoint.parent.name}/{status.checkpoint.name} continues it"
+    else:
+        state = "stopped; its training command resumes it (resume: auto)"
+    print(f"progress    {step}: {state}")
+    if what == "checkpoint":
+        print(f"checkpoint  {status.checkpoint} (written by {status.world_size} process(es); "
+              "resume it with as many)")  # fmt: skip
+    if status.checkpoints:
+        print(f"checkpoints {', '.join(p.name for p in status.checkpoints)}")
+    row = status.evaluation
+    if row:
+        pairs = [("latent_mse", "latent_mse_stale", "stale"),
+                 ("state_mse", "state_mse_rollforward", "roll-forward"),
+                 ("readout_mse", "readout_mse_stale", "stale")]  # fmt: skip
+        shown = [f"{k} {row[k]:.4g} ({label} {row[b]:.4g})" for k, b, label in pairs
+                 if isinstance(row.get(k), float) and isinstance(row.get(b), float)]  # fmt: skip
+        if shown:
+            print(f"eval        step {row['step']}: {', '.join(shown)}")
+
+
+def print_model(folder: Path, flags: dict[str, Any]) -> int:
+    """The exported adapter's shape, parameters and latency (from its config, no weights)."""
+    from frtc_train.adapter import FutureRTCAdapter
+
+    config = FutureRTCAdapter.load_config(folder)
+    print_summary(summarise_adapter(config, **flags), flags["repeats"])
+    return 0
+
+
+def print_summary(info: dict[str, Any], repeats: int) -> None:
+    """The shape, parameter and latency lines of :func:`describe`."""
     if "shape" in info:
         print(f"shape       {info['shape']}")
     print(f"parameters  {info['params']:,} ({info['params'] / 1e6:.2f} M)")
@@ -115,5 +265,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"  OPM       {info['params_opm']:,}")
     if "latency_ms" in info:
         print(f"latency     {info['latency_ms']:.2f} ms per forward (batch {info['batch']}, "
-              f"{info['device']}, median of {args.repeats})")  # fmt: skip
+              f"{info['device']}, median of {repeats})")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the summary."""
+    args = split_flags(args)
+    path = Path(args.recipe).expanduser()
+    if path.is_file() and path.suffix in (".safetensors", ".json", ".jsonl"):
+        with contextlib.suppress(FrtcUserError):  # a file of a run, a checkpoint or a model:
+            what_it_is(path.parent)  # describe that folder
+            path = path.parent
+    what = what_it_is(path)
+    if what != "recipe":
+        return describe_trained(path, what, args)
+    recipe = load_recipe(args.recipe, args.overrides)
+    info = describe(recipe, batch=args.batch, device=args.device, repeats=args.repeats)
+    print(f"recipe      {args.recipe} (kind {recipe.kind})")
+    print_summary(info, args.repeats)
     return 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import importlib.util
 import sys
 from collections.abc import Iterable, Sequence
@@ -9,6 +11,8 @@ from pathlib import Path
 
 from frtc_data.cli.runner import USER_ERROR_EXIT, build_parser, run_cli
 from frtc_data.errors import did_you_mean
+
+DESCRIPTION = "Train FutureRTC adapters and demo policies."
 
 VERBS = {
     "train": "frtc_train.cli.train",
@@ -31,8 +35,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"frtc-train: error: {typo}", file=sys.stderr)
             return USER_ERROR_EXIT
         args.insert(args.index(first), "train")
-    parser = build_parser("frtc-train", "Train FutureRTC adapters and demo policies.", verbs)
+    verb = next((a for a in args if not a.startswith("-")), None)
+    if verb is None or {"-h", "--help"} & set(args[: args.index(verb)]):
+        return run_cli(verb_list_parser(verbs), args)  # frtc-train --help: the verbs
+    parser = build_parser("frtc-train", DESCRIPTION, {verb: verbs[verb]})
     return run_cli(parser, flags_before_overrides(args))
+
+
+def verb_list_parser(verbs: dict[str, str]) -> argparse.ArgumentParser:
+    """The parser of ``frtc-train --help``: every verb with its one-line help, none of their
+    arguments. A verb's arguments are built only when it runs (or prints its own ``--help``):
+    some import torch to list their choices, seconds that a call of another verb must not
+    wait for."""
+    parser = argparse.ArgumentParser(prog="frtc-train", description=DESCRIPTION)
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    sub.required = True
+    for name, module_path in verbs.items():
+        sub.add_parser(name, help=importlib.import_module(module_path).HELP)
+    return parser
 
 
 def mistyped_verb(word: str, verbs: Iterable[str]) -> str | None:

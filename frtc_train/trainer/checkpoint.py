@@ -62,17 +62,21 @@ def optimizer_to_files(
 def optimizer_from_files(
     optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], rest: dict[str, Any]
 ) -> None:
-    """Inverse of :func:`optimizer_to_files`."""
+    """Inverse of :func:`optimizer_to_files`: the saved moments and step counters, under the
+    hyperparameters ``optimizer`` was built with (the recipe's ``optim.betas``, ``eps``,
+    ``weight_decay``; the saved ones would silently undo a change that the resume notes)."""
     state: dict[int, dict[str, Any]] = {}
     for key, value in tensors.items():
         _, index, name = key.split(".", 2)
         state.setdefault(int(index), {})[name] = value
     for index, entry in rest["scalars"].items():
         state.setdefault(int(index), {}).update(entry)
+    live = optimizer.state_dict()["param_groups"]
     groups = [
-        {k: tuple(v) if k == "betas" else v for k, v in group.items()}
-        for group in rest["param_groups"]
-    ]
+        {**{k: tuple(v) if k == "betas" else v for k, v in saved.items()},
+         **{k: v for k, v in now.items() if k != "params"}}
+        for saved, now in zip(rest["param_groups"], live, strict=False)
+    ]  # fmt: skip
     optimizer.load_state_dict({"state": state, "param_groups": groups})
 
 
@@ -105,24 +109,29 @@ def save_checkpoint(
     """
     name = f"step_{step:08d}"
     final, tmp = root / name, root / f".tmp-{name}"
-    if info.is_main:
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-    distributed.barrier(info)
-    own = {f"{WINDOW_PREFIX}{k}": v for k, v in (window or {}).items()}
-    save_file({**_rng_tensors(device), **own}, str(tmp / _rng_file(info.rank)))
-    distributed.barrier(info)
-    if info.is_main:
-        weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-        save_file(weights, str(tmp / WEIGHTS_FILE))
-        opt_tensors, opt_rest = optimizer_to_files(optimizer)
-        save_file(opt_tensors, str(tmp / OPTIMIZER_FILE))
-        task.export(tmp / EXPORT_DIR)
-        state = {"format": FORMAT, "version": VERSION, "step": step,
-                 "world_size": info.world_size, "optimizer": opt_rest,
-                 "task": task.state_dict(), **extra}  # fmt: skip
-        _write_json(tmp / STATE_FILE, state)
-        _publish(root, tmp, final)
+    try:
+        if info.is_main:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+        distributed.barrier(info)
+        own = {f"{WINDOW_PREFIX}{k}": v for k, v in (window or {}).items()}
+        save_file({**_rng_tensors(device), **own}, str(tmp / _rng_file(info.rank)))
+        distributed.barrier(info)
+        if info.is_main:
+            weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+            save_file(weights, str(tmp / WEIGHTS_FILE))
+            opt_tensors, opt_rest = optimizer_to_files(optimizer)
+            save_file(opt_tensors, str(tmp / OPTIMIZER_FILE))
+            task.export(tmp / EXPORT_DIR)
+            state = {"format": FORMAT, "version": VERSION, "step": step,
+                     "world_size": info.world_size, "optimizer": opt_rest,
+                     "task": task.state_dict(), **extra}  # fmt: skip
+            _write_json(tmp / STATE_FILE, state)
+            _publish(root, tmp, final)
+    except BaseException:  # a full disk, Ctrl-C: no half-written folder is left to take space
+        if info.is_main:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
     distributed.barrier(info)
     return final
 
@@ -210,9 +219,27 @@ def read_state(folder: Path) -> dict[str, Any]:
         state = json.loads(path.read_text())
     except json.JSONDecodeError as err:
         raise FrtcUserError(f"{path} is corrupt ({err}); resume from an older checkpoint") from err
-    if state.get("format") != FORMAT or state.get("version") != VERSION:
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise FrtcUserError(f"{path} is not a {FORMAT} state; pass a checkpoints/step_* folder")
+    version = state.get("version")
+    if isinstance(version, int) and not isinstance(version, bool) and version > VERSION:
+        raise FrtcUserError(
+            f"{path} is {FORMAT} version {version}, written by a newer frtc (this one reads "
+            f"version {VERSION}); upgrade frtc to resume it, or train afresh into another "
+            "output_dir"
+        )
+    if version != VERSION:
         raise FrtcUserError(f"{path} is not a version-{VERSION} {FORMAT}")
     return state
+
+
+def older_checkpoint_hint(folder: Path) -> str:
+    """What to do about damaged checkpoint ``folder``: resume from the newest complete one
+    before it (named as ``resume=`` takes it), or train afresh."""
+    older = [p for p in list_checkpoints(folder.parent) if p.name < folder.name]
+    if not older:
+        return "no older checkpoint is left: train afresh into another output_dir"
+    return f"resume from an older one (resume={folder.parent.name}/{older[-1].name})"
 
 
 def check_resumable(folder: Path, info: DistInfo, steps: int) -> dict[str, Any]:
@@ -273,7 +300,7 @@ def load_checkpoint(
         rng = load_file(str(folder / _rng_file(info.rank)))
     except (SafetensorError, OSError) as err:
         raise FrtcUserError(
-            f"checkpoint {folder} cannot be read ({err}); use an older one"
+            f"checkpoint {folder} cannot be read ({err}); {older_checkpoint_hint(folder)}"
         ) from err
     try:
         model.load_state_dict(weights)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import time
 from collections.abc import Iterator
@@ -11,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from torch import nn
 
 from frtc_data.errors import FrtcUserError
@@ -355,11 +357,14 @@ class Trainer:
         """Checkpoint the current step atomically and prune old checkpoints."""
         assert self.task is not None
         extra = {"recipe": recipe_to_data(self.recipe), "total_steps": self.recipe.train.steps}
-        folder = checkpoint.save_checkpoint(
-            self.ckpt_root, self.step, model=self.model, optimizer=self.optimizer,
-            task=self.task, info=self.info, device=self.device, extra=extra,
-            window=self.window.state(),
-        )  # fmt: skip
+        try:
+            folder = checkpoint.save_checkpoint(
+                self.ckpt_root, self.step, model=self.model, optimizer=self.optimizer,
+                task=self.task, info=self.info, device=self.device, extra=extra,
+                window=self.window.state(),
+            )  # fmt: skip
+        except SafetensorError as err:  # safetensors names no file: say which write failed
+            raise write_failure(self.out, f"checkpoint step_{self.step:08d}", err) from err
         if self.info.is_main:
             checkpoint.prune(self.ckpt_root, self.recipe.train.keep_checkpoints)
         return folder
@@ -371,7 +376,13 @@ class Trainer:
         if self.info.is_main:
             tmp = self.out / (EXPORT_DIR + ".tmp")
             shutil.rmtree(tmp, ignore_errors=True)
-            self.task.export(tmp)
+            try:
+                self.task.export(tmp)
+            except BaseException as err:  # the previous export stays; no half-written one
+                shutil.rmtree(tmp, ignore_errors=True)
+                if isinstance(err, SafetensorError):
+                    raise write_failure(self.out, f"the export {final}", err) from err
+                raise
             shutil.rmtree(final, ignore_errors=True)
             tmp.replace(final)
             assert self.logger is not None
@@ -465,12 +476,30 @@ def cache_numpy_float_limits() -> None:
         _ = np.finfo(dtype).smallest_subnormal
 
 
+def write_failure(out: Path, what: str, err: Exception) -> FrtcUserError:
+    """The one-line error of a write into run folder ``out`` that failed (a read-only folder, a
+    full disk): what, why, and that the same command resumes once the folder takes writes."""
+    last = checkpoint.latest_checkpoint(out / CHECKPOINT_DIR)
+    resumes = f"resumes from {last.name}" if last else "starts again"
+    why = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+    return FrtcUserError(
+        f"cannot write {what} ({why}): make output_dir {out} writable or free space on its "
+        f"disk, then run the same command again (it {resumes}), or choose another output_dir"
+    )
+
+
 def run(recipe: Recipe) -> Path:
     """Train ``recipe`` to its end (or ``train.stop_at``); return the output folder."""
     trainer = Trainer(recipe)
     try:
         trainer.setup()
         trainer.train()
+    except OSError as err:  # a write into the run folder failed: one line, not a traceback
+        name = Path(os.fsdecode(err.filename)) if err.filename is not None else None
+        out = trainer.out.absolute()
+        if name is None or not (name.absolute() == out or out in name.absolute().parents):
+            raise
+        raise write_failure(trainer.out, str(name), err) from err
     finally:
         trainer.cleanup()
     return trainer.out
