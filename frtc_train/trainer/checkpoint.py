@@ -326,6 +326,21 @@ def _first_problem(err: RuntimeError) -> str:
     return (lines[1:] or lines or ["state_dict mismatch"])[0].rstrip(".")
 
 
+def restore_replaced(root: Path) -> None:
+    """Put back a checkpoint that a killed run had moved aside to replace it.
+
+    Writing a step that exists moves the old ``step_N`` to ``.old-step_N`` before the new one
+    moves in; a run killed between the two leaves no ``step_N`` and the complete old one aside.
+    Call before choosing the checkpoint to resume from (on the main rank).
+    """
+    if not root.is_dir():
+        return
+    for old in root.glob(".old-step_*"):
+        final = root / old.name.removeprefix(".old-")
+        if not final.exists() and (old / STATE_FILE).is_file():
+            old.replace(final)
+
+
 def remove_partial(root: Path) -> None:
     """Delete the temp folders of checkpoint writes that a killed run left behind."""
     if not root.is_dir():

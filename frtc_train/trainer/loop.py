@@ -188,6 +188,9 @@ class Trainer:
                 f"train.batch_size {r.train.batch_size} does not split evenly across "
                 f"{info.world_size} ranks; make it a multiple of the number of processes"
             )
+        if info.is_main:
+            checkpoint.restore_replaced(self.ckpt_root)
+        distributed.barrier(info)
         resume_from = self._resume_target()
         torch.manual_seed(r.seed)
         context = TaskContext(

@@ -155,6 +155,22 @@ def test_interrupted_checkpoint_is_ignored(cache: Path, tmp_path: Path) -> None:
     assert rows(out / "train.jsonl")[-1]["step"] == 3
 
 
+def test_a_checkpoint_moved_aside_by_a_killed_rewrite_is_put_back(
+    cache: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Killed between moving the old step_N aside and the new one in: step_N is resumed."""
+    out = tmp_path / "run"
+    assert cli(cache, out, "train.steps=4") == 0
+    root = out / "checkpoints"
+    (root / "step_00000004").replace(root / ".old-step_00000004")  # what the kill leaves
+    (root / ".tmp-step_00000004").mkdir()  # the new copy, maybe incomplete
+    capsys.readouterr()
+    assert cli(cache, out, "train.steps=6") == 0
+    assert "at step 4" in capsys.readouterr().out  # not step 2, the older checkpoint
+    assert rows(out / "train.jsonl")[-1]["step"] == 6
+    assert not list(root.glob(".old-step_*")) and not list(root.glob(".tmp-step_*"))
+
+
 def test_resume_never_refuses_an_existing_run(cache: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert cli(cache, out, "train.steps=1") == 0
