@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
+
+from frtc_data.workers import sigterm_interrupts
 
 HELP = "convert recordings (.bag, rosbag2 folders, .mcap) into a LeRobot v3 dataset"
 EXAMPLE = (
@@ -98,22 +95,3 @@ def check_sim_preset(inputs: list[str], preset: str | None) -> None:
                 f"whose physics differ from {by_preset[preset].name}'s that --preset {preset} "
                 f"claims: convert them with --preset {scene.preset}"
             )
-
-
-@contextmanager
-def sigterm_interrupts() -> Iterator[None]:
-    """SIGTERM (``kill``, a job scheduler, ``docker stop``) interrupts like Ctrl-C, so the
-    partial dataset and the worker processes are cleaned up instead of left behind."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        del signum, frame
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)

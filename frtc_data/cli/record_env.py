@@ -41,8 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Record, write the summary next to the dataset, print it."""
-    from frtc_data.cli.convert import sigterm_interrupts
     from frtc_data.envs.record import ExpertRecording, record_expert_dataset
+    from frtc_data.workers import sigterm_interrupts
 
     spec = ExpertRecording(
         env=args.env, episodes=args.episodes, seed=args.seed,

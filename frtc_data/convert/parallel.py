@@ -40,6 +40,7 @@ from frtc_data.convert.sequential import (
 from frtc_data.convert.sink import check_output
 from frtc_data.errors import FrtcUserError
 from frtc_data.video import quiet_ffmpeg
+from frtc_data.workers import stop_workers
 
 
 def convert_parallel(
@@ -75,25 +76,6 @@ def convert_parallel(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return combine(str(output), mapping, reports)
-
-
-def stop_workers(pool: ProcessPoolExecutor) -> None:
-    """End the workers of a failed or interrupted run and wait until they are gone.
-
-    Left alone, the pool would let every shard run to its end (``shutdown`` waits) and a
-    parent killed by SIGTERM would leave them running as orphans, writing into a folder it
-    was about to remove.
-    """
-    processes = list((pool._processes or {}).values())  # no public handle before Python 3.14
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        if process.is_alive():
-            process.terminate()
-    for process in processes:
-        process.join(timeout=30)
-        if process.is_alive():
-            process.kill()
-            process.join()
 
 
 def contiguous_shards(inputs: Sequence[Path], count: int) -> list[list[Path]]:

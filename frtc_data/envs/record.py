@@ -18,12 +18,10 @@ datasets and checkpoints: :mod:`frtc_data.envs.keys`), ``robot_type``
 from __future__ import annotations
 
 import multiprocessing
-import signal
-import threading
 import time
-from collections.abc import Callable, Generator, Iterator
+from collections.abc import Callable, Generator
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import closing, contextmanager
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -157,7 +155,7 @@ def _episodes(spec: ExpertRecording, workers: int) -> Generator[ExpertEpisode]:
             for i in range(spec.episodes):
                 yield run_expert_episode(env, i, spec)
         return
-    from frtc_data.convert.parallel import stop_workers
+    from frtc_data.workers import sigint_blocked, stop_workers
 
     context = multiprocessing.get_context("spawn")
     args = {**asdict(spec), "image_size": tuple(spec.image_size), "cameras": tuple(spec.cameras)}
@@ -165,29 +163,13 @@ def _episodes(spec: ExpertRecording, workers: int) -> Generator[ExpertEpisode]:
         workers, mp_context=context, initializer=_init_worker, initargs=(args,)
     )
     try:
-        with _sigint_blocked():  # map starts the workers, which inherit it (see below)
+        with sigint_blocked():  # map starts the workers, which inherit it (see below)
             results = pool.map(_run_worker, range(spec.episodes))
         yield from results
     except BaseException:  # Ctrl-C, SIGTERM, a failed episode or a failed write
         stop_workers(pool)  # shutdown() would run every episode left; kill would orphan them
         raise
     pool.shutdown()
-
-
-@contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """Block SIGINT while worker processes start: they inherit the signal mask, so a Ctrl-C at
-    the terminal (sent to every process of the group) never reaches them and they print no
-    traceback; this process gets it as soon as the block ends (a blocked signal waits, it is
-    not lost) and then ends the workers."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def record_expert_dataset(

@@ -136,6 +136,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--backend", default=None, help="policy backend (default: recipe's, demo)")
     parser.add_argument(
+        "--option", action="append", default=[], metavar="KEY=VALUE",
+        help="policy option (VALUE parsed as JSON) over the run's recipe policy.options, e.g. "
+        "--option vlm=ckpt/SmolVLM2-500M --option tokenizer=ckpt/paligemma --option dtype=bfloat16",
+    )  # fmt: skip
+    parser.add_argument(
         "--output",
         type=Path,
         default=None,
@@ -285,6 +290,32 @@ def check_reveal(mode: ExecMode, cameras: list[str], env: str | None = None) -> 
         )
 
 
+def check_scene_actions(adapters: dict[str, Any], scene: str, compare: dict[str, str]) -> None:
+    """Refuse an adapter (``""`` the main one, else a ``--compare`` label) whose roll-forward
+    reads another kind of action than the built-in ``scene`` takes: a VLA records no training
+    scene, so without ``--scene`` one trained on relative actions would run in ``push``."""
+    from frtc_data.errors import FrtcUserError
+    from frtc_data.sim.scenes import SCENES, scene_variant
+    from frtc_train.adapter.action_space import MODE_OF, ROBOT_ACTION_SPACES
+
+    def mode_of(name: str) -> str | None:
+        space = ROBOT_ACTION_SPACES.get(scene_variant(name).robot_type)
+        return None if space is None else MODE_OF[space]
+
+    for label, adapter in adapters.items():
+        mode = adapter.rollforward.name
+        if mode_of(scene) in (None, mode):
+            continue
+        fits = [name for name in SCENES if mode_of(name) == mode]
+        where = f"--compare {label}={compare[label]}: " if label else ""
+        fix = f"pass --scene {' or '.join(fits)}" if fits else "validate it in its own env"
+        raise FrtcUserError(
+            f"{where}the adapter rolls the state forward with {mode} actions but the {scene} "
+            f"scene takes {scene_variant(scene).control} joint targets; {fix} (the scene of "
+            "its training data)"
+        )
+
+
 def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Path]:
     """``(backend, checkpoint)`` from ``--policy``/``--backend`` or the run's recipe.yaml."""
     import yaml
@@ -302,6 +333,26 @@ def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Pat
     if not checkpoint.exists():
         raise FrtcUserError(f"policy checkpoint {checkpoint} does not exist; pass --policy DIR")
     return backend, checkpoint
+
+
+def policy_options(args: argparse.Namespace, run: Path | None, backend: str) -> dict[str, Any]:
+    """The frozen policy's builder options: the run's recipe ``policy.options`` when it trained
+    this backend (where a VLA's VLM or tokenizer lives offline, its ``dtype``; not its
+    ``device``), updated by ``--option KEY=VALUE``."""
+    import yaml
+
+    from frtc_data.cli.cache_latents import parse_options
+    from frtc_data.errors import FrtcUserError
+
+    options: dict[str, Any] = {}
+    if run is not None:
+        recipe = (yaml.safe_load((run / RECIPE_FILE).read_text()) or {}).get("policy") or {}
+        if (recipe.get("backend") or "demo") == backend:
+            options = {k: v for k, v in (recipe.get("options") or {}).items() if k != "device"}
+    given = parse_options(args.option)
+    if "task" in given:
+        raise FrtcUserError("--option task=... is a flag of validate: pass --task instead")
+    return {**options, **given}
 
 
 def parse_compare(items: list[str]) -> dict[str, str]:
@@ -399,7 +450,9 @@ def run(args: argparse.Namespace) -> int:
         (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)
     )
     backend, policy_dir = resolve_policy(args, run_dir)
-    output = args.output or (adapter_dir or Path(policy_dir)).parent / "validation"
+    model_dir = adapter_dir or Path(policy_dir)  # a policy given as one of its files: its folder
+    model_dir = model_dir.parent if model_dir.is_file() else model_dir
+    output = args.output or model_dir.parent / "validation"
     check_output(output)  # a file in the way fails now, not after every episode
     compare = parse_compare(args.compare)
     defaults = [m for m in DEFAULT_MODES if adapter_dir is not None or not needs_adapter(m)]
@@ -434,6 +487,7 @@ def run(args: argparse.Namespace) -> int:
     resolve_modes(args.video_modes, tuple(compare))
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir),
+        policy_options=policy_options(args, run_dir, backend),
         adapter_dir=None if adapter_dir is None else str(adapter_dir),
         modes=modes, delays=list(args.delays), episodes=max(args.episodes),
         episodes_per_delay=None if len(args.episodes) == 1 else list(args.episodes),
@@ -455,6 +509,7 @@ def run(args: argparse.Namespace) -> int:
     settings.image_size = [int(size[0]), int(size[1])]
     if not args.env:
         settings.scene = resolve_scene(models[0], args.scene).name
+        check_scene_actions(models[1], settings.scene, compare)
     settings.use_task(args.task)  # else the env's own instruction or the scene preset's task
     if args.workers > available_cpus() and not args.quiet:
         print(

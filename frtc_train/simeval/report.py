@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,7 @@ from frtc_train.simeval.paired import compare, format_p, outcomes
 from frtc_train.simeval.reuse import EPISODES_FILE, write_episodes
 from frtc_train.simeval.videos import VIDEO_DIR, Clips, write_videos
 
+VIDEO_STAGING = f".{VIDEO_DIR}.partial"  # where the videos are encoded before they move in
 FULL_EPISODES = "full_episodes"  # results key of every episode's full row (episodes.jsonl)
 CSV_FIELDS = [
     "mode", "delay", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",
@@ -48,13 +50,30 @@ def write_outputs(
 ) -> dict[str, Path]:
     """Write every output into ``folder`` (and the videos of ``clips``); return name -> path.
 
-    Sets ``results["videos"]``: the video files relative to ``folder``.
+    Sets ``results["videos"]``: the video files relative to ``folder``. The videos (the slow
+    part) are encoded beside the folder's earlier outputs and moved in last, so an error or
+    Ctrl-C while they encode leaves an earlier validation's files as they were.
     """
     check_output(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    videos = write_videos(clips, results, folder / VIDEO_DIR) if clips else []
-    _remove_earlier_videos(folder / VIDEO_DIR, videos)
-    results["videos"] = [str(p.relative_to(folder)) for p in videos]
+    staging = folder / VIDEO_STAGING
+    shutil.rmtree(staging, ignore_errors=True)  # left by a run that was killed
+    try:
+        encoded = write_videos(clips, results, staging) if clips else []
+        videos = [folder / VIDEO_DIR / p.name for p in encoded]
+        results["videos"] = [str(p.relative_to(folder)) for p in videos]
+        paths = _write_tables(results, folder)
+        for source, target in zip(encoded, videos, strict=True):
+            target.parent.mkdir(exist_ok=True)
+            source.replace(target)
+        _remove_earlier_videos(folder / VIDEO_DIR, videos)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return paths
+
+
+def _write_tables(results: dict[str, Any], folder: Path) -> dict[str, Path]:
+    """results.json, episodes.jsonl, results.csv, results.md and the plots in ``folder``."""
     paths = {name: folder / file for name, file in OUTPUT_FILES.items()}
     gap = gap_summary(results)
     if gap:

@@ -38,7 +38,7 @@ EPISODES_FILE = "episodes.jsonl"
 KEY_FIELDS = (
     "policy_backend", "scene", "env", "seed", "execute", "steps", "max_seconds", "image_size",
     "jpeg_quality", "te_decay", "rtc_beta", "noise_scale", "window", "task", "batch",
-    "measure_errors",
+    "measure_errors", "policy_options",
 )  # fmt: skip
 CODE_PACKAGES = (
     "frtc_train/simeval", "frtc_train/runtime", "frtc_train/policies", "frtc_data/sim",
@@ -81,7 +81,9 @@ def library_versions() -> dict[str, str | None]:
 
 
 def folder_signature(folder: Path) -> str:
-    """sha256 of every file's relative name, size and modification time under ``folder``."""
+    """sha256 of every file's relative name, size and modification time under ``folder`` (a
+    file stands for the folder holding it: ``--policy CKPT/config.json`` loads ``CKPT``)."""
+    folder = folder.parent if folder.is_file() else folder
     digest = hashlib.sha256()
     files = sorted(p for p in folder.rglob("*") if p.is_file()) if folder.is_dir() else []
     for path in files:

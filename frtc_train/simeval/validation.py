@@ -31,10 +31,12 @@ from typing import Any
 import numpy as np
 
 from frtc_data.errors import FrtcUserError
+from frtc_data.workers import sigint_blocked, sigterm_interrupts, stop_workers
 from frtc_train.adapter import FutureRTCAdapter
-from frtc_train.policies.base import FrozenPolicy, build_policy
+from frtc_train.policies.base import FrozenPolicy, Latents, build_policy
 from frtc_train.recipe.validate_section import JPEG_QUALITY, RTC_BETA, TE_DECAY, ValidateConfig
 from frtc_train.runtime.futurertc import FutureRTCRuntime, window_problem
+from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment
 from frtc_train.simeval.envs import (
     build_environment,
@@ -89,6 +91,8 @@ class ValidationSettings:
     # built-in scene the policy's default)
     delay_free: int = 0  # episodes of sync at d = 0 (no delay, no stall: the paper's Sync.)
     batch: int = _SECTION.batch  # episodes of one (mode, delay) run side by side (1: one by one)
+    policy_options: dict[str, Any] = field(default_factory=dict)  # the policy builder's options
+    # (a VLA's vlm / tokenizer folder, dtype, device)
 
     def __post_init__(self) -> None:
         if self.env and self.task is None:  # what the env's datasets and lerobot-eval carry
@@ -215,6 +219,7 @@ class Validator:
         self.oracle: Oracle | None = None
         labels = tuple(settings.compare)
         self.modes = {m.name: m for m in resolve_modes(settings.row_order()[0], labels)}
+        self._latents: Latents | None = None  # the policy's latents of one frame (check)
 
     def runtime(self, mode: ExecMode, delay: int) -> FutureRTCRuntime:
         """The runtime that serves ``mode`` at ``delay`` (raises on impossible settings)."""
@@ -285,11 +290,41 @@ class Validator:
                     raise FrtcUserError(problem)
                 try:
                     self.runtime(mode, delay)
+                    if mode.needs_adapter:
+                        self._check_latents(mode)
                 except FrtcUserError as err:
                     if not mode.adapter:
                         raise
                     where = f"--compare {mode.adapter}={s.compare[mode.adapter]}"
                     raise FrtcUserError(f"{where}: {err}") from err
+
+    def _check_latents(self, mode: ExecMode) -> None:
+        """Refuse an adapter that does not predict every camera the policy reads (``futurertc``
+        would feed the others' stale latents as if predicted) or whose latent grid or width is
+        not the policy's (it would fail at its first chunk, after the modes before it ran)."""
+        adapter = self.adapters[mode.adapter]
+        layouts = {c.key: c for c in adapter.config.cameras}
+        missing = [k for k in self.policy.cameras if k not in layouts]
+        if missing and mode.runtime != "scm":  # scm feeds the stale latents by design
+            raise FrtcUserError(
+                f"mode {mode.name}: the policy reads camera '{missing[0]}', which the adapter "
+                f"does not predict (it predicts {', '.join(layouts)}), so that camera would see "
+                "its stale latent; pair the adapter with the policy it was trained for"
+            )
+        if self._latents is None:
+            self.env.reset(seed=evaluation_scene(self.settings.seed, 0))
+            images = policy_images(self.policy.cameras, self.env.render())
+            self._latents = self.runtime(mode, 0).encode(images)
+        for key, layout in layouts.items():
+            shape = list(self._latents[key].shape[1:])
+            if shape != [layout.tokens, layout.dim]:
+                raise FrtcUserError(
+                    f"mode {mode.name}: the adapter was trained on latents of camera '{key}' "
+                    f"of shape [{layout.tokens}, {layout.dim}] (a {layout.grid[0]}x"
+                    f"{layout.grid[1]} grid of width {layout.dim}) but the policy's encoder "
+                    f"gives {shape}; pair the adapter with the policy whose latents it was "
+                    "trained on"
+                )
 
     def close(self) -> None:
         """Release the GL contexts."""
@@ -301,7 +336,9 @@ class Validator:
 
 def load_models(settings: ValidationSettings) -> tuple[FrozenPolicy, Adapters]:
     """The frozen policy and the exported adapters (CPU): ``""`` the main one, then labels."""
-    policy = build_policy(settings.policy_backend, Path(settings.policy_dir))
+    policy = build_policy(
+        settings.policy_backend, Path(settings.policy_dir), **settings.policy_options
+    )
     folders = {"": settings.adapter_dir, **settings.compare}
     adapters = {k: FutureRTCAdapter.from_pretrained(v) for k, v in folders.items() if v}
     return policy, adapters
@@ -410,16 +447,23 @@ def _run_pool(
 ) -> list[dict[str, Any]]:
     context = multiprocessing.get_context("spawn")
     out: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         workers, mp_context=context, initializer=_init_worker, initargs=(asdict(settings),)
-    ) as pool:
-        futures = {pool.submit(_run_group, group, shown): group for group, shown in jobs}
-        for future in as_completed(futures):
-            rows, frames = future.result()
-            out.extend(rows)
-            _keep_clips(futures[future], frames, clips)
-            if progress is not None:
-                progress(len(out), total)
+    )
+    try:
+        with sigterm_interrupts():
+            with sigint_blocked():  # submit starts the workers, which inherit the block
+                futures = {pool.submit(_run_group, group, shown): group for group, shown in jobs}
+            for future in as_completed(futures):
+                rows, frames = future.result()
+                out.extend(rows)
+                _keep_clips(futures[future], frames, clips)
+                if progress is not None:
+                    progress(len(out), total)
+    except BaseException:  # Ctrl-C, kill or a failed episode: shutdown() would run every group
+        stop_workers(pool)
+        raise
+    pool.shutdown()
     return out
 
 
