@@ -19,7 +19,7 @@ EXAMPLE = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """ADAPTER, policy, network, timing and runtime options."""
-    from frtc_train.runtime.futurertc import RUNTIME_MODES
+    from frtc_train.runtime.modes import RUNTIME_MODES
 
     parser.add_argument(
         "checkpoint", type=Path, nargs="?", default=None, metavar="ADAPTER",

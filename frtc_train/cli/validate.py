@@ -36,8 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         TE_DECAY,
         ValidateConfig,
     )
-    from frtc_train.simeval.modes import MODES
-    from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES
+    from frtc_train.simeval.modes import DEFAULT_VIDEO_MODES, MODES
 
     section = ValidateConfig()
     delays = " ".join(map(str, section.delays))

@@ -4,6 +4,21 @@
 and :mod:`.rtc` (real-time chunking guidance, the ``rtc`` mode's sampler).
 """
 
-from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from frtc_train.runtime.futurertc import FutureRTCRuntime, Plan
 
 __all__ = ["FutureRTCRuntime", "Plan"]
+
+
+def __getattr__(name: str) -> Any:
+    """``FutureRTCRuntime`` and ``Plan``, imported on first use: the package's torch-free
+    modules (:mod:`.modes`, which command-line parsers read) must not pull in torch."""
+    if name in __all__:
+        from frtc_train.runtime import futurertc
+
+        return getattr(futurertc, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

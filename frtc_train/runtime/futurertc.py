@@ -64,13 +64,9 @@ from frtc_train.policies.base import (
 )
 from frtc_train.recipe.validate_section import RTC_BETA
 from frtc_train.runtime.inputs import check_actions, check_frame, check_state, count
+from frtc_train.runtime.modes import ADAPTER_MODES, RUNTIME_MODES, SHIFTED_MODES
 from frtc_train.runtime.reveal import Reveal, apply_reveals
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
-
-RUNTIME_MODES = ("futurertc", "scm", "vlash", "stale", "naive_async", "rtc", "futurertc_rtc")
-ADAPTER_MODES = ("futurertc", "scm", "futurertc_rtc")
-GUIDED_MODES = ("rtc", "futurertc_rtc")
-SHIFTED_MODES = ("naive_async", "rtc")
 
 
 @dataclass
@@ -209,6 +205,15 @@ class FutureRTCRuntime:
                 raise FrtcUserError(
                     f"the adapter predicts camera '{missing[0]}', which the policy does not use "
                     f"(it uses {', '.join(self.policy.cameras)}); pair it with its own policy"
+                )
+            predicted = self.adapter.config.camera_keys
+            unpredicted = [c for c in self.policy.cameras if c not in predicted]
+            if unpredicted and self.mode != "scm":  # scm feeds every stale latent by design
+                raise FrtcUserError(
+                    f"mode {self.mode}: the policy reads camera '{unpredicted[0]}', which the "
+                    f"adapter does not predict (it predicts "
+                    f"{', '.join(predicted)}), so that camera would see "
+                    "its stale latent; pair the adapter with the policy it was trained for"
                 )
             self._check_encoder()
             if d > self.adapter.config.d_max:

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from frtc_train.policies.base import Latents
+from frtc_train.runtime.modes import MIXED_PARTS
 
 
 @dataclass
@@ -70,9 +71,6 @@ def _noisy(true: torch.Tensor, predicted: torch.Tensor, reveals: list[Reveal]) -
     ]).to(true.device)  # fmt: skip
     scale = (mse / noise.pow(2).mean(dim=(1, 2)).clamp_min(1e-12)).sqrt()
     return (true.float() + scale[:, None, None] * noise).to(true.dtype)
-
-
-MIXED_PARTS = ("robot", "objects")  # the part of the scene a mixed reveal shows at the handoff
 
 
 def mixed_part(kind: str) -> tuple[str | None, str]:

@@ -41,7 +41,8 @@ from lerobot.transport.utils import receive_bytes_in_chunks
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import camera_aliases
-from frtc_train.runtime.futurertc import GUIDED_MODES, SHIFTED_MODES, FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.runtime.modes import GUIDED_MODES, SHIFTED_MODES
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
 

@@ -69,7 +69,7 @@ def build_runtime(settings: ServeSettings) -> Any:
 
 def check_shifted_delay(mode: str, delay: int, chunk_size: int) -> None:
     """Refuse a ``--delay`` that leaves nothing of the chunk in a mode that skips ``A[0:d]``."""
-    from frtc_train.runtime.futurertc import SHIFTED_MODES
+    from frtc_train.runtime.modes import SHIFTED_MODES
 
     if mode in SHIFTED_MODES and delay >= chunk_size:
         raise FrtcUserError(

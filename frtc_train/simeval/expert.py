@@ -27,7 +27,8 @@ import numpy as np
 from frtc_data.sim import SimConfig
 from frtc_data.sim.scenes import scene_variant
 from frtc_data.sim.teleop import ScriptedTeleop
-from frtc_train.runtime.futurertc import SHIFTED_MODES, Plan
+from frtc_train.runtime.futurertc import Plan
+from frtc_train.runtime.modes import SHIFTED_MODES
 from frtc_train.simeval.environment import MujocoEnvironment, episode_steps
 from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.metrics import episode_summary

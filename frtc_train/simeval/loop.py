@@ -41,7 +41,8 @@ import torch
 from frtc_data.sim import Observation
 from frtc_train.policies.base import Latents
 from frtc_train.recipe.validate_section import EPISODE_SECONDS, TE_DECAY
-from frtc_train.runtime.futurertc import SHIFTED_MODES, ChunkRequest, FutureRTCRuntime, Plan
+from frtc_train.runtime.futurertc import ChunkRequest, FutureRTCRuntime, Plan
+from frtc_train.runtime.modes import SHIFTED_MODES
 from frtc_train.runtime.reveal import mixed_part, revealed
 from frtc_train.simeval.cameras import policy_images
 from frtc_train.simeval.environment import Environment, episode_steps

@@ -17,8 +17,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from frtc_data.errors import FrtcUserError, did_you_mean
-from frtc_train.runtime.futurertc import ADAPTER_MODES
-from frtc_train.runtime.reveal import MIXED_PARTS
+from frtc_train.runtime.modes import ADAPTER_MODES, MIXED_PARTS
 
 Source = Literal["stale", "true", "fresh"]
 
@@ -70,6 +69,8 @@ MODES: dict[str, ExecMode] = {
     )
 }
 DEFAULT_MODES = tuple(MODES)
+# the modes side by side in the videos (validate --video-modes)
+DEFAULT_VIDEO_MODES = ("sync", "naive_async", "vlash", "futurertc", "futurertc_rtc", "oracle")
 
 
 def misalignment_modes() -> dict[str, ExecMode]:

@@ -47,13 +47,13 @@ from frtc_train.simeval.envs import (
 )
 from frtc_train.simeval.loop import LoopConfig, episode_loop
 from frtc_train.simeval.metrics import aggregate, episode_summary
-from frtc_train.simeval.modes import ExecMode, resolve_modes
+from frtc_train.simeval.modes import DEFAULT_VIDEO_MODES, ExecMode, resolve_modes
 from frtc_train.simeval.oracle import Oracle
 from frtc_train.simeval.report import FULL_EPISODES
 from frtc_train.simeval.reuse import load_earlier, reuse_key
 from frtc_train.simeval.side_by_side import run_side_by_side
 from frtc_train.simeval.sync_eval import evaluation_scene
-from frtc_train.simeval.videos import DEFAULT_VIDEO_MODES, Clips, Task, recorder
+from frtc_train.simeval.videos import Clips, Task, recorder
 
 Progress = Callable[[int, int], None]  # (done, total)
 _SECTION = ValidateConfig()  # the validation's defaults (a recipe's validate: section)
@@ -299,18 +299,11 @@ class Validator:
                     raise FrtcUserError(f"{where}: {err}") from err
 
     def _check_latents(self, mode: ExecMode) -> None:
-        """Refuse an adapter that does not predict every camera the policy reads (``futurertc``
-        would feed the others' stale latents as if predicted) or whose latent grid or width is
-        not the policy's (it would fail at its first chunk, after the modes before it ran)."""
+        """Refuse an adapter whose latent grid or width is not the policy's (it would fail at
+        its first chunk, after the modes before it ran). The runtime refuses one that misses a
+        camera the policy reads."""
         adapter = self.adapters[mode.adapter]
         layouts = {c.key: c for c in adapter.config.cameras}
-        missing = [k for k in self.policy.cameras if k not in layouts]
-        if missing and mode.runtime != "scm":  # scm feeds the stale latents by design
-            raise FrtcUserError(
-                f"mode {mode.name}: the policy reads camera '{missing[0]}', which the adapter "
-                f"does not predict (it predicts {', '.join(layouts)}), so that camera would see "
-                "its stale latent; pair the adapter with the policy it was trained for"
-            )
         if self._latents is None:
             self.env.reset(seed=evaluation_scene(self.settings.seed, 0))
             images = policy_images(self.policy.cameras, self.env.render())

@@ -33,7 +33,6 @@ if TYPE_CHECKING:
 
 VIDEO_CAMERA = "scene"  # the sim camera the videos show
 VIDEO_DIR = "videos"  # under the validation output folder
-DEFAULT_VIDEO_MODES = ("sync", "naive_async", "vlash", "futurertc", "futurertc_rtc", "oracle")
 TILE = 192  # tile width in pixels
 HEADER = 28  # header strip height
 LABEL = 40  # per-tile label strip height (mode name, outcome)

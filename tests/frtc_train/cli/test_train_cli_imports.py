@@ -23,9 +23,6 @@ CODE = (
     "assert out.getvalue().startswith('usage: frtc-train'), out.getvalue()[:200]\n"
     "print('torch' in sys.modules)\n"
 )
-# validate's and serve's own arguments list the runtime's modes, which frtc_train.runtime.futurertc
-# defines beside torch code: their --help still imports torch (not this test's modules).
-TORCH_IN_PARSER = {"validate", "serve"}
 
 
 def _imports_torch(*argv: str) -> bool:
@@ -40,14 +37,6 @@ def test_frtc_train_help_does_not_import_torch() -> None:
     assert not _imports_torch("-h", "info")  # still the list of verbs
 
 
-@pytest.mark.parametrize(
-    "verb",
-    [
-        pytest.param(v, marks=pytest.mark.xfail(strict=True, reason="runtime modes beside torch"))
-        if v in TORCH_IN_PARSER
-        else v
-        for v in VERBS
-    ],
-)
+@pytest.mark.parametrize("verb", list(VERBS))
 def test_a_verbs_help_does_not_import_torch(verb: str) -> None:
     assert not _imports_torch(verb, "--help")

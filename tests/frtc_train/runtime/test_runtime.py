@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 
 from frtc_data.errors import FrtcUserError
+from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.runtime.futurertc import FutureRTCRuntime
 from frtc_train.runtime.rtc import guidance_weight, prefix_weights, rtc_sample
 from tests.fixtures.validation_factory import CAMERAS, identity_adapter, tiny_policy
@@ -207,6 +209,19 @@ def test_impossible_settings_fail_with_one_clear_line(policy, mode, adapter, del
 def test_a_negative_noise_scale_is_refused(policy):
     with pytest.raises(FrtcUserError, match="noise scale must be in"):
         FutureRTCRuntime(policy, None, execute=K, delay=1, mode="stale", noise_scale=-0.5)
+
+
+@pytest.mark.parametrize("mode", ["futurertc", "futurertc_rtc"])
+def test_an_adapter_that_predicts_fewer_cameras_than_the_policy_reads_is_refused(policy, mode):
+    """The camera it does not predict would get its stale latent as if predicted (serve, a
+    robot's own loop); ``scm``, which feeds every stale latent by design, still runs."""
+    full = identity_adapter()
+    adapter = FutureRTCAdapter(replace(full.config, cameras=full.config.cameras[:1]))
+    with pytest.raises(
+        FrtcUserError, match=rf"mode {mode}: the policy reads camera '{CAMERAS[1]}'"
+    ):
+        FutureRTCRuntime(policy, adapter, execute=K, delay=3, mode=mode)
+    assert _chunk(policy, "scm", adapter=adapter).actions.shape == (H, 4)
 
 
 def test_missing_camera_is_named(policy):

@@ -56,7 +56,8 @@ def test_an_adapter_for_fewer_cameras_is_refused_for_its_predicting_modes(
     adapter = _adapter(tmp_path / "one", CAMERAS[:1])
     argv = [str(adapter), "--policy", str(policy), "--modes", "sync", mode]
     error = _refused(argv, tmp_path / "out", capsys)
-    assert f"mode {mode}: the policy reads camera '{CAMERAS[1]}'" in error, error
+    runtime = mode.split("/")[0]  # a gap mode runs futurertc's runtime
+    assert f"mode {runtime}: the policy reads camera '{CAMERAS[1]}'" in error, error
     assert f"the adapter does not predict (it predicts {CAMERAS[0]})" in error, error
 
 
@@ -88,7 +89,7 @@ def test_a_compared_adapter_that_does_not_fit_names_its_option(
     adapter, other = _adapter(tmp_path / "main", CAMERAS), _adapter(tmp_path / "one", CAMERAS[:1])
     argv = [str(adapter), "--policy", str(policy), "--modes", "futurertc"]
     error = _refused([*argv, "--compare", f"one={other}"], tmp_path / "out", capsys)
-    assert error.startswith(f"frtc-train: error: --compare one={other}: mode futurertc[one]:")
+    assert error.startswith(f"frtc-train: error: --compare one={other}: mode futurertc:")
 
 
 def test_an_adapter_of_relative_actions_needs_a_relative_scene(
