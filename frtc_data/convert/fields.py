@@ -15,8 +15,10 @@ list of them, concatenated. What a path points at flattens as follows:
 Names: a ``JointState``-like message (``name`` beside ``position`` / ``velocity`` / ``effort``)
 names its values by joint; everything else is named by its path (``pose.position.x``). The
 first message fixes the joint order: a later message that lists the same joints in another
-order is read by name into that order, and one with other joints is an error. A field that
-flattens to no values in the first message (an empty ``velocity``) is an error too.
+order is read by name into that order, and one with other joints is an error, unless the
+source ``select``s joints by name only: then the topic is read as several publishers' joint
+sets, merged per joint (:mod:`~frtc_data.convert.joints`). A field that flattens to no values
+in the first message (an empty ``velocity``) is an error too.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.convert.joints import MergedJoints
 from frtc_data.errors import MappingError, did_you_mean
 
 _XYZ = ("x", "y", "z")
@@ -219,6 +222,7 @@ class Extractor:
         self._leaves: list[_Leaf] | None = None  # compiled from the first message
         self._joints: JointOrder | None = None  # the first message's joint order, if named
         self._frames: tuple[str, ...] | None = None  # child frames of lists of transforms
+        self.merged: MergedJoints | None = None  # several publishers' joint sets, merged
 
     def extract(self, payload: Any) -> np.ndarray:
         """The source's flat float32 vector ``[n]`` of one message."""
@@ -226,12 +230,33 @@ class Extractor:
         if self._leaves is not None:
             values = _read_leaves(payload, self._leaves, self._width or 0)
         if self._joints is not None:  # by joint name (also when the arrays changed size)
-            values = self._joints.reorder(
-                payload, values, self.topic, extra_ok=self.select is not None
-            )
+            try:
+                values = self._joints.reorder(
+                    payload, values, self.topic, extra_ok=self.select is not None
+                )
+            except JointsChangedError:
+                if not self._merges():
+                    raise
+                self._merge(self._joints.names)
+                return self.extract(payload)
         elif values is None:
             values = self._extract_slow(payload)
+            if self.merged is not None:
+                return self.extract(payload)
         return values if self._index is None else values[self._index]
+
+    def _merges(self) -> bool:
+        """A ``select`` by joint names only: another publisher's joint set can be merged."""
+        return self._joints is not None and all(isinstance(s, str) for s in self.select or (1,))
+
+    def _merge(self, prior: tuple[tuple[str, ...], ...] | None) -> None:
+        """Read this topic as several publishers' joint sets from here on (``prior``: the
+        joints every message read so far named), each selected joint from its own messages."""
+        assert self._joints is not None and self.select is not None
+        labels = tuple(str(s) for s in self.select)
+        self.merged = MergedJoints(self.topic, self._joints.paths, labels, prior)
+        self.names = list(labels)
+        self.extract = self.merged.extract  # type: ignore[method-assign]
 
     def _extract_slow(self, payload: Any) -> np.ndarray:
         paths = self.fields or ("",)
@@ -276,6 +301,9 @@ class Extractor:
             self.names = names
             return
         index = []
+        if self._merges() and not set(self.select) <= set(names):
+            self._merge(None)  # a selected joint is another publisher's (e.g. the gripper's)
+            return
         for item in self.select:
             if isinstance(item, str):
                 if item not in names:
@@ -298,9 +326,8 @@ def _names_hint(names: list[str], joints: JointOrder | None) -> str:
     if joints is None:
         return f"; the values are named {shown or 'by index only'}"
     return (
-        f" in the first message, which lists the joints {shown or '(none)'}; names are taken "
-        "from that message, and one topic fed by publishers of different joints (an arm and "
-        "a gripper on one joint_states) is not merged"
+        f" in the first message, which lists the joints {shown or '(none)'}; to merge the "
+        "joint sets of several publishers on one topic, select joints by name only (no indices)"
     )
 
 
@@ -443,14 +470,19 @@ class JointOrder:
             keep = (
                 f"; to keep the first message's joints add select: [{', '.join(first)}]"
                 if new and not missing and not repeated
-                else "; map one joint set per topic"
+                else "; map one joint set per topic, or select the joints by name to merge "
+                "several publishers' joint sets"
             )
-            raise MappingError(
+            raise (JointsChangedError if missing and not repeated else MappingError)(
                 f"topic {topic}: the joints of '{path}' changed between messages "
                 f"(missing: {', '.join(sorted(missing)) or 'none'}; "
                 f"new: {', '.join(sorted(new)) or 'none'}){keep}"
             )
         return array[[index[n] for n in first]]
+
+
+class JointsChangedError(MappingError):
+    """A later message lacks joints of the first (another publisher's joint set)."""
 
 
 _Leaf = tuple[tuple[str, ...], int]  # (attribute path, size; 0 = a scalar)

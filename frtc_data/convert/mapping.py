@@ -8,6 +8,7 @@ Shape (issue 2; extended, never changed)::
     clock: header           # header | log
     max_age: 0.1            # seconds (default 3/fps; .inf allowed)
     on_stale: hold          # hold | drop_episode | error
+    max_gap: 5              # seconds every stream may be silent before the episode is split
     episodes: {split_on: /episode_marker, task_field: data}   # optional splitting
     features:
       observation.images.front: {topic: /cam/image_raw/compressed, resize: [240, 320]}
@@ -36,7 +37,20 @@ from frtc_data.schema import choice_error, join, read_yaml_text, unknown_key_hin
 
 CLOCKS = ("header", "log")
 ON_STALE = ("hold", "drop_episode", "error")
-TOP_KEYS = ("fps", "robot_type", "task", "clock", "max_age", "on_stale", "episodes", "features")
+TOP_KEYS = (
+    "fps",
+    "robot_type",
+    "task",
+    "clock",
+    "max_age",
+    "on_stale",
+    "max_gap",
+    "episodes",
+    "features",
+)
+DEFAULT_MAX_GAP_S = 5.0
+"""Seconds in which no mapped stream may have a message (a paused recording, a clock that
+stepped ahead) before the episode is split there (``max_gap``; ``.inf``: never split)."""
 SOURCE_KEYS = ("topic", "field", "select", "max_age", "resize", "latched", "relative_to")
 DERIVED_KEYS = ("from", "shift")
 EPISODE_KEYS = ("split_on", "task_field")
@@ -110,8 +124,11 @@ class MappingSpec:
     max_age_s: float | None = None  # a tick whose newest sample is older is stale; None = 3/fps
     on_stale: str = "hold"  # hold | drop_episode | error
     episodes: EpisodeSplit | None = None  # None = one input, one episode
+    max_gap_s: float = DEFAULT_MAX_GAP_S  # all streams silent longer: the episode is split
 
     def __post_init__(self) -> None:
+        if not self.max_gap_s > 0:
+            raise ValueError(f"max_gap must be > 0 seconds, got {self.max_gap_s}")
         if self.fps <= 0:
             raise ValueError(f"fps must be a positive integer, got {self.fps}")
         if self.clock not in CLOCKS:
@@ -154,6 +171,11 @@ class MappingSpec:
                 f"relative_to: '{base_key}' must be another feature read from sources, not "
                 "derived or relative itself"
             )
+
+    @property
+    def max_gap_ns(self) -> float:
+        """``max_gap`` in ns (``inf``: never split at a silence)."""
+        return self.max_gap_s * 1e9
 
     @property
     def default_max_age_s(self) -> float:
@@ -259,6 +281,7 @@ def parse_mapping(data: Any, *, origin: str = "mapping") -> MappingSpec:
             max_age_s=_opt_seconds(raw.get("max_age"), ctx.at("max_age")),
             on_stale=_choice(raw.get("on_stale", "hold"), ON_STALE, ctx.at("on_stale")),
             episodes=None if episodes is None else _parse_split(episodes, ctx.at("episodes")),
+            max_gap_s=_opt_seconds(raw.get("max_gap"), ctx.at("max_gap")) or DEFAULT_MAX_GAP_S,
         )
     except ValueError as err:
         raise ctx.fail(str(err)) from err

@@ -14,7 +14,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from frtc_data.convert.grid import NS, bounds, select, select_latched, stale_mask, tick_times
+from frtc_data.convert.grid import (
+    NS,
+    StreamTimes,
+    bounds,
+    select,
+    select_latched,
+    stale_mask,
+    tick_times,
+)
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.scan import Scan, SourceRef, TopicScan, source_refs
 from frtc_data.errors import FrtcUserError, MappingError
@@ -32,6 +40,8 @@ class EpisodePlan:
     stale_any: int = 0  # ticks stale in at least one source
     dropped: str = ""  # why the episode is not written ("" = written)
     window: tuple[int, int] = (0, 0)  # [start, end) of the episode's segment (ns)
+    after_gap_ns: int = 0  # the silence this episode follows, when a gap split the input
+    segment: int = 0  # the input's segment (one per split_on marker) it belongs to
     pad: tuple[int, int] = (0, 0)  # picks cover lo ticks before and hi after the frames
     nonfinite: dict[str, int] = field(default_factory=dict)  # NaN/inf values per feature (pass 2)
 
@@ -53,6 +63,7 @@ class InputPlan:
     episodes: list[EpisodePlan] = field(default_factory=list)
     t_start: int = 0
     t_end: int = 0
+    gaps: list[tuple[int, int]] = field(default_factory=list)  # silences split at (ns)
 
 
 MAX_UPSAMPLING = 4
@@ -108,22 +119,84 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
     check_fps(scan, mapping, where)
     refs = source_refs(mapping)
-    bounding = [scan.topics[r.source.topic] for r in refs if not r.source.latched]
+    topics = dict.fromkeys(r.source.topic for r in refs if not r.source.latched)
+    bounding = [scan.topics[t] for t in topics]
     streams = [t.times for t in bounding if t.times is not None]
     if not streams:
         raise FrtcUserError(f"{where}: every source is latched; at least one must bound the grid")
     check_spans(bounding, where)
-    check_jumps([scan.topics[r.source.topic] for r in refs], where)
+    check_jumps(_publishers(scan, refs), where)
     t_start, t_end = bounds(streams)
     if t_end < t_start:
         raise no_overlap_error(bounding, where)
-    plan = InputPlan(t_start=t_start, t_end=t_end)
-    for position, (start, stop, task) in enumerate(_segments(scan, mapping, t_start, t_end)):
-        grid = tick_times(max(start, t_start), min(stop - 1, t_end), mapping.fps)
-        episode = _pick(scan, mapping, refs, grid, position, task)
-        episode.window = (start, stop)
-        plan.episodes.append(episode)
+    for ref in refs:  # a merged topic: each selected joint bounds the grid as a stream
+        merged = scan.values[ref].merged if ref in scan.values else None
+        if merged is not None and not ref.source.latched:
+            first, last = merged.bounds()
+            if last < first:
+                raise merged.overlap_error(
+                    ref.source.topic, where, scan.topics[ref.source.topic].clock
+                )
+            t_start, t_end = max(t_start, first), min(t_end, last)
+    if t_end < t_start:
+        raise no_overlap_error(bounding, where)
+    pieces, gaps = split_at_gaps(streams, t_start, t_end, mapping.max_gap_ns)
+    plan = InputPlan(t_start=t_start, t_end=t_end, gaps=gaps)
+    for segment, (start, stop, task) in enumerate(_segments(scan, mapping, t_start, t_end)):
+        parts = [(max(start, lo), min(stop - 1, hi), lo, gap) for lo, hi, gap in pieces]
+        for first, last, lo, gap in [p for p in parts if p[1] >= p[0]] or parts[:1]:
+            grid = tick_times(first, last, mapping.fps)
+            episode = _pick(scan, mapping, refs, grid, len(plan.episodes), task)
+            episode.window = (start, stop) if len(pieces) == 1 else (first, last + 1)
+            episode.segment = segment
+            episode.after_gap_ns = gap if first == lo else 0
+            plan.episodes.append(episode)
     return plan
+
+
+def _publishers(scan: Scan, refs: list[SourceRef]) -> list[TopicScan]:
+    """The streams of ``refs``' topics, without repeats: a topic merged from several
+    publishers' joint sets as one stream per set (whose times are checked on their own)."""
+    out: dict[str, list[TopicScan]] = {}
+    for ref in refs:
+        topic = ref.source.topic
+        value = scan.values.get(ref)
+        if value is not None and value.streams:
+            out[topic] = [*(s for s in out.get(topic, []) if s is not scan.topics[topic])]
+            out[topic] += [s for s in value.streams if s not in out[topic]]
+        elif topic not in out:
+            out[topic] = [scan.topics[topic]]
+    return [s for streams in out.values() for s in streams]
+
+
+def split_at_gaps(
+    streams: list[StreamTimes], t_start: int, t_end: int, max_gap_ns: float
+) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
+    """Cut ``[t_start, t_end]`` where every stream is silent for longer than ``max_gap_ns``.
+
+    A recording that was paused, or whose clock stepped ahead, has such a silence in all its
+    streams at once; on the grid every tick in it would hold the last samples from before.
+    Returns the pieces ``[(first, last, gap_before_ns)]`` (inclusive, each bounded like the
+    whole input: from the latest first sample after a silence to the earliest last sample
+    before the next) and the silences ``[(from_ns, to_ns)]``.
+    """
+    if not np.isfinite(max_gap_ns):
+        return [(t_start, t_end, 0)], []
+    every = np.unique(np.concatenate([s.sorted for s in streams]))
+    every = every[(every >= t_start) & (every <= t_end)]
+    holes = np.flatnonzero(np.diff(every) > max_gap_ns)
+    if holes.size == 0:
+        return [(t_start, t_end, 0)], []
+    gaps = [(int(every[i]), int(every[i + 1])) for i in holes]
+    pieces: list[tuple[int, int, int]] = []
+    first, gap = t_start, 0
+    for before, after in gaps:  # every stream is silent from just after `before` to `after`
+        last = min(int(s.sorted[np.searchsorted(s.sorted, before, "right") - 1]) for s in streams)
+        pieces.append((first, last, gap))
+        first = max(int(s.sorted[np.searchsorted(s.sorted, after, "left")]) for s in streams)
+        gap = after - before
+    pieces.append((first, t_end, gap))
+    return pieces, gaps
 
 
 def check_spans(streams: list[TopicScan], where: str) -> None:
@@ -244,8 +317,13 @@ def _pick(
         times = scan.topics[ref.source.topic].times
         assert times is not None
         idx = (select_latched if ref.source.latched else select)(times, grid)
+        merged = scan.values[ref].merged if ref in scan.values else None
+        if merged is None:
+            mask = stale_mask(times, grid, idx, mapping.max_age_ns(ref.source))[frames]
+        else:  # each joint's own sample: the tick is as stale as the oldest
+            idx = merged.fill(idx) if ref.source.latched else idx
+            mask = merged.stale(grid, idx, mapping.max_age_ns(ref.source))[frames]
         picks[ref] = idx
-        mask = stale_mask(times, grid, idx, mapping.max_age_ns(ref.source))[frames]
         stale[ref] = int(mask.sum())
         any_stale |= mask
     return EpisodePlan(

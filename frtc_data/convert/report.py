@@ -3,15 +3,15 @@
 JSON shape (``--report``)::
 
     {"output": str, "fps": int, "robot_type": str, "clock": "header" | "log",
-     "on_stale": str,
+     "on_stale": str, "max_gap_s": float | None,
      "episodes": [{"index", "input", "position", "task", "frames", "duration_s", "span_s",
-                   "start_ns", "stale_ticks",
+                   "start_ns", "stale_ticks", "after_gap_s",
                    "streams": [{"feature", "topic", "msgtype", "latched", "clock", "clock_note",
                                 "samples", "rate_hz", "skew_ms", "stale_ticks", "used",
-                                "unstamped"}],
+                                "unstamped", "joint_sets"}],
                    "nonfinite_values": {feature: int}}],
      "dropped_episodes": [{"input", "position", "frames", "reason"}],
-     "inputs": [{"path", "salvage", "decoded_images", "max_buffered_images",
+     "inputs": [{"path", "salvage", "gaps", "decoded_images", "max_buffered_images",
                  "topics": {topic: {"messages", "used", "unused": {...}}}}],
      "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused",
                 "nonfinite_values": {feature: int}}}
@@ -22,6 +22,11 @@ counts ``no_capture_stamp`` (left out of a stream on the header clock: see
 ``superseded`` (inside an episode, but a newer sample was taken at every tick),
 ``before_first_tick``, ``after_last_tick``, ``between_episodes`` and ``dropped_episodes``.
 ``nonfinite_values`` counts NaN / inf values written, per numeric feature that has any.
+``gaps`` lists the silences (every mapped stream without a message for longer than
+``max_gap_s``) at which an input was split; the episode after one has ``after_gap_s``.
+``joint_sets`` (None unless merged) says how a topic fed by several publishers' joint sets
+was merged per joint (:mod:`~frtc_data.convert.joints`); ``used`` then counts every message
+whose joints a frame holds.
 The ``split_on`` marker's topic entry also holds its ``clock`` and ``clock_note`` (how a
 marker without capture stamps was placed on the header clock).
 """
@@ -29,6 +34,7 @@ marker without capture stamps was placed on the header clock).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -36,9 +42,10 @@ from typing import Any
 import numpy as np
 
 from frtc_data.convert.grid import NS
+from frtc_data.convert.joints import MergedValues
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.plan import EpisodePlan, InputPlan
-from frtc_data.convert.scan import Scan, TopicScan, source_refs
+from frtc_data.convert.scan import Scan, SourceRef, TopicScan, source_refs
 
 
 def input_report(
@@ -62,6 +69,9 @@ def input_report(
         "input": {
             "path": path,
             "salvage": scan.salvage,
+            "gaps": [
+                {"from_ns": a, "to_ns": b, "seconds": round((b - a) / NS, 6)} for a, b in plan.gaps
+            ],
             **(stats or {}),
             "topics": _accounting(scan, plan, mapping),
         },
@@ -84,6 +94,7 @@ def combine(output: str, mapping: MappingSpec, parts: list[dict[str, Any]]) -> d
         "robot_type": mapping.robot_type,
         "clock": mapping.clock,
         "on_stale": mapping.on_stale,
+        "max_gap_s": mapping.max_gap_s if math.isfinite(mapping.max_gap_s) else None,
         "episodes": episodes,
         "dropped_episodes": [d for p in parts for d in p["dropped_episodes"]],
         "inputs": inputs,
@@ -135,6 +146,8 @@ def summary(report: dict[str, Any]) -> str:
                 f"    {s['feature']:<28} {s['topic']:<32} {s['rate_hz']:7.1f} Hz  "
                 f"clock {s['clock']}{note}{skew_txt}, stale {s['stale_ticks']}"
             )
+            if s.get("joint_sets"):
+                lines.append(f"      {s['joint_sets']['note']}")
     for d in report["dropped_episodes"]:
         lines.append(f"  dropped {d['input']} episode {d['position']}: {d['reason']}")
     lines.extend(_warnings(report))
@@ -160,6 +173,17 @@ def _warnings(report: dict[str, Any]) -> list[str]:
                     "messages have no capture stamp (zero or none) and were left out "
                     "(the stream keeps clock: header)"
                 )
+    for inp in report["inputs"]:
+        parts = [e for e in report["episodes"] if e["input"] == inp["path"]]
+        for gap in inp.get("gaps", ()):
+            after = next((e for e in parts if e["start_ns"] >= gap["to_ns"]), None)
+            cut = f"; episode {after['index']} starts after it" if after else ""
+            lines.append(
+                f"  warning: {inp['path']}: no mapped stream has a message for "
+                f"{gap['seconds']:.3f} s from {gap['from_ns'] / NS:.3f} s (a paused recording "
+                f"or a clock that stepped ahead; longer than max_gap {report['max_gap_s']} "
+                f"s): the episode is split there{cut}"
+            )
     episodes = len(report["episodes"])
     for key, n in report["totals"]["nonfinite_values"].items():
         hit = sum(1 for e in report["episodes"] if e["nonfinite_values"].get(key))
@@ -190,8 +214,9 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
                 "rate_hz": round(inside / span, 3) if span > 0 else 0.0,
                 "skew_ms": topic.skew_ms(),
                 "stale_ticks": e.stale[ref],
-                "used": int(np.unique(e.picks[ref][lo : lo + e.frames]).size),
+                "used": int(_sources(scan, ref, e.picks[ref][lo : lo + e.frames]).size),
                 "unstamped": topic.unstamped,
+                "joint_sets": merged.report() if (merged := _merged(scan, ref)) else None,
             }
         )
     return {
@@ -203,9 +228,22 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
         "span_s": round(e.span_s, 6),
         "start_ns": int(e.ticks[0]),
         "stale_ticks": e.stale_any,
+        "after_gap_s": round(e.after_gap_ns / NS, 6) if e.after_gap_ns else None,
         "streams": streams,
         "nonfinite_values": dict(e.nonfinite),
     }
+
+
+def _merged(scan: Scan, ref: SourceRef) -> MergedValues | None:
+    value = scan.values.get(ref)
+    return value.merged if value is not None else None
+
+
+def _sources(scan: Scan, ref: SourceRef, picks: np.ndarray) -> np.ndarray:
+    """The messages (log indices, unique) whose values the ticks ``picks`` of ``ref`` hold:
+    the picked ones, or for a merged topic each joint's own."""
+    merged = _merged(scan, ref)
+    return np.unique(picks) if merged is None else merged.sources(picks)
 
 
 def _count_between(sorted_stamps: np.ndarray, lo: int, hi: int) -> int:
@@ -224,7 +262,7 @@ def _accounting(scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, 
         for e in kept:
             for ref in refs:
                 if ref.source.topic == name:
-                    used[e.picks[ref]] = True
+                    used[_sources(scan, ref, e.picks[ref])] = True
         if mapping.episodes is not None and name == mapping.episodes.split_on:
             used[:] = _markers_used(topic, plan)
         out[name] = {
@@ -242,8 +280,9 @@ def _markers_used(topic: TopicScan, plan: InputPlan) -> np.ndarray:
     """A marker is used when the episode it starts is written."""
     assert topic.times is not None
     used = np.zeros(topic.count, dtype=bool)
-    for e, index in zip(plan.episodes, topic.times.order, strict=False):
-        used[index] = not e.dropped
+    for e in plan.episodes:  # a gap may cut a marker's segment into several episodes
+        if e.segment < topic.times.order.size and not e.dropped:
+            used[topic.times.order[e.segment]] = True
     return used
 
 

@@ -18,6 +18,7 @@ from frtc_data.convert.fields import Extractor, get_member
 from frtc_data.convert.grid import StreamTimes
 from frtc_data.convert.heap import frozen_heap
 from frtc_data.convert.images import decode_message
+from frtc_data.convert.joints import MergedValues, merge
 from frtc_data.convert.mapping import MappingSpec, Source
 from frtc_data.errors import MappingError, closest
 from frtc_data.readers.base import Message, Recording, capture_stamp_ns
@@ -191,6 +192,8 @@ class SourceValues:
 
     values: np.ndarray  # float32 [n_messages, dim]
     names: list[str]
+    merged: MergedValues | None = None  # several publishers' joint sets (rows forward-filled)
+    streams: list[TopicScan] = field(default_factory=list)  # merged: one per joint set
 
 
 @dataclass
@@ -316,11 +319,51 @@ def _scan_recording(
     if split is not None:
         _align_marker(topics[split.split_on], [topics[r.source.topic] for r in refs])
     values = {
-        r: SourceValues(rows[r].array(), extractors[r].names)
+        r: _source_values(rows[r].array(), extractors[r], topics[r.source.topic], mapping.clock)
         for r in refs
         if not topics[r.source.topic].image
     }
     return Scan(topics, values, images, _salvage_dict(rec))
+
+
+def _source_values(
+    rows: np.ndarray, extractor: Extractor, topic: TopicScan, clock: str
+) -> SourceValues:
+    """A source's values; those of several publishers' joint sets merged per joint."""
+    if extractor.merged is None:
+        return SourceValues(rows, extractor.names)
+    assert topic.times is not None
+    merged = merge(
+        extractor.merged,
+        rows,
+        topic.times.stamps,
+        topic.times.order,
+        np.asarray(topic.log_ns, dtype=np.int64),
+    )
+    streams = [_set_stream(topic, merged, k, clock) for k in merged.contributing]
+    return SourceValues(rows, extractor.names, merged, streams)
+
+
+def _set_stream(topic: TopicScan, merged: MergedValues, k: int, clock: str) -> TopicScan:
+    """The messages of joint set ``k`` of a merged topic as a stream of their own (one
+    publisher's), on which the clock rules and time checks run as on any stream's; a set
+    that would leave the topic's header clock (no capture stamps in an otherwise stamped
+    topic) is refused."""
+    ids = merged.set_ids
+    pick = np.flatnonzero(ids == k)
+    label = merged.sets[k].label()
+    sub = TopicScan(topic.topic, f"{topic.name} {label}", topic.msgtype, False)
+    for name in ("log_ns", "capture_ns", "file_order", "file_position"):
+        getattr(sub, name).extend(np.asarray(getattr(topic, name), dtype=np.int64)[pick].tolist())
+    sub.finish(clock)
+    if topic.clock == "header" and sub.clock != "header":
+        raise MappingError(
+            f"topic {topic.name}: the messages of its joint set {label} are on the "
+            f"{sub.clock} clock ({sub.clock_note}) but its other messages on the "
+            "header clock: one topic's publishers must share a clock to be merged per joint; "
+            "convert with clock: log"
+        )
+    return sub
 
 
 class _Rows:

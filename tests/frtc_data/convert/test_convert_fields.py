@@ -7,6 +7,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.convert.fields import Extractor
+from frtc_data.convert.joints import merge
 from frtc_data.errors import MappingError
 
 T = get_typestore(Stores.ROS2_HUMBLE).types
@@ -88,8 +89,12 @@ def test_joint_state_names_select_by_index_and_name() -> None:
     assert extract(js, ("position", "velocity"), (-1,)) == ([6], ["c.velocity"])
     with pytest.raises(MappingError, match="out of range"):
         extract(js, ("position",), (3,))
+    missing = Extractor("/t", ("position",), ("bb",))
+    missing.extract(js)  # another publisher on the topic may name it: checked after pass 1
+    assert missing.merged is not None
+    one = (np.zeros((1, 1), np.float32), np.zeros(1, np.int64), np.zeros(1, np.intp))
     with pytest.raises(MappingError, match="did you mean 'b'"):
-        extract(js, ("position",), ("bb",))
+        merge(missing.merged, *one, np.zeros(1, np.int64))
 
 
 def joints(names: list[str], position: list[float], velocity: list[float] | None = None):

@@ -194,12 +194,13 @@ def test_a_split_on_topic_without_messages_points_at_episodes(
 # --- select by joint name ----------------------------------------------------------------
 
 
-def test_a_select_name_missing_from_the_first_message_lists_its_joints(
+def test_a_select_name_missing_from_the_first_message_is_read_from_its_own_messages(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """A gripper driver and an arm driver on one /joint_states: the first message is the
-    gripper's, so the arm joints cannot be selected. The error used to say only "select
-    name 'shoulder' not found"."""
+    gripper's. The arm joints used to be refused ("select name 'shoulder' not found"); they
+    are read from the arm driver's messages (tests/frtc_data/convert/test_merged_joint_states.py
+    covers the merge)."""
     msgs: list[Msg] = []
     for i in range(30):
         t = T0 + i * NS // 10
@@ -217,4 +218,5 @@ def test_a_select_name_missing_from_the_first_message_lists_its_joints(
         },
     }
     code, err, output = convert(tmp_path, capsys, write(tmp_path / "rec", ROS2, msgs), mapping)
-    one_line_error(code, err, output, "'shoulder' not found", "lists the joints grip")
+    assert code == 0, err
+    np.testing.assert_array_equal(state_column(output), np.arange(29))  # from the arm at +1 us
