@@ -2,8 +2,9 @@
 
 A synthetic latent cache at the demo scene's shapes (2 cameras x 8 x 8 x 64 float16, 4-D
 state and action, episodes of 120 frames; ``tests/fixtures/latent_cache_factory.py``) feeds the
-``recipes/demo_adapter.yaml`` adapter (batch 64, d_max 8, chunk 16; L_policy off, which makes
-steps cheaper and the data share larger than in a real run). Figures, all in this process:
+``recipes/demo_adapter.yaml`` adapter (batch 64, d_max 8, chunk 16; no frozen policy, so
+L_policy, L_readout and the recipe's validate: section are off, which makes steps cheaper and
+the data share larger than in a real run). Figures, all in this process:
 
 - ``data_wait_inline`` / ``data_wait_workers``: the share of wall time the loop spent waiting
   for the next batch, from the trainer's own log (second half of the run), with batches drawn
@@ -49,8 +50,9 @@ def _overrides(cache: Path, out: Path, steps: int, workers: int) -> list[str]:
     return [
         f"data.cache={cache}", f"output_dir={out}", f"train.steps={steps}",
         f"train.log_every={steps // 2}", f"train.checkpoint_every={steps}", "train.eval_every=0",
-        f"train.num_workers={workers}", "train.progress=false", "loss.policy=0",
+        f"train.num_workers={workers}", "train.progress=false", "loss.policy=0", "loss.readout=0",
         "policy.backend=null", "policy.checkpoint=null", "data.eval_episodes=1", "device=cpu",
+        "validate.enabled=false",  # the recipe's validate: section needs the frozen policy
     ]  # fmt: skip
 
 

@@ -112,6 +112,7 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
     lines += [
         f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}, "
         f"{p.gap / 'results.md'}",
-        f"notebooks: FRTC_DEMO_DIR={root} jupyter lab notebooks/  ({', '.join(NOTEBOOKS)})",
+        f"notebooks: FRTC_DEMO_DIR={root} jupyter execute notebooks/NAME.ipynb (headless), or "
+        f"jupyter lab notebooks/ after pip install jupyterlab  ({', '.join(NOTEBOOKS)})",
     ]
     return "\n".join(lines)
