@@ -33,7 +33,7 @@ from frtc_data.cache.pipeline import (
     core_budget,
     episode_batches,
 )
-from frtc_data.cache.source import DatasetSource, SourceEpisode
+from frtc_data.cache.source import DatasetSource, SourceEpisode, to_video_hint
 from frtc_data.cache.stats import nonfinite
 from frtc_data.cache.store import (
     CacheStore,
@@ -104,9 +104,13 @@ def build_cache(request: CacheRequest) -> CacheReport:
     ranks = distributed.init_ranks()
     try:
         return _build(request, ranks)
-    except OSError as err:
-        if err.errno == errno.ENOSPC:
-            raise disk_full_error(request.output, err) from err
+    except BaseException as err:
+        failure: BaseException = err
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+            failure = disk_full_error(request.output, err)
+        distributed.stop(ranks, failure)  # every rank ends with this rank's error
+        if failure is not err:
+            raise failure from err
         raise
     finally:
         distributed.shutdown(ranks)
@@ -124,6 +128,7 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
     manifest = _manifest(source, request, encoder, specs)
     root = Path(request.output)
+    distributed.barrier(ranks)  # every rank is set up before rank 0 touches --output
     with output_lock(root, enabled=ranks.is_main):  # one run per folder; rank 0 holds it
         if ranks.is_main:  # creates the folder only once the columns are read and checked
             prepare_output(root, manifest, lambda: _columns(source, request))
@@ -223,7 +228,7 @@ def _check_image_cameras(
             raise FrtcUserError(
                 f"camera {key} is stored as images in the dataset; the encoder needs it: only "
                 "video cameras can be cached, so convert the dataset with that camera as video "
-                "or use a checkpoint built without it"
+                f"({to_video_hint(source.root)}) or use a checkpoint built without it"
             )
     if ranks.is_main:
         print(
@@ -248,8 +253,8 @@ def _manifest(
             EpisodeSpan(e.index, int(s), e.length)
             for e, s in zip(source.episodes, starts, strict=False)
         ],
-        state_dim=source.feature_dim(request.state_key),
-        action_dim=source.feature_dim(request.action_key),
+        state_dim=source.feature_dim(request.state_key, "--state-key"),
+        action_dim=source.feature_dim(request.action_key, "--action-key"),
         tasks=source.tasks(),
         robot_type=str(source.meta.robot_type or ""),
         state_key=request.state_key,
@@ -380,6 +385,7 @@ def _encode(
     writer = BackgroundWriter(store)
     try:
         for batch in prefetch:
+            distributed.check(ranks)  # another rank failed: stop with its error
             values = _encode_one(encoder, batch, device, request.dtype, pool)
             writer.write(batch.episode.index, batch.camera, batch.row, values)
             frames += batch.count

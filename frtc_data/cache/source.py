@@ -25,6 +25,8 @@ EPISODES = "meta/episodes/*/*.parquet"  # LeRobot v3: meta/episodes/chunk-XXX/fi
 TASKS = "meta/tasks.parquet"
 # feature dtypes that are not numbers in the data parquet files (never a state or action)
 NOT_NUMERIC = {"video": "a video camera", "image": "an image camera", "string": "text"}
+# the numeric columns every LeRobot dataset has (never what a user means by state or action)
+BOOKKEEPING = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,7 @@ class DatasetSource:
                     f"dataset {self.root} has no RGB video cameras to encode"
                     + (images if self.image_camera_keys else "")
                     + ": only video cameras can be cached"
+                    + (f"; {to_video_hint(self.root)}" if self.image_camera_keys else "")
                 )
             return list(self.camera_keys)
         keys: list[str] = []
@@ -118,7 +121,10 @@ class DatasetSource:
             key = name if name in self.features else CAMERA_PREFIX + name
             if key not in self.camera_keys:
                 if key in self.features and self.features[key].get("dtype") == "image":
-                    reason = "is stored as images, not video (only video cameras can be cached)"
+                    reason = (
+                        "is stored as images, not video (only video cameras can be cached; "
+                        f"{to_video_hint(self.root)})"
+                    )
                 elif key in self.meta.depth_keys:
                     reason = "is a depth camera (encoders take RGB frames)"
                 else:
@@ -144,15 +150,19 @@ class DatasetSource:
         by_index = {int(i): str(task) for task, i in pairs}
         return [by_index.get(i, "") for i in range(max(by_index) + 1)]
 
-    def feature_dim(self, key: str) -> int:
-        """Width of a 1-D float feature (``observation.state``, ``action``)."""
+    def feature_dim(self, key: str, flag: str = "") -> int:
+        """Width of a 1-D float feature (``observation.state``, ``action``); ``flag``: the
+        option that names it (``--state-key``), for the error when the dataset lacks it."""
+        numeric = [k for k, f in self.features.items() if f.get("dtype") not in NOT_NUMERIC]
         if key not in self.features:
+            own = [k for k in numeric if k not in BOOKKEEPING]
+            fix = f": name one of its features with {flag} ({', '.join(own[:6]) or 'none'})"
             raise FrtcUserError(
-                f"dataset {self.root} has no feature '{key}'{did_you_mean(key, self.features)}"
+                f"dataset {self.root} has no feature '{key}'{did_you_mean(key, own)}"
+                + (fix if flag else "")
             )
         kind = NOT_NUMERIC.get(str(self.features[key].get("dtype")))
         if kind is not None:
-            numeric = [k for k, f in self.features.items() if f.get("dtype") not in NOT_NUMERIC]
             raise FrtcUserError(
                 f"feature '{key}' of dataset {self.root} is {kind}, not a vector of numbers: "
                 f"name a numeric feature ({', '.join(numeric[:6]) or 'none'})"
@@ -176,7 +186,34 @@ class DatasetSource:
                 f"dataset {self.root}: data files hold {n} frames but the episodes metadata "
                 f"lists {self.num_frames}; the dataset is incomplete or corrupt"
             )
+        for key in keys:
+            if table.column(key).null_count:  # a list column would not reshape to [N, dim]
+                raise FrtcUserError(self._missing_values(table, key))
         return {key: _column_array(table.column(key), n) for key in keys}
+
+    def _missing_values(self, table: pa.Table, key: str) -> str:
+        """The error for a column with empty (null) rows, naming the first one."""
+        column = table.column(key)
+        row = int(np.flatnonzero(column.is_null().to_numpy(zero_copy_only=False))[0])
+        where = f"frame {row} of the dataset"
+        if "episode_index" in table.column_names and "frame_index" in table.column_names:
+            episode = table.column("episode_index")[row].as_py()
+            where = f"episode {episode}, frame {table.column('frame_index')[row].as_py()}"
+        empty = column.null_count
+        return (
+            f"dataset {self.root}: '{key}' has no value at {where} ({empty} empty "
+            f"row{'' if empty == 1 else 's'}): fix or drop those episodes (e.g. with "
+            "LeRobot's delete_episodes) and run cache-latents again"
+        )
+
+
+def to_video_hint(root: Path) -> str:
+    """How to turn a dataset's image-backed cameras into video: LeRobot's own command."""
+    return (
+        f"LeRobot converts them: 'lerobot-edit-dataset --repo_id local/{root.name} --root "
+        f"{root} --new_root {root}_video --operation.type convert_image_to_video', then cache "
+        f"{root}_video"
+    )
 
 
 def check_layout(root: Path) -> None:
