@@ -48,6 +48,13 @@ def quiet_ffmpeg() -> Iterator[None]:
         av.logging.set_level(before)
 
 
+def ffmpeg_reason(err: BaseException) -> str:
+    """FFmpeg's reason for ``err`` without PyAV's ``[Errno 1094995529] ...: 'path'`` dressing
+    (the path is named by the message around it)."""
+    reason = getattr(err, "strerror", None)
+    return str(reason) if reason else str(err)
+
+
 class VideoFileDecoder:
     """Forward decoder of one video file, shared by the episodes stored in it."""
 
@@ -59,7 +66,7 @@ class VideoFileDecoder:
             self._container = av.open(str(self.path))
         except (av.FFmpegError, OSError) as err:
             raise FrtcUserError(
-                f"cannot open video {self.path} ({err}): is the dataset complete?"
+                f"cannot open video {self.path} ({ffmpeg_reason(err)}): is the dataset complete?"
             ) from err
         self._stream = self._container.streams.video[0]
         if threads == 1:
@@ -134,7 +141,8 @@ class VideoFileDecoder:
                 frame = self._next()
             except av.FFmpegError as err:
                 raise FrtcUserError(
-                    f"video {self.path} is corrupt near {from_ts + wanted / fps:.4f} s ({err}): "
+                    f"video {self.path} is corrupt near {from_ts + wanted / fps:.4f} s "
+                    f"({ffmpeg_reason(err)}): "
                     "re-convert the dataset"
                 ) from err
             if frame is None:
