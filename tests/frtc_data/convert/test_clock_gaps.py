@@ -10,7 +10,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import yaml
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -19,10 +18,9 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
+from tests.fixtures.ros_messages import JOINTS, NS, joint_state
 
-NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
-JOINTS = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
 ROS2 = get_typestore(Stores.ROS2_HUMBLE)
@@ -35,19 +33,6 @@ MAPPING: dict[str, Any] = {
 }
 
 
-def joint_state(store: Any, stamp_ns: int, value: float) -> Any:
-    time = store.types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS, nanosec=stamp_ns % NS)
-    header_type = store.types["std_msgs/msg/Header"]
-    extra = {"seq": 0} if "seq" in header_type.__dataclass_fields__ else {}
-    return store.types[JOINTS](
-        header=header_type(stamp=time, frame_id="base", **extra),
-        name=["j0"],
-        position=np.asarray([value], dtype=np.float64),
-        velocity=np.zeros(0),
-        effort=np.zeros(0),
-    )
-
-
 def write(path: Path, store: Any, streams: dict[str, list[int]], markers: list[int] = ()) -> Path:
     """Each topic's message ``i`` at ``times[i]`` (log time = header stamp), value ``i``
     (``/cmd``: 100 + i); ``markers``: ``std_msgs/String`` messages on ``/marker``."""
@@ -55,7 +40,7 @@ def write(path: Path, store: Any, streams: dict[str, list[int]], markers: list[i
     writer: Any = Ros1Writer(path) if ros1 else Ros2Writer(path, version=9)
     serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
     msgs = [
-        (t, topic, JOINTS, joint_state(store, t, i + (100 if topic == "/cmd" else 0)))
+        (t, topic, JOINTS, joint_state(store, t, [i + (100 if topic == "/cmd" else 0)]))
         for topic, times in streams.items()
         for i, t in enumerate(times)
     ]

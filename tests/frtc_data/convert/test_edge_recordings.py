@@ -21,10 +21,16 @@ from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
 from frtc_data.convert.scan import TopicScan
+from tests.fixtures.ros_messages import (
+    JOINTS,
+    NS,
+    header,
+    joint_state,
+    nothing_written,
+    one_line_error,
+)
 
-NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
-JOINTS = "sensor_msgs/msg/JointState"
 IMAGE = "sensor_msgs/msg/Image"
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
 ROS2 = get_typestore(Stores.ROS2_HUMBLE)
@@ -39,31 +45,11 @@ MAPPING = {
 Msg = tuple[str, str, int, Any]  # topic, type, log time (ns), message
 
 
-def _header(store: Any, stamp_ns: int) -> Any:
-    time = store.types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS, nanosec=stamp_ns % NS)
-    header = store.types["std_msgs/msg/Header"]
-    if "seq" in header.__dataclass_fields__:
-        return header(seq=0, stamp=time, frame_id="base")
-    return header(stamp=time, frame_id="base")
-
-
-def joint_state(
-    store: Any, stamp_ns: int, position: list[float], names: list[str] | None = None
-) -> Any:
-    return store.types[JOINTS](
-        header=_header(store, stamp_ns),
-        name=names or [f"j{i}" for i in range(len(position))],
-        position=np.asarray(position, dtype=np.float64),
-        velocity=np.zeros(0),
-        effort=np.zeros(0),
-    )
-
-
 def depth_image(store: Any, stamp_ns: int, mm: int) -> Any:
     height, width = 48, 64
     data = np.full((height, width), mm, "<u2").view(np.uint8).reshape(-1)
     return store.types[IMAGE](
-        header=_header(store, stamp_ns),
+        header=header(store, stamp_ns),
         height=height,
         width=width,
         encoding="16UC1",
@@ -122,20 +108,6 @@ def convert(
     args = ["convert", *map(str, inputs), "--mapping", str(path), "--output", str(output)]
     code = main([*args, "--quiet", *extra])
     return code, capsys.readouterr().err
-
-
-def one_line_error(code: int, err: str, *needles: str) -> str:
-    assert code == 2, err
-    lines = [line for line in err.splitlines() if line.startswith("frtc-data: error:")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    return lines[0]
-
-
-def nothing_written(output: Path) -> None:
-    assert not output.exists()
-    assert not list(output.parent.glob(f".{output.name}.*")), "a temporary folder was left"
 
 
 def column(dataset: LeRobotDataset, key: str) -> np.ndarray:
@@ -245,7 +217,7 @@ def test_too_low_colour_camera_is_a_clear_error_not_a_crash(
         log = T0 + i * NS // 10 + 2000
         pixels = np.full(48 * 64 * 3, 10 * (i % 20), np.uint8)
         msg = ROS1.types[IMAGE](
-            header=_header(ROS1, log),
+            header=header(ROS1, log),
             height=48,
             width=64,
             encoding="bgr8",

@@ -19,10 +19,9 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
+from tests.fixtures.ros_messages import JOINTS, NS, failed_cleanly, joint_state
 
-NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
-JOINTS = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
 ROS2 = get_typestore(Stores.ROS2_HUMBLE)
@@ -35,19 +34,6 @@ MAPPING: dict[str, Any] = {
 }
 
 Msg = tuple[str, str, int, Any]  # topic, type, log time (ns), message
-
-
-def joint_state(store: Any, stamp_ns: int, position: list[float], names: list[str]) -> Any:
-    time = store.types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS, nanosec=stamp_ns % NS)
-    header_type = store.types["std_msgs/msg/Header"]
-    extra = {"seq": 0} if "seq" in header_type.__dataclass_fields__ else {}
-    return store.types[JOINTS](
-        header=header_type(stamp=time, frame_id="base", **extra),
-        name=names,
-        position=np.asarray(position, dtype=np.float64),
-        velocity=np.zeros(0),
-        effort=np.zeros(0),
-    )
 
 
 def write(path: Path, store: Any, msgs: list[Msg], empty: tuple[Msg, ...] = ()) -> Path:
@@ -88,17 +74,6 @@ def convert(
     return code, capsys.readouterr().err, output
 
 
-def one_line_error(code: int, err: str, output: Path, *needles: str) -> str:
-    assert code == 2, err
-    lines = [line for line in err.splitlines() if line.startswith("frtc-data: error:")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    assert not output.exists()
-    assert not list(output.parent.glob(f".{output.name}.*")), "a temporary folder was left"
-    return lines[0]
-
-
 def state_column(output: Path) -> np.ndarray:
     dataset = LeRobotDataset("local/foreign", root=output, video_backend="pyav")
     return np.array(
@@ -122,7 +97,7 @@ def test_a_recorder_clock_reset_mid_recording_is_refused_on_both_clocks(
     msgs = arm(store, before) + arm(store, after, first_value=30)
     source = write(tmp_path / ("sim.bag" if store is ROS1 else "sim"), store, msgs)
     code, err, output = convert(tmp_path, capsys, source, {**MAPPING, "clock": clock})
-    line = one_line_error(code, err, output, "go back 3.300 s", "reset", "split the recording")
+    line = failed_cleanly(code, err, output, "go back 3.300 s", "reset", "split the recording")
     assert "log time 0.100000000 s" in line
 
 
@@ -176,7 +151,7 @@ def test_a_mapped_topic_without_messages_names_the_fix(
     joints = [m for m in arm(ROS2, times) if m[0] == "/joints"]
     source = write(tmp_path / "rec", ROS2, joints, empty=(("/cmd", JOINTS, 0, None),))
     code, err, output = convert(tmp_path, capsys, source, MAPPING)
-    one_line_error(
+    failed_cleanly(
         code, err, output, "'/cmd' has no messages", "remove it from the mapping", "/joints"
     )
 
@@ -188,7 +163,7 @@ def test_a_split_on_topic_without_messages_points_at_episodes(
     source = write(tmp_path / "rec", ROS2, arm(ROS2, times), empty=(("/marker", STRING, 0, None),))
     mapping = {**MAPPING, "episodes": {"split_on": "/marker"}}
     code, err, output = convert(tmp_path, capsys, source, mapping)
-    one_line_error(code, err, output, "'/marker' has no messages", "drop episodes:")
+    failed_cleanly(code, err, output, "'/marker' has no messages", "drop episodes:")
 
 
 # --- select by joint name ----------------------------------------------------------------

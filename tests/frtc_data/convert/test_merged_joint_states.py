@@ -21,29 +21,15 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
+from tests.fixtures.ros_messages import JOINTS, NS, failed_cleanly, joint_state
 
-NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
-JOINTS = "sensor_msgs/msg/JointState"
 ROS1 = get_typestore(Stores.ROS1_NOETIC)
 ROS2 = get_typestore(Stores.ROS2_HUMBLE)
 ARM = [f"joint{i}" for i in range(1, 7)]
 FPS = 30
 
 Msg = tuple[str, int, int, list[str], list[float]]  # topic, log ns, stamp ns, names, positions
-
-
-def joint_state(store: Any, stamp_ns: int, names: list[str], position: list[float]) -> Any:
-    time = store.types["builtin_interfaces/msg/Time"](sec=stamp_ns // NS, nanosec=stamp_ns % NS)
-    header_type = store.types["std_msgs/msg/Header"]
-    extra = {"seq": 0} if "seq" in header_type.__dataclass_fields__ else {}
-    return store.types[JOINTS](
-        header=header_type(stamp=time, frame_id="base", **extra),
-        name=names,
-        position=np.asarray(position, dtype=np.float64),
-        velocity=np.zeros(0),
-        effort=np.zeros(0),
-    )
 
 
 def write(path: Path, fmt: str, msgs: list[Msg]) -> Path:
@@ -60,7 +46,7 @@ def write(path: Path, fmt: str, msgs: list[Msg]) -> Path:
         for topic, log_ns, stamp_ns, names, position in msgs:
             if topic not in connections:
                 connections[topic] = writer.add_connection(topic, JOINTS, typestore=store)
-            payload = serialize(joint_state(store, stamp_ns, names, position), JOINTS)
+            payload = serialize(joint_state(store, stamp_ns, position, names), JOINTS)
             writer.write(connections[topic], log_ns, payload)
     return path
 
@@ -123,17 +109,6 @@ def convert(tmp_path: Path, capsys: Any, source: Path, mapping: dict[str, Any], 
     out = capsys.readouterr()
     rep = json.loads(report.read_text()) if code == 0 else None
     return code, out.err, out.out, output, rep
-
-
-def one_line_error(code: int, err: str, output: Path, *needles: str) -> str:
-    assert code == 2, err
-    lines = [line for line in err.splitlines() if line.startswith("frtc-data: error:")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    assert not output.exists()
-    assert not list(output.parent.glob(f".{output.name}.*")), "a temporary folder was left"
-    return lines[0]
 
 
 def column(output: Path, key: str) -> np.ndarray:
@@ -248,7 +223,7 @@ def test_a_name_no_message_carries_lists_the_joints_of_every_publisher(
     code, err, _, output, _ = convert(
         tmp_path, capsys, source, {"fps": FPS, "features": {"observation.state": state}}
     )
-    line = one_line_error(code, err, output, "select name 'finger_joitn' is in none of its")
+    line = failed_cleanly(code, err, output, "select name 'finger_joitn' is in none of its")
     assert "did you mean 'finger_joint'" in line and "joint1, joint2" in line, line
     assert "[finger_joint] (30 messages)" in line, line
 
@@ -267,7 +242,7 @@ def test_a_publisher_of_zeros_for_a_driven_joint_is_refused(
     code, err, _, output, _ = convert(
         tmp_path, capsys, source, {"fps": FPS, "features": {"observation.state": STATE}}
     )
-    one_line_error(
+    failed_cleanly(
         code,
         err,
         output,
@@ -343,7 +318,7 @@ def test_a_gripper_driver_without_stamps_on_the_header_clock_is_refused(
     source = write(tmp_path / "r.bag", "ros1", msgs)
     mapping: dict[str, Any] = {"fps": FPS, "features": {"observation.state": STATE}}
     code, err, _, output, _ = convert(tmp_path, capsys, source, mapping)
-    one_line_error(code, err, output, "'finger_joint'", "no capture stamp", "with clock: log")
+    failed_cleanly(code, err, output, "'finger_joint'", "no capture stamp", "with clock: log")
     code, err, _, output, report = convert(tmp_path, capsys, source, {**mapping, "clock": "log"})
     assert code == 0, err
     want = expected(msgs, "/joint_states", [*ARM, "finger_joint"], ticks_of(report), False)
