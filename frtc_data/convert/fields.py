@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from frtc_data.convert.joints import MergedJoints
+from frtc_data.convert.joints import MergedJoints, float_values
 from frtc_data.errors import MappingError, did_you_mean
 
 _XYZ = ("x", "y", "z")
@@ -451,9 +451,7 @@ class JointOrder:
     ) -> np.ndarray:
         """Field ``i`` of a message listing joints ``now``, read into the first order."""
         path, first = self.paths[i], self.names[i]
-        raw = get_member(parent, path.rpartition(".")[2])
-        items = raw if isinstance(raw, np.ndarray) else list(raw if raw is not None else ())
-        array = np.asarray(items, dtype=np.float32).reshape(-1)
+        array = float_values(get_member(parent, path.rpartition(".")[2]))
         if array.size != len(now):
             raise MappingError(
                 f"topic {topic}: a message lists {len(now)} joints but '{path}' has "

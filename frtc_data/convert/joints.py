@@ -25,6 +25,13 @@ import numpy as np
 
 from frtc_data.errors import MappingError, did_you_mean
 
+
+def float_values(raw: Any) -> np.ndarray:
+    """A message's array field (a numpy array, a sequence, or None: empty) as float32 ``[N]``."""
+    items = raw if isinstance(raw, np.ndarray) else list(raw if raw is not None else ())
+    return np.asarray(items, dtype=np.float32).reshape(-1)
+
+
 AGREE_TOLERANCE = 1e-3
 """A joint named by two joint sets (two publishers) must agree between them: each sample of
 one set lies within the range of the other set's samples just before and just after it, give
@@ -110,9 +117,7 @@ class MergedJoints:
         return row
 
     def _array(self, parent: Any, leaf: str, names: tuple[str, ...]) -> np.ndarray:
-        raw = _member(parent, leaf)
-        items = raw if isinstance(raw, np.ndarray) else list(raw if raw is not None else ())
-        arr = np.asarray(items, dtype=np.float32).reshape(-1)
+        arr = float_values(_member(parent, leaf))
         if arr.size != len(names):
             raise MappingError(
                 f"topic {self.topic}: a message lists {len(names)} joints but '{leaf}' has "

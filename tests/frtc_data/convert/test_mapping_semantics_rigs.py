@@ -15,21 +15,17 @@ from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.convert.fields import Extractor
 from frtc_data.errors import MappingError
+from tests.fixtures.ros_messages import NS, header, joint_state, nothing_written, one_line_error
 from tests.frtc_data.convert.test_edge_recordings import (
     ROS1,
     ROS2,
     T0,
-    _header,
     column,
     convert,
-    joint_state,
-    nothing_written,
-    one_line_error,
     write_ros1,
     write_ros2,
 )
 
-NS = 1_000_000_000
 JOINTS = "sensor_msgs/msg/JointState"
 FLOAT = "std_msgs/msg/Float64"
 TF = "tf2_msgs/msg/TFMessage"
@@ -161,7 +157,7 @@ def test_relative_to_an_image_feature_is_one_line_not_a_traceback(
         t = T0 + i * NS // 10
         pixels = np.full(32 * 48 * 3, 10 * i, np.uint8)
         image = ROS1.types["sensor_msgs/msg/Image"](
-            header=_header(ROS1, t),
+            header=header(ROS1, t),
             height=32,
             width=48,
             encoding="rgb8",
@@ -196,7 +192,7 @@ def _transform(child: str, stamp_ns: int, x: float) -> Any:
     rotation = types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.6, w=0.8)
     transform = types["geometry_msgs/msg/Transform"](translation=vector, rotation=rotation)
     return types["geometry_msgs/msg/TransformStamped"](
-        header=_header(ROS2, stamp_ns), child_frame_id=child, transform=transform
+        header=header(ROS2, stamp_ns), child_frame_id=child, transform=transform
     )
 
 
@@ -210,7 +206,7 @@ def tf_messages(together: bool) -> list[tuple[str, str, int, Any]]:
         if together:
             msgs.append(("/tf", TF, t, ROS2.types[TF](transforms=[link, ee])))
         else:
-            ee.header = _header(ROS2, t + NS // 20)
+            ee.header = header(ROS2, t + NS // 20)
             msgs.append(("/tf", TF, t, ROS2.types[TF](transforms=[link])))
             msgs.append(("/tf", TF, t + NS // 20, ROS2.types[TF](transforms=[ee])))
         late = t + 70_000_000
@@ -268,7 +264,7 @@ def test_tf_with_the_same_frames_in_every_message_converts_exactly(
 def test_an_indexed_field_path_names_the_select_to_use(path: str, fix: str) -> None:
     """``position[0:3]`` (how feature names print) only got "did you mean 'position'?"."""
     msg = get_typestore(Stores.ROS2_HUMBLE).types[JOINTS](
-        header=_header(ROS2, T0),
+        header=header(ROS2, T0),
         name=["a", "b", "c", "d"],
         position=np.arange(4.0),
         velocity=np.zeros(0),
