@@ -31,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """CHECKPOINT, episodes, workers, seed, execution and scene options."""
     parser.add_argument("checkpoint", type=Path, help="policy checkpoint folder")
     parser.add_argument("--backend", default="demo", help="policy backend (demo)")
+    parser.add_argument(
+        "--option", action="append", default=[], metavar="KEY=VALUE",
+        help="policy option (VALUE parsed as JSON), as validate takes it, e.g. "
+        "--option vlm=ckpt/SmolVLM2-500M --option tokenizer=ckpt/paligemma --option dtype=bfloat16",
+    )  # fmt: skip
     parser.add_argument("--episodes", type=int, default=50, help="episodes to run (50)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (1)")
     parser.add_argument(
@@ -72,10 +77,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="only the summary line")
 
 
-def validation_settings(args: argparse.Namespace, policy: Any) -> ValidationSettings:
+def validation_settings(
+    args: argparse.Namespace, policy: Any, options: dict[str, Any] | None = None
+) -> ValidationSettings:
     """Validate's ``sync`` mode at ``--delay`` (observe, hold ``d`` steps, execute ``K``) in the
     built-in scene or ``--env``: the same episodes, side by side, and the same instruction
-    (``--task``, else the scene's preset task or the env's own) as ``validate --modes sync``."""
+    (``--task``, else the scene's preset task or the env's own) as ``validate --modes sync``;
+    ``options`` are the policy's builder options (``--option``), which worker processes load
+    it with."""
     from frtc_train.simeval.sync_eval import resolve_scene
     from frtc_train.simeval.validation import ValidationSettings
 
@@ -83,6 +92,7 @@ def validation_settings(args: argparse.Namespace, policy: Any) -> ValidationSett
     size = described["image_size"] if args.env else described["sim"]["image_size"]
     settings = ValidationSettings(
         policy_backend=args.backend, policy_dir=str(args.checkpoint), adapter_dir=None,
+        policy_options=dict(options or {}),
         modes=["sync"], delays=[args.delay], episodes=args.episodes, execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
         image_size=[int(size[0]), int(size[1])],
@@ -116,16 +126,19 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
+    from frtc_train.cli.validate import policy_options
     from frtc_train.policies.base import build_policy
     from frtc_train.simeval.sync_eval import wilson_interval
     from frtc_train.simeval.validation import run_validation
 
     if args.report is not None:
         _check_report(args.report)
-    policy = build_policy(args.backend, str(args.checkpoint))
+    options = policy_options(args, None, args.backend)  # --option KEY=VALUE (no run folder)
+    policy = build_policy(args.backend, str(args.checkpoint), **options)
     described = _settings(args, policy)
-    validation = validation_settings(args, policy)
+    validation = validation_settings(args, policy, options)
     described["task"] = validation.task  # the instruction every chunk carried
+    described["policy_options"] = options  # what the policy was built with
     models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None
     started = time.perf_counter()
     rows = run_validation(validation, workers=args.workers, models=models)["episodes"]

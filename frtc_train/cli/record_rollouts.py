@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from frtc_data.cli.runner import seed_arg
@@ -22,6 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, required=True, help="episodes to record")
     parser.add_argument("--output", type=Path, required=True, help="output folder")
     parser.add_argument("--backend", default="demo", help="policy backend (demo)")
+    parser.add_argument(
+        "--option", action="append", default=[], metavar="KEY=VALUE",
+        help="with --env: policy option (VALUE parsed as JSON), as validate takes it, e.g. "
+        "--option vlm=ckpt/SmolVLM2-500M --option tokenizer=ckpt/paligemma --option dtype=bfloat16",
+    )  # fmt: skip
     parser.add_argument(
         "--adapter", type=Path, default=None, metavar="DIR",
         help="run the policy on this adapter's predictions (futurertc mode; the adapter folder or "
@@ -81,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
                 "rollouts without an adapter"
             )
         return _run_env(args)
+    if args.option:
+        raise FrtcUserError(
+            "--option applies with --env (the built-in scene records the demo policy); drop it"
+        )
     adapter = None if args.adapter is None else resolve_adapter(args.adapter)[0]
     height, width = args.size or SCENE_SIZE
     records = record_rollouts(
@@ -102,19 +112,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_env(args: argparse.Namespace) -> int:
-    """``--env``: the rollouts as a LeRobot dataset (frtc_train.simeval.env_rollouts)."""
+    """``--env``: the rollouts as a LeRobot dataset (frtc_train.simeval.env_rollouts), the
+    policy built with ``--option KEY=VALUE`` (as ``validate`` builds it)."""
+    from frtc_train.cli.validate import policy_options
     from frtc_train.simeval.env_rollouts import record_env_rollouts
 
     summary = record_env_rollouts(
         args.policy, args.output, args.episodes, env=args.env, backend=args.backend,
         execute=args.execute, delays=(args.delays[0], args.delays[1]), seed=args.seed,
         image_size=None if args.size is None else (args.size[0], args.size[1]),
-        max_seconds=args.max_seconds,
-        overwrite=args.overwrite,
+        max_seconds=args.max_seconds, overwrite=args.overwrite,
+        policy_options=policy_options(args, None, args.backend),
     )  # fmt: skip
+    options = summary["policy_options"]
+    built = f" (policy options {json.dumps(options)})" if options else ""
     print(
         f"recorded {summary['episodes']} policy rollouts ({summary['frames']} frames) in "
-        f"{args.env} to the dataset {args.output}; the policy succeeded in "
+        f"{args.env} to the dataset {args.output}{built}; the policy succeeded in "
         f"{summary['successes']}/{summary['episodes']}; cache it with frtc-data cache-latents"
     )
     return 0

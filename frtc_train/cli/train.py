@@ -84,8 +84,8 @@ def check_rollforward_settings(recipe: Recipe) -> None:
 
 def check_validate_section(recipe: Recipe) -> None:
     """Refuse, before training, what the recipe's ``validate:`` section would refuse after it:
-    mode and scene names, compared adapters, and delays the policy's chunk or the adapter's
-    ``d_max`` cannot serve."""
+    mode, scene and env names (and an env its suite's package is missing for), compared
+    adapters, and delays the policy's chunk or the adapter's ``d_max`` cannot serve."""
     section = getattr(recipe.task, "validate", None)
     if section is None or not section.enabled:
         return
@@ -95,10 +95,38 @@ def check_validate_section(recipe: Recipe) -> None:
 
     if section.scene is not None:
         scene_variant(section.scene)
+    if section.env is not None:
+        check_validation_env(section.env)
     labels = parse_compare([f"{label}={folder}" for label, folder in section.compare.items()])
     modes = resolve_modes(list(section.modes or DEFAULT_MODES), tuple(labels))
+    if section.env is not None:
+        check_env_modes(modes, section.env)
     data = recipe.task.data
     check_validation_delays(section, modes, chunk_size=data.chunk_size, d_max=data.d_max)
+
+
+def check_validation_env(name: str) -> None:
+    """``validate.env`` as ``frtc-train validate --env`` parses it (the task checked against
+    the suite's list, the suite's package installed), named by its recipe key."""
+    from frtc_data.envs import parse_env_name
+
+    try:
+        parse_env_name(name)
+    except FrtcUserError as err:
+        raise FrtcUserError(f"validate.env: {err}") from err
+
+
+def check_env_modes(modes: list[Any], env: str) -> None:
+    """Refuse the gap modes ``validate --env`` refuses: those that picture the robot and the
+    objects at different moments, which only the built-in scene can."""
+    from frtc_train.runtime.reveal import mixed_part
+
+    mixed = next((m for m in modes if mixed_part(m.reveal)[0] is not None), None)
+    if mixed is not None:
+        raise FrtcUserError(
+            f"validate.modes: mode {mixed.name} pictures the robot and the objects at different "
+            f"moments, which only the built-in MuJoCo scene can; drop it for validate.env {env}"
+        )
 
 
 def check_validation_delays(section: Any, modes: list[Any], *, chunk_size: int, d_max: int) -> None:
@@ -138,5 +166,7 @@ def validate_after_training(recipe: Recipe, run_dir: Path) -> int:
 
     policy = recipe.task.policy
     args = validate.section_args(section, Path(run_dir), policy.backend, policy.checkpoint)
-    print(f"frtc-train: the recipe's validate: section runs frtc-train validate {run_dir}")
+    args.env, args.task = section.env, section.task  # as validate --env NAME --task TEXT
+    where = f" --env {section.env}" if section.env else ""
+    print(f"frtc-train: the recipe's validate: section runs frtc-train validate {run_dir}{where}")
     return validate.run(args)

@@ -101,7 +101,9 @@ def build_metaworld_stages(
     p = DemoPaths(root)
     check_overrides(policy_set or [], adapter_set or [])
     policy = [*POLICY, *size.policy, *(policy_set or [])]
-    adapter = [*ADAPTER, *size.adapter, *(adapter_set or [])]
+    # validate.env: the run folders' recipe.yaml validates in the env, not the built-in scene
+    # (the stages switch their own validation off: the validate stage runs both adapters)
+    adapter = [*ADAPTER, f"validate.env={env}", *size.adapter, *(adapter_set or [])]
     return [
         _record(size, env, p, quiet),
         policy_stage(

@@ -471,10 +471,11 @@ def _config(p: DemoPaths, argv: list[str]) -> dict[str, object]:
     """The command line with the demo folder written as ``$DEMO`` (moving it keeps reuse) and
     the shipped recipes' folder as ``$RECIPES`` (their settings are fingerprinted on their own:
     another checkout or install of the same frtc keeps reuse), without what does not change
-    the result (``--workers N``, ``--overwrite``)."""
+    the result (``--workers N``, ``--overwrite``, and ``validate.env=NAME``: the training
+    stages run with ``validate.enabled=false``)."""
     root, recipes, kept, skip = str(p.root), str(RECIPES), [], False
     for arg in argv:
-        if skip or arg == "--overwrite":
+        if skip or arg == "--overwrite" or arg.startswith("validate.env="):
             skip = False
             continue
         if arg == "--workers":

@@ -43,6 +43,10 @@ class ValidateConfig:
     max_seconds: float = EPISODE_SECONDS  # episode time-out, simulated seconds
     output: str | None = None  # results folder; None: <output_dir>/validation
     scene: str | None = None  # built-in scene; None: the policy's training scene
+    env: str | None = None  # an env by name instead of the built-in scene (validate --env), e.g.
+    # metaworld:push-v3 for an adapter trained on that env's dataset
+    task: str | None = None  # instruction sent with every chunk (validate --task); None: the
+    # env's own (LeRobot's task description), in the built-in scene its preset's task
     videos: int = 0  # side-by-side mode videos of the first N initial states (largest delay)
 
     def __post_init__(self) -> None:
@@ -57,6 +61,11 @@ class ValidateConfig:
                 raise RecipeError(
                     f"validate.{name} lists {twice[0]!r} twice ({values}); give each once"
                 )
+        if self.env is not None and self.scene is not None:
+            raise RecipeError(
+                f"validate.scene ({self.scene!r}) is a built-in scene and validate.env "
+                f"({self.env!r}) an env by name; set one of them"
+            )
         if self.videos < 0:
             raise RecipeError(f"validate.videos must be >= 0, got {self.videos}")
         for name in ("episodes", "workers", "batch", "execute"):

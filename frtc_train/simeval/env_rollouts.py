@@ -71,11 +71,13 @@ def record_env_rollouts(
     max_seconds: float = 15.0,
     overwrite: bool = False,
     progress: Progress | None = None,
+    policy_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` rollouts into the dataset ``output``; returns a JSON-able summary.
 
     ``image_size`` None: the policy's training frame size (its ``frame_size``, as ``validate``
-    and ``evaluate-policy`` render), else 64x64."""
+    and ``evaluate-policy`` render), else 64x64. ``policy_options``: the policy builder's
+    options (a VLA's ``vlm`` / ``tokenizer`` folder, ``dtype``, ``device``)."""
     from frtc_data.convert.sink import DatasetSink
     from frtc_data.envs import parse_env_name
     from frtc_data.envs.metaworld import ROBOT_TYPE, check_seed
@@ -86,10 +88,12 @@ def record_env_rollouts(
         raise FrtcUserError(f"delays {low}..{high} must satisfy 1 <= d_min <= d_max <= K={execute}")
     check_seed(seed)
     parse_env_name(env)  # a misspelt env fails before the policy loads
-    policy = build_policy(backend, Path(policy_dir))
+    options = dict(policy_options or {})
+    policy = build_policy(backend, Path(policy_dir), **options)
     size = policy_frame_size(policy, image_size)
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir), adapter_dir=None, modes=["stale"],
+        policy_options=options,
         delays=[high], episodes=episodes, execute=execute, seed=seed,
         image_size=list(size), jpeg_quality=None,
         measure_errors=False, env=env, max_seconds=max_seconds,
@@ -126,7 +130,7 @@ def record_env_rollouts(
     return {
         "env": env, "episodes": episodes, "successes": wins, "frames": frames_written,
         "delays": [low, high], "execute": execute, "seed": seed, "image_size": list(size),
-        "seconds": time.perf_counter() - started,
+        "policy_options": options, "seconds": time.perf_counter() - started,
     }  # fmt: skip
 
 
