@@ -9,6 +9,15 @@ checkpoint also says which of its cameras training fed: LeRobot fills the others
 cameras (the images it has first, then masked blanks). frtc names each camera as the dataset
 does and feeds exactly the cameras training fed. A checkpoint without camera statistics (one
 saved by hand, or with image statistics left out) reads every camera it declares.
+
+A ``rename_map`` given at deployment (the encoder's and the policy's option, as
+``lerobot-eval --rename_map`` / ``lerobot-rollout --rename_map`` take one: dataset key ->
+checkpoint key) *replaces* the checkpoint's own map, as LeRobot 0.6.1 does: those scripts pass it
+as the ``rename_observations_processor`` override and ``DataProcessorPipeline._instantiate_step``
+merges ``{**saved_config, **override}``, so the saved ``rename_map`` is dropped whole. Its targets
+are therefore the checkpoint's own camera keys; a camera it leaves out is read under that key
+(LeRobot passes an unmapped key through). frtc feeds the cameras training fed and those the map
+names.
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ from frtc_data.encoders.lerobot_checkpoint import (
     preprocessor_step,
     processor_setting,
 )
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, did_you_mean
 
 RENAME_STEP = "rename_observations_processor"  # LeRobot's registry name of the rename step
 NORMALIZER_STEP = "normalizer_processor"
@@ -40,7 +49,8 @@ class CameraMap:
     names: list[str]
     policy_keys: list[str]
     unfed: list[str] = field(default_factory=list)
-    rename: dict[str, str] = field(default_factory=dict)  # the checkpoint's camera renames
+    rename: dict[str, str] = field(default_factory=dict)  # camera renames in effect
+    given: bool = False  # the renames are a deployment rename_map, not the checkpoint's own
 
     def policy_key(self, name: str) -> str:
         """The policy's key of the camera frtc calls ``name`` (``name`` if not renamed)."""
@@ -57,15 +67,20 @@ class CameraMap:
         return out
 
 
-def camera_map(real: list[str], checkpoint: Path) -> CameraMap:
+def camera_map(
+    real: list[str], checkpoint: Path, rename_map: dict[str, str] | None = None
+) -> CameraMap:
     """The :class:`CameraMap` of a checkpoint folder whose real cameras are ``real`` (in the
-    policy's order; LeRobot's empty cameras excluded)."""
-    rename = camera_renames(checkpoint, real)
-    inverse = {policy: name for name, policy in rename.items()}
+    policy's order; LeRobot's empty cameras excluded), under a deployment ``rename_map``
+    (dataset key -> checkpoint key; None: the checkpoint's own map)."""
+    own = camera_renames(checkpoint, real)
     trained = trained_cameras(checkpoint)
-    fed = [p for p in real if trained is None or p in {rename.get(k, k) for k in trained}]
+    fed = [p for p in real if trained is None or p in {own.get(k, k) for k in trained}]
     if not fed:  # statistics under keys nothing maps to the policy: read every camera
         fed = list(real)
+    if rename_map is not None:
+        return deployment_map(real, fed, checked_rename_map(rename_map, real, own))
+    inverse = {policy: name for name, policy in own.items()}
     names = [inverse.get(p, p) for p in fed]
     clash = sorted({n for n in names if names.count(n) > 1 or (n in real and n not in fed)})
     if clash:
@@ -75,7 +90,77 @@ def camera_map(real: list[str], checkpoint: Path) -> CameraMap:
             "too: fix the rename_map of its rename_observations_processor step"
         )
     unfed = [p for p in real if p not in fed]
-    return CameraMap(names, fed, unfed, {k: v for k, v in rename.items() if v in fed})
+    return CameraMap(names, fed, unfed, {k: v for k, v in own.items() if v in fed})
+
+
+def deployment_map(real: list[str], trained: list[str], rename_map: dict[str, str]) -> CameraMap:
+    """The :class:`CameraMap` under a checked deployment ``rename_map`` (which replaces the
+    checkpoint's own renames): the cameras training fed plus those the map names."""
+    inverse = {policy: name for name, policy in rename_map.items()}
+    fed = [p for p in real if p in trained or p in inverse]
+    away = next((p for p in fed if p not in inverse and p in rename_map), None)
+    if away is not None:
+        raise FrtcUserError(
+            f"rename_map renames '{away}' to '{rename_map[away]}', so no dataset camera feeds the "
+            f"checkpoint's camera '{away}', which its training fed: map a dataset camera onto "
+            f"'{away}' too"
+        )
+    names = [inverse.get(p, p) for p in fed]
+    renamed = {k: v for k, v in rename_map.items() if k != v}
+    unfed = [p for p in real if p not in fed]
+    return CameraMap(names, fed, unfed, renamed, given=True)
+
+
+def checked_rename_map(
+    given: Any, real: list[str] | None = None, own: dict[str, str] | None = None
+) -> dict[str, str]:
+    """A deployment ``rename_map`` option as ``{dataset camera key: checkpoint camera key}``.
+
+    Refused with one line: a value that is not a mapping of key names, a key that is not a
+    camera key, two dataset cameras onto one, and (given the checkpoint's cameras ``real`` and
+    ``own`` renames) a target the checkpoint does not read.
+    """
+    example = '{"observation.images.top": "observation.images.front"}'
+    if not isinstance(given, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in given.items()
+    ):
+        raise FrtcUserError(
+            f"rename_map must map dataset camera keys to the checkpoint's camera keys, got "
+            f"{given!r}: give a mapping such as {example} (JSON in --option rename_map='...')"
+        )
+    bad = next((k for pair in given.items() for k in pair if not k.startswith(IMAGE_PREFIX)), None)
+    if bad is not None:
+        raise FrtcUserError(
+            f"rename_map names '{bad}', which is not a camera key: name cameras by their full "
+            f"keys (observation.images.<name>), e.g. {example}"
+        )
+    targets = list(given.values())
+    twice = next((v for v in targets if targets.count(v) > 1), None)
+    if twice is not None:
+        sources = sorted(k for k, v in given.items() if v == twice)
+        raise FrtcUserError(
+            f"rename_map sends both {' and '.join(repr(s) for s in sources)} to the camera "
+            f"'{twice}': map one dataset camera onto each camera of the checkpoint"
+        )
+    for source, target in given.items():
+        if real is not None and target not in real:
+            raise FrtcUserError(unread_target(source, target, real, own or {}))
+    return dict(given)
+
+
+def unread_target(source: str, target: str, real: list[str], own: dict[str, str]) -> str:
+    """Why a deployment rename onto ``target`` is refused: the checkpoint reads no such camera
+    (or reads it under another key through its own map, which a deployment map replaces)."""
+    if target in own:
+        return (
+            f"rename_map sends '{source}' to '{target}', which this checkpoint reads as "
+            f"'{own[target]}' through its own rename_map; a rename_map given at deployment "
+            f"replaces the checkpoint's own (as in LeRobot): map '{source}' onto '{own[target]}'"
+        )
+    return (
+        f"rename_map sends '{source}' to '{target}', which this checkpoint does not read"
+        f"{did_you_mean(target, real)}; its cameras are {', '.join(real)}"
+    )
 
 
 def camera_renames(checkpoint: Path, real: list[str]) -> dict[str, str]:
@@ -117,3 +202,11 @@ def trained_cameras(checkpoint: Path) -> set[str] | None:
         keys = {k.rsplit(".", 1)[0] for k in handle.keys() if "." in k}  # noqa: SIM118
     cameras = {k for k in keys if k.startswith(IMAGE_PREFIX)}
     return cameras or None
+
+
+def rename_override(checkpoint: Path, rename_map: dict[str, str] | None) -> dict[str, Any]:
+    """The preprocessor override that gives the checkpoint's rename step a deployment
+    ``rename_map``, as ``lerobot-eval`` passes it (empty without a map or a rename step)."""
+    if rename_map is None or preprocessor_step(checkpoint, RENAME_STEP) is None:
+        return {}
+    return {RENAME_STEP: {"rename_map": dict(rename_map)}}

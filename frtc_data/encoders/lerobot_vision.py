@@ -33,13 +33,21 @@ class LeRobotVisionEncoder(ABC):
     dim: int
     slot: LatentSlot
 
-    def __init__(self, policy: Any, checkpoint: Path, cameras: list[str], dtype: str | None):
+    def __init__(
+        self,
+        policy: Any,
+        checkpoint: Path,
+        cameras: list[str],
+        dtype: str | None,
+        rename_map: dict[str, str] | None = None,
+    ):
         """``cameras``: the policy's real camera keys in its order; :attr:`cameras` becomes the
-        names frtc gives them (the dataset's, through the checkpoint's rename map) of those
-        its training fed (``frtc_data.encoders.lerobot_cameras``)."""
+        names frtc gives them (the dataset's, through the checkpoint's rename map or the
+        deployment ``rename_map`` that replaces it) of those it feeds
+        (``frtc_data.encoders.lerobot_cameras``)."""
         self.policy = policy
         self.checkpoint = checkpoint
-        self.camera_map = camera_map(cameras, checkpoint)
+        self.camera_map = camera_map(cameras, checkpoint, rename_map)
         self.cameras = self.camera_map.names
         self.dtype_name = dtype_name(dtype)
         self._digest: str | None = None
@@ -84,10 +92,11 @@ class LeRobotVisionEncoder(ABC):
                     f"{', '.join(self.cameras)} (cache-latents --cameras {names})"
                 )
             if camera in mapped.policy_keys:
+                source = "the rename_map option" if mapped.given else "its preprocessor's map"
                 raise FrtcUserError(
                     f"this {self.label} checkpoint reads its camera '{camera}' from the dataset's "
-                    f"'{mapped.names[mapped.policy_keys.index(camera)]}' (the rename_map of its "
-                    f"preprocessor): give the dataset's name (cache-latents --cameras {names})"
+                    f"'{mapped.names[mapped.policy_keys.index(camera)]}' ({source}): give the "
+                    f"dataset's name (cache-latents --cameras {names})"
                 )
             raise FrtcUserError(
                 f"camera '{camera}' is not an input of this {self.label} checkpoint"

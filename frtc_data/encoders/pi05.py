@@ -15,6 +15,7 @@ import torch
 
 from frtc_data.devices import checked_device
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map
 from frtc_data.encoders.lerobot_checkpoint import WEIGHTS_FILE, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
     check_policy_features,
@@ -105,8 +106,14 @@ class Pi05Encoder(LeRobotVisionEncoder):
     name = POLICY_TYPE
     label = "pi0.5"
 
-    def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype)
+    def __init__(
+        self,
+        policy: Any,
+        checkpoint: Path,
+        dtype: str | None = None,
+        rename_map: dict[str, str] | None = None,
+    ):
+        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype, rename_map)
         vision = policy.model.paligemma_with_expert.paligemma.config.vision_config
         side = vision.image_size // vision.patch_size
         self.grid = (side, side)
@@ -132,15 +139,20 @@ def build_pi05_encoder(
     checkpoint: Path | None,
     device: torch.device | str = "cpu",
     dtype: str | None = None,
+    rename_map: Any = None,
     **unknown: Any,
 ) -> Pi05Encoder:
     """The ``pi05`` encoder of a local LeRobot pi0.5 checkpoint folder.
 
     Loads on ``device`` (CPU by default; ``.to()`` moves it), then keeps only SigLIP and
-    the projector. Option ``dtype``: float32 | bfloat16 (the vision path stays float32).
+    the projector. Options: ``dtype`` (float32 | bfloat16; the vision path stays float32),
+    ``rename_map`` (dataset camera key -> checkpoint camera key, replacing the checkpoint's own
+    map as LeRobot's ``--rename_map`` does; ``frtc_data.encoders.lerobot_cameras``).
     """
-    reject_options("pi05 encoder", unknown, ["device", "dtype"])
+    reject_options("pi05 encoder", unknown, ["device", "dtype", "rename_map"])
+    rename = None if rename_map is None else checked_rename_map(rename_map)
     path, config = load_pi05_config(checkpoint, device, dtype)
+    camera_map(real_cameras(config), path, rename)  # a bad rename_map fails before the weights
     policy = load_pi05_weights(path, config)
     drop_submodules(policy, NOT_VISION)
-    return Pi05Encoder(policy, path, dtype=dtype)
+    return Pi05Encoder(policy, path, dtype=dtype, rename_map=rename)

@@ -15,6 +15,7 @@ import torch
 
 from frtc_data.devices import checked_device
 from frtc_data.encoders.base import register_encoder
+from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map
 from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
     check_policy_features,
@@ -125,8 +126,14 @@ class SmolVLAEncoder(LeRobotVisionEncoder):
     name = POLICY_TYPE
     label = "SmolVLA"
 
-    def __init__(self, policy: Any, checkpoint: Path, dtype: str | None = None):
-        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype)
+    def __init__(
+        self,
+        policy: Any,
+        checkpoint: Path,
+        dtype: str | None = None,
+        rename_map: dict[str, str] | None = None,
+    ):
+        super().__init__(policy, checkpoint, real_cameras(policy.config), dtype, rename_map)
         vlm = policy.model.vlm_with_expert
         vision = vlm.config.vision_config
         side = vision.image_size // vision.patch_size // vlm.config.scale_factor
@@ -155,16 +162,21 @@ def build_smolvla_encoder(
     device: torch.device | str = "cpu",
     dtype: str | None = None,
     vlm: str | Path | None = None,
+    rename_map: Any = None,
     **unknown: Any,
 ) -> SmolVLAEncoder:
     """The ``smolvla`` encoder of a local LeRobot SmolVLA checkpoint folder.
 
     Loads on ``device`` (CPU by default; ``.to()`` moves it), then keeps only the vision
-    model and connector. Options: ``dtype`` (float32 | bfloat16), ``vlm`` (local VLM folder).
+    model and connector. Options: ``dtype`` (float32 | bfloat16), ``vlm`` (local VLM folder),
+    ``rename_map`` (dataset camera key -> checkpoint camera key, replacing the checkpoint's own
+    map as LeRobot's ``--rename_map`` does; ``frtc_data.encoders.lerobot_cameras``).
     """
-    reject_options("smolvla encoder", unknown, ["device", "dtype", "vlm"])
+    reject_options("smolvla encoder", unknown, ["device", "dtype", "vlm", "rename_map"])
     resolve_dtype(dtype)  # a bad dtype is refused before anything loads
+    rename = None if rename_map is None else checked_rename_map(rename_map)
     path, config = load_smolvla_config(checkpoint, device, vlm)
+    camera_map(real_cameras(config), path, rename)  # a bad rename_map fails before the weights
     policy = load_smolvla_weights(path, config, dtype)
     drop_submodules(policy, NOT_VISION)
-    return SmolVLAEncoder(policy, path, dtype=dtype)
+    return SmolVLAEncoder(policy, path, dtype=dtype, rename_map=rename)

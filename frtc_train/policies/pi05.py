@@ -15,8 +15,14 @@ from typing import Any
 
 import torch
 
+from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map, rename_override
 from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, processor_setting
-from frtc_data.encoders.lerobot_common import TOKENIZER_STEP, load_processors, reject_options
+from frtc_data.encoders.lerobot_common import (
+    TOKENIZER_STEP,
+    load_processors,
+    real_cameras,
+    reject_options,
+)
 from frtc_data.encoders.pi05 import Pi05Encoder, load_pi05_config, load_pi05_weights
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import register_policy
@@ -83,15 +89,21 @@ def build_pi05_policy(
     dtype: str | None = None,
     tokenizer: str | Path | None = None,
     task: str = "",
+    rename_map: Any = None,
     **unknown: Any,
 ) -> Pi05Backend:
     """Load a local pi0.5 checkpoint folder as a frozen policy.
 
     ``tokenizer``: local folder of the prompt tokenizer (PaliGemma's) when the one the
-    checkpoint names is not in HF_HOME; ``task``: default instruction.
+    checkpoint names is not in HF_HOME; ``task``: default instruction; ``rename_map``: dataset
+    camera key -> checkpoint camera key, replacing the checkpoint's own map as LeRobot's
+    ``--rename_map`` does (``frtc_data.encoders.lerobot_cameras``).
     """
-    reject_options("pi05 policy", unknown, ["device", "dtype", "tokenizer", "task"])
+    known = ["device", "dtype", "tokenizer", "task", "rename_map"]
+    reject_options("pi05 policy", unknown, known)
+    rename = None if rename_map is None else checked_rename_map(rename_map)
     path, config = load_pi05_config(checkpoint, device, dtype)
+    camera_map(real_cameras(config), path, rename)  # a bad rename_map fails before the weights
     if config.use_relative_actions:
         raise FrtcUserError(
             "pi0.5 checkpoints with use_relative_actions=true are not supported by frtc yet: "
@@ -99,10 +111,11 @@ def build_pi05_policy(
         )
     folder = prompt_tokenizer(path, tokenizer)
     overrides = {TOKENIZER_STEP: {"tokenizer_name": folder}} if folder else {}
+    overrides.update(rename_override(path, rename))
     policy = load_pi05_weights(path, config)
     model_device = next(policy.parameters()).device
     pre, post = load_processors(config, path, model_device, overrides, hint=f"; {TOKENIZER_FIX}")
-    encoder = Pi05Encoder(policy, path, dtype=dtype)
+    encoder = Pi05Encoder(policy, path, dtype=dtype, rename_map=rename)
     return Pi05Backend(encoder, pre, post, task=task)
 
 

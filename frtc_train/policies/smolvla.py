@@ -13,7 +13,13 @@ from typing import Any
 
 import torch
 
-from frtc_data.encoders.lerobot_common import load_processors, reject_options, resolve_dtype
+from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map, rename_override
+from frtc_data.encoders.lerobot_common import (
+    load_processors,
+    real_cameras,
+    reject_options,
+    resolve_dtype,
+)
 from frtc_data.encoders.smolvla import (
     VLM_FIX,
     SmolVLAEncoder,
@@ -74,16 +80,21 @@ def build_smolvla_policy(
     dtype: str | None = None,
     vlm: str | Path | None = None,
     task: str = "",
+    rename_map: Any = None,
     **unknown: Any,
 ) -> SmolVLABackend:
     """Load a local SmolVLA checkpoint folder as a frozen policy.
 
     ``vlm``: local folder with the VLM's config/processor/tokenizer when the checkpoint's
-    ``vlm_model_name`` is a hub id; ``task``: default instruction.
+    ``vlm_model_name`` is a hub id; ``task``: default instruction; ``rename_map``: dataset
+    camera key -> checkpoint camera key, replacing the checkpoint's own map as LeRobot's
+    ``--rename_map`` does (``frtc_data.encoders.lerobot_cameras``).
     """
-    reject_options("smolvla policy", unknown, ["device", "dtype", "vlm", "task"])
+    reject_options("smolvla policy", unknown, ["device", "dtype", "vlm", "task", "rename_map"])
     resolve_dtype(dtype)  # a bad dtype is refused before anything loads
+    rename = None if rename_map is None else checked_rename_map(rename_map)
     path, config = load_smolvla_config(checkpoint, device, vlm)
+    camera_map(real_cameras(config), path, rename)  # a bad rename_map fails before the weights
     if config.adapt_to_pi_aloha:
         raise FrtcUserError(
             "SmolVLA checkpoints with adapt_to_pi_aloha=true are not supported by frtc: "
@@ -94,8 +105,9 @@ def build_smolvla_policy(
     # (training's joint prefix + suffix pass), so the frozen policy always uses it.
     config.use_cache = True
     policy = load_smolvla_weights(path, config, dtype)
-    tokenizer = {"tokenizer_processor": {"tokenizer_name": config.vlm_model_name}}
+    overrides = {"tokenizer_processor": {"tokenizer_name": config.vlm_model_name}}
+    overrides.update(rename_override(path, rename))
     model_device = next(policy.parameters()).device
-    pre, post = load_processors(config, path, model_device, tokenizer, hint=f"; {VLM_FIX}")
-    encoder = SmolVLAEncoder(policy, path, dtype=dtype)
+    pre, post = load_processors(config, path, model_device, overrides, hint=f"; {VLM_FIX}")
+    encoder = SmolVLAEncoder(policy, path, dtype=dtype, rename_map=rename)
     return SmolVLABackend(encoder, pre, post, task=task)
