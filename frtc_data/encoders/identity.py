@@ -45,12 +45,22 @@ class EncoderIdentity:
 
 
 def identity_differences(a: EncoderIdentity, b: EncoderIdentity) -> list[str]:
-    """What makes ``a`` and ``b`` different encoders: a subset of ``name``, ``config``,
-    ``weights_sha256`` (empty when their latents are interchangeable)."""
+    """What makes ``a`` and ``b`` different encoders: a subset of ``name``, ``config`` (with
+    the config keys that differ, ``config (camera_rename)``), ``weights_sha256`` (empty when
+    their latents are interchangeable)."""
     one, two = a.to_json(), b.to_json()
     for side in (one, two):
         side["config"] = {k: v for k, v in side["config"].items() if k not in COMPUTE_KEYS}
-    return [k for k in ("name", "config", "weights_sha256") if one[k] != two[k]]
+    out = []
+    for key in ("name", "config", "weights_sha256"):
+        if one[key] == two[key]:
+            continue
+        if key == "config":
+            keys = sorted(set(one[key]) | set(two[key]))
+            changed = [k for k in keys if one[key].get(k) != two[key].get(k)]
+            key = f"config ({', '.join(changed)})"
+        out.append(key)
+    return out
 
 
 def mismatch_message(

@@ -285,7 +285,8 @@ def _check_encoder(
         f"latent cache {cache.root}", cache.manifest.encoder,
         f"policy.checkpoint {config.checkpoint}", own(),
         f"rebuild the cache with 'frtc-data cache-latents --encoder {config.backend} "
-        f"--checkpoint {config.checkpoint}' or point data.cache at that policy's cache",
+        f"--checkpoint {config.checkpoint}' (with the --option values of policy.options that "
+        "change latents, such as rename_map) or point data.cache at that policy's cache",
     )  # fmt: skip
     if message is not None:
         raise FrtcUserError(message)

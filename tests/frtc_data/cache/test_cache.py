@@ -146,7 +146,7 @@ def test_cache_refuses_other_dataset_and_encoder(dataset, tmp_path) -> None:
     with pytest.raises(FrtcUserError, match="built from a different dataset"):
         open_cache(out, dataset=other)
     small = build_encoder("pixels", patch=2).identity()
-    with pytest.raises(FrtcUserError, match=r"uses encoder pixels .* \(they differ in config\)"):
+    with pytest.raises(FrtcUserError, match=r"uses encoder pixels .* \(they differ in config \("):
         open_cache(out, encoder=small)
     assert open_cache(out, dataset=dataset, encoder=build_encoder("pixels").identity()).cameras
     # writing another encoder's latents into the same folder is refused too

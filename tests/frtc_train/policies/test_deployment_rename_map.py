@@ -163,10 +163,10 @@ def test_a_cache_made_with_one_map_is_refused_for_a_recipe_with_another(tmp_path
     assert torch.isfinite(policy.sample(latents, state, noise)).all()
     for other in ({TOP: BASE[1], HAND: BASE[0]}, {}):
         policy, config = recipe_policy({"rename_map": other})
-        with pytest.raises(FrtcUserError, match="differ in config"):
+        with pytest.raises(FrtcUserError, match=r"differ in config \(camera_rename\)"):
             _check_encoder(cache, policy, config)
     policy, config = recipe_policy({})  # the checkpoint's own map (front, wrist)
-    with pytest.raises(FrtcUserError, match="differ in config"):
+    with pytest.raises(FrtcUserError, match=r"differ in config \(camera_rename\)"):
         _check_encoder(cache, policy, config)
 
 
