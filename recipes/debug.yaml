@@ -5,7 +5,9 @@
 #          pixels` on the simulated dataset is the quickest) with >= 2 episodes longer than
 #          data.d_max frames; the last episode is held out for evaluation. No frozen policy:
 #          L_policy is off. The tests build a tiny synthetic cache in a temp folder instead.
-# Action space: any; roll-forward `absolute` (data.action_space auto checks a known robot_type).
+# Action space: absolute targets (roll-forward `absolute`); data.action_space auto checks a known
+#          robot_type and refuses a relative-action cache (push-slide, push-relative): add
+#          `adapter.rollforward.mode=delta adapter.rollforward.gain=auto` for those.
 kind: adapter
 output_dir: outputs/debug
 seed: 0

@@ -13,7 +13,7 @@
 #          roll-forward); the demo policy's chunk is H = 16 actions. For the push-relative scene
 #          (--preset frtc-sim-relative: actions relative to the joints) add
 #          `adapter.rollforward.mode=delta adapter.rollforward.gain=auto`, as `make demo` does.
-# After training, the validate: section below runs `frtc-train validate` on the export (all nine
+# After training, the validate: section below runs `frtc-train validate` on the export (all ten
 # modes x delays 2 4 6 8 x 50 episodes, ~4.5 min on 2 cores); validate.enabled=false skips it.
 # Action space: absolute joint targets (`push` scene, roll-forward `absolute`); the push-relative
 #          scene records joint targets relative to the joints: roll-forward `delta` (gain auto).

@@ -50,7 +50,9 @@ def build_parser(prog: str, description: str, verbs: dict[str, str]) -> argparse
             epilog=f"example:\n  {module.EXAMPLE}",
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        verb_parser.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+        verb_parser.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS
+        )  # absent: the top-level flag (frtc-data --debug VERB) stands
         module.add_arguments(verb_parser)
         verb_parser.set_defaults(_run=module.run)
     return parser
@@ -59,11 +61,12 @@ def build_parser(prog: str, description: str, verbs: dict[str, str]) -> argparse
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen verb; user errors become one line and exit 2."""
     args = parser.parse_args(argv)
-    debug = bool(getattr(args, "debug", False)) or os.environ.get("FRTC_DEBUG") == "1"
     try:
         return int(args._run(args) or 0)
     except FrtcUserError as err:
-        if debug:
+        # read after the run: a verb that parses flags among its own arguments (frtc-train
+        # info RUN k=v --debug) sets args.debug itself
+        if bool(getattr(args, "debug", False)) or os.environ.get("FRTC_DEBUG") == "1":
             traceback.print_exc()
         print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return USER_ERROR_EXIT

@@ -186,8 +186,12 @@ def save_demo_encoder(net: DemoEncoderNet, folder: str | Path) -> Path:
 
 
 def load_demo_encoder(folder: str | Path) -> DemoEncoderNet:
-    """Load the encoder from an encoder folder or a demo policy folder (same layout)."""
+    """Load the encoder from an encoder folder or a demo policy folder (same layout), or the
+    run folder of a demo policy's training (its ``model/`` export)."""
     root = Path(folder)
+    export = root / "model"
+    if not (root / CONFIG_FILE).is_file() and (export / CONFIG_FILE).is_file():
+        root = export  # frtc-train's run folder: the export inside it
     config_path, weights_path = root / CONFIG_FILE, root / WEIGHTS_FILE
     if not root.is_dir() or not config_path.is_file() or not weights_path.is_file():
         raise FrtcUserError(

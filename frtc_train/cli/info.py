@@ -73,9 +73,12 @@ def split_flags(args: argparse.Namespace) -> argparse.Namespace:
         return args
     parser = argparse.ArgumentParser(prog="frtc-train info", add_help=False)
     add_flags(parser)
+    parser.add_argument("--debug", action="store_true")
     parser.add_argument("overrides", nargs="*")
-    parser.set_defaults(batch=args.batch, device=args.device, repeats=args.repeats)
+    debug = bool(getattr(args, "debug", False))
+    parser.set_defaults(batch=args.batch, device=args.device, repeats=args.repeats, debug=debug)
     rest = parser.parse_intermixed_args(args.overrides)
+    args.debug = rest.debug  # the CLI runner reads it from the namespace it parsed
     return argparse.Namespace(**{**vars(args), **vars(rest)})
 
 

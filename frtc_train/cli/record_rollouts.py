@@ -105,10 +105,16 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"recorded {len(records)} policy rollouts ({frames} frames) to {args.output}; "
         f"the policy succeeded in {wins}/{len(records)}; convert them with "
-        f"frtc-data convert {args.output}/episode_* --preset frtc-sim (frtc-sim-relative or "
-        "frtc-sim-slide for a push-relative or push-slide policy)"
+        f"frtc-data convert {args.output}/episode_* --preset {_recorded_preset(args.output)}"
     )
     return 0
+
+
+def _recorded_preset(output: Path) -> str:
+    """The mapping preset of the scene the rollouts were recorded in (its summary says)."""
+    from frtc_data.sim.record import SUMMARY_FILE
+
+    return str(json.loads((output / SUMMARY_FILE).read_text()).get("preset") or "frtc-sim")
 
 
 def _run_env(args: argparse.Namespace) -> int:

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from frtc_data.cli.runner import BROKEN_PIPE_EXIT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,3 +61,33 @@ def test_frtc_data_help_does_not_import_torch() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False", out.stderr[-400:]
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_debug_before_or_after_the_verb_shows_the_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    """``frtc-data --debug VERB`` (the top-level usage) and ``VERB --debug`` both show it."""
+    from frtc_data.cli.main import main as frtc_data
+
+    monkeypatch.delenv("FRTC_DEBUG", raising=False)
+    missing = str(tmp_path / "missing.mcap")
+    argv = ["--debug", "inspect", missing] if where == "before" else ["inspect", missing, "--debug"]
+    assert frtc_data(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.rstrip().endswith(f"{missing} does not exist")
+    assert frtc_data(["inspect", missing]) == 2
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_frtc_train_info_takes_debug_among_its_overrides(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from frtc_train.cli.main import main as frtc_train
+
+    monkeypatch.delenv("FRTC_DEBUG", raising=False)
+    recipe = Path(__file__).resolve().parents[2] / "recipes" / "debug.yaml"
+    missing = tmp_path / "no_cache"
+    assert frtc_train(["info", str(recipe), f"data.cache={missing}", "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "is not a latent cache" in err and "unrecognized" not in err

@@ -434,8 +434,11 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def load_demo_policy_net(folder: str | Path) -> DemoPolicyNet:
-    """Rebuild the trainable net from a checkpoint folder (bit-exact weights and stats)."""
+    """Rebuild the trainable net from a checkpoint folder (bit-exact weights and stats), or
+    from the run folder of its training (the ``model/`` export inside it)."""
     root = Path(folder)
+    if not (root / CONFIG_FILE).is_file() and (root / "model" / CONFIG_FILE).is_file():
+        root = root / "model"
     files = [root / CONFIG_FILE, root / WEIGHTS_FILE, root / STATS_FILE]
     if not all(f.is_file() for f in files):
         raise FrtcUserError(

@@ -25,8 +25,11 @@ def test_rollouts_convert_and_replay_exactly(tmp_path: Path, capsys) -> None:
     argv = ["record-rollouts", str(policy), "--episodes", "2", "--output", str(out), "--size",
             "32", "32", "--execute", "4", "--delays", "1", "4", "--quiet"]  # fmt: skip
     assert frtc_train(argv) == 0
-    assert "recorded 2 policy rollouts" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "recorded 2 policy rollouts" in printed
     summary = json.loads((out / "record_sim.json").read_text())
+    # the convert command it prints names the preset of the scene it recorded in
+    assert printed.rstrip().endswith(f"frtc-data convert {out}/episode_* --preset frtc-sim")
     assert [Path(e["path"]).name for e in summary["episodes"]] == [
         "episode_000000.mcap", "episode_000001.mcap",
     ]  # fmt: skip
