@@ -45,12 +45,13 @@ is refused naming both.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
-from frtc_data.encoders.identity import mismatch_message
+from frtc_data.encoders.identity import identity_differences, mismatch_message
 from frtc_data.errors import FrtcUserError
 from frtc_train.adapter import FutureRTCAdapter
 from frtc_train.adapter.rollforward import RollForward
@@ -67,6 +68,8 @@ from frtc_train.runtime.inputs import check_actions, check_frame, check_state, c
 from frtc_train.runtime.modes import ADAPTER_MODES, RUNTIME_MODES, SHIFTED_MODES
 from frtc_train.runtime.reveal import Reveal, apply_reveals
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
+
+RENAME_KEYS = ("camera_rename", "unfed_cameras")  # what a rename_map sets in an encoder identity
 
 
 @dataclass
@@ -200,6 +203,7 @@ class FutureRTCRuntime:
             raise FrtcUserError("mode vlash needs a roll-forward (pass an adapter or rollforward=)")
         self._check_widths()
         if self.adapter is not None:
+            self._check_rename_map()
             missing = [c for c in self.adapter.config.camera_keys if c not in self.policy.cameras]
             if missing:
                 raise FrtcUserError(
@@ -244,6 +248,32 @@ class FutureRTCRuntime:
                     f"{who} was built for {what}s of {theirs} {unit} but the policy's {what}s "
                     f"have {ours}; pair the adapter with the policy it was trained for"
                 )
+
+    def _check_rename_map(self) -> None:
+        """Refuse an adapter trained on latents read under another camera rename map than the
+        policy's, naming the ``rename_map`` option that pairs them (the camera and encoder
+        checks would refuse it too, but as another policy's adapter)."""
+        assert self.adapter is not None
+        trained = self.adapter.config.encoder_identity()
+        own = getattr(self.policy, "encoder_identity", None)
+        if trained is None or own is None:
+            return  # an adapter exported before identities were recorded, or a bare policy
+        served = own()
+        unmapped = [
+            replace(i, config={k: v for k, v in i.config.items() if k not in RENAME_KEYS})
+            for i in (trained, served)
+        ]
+        if identity_differences(*unmapped) or not identity_differences(trained, served):
+            return  # the same encoder, or another one: the encoder check says what differs
+        trained_map = json.dumps(dict(trained.config.get("camera_rename") or {}))
+        served_map = json.dumps(dict(served.config.get("camera_rename") or {}))
+        raise FrtcUserError(
+            f"the adapter was trained on latents whose cameras were read with rename_map "
+            f"{trained_map} but the policy reads them with {served_map}; give the policy "
+            f"--option rename_map='{trained_map}' (serve, validate; policy.options in a recipe: "
+            "its latent cache's map, and a client rename_map then maps the robot's cameras onto "
+            "its keys) or retrain the adapter on a cache made with the map to use"
+        )
 
     def _check_encoder(self) -> None:
         """Refuse an adapter trained on latents of another encoder than the policy's."""

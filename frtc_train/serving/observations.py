@@ -33,7 +33,8 @@ class ClientSpec:
     features: LeRobot dataset features of the observation; rename: client key -> policy key;
     actions_per_chunk: how many actions the client wants per chunk; aliases: the checkpoint's
     own camera key -> frtc's name of that camera (a fine-tune's rename map, so a client whose
-    ``rename_map`` targets the checkpoint's keys, as LeRobot's own server needs, works too).
+    ``rename_map`` targets the checkpoint's keys, as LeRobot's own server needs, works too;
+    never one of frtc's names, see :func:`check_spec`).
     """
 
     features: dict[str, dict[str, Any]]
@@ -101,9 +102,11 @@ def check_spec(
             f"actions_per_chunk must be an int >= 1, got {per_chunk!r}; set "
             "--actions_per_chunk on the client"
         )
-    spec = ClientSpec(
-        features, dict(specs.rename_map or {}), int(specs.actions_per_chunk), dict(aliases or {})
-    )
+    # a client key is a dataset key, as LeRobot's rename step reads it: an alias (a checkpoint
+    # key) that is also one of frtc's camera names is that camera, not the alias (a rename_map
+    # that swaps front and wrist feeds the robot's front camera to the policy's wrist slot)
+    aliases = {k: v for k, v in (aliases or {}).items() if k not in cameras}
+    spec = ClientSpec(features, dict(specs.rename_map or {}), int(specs.actions_per_chunk), aliases)
     sources = spec.camera_sources()
     missing = [c for c in cameras if c not in sources]
     if missing:

@@ -358,9 +358,19 @@ def test_lerobots_robot_client_goes_on_after_a_refused_must_go_observation(
     so its next observations would be skipped by LeRobot's filter as similar (the robot stands
     still) and no chunk would ever come; the server lets the next good one through."""
     monkeypatch.chdir(tmp_path)  # LeRobot's client and server log into ./logs
+    import logging
+
+    import lerobot.async_inference.policy_server
+    import lerobot.async_inference.robot_client  # noqa: F401
+
     from frtc_train.serving.setup import ServeSettings, build_server
     from tests.fixtures.loopbackrobot import LoopbackRobotConfig
 
+    # importing LeRobot's client or server the first time clears the root logger's handlers
+    # (their init_logging), caplog's among them: put it back, or a test run alone sees nothing
+    root = logging.getLogger()
+    if caplog.handler not in root.handlers:
+        root.addHandler(caplog.handler)
     settings = ServeSettings("demo", "unused", None, delay=D, port=0, obs_queue_timeout=1.0)
     server, _, port = build_server(settings, make_runtime())
     try:
