@@ -134,13 +134,11 @@ def checked_rename_map(
             f"rename_map names '{bad}', which is not a camera key: name cameras by their full "
             f"keys (observation.images.<name>), e.g. {example}"
         )
-    targets = list(given.values())
-    twice = next((v for v in targets if targets.count(v) > 1), None)
-    if twice is not None:
-        sources = sorted(k for k, v in given.items() if v == twice)
+    doubled = onto_one_camera(given)
+    if doubled is not None:
         raise FrtcUserError(
-            f"rename_map sends both {' and '.join(repr(s) for s in sources)} to the camera "
-            f"'{twice}': map one dataset camera onto each camera of the checkpoint"
+            f"rename_map sends both {doubled[1]} to the camera '{doubled[0]}': map one dataset "
+            "camera onto each camera of the checkpoint"
         )
     for source, target in given.items():
         if real is not None and target not in real:
@@ -177,16 +175,23 @@ def camera_renames(checkpoint: Path, real: list[str]) -> dict[str, str]:
             f"mapping of key names ({given!r}); re-save the checkpoint with LeRobot 0.6.1"
         )
     onto = {k: v for k, v in given.items() if v in real}
-    targets = list(onto.values())
-    twice = next((v for v in targets if targets.count(v) > 1), None)
-    if twice is not None:
-        sources = sorted(k for k, v in onto.items() if v == twice)
+    doubled = onto_one_camera(onto)
+    if doubled is not None:
         raise FrtcUserError(
-            f"checkpoint '{checkpoint}': its {PREPROCESSOR_FILE} renames both "
-            f"{' and '.join(repr(s) for s in sources)} to the camera '{twice}'; one dataset "
-            "camera per policy camera"
+            f"checkpoint '{checkpoint}': its {PREPROCESSOR_FILE} renames both {doubled[1]} to "
+            f"the camera '{doubled[0]}'; one dataset camera per policy camera"
         )
     return onto
+
+
+def onto_one_camera(rename: dict[str, str]) -> tuple[str, str] | None:
+    """``(camera, "'a' and 'b'")`` for the first camera that two keys of ``rename`` are renamed
+    onto, or None."""
+    targets = list(rename.values())
+    twice = next((v for v in targets if targets.count(v) > 1), None)
+    if twice is None:
+        return None
+    return twice, " and ".join(repr(k) for k in sorted(k for k, v in rename.items() if v == twice))
 
 
 def trained_cameras(checkpoint: Path) -> set[str] | None:

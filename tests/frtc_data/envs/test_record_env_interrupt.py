@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import child_pids, default_sigint
+from tests.fixtures.processes import child_pids, default_sigint, interrupted_cleanly
 
 pytestmark = pytest.mark.integration
 
@@ -58,22 +58,9 @@ def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], lis
 def _check_stopped(
     proc: subprocess.Popen[str], children: list[int], stderr_parts: list[str], tmp_path: Path
 ) -> str:
-    try:
-        proc.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        pytest.fail("record-env still ran 60 s after the signal")
-    time.sleep(0.5)  # the reader thread takes the last of stderr
-    stderr = "".join(stderr_parts)
-    assert proc.returncode == 130, stderr[-800:]
-    assert "frtc-data: interrupted" in stderr.splitlines(), stderr[-800:]
+    text = interrupted_cleanly(proc, children, stderr_parts, "frtc-data")
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no dataset, no partial folder
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() for c in children):
-        time.sleep(0.2)
-    assert not [c for c in children if Path(f"/proc/{c}").exists()], "workers left running"
-    return stderr
+    return text
 
 
 def test_sigterm_stops_the_workers_and_leaves_no_partial_dataset(tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import child_pids, default_sigint
+from tests.fixtures.processes import child_pids, default_sigint, interrupted_cleanly
 from tests.fixtures.validation_factory import write_models
 
 pytestmark = pytest.mark.integration
@@ -52,28 +52,10 @@ def _start(tmp_path: Path) -> tuple[subprocess.Popen[str], list[int], list[str]]
     return proc, children, stderr
 
 
-def _stopped(proc: subprocess.Popen[str], children: list[int], stderr: list[str]) -> str:
-    try:
-        proc.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        pytest.fail("validate still ran 60 s after the signal")
-    time.sleep(0.5)  # the reader thread takes the last of stderr
-    text = "".join(stderr)
-    assert proc.returncode == 130, text[-800:]
-    assert "frtc-train: interrupted" in text.splitlines(), text[-800:]
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() for c in children):
-        time.sleep(0.2)
-    assert not [c for c in children if Path(f"/proc/{c}").exists()], "workers left running"
-    return text
-
-
 def test_ctrl_c_is_one_line_without_worker_tracebacks(tmp_path: Path) -> None:
     proc, children, stderr = _start(tmp_path)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
-    text = _stopped(proc, children, stderr)
+    text = interrupted_cleanly(proc, children, stderr, "frtc-train")
     assert "KeyboardInterrupt" not in text and "Traceback" not in text, text[-1500:]
     assert not (tmp_path / "out").exists()  # nothing half-written
 
@@ -85,5 +67,5 @@ def test_a_signal_to_the_parent_alone_ends_the_workers_at_once(
     """The pool used to run every queued group (160 episodes here) before the command ended."""
     proc, children, stderr = _start(tmp_path)
     proc.send_signal(signum)
-    _stopped(proc, children, stderr)
+    interrupted_cleanly(proc, children, stderr, "frtc-train")
     assert not (tmp_path / "out").exists()
