@@ -8,6 +8,8 @@ log time). Image payloads are deserialised for those samples only, never decompr
 
 from __future__ import annotations
 
+import json
+import re
 import statistics
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
@@ -86,6 +88,7 @@ class InspectReport:
             {"topic": t.name, "type": t.msgtype, "parse_error": t.definition_error}
             for t in self._undecodable()
         ]
+        out["suggested_mapping"] = suggest_mapping(self.topics)
         return out
 
 
@@ -229,7 +232,132 @@ def format_report(report: InspectReport) -> str:
         hint = ": pass --msg-dir DIR with their .msg files" if ros else ""
         lines.append(f"missing definitions ({len(missing)}){hint}")
         lines.extend(_missing_line(t) for t in report.topics if not t.definition_found)
+    lines.extend(_suggestion_lines(report.topics))
     return "\n".join(lines)
+
+
+_IMAGE_TYPES = frozenset(
+    {"sensor_msgs/Image", "sensor_msgs/CompressedImage", "foxglove/RawImage"}
+    | {"foxglove/CompressedImage"}
+)
+_JOINT_STATE = "sensor_msgs/JointState"
+# numeric types convert flattens, and the field to map (see docs/convert.md)
+_NUMERIC_FIELDS = {
+    "geometry_msgs/PoseStamped": "pose",
+    "geometry_msgs/Pose": "",
+    "geometry_msgs/TwistStamped": "twist",
+    "geometry_msgs/Twist": "",
+    "geometry_msgs/WrenchStamped": "wrench",
+    "geometry_msgs/PoseWithCovarianceStamped": "pose",
+    "nav_msgs/Odometry": "pose",
+    "std_msgs/Float64MultiArray": "data",
+    "std_msgs/Float32MultiArray": "data",
+    "std_msgs/Float64": "data",
+    "std_msgs/Float32": "data",
+    "std_msgs/Bool": "data",
+    "foxglove/PoseInFrame": "pose",
+}
+_ACTION_WORDS = re.compile(r"leader|master|command|cmd|target|teleop|goal|desired|setpoint", re.I)
+_GENERIC_IMAGE_PARTS = frozenset(
+    {"image_raw", "image", "compressed", "image_rect_color", "image_rect", "raw", "color"}
+    | {"rgb", "image_color"}
+)
+
+
+def _kind(msgtype: str) -> str:
+    """``pkg/Type`` for ``pkg/msg/Type``, ``pkg::Type`` and ``pkg.Type`` alike."""
+    return re.sub(r"/msg/|::|\.", "/", msgtype)
+
+
+def suggest_mapping(topics: list[TopicReport]) -> dict[str, Any] | None:
+    """A mapping to start from (None when no image or JointState topic has messages).
+
+    Cameras become ``observation.images.<name from the topic>``; JointState ``position``s
+    of topics named like a command (leader, master, cmd, ...) the ``action``, the others the
+    ``observation.state``; without a command topic the action is the next state
+    (``shift: 1``). ``fps`` is the fastest camera's rate (at most 30), else 30 or the
+    fastest joint rate below it. A topic logged once is marked ``latched``.
+    """
+    usable = [t for t in topics if t.count > 0 and t.definition_found]
+    features: dict[str, Any] = {}
+    cameras = [t for t in usable if _kind(t.msgtype) in _IMAGE_TYPES]
+    for topic in cameras:
+        name, n = _camera_name(topic.name), 2
+        while f"observation.images.{name}" in features:
+            name, n = f"{_camera_name(topic.name)}_{n}", n + 1
+        features[f"observation.images.{name}"] = {"topic": topic.name}
+    joints = [t for t in usable if _kind(t.msgtype) == _JOINT_STATE]
+    state = [t for t in joints if not _ACTION_WORDS.search(t.name)]
+    action = [t for t in joints if _ACTION_WORDS.search(t.name)]
+    if state:
+        features["observation.state"] = [_source(t, "position") for t in state]
+        features["action"] = (
+            [_source(t, "position") for t in action]
+            if action
+            else {"from": "observation.state", "shift": 1}
+        )
+    elif action:
+        features["action"] = [_source(t, "position") for t in action]
+    if not features:
+        return None
+    rates = [t.rate_hz for t in cameras if t.rate_hz]
+    if rates:
+        fps = max(1, min(30, round(max(rates))))
+    else:
+        fastest = max((t.rate_hz for t in joints if t.rate_hz), default=30.0)
+        fps = max(1, min(30, round(fastest)))
+    return {"fps": fps, "features": features}
+
+
+def _source(topic: TopicReport, field_name: str) -> dict[str, Any]:
+    source: dict[str, Any] = {"topic": topic.name}
+    if field_name:
+        source["field"] = field_name
+    if topic.count == 1:
+        source["latched"] = True
+    return source
+
+
+def _camera_name(topic: str) -> str:
+    """``/camera_f/color/image_raw`` -> ``camera_f``: the topic less its generic parts."""
+    parts = [p for p in topic.strip("/").split("/") if p.lower() not in _GENERIC_IMAGE_PARTS]
+    return re.sub(r"[^A-Za-z0-9_]", "_", "_".join(parts)) or "camera"
+
+
+def _suggestion_lines(topics: list[TopicReport]) -> list[str]:
+    """The suggested mapping as YAML, and the other numeric topics a mapping could add."""
+    mapping = suggest_mapping(topics)
+    extra = [
+        t
+        for t in topics
+        if t.count > 0 and t.definition_found and _kind(t.msgtype) in _NUMERIC_FIELDS
+    ]
+    lines = []
+    if mapping is not None:
+        lines += ["", "mapping to start from (save as rig.yaml; check names, fps and the action):"]
+        lines.append(f"  fps: {mapping['fps']}")
+        lines.append("  features:")
+        for name, spec in mapping["features"].items():
+            lines.append(f"    {name}: {_flow(spec)}")
+    if extra:
+        lines += ["", "other numeric topics, as mapping sources (see docs/convert.md):"]
+    for topic in extra:
+        source = _source(topic, _NUMERIC_FIELDS[_kind(topic.msgtype)])
+        lines.append(f"  {topic.name} ({topic.msgtype}): {_flow(source)}")
+    return lines
+
+
+def _flow(spec: Any) -> str:
+    """One YAML flow value (``{topic: /a, field: position}``, lists of them)."""
+    if isinstance(spec, list):
+        return "[" + ", ".join(_flow(s) for s in spec) + "]"
+    if isinstance(spec, dict):
+        return "{" + ", ".join(f"{k}: {_flow(v)}" for k, v in spec.items()) + "}"
+    if isinstance(spec, bool):
+        return "true" if spec else "false"
+    if isinstance(spec, str) and not re.fullmatch(r"[A-Za-z0-9_./-]+", spec):
+        return json.dumps(spec)
+    return str(spec)
 
 
 def _shared_topics(topics: list[TopicReport]) -> dict[str, list[str]]:

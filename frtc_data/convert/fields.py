@@ -10,7 +10,8 @@ list of them, concatenated. What a path points at flattens as follows:
   (6); Wrench -> force + torque (6);
 - wrappers unwrap to their content: ``*Stamped`` (header + one payload) and
   ``*WithCovariance`` (pose or twist + covariance), so ``pose`` on an Odometry is a Pose (7);
-- a list of messages flattens each element in order.
+- a list of messages flattens each element in order; a path that goes on past it reads that
+  member of every element (``motors.q`` -> each motor's ``q``).
 
 Names: a ``JointState``-like message (``name`` beside ``position`` / ``velocity`` / ``effort``)
 names its values by joint; everything else is named by its path (``pose.position.x``). The
@@ -24,6 +25,7 @@ in the first message (an empty ``velocity``) is an error too.
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Sequence
 from typing import Any
 
@@ -72,10 +74,18 @@ def _all_members(obj: Any) -> list[str]:
 
 
 def resolve(payload: Any, path: str, topic: str) -> Any:
-    """Follow a dotted ``path`` into ``payload``; a wrong name fails naming the valid ones."""
-    value = payload
-    walked: list[str] = []
-    for part in path.split("."):
+    """Follow a dotted ``path`` into ``payload``; a wrong name fails naming the valid ones.
+
+    A name after a list of messages is read from every element: ``motors.q`` on a message
+    whose ``motors`` is ``MotorState[12]`` is the list of the 12 ``q`` values.
+    """
+    return _resolve(payload, path.split("."), [], path, topic)
+
+
+def _resolve(value: Any, parts: list[str], walked: list[str], path: str, topic: str) -> Any:
+    for pos, part in enumerate(parts):
+        if part and "[" not in part and _message_list(value):
+            return [_resolve(item, parts[pos:], walked, path, topic) for item in value]
         nxt = get_member(value, part) if part else None
         if nxt is None:
             names = member_names(value)
@@ -85,9 +95,16 @@ def resolve(payload: Any, path: str, topic: str) -> Any:
                 raise MappingError(indexed)
             hint = did_you_mean(part, names) or (f" (fields: {', '.join(names)})" if names else "")
             raise MappingError(f"topic {topic}: {where} has no field '{part}'{hint}")
-        walked.append(part)
+        walked = [*walked, part]
         value = nxt
     return value
+
+
+def _message_list(value: Any) -> bool:
+    """A non-empty list of messages (``MotorState[]``, a protobuf repeated message field)."""
+    if isinstance(value, dict) or _is_message(value) or not _is_sequence(value):
+        return False
+    return len(value) > 0 and (isinstance(value[0], dict) or _is_message(value[0]))
 
 
 def _index_hint(value: Any, part: str, path: str, topic: str) -> str:
@@ -103,13 +120,27 @@ def _index_hint(value: Any, part: str, path: str, topic: str) -> str:
         picked = list(range(size))[slice(*pieces)] if ":" in inner else [int(inner)]
     except (TypeError, ValueError):
         picked = []
-    fix = f"select: [{', '.join(str(i) for i in picked[:8])}{', ...' if len(picked) > 8 else ''}]"
-    head = path.rpartition(part)[0] + name
+    prefix = path.rpartition(part)[0]
+    tail = path[len(prefix) + len(part) :]  # ".q" of "motors[1].q": read from every element
+    width = _element_width(member, tail.lstrip("."), topic) if picked else 0
+    index = [i * width + k for i in picked for k in range(width)]
+    fix = f"select: [{', '.join(str(i) for i in index[:8])}{', ...' if len(index) > 8 else ''}]"
     return (
         f"topic {topic}: field '{path}' indexes '{name}', but a field is a path of names "
-        f"without [...]: use field: {head}"
-        + (f" with {fix}" if picked and path.endswith(part) else " and select: [indices]")
+        f"without [...]: use field: {prefix}{name}{tail}"
+        + (f" with {fix}" if index else " and select: [indices]")
     )
+
+
+def _element_width(member: Any, rest: str, topic: str) -> int:
+    """How many values each element of ``member`` gives for the path ``rest`` (0: unknown)."""
+    if not _message_list(member):
+        return 0 if rest else 1
+    try:
+        element = resolve(member[0], rest, topic) if rest else member[0]
+        return int(flatten(element, rest, topic)[0].size)
+    except MappingError:
+        return 0
 
 
 def flatten(value: Any, label: str, topic: str) -> tuple[np.ndarray, list[str]]:
@@ -151,9 +182,10 @@ def _flatten_message(value: Any, label: str, topic: str) -> tuple[np.ndarray, li
             return np.array(got, dtype=np.float32), [_join(label, a) for a in axes]
     names = member_names(value)
     where = label or "the message"
+    path = re.sub(r"\[\d+\]", "", label)  # a list's elements: the path names each member
     raise MappingError(
         f"topic {topic}: '{where}' is a message with fields {', '.join(names)}; "
-        f"pick numeric ones with field: [{', '.join(_join(label, n) for n in names[:2])}, ...]"
+        f"pick numeric ones with field: [{', '.join(_join(path, n) for n in names[:2])}, ...]"
     )
 
 
@@ -338,6 +370,8 @@ def _child_frames(payload: Any, paths: tuple[str, ...]) -> tuple[str, ...]:
     for path in paths:
         value = payload
         for part in (p for p in path.split(".") if p):
+            if isinstance(value, list | tuple):
+                break  # the path goes on into each element (``transforms.transform``)
             value = get_member(value, part)
         if isinstance(value, list | tuple):
             out.extend(str(f) for v in value if (f := get_member(v, "child_frame_id")) is not None)

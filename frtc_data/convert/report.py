@@ -47,6 +47,9 @@ from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.plan import EpisodePlan, InputPlan
 from frtc_data.convert.scan import Scan, SourceRef, TopicScan, source_refs
 
+MAX_SKEW_SPREAD_MS = 500.0
+"""Header-clock streams whose median capture-minus-log skews differ by more are warned of."""
+
 
 def input_report(
     path: str,
@@ -184,6 +187,7 @@ def _warnings(report: dict[str, Any]) -> list[str]:
                 f"or a clock that stepped ahead; longer than max_gap {report['max_gap_s']} "
                 f"s): the episode is split there{cut}"
             )
+    lines.extend(_skew_warnings(report))
     episodes = len(report["episodes"])
     for key, n in report["totals"]["nonfinite_values"].items():
         hit = sum(1 for e in report["episodes"] if e["nonfinite_values"].get(key))
@@ -191,6 +195,33 @@ def _warnings(report: dict[str, Any]) -> list[str]:
             f"  warning: {key}: {n} non-finite values (NaN/inf) in {hit} of {episodes} episodes, "
             "written as recorded; its meta/stats.json entries are not finite"
         )
+    return lines
+
+
+def _skew_warnings(report: dict[str, Any]) -> list[str]:
+    """One line per input whose header-clock streams' capture-minus-log skews differ by more
+    than :data:`MAX_SKEW_SPREAD_MS`: publishers on computers whose clocks disagree (no time
+    sync), so streams that happened together are put on the grid that far apart."""
+    lines = []
+    for inp in report["inputs"]:
+        first = next((e for e in report["episodes"] if e["input"] == inp["path"]), None)
+        skews = {
+            s["topic"]: s["skew_ms"]["median"]
+            for s in (first or {}).get("streams", ())
+            if s["clock"] == "header" and s["skew_ms"] and not s["latched"]
+        }
+        if len(skews) < 2:
+            continue
+        low, high = min(skews, key=skews.__getitem__), max(skews, key=skews.__getitem__)
+        spread = skews[high] - skews[low]
+        if spread > MAX_SKEW_SPREAD_MS:
+            lines.append(
+                f"  warning: {inp['path']}: the header stamps of {high} run "
+                f"{spread / 1000:.3f} s ahead of {low}'s, compared with their log times "
+                f"(median skew {skews[high]:+.1f} ms vs {skews[low]:+.1f} ms): the publishers' "
+                "clocks may disagree (computers without time sync), and the streams are "
+                "aligned on those stamps; sync the clocks, or convert with clock: log"
+            )
     return lines
 
 

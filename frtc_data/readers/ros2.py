@@ -59,11 +59,53 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
     found = [p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES)]
     if not found:
         bags = any(p.is_file() and p.suffix == ".bag" for p in folder.iterdir())
-        hint = f"; it holds ROS1 bags: pass them as INPUTs ({folder}/*.bag)" if bags else ""
+        bag2 = any(p.is_dir() and _holds_bag(p) for p in folder.iterdir())
+        hint = (
+            f"; it holds ROS1 bags: pass them as INPUTs ({folder}/*.bag)"
+            if bags
+            else f"; it holds rosbag2 folders: pass them as INPUTs ({folder}/*)"
+            if bag2
+            else ""
+        )
         raise RecordingError(
             f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files{hint}"
         )
-    return sorted(found, key=natural_key)
+    found.sort(key=natural_key)
+    _check_split_names(folder, found)
+    return found
+
+
+def _holds_bag(folder: Path) -> bool:
+    """Whether ``folder`` looks like a rosbag2 folder (metadata or storage files)."""
+    return any(
+        p.name == "metadata.yaml" or p.name.endswith(STORAGE_SUFFIXES) for p in folder.iterdir()
+    )
+
+
+_SPLIT_NAME = re.compile(r"(.*)_(\d+)(\.db3|\.mcap)")
+
+
+def _check_split_names(folder: Path, files: list[Path]) -> None:
+    """Refuse storage files without ``metadata.yaml`` that are not one bag's splits.
+
+    rosbag2 names the files of one bag ``NAME_0.mcap``, ``NAME_1.mcap``, ...; files named
+    otherwise (``run1.mcap``, ``run2.mcap``: separate recordings kept in one folder) would
+    be merged into one recording, their messages interleaved by time.
+    """
+    if len(files) < 2:
+        return
+    parts = [_SPLIT_NAME.fullmatch(f.name) for f in files]
+    kinds = {(m.group(1), m.group(3)) for m in parts if m is not None}
+    if None not in parts and len(kinds) == 1:
+        return
+    suffix = files[0].suffix
+    shown = ", ".join(f.name for f in files[:3]) + (", ..." if len(files) > 3 else "")
+    raise RecordingError(
+        f"{folder} holds {len(files)} storage files ({shown}) but no metadata.yaml, and "
+        "they are not named as the split files of one rosbag2 bag (NAME_0, NAME_1, ...): "
+        f"if they are separate recordings pass them as INPUTs ({folder}/*{suffix}), one "
+        "episode each; if they are one bag's splits, restore its metadata.yaml (ros2 bag reindex)"
+    )
 
 
 def _storage_path(folder: Path, name: str) -> Path:

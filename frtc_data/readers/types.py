@@ -34,6 +34,17 @@ _IDL_DELIMITER = re.compile(r"^={80}[ \t]*\r?\nIDL: *([^\r\n]*)(?:\r?\n|\Z)", re
 _NL = "\n"
 _KINDS = ("msg", "srv", "action")
 _COPY_BELOW = 1 << 16
+_PLAIN_CDR = (b"\x00\x00", b"\x00\x01")  # CDR_BE, CDR_LE: what ROS 2 and rosbags use
+_XCDR = {
+    b"\x00\x02": " (PL_CDR_BE)",
+    b"\x00\x03": " (PL_CDR_LE)",
+    b"\x00\x06": " (XCDR2 CDR2_BE)",
+    b"\x00\x07": " (XCDR2 CDR2_LE)",
+    b"\x00\x08": " (XCDR2 D_CDR2_BE)",
+    b"\x00\x09": " (XCDR2 D_CDR2_LE)",
+    b"\x00\x0a": " (XCDR2 PL_CDR2_BE)",
+    b"\x00\x0b": " (XCDR2 PL_CDR2_LE)",
+}
 
 Decoder = Callable[[bytes | memoryview], Any]
 
@@ -61,16 +72,30 @@ def read_definition(msgtype: str, schema_encoding: str, text: str) -> tuple[dict
     """Parse definition text: ``(types, why)``, ``why`` a one-line reason or "" when all parsed.
 
     ``schema_encoding`` is ``msg``/``ros1msg``/``ros2msg`` (concatenated ``MSG:``
-    sections) or ``ros2idl`` (see :func:`_read_idl`).
+    sections), ``ros2idl`` (see :func:`_read_idl`) or ``omgidl`` (one IDL text defining the
+    type and all it nests, as Foxglove's SDK writes; ``pkg::Type`` names, :func:`type_key`).
     """
     if not text.strip():
         return {}, ""
-    if schema_encoding == "ros2idl":
+    if schema_encoding in ("ros2idl", "omgidl"):
         return _read_idl(text)
     try:
         return dict(get_types_from_msg(text, normalize_msgtype(msgtype))), ""
     except (TypesysError, IndexError, ValueError) as err:
         return {}, _parse_reason(err, text)
+
+
+def type_key(msgtype: str) -> str:
+    """The typestore name of ``msgtype``: ``pkg/msg/Type`` for ROS names (``pkg/Type`` too),
+    ``pkg/Type`` for OMG IDL's ``pkg::Type`` or ``pkg.Type`` (what rosbags' IDL parser names
+    it; ROS names never hold ``::`` or ``.``)."""
+    if _is_idl_name(msgtype):
+        return msgtype.replace("::", "/").replace(".", "/")
+    return normalize_msgtype(msgtype)
+
+
+def _is_idl_name(msgtype: str) -> bool:
+    return "/" not in msgtype and ("::" in msgtype or "." in msgtype)
 
 
 def _read_idl(text: str) -> tuple[dict[str, Any], str]:
@@ -129,20 +154,23 @@ class TypeResolver:
         definitions are the same and parsing the text is skipped.
         """
         recorded = self._recorded.get(encoding)
-        if recorded is None or self._stores or normalize_msgtype(msgtype) in recorded:
+        if recorded is None or self._stores or type_key(msgtype) in recorded:
             return
         if digest and encoding == "ros1" and digest == _stock_md5(normalize_msgtype(msgtype)):
             return
         types, why = read_definition(msgtype, schema_encoding, text)
+        name = type_key(msgtype)
+        if types and not why and name not in types:
+            shown = ", ".join(sorted(types)[:6]) + (", ..." if len(types) > 6 else "")
+            why = f"it defines {shown} but not {name}"
         if why:
-            key = (encoding, normalize_msgtype(msgtype))
-            self._unparsed.setdefault(key, f"{schema_encoding or 'msg'}: {why}")
+            self._unparsed.setdefault((encoding, name), f"{schema_encoding or 'msg'}: {why}")
         for name, tree in types.items():
             recorded.setdefault(name, tree)
 
     def parse_error(self, encoding: str, msgtype: str) -> str:
         """Why the recording's own definition of ``msgtype`` did not parse ("" if it did)."""
-        return self._unparsed.get((encoding, normalize_msgtype(msgtype)), "")
+        return self._unparsed.get((encoding, type_key(msgtype)), "")
 
     def _store(self, encoding: str, *, recorded: bool = True) -> Typestore:
         name = encoding if recorded else f"{encoding}:stock"
@@ -157,7 +185,7 @@ class TypeResolver:
         """Whether ``msgtype`` and every type it nests are defined for ``encoding``."""
         if encoding not in self._recorded:
             return False
-        return _complete(self._store(encoding), normalize_msgtype(msgtype), set())
+        return _complete(self._store(encoding), type_key(msgtype), set())
 
     def decoder(self, encoding: str, msgtype: str, topic: str) -> Decoder:
         """A function raw bytes -> rosbags message object (assumes ``has_definition``).
@@ -166,7 +194,7 @@ class TypeResolver:
         placeholder definitions), the stock/``--msg-dir`` definition is tried and, if
         it fits, used for the rest of the topic.
         """
-        name = normalize_msgtype(msgtype)
+        name = type_key(msgtype)
         stores = [self._store(encoding)]
         if name in self._recorded[encoding]:
             stock = self._store(encoding, recorded=False)
@@ -191,6 +219,13 @@ class TypeResolver:
                     continue
                 funcs[:] = [func]
                 return message
+            kind = bytes(raw[:2])
+            if encoding == "cdr" and len(kind) == 2 and kind not in _PLAIN_CDR:
+                raise RecordingError(
+                    f"a message on {topic} is CDR with encapsulation 0x{kind.hex()}"
+                    f"{_XCDR.get(kind, '')}, which is not supported (plain CDR, 0x0000 or "
+                    "0x0001, as ROS 2 writes, is): record the topic as plain CDR (XCDR1)"
+                ) from first
             raise RecordingError(
                 f"a message on {topic} does not decode as {msgtype} ({first}); the "
                 "recording is corrupt or its definition differs (check --msg-dir)"
@@ -209,6 +244,8 @@ def missing_decoder(
     """
     pkg, _, name = normalize_msgtype(msgtype).partition("/msg/")
     hint = f"pass --msg-dir DIR holding {pkg}/msg/{name}.msg"
+    if _is_idl_name(msgtype):  # an OMG IDL name: --msg-dir's .msg files cannot define it
+        hint = "record the topic with an OMG IDL schema that defines it (--msg-dir reads .msg)"
     if reason:
         text = f"cannot decode topic {topic}{f' ({msgtype})' if msgtype else ''}: {reason}"
     elif parse_error:
