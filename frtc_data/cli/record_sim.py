@@ -94,8 +94,15 @@ def run(args: argparse.Namespace) -> int:
             f"in {seconds:.1f} s; teleop succeeded in {ok}/{len(records)}; see "
             f"{args.output / SUMMARY_FILE}"
         )
-        print(
-            f"next: frtc-data convert {args.output}/episode_* --preset {variant.preset} "
-            f"--output data/sim{'' if args.fps == 30 else '  (with a --mapping setting fps)'}"
-        )
+        print(f"next: {convert_hint(args.output, variant.preset, args.fps)}")
     return 0
+
+
+def convert_hint(output: Path, preset: str, fps: int) -> str:
+    """The command that converts the recordings; at another fps than the preset's 30 one
+    that lays ``fps: <rate>`` over it (else the dataset is resampled to 30 fps and does not
+    replay)."""
+    convert = f"frtc-data convert {output}/episode_* --preset {preset} --output data/sim"
+    if fps == 30:
+        return convert
+    return f"printf 'fps: {fps}\\n' > fps{fps}.yaml && {convert} --mapping fps{fps}.yaml"

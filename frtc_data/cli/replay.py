@@ -42,17 +42,32 @@ def run(args: argparse.Namespace) -> int:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
     if args.tolerance is not None and not args.tolerance >= 0:  # NaN passes no comparison
         raise FrtcUserError(f"--tolerance must be a number >= 0, got {args.tolerance}")
-    if args.report is not None and args.report.is_dir():
-        raise FrtcUserError(f"--report {args.report} is a folder: give a .json file name")
+    if args.report is not None:
+        if args.report.is_dir():
+            raise FrtcUserError(f"--report {args.report} is a folder: give a .json file name")
+        try:  # before replaying: a folder that cannot be made (a file on the way, read-only)
+            args.report.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            why = err.strerror
+            if isinstance(err, (FileExistsError, NotADirectoryError)):
+                why = f"{err.filename} is a file, not a folder"
+            raise FrtcUserError(
+                f"cannot write --report {args.report}: {why}: choose another path"
+            ) from err
     results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
     if not args.quiet:
         for result in results:
             print(format_episode(result))
     print(format_summary(results))
     if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
         payload = {"dataset": str(args.dataset), "episodes": [r.to_dict() for r in results]}
-        args.report.write_text(json.dumps(payload, indent=1) + "\n")
+        try:
+            args.report.write_text(json.dumps(payload, indent=1) + "\n")
+        except OSError as err:
+            raise FrtcUserError(
+                f"cannot write --report {args.report}: {err.strerror}: the results are printed "
+                "above; choose another path to keep them as JSON"
+            ) from err
     if args.tolerance is None:
         return 0
     failure = tolerance_failure(results, args.tolerance)

@@ -6,6 +6,9 @@ come (rosbags and mcap both write chunk by chunk; nothing holds the whole record
 
 from __future__ import annotations
 
+import errno
+import os
+import sqlite3
 from pathlib import Path
 from typing import Any, BinaryIO, Literal, Protocol
 
@@ -15,6 +18,7 @@ from rosbags.rosbag1 import Writer as Bag1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Bag2Writer
 
+from frtc_data.errors import one_line
 from frtc_data.recording.codec import TopicCodec
 from frtc_data.recording.rostypes import RosTypes
 
@@ -88,13 +92,31 @@ class Rosbag2Container:
         return self.writer.add_connection(topic, msgtype, typestore=self.types.store)
 
     def write(self, handle: Any, log_time_ns: int, data: bytes | memoryview) -> None:
-        self.writer.write(handle, log_time_ns, data)
+        try:
+            self.writer.write(handle, log_time_ns, data)
+        except sqlite3.Error as err:
+            raise _storage_error(err) from err
 
     def close(self) -> None:
-        self.writer.close()
+        try:
+            self.writer.close()
+        except sqlite3.Error as err:
+            raise _storage_error(err) from err
 
     def abort(self) -> None:
         self.writer.abort()
+
+
+def _storage_error(err: sqlite3.Error) -> Exception:
+    """A full disk (ENOSPC) or a failed write (EIO: a file-size limit is one) as sqlite3
+    reports them, as the OSError every other container raises; other sqlite3 errors as
+    they are."""
+    code = int(getattr(err, "sqlite_errorcode", -1)) & 0xFF  # the primary result code
+    if code == sqlite3.SQLITE_FULL:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    if code == sqlite3.SQLITE_IOERR:
+        return OSError(errno.EIO, f"{os.strerror(errno.EIO)} ({one_line(err)})")
+    return err
 
 
 _MCAP_COMPRESSION = {

@@ -6,7 +6,8 @@
 
 Messages are nested dicts of ROS fields; the writer serialises each one as it arrives
 (CDR, ros1, protobuf or JSON, by format) and hands it to a chunked container. An
-exception inside the ``with`` block removes the partial output.
+exception inside the ``with`` block, or a close that fails (a full disk), removes the partial
+output.
 """
 
 from __future__ import annotations
@@ -140,10 +141,13 @@ class RecordingWriter:
         try:
             self.container.abort()
         finally:
-            if self.path.is_dir():
-                shutil.rmtree(self.path, ignore_errors=True)
-            else:
-                self.path.unlink(missing_ok=True)
+            self._remove_output()
+
+    def _remove_output(self) -> None:
+        if self.path.is_dir():
+            shutil.rmtree(self.path, ignore_errors=True)
+        else:
+            self.path.unlink(missing_ok=True)
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -155,7 +159,11 @@ class RecordingWriter:
         tb: TracebackType | None,
     ) -> None:
         if exc_type is None:
-            self.close()
+            try:
+                self.close()
+            except BaseException:  # a full disk while finishing: no half-written recording
+                self._remove_output()
+                raise
         else:
             self.abort()
 

@@ -19,6 +19,7 @@ jitter and rare spikes); messages are written in log-time order, as a recorder w
 
 from __future__ import annotations
 
+import errno
 import heapq
 import itertools
 import json
@@ -62,6 +63,7 @@ JPEG_QUALITY = 90
 SUMMARY_FILE = "record_sim.json"
 RECORDING_NAME = re.compile(r"episode_\d{6,}(\.mcap|\.bag)?")  # what episode_path names
 STAGING_PREFIX = ".record-partial-"  # the hidden folder a run records into, inside --output
+NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO)  # full disk, quota, size limit
 
 
 @dataclass(frozen=True)
@@ -301,14 +303,24 @@ def record_run(
         jobs = [
             (episode_path(staging, fmt, i), fmt, seed, i, config, driver) for i in range(episodes)
         ]
-        records = _record_all(jobs, workers, progress, label)
-        final = [replace(r, path=str(output / Path(r.path).name)) for r in records]
+        try:
+            records = _record_all(jobs, workers, progress, label)
+            final = [replace(r, path=str(output / Path(r.path).name)) for r in records]
+            summary = {**summary_dict(final, seed=seed, fmt=fmt, config=config), **(notes or {})}
+            staged_summary = staging / SUMMARY_FILE
+            staged_summary.write_text(json.dumps(summary, indent=1) + "\n")
+        except OSError as err:
+            if err.errno not in NO_ROOM:
+                raise
+            raise FrtcUserError(
+                f"cannot write the recordings into --output {output}: {err.strerror}: free "
+                f"space or choose another --output ({output} is left as it was)"
+            ) from err
         for path in old:
             _remove(path)
         for record, placed in zip(records, final, strict=True):
             Path(record.path).rename(placed.path)
-        summary = {**summary_dict(final, seed=seed, fmt=fmt, config=config), **(notes or {})}
-        (output / SUMMARY_FILE).write_text(json.dumps(summary, indent=1) + "\n")
+        staged_summary.rename(output / SUMMARY_FILE)
         done = True
     finally:
         if staging is not None:

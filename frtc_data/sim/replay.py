@@ -22,8 +22,8 @@ import pyarrow.parquet as pq
 from frtc_data.cache.source import check_layout
 from frtc_data.errors import FrtcUserError, one_line
 from frtc_data.sim import scene
-from frtc_data.sim.env import SimConfig, SimEnv
-from frtc_data.sim.scenes import scene_for_robot_type
+from frtc_data.sim.env import INITIAL_STATE_NAMES, SimConfig, SimEnv
+from frtc_data.sim.scenes import SCENES, scene_for_robot_type
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -37,8 +37,8 @@ class EpisodeData:
     """The columns of one episode that replay needs."""
 
     index: int
-    states: np.ndarray  # [T, 4] float32
-    actions: np.ndarray  # [T, 4] float32
+    states: np.ndarray  # [T, 4] float32, JOINT_NAMES order
+    actions: np.ndarray  # [T, 4] float32, JOINT_NAMES order
     initial_state: np.ndarray  # [len(INITIAL_STATE_NAMES)]
     success: np.ndarray | None  # [T] bool, None when the dataset has no sim.success
 
@@ -78,13 +78,60 @@ def dataset_sim_options(root: Path) -> dict[str, Any]:
     """The scene physics and action convention of the dataset, from ``robot_type`` in
     ``meta/info.json`` (:meth:`SceneVariant.sim_options`).
 
-    ``frtc_sim_push_relative`` (``--preset frtc-sim-relative``) is ``relative``,
-    ``frtc_sim_push_slide`` (``--preset frtc-sim-slide``) relative with a sliding puck; anything
-    else replays as absolute joint targets in the push scene.
+    ``frtc_sim_push`` (``--preset frtc-sim``) is absolute joint targets,
+    ``frtc_sim_push_relative`` (``--preset frtc-sim-relative``) ``relative``,
+    ``frtc_sim_push_slide`` (``--preset frtc-sim-slide``) relative with a sliding puck. Any other
+    robot_type (or none) is refused: replayed in a guessed scene, relative actions would be
+    executed as absolute targets (errors of radians that look like a bad conversion).
     """
     info = json.loads((root / "meta" / "info.json").read_text())
-    variant = scene_for_robot_type(str(info.get("robot_type", "")))
-    return variant.sim_options() if variant is not None else {"control": "absolute"}
+    robot_type = info.get("robot_type")
+    variant = scene_for_robot_type(str(robot_type or ""))
+    if variant is None:
+        known = ", ".join(v.robot_type for v in SCENES.values())
+        raise FrtcUserError(
+            f"{root}: robot_type {robot_type!r} in meta/info.json is no built-in scene's "
+            f"({known}), and replay rebuilds the scene (action convention, physics) from it: "
+            "convert the recordings with their scene's preset (record_sim.json names it)"
+        )
+    return variant.sim_options()
+
+
+def joint_orders(root: Path) -> dict[str, np.ndarray | None]:
+    """Per ``observation.state`` and ``action``: the column order that puts the dataset's
+    joints in :data:`~frtc_data.sim.scene.JOINT_NAMES` order (``[4]`` indices), None when
+    they are in that order already or are not named by joint.
+
+    A dataset converted with ``select: [wrist, lift, elbow, shoulder]`` holds the joints in
+    that order (its ``names`` say so) and is read by name; names that mix the arm's joints
+    with others, or repeat one, are refused.
+    """
+    info = json.loads((root / "meta" / "info.json").read_text())
+    features = info.get("features", {})
+    orders: dict[str, np.ndarray | None] = {}
+    for key in (STATE_KEY, ACTION_KEY):
+        names = _joint_names(features.get(key, {}).get("names"))
+        joints = list(scene.JOINT_NAMES)
+        if names is None or names == joints or not set(names) & set(joints):
+            orders[key] = None  # the arm's order, or unnamed (position[0], ...): as stored
+        elif sorted(names) == sorted(joints):
+            orders[key] = np.array([names.index(j) for j in joints])
+        else:
+            raise FrtcUserError(
+                f"{root}: '{key}' names the joints {names} in meta/info.json; the sim arm's "
+                f"are {joints}: convert with a select that names each of them once"
+            )
+    return orders
+
+
+def _joint_names(names: object) -> list[str] | None:
+    """A feature's ``names`` as a list of strings (LeRobot writes a list, older datasets a
+    one-entry dict such as ``{"motors": [...]}``), None when it is neither."""
+    if isinstance(names, dict) and len(names) == 1:
+        names = next(iter(names.values()))
+    if isinstance(names, list) and all(isinstance(n, str) for n in names):
+        return list(names)
+    return None
 
 
 def dataset_fps(root: Path) -> int:
@@ -115,7 +162,8 @@ def dataset_fps(root: Path) -> int:
 
 
 def load_episodes(root: Path, episodes: list[int] | None = None) -> list[EpisodeData]:
-    """Read the replay columns of ``episodes`` (default: all) straight from the parquet files.
+    """Read the replay columns of ``episodes`` (default: all) straight from the parquet files,
+    state and action in :data:`~frtc_data.sim.scene.JOINT_NAMES` order (:func:`joint_orders`).
 
     A damaged dataset (an unreadable or cut-off data file, a missing column, episodes that
     ``meta/info.json`` lists but no data file holds, missing or repeated frames, values that
@@ -149,7 +197,8 @@ def load_episodes(root: Path, episodes: list[int] | None = None) -> list[Episode
             f"{available[0]}..{available[-1]}, {len(available)} in all)"
         )
     frame_col = table.column("frame_index").to_numpy()
-    return [_episode(table, e, episode_col, frame_col, has_success) for e in wanted]
+    orders = joint_orders(root)
+    return [_episode(table, e, episode_col, frame_col, has_success, orders) for e in wanted]
 
 
 def _file_columns(path: Path, needed: list[str]) -> list[str]:
@@ -195,6 +244,7 @@ def _episode(
     episode_col: np.ndarray,
     frame_col: np.ndarray,
     has_success: bool,
+    orders: dict[str, np.ndarray | None],
 ) -> EpisodeData:
     rows = np.flatnonzero(episode_col == index)
     rows = rows[np.argsort(frame_col[rows], kind="stable")]
@@ -225,6 +275,13 @@ def _episode(
                 f"episode {index}: '{key}' is {arrays[key].shape[1]} wide; the sim arm has "
                 f"{joints} joints"
             )
+    width = arrays[INITIAL_STATE_KEY].shape[1]
+    if width != len(INITIAL_STATE_NAMES):
+        raise FrtcUserError(
+            f"episode {index}: '{INITIAL_STATE_KEY}' is {width} wide; the scene's initial state "
+            f"has {len(INITIAL_STATE_NAMES)} values ({', '.join(INITIAL_STATE_NAMES)}): convert "
+            "the record-sim recordings with an frtc-sim preset"
+        )
     for key, array in arrays.items():
         bad = np.flatnonzero(~np.isfinite(array).all(axis=1))
         if len(bad):
@@ -232,6 +289,10 @@ def _episode(
                 f"episode {index}: '{key}' at frame {int(bad[0])} is not finite "
                 f"({array[bad[0]].tolist()}); the dataset was edited or damaged"
             )
+    for key in (STATE_KEY, ACTION_KEY):
+        order = orders.get(key)
+        if order is not None:
+            arrays[key] = arrays[key][:, order]  # into JOINT_NAMES order
     success = None
     if has_success:
         success = column(SUCCESS_KEY)[:, 0] > 0.5

@@ -141,3 +141,16 @@ def test_a_report_path_that_is_a_folder_is_refused_before_replaying(
     assert frtc_data(["replay", str(slide_as_push), "--report", str(tmp_path)]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and "is a folder" in captured.err
+
+
+def test_a_report_below_a_file_is_refused_before_replaying(
+    slide_as_push: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    (tmp_path / "notes").write_text("mine")
+    capsys.readouterr()
+    report = tmp_path / "notes" / "replay.json"
+    assert frtc_data(["replay", str(slide_as_push), "--report", str(report)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "Traceback" not in captured.err
+    assert f"cannot write --report {report}: {tmp_path / 'notes'} is a file" in captured.err
+    assert (tmp_path / "notes").read_text() == "mine"

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -97,3 +98,25 @@ def test_recordings_of_a_scene_converted_with_another_scenes_preset_are_refused(
 
 def argv_rec(out: Path) -> list[str]:
     return ["record-sim", "--episodes", "1", "--output", str(out), "--size", "32", "32"]
+
+
+@pytest.mark.integration
+def test_the_next_step_printed_at_another_fps_converts_a_dataset_that_replays(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """At --fps 20 the printed convert command lays fps: 20 over the preset (without it the
+    dataset is resampled to the preset's 30 fps and misses by ~0.01 rad on replay)."""
+    import shlex
+    import subprocess
+
+    rec = tmp_path / "rec"
+    argv = ["record-sim", "--episodes", "1", "--output", str(rec), "--fps", "20"]
+    assert frtc_data([*argv, "--size", "32", "32", "--operator", "steady"]) == 0
+    hint = capsys.readouterr().out.strip().splitlines()[-1]
+    assert hint.startswith("next: ") and "fps: 20" in hint, hint
+    command = hint.removeprefix("next: ").replace("data/sim", shlex.quote(str(tmp_path / "ds")))
+    frtc = Path(sys.executable).with_name("frtc-data")
+    command = command.replace("frtc-data ", f"{shlex.quote(str(frtc))} ")
+    done = subprocess.run(command + " --quiet", shell=True, cwd=tmp_path, capture_output=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert frtc_data(["replay", str(tmp_path / "ds"), "--tolerance", "0"]) == 0

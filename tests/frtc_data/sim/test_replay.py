@@ -59,7 +59,9 @@ def _write_dataset(root: Path, episodes: list[Frames], fps: int = 30) -> Path:
         for key, values in episodes[0].items()
     }
     features["action"]["names"] = names["observation.state"]
-    dataset = LeRobotDataset.create("frtc/sim-replay", fps=fps, features=features, root=root)
+    dataset = LeRobotDataset.create(
+        "frtc/sim-replay", fps=fps, features=features, root=root, robot_type="frtc_sim_push"
+    )
     for frames in episodes:
         for f in range(len(frames["action"])):
             dataset.add_frame({**{k: v[f] for k, v in frames.items()}, "task": "push"})

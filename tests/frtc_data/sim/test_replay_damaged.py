@@ -65,7 +65,9 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for key, values in episodes[0].items()
     }
     root = tmp_path_factory.mktemp("replay") / "ds"
-    ds = LeRobotDataset.create("frtc/s27-replay", fps=30, features=features, root=root)
+    ds = LeRobotDataset.create(
+        "frtc/s27-replay", fps=30, features=features, root=root, robot_type="frtc_sim_push"
+    )
     for frames in episodes:
         for f in range(FRAMES):
             ds.add_frame({**{k: v[f] for k, v in frames.items()}, "task": "push"})
