@@ -79,6 +79,22 @@ def find_pretrained_dir(path: Path) -> Path:
     )
 
 
+def lerobot_policy_type(path: Path) -> str | None:
+    """The ``type`` in the config of the LeRobot checkpoint ``path`` names (the folder, one of
+    its files, a layout of :data:`NESTED_LAYOUTS`, else the first ``pretrained_model`` folder
+    below it), or None; quiet, never raises."""
+    path = Path(path).expanduser()
+    folder = path.parent if path.is_file() else path
+    layouts = [folder / layout for layout in NESTED_LAYOUTS]
+    for candidate in (folder, *layouts, *nested_pretrained_dirs(folder)[:1]):
+        try:
+            found = json.loads((candidate / CONFIG_FILE).read_text()).get("type")
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            continue
+        return found if isinstance(found, str) else None
+    return None
+
+
 def nested_pretrained_dirs(path: Path) -> list[Path]:
     """``pretrained_model`` folders with a config up to :data:`SEARCH_DEPTH` levels down."""
     found: set[Path] = set()

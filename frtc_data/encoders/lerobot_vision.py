@@ -15,6 +15,7 @@ import torch
 
 from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.lerobot_cameras import camera_map
+from frtc_data.encoders.lerobot_checkpoint import preprocessor_step
 from frtc_data.encoders.lerobot_common import (
     LatentSlot,
     dtype_name,
@@ -22,6 +23,29 @@ from frtc_data.encoders.lerobot_common import (
     weights_digest,
 )
 from frtc_data.errors import FrtcUserError, did_you_mean
+
+NORMALIZER_STEP = "normalizer_processor"  # LeRobot's registry name of the normaliser step
+
+
+def image_normalizer(checkpoint: Path) -> Any | None:
+    """The checkpoint preprocessor's normaliser when it normalises camera images (a ``VISUAL``
+    mode other than ``IDENTITY``), built as LeRobot's pipeline loads it; None otherwise.
+
+    LeRobot normalises images in the preprocessor, before the policy's own image preparation;
+    frtc's encoders read frames without the preprocessor, so they apply this step themselves.
+    """
+    from lerobot.processor import NormalizerProcessorStep
+    from safetensors.torch import load_file
+
+    step = preprocessor_step(checkpoint, NORMALIZER_STEP)
+    config = dict((step or {}).get("config") or {})
+    if str((config.get("norm_map") or {}).get("VISUAL", "IDENTITY")) == "IDENTITY":
+        return None
+    assert step is not None
+    normalizer = NormalizerProcessorStep(**config)
+    if step.get("state_file"):
+        normalizer.load_state_dict(load_file(str(checkpoint / step["state_file"])))
+    return normalizer
 
 
 class LeRobotVisionEncoder(ABC):
@@ -50,6 +74,7 @@ class LeRobotVisionEncoder(ABC):
         self.camera_map = camera_map(cameras, checkpoint, rename_map)
         self.cameras = self.camera_map.names
         self.dtype_name = dtype_name(dtype)
+        self.normalizer = image_normalizer(checkpoint)
         self._digest: str | None = None
 
     @property
@@ -77,6 +102,11 @@ class LeRobotVisionEncoder(ABC):
             "dim": self.dim,
             **self.camera_map.identity(),
         }
+        if self.normalizer is not None:  # recorded only where images are normalised
+            from lerobot.configs import FeatureType
+
+            mode = self.normalizer.norm_map[FeatureType.VISUAL]
+            config["image_normalization"] = str(mode.value)
         return EncoderIdentity(name=self.name, config=config, weights_sha256=self._digest)
 
     def check_camera(self, camera: str) -> None:
@@ -109,9 +139,21 @@ class LeRobotVisionEncoder(ABC):
     def encode(self, frames: torch.Tensor, camera: str) -> torch.Tensor:
         """uint8 ``[B, H, W, 3]`` -> float32 ``[B, T, D]``."""
         self.check_camera(camera)
-        images = frames_to_images(frames, self.device)
-        prepared = self._prepare(images, self.camera_map.policy_key(camera))
+        key = self.camera_map.policy_key(camera)
+        images = self._normalize(frames_to_images(frames, self.device), key)
+        prepared = self._prepare(images, key)
         return self.slot.embed_image(prepared).float()
+
+    def _normalize(self, images: torch.Tensor, key: str) -> torch.Tensor:
+        """float ``[B, 3, H, W]`` in [0, 1] of policy camera ``key`` -> what the checkpoint's
+        preprocessor hands the policy (normalised where its normaliser holds statistics for
+        ``key``, LeRobot's own step; unchanged otherwise)."""
+        if self.normalizer is None:
+            return images
+        from lerobot.lerobot_types import TransitionKey
+
+        observation = {TransitionKey.OBSERVATION: {key: images}}
+        return self.normalizer(observation)[TransitionKey.OBSERVATION][key]
 
     def to(self, device: torch.device | str) -> LeRobotVisionEncoder:
         """Move the model to ``device``; returns self."""

@@ -16,7 +16,11 @@ import torch
 from frtc_data.devices import checked_device
 from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map
-from frtc_data.encoders.lerobot_checkpoint import WEIGHTS_FILE, resolve_checkpoint_dir
+from frtc_data.encoders.lerobot_checkpoint import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    resolve_checkpoint_dir,
+)
 from frtc_data.encoders.lerobot_common import (
     check_policy_features,
     drop_submodules,
@@ -49,6 +53,13 @@ def load_pi05_config(
     compute_dtype = resolve_dtype(dtype)
     config = load_policy_config(path, checked_device(device))
     check_policy_features(config, "pi0.5", state_padded=False)
+    height, width = (int(side) for side in config.image_resolution)
+    if height != width:
+        raise FrtcUserError(
+            f"{path / CONFIG_FILE} sets image_resolution {[height, width]}, but pi0.5's PaliGemma "
+            "takes square images only (LeRobot cannot build this policy either): re-save the "
+            "checkpoint with a square image_resolution such as [224, 224]"
+        )
     config.dtype = "bfloat16" if compute_dtype == torch.bfloat16 else "float32"
     return path, config
 

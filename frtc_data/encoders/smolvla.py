@@ -64,6 +64,27 @@ def resolve_vlm(config: Any, checkpoint: Path, vlm: str | Path | None) -> str:
     return str(path.resolve())
 
 
+def latent_grid(config: Any, vlm_config: Any) -> tuple[int, int]:
+    """``(gh, gw)``: the latent grid of an image at ``resize_imgs_with_padding`` (w, h).
+
+    LeRobot feeds the vision model images at that size, not at the VLM's own ``image_size``
+    (its position embeddings take any size); the connector's pixel shuffle then needs a
+    square patch grid that ``scale_factor`` divides.
+    """
+    width, height = (int(side) for side in config.resize_imgs_with_padding)
+    patch, scale = int(vlm_config.vision_config.patch_size), int(vlm_config.scale_factor)
+    rows, cols = height // patch, width // patch
+    if rows != cols or rows == 0 or rows % scale:
+        raise FrtcUserError(
+            f"SmolVLA's resize_imgs_with_padding {[width, height]} gives a {rows} x {cols} grid of "
+            f"{patch}-pixel patches, but its VLM's connector (scale_factor {scale}) needs a square "
+            f"grid whose side {scale} divides: LeRobot cannot run this checkpoint either; use a "
+            f"square size that is a multiple of {patch * scale} pixels (the VLM's own image_size "
+            f"is {vlm_config.vision_config.image_size})"
+        )
+    return rows // scale, cols // scale
+
+
 def load_smolvla_config(
     checkpoint: Path | None, device: torch.device | str | None = None, vlm: str | Path | None = None
 ) -> tuple[Path, Any]:
@@ -135,9 +156,7 @@ class SmolVLAEncoder(LeRobotVisionEncoder):
     ):
         super().__init__(policy, checkpoint, real_cameras(policy.config), dtype, rename_map)
         vlm = policy.model.vlm_with_expert
-        vision = vlm.config.vision_config
-        side = vision.image_size // vision.patch_size // vlm.config.scale_factor
-        self.grid = (side, side)
+        self.grid = latent_grid(policy.config, vlm.config)
         self.dim = int(vlm.config.text_config.hidden_size)
         connector_dtype = next(vlm.get_vlm_model().connector.parameters()).dtype
         self.slot = install_latent_slot(vlm, connector_dtype)

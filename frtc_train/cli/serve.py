@@ -30,7 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--policy", type=Path, default=None,
         help="frozen policy checkpoint (default: the run's recipe.yaml policy)",
     )  # fmt: skip
-    parser.add_argument("--backend", default=None, help="policy backend (default: recipe's, demo)")
+    parser.add_argument(
+        "--backend", default=None,
+        help="policy backend: demo, smolvla, pi05 (default: the run recipe's, else a LeRobot "
+        "--policy checkpoint's type, else demo)",
+    )  # fmt: skip
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (127.0.0.1)")
     parser.add_argument("--port", type=int, default=8080, help="port (8080; 0: any free port)")
     parser.add_argument(

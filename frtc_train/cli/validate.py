@@ -133,7 +133,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="frozen policy checkpoint (default: the run's recipe.yaml policy)",
     )
-    parser.add_argument("--backend", default=None, help="policy backend (default: recipe's, demo)")
+    parser.add_argument(
+        "--backend", default=None,
+        help="policy backend: demo, smolvla, pi05 (default: the run recipe's, else a LeRobot "
+        "--policy checkpoint's type, else demo)",
+    )  # fmt: skip
     parser.add_argument(
         "--option", action="append", default=[], metavar="KEY=VALUE",
         help="policy option (VALUE parsed as JSON) over the run's recipe policy.options, e.g. "
@@ -325,13 +329,28 @@ def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Pat
     if run is not None:
         loaded = yaml.safe_load((run / RECIPE_FILE).read_text()) or {}
         recipe = loaded.get("policy") or {}
-    backend = args.backend or recipe.get("backend") or "demo"
     checkpoint = args.policy or (Path(recipe["checkpoint"]) if recipe.get("checkpoint") else None)
     if checkpoint is None:
         raise FrtcUserError("no frozen policy: pass --policy DIR (the policy the adapter serves)")
     if not checkpoint.exists():
         raise FrtcUserError(f"policy checkpoint {checkpoint} does not exist; pass --policy DIR")
+    backend = args.backend or recipe.get("backend") or checkpoint_backend(checkpoint) or "demo"
     return backend, checkpoint
+
+
+def checkpoint_backend(policy: Path) -> str | None:
+    """The backend of a LeRobot SmolVLA / pi0.5 checkpoint (its config's ``type``; another
+    LeRobot type is refused), None for anything else (frtc's demo policy)."""
+    from frtc_data.encoders.lerobot_checkpoint import FRTC_BACKENDS, lerobot_policy_type
+    from frtc_data.errors import FrtcUserError
+
+    found = lerobot_policy_type(policy)
+    if found is not None and found not in FRTC_BACKENDS:
+        raise FrtcUserError(
+            f"--policy {policy} holds a LeRobot '{found}' policy: frtc runs LeRobot SmolVLA "
+            "(smolvla) and pi0.5 (pi05) checkpoints and its own demo policy only"
+        )
+    return found
 
 
 def policy_options(args: argparse.Namespace, run: Path | None, backend: str) -> dict[str, Any]:
