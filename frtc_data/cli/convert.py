@@ -40,15 +40,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Convert, print a summary, write the report."""
+    from frtc_data.cli.report_files import check_report_path, write_report_json
     from frtc_data.convert.pipeline import ConvertOptions, convert
-    from frtc_data.convert.report import summary, write_report
+    from frtc_data.convert.report import summary
     from frtc_data.errors import FrtcUserError
     from frtc_data.presets import resolve_mapping
 
     if args.workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {args.workers}")
-    check_sim_preset(args.inputs, args.preset)
     mapping = resolve_mapping(args.mapping, args.preset)
+    check_sim_preset(args.inputs, args.preset, mapping.fps)
+    if args.report is not None:
+        check_report_path(args.report)
     options = ConvertOptions(
         overwrite=args.overwrite,
         salvage=args.salvage,
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     with sigterm_interrupts():
         report = convert(args.inputs, mapping, args.output, options)
     if args.report is not None:
-        write_report(report, args.report)
+        write_report_json(args.report, report, done=f"the dataset is written to {args.output}")
     if not args.quiet:
         print(summary(report))
         if args.report is not None:
@@ -68,13 +71,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_sim_preset(inputs: list[str], preset: str | None) -> None:
-    """Built-in scene recordings converted with the preset of a scene of other physics are
-    refused: the preset's ``robot_type`` tells replay and validation which physics to rebuild,
-    so push-slide recordings as ``frtc-sim`` would claim the push scene's friction. (push and
+def check_sim_preset(inputs: list[str], preset: str | None, fps: int) -> None:
+    """Built-in scene recordings converted with the preset of a scene of other physics, or at
+    another rate than the one they were recorded at (``fps``: the mapping's), are refused.
+
+    The preset's ``robot_type`` tells replay and validation which physics to rebuild, so
+    push-slide recordings as ``frtc-sim`` would claim the push scene's friction. (push and
     push-relative are the same recordings, stored as absolute or relative actions: either
-    preset is right for both.) Read from the ``record_sim.json`` that ``record-sim`` and
-    ``record-rollouts`` write beside the recordings."""
+    preset is right for both.) The scene steps once per recorded frame, so a dataset resampled
+    to another rate no longer replays the recorded commands. Read from the ``record_sim.json``
+    that ``record-sim`` and ``record-rollouts`` write beside the recordings."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.scenes import SCENES
 
@@ -94,4 +100,12 @@ def check_sim_preset(inputs: list[str], preset: str | None) -> None:
                 f"{folder} holds recordings of the built-in scene {scene.name} ({summary}), "
                 f"whose physics differ from {by_preset[preset].name}'s that --preset {preset} "
                 f"claims: convert them with --preset {scene.preset}"
+            )
+        rate = recorded.get("fps") if isinstance(recorded, dict) else None
+        if scene is not None and isinstance(rate, int) and rate != fps:
+            raise FrtcUserError(
+                f"{folder} holds recordings at {rate} fps ({summary}), but the mapping converts "
+                f"at {fps} fps, which would resample the scene's control steps: add 'fps: {rate}' "
+                f"in a --mapping over --preset {preset} (printf 'fps: {rate}\\n' > "
+                f"fps{rate}.yaml; --mapping fps{rate}.yaml)"
             )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -30,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay, print one line per episode and the summary, optionally check a tolerance."""
+    from frtc_data.cli.report_files import check_report_path, write_report_json
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.replay import (
         format_episode,
@@ -43,17 +43,7 @@ def run(args: argparse.Namespace) -> int:
     if args.tolerance is not None and not args.tolerance >= 0:  # NaN passes no comparison
         raise FrtcUserError(f"--tolerance must be a number >= 0, got {args.tolerance}")
     if args.report is not None:
-        if args.report.is_dir():
-            raise FrtcUserError(f"--report {args.report} is a folder: give a .json file name")
-        try:  # before replaying: a folder that cannot be made (a file on the way, read-only)
-            args.report.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            why = err.strerror
-            if isinstance(err, (FileExistsError, NotADirectoryError)):
-                why = f"{err.filename} is a file, not a folder"
-            raise FrtcUserError(
-                f"cannot write --report {args.report}: {why}: choose another path"
-            ) from err
+        check_report_path(args.report)
     results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
     if not args.quiet:
         for result in results:
@@ -61,13 +51,7 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(results))
     if args.report is not None:
         payload = {"dataset": str(args.dataset), "episodes": [r.to_dict() for r in results]}
-        try:
-            args.report.write_text(json.dumps(payload, indent=1) + "\n")
-        except OSError as err:
-            raise FrtcUserError(
-                f"cannot write --report {args.report}: {err.strerror}: the results are printed "
-                "above; choose another path to keep them as JSON"
-            ) from err
+        write_report_json(args.report, payload, indent=1, done="the results are printed above")
     if args.tolerance is None:
         return 0
     failure = tolerance_failure(results, args.tolerance)

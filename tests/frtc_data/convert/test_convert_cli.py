@@ -298,3 +298,20 @@ def test_contiguous_shards_keep_order_and_balance_bytes(tmp_path: Path) -> None:
     (folder / "a.db3").write_bytes(b"x" * 200)
     shards = contiguous_shards([paths[0], folder, paths[1], paths[2]], 2)
     assert names(shards) == [["0", "bag2"], ["1", "2"]]
+
+
+@pytest.mark.parametrize("where", ["below_a_file", "a_folder"])
+def test_a_report_path_that_cannot_be_written_is_refused_before_converting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str
+) -> None:
+    """``--report`` below a file (or a folder) used to fail with a traceback after the whole
+    conversion; it is now one line before anything is written."""
+    path, mapping = recording(tmp_path)
+    blocker = tmp_path / "notes"
+    blocker.write_text("a file, not a folder\n")
+    report = blocker / "r.json" if where == "below_a_file" else tmp_path
+    out = tmp_path / "data"
+    code, _, err = cli(capsys, path, "--mapping", mapping, "--output", out, "--report", report)
+    needle = "is a file, not a folder" if where == "below_a_file" else "is a folder"
+    one_line_error(code, err, "--report", needle)
+    assert not out.exists()

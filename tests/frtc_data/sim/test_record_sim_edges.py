@@ -104,8 +104,8 @@ def argv_rec(out: Path) -> list[str]:
 def test_the_next_step_printed_at_another_fps_converts_a_dataset_that_replays(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """At --fps 20 the printed convert command lays fps: 20 over the preset (without it the
-    dataset is resampled to the preset's 30 fps and misses by ~0.01 rad on replay)."""
+    """At --fps 20 the printed convert command lays fps: 20 over the preset; without it convert
+    refuses (it resampled to the preset's 30 fps, and replay missed by ~0.01 rad)."""
     import shlex
     import subprocess
 
@@ -120,3 +120,11 @@ def test_the_next_step_printed_at_another_fps_converts_a_dataset_that_replays(
     done = subprocess.run(command + " --quiet", shell=True, cwd=tmp_path, capture_output=True)
     assert done.returncode == 0, done.stderr[-2000:]
     assert frtc_data(["replay", str(tmp_path / "ds"), "--tolerance", "0"]) == 0
+    # without it, convert refuses (it resampled to 30 fps, silently) and names the fix
+    recordings = [str(p) for p in sorted(rec.glob("episode_*"))]
+    argv = ["convert", *recordings, "--preset", "frtc-sim", "--output", str(tmp_path / "ds30")]
+    capsys.readouterr()
+    assert frtc_data(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "at 20 fps" in err[0] and "'fps: 20'" in err[0], err
+    assert not (tmp_path / "ds30").exists()
