@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, did_you_mean
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 
@@ -23,7 +23,8 @@ def make_libero_env(
     suite = task.split("/")[0]
     if suite not in LIBERO_SUITES:
         raise FrtcUserError(
-            f"unknown LIBERO suite {suite!r}; LeRobot's are {', '.join(LIBERO_SUITES)}"
+            f"unknown LIBERO suite {suite!r}{did_you_mean(suite.lower(), LIBERO_SUITES)}; "
+            f"LeRobot's are {', '.join(LIBERO_SUITES)}"
         )
     raise FrtcUserError(
         f"--env libero:{task} needs LeRobot's LIBERO extra (hf-libero: robosuite 1.4, "

@@ -40,6 +40,7 @@ FLIPPED = ("corner2", "corner", "corner3")
 STATE_NAMES = ("hand_x", "hand_y", "hand_z", "gripper_open")
 ACTION_NAMES = ("dx", "dy", "dz", "gripper")
 ROBOT_TYPE = "sawyer_metaworld_relative_eef"  # info.json robot_type: relative EEF actions
+HAND_TASKS = ("reach-v3", "reach-wall-v3")  # the hand is what reaches the goal (goal_distance)
 _NOT_STATE = frozenset({"model", "data", "mujoco_renderer"})  # MuJoCo objects, not copied
 _MODEL_ARRAYS = ("body_pos", "body_quat", "site_pos", "cam_pos", "cam_quat")  # reset moves them
 
@@ -130,7 +131,8 @@ def task_problem(task: str) -> str:
     from lerobot.envs.metaworld import DIFFICULTY_TO_TASKS
 
     parts = [part for part in re.split(r"[,\s]+", task) if part]
-    if len(parts) > 1:  # LeRobot's --env.task takes a comma list
+    listed = "," in task or all(task_stem(part) in task_stems() for part in parts)
+    if len(parts) > 1 and listed:  # LeRobot's --env.task takes a comma list
         names = [(nearest_tasks(part, n=1) or [part])[0] for part in parts]
         return (
             f"{task!r} names {len(parts)} tasks and frtc runs one task per --env "
@@ -152,16 +154,31 @@ def task_problem(task: str) -> str:
 
 
 def nearest_tasks(task: str, n: int = 3) -> list[str]:
-    """Up to ``n`` known task names nearest ``task``: its spelling as a v3 name first (case,
-    ``_`` for ``-``, ``-v2`` or no version, LeRobot's ``metaworld-`` prefix), then by spelling."""
-    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
-
-    stem = task.strip().lower().replace("_", "-").removeprefix("metaworld-")
-    stem = re.sub(r"-v\d+$", "", stem)
-    stems = {name.removesuffix("-v3"): name for name in TASK_DESCRIPTIONS}
+    """Up to ``n`` known task names nearest ``task``: its spelling as a v3 name first (see
+    :func:`task_stem`), then by spelling."""
+    stems = task_stems()
+    stem = task_stem(task)
     exact = [stems[stem]] if stem in stems else []
     near = [stems[found] for found in closest(stem, stems, n=n)]
     return list(dict.fromkeys(exact + near))[:n]
+
+
+def task_stems() -> dict[str, str]:
+    """Every task's name without its version -> the name (``push`` -> ``push-v3``)."""
+    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+
+    return {name.removesuffix("-v3"): name for name in TASK_DESCRIPTIONS}
+
+
+def task_stem(task: str) -> str:
+    """``task`` as a versionless v3 name: case, ``_`` or spaces for ``-``, any version,
+    LeRobot's ``metaworld-`` prefix, MetaWorld's ``-goal-observable``/``-goal-hidden`` env
+    names and its class names (``SawyerPushEnvV3``, ``sawyer_push_v3``) -> ``push``."""
+    stem = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "-", task.strip())  # SawyerPushEnvV3
+    stem = re.sub(r"[\s_]+", "-", stem.lower()).removeprefix("metaworld-")
+    stem = re.sub(r"-goal-(observable|hidden)$", "", stem)
+    stem = re.sub(r"(-env)?-v\d+$", "", stem)
+    return stem.removeprefix("sawyer-")
 
 
 def metaworld_config(task: str, **kwargs: Any) -> MetaWorldConfig:
@@ -373,8 +390,13 @@ class MetaWorldEnv:
         self.set_state(snapshot)
 
     def goal_distance(self) -> float:
-        """Object centre to goal in the table plane (metres) at the end of an episode."""
-        return float(np.linalg.norm(self.object_xy() - self.goal_xy()))
+        """How far the task is from its goal now (metres): the distance in space from what the
+        task moves to MetaWorld's goal ``_target_pos``, the hand (``tcp_center``) in the reach
+        tasks (their puck never moves), else the task object's centre (a top-down button sits
+        above its goal: the table plane alone reads 0 before it is pressed)."""
+        inner = self.inner
+        moved = inner.tcp_center if self.config.task in HAND_TASKS else inner._get_pos_objects()
+        return float(np.linalg.norm(np.asarray(moved[:3]) - np.asarray(inner._target_pos[:3])))
 
     def fork(self, render: bool = False) -> MetaWorldEnv:
         """A new environment in exactly this state (no rendering by default; skips ``MT1``)."""

@@ -5,8 +5,10 @@ action ``t`` and that action (what the env executed: the expert's, plus optional
 ``noise`` clipped to ``[-1, 1]``). An episode ends at the env's success flag (that frame is the
 last) and is kept only if it succeeded within the episode limit. Episodes run in ``workers``
 processes (each builds its env once; no more than there are episodes) and are written in index
-order by :class:`frtc_data.convert.sink.DatasetSink` (atomic, streaming video). Ctrl-C, SIGTERM
-(``frtc-data record-env``) or a failing episode ends every worker and leaves no dataset behind.
+order by :class:`frtc_data.convert.sink.DatasetSink` (atomic, streaming video); dataset episode
+``j`` is the ``j``-th kept one, and the summary's ``seeds[j]`` is the seed it reset with.
+Ctrl-C, SIGTERM (``frtc-data record-env``) or a failing episode ends every worker and leaves no
+dataset behind.
 
 Dataset: ``observation.state`` float32 ``[4]`` (hand xyz, gripper opening), ``action`` float32
 ``[4]`` (relative EEF ``dx dy dz`` and gripper effort), ``observation.images.<camera>`` video
@@ -198,7 +200,8 @@ def record_expert_dataset(
     from lerobot.envs.metaworld import TASK_DESCRIPTIONS
 
     task = TASK_DESCRIPTIONS[env_spec.task]
-    started, kept, lengths, steps = time.perf_counter(), 0, [], 0
+    started, lengths, steps = time.perf_counter(), [], 0
+    seeds: list[int] = []  # the reset seed of each kept episode, in dataset order
     physics = render = 0.0
     with (
         DatasetSink(
@@ -217,17 +220,18 @@ def record_expert_dataset(
                         frame[spec.key(camera)] = images[t]
                     sink.add_frame(frame, task)
                 lengths.append(sink.save_episode())
-                kept += 1
+                seeds.append(spec.seed + episode.index)
             if progress is not None:
                 progress(n, spec.episodes)
-        if not kept:
+        if not seeds:
             raise FrtcUserError(no_success_message(spec, config.episode_length))
         sink.finalize()
     frames = int(sum(lengths))
     return {
         "recording": {**asdict(spec), "image_size": list(spec.image_size)},
         "fps": config.fps, "robot_type": ROBOT_TYPE, "task": task,
-        "episodes_run": spec.episodes, "episodes_kept": kept, "frames": frames,
+        "episodes_run": spec.episodes, "episodes_kept": len(seeds), "seeds": seeds,
+        "frames": frames,
         "mean_length": float(np.mean(lengths)) if lengths else 0.0,
         "seconds": time.perf_counter() - started,
         "physics_ms_per_step": 1000 * physics / max(steps, 1),  # expert + MuJoCo, all episodes

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from frtc_data.cli.runner import seed_arg
-from frtc_train.cli.scene_options import add_scene_options
+from frtc_train.cli.scene_options import add_scene_options, check_env_options
 from frtc_train.recipe.validate_section import (
     EPISODE_SECONDS,
     EVALUATION_SEED,
@@ -60,8 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="camera size (default: the policy's training frames)",
     )  # fmt: skip
     parser.add_argument(
-        "--jpeg-quality", type=int, default=JPEG_QUALITY,
-        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw)",
+        "--jpeg-quality", type=int, default=None,
+        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw; "
+        "built-in scene only)",
     )  # fmt: skip
     add_scene_options(
         parser,
@@ -112,9 +113,10 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
     frame_size = getattr(policy, "frame_size", None)
     if args.episodes < 1 or args.workers < 1:
         raise FrtcUserError("--episodes and --workers must be at least 1")
+    check_env_options(args)
     rollout = RolloutConfig(execute=args.execute, delay=args.delay, max_seconds=args.max_seconds)
     size = tuple(args.size or frame_size or (96, 96))
-    quality = args.jpeg_quality or None
+    quality = (JPEG_QUALITY if args.jpeg_quality is None else args.jpeg_quality) or None
     common = {"seed": args.seed, "steps": args.steps, "rollout": asdict(rollout)}
     if args.env:
         size = tuple(args.size or frame_size or (64, 64))
@@ -131,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
     from frtc_train.simeval.sync_eval import wilson_interval
     from frtc_train.simeval.validation import run_validation
 
+    check_env_options(args)  # before the policy loads
     if args.report is not None:
         _check_report(args.report)
     options = policy_options(args, None, args.backend)  # --option KEY=VALUE (no run folder)
@@ -148,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         for r in rows:
             verdict = f"success at step {r['success_step']}" if r["success"] else "failed"
             print(f"episode {r['index']}: {verdict}, {r['steps']} steps, {r['chunks']} chunks, "
-                  f"object {100 * r['final_distance']:.1f} cm from the goal")  # fmt: skip
+                  f"{100 * r['final_distance']:.1f} cm from the goal")  # fmt: skip
     wins = sum(r["success"] for r in rows)
     low, high = wilson_interval(wins, len(rows))
     times = [r["success_step"] for r in rows if r["success"]]

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from frtc_data.cli.runner import seed_arg
-from frtc_train.cli.scene_options import add_scene_options
+from frtc_train.cli.scene_options import add_scene_options, check_env_options
 
 HELP = "record the frozen policy's asynchronous rollouts in MuJoCo, laid out like record-sim"
 EXAMPLE = (
@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes < 1 or (args.workers is not None and args.workers < 1):
         raise FrtcUserError("--episodes and --workers must be at least 1")
     if args.env:
+        check_env_options(args)
         if args.format is not None or (args.workers or 1) > 1:
             raise FrtcUserError(
                 "--format and --workers apply to the built-in scene's recordings; with --env "

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from frtc_data.cli.runner import seed_arg
-from frtc_train.cli.scene_options import add_scene_options
+from frtc_train.cli.scene_options import add_scene_options, check_env_options
 
 if TYPE_CHECKING:
     from frtc_train.simeval.modes import ExecMode
@@ -172,8 +172,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--jpeg-quality",
         type=int,
-        default=JPEG_QUALITY,
-        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw)",
+        default=None,
+        help=f"observe through a JPEG round trip like the recordings ({JPEG_QUALITY}; 0: raw; "
+        "built-in scene only)",
     )
     parser.add_argument(
         "--te-decay", type=float, default=TE_DECAY, help=f"TE weight decay m ({TE_DECAY:g})"
@@ -449,6 +450,7 @@ def run(args: argparse.Namespace) -> int:
         return run_expert(args)
 
     from frtc_data.errors import FrtcUserError
+    from frtc_train.recipe.validate_section import JPEG_QUALITY
     from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes, misalignment_modes, resolve_modes
     from frtc_train.simeval.report import check_output, write_outputs
     from frtc_train.simeval.sync_eval import resolve_scene
@@ -463,6 +465,7 @@ def run(args: argparse.Namespace) -> int:
     def needs_adapter(name: str) -> bool:
         return resolve_modes([name], tuple(compare))[0].needs_adapter_folder
 
+    check_env_options(args)  # before the models load
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
     adapter_dir, run_dir = (
         (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)
@@ -511,7 +514,8 @@ def run(args: argparse.Namespace) -> int:
         episodes_per_delay=None if len(args.episodes) == 1 else list(args.episodes),
         execute=args.execute,
         seed=args.seed, steps=args.steps, max_seconds=args.max_seconds,
-        jpeg_quality=args.jpeg_quality or None, te_decay=args.te_decay, rtc_beta=args.rtc_beta,
+        jpeg_quality=(JPEG_QUALITY if args.jpeg_quality is None else args.jpeg_quality) or None,
+        te_decay=args.te_decay, rtc_beta=args.rtc_beta,
         noise_scale=args.noise_scale,
         measure_errors=not args.no_errors, compare=compare, videos=args.videos,
         video_modes=list(args.video_modes), env=args.env,

@@ -85,8 +85,8 @@ class NamedEnvironment:
         return NamedEnvironment(self.inner.fork(render=False))
 
     def goal_distance(self) -> float:
-        """Object to goal (metres)."""
-        return float(np.linalg.norm(self.inner.object_xy() - self.inner.goal_xy()))
+        """How far the task is from its goal (metres): the env's own measure."""
+        return float(self.inner.goal_distance())
 
     def close(self) -> None:
         """Release the renderer."""

@@ -49,3 +49,20 @@ def test_record_env_refuses_a_task_list_in_one_line(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "names 2 tasks" in err and "Traceback" not in err
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("task", "first"),
+    [("push-v3-goal-observable", "push-v3"), ("door-open-v3-goal-hidden", "door-open-v3"),
+     ("SawyerPushEnvV3", "push-v3"), ("sawyer_push_v3", "push-v3"),
+     ("SawyerButtonPressTopdownEnvV3", "button-press-topdown-v3"), ("pick place", "pick-place-v3")],
+)  # fmt: skip
+def test_metaworlds_own_names_lead_with_the_task(task: str, first: str) -> None:
+    """MetaWorld's env-dict names (``-goal-observable``) and class names led with other tasks
+    (``push-wall-v3``, ``stick-push-v3``, ``drawer-open-v3``), and ``pick place`` was read as a
+    list of two tasks, both named ``pick-place-v3``."""
+    pytest.importorskip("metaworld")
+    with pytest.raises(FrtcUserError) as err:
+        parse_env_name(f"metaworld:{task}")
+    message = str(err.value)
+    assert message.startswith(f"unknown MetaWorld task {task!r} (did you mean {first},"), message
