@@ -45,6 +45,22 @@ class AdapterSettings:
     scm_context: bool = False  # True: the SCM also sees s[g], s~ (-) s[g] and a[h-1] - a[h-2]
     opm: bool = True  # False: z_hat = z_stale (ablation)
 
+    def __post_init__(self) -> None:
+        """Refuse widths and depths no module can be built with (named, at recipe load)."""
+        lowest = {"hidden": 2, "motion_dim": 1, "motion_layers": 1, "motion_heads": 1,
+                  "synth_dim": 1, "fuse_blocks": 0, "scm_hidden": 1, "scm_layers": 1}  # fmt: skip
+        for name, low in lowest.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise FrtcUserError(
+                    f"adapter config: {name} must be a whole number >= {low}, got {value!r}"
+                )
+        if self.motion_dim % self.motion_heads:
+            raise FrtcUserError(
+                f"adapter config: motion_heads ({self.motion_heads}) must divide motion_dim "
+                f"({self.motion_dim})"
+            )
+
 
 @dataclass(kw_only=True)
 class AdapterConfig(AdapterSettings):
@@ -72,16 +88,12 @@ class AdapterConfig(AdapterSettings):
                 f"adapter config: cameras have different latent widths {sorted(dims)}; the "
                 "adapter shares its weights across cameras and needs one width"
             )
-        for name in ("state_dim", "action_dim", "d_max", "hidden", "motion_dim", "synth_dim"):
+        for name in ("state_dim", "action_dim", "d_max"):
             if int(getattr(self, name)) < 1:
                 raise FrtcUserError(f"adapter config: {name} must be >= 1")
         if self.chunk_size is not None and int(self.chunk_size) < 1:
             raise FrtcUserError("adapter config: chunk_size must be >= 1 (or null)")
-        if self.motion_dim % self.motion_heads:
-            raise FrtcUserError(
-                f"adapter config: motion_heads ({self.motion_heads}) must divide motion_dim "
-                f"({self.motion_dim})"
-            )
+        super().__post_init__()
         if "mode" not in self.rollforward:
             raise FrtcUserError("adapter config: rollforward needs a 'mode'")
         self.build_rollforward()  # validate the dimension map now

@@ -192,8 +192,8 @@ class FutureRTCAdapter(nn.Module):
     ) -> AdapterOutput:
         """Latents per camera ``[B, T, D]``, ``s_stale [B, S]``, committed ``actions
         [B, d_max, A]`` with ``mask [B, d_max]``, ``delay [B]`` -> :class:`AdapterOutput`."""
-        self._check_inputs(z_stale, z_init, s_stale, actions, mask)
-        actions, mask = self._pad_committed(actions, mask)
+        self._check_inputs(z_stale, z_init, s_stale, actions, mask, delay)
+        actions, mask = self._pad_committed(actions.float(), mask)  # float64 / half: float32
         keys = self.config.camera_keys
         z_stale = {k: z_stale[k].float() for k in keys}  # half-precision batches upcast here
         z_init = {k: z_init[k].float() for k in keys}
@@ -217,7 +217,7 @@ class FutureRTCAdapter(nn.Module):
 
     def _check_inputs(
         self, z_stale: Latents, z_init: Latents, s_stale: torch.Tensor, actions: torch.Tensor,
-        mask: torch.Tensor,
+        mask: torch.Tensor, delay: torch.Tensor,
     ) -> None:  # fmt: skip
         """Refuse inputs laid out for another policy, naming the input and both shapes."""
         c = self.config
@@ -236,6 +236,16 @@ class FutureRTCAdapter(nn.Module):
             raise FrtcUserError(
                 f"adapter input: mask has shape {list(mask.shape)}, not the actions' "
                 f"{list(actions.shape[:2])}"
+            )
+        if mask.dtype != torch.bool:
+            raise FrtcUserError(
+                f"adapter input: mask is {mask.dtype}, not torch.bool; pass mask.bool() (True for "
+                "the d committed actions, first)"
+            )
+        if tuple(delay.shape) != (b,):
+            raise FrtcUserError(
+                f"adapter input: delay has shape {list(delay.shape)}, not [{b}] (one delay d per "
+                "row)"
             )
         for name, latents in (("z_stale", z_stale), ("z_init", z_init)):
             for cam in c.cameras:
