@@ -351,7 +351,8 @@ class FutureRTCAdapter(nn.Module):
     def from_pretrained(
         cls, directory: str | Path, map_location: str | torch.device = "cpu"
     ) -> FutureRTCAdapter:
-        """Load an adapter written by :meth:`save_pretrained` (no pickle involved)."""
+        """Load an adapter written by :meth:`save_pretrained` (no pickle involved), in eval mode
+        as transformers' ``from_pretrained`` does (``.train()`` to fine-tune it)."""
         folder = Path(directory)
         weights_path = folder / WEIGHTS_FILE
         device = checked_device(map_location)
@@ -369,4 +370,4 @@ class FutureRTCAdapter(nn.Module):
                 f"another shape, e.g. {wrong[:3]}); export the adapter again"
             )
         adapter.load_state_dict(weights)
-        return adapter.to(device)
+        return adapter.to(device).eval()

@@ -100,3 +100,17 @@ def test_odd_grids_predict_train_and_reload_bit_identically(
     for key in before.z_hat:
         assert torch.equal(before.z_hat[key], after.z_hat[key])
     assert torch.equal(before.s_hat, after.s_hat)
+
+
+def test_a_loaded_adapter_is_in_eval_mode_and_predicts_as_the_saved_one(tmp_path: Path) -> None:
+    """``from_pretrained`` returns eval mode, as transformers' does: in training mode the
+    transformer skips its eval fast path and a caller's prediction differed by ~3e-6."""
+    cameras = [{"key": "cam0", "grid": [4, 4], "dim": 8}]
+    adapter = _perturbed(cameras, state_dim=3, action_dim=2, d_max=4).eval()
+    loaded = FutureRTCAdapter.from_pretrained(adapter.save_pretrained(tmp_path / "a"))
+    assert not loaded.training and not any(m.training for m in loaded.modules())
+    batch = example_inputs(adapter.config, batch=2)
+    with torch.no_grad():
+        before, after = adapter.predict(batch), loaded.predict(batch)
+    assert torch.equal(before.z_hat["cam0"], after.z_hat["cam0"])
+    assert torch.equal(before.s_hat, after.s_hat)
