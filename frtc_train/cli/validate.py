@@ -218,8 +218,9 @@ def _delay_free(args: argparse.Namespace) -> int:
     """Episodes of the delay-free reference: ``--delay-free``, else the analysis' default."""
     if args.delay_free is not None:
         return int(args.delay_free)
-    if args.analysis != "misalignment":
-        return 0
+    modes = list(args.modes or [])
+    if args.analysis != "misalignment" or ("sync" in modes and 0 in args.delays):
+        return 0  # (--modes sync --delays 0: the grid runs the reference itself)
     counts, delays = list(args.episodes), list(args.delays)
     per_delay = len(counts) > 1 and len(counts) == len(delays)
     return int(counts[delays.index(max(delays))] if per_delay else max(counts))

@@ -171,7 +171,8 @@ class EarlierRun:
 def load_earlier(folder: Path, settings: Any) -> EarlierRun:
     """The earlier run in ``folder`` (``refused`` says why none of it can be taken over)."""
     if not folder.is_dir():
-        raise FrtcUserError(f"--reuse {folder}: no such folder (a validate output folder)")
+        what = "is a file, not a folder" if folder.exists() else "no such folder"
+        raise FrtcUserError(f"--reuse {folder}: {what} (pass a validate output folder)")
     return EarlierRun(folder, reuse_key(settings))
 
 

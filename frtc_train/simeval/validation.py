@@ -116,6 +116,11 @@ class ValidationSettings:
             raise FrtcUserError(f"--batch must be >= 1 episode, got {self.batch}")
         if self.delay_free < 0:
             raise FrtcUserError(f"--delay-free must be >= 0 episodes, got {self.delay_free}")
+        if self.delay_free and self.grid_runs_delay_free:  # tasks() would run the grid's count
+            raise FrtcUserError(
+                f"--delay-free {self.delay_free}: --modes sync with --delays 0 already runs the "
+                "delay-free reference (--episodes episodes); drop --delay-free or 0 from --delays"
+            )
         counts = self.episodes_per_delay
         if counts is not None and (len(counts) != len(self.delays) or min(counts) < 1):
             raise FrtcUserError(
@@ -154,6 +159,11 @@ class ValidationSettings:
         self.task = task if task is not None else default_task(self)
 
     @property
+    def grid_runs_delay_free(self) -> bool:
+        """The modes x delays grid holds ``sync`` at d = 0, the delay-free reference itself."""
+        return "sync" in self.modes and 0 in self.delays
+
+    @property
     def asynchronous(self) -> bool:
         """Some mode computes the next chunk while the current one runs (any but ``sync``)."""
         return any(m != "sync" for m in self.modes)
@@ -169,7 +179,7 @@ class ValidationSettings:
         grid = [
             (m, d, i) for m in self.modes for d in self.delays for i in range(self.episodes_at(d))
         ]
-        if "sync" in self.modes and 0 in self.delays:  # the grid already runs sync at d = 0
+        if self.grid_runs_delay_free:
             return grid
         return [("sync", 0, i) for i in range(self.delay_free)] + grid
 
@@ -468,8 +478,9 @@ def summarize(settings: ValidationSettings, episodes: list[dict[str, Any]]) -> d
         groups[(row["mode"], row["delay"])].append(row)
     modes, delays = settings.row_order()
     rows = [aggregate(groups[(m, d)], fps) for m in modes for d in delays if groups[(m, d)]]
+    # in the settings' order, not the order the workers finished in (--workers changes nothing)
+    episodes = sorted(episodes, key=lambda r: (modes.index(r["mode"]), r["delay"], r["index"]))
     light = [{k: v for k, v in r.items() if k not in ("kinematics", "profile")} for r in episodes]
-    light.sort(key=lambda r: (modes.index(r["mode"]), r["delay"], r["index"]))
     return {
         "settings": asdict(settings), "fps": fps, "rows": rows, "episodes": light,
         "reuse_key": reuse_key(settings), FULL_EPISODES: episodes,

@@ -497,7 +497,7 @@ def test_validate_defaults_are_the_recipe_sections():
     import argparse
 
     from frtc_train.cli.validate import add_arguments
-    from frtc_train.recipe.validate_section import ValidateConfig
+    from frtc_train.recipe.validate_section import JPEG_QUALITY, ValidateConfig
     from frtc_train.simeval.validation import ValidationSettings
 
     parser = argparse.ArgumentParser()
@@ -509,8 +509,10 @@ def test_validate_defaults_are_the_recipe_sections():
     assert args.episodes == [section.episodes]  # one count, or one per delay
     for name in ("episodes", "batch", "execute", "seed", "max_seconds", "videos"):
         assert getattr(settings, name) == getattr(section, name), name
-    for name in ("jpeg_quality", "te_decay", "rtc_beta"):  # options the section does not set
+    for name in ("te_decay", "rtc_beta"):  # options the section does not set
         assert getattr(args, name) == getattr(settings, name), name
+    # --jpeg-quality left out (None, so that next to --env it can be refused) is the default
+    assert args.jpeg_quality is None and settings.jpeg_quality == JPEG_QUALITY
 
 
 def test_plots_accept_rates_of_0_and_100_percent(tmp_path):
