@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING, Any
 from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options, check_env_options
 
+EXPERT_HORIZON = 16  # the chunk length --expert plans by default (the demo policy's)
+
 if TYPE_CHECKING:
     from frtc_train.simeval.modes import ExecMode
 
@@ -91,9 +93,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--horizon",
         type=int,
-        default=16,
+        default=None,
         metavar="H",
-        help="with --expert: the chunk length H the expert plans (16, the demo policy's)",
+        help=f"with --expert: the chunk length H the expert plans ({EXPERT_HORIZON}, the demo "
+        "policy's)",
     )
     parser.add_argument(
         "--delay-free",
@@ -423,19 +426,20 @@ def run_expert(args: argparse.Namespace) -> int:
             "pass --analysis misalignment and no CHECKPOINT, --policy or --env"
         )
     scene = scene_variant(args.scene or DEFAULT_SCENE).name
+    horizon = EXPERT_HORIZON if args.horizon is None else args.horizon
     counts = list(args.episodes)
     if len(counts) != 1:
         raise FrtcUserError("--expert takes one --episodes count (every cell costs ~1 s)")
     settings = expert_settings(
         scene, args.expert, list(args.delays), counts[0], execute=args.execute,
-        horizon=args.horizon, seed=args.seed, max_seconds=args.max_seconds,
+        horizon=horizon, seed=args.seed, max_seconds=args.max_seconds,
     )  # fmt: skip
     if args.delay_free is not None:
         settings.delay_free = int(args.delay_free)
     output = args.output or Path("outputs") / f"expert_{scene}_{args.expert}"
     check_output(output)
     started = time.perf_counter()
-    results = expert_misalignment(settings, args.expert, args.horizon)
+    results = expert_misalignment(settings, args.expert, horizon)
     results["wall_s"] = time.perf_counter() - started
     paths = write_outputs(results, output)
     print(paths["markdown"].read_text())
@@ -467,6 +471,11 @@ def run(args: argparse.Namespace) -> int:
         return resolve_modes([name], tuple(compare))[0].needs_adapter_folder
 
     check_env_options(args)  # before the models load
+    if args.horizon is not None:
+        raise FrtcUserError(
+            "--horizon sets the chunk the --expert plans; a policy's chunk length is its own: "
+            "drop --horizon, or add --expert"
+        )
     torch.set_num_threads(1)  # tiny per-step inference: threads only contend
     adapter_dir, run_dir = (
         (None, None) if args.checkpoint is None else resolve_adapter(args.checkpoint)

@@ -60,3 +60,12 @@ def test_validate_expert_writes_the_table_and_refuses_a_policy(tmp_path, capsys)
 def test_a_horizon_below_one_is_refused(horizon):
     with MujocoEnvironment(SimConfig(render=False, cameras=())) as env, pytest.raises(ValueError):
         ExpertRuntime(env, "steady", horizon, mode="stale", look_ahead=False)
+
+
+def test_horizon_without_expert_is_refused(tmp_path, capsys):
+    """``--horizon`` applies to ``--expert`` only; next to a policy it was silently ignored."""
+    argv = ["validate", "--policy", str(tmp_path), "--horizon", "8"]
+    argv += ["--output", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--horizon sets the chunk the --expert plans" in err[0]
