@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -128,6 +126,7 @@ def _settings(args: argparse.Namespace, policy: Any) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the episodes (optionally in worker processes), print per-episode lines and a summary."""
+    from frtc_data.cli.report_files import check_report_path, write_report_json
     from frtc_train.cli.validate import policy_options
     from frtc_train.policies.base import build_policy
     from frtc_train.simeval.sync_eval import wilson_interval
@@ -135,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_env_options(args)  # before the policy loads
     if args.report is not None:
-        _check_report(args.report)
+        check_report_path(args.report, example="eval.json")
     options = policy_options(args, None, args.backend)  # --option KEY=VALUE (no run folder)
     policy = build_policy(args.backend, str(args.checkpoint), **options)
     described = _settings(args, policy)
@@ -168,32 +167,6 @@ def run(args: argparse.Namespace) -> int:
         f"K={args.execute}, d={args.delay}, seed {args.seed}, {wall:.0f} s"
     )
     if args.report is not None:
-        _write_report(args.report, {"summary": summary, "episodes": rows})
+        report = {"summary": summary, "episodes": rows}
+        write_report_json(args.report, report, indent=1, done="the results are printed above")
     return 0
-
-
-def _check_report(path: Path) -> None:
-    """Refuse a ``--report`` that cannot be a file before any episode runs (it was written,
-    or failed with a traceback, only after all of them)."""
-    from frtc_data.errors import FrtcUserError
-
-    if path.is_dir():
-        raise FrtcUserError(f"--report {path} is a folder: pass a file name, e.g. {path}/eval.json")
-    blocker = next((p for p in path.parents if p.exists()), None)
-    if blocker is not None and not blocker.is_dir():
-        raise FrtcUserError(f"--report {path}: {blocker} is a file, not a folder")
-
-
-def _write_report(path: Path, report: dict[str, Any]) -> None:
-    """Write ``report`` to ``path`` whole (temp file + rename: never half a JSON file)."""
-    from frtc_data.errors import FrtcUserError
-
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(report, indent=1) + "\n")
-        tmp.replace(path)
-    except OSError as err:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        raise FrtcUserError(f"--report {path}: cannot write it ({err.strerror})") from None
