@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import re
 import statistics
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,7 @@ from typing import Any
 from frtc_data.errors import FrtcUserError
 from frtc_data.readers.base import capture_stamp_ns
 from frtc_data.readers.open import open_recording
+from frtc_data.readers.splits import open_split_bag, part_names
 from frtc_data.readers.types import ROS_ENCODINGS  # the ones whose definitions --msg-dir gives
 
 DEFAULT_SAMPLE = 200
@@ -64,6 +65,7 @@ class InspectReport:
     message_count: int
     topics: list[TopicReport] = field(default_factory=list)
     salvage: dict[str, Any] | None = None
+    parts: list[str] = field(default_factory=list)  # the files of a split ROS1 bag, in order
 
     @property
     def duration_s(self) -> float:
@@ -109,9 +111,16 @@ def inspect_recording(
     msg_dirs: Iterable[str | Path] = (),
     salvage: bool = False,
     sample: int = DEFAULT_SAMPLE,
+    parts: Sequence[Path] = (),
 ) -> InspectReport:
-    """Inspect ``path`` (any container :func:`open_recording` reads)."""
-    with open_recording(path, msg_dirs=msg_dirs, salvage=salvage) as rec:
+    """Inspect ``path`` (any container :func:`open_recording` reads), or the ``parts`` of a
+    split ROS1 bag (:func:`~frtc_data.readers.splits.split_groups`) as one recording."""
+    rec = (
+        open_split_bag(parts, msg_dirs=msg_dirs, salvage=salvage)
+        if len(parts) > 1
+        else open_recording(path, msg_dirs=msg_dirs, salvage=salvage)
+    )
+    with rec:
         infos = rec.topics()
         strides = {name: max(1, -(-info.count // max(sample, 1))) for name, info in infos.items()}
         # by topic, then by message type: one topic name can carry several types (channels)
@@ -144,6 +153,7 @@ def inspect_recording(
             message_count=sum(t.count for t in topics),
             topics=topics,
             salvage=asdict(rec.salvage) if damaged else None,
+            parts=[str(p) for p in parts] if len(parts) > 1 else [],
         )
 
 
@@ -199,6 +209,7 @@ def format_report(report: InspectReport) -> str:
     """The human-readable table."""
     lines = [
         f"path:       {report.path}",
+        *([f"parts:      {part_names([Path(p) for p in report.parts])}"] if report.parts else []),
         f"container:  {report.container}" + (f" ({report.detail})" if report.detail else ""),
         f"messages:   {report.message_count} on {len({t.name for t in report.topics})} topics",
         f"duration:   {report.duration_s:.3f} s",

@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         nargs="+",
         metavar="PATH",
-        help="a .bag, .mcap, .db3 or rosbag2 folder; several (DIR/*.bag) are inspected in turn",
+        help="a .bag, .mcap, .db3 or rosbag2 folder; several (DIR/*.bag) are inspected in turn "
+        "(the parts of a split ROS1 bag, NAME_0.bag NAME_1.bag ..., as one)",
     )
     parser.add_argument(
         "--msg-dir",
@@ -50,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     """Inspect and print each PATH (all are checked to exist before the first is read)."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.inspect import format_report, inspect_recording
+    from frtc_data.readers.splits import split_groups
 
     if args.sample < 1:
         raise FrtcUserError(f"--sample must be at least 1, got {args.sample}")
@@ -63,9 +65,9 @@ def run(args: argparse.Namespace) -> int:
             )
         raise FrtcUserError(f"{path} does not exist")
     payload = []
-    for i, path in enumerate(args.paths):
+    for i, parts in enumerate(split_groups(args.paths, salvage=args.salvage)):
         report = inspect_recording(
-            path, msg_dirs=args.msg_dirs, salvage=args.salvage, sample=args.sample
+            parts[0], msg_dirs=args.msg_dirs, salvage=args.salvage, sample=args.sample, parts=parts
         )
         if args.json:
             payload.append(report.to_dict())

@@ -21,7 +21,7 @@ import shutil
 import sys
 import tempfile
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -53,7 +53,11 @@ def convert_parallel(
     tmp = Path(tempfile.mkdtemp(prefix=f".{output.name}.parts-", dir=output.parent))
     try:
         child = replace(options, workers=1, overwrite=False, progress=False)
-        shards = contiguous_shards([Path(p) for p in inputs], options.workers)
+        shards = contiguous_shards(
+            [Path(p) for p in inputs],
+            options.workers,
+            lambda p: sum(_size_on_disk(q) for q in options.splits.get(p, (p,))),
+        )
         parts = [tmp / f"part-{i:05d}" for i in range(len(shards))]
         context = _context()
         pool = ProcessPoolExecutor(max_workers=len(shards), mp_context=context)
@@ -78,10 +82,13 @@ def convert_parallel(
     return combine(str(output), mapping, reports)
 
 
-def contiguous_shards(inputs: Sequence[Path], count: int) -> list[list[Path]]:
+def contiguous_shards(
+    inputs: Sequence[Path], count: int, size_of: Callable[[Path], int] | None = None
+) -> list[list[Path]]:
     """``inputs`` cut in order into ``min(count, len(inputs))`` non-empty runs of about equal
-    bytes (each cut falls at the input boundary nearest to an equal share)."""
-    sizes = [max(_size_on_disk(p), 1) for p in inputs]
+    bytes (each cut falls at the input boundary nearest to an equal share); ``size_of``: an
+    input's bytes (default: on disk; a split bag counts all its parts)."""
+    sizes = [max((size_of or _size_on_disk)(p), 1) for p in inputs]
     count = max(1, min(count, len(inputs)))
     total = sum(sizes)
     ends = [sum(sizes[: i + 1]) for i in range(len(sizes))]  # bytes up to and with input i

@@ -10,6 +10,7 @@ parallel processes whose temporary datasets LeRobot's ``aggregate_datasets`` mer
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from frtc_data.convert.parallel import convert_parallel
 from frtc_data.convert.sequential import ConvertOptions, NoEpisodesError, convert_sequential
 from frtc_data.errors import FrtcUserError
 
-__all__ = ["ConvertOptions", "NoEpisodesError", "check_inputs", "convert"]
+__all__ = ["ConvertOptions", "NoEpisodesError", "check_inputs", "convert", "join_split_bags"]
 
 _GLOB_CHARS = frozenset("*?[")
 
@@ -35,9 +36,25 @@ def convert(
     if not inputs:
         raise FrtcUserError("no INPUT given: name one or more recordings to convert")
     check_inputs(inputs, must_exist=options.opener is None)
+    if options.opener is None:
+        inputs, options = join_split_bags(inputs, options)
     if options.workers > 1 and len(inputs) > 1:
         return convert_parallel(inputs, mapping, output, options)
     return convert_sequential(inputs, mapping, output, options)
+
+
+def join_split_bags(
+    inputs: Sequence[Path], options: ConvertOptions
+) -> tuple[list[Path], ConvertOptions]:
+    """The inputs with the parts of each split ROS1 bag (:mod:`frtc_data.readers.splits`)
+    replaced by its first part, and the options that read that part as all of them."""
+    from frtc_data.readers.splits import split_groups
+
+    groups = split_groups(inputs, salvage=options.salvage)
+    splits = {g[0]: g for g in groups if len(g) > 1}
+    if not splits:
+        return list(inputs), options
+    return [g[0] for g in groups], replace(options, splits={**options.splits, **splits})
 
 
 def check_inputs(inputs: Sequence[Path], *, must_exist: bool = True) -> None:

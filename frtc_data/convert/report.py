@@ -11,7 +11,7 @@ JSON shape (``--report``)::
                                 "unstamped", "joint_sets"}],
                    "nonfinite_values": {feature: int}}],
      "dropped_episodes": [{"input", "position", "frames", "reason"}],
-     "inputs": [{"path", "salvage", "gaps", "decoded_images", "max_buffered_images",
+     "inputs": [{"path", "parts", "salvage", "gaps", "decoded_images", "max_buffered_images",
                  "topics": {topic: {"messages", "used", "unused": {...}}}}],
      "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused",
                 "nonfinite_values": {feature: int}}}
@@ -22,8 +22,10 @@ counts ``no_capture_stamp`` (left out of a stream on the header clock: see
 ``superseded`` (inside an episode, but a newer sample was taken at every tick),
 ``before_first_tick``, ``after_last_tick``, ``between_episodes`` and ``dropped_episodes``.
 ``nonfinite_values`` counts NaN / inf values written, per numeric feature that has any.
-``gaps`` lists the silences (every mapped stream without a message for longer than
-``max_gap_s``) at which an input was split; the episode after one has ``after_gap_s``.
+``parts`` (only for a split ROS1 bag, see :mod:`frtc_data.readers.splits`) lists its files
+in part order; ``path`` is the first. ``gaps`` lists the silences (every mapped stream
+without a message for longer than ``max_gap_s``) at which an input was split; the episode
+after one has ``after_gap_s``.
 ``joint_sets`` (None unless merged) says how a topic fed by several publishers' joint sets
 was merged per joint (:mod:`~frtc_data.convert.joints`); ``used`` then counts every message
 whose joints a frame holds.
@@ -46,6 +48,7 @@ from frtc_data.convert.joints import MergedValues
 from frtc_data.convert.mapping import MappingSpec
 from frtc_data.convert.plan import EpisodePlan, InputPlan
 from frtc_data.convert.scan import Scan, SourceRef, TopicScan, source_refs
+from frtc_data.readers.splits import part_names
 
 MAX_SKEW_SPREAD_MS = 500.0
 """Header-clock streams whose median capture-minus-log skews differ by more are warned of."""
@@ -57,9 +60,12 @@ def input_report(
     plan: InputPlan,
     mapping: MappingSpec,
     stats: dict[str, int] | None = None,
+    *,
+    parts: list[str] | None = None,
 ) -> dict[str, Any]:
     """Per-input section: episodes (unnumbered), dropped episodes, message accounting;
-    ``stats`` are pass 2's counters (decoded images, reorder-buffer high-water mark)."""
+    ``stats`` are pass 2's counters (decoded images, reorder-buffer high-water mark);
+    ``parts``: the files of a split ROS1 bag read as the one input ``path`` (its first)."""
     episodes = [_episode(path, e, scan, mapping) for e in plan.episodes if not e.dropped]
     dropped = [
         {"input": path, "position": e.position, "frames": e.frames, "reason": e.dropped}
@@ -71,6 +77,7 @@ def input_report(
         "dropped_episodes": dropped,
         "input": {
             "path": path,
+            **({"parts": parts} if parts else {}),
             "salvage": scan.salvage,
             "gaps": [
                 {"from_ns": a, "to_ns": b, "seconds": round((b - a) / NS, 6)} for a, b in plan.gaps
@@ -155,6 +162,11 @@ def summary(report: dict[str, Any]) -> str:
         lines.append(f"  dropped {d['input']} episode {d['position']}: {d['reason']}")
     lines.extend(_warnings(report))
     for inp in report["inputs"]:
+        if inp.get("parts"):
+            lines.append(
+                f"  joined {inp['path']}: one recording split in {len(inp['parts'])} parts "
+                f"({part_names([Path(p) for p in inp['parts']])})"
+            )
         if inp["salvage"].get("damaged"):
             s = inp["salvage"]
             lines.append(

@@ -10,6 +10,7 @@ import struct
 from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -219,6 +220,21 @@ def source_refs(mapping: MappingSpec) -> list[SourceRef]:
     return [SourceRef(f.key, i, s) for f in mapping.features for i, s in enumerate(f.sources)]
 
 
+def _split_hint(where: str) -> str:
+    """What to do when ``where`` looks like a later part of a ROS1 split bag, whose latched
+    topics only its first part holds ("" otherwise)."""
+    from frtc_data.readers.splits import SPLIT_GAP_S, split_part
+
+    part = split_part(Path(where))
+    if part is None or part[1] == 0:
+        return ""
+    return (
+        f"; if {Path(where).name} is part {part[1]} of a split recording (rosbag record "
+        f"--split), pass all its parts ({part[0]}_*.bag) as INPUTs: they convert as one "
+        f"when each starts within {SPLIT_GAP_S:g} s of the previous part's end"
+    )
+
+
 def resolve_topics(mapping: MappingSpec, available: dict[str, Any], where: str) -> dict[str, str]:
     """Mapping topic -> recording topic; a missing topic fails naming the closest ones."""
     out = {}
@@ -232,7 +248,7 @@ def resolve_topics(mapping: MappingSpec, available: dict[str, Any], where: str) 
                 if near
                 else f"; topics: {', '.join(sorted(available)[:8])}"
             )
-            raise MappingError(f"topic '{topic}' not found in {where}{hint}")
+            raise MappingError(f"topic '{topic}' not found in {where}{hint}{_split_hint(where)}")
         if available[found].count == 0:
             raise MappingError(_no_messages(mapping, topic, available, where))
         out[topic] = found

@@ -49,13 +49,21 @@ class ConvertOptions:
     progress: bool = True  # tqdm progress bars on stderr (auto-off when not a terminal)
     sink_args: dict[str, Any] = field(default_factory=dict)  # extra DatasetSink arguments
     opener: Callable[[Path], Any] | None = None  # path -> Recording (None: frtc's readers)
+    splits: dict[Path, tuple[Path, ...]] = field(default_factory=dict)  # first part -> parts
 
 
 def open_input(path: Path, options: ConvertOptions) -> Any:
-    """Open a recording with ``options.opener`` or frtc's readers."""
+    """Open a recording with ``options.opener`` or frtc's readers (the parts of a split
+    ROS1 bag, named by its first part in ``options.splits``, as one recording)."""
     if options.opener is not None:
         return options.opener(path)
     from frtc_data.readers.open import open_recording
+    from frtc_data.readers.splits import open_split_bag
+
+    if path in options.splits:
+        return open_split_bag(
+            options.splits[path], msg_dirs=options.msg_dirs, salvage=options.salvage
+        )
 
     if not path.exists():
         raise FrtcUserError(f"input {path} does not exist")
@@ -99,7 +107,8 @@ def _convert_sequential(
                 frames = sum(e.frames for e in plan.episodes if not e.dropped)
                 with _bar(options, frames, f"write {path.name}", "frame") as bar:
                     stats = write_input(rec, scan, plan, mapping, sink, bar.update)
-                parts.append(input_report(str(path), scan, plan, mapping, stats))
+                split = [str(p) for p in options.splits.get(path, ())]
+                parts.append(input_report(str(path), scan, plan, mapping, stats, parts=split))
         assert sink is not None
         report = combine(str(output), mapping, parts)
         if sink.episodes_written == 0:
