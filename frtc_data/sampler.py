@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from frtc_data.cache.format import LatentCache, completed_episodes
+from frtc_data.encoders.identity import EncoderIdentity, identity_differences
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 LATENT_OUTPUTS = ("float32", "native")
@@ -136,7 +137,9 @@ def _camera_keys(cache: LatentCache, cameras: Sequence[str] | str | None) -> lis
     short = {key.removeprefix(CAMERA_PREFIX): key for key in cache.cameras}
     keys = []
     for name in names:
-        key = short.get(name, name) if isinstance(name, str) else name
+        # a cache key is itself, even where it is another camera's short name too (a dataset
+        # with cameras ``front`` and ``observation.images.front``)
+        key = name if name in cache.cameras or not isinstance(name, str) else short.get(name, name)
         if key not in cache.cameras:
             hint = did_you_mean(str(name), [*cache.cameras, *short])
             raise FrtcUserError(
@@ -359,6 +362,7 @@ class DelaySampler:
             "d_max": self.d_max,
             "chunk_size": self.chunk_size,
             "episodes": list(self.episodes),
+            "cache": cache_identity(self.cache),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -369,5 +373,42 @@ class DelaySampler:
                 raise ValueError(
                     f"sampler state has {key}={state.get(key)!r} but this sampler has {mine!r}"
                 )
+        saved = state.get("cache")  # None: a state written before the cache was recorded
+        if saved is not None:
+            differs = cache_differences(saved, cache_identity(self.cache))
+            if differs:
+                raise ValueError(
+                    f"sampler state was drawn from another latent cache than "
+                    f"{self.cache.root} (they differ in {', '.join(differs)}): the weights "
+                    "were learnt on that cache's latents and statistics"
+                )
         self.epoch = _integer("sampler state epoch", state.get("epoch"), 0)
         self.step = _integer("sampler state step", state.get("step"), 0)
+
+
+def cache_identity(cache: LatentCache) -> dict[str, Any]:
+    """What a sampler's tuples are drawn from, wherever the cache folder lives: the dataset
+    fingerprint, the state and action features and the encoder identity (JSON-able)."""
+    manifest = cache.manifest
+    return {
+        "dataset_fingerprint": manifest.dataset_fingerprint,
+        "state_key": manifest.state_key,
+        "action_key": manifest.action_key,
+        "encoder": manifest.encoder.to_json(),
+    }
+
+
+def cache_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """What makes two :func:`cache_identity` values different caches (empty when the same
+    data and an interchangeable encoder: the compute dtype does not count)."""
+    out = [
+        label
+        for key, label in (
+            ("dataset_fingerprint", "dataset"), ("state_key", "state key"),
+            ("action_key", "action key"),
+        )
+        if a.get(key) != b.get(key)
+    ]  # fmt: skip
+    encoders = [EncoderIdentity.from_json(x["encoder"]) for x in (a, b)]
+    out += [f"encoder {d}" for d in identity_differences(*encoders)]
+    return out

@@ -278,11 +278,9 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
             "episodes metadata; the dataset is corrupt (re-convert it)"
         )
     # [N, dim]: LeRobot stores a feature of shape (1,) as a plain column, read as [N]
-    state = cols[request.state_key].astype(np.float32).reshape(len(frame_index), -1)
-    action = cols[request.action_key].astype(np.float32).reshape(len(frame_index), -1)
     where = (episode_index, frame_index)
-    _check_finite(source.root, "state", request.state_key, state, where)
-    _check_finite(source.root, "action", request.action_key, action, where)
+    state = _float32_column(source.root, "state", request.state_key, cols, where)
+    action = _float32_column(source.root, "action", request.action_key, cols, where)
     return {
         "state.npy": state,
         "action.npy": action,
@@ -296,19 +294,46 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
     }
 
 
+def _float32_column(
+    root: Path,
+    column: str,
+    key: str,
+    cols: dict[str, np.ndarray],
+    where: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """Feature ``key`` of ``cols`` as the cache's float32 ``[N, dim]``; NaN or inf, or a
+    float64 value beyond float32's range (it would be stored as inf), is refused."""
+    values = cols[key].reshape(len(where[0]), -1)
+    _check_finite(root, column, key, values, where)
+    with np.errstate(over="ignore"):
+        narrow = values.astype(np.float32)
+    _check_finite(root, column, key, narrow, where, values)
+    return narrow
+
+
 def _check_finite(
-    root: Path, column: str, key: str, values: np.ndarray, where: tuple[np.ndarray, np.ndarray]
+    root: Path,
+    column: str,
+    key: str,
+    values: np.ndarray,
+    where: tuple[np.ndarray, np.ndarray],
+    source: np.ndarray | None = None,
 ) -> None:
-    """Refuse NaN or inf in a copied column ``[N, dim]``; ``where``: (episode, frame) ``[N]``."""
+    """Refuse NaN or inf in a copied column ``[N, dim]``; ``where``: (episode, frame) ``[N]``.
+    ``source``: the finite float64 values ``values`` were narrowed from (then the bad ones are
+    out of float32's range)."""
     bad = nonfinite(values)
     if bad is None:
         return
     row, dim = bad.row, bad.dim
     episode_index, frame_index = where
     episodes = len(np.unique(episode_index[bad.rows]))
+    value, what = values[row, dim], "non-finite"
+    if source is not None:
+        value, what = f"{source[row, dim]:g}", "beyond float32's range, which the cache stores"
     raise FrtcUserError(
-        f"dataset {root}: {column} ('{key}') is {values.reshape(len(values), -1)[row, dim]} at "
-        f"episode {episode_index[row]}, frame {frame_index[row]}, dimension {dim} (non-finite: "
+        f"dataset {root}: {column} ('{key}') is {value} at "
+        f"episode {episode_index[row]}, frame {frame_index[row]}, dimension {dim} ({what}: "
         f"{_count(bad.count, 'value')} in {_count(episodes, 'episode')}): fix or drop those "
         "episodes (e.g. with LeRobot's delete_episodes) and run cache-latents again"
     )

@@ -173,6 +173,12 @@ def read_manifest(root: Path) -> CacheManifest:
                 "interrupted while creating it; wait for it, or run the same cache-latents "
                 "command again"
             )
+        if not Path(root).exists():
+            here = "" if Path(root).is_absolute() else f" (relative to {Path.cwd()})"
+            raise FrtcUserError(
+                f"{root} is not a latent cache: it does not exist{here}; build it with "
+                f"'frtc-data cache-latents DATASET --encoder NAME --output {root}' or fix the path"
+            )
         if (Path(root) / "meta" / "info.json").is_file():
             raise FrtcUserError(
                 f"{root} is a LeRobot dataset, not a latent cache: build the cache from it with "

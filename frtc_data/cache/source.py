@@ -291,9 +291,11 @@ def _read_table(path: Path, columns: list[str]) -> pa.Table:
 
 
 def _column_array(column: pa.ChunkedArray, n: int) -> np.ndarray:
-    """A parquet column as numpy: list columns become ``[n, dim]`` float32."""
+    """A parquet column as numpy: list columns become ``[n, dim]`` (float64 stays float64, so
+    values beyond float32's range can be named; the rest float32)."""
     array = column.combine_chunks()
     if pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
         flat = array.flatten().to_numpy(zero_copy_only=False)
-        return flat.astype(np.float32).reshape(n, -1)
+        dtype = np.float64 if flat.dtype == np.float64 else np.float32
+        return flat.astype(dtype).reshape(n, -1)
     return array.to_numpy(zero_copy_only=False)

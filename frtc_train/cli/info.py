@@ -271,10 +271,22 @@ def print_summary(info: dict[str, Any], repeats: int) -> None:
               f"{info['device']}, median of {repeats})")  # fmt: skip
 
 
+def within_run(path: Path) -> Path:
+    """A run's ``checkpoints/`` folder or its ``checkpoints/latest`` file -> the run folder
+    (the file was read as a recipe, the folder refused as "not a run"); ``path`` otherwise."""
+    from frtc_train.trainer.checkpoint import LATEST_FILE
+    from frtc_train.trainer.loop import CHECKPOINT_DIR, is_run_folder
+
+    folder = path.parent if path.name == LATEST_FILE and path.is_file() else path
+    if folder.name == CHECKPOINT_DIR and folder.is_dir() and is_run_folder(folder.parent):
+        return folder.parent
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     """Print the summary."""
     args = split_flags(args)
-    path = Path(args.recipe).expanduser()
+    path = within_run(Path(args.recipe).expanduser())
     if path.is_file() and path.suffix in (".safetensors", ".json", ".jsonl"):
         with contextlib.suppress(FrtcUserError):  # a file of a run, a checkpoint or a model:
             what_it_is(path.parent)  # describe that folder

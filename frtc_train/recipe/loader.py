@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,15 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     """The mapping stored in a recipe file."""
     file = Path(path)
     if file.is_dir():
-        raise RecipeError(f"recipe {file} is a folder; pass a recipe YAML file (see recipes/)")
+        resolved = file / RESOLVED_FILE
+        hint = (
+            f" (a frtc-train run folder; its resolved recipe is {resolved})"
+            if resolved.is_file() and resolved.read_text(errors="replace").startswith(RECIPE_HEADER)
+            else ""
+        )
+        raise RecipeError(
+            f"recipe {file} is a folder{hint}; pass a recipe YAML file (see recipes/)"
+        )
     if not file.is_file():
         raise RecipeError(f"recipe {file} does not exist; pass a recipe YAML (see recipes/)")
     text = read_yaml_text(file, "recipe", RecipeError)  # UTF-8 or a one-line error
@@ -40,6 +50,25 @@ def _not_a_mapping(data: object) -> str:
     """Why a parsed recipe document that is not a mapping cannot be a recipe."""
     shape = "is empty" if data is None else f"holds a {type(data).__name__}, not a mapping"
     return f"{shape}: a recipe is a mapping of sections (kind, output_dir, ...); see recipes/"
+
+
+def _nan_key(data: Any, path: str = "") -> str | None:
+    """The dotted key of the first NaN value in a recipe mapping (lists included), or None."""
+    if isinstance(data, float) and math.isnan(data):
+        return path
+    if isinstance(data, dict):
+        items: list[tuple[str, Any]] = [
+            (f"{path}.{k}" if path else str(k), v) for k, v in data.items()
+        ]
+    elif isinstance(data, list):
+        items = [(f"{path}[{i}]", v) for i, v in enumerate(data)]
+    else:
+        return None
+    for key, value in items:
+        found = _nan_key(value, key)
+        if found is not None:
+            return found
+    return None
 
 
 def recipe_from_data(data: dict[str, Any]) -> Recipe:
@@ -62,16 +91,51 @@ def recipe_from_data(data: dict[str, Any]) -> Recipe:
             raise unknown_key_error(str(key), "", valid)
     recipe = build(Recipe, {k: v for k, v in data.items() if k in COMMON_KEYS})
     recipe.task = build(kind.options, {k: v for k, v in data.items() if k in own})
+    nan = _nan_key(data)  # after the key checks: a mistyped key is named as unknown first
+    if nan is not None:  # NaN passes every range check (nan < 0 is False) and breaks training
+        raise RecipeError(f"'{nan}' is NaN; give a number")
     return recipe
+
+
+INPUT_PATHS = ("data.cache", "data.dataset", "policy.checkpoint")  # read, never written
+
+
+def _value(data: dict[str, Any], key: str) -> Any:
+    """The value at dotted ``key`` of a recipe mapping (None where absent)."""
+    node: Any = data
+    for part in key.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node
+
+
+def check_input_paths(path: str | Path, written: dict[str, Any], data: dict[str, Any]) -> None:
+    """Refuse a relative input path written in the recipe file that is missing here but exists
+    next to the recipe: relative paths are relative to the current directory (docs/training.md,
+    "Paths"), and the user meant the recipe's folder."""
+    folder = Path(path).resolve().parent
+    for key in INPUT_PATHS:
+        value = _value(data, key)
+        if not isinstance(value, str) or value != _value(written, key) or value.startswith("~"):
+            continue  # a command-line override is relative to the current directory
+        if Path(value).is_absolute() or Path(value).exists() or not (folder / value).exists():
+            continue
+        raise RecipeError(
+            f"recipe {path}: {key} {value!r} does not exist here (relative paths are relative "
+            f"to the current directory {Path.cwd()}, not to the recipe's folder); run from "
+            f"{folder} or give {key}={os.path.normpath(folder / value)}"
+        )
 
 
 def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
     """Read, override and validate a recipe; errors name the file and the dotted key."""
-    data = apply_overrides(read_yaml(path), overrides)
+    written = read_yaml(path)
+    data = apply_overrides(written, overrides)
     try:
-        return recipe_from_data(data)
+        recipe = recipe_from_data(data)
     except RecipeError as err:
         raise RecipeError(f"recipe {path}: {err}") from err
+    check_input_paths(path, written, data)
+    return recipe
 
 
 def recipe_to_data(recipe: Recipe) -> dict[str, Any]:

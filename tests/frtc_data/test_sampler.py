@@ -302,3 +302,34 @@ def test_worker_dataset_checks_its_arguments_in_the_parent(cache: LatentCache) -
     with pytest.raises(TypeError, match="endless"):
         len(endless)
     assert len(DataLoader(DelayBatches(cache, **base, num_batches=3), batch_size=None)) == 3
+
+
+def test_a_camera_key_that_is_another_cameras_short_name_stays_itself(tmp_path: Path) -> None:
+    """A dataset with cameras ``front`` and ``observation.images.front`` (another tool's
+    names): ``front`` is its own camera, not the other's short name. The sampler used to read
+    ``observation.images.front`` for it and drop a camera, so training stopped with
+    ``z_stale has no latents of camera 'front'``."""
+    cams = {"front": ((1, 2), 3, "float16"), CAM: ((1, 2), 3, "float16")}
+    root = write_latent_cache(tmp_path / "c", [5, 5], cameras=cams)
+    both = DelaySampler(root, d_max=2, chunk_size=2)
+    assert both.cameras == ["front", CAM]
+    batch = both.draw(4, step=0)
+    assert sorted(batch["z_stale"]) == sorted(["front", CAM])
+    assert batch["z_stale"]["front"][:, :, 2].eq(0).all()  # camera number 0: its own rows
+    assert batch["z_stale"][CAM][:, :, 2].eq(1).all()
+    assert DelaySampler(root, d_max=2, chunk_size=2, cameras=["front"]).cameras == ["front"]
+
+
+def test_a_state_of_another_cache_is_refused_the_same_cache_elsewhere_loads(
+    tmp_path: Path,
+) -> None:
+    from frtc_data.encoders.identity import EncoderIdentity
+
+    first = write_latent_cache(tmp_path / "a", [6, 6])
+    state = DelaySampler(first, d_max=2, chunk_size=2).state_dict()
+    moved = write_latent_cache(tmp_path / "moved", [6, 6])  # the same content elsewhere
+    DelaySampler(moved, d_max=2, chunk_size=2).load_state_dict(state)
+    other_encoder = EncoderIdentity(name="demo", config={}, weights_sha256="ab")
+    other = write_latent_cache(tmp_path / "b", [6, 6], encoder=other_encoder)
+    with pytest.raises(ValueError, match=r"another latent cache .*differ in encoder name"):
+        DelaySampler(other, d_max=2, chunk_size=2).load_state_dict(state)

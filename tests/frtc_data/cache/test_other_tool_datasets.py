@@ -147,3 +147,26 @@ def test_a_state_row_without_values_is_one_line(dataset, tmp_path, capsys) -> No
     assert f"dataset {copy}: '{STATE}' has no value at episode 2, frame 1 (1 empty row)" in err
     assert "delete_episodes" in err
     assert not out.exists()
+
+
+def test_a_float64_value_beyond_float32_is_named_as_such(dataset, tmp_path, capsys) -> None:
+    """float64 columns are stored as float32: a value of 1e300 (another tool's sentinel)
+    became inf on the cast, so the error said ``is inf``, a value the dataset does not hold."""
+    copy = tmp_path / "ds"
+    shutil.copytree(dataset, copy)
+    data = sorted(copy.glob("data/*/*.parquet"))[2]  # episode 2 (frames 0 and 1)
+    table = pq.read_table(data)
+    rows = table.column(STATE).to_pylist()
+    rows[1][4] = 1e300
+    field = table.schema.field(STATE)
+    table = table.set_column(table.schema.get_field_index(STATE), field, pa.array(rows, field.type))
+    pq.write_table(table, data)
+    out = tmp_path / "cache"
+    err = _cli_error(_argv(copy, out, "--state-key", STATE, "--action-key", ACTION), capsys)
+    assert err == (
+        f"frtc-data: error: dataset {copy}: state ('{STATE}') is 1e+300 at episode 2, frame 1, "
+        "dimension 4 (beyond float32's range, which the cache stores: 1 value in 1 episode): "
+        "fix or drop those episodes (e.g. with LeRobot's delete_episodes) and run cache-latents "
+        "again"
+    )
+    assert not out.exists()

@@ -127,3 +127,29 @@ def test_a_delay_longer_than_the_chunk_is_refused() -> None:
         recipe_from_data(minimal() | {"data": {"cache": "c", "d_max": 20, "chunk_size": 16}})
     equal = recipe_from_data(minimal() | {"data": {"cache": "c", "d_max": 16, "chunk_size": 16}})
     assert equal.task.data.d_max == 16
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [("optim.lr=.nan", "optim.lr"), ("loss.state=.NaN", "loss.state"),
+     ("optim.eps=.nan", "optim.eps"), ("train.grad_clip=.nan", "train.grad_clip")],
+)  # fmt: skip
+def test_a_nan_value_is_refused_naming_its_key(override: str, key: str) -> None:
+    """NaN passes every range check (``nan < 0`` is False): ``optim.lr=.nan`` and
+    ``optim.eps=.nan`` ended in torch's traceback, ``loss.state=.nan`` and
+    ``train.grad_clip=.nan`` trained silently without the term or the clipping."""
+    with pytest.raises(RecipeError) as info:
+        load_recipe(DEBUG, [override])
+    assert str(info.value) == f"recipe {DEBUG}: '{key}' is NaN; give a number"
+
+
+def test_a_run_folder_given_as_the_recipe_names_its_resolved_recipe(tmp_path: Path) -> None:
+    from frtc_train.recipe.loader import save_recipe
+
+    save_recipe(load_recipe(DEBUG, ["data.cache=c"]), tmp_path)
+    with pytest.raises(RecipeError) as info:
+        load_recipe(tmp_path)
+    assert str(info.value) == (
+        f"recipe {tmp_path} is a folder (a frtc-train run folder; its "
+        f"resolved recipe is {tmp_path / 'recipe.yaml'}); pass a recipe YAML file (see recipes/)"
+    )
