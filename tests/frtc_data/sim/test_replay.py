@@ -10,43 +10,15 @@ import pytest
 
 from frtc_data.cli.main import main as frtc_data
 from frtc_data.errors import FrtcUserError
-from frtc_data.sim import (
-    EpisodeSeeds,
-    Observation,
-    ScriptedTeleop,
-    SimConfig,
-    SimEnv,
-    teleop_rollout,
-)
 from frtc_data.sim.replay import replay_dataset
+from tests.fixtures.sim_teleop import teleop_frames
 
 Frames = dict[str, np.ndarray]
 
 
 def _teleop_frames(seed: int, index: int) -> Frames:
     """One teleop episode as dataset columns, sampled as the converter samples a recording."""
-    seeds = EpisodeSeeds.derive(seed, index)
-    with SimEnv(SimConfig(render=False)) as env:
-        first = env.reset(seed=seeds.scene)
-        latest = {"command": np.zeros(4)}
-        rows: list[tuple[np.ndarray, np.ndarray, bool]] = []
-
-        def on_sample(_t_ns: int, command: np.ndarray) -> None:
-            latest["command"] = command
-
-        def on_tick(obs: Observation) -> None:  # the command in force after this tick
-            rows.append((obs.state, latest["command"], obs.success))
-
-        teleop_rollout(
-            env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick
-        )
-        initial = env.initial_state
-    return {
-        "observation.state": np.stack([r[0] for r in rows]).astype(np.float32),
-        "action": np.stack([r[1] for r in rows]).astype(np.float32),
-        "sim.success": np.array([[r[2]] for r in rows], dtype=np.float32),
-        "sim.initial_state": np.tile(initial.astype(np.float32), (len(rows), 1)),
-    }
+    return teleop_frames(seed, index)
 
 
 def _write_dataset(root: Path, episodes: list[Frames], fps: int = 30) -> Path:

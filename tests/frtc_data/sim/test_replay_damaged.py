@@ -15,43 +15,14 @@ import pyarrow.parquet as pq
 import pytest
 
 from frtc_data.cli.main import main as frtc_data
-from frtc_data.sim import (
-    EpisodeSeeds,
-    Observation,
-    ScriptedTeleop,
-    SimConfig,
-    SimEnv,
-    teleop_rollout,
-)
+from tests.fixtures.sim_teleop import teleop_frames
 
 FRAMES = 40  # frames kept of each teleop episode (a prefix replays as exactly as the whole)
 
 
 def _episode(index: int) -> dict[str, np.ndarray]:
     """The first FRAMES ticks of teleop episode (0, index) as dataset columns."""
-    seeds = EpisodeSeeds.derive(0, index)
-    rows: list[tuple[np.ndarray, np.ndarray, bool]] = []
-    command = {"now": np.zeros(4)}
-    with SimEnv(SimConfig(render=False)) as env:
-        first = env.reset(seed=seeds.scene)
-
-        def on_sample(_t_ns: int, held: np.ndarray) -> None:
-            command["now"] = held
-
-        def on_tick(obs: Observation) -> None:
-            rows.append((obs.state, command["now"], obs.success))
-
-        teleop_rollout(
-            env, ScriptedTeleop(seeds.teleop), first, on_sample=on_sample, on_tick=on_tick
-        )
-        initial = env.initial_state.astype(np.float32)
-    rows = rows[:FRAMES]
-    return {
-        "observation.state": np.stack([r[0] for r in rows]).astype(np.float32),
-        "action": np.stack([r[1] for r in rows]).astype(np.float32),
-        "sim.success": np.array([[r[2]] for r in rows], dtype=np.float32),
-        "sim.initial_state": np.tile(initial, (len(rows), 1)),
-    }
+    return teleop_frames(0, index, frames=FRAMES)
 
 
 @pytest.fixture(scope="module")
