@@ -68,8 +68,17 @@ def load_policy_data(
     cameras: list[str] | None = None,
     aux: list[str] | None = None,
     max_episodes: int | None = None,
+    relative: bool = False,
+    state_key: str = STATE_KEY,
+    action_key: str = ACTION_KEY,
 ) -> PolicyData:
-    """Decode a local LeRobot v3 dataset (optionally its first ``max_episodes``) into memory."""
+    """Decode a local LeRobot v3 dataset (optionally its first ``max_episodes``) into memory.
+
+    ``relative``: the policy flows over targets relative to the state, so the action must be
+    an absolute target as wide as the state (refused before any frame is decoded: other
+    widths, or a built-in scene or env whose actions are relative moves). Non-finite state or action
+    values are refused, naming the first one.
+    """
     source = DatasetSource(Path(root).expanduser())
     keys = source.resolve_cameras(cameras)
     aux = list(aux or [])
@@ -78,7 +87,7 @@ def load_policy_data(
         raise FrtcUserError(
             f"unknown auxiliary target '{unknown[0]}'; choose from {', '.join(AUX_TARGETS)}"
         )
-    columns = [STATE_KEY, ACTION_KEY]
+    columns = list(dict.fromkeys([state_key, action_key]))
     if aux:
         if INITIAL_STATE_KEY not in source.features:
             raise FrtcUserError(
@@ -86,17 +95,32 @@ def load_policy_data(
                 f"dataset (--preset frtc-sim), which {source.root} lacks; set data.aux: []"
             )
         columns.append(INITIAL_STATE_KEY)
-    for key in (STATE_KEY, ACTION_KEY):
-        source.feature_dim(key)
+    state_dim = source.feature_dim(state_key, "data.state_key")
+    action_dim = source.feature_dim(action_key, "data.action_key")
+    if relative and state_dim != action_dim:
+        raise FrtcUserError(
+            f"dataset {source.root} has '{action_key}' of width {action_dim} and "
+            f"'{state_key}' of width {state_dim}: model.relative=true flows over actions "
+            "relative to the state and needs equal widths; set model.relative=false"
+        )
+    robot_type = str(source.meta.robot_type or "")
+    if relative and _relative_actions(robot_type):
+        raise FrtcUserError(
+            f"dataset {source.root} (robot_type {robot_type}) records actions that already are "
+            "relative moves, which model.relative=true would take as absolute targets and "
+            "subtract the state from; set model.relative=false"
+        )
     table = source.read_columns(columns)
     episodes = source.episodes[:max_episodes] if max_episodes else source.episodes
     rows = np.concatenate([np.arange(e.start, e.start + e.length) for e in episodes])
+    # a width-1 feature is a scalar column ([N]): every column is [N, dim] from here on
+    state, action = (table[k][rows].reshape(len(rows), -1) for k in (state_key, action_key))
+    _check_finite(source.root, state_key, state, episodes)
+    _check_finite(source.root, action_key, action, episodes)
     lengths = np.array([e.length for e in episodes], dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     frames = _decode(source, keys, episodes)
-    state, action = table[STATE_KEY][rows], table[ACTION_KEY][rows]
     aux_values = None
-    robot_type = str(source.meta.robot_type or "")
     if aux:
         initial = table[INITIAL_STATE_KEY][rows]
         variant = scene_for_robot_type(robot_type)
@@ -108,6 +132,32 @@ def load_policy_data(
         episode_index=np.array([e.index for e in episodes]), aux=aux_values, aux_names=aux,
         fps=source.fps, robot_type=robot_type,
     )  # fmt: skip
+
+
+def _relative_actions(robot_type: str) -> bool:
+    """Whether ``robot_type`` names a built-in scene or env whose actions are relative moves."""
+    from frtc_data.envs.metaworld import ROBOT_TYPE as METAWORLD
+
+    variant = scene_for_robot_type(robot_type)
+    return robot_type == METAWORLD or (variant is not None and variant.control == "relative")
+
+
+def _check_finite(root: Path, key: str, values: np.ndarray, episodes: list) -> None:
+    """Refuse NaN or infinite ``values [N, dim]`` (rows of ``episodes``), naming the first."""
+    bad = ~np.isfinite(values).all(axis=1)
+    if not bad.any():
+        return
+    row = int(np.flatnonzero(bad)[0])
+    lengths = np.array([e.length for e in episodes])
+    position = int(np.searchsorted(np.cumsum(lengths), row, side="right"))
+    frame = row - int(lengths[:position].sum())
+    value = values[row][~np.isfinite(values[row])][0]
+    count = int(bad.sum())
+    raise FrtcUserError(
+        f"dataset {root}: '{key}' is {value} at episode {episodes[position].index}, frame "
+        f"{frame} ({count} frame{'' if count == 1 else 's'} not finite): the loss would be NaN; "
+        "fix or drop those episodes (e.g. with LeRobot's delete_episodes) and train again"
+    )
 
 
 def _decode(source: DatasetSource, keys: list[str], episodes: list) -> dict[str, np.ndarray]:

@@ -72,6 +72,7 @@ class DemoPolicyConfig:
     num_steps: int = 10  # default Euler steps of sample()
     frame_size: list[int] | None = None  # [H, W] of the training frames (closed-loop rendering)
     robot_type: str | None = None  # the training dataset's robot_type (which built-in scene)
+    fps: float | None = None  # the training dataset's rate: one chunk step is 1 / fps seconds
 
     def __post_init__(self) -> None:
         sizes = ("state_dim", "action_dim", "chunk_size", "keypoints", "pooled", "context")
@@ -321,6 +322,7 @@ class DemoPolicy:
         self.num_steps = net.config.num_steps
         self.frame_size = net.config.frame_size
         self.robot_type = net.config.robot_type
+        self.fps = net.config.fps  # None: a checkpoint written before the rate was recorded
         self._identity: EncoderIdentity | None = None
 
     @property

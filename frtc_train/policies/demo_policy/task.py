@@ -13,6 +13,7 @@ network's relative velocity ``v``, ``L_flow = |v - (eps - A_rel')|^2``; plus
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,12 @@ import torch
 from torch import nn
 
 from frtc_data.encoders.demo import DemoEncoderConfig
-from frtc_train.policies.demo_policy.data import PolicyData, load_policy_data
+from frtc_train.policies.demo_policy.data import (
+    ACTION_KEY,
+    STATE_KEY,
+    PolicyData,
+    load_policy_data,
+)
 from frtc_train.policies.demo_policy.model import (
     DemoPolicyConfig,
     DemoPolicyNet,
@@ -34,6 +40,8 @@ from frtc_train.recipe.schema import HeldOutConfig
 from frtc_train.recipe.typed import RecipeError
 from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
+
+CONSTANT_STD = 1e-6  # a state column with a smaller std is constant (normalised with std 1)
 
 
 @dataclass
@@ -46,10 +54,16 @@ class PolicyDataConfig:
     eval_episodes: int = 10  # the last N episodes are held out for evaluation
     max_episodes: int | None = None  # use only the first N episodes (None: all)
     shift: int = 0  # random image shift augmentation, pixels (0: off)
+    state_key: str = STATE_KEY  # the feature read as the state (1-D float)
+    action_key: str = ACTION_KEY  # the feature read as the action (1-D float)
 
     def __post_init__(self) -> None:
         if self.eval_episodes < 0 or self.shift < 0:
             raise RecipeError("data.eval_episodes and data.shift must be >= 0")
+        if self.max_episodes is not None and self.max_episodes < 1:
+            raise RecipeError(
+                f"data.max_episodes must be >= 1, got {self.max_episodes}; null uses every episode"
+            )
 
 
 @dataclass
@@ -68,6 +82,33 @@ class PolicyModelConfig:
     hidden: int = 512  # flow MLP width
     depth: int = 3  # flow MLP hidden layers
     num_steps: int = 10  # Euler steps at inference
+
+    def __post_init__(self) -> None:
+        sizes = ("chunk_size", "dim", "keypoints", "pooled", "context", "hidden", "depth")
+        for name in (*sizes, "num_steps"):
+            if getattr(self, name) < 1:
+                raise RecipeError(f"model.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("image_size", "grid"):
+            value = getattr(self, name)
+            if len(value) != 2 or min(value) < 1:
+                raise RecipeError(f"model.{name} must be two positive integers [H, W], got {value}")
+        if not self.widths or any(w < 8 or w % 8 for w in self.widths):
+            raise RecipeError(
+                f"model.widths must be one or more multiples of 8 (GroupNorm of 8 groups), got "
+                f"{self.widths}"
+            )
+        feature = self.feature_map()
+        if self.grid[0] > feature[0] or self.grid[1] > feature[1]:
+            raise RecipeError(
+                f"model.grid {self.grid} is finer than the encoder's feature map {feature} "
+                f"(model.image_size {self.image_size} after {len(self.widths)} stride-2 convs, "
+                "one per model.widths entry): tokens would repeat; use a grid of at most "
+                f"{feature}, a larger image_size or fewer widths"
+            )
+
+    def feature_map(self) -> list[int]:
+        """``[h, w]`` of the conv features before pooling (stride-2 convs halve, rounding up)."""
+        return [math.ceil(n / 2 ** len(self.widths)) for n in self.image_size]
 
 
 @dataclass
@@ -97,7 +138,12 @@ class PolicyTaskOptions:
 
 
 def compute_stats(data: PolicyData, frames: np.ndarray, chunk: int, relative: bool) -> dict:
-    """Normalisation statistics over ``frames``: state ``[S]``, flow ``[H, A]``, aux ``[K]``."""
+    """Normalisation statistics over ``frames``: state ``[S]``, flow ``[H, A]``, aux ``[K]``.
+
+    A state column that never changes in training gets std 1, not ~0: a deployed robot whose
+    value there drifts a little (a gripper held open in every demo) must not hand the
+    network a normalised state in the thousands.
+    """
     index = chunk_indices(data, frames, chunk)  # [N, H]
     targets = data.action[index]  # [N, H, A]
     if relative:
@@ -105,12 +151,18 @@ def compute_stats(data: PolicyData, frames: np.ndarray, chunk: int, relative: bo
     aux = data.aux[frames] if data.aux is not None else np.zeros((len(frames), 0), np.float32)
     return {
         "state_mean": torch.from_numpy(data.state[frames].mean(0)),
-        "state_std": torch.from_numpy(data.state[frames].std(0) + 1e-4),
+        "state_std": torch.from_numpy(_state_std(data.state[frames])),
         "flow_mean": torch.from_numpy(targets.mean(0)),
         "flow_std": torch.from_numpy(targets.std(0) + 1e-4),
         "aux_mean": torch.from_numpy(aux.mean(0)),
         "aux_std": torch.from_numpy(aux.std(0) + 1e-4),
     }
+
+
+def _state_std(state: np.ndarray) -> np.ndarray:
+    """Per-column std ``[S]`` of ``state [N, S]`` (+1e-4); 1 for constant columns."""
+    std = state.std(0)
+    return np.where(std < CONSTANT_STD, np.float32(1.0), std + np.float32(1e-4)).astype(np.float32)
 
 
 def chunk_indices(data: PolicyData, frames: np.ndarray, chunk: int) -> np.ndarray:
@@ -284,7 +336,7 @@ def build_policy_net(
         pooled=model.pooled, context=model.context, hidden=model.hidden, depth=model.depth,
         aux_dim=0 if data.aux is None else int(data.aux.shape[1]), num_steps=model.num_steps,
         frame_size=[int(n) for n in data.frames[data.cameras[0]].shape[1:3]],
-        robot_type=data.robot_type or None,
+        robot_type=data.robot_type or None, fps=float(data.fps),
     )  # fmt: skip
     return DemoPolicyNet(encoder, config, stats)
 
@@ -293,7 +345,11 @@ def build_policy_net(
 def build_policy_task(options: PolicyTaskOptions, context: TaskContext) -> PolicyTask:
     """Load the dataset into memory, split it, compute statistics, build the net."""
     cfg = options.data
-    data = load_policy_data(cfg.dataset, cfg.cameras, cfg.aux, cfg.max_episodes)
+    relative = options.model.relative
+    data = load_policy_data(
+        cfg.dataset, cfg.cameras, cfg.aux, cfg.max_episodes, relative, cfg.state_key,
+        cfg.action_key,
+    )  # fmt: skip
     episodes = range(len(data.episode_start))  # positions in the dataset
     train_eps, eval_eps = split_episodes(episodes, cfg.eval_episodes, f"the dataset {cfg.dataset}")
     train_frames, eval_frames = data.frames_of(train_eps), data.frames_of(eval_eps)
