@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
     from frtc_data.cli.report_files import check_report_path, write_report_json
     from frtc_train.cli.validate import policy_options
     from frtc_train.policies.base import build_policy
+    from frtc_train.simeval.envs import check_policy_rate
     from frtc_train.simeval.sync_eval import wilson_interval
     from frtc_train.simeval.validation import run_validation
 
@@ -139,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
     policy = build_policy(args.backend, str(args.checkpoint), **options)
     described = _settings(args, policy)
     validation = validation_settings(args, policy, options)
+    check_policy_rate(policy, validation)
     described["task"] = validation.task  # the instruction every chunk carried
     described["policy_options"] = options  # what the policy was built with
     models: tuple[Any, dict[str, Any]] | None = (policy, {}) if args.workers == 1 else None

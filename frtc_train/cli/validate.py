@@ -456,6 +456,7 @@ def run(args: argparse.Namespace) -> int:
 
     from frtc_data.errors import FrtcUserError
     from frtc_train.recipe.validate_section import JPEG_QUALITY
+    from frtc_train.simeval.envs import check_policy_rate
     from frtc_train.simeval.modes import DEFAULT_MODES, gap_modes, misalignment_modes, resolve_modes
     from frtc_train.simeval.report import check_output, write_outputs
     from frtc_train.simeval.sync_eval import resolve_scene
@@ -537,6 +538,7 @@ def run(args: argparse.Namespace) -> int:
         parse_env_name(args.env)  # a bad name fails before the models load
         settings.jpeg_quality = None  # the env's frames are observed as rendered
     models = load_models(settings)
+    check_policy_rate(models[0], settings)
     size = args.size or getattr(models[0], "frame_size", None) or [96, 96]
     settings.image_size = [int(size[0]), int(size[1])]
     if not args.env:

@@ -152,6 +152,23 @@ def env_fps(settings: Any) -> float:
     return float(SimConfig().fps)
 
 
+def check_policy_rate(policy: Any, settings: Any) -> None:
+    """Refuse a policy trained at another control rate than the settings' env runs: its chunk
+    steps are ``1 / fps`` seconds of the training data (a policy that records no rate, a VLA
+    or an older demo policy, is not checked)."""
+    trained = getattr(policy, "fps", None)
+    runs = env_fps(settings)
+    if trained is None or abs(float(trained) - runs) < 1e-6:
+        return
+    where = f"--env {settings.env}" if getattr(settings, "env", None) else "the built-in scene"
+    raise FrtcUserError(
+        f"the policy was trained on data at {float(trained):g} fps, but {where} runs at "
+        f"{runs:g} fps, so each of its chunk steps would last another time: train it on data "
+        f"recorded at {runs:g} fps (record-sim --fps {runs:g}, and the same fps in the convert "
+        "mapping)"
+    )
+
+
 def env_task(name: str) -> str | None:
     """The language instruction of the env ``name``: LeRobot's description of the MetaWorld task
     (``lerobot.envs.metaworld.TASK_DESCRIPTIONS``, what ``lerobot-eval`` sends and
