@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -138,9 +139,10 @@ def describe(recipe: Recipe, *, batch: int, device: str, repeats: int) -> dict[s
 
 
 def what_it_is(path: Path) -> str:
-    """``recipe``, ``run``, ``checkpoint`` or ``model`` for what ``info`` describes; anything
-    else a user may point at (a cache, a dataset, a policy checkpoint, an empty folder) is a
-    one-line error naming what it is and the command that describes it."""
+    """``recipe``, ``run``, ``checkpoint``, ``model`` (an exported adapter) or ``policy`` (a
+    frtc demo policy checkpoint) for what ``info`` describes; anything else a user may point
+    at (a cache, a dataset, a LeRobot checkpoint, an empty folder) is a one-line error naming
+    what it is and the command that describes it."""
     from frtc_train.adapter.model import CONFIG_FILE
     from frtc_train.trainer.checkpoint import STATE_FILE
     from frtc_train.trainer.loop import is_run_folder
@@ -157,9 +159,46 @@ def what_it_is(path: Path) -> str:
         return "checkpoint"
     if (path / CONFIG_FILE).is_file():
         return "model"
+    if demo_policy_config(path) is not None:
+        return "policy"
     if is_run_folder(path):
         return "run"
     raise FrtcUserError(f"{path} {not_a_run(path)}; {POINT_AT}")
+
+
+def demo_policy_config(path: Path) -> dict[str, Any] | None:
+    """The ``config.json`` of a frtc demo policy checkpoint ``path``, else None."""
+    from frtc_train.policies.demo_policy.model import KIND
+
+    try:
+        data = json.loads((path / "config.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) and data.get("kind") == KIND else None
+
+
+def print_policy(folder: Path) -> int:
+    """A demo policy checkpoint's inputs, chunk and parameters (from its files' headers)."""
+    from safetensors import SafetensorError, safe_open
+
+    config = demo_policy_config(folder) or {}
+    encoder, policy = config.get("encoder") or {}, config.get("policy") or {}
+    cameras = ", ".join(str(c) for c in encoder.get("cameras", []))
+    size = "x".join(str(v) for v in policy.get("frame_size") or encoder.get("image_size") or [])
+    fps = policy.get("fps")
+    print(f"policy      {folder} (frtc demo policy, {policy.get('robot_type') or 'no robot_type'})")
+    print(f"inputs      cameras [{cameras}] at {size}, state {policy.get('state_dim')}")
+    print(f"chunk       {policy.get('chunk_size')} actions of width {policy.get('action_dim')} "
+          f"({'relative to the state' if policy.get('relative') else 'as stored'}), "
+          f"{'at ' + format(fps, 'g') + ' fps' if fps else 'rate not recorded'}")  # fmt: skip
+    try:
+        with safe_open(str(folder / "model.safetensors"), framework="pt") as weights:
+            names = weights.keys()  # a safe_open handle is not iterable
+            params = sum(math.prod(weights.get_slice(k).get_shape()) for k in names)
+    except (OSError, SafetensorError) as err:
+        raise FrtcUserError(f"{folder / 'model.safetensors'} cannot be read ({err})") from err
+    print(f"parameters  {params:,} ({params / 1e6:.2f} M)")
+    return 0
 
 
 def not_a_run(path: Path) -> str:
@@ -203,6 +242,8 @@ def describe_trained(path: Path, what: str, args: argparse.Namespace) -> int:
             "only (the run's recipe.yaml is one)"
         )
     flags = {"batch": args.batch, "device": args.device, "repeats": args.repeats}
+    if what == "policy":
+        return print_policy(path)
     if what == "model":
         print(f"model       {path}")
         return print_model(path, flags)
@@ -212,7 +253,7 @@ def describe_trained(path: Path, what: str, args: argparse.Namespace) -> int:
         return 0
     if status.kind and status.kind != "adapter":
         print(f"model       {status.model} ({status.kind})")
-        return 0
+        return print_policy(status.model) if demo_policy_config(status.model) else 0
     print(f"model       {status.model}")
     return print_model(status.model, flags)
 

@@ -165,3 +165,27 @@ def test_real_vla_checkpoints_are_named_as_policies(
         assert code == 2 and out == ""
         assert f"is a {name} policy checkpoint, not a recipe or run" in err
         assert "policy.checkpoint" in err
+
+
+def test_a_demo_policy_checkpoint_is_described(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A demo policy's exported ``model/`` folder was refused with "pass ... an exported model/
+    folder", the very thing it was given; it is now described from its files' headers."""
+    from safetensors.torch import load_file
+
+    from frtc_train.policies.demo_policy.model import save_demo_policy
+    from tests.fixtures.validation_factory import tiny_policy_net
+
+    net = tiny_policy_net(8)
+    net.config.fps = 50.0
+    folder = save_demo_policy(net, tmp_path / "model")
+    code, out, err = info(capsys, str(folder))
+    assert code == 0, err
+    cameras = ", ".join(net.encoder.config.cameras)
+    assert line(out, "policy").startswith(f"policy      {folder} (frtc demo policy")
+    assert f"cameras [{cameras}]" in line(out, "inputs") and "state 4" in line(out, "inputs")
+    assert line(out, "chunk").startswith("chunk       8 actions of width 4")
+    assert "at 50 fps" in line(out, "chunk")
+    params = sum(t.numel() for t in load_file(str(folder / "model.safetensors")).values())
+    assert line(out, "parameters") == f"parameters  {params:,} ({params / 1e6:.2f} M)"
