@@ -46,6 +46,11 @@ class AdapterDataConfig:
                 f"data.action_space '{self.action_space}' is not one of {', '.join(spaces)}"
                 f"{did_you_mean(str(self.action_space), spaces)}"
             )
+        if self.cameras is not None and not self.cameras:  # [] used to mean every camera
+            raise RecipeError(
+                "data.cameras is empty: name the cameras the policy reads, or null for all of "
+                "the cache's"
+            )
         twice = [c for n, c in enumerate(self.cameras or []) if c in (self.cameras or [])[:n]]
         if twice:
             raise RecipeError(

@@ -54,6 +54,7 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
         (["validate.modes=[stale, stale]"], "validate.modes lists 'stale' twice"),
         (["data.action_space=delt"], "data.action_space 'delt' is not one of auto"),
         (["data.cameras=[front, front]"], "data.cameras lists 'front' twice"),
+        (["data.cameras=[]"], "data.cameras is empty: name the cameras the policy reads"),
         (["validate.execute=4", "validate.delays=[4]", "data.d_max=3", "validate.modes=[scm]"],
          "delay 4 is above data.d_max=3"),
     ],
