@@ -11,18 +11,15 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any
 
 import pytest
 import torch
 
 from frtc_data.encoders.base import build_encoder
-from frtc_data.encoders.lerobot_common import tiny_spec
 from frtc_data.errors import FrtcUserError
-from frtc_data.testing.tiny_pi05 import pi05_construction
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05, build_tiny_smolvla
-from tests.fixtures.lerobot_inputs import lerobot_batch, make_inputs
+from tests.fixtures.lerobot_inputs import lerobot_batch, lerobot_reference, make_inputs
 
 
 @pytest.fixture(scope="module")
@@ -84,23 +81,6 @@ def test_a_resize_smolvlms_connector_cannot_take_is_one_line(
     folder = resized(tiny, tmp_path / "bad", size)
     with pytest.raises(FrtcUserError, match=r"resize_imgs_with_padding .* needs a square grid"):
         build_encoder("smolvla", folder)
-
-
-def lerobot_reference(kind: str, folder: Path) -> tuple[Any, Any, Any]:
-    """LeRobot's own policy and processors for ``folder`` (from_pretrained, untouched)."""
-    from lerobot.policies.factory import make_pre_post_processors
-
-    if kind == "pi05":
-        from lerobot.policies.pi05.modeling_pi05 import PI05Policy
-
-        with pi05_construction(tiny_spec(folder)):
-            policy: Any = PI05Policy.from_pretrained(folder)
-    else:
-        from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
-
-        policy = SmolVLAPolicy.from_pretrained(folder)
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
-    return policy, pre, post
 
 
 def with_visual_mode(folder: Path, mode: str) -> Path:

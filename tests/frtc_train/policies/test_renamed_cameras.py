@@ -20,7 +20,7 @@ from frtc_data.encoders.base import build_encoder
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import build_tiny_pi05, build_tiny_smolvla
-from tests.fixtures.lerobot_inputs import lerobot_batch, make_inputs
+from tests.fixtures.lerobot_inputs import lerobot_batch, lerobot_reference, make_inputs
 
 FRONT, WRIST = "observation.images.front", "observation.images.wrist"
 BASE = tuple(f"observation.images.camera{i}" for i in (1, 2, 3))
@@ -38,28 +38,6 @@ def fine_tune(kind: str, folder: Path, empty_cameras: int = 0) -> Path:
         config["empty_cameras"] = empty_cameras
         (path / "config.json").write_text(json.dumps(config))
     return path
-
-
-def lerobot_reference(kind: str, folder: Path) -> tuple:
-    from lerobot.policies.factory import make_pre_post_processors
-
-    if kind == "smolvla":
-        from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy as Policy
-    else:
-        from lerobot.policies.pi05.modeling_pi05 import PI05Policy as Policy
-
-        from frtc_data.testing.tiny_pi05 import pi05_construction
-
-    if kind == "pi05":
-        import json
-
-        spec = json.loads((folder / "frtc_tiny_model.json").read_text())
-        with pi05_construction(spec):
-            policy = Policy.from_pretrained(folder)
-    else:
-        policy = Policy.from_pretrained(folder)
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
-    return policy, pre, post
 
 
 @pytest.mark.parametrize("kind", ["smolvla", "pi05"])

@@ -18,12 +18,10 @@ from typing import Any
 import pytest
 import torch
 
-from frtc_data.encoders.lerobot_common import tiny_spec
 from frtc_data.errors import FrtcUserError
-from frtc_data.testing.tiny_pi05 import pi05_construction
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import build_tiny_pi05, build_tiny_smolvla
-from tests.fixtures.lerobot_inputs import lerobot_batch, make_inputs
+from tests.fixtures.lerobot_inputs import lerobot_batch, lerobot_reference, make_inputs
 
 BUILDERS = {"smolvla": build_tiny_smolvla, "pi05": build_tiny_pi05}
 PROCESSORS = ("policy_preprocessor.json", "policy_postprocessor.json")
@@ -84,18 +82,7 @@ def without_statistics(folder: Path) -> Path:
 
 def lerobot_chunk(backend: str, folder: Path, frames: dict, state: torch.Tensor, noise: Any) -> Any:
     """LeRobot's own path on ``folder``: from_pretrained + processors + predict_action_chunk."""
-    from lerobot.policies.factory import make_pre_post_processors
-
-    if backend == "pi05":
-        from lerobot.policies.pi05.modeling_pi05 import PI05Policy
-
-        with pi05_construction(tiny_spec(folder)):
-            policy: Any = PI05Policy.from_pretrained(folder)
-    else:
-        from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
-
-        policy = SmolVLAPolicy.from_pretrained(folder)
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
+    policy, pre, post = lerobot_reference(backend, folder)
     batch = pre(lerobot_batch(frames, state, "stack the cups"))
     return post(policy.predict_action_chunk(batch, noise=noise))
 
