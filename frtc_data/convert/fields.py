@@ -85,24 +85,29 @@ def resolve(payload: Any, path: str, topic: str) -> Any:
 def _resolve(value: Any, parts: list[str], walked: list[str], path: str, topic: str) -> Any:
     for pos, part in enumerate(parts):
         if part and "[" not in part and _message_list(value):
-            return [_resolve(item, parts[pos:], walked, path, topic) for item in value]
+            inner = [*walked, *parts[:pos]]
+            return [_resolve(item, parts[pos:], inner, path, topic) for item in value]
         nxt = get_member(value, part) if part else None
         if nxt is None:
             names = member_names(value)
-            where = ".".join(walked) or "the message"
+            where = ".".join([*walked, *parts[:pos]]) or "the message"
             indexed = _index_hint(value, part, path, topic)
             if indexed:
                 raise MappingError(indexed)
             hint = did_you_mean(part, names) or (f" (fields: {', '.join(names)})" if names else "")
             raise MappingError(f"topic {topic}: {where} has no field '{part}'{hint}")
-        walked = [*walked, part]
         value = nxt
     return value
 
 
+_NOT_LISTS = (np.ndarray, str, bytes, dict)
+
+
 def _message_list(value: Any) -> bool:
     """A non-empty list of messages (``MotorState[]``, a protobuf repeated message field)."""
-    if isinstance(value, dict) or _is_message(value) or not _is_sequence(value):
+    if isinstance(value, _NOT_LISTS) or not hasattr(value, "__getitem__"):
+        return False  # the common cases first: this runs for every part of every path
+    if _is_message(value) or not _is_sequence(value):
         return False
     return len(value) > 0 and (isinstance(value[0], dict) or _is_message(value[0]))
 
