@@ -134,21 +134,17 @@ def test_the_section_validates_a_vla_in_metaworld_with_the_recipes_options(
     """A pi0.5 whose prompt tokenizer lives elsewhere (the recipe's ``policy.options``), its
     adapter validated by the recipe's section in MetaWorld under ``validate.task``."""
     pytest.importorskip("metaworld")
-    from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+    from frtc_train.adapter import FutureRTCAdapter
     from frtc_train.cli.train import validate_after_training
     from frtc_train.recipe import save_recipe
     from frtc_train.testing.tiny_vla import build_tiny_pi05
+    from tests.fixtures.validation_factory import tiny_metaworld_adapter_config
 
     layout: dict[str, Any] = {"cameras": [CAMERA], "image_shape": (3, 24, 24)}
     layout |= {"state_dim": 4, "action_dim": 4}
     checkpoint = build_tiny_pi05(tmp_path / "pi05", **layout)
     tokenizer = (checkpoint / "tokenizer").rename(tmp_path / "paligemma")
-    config = AdapterConfig(
-        cameras=[CameraLayout(key=CAMERA, grid=[4, 4], dim=32)], state_dim=4, action_dim=4,
-        d_max=4, rollforward={"mode": "delta", "state_dims": [0, 1, 2], "action_dims": [0, 1, 2]},
-        hidden=16, motion_dim=16, motion_layers=1, motion_heads=2, synth_dim=8, fuse_blocks=1,
-        scm_hidden=16, scm_layers=2,
-    )  # fmt: skip
+    config = tiny_metaworld_adapter_config(CAMERA)
     run = tmp_path / "run"
     FutureRTCAdapter(config).save_pretrained(run / "model")
     overrides = [f"output_dir={run}", "data.chunk_size=8", *DELTA, "policy.backend=pi05"]

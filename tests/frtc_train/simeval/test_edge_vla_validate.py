@@ -13,7 +13,8 @@ from typing import Any
 
 import pytest
 
-from frtc_train.adapter import AdapterConfig, CameraLayout, FutureRTCAdapter
+from frtc_train.adapter import FutureRTCAdapter
+from tests.fixtures.validation_factory import tiny_metaworld_adapter_config
 
 pytestmark = pytest.mark.integration
 ENV = "metaworld:push-v3"
@@ -31,12 +32,7 @@ def folders(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
     root = tmp_path_factory.mktemp("vla-mw")
     mw = {"cameras": [CAMERA], "image_shape": FRAMES, "state_dim": 4, "action_dim": 4}
-    config = AdapterConfig(
-        cameras=[CameraLayout(key=CAMERA, grid=[4, 4], dim=32)], state_dim=4, action_dim=4,
-        d_max=4, rollforward={"mode": "delta", "state_dims": [0, 1, 2], "action_dims": [0, 1, 2]},
-        hidden=16, motion_dim=16, motion_layers=1, motion_heads=2, synth_dim=8, fuse_blocks=1,
-        scm_hidden=16, scm_layers=2,
-    )  # fmt: skip
+    config = tiny_metaworld_adapter_config(CAMERA)
     return {
         "smolvla": build_tiny_smolvla(root / "smolvla", **mw),
         "pi05": build_tiny_pi05(root / "pi05", **mw),
