@@ -19,6 +19,7 @@ from typing import Any
 from frtc_data.errors import FrtcUserError
 from frtc_data.readers.base import capture_stamp_ns
 from frtc_data.readers.open import open_recording
+from frtc_data.readers.ros2 import frtc_output_kind
 from frtc_data.readers.splits import open_split_bag, part_names
 from frtc_data.readers.types import ROS_ENCODINGS  # the ones whose definitions --msg-dir gives
 
@@ -115,6 +116,8 @@ def inspect_recording(
 ) -> InspectReport:
     """Inspect ``path`` (any container :func:`open_recording` reads), or the ``parts`` of a
     split ROS1 bag (:func:`~frtc_data.readers.splits.split_groups`) as one recording."""
+    if len(parts) <= 1:
+        refuse_non_recording(Path(path))
     rec = (
         open_split_bag(parts, msg_dirs=msg_dirs, salvage=salvage)
         if len(parts) > 1
@@ -155,6 +158,48 @@ def inspect_recording(
             salvage=asdict(rec.salvage) if damaged else None,
             parts=[str(p) for p in parts] if len(parts) > 1 else [],
         )
+
+
+def refuse_non_recording(path: Path) -> None:
+    """Refuse (one line) a LeRobot dataset or a latent cache passed as a recording, saying what
+    it is and which verb describes it (a rosbag2 reader would call it a bag folder without
+    metadata.yaml)."""
+    kind = frtc_output_kind(path) if path.is_dir() else None
+    if kind is None:
+        return
+    if kind == "cache":
+        raise FrtcUserError(
+            f"{path} is a latent cache, not a recording: describe it with "
+            f"'frtc-data cache-info {path}'"
+        )
+    info_path = path / "meta" / "info.json"
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        info = {}
+    info = info if isinstance(info, dict) else {}
+    version = str(info.get("codebase_version") or "of unknown version")
+    labels = {"total_episodes": "episode", "total_frames": "frame", "total_tasks": "task"}
+    counts = [
+        f"{info[key]} fps" if key == "fps" else f"{info[key]} {labels[key]}{'s' * (info[key] != 1)}"
+        for key in ("total_episodes", "total_frames", "fps", "total_tasks")
+        if key in info
+    ]
+    held = f" ({', '.join(counts)})" if counts else ""
+    old = re.match(r"v?([0-2])\.", version)
+    then = (
+        "convert it to v3.0 with LeRobot's 'python -m lerobot.scripts.convert_dataset_v21_to_v30 "
+        f"--repo-id=local/{path.name} --root={path} --push-to-hub=false'"
+        + ("" if version == "v2.1" else " (it takes v2.1: bring older formats to v2.1 first)")
+        + ", then cache it"
+        if old
+        else "cache it"
+    )
+    raise FrtcUserError(
+        f"{path} is a LeRobot dataset {version}{held}, not a recording: 'frtc-data inspect' "
+        f"lists the topics of a .bag, .mcap or rosbag2 recording; its features are in "
+        f"{info_path}; {then} with 'frtc-data cache-latents {path} --encoder NAME --output CACHE'"
+    )
 
 
 def _sample_skew(tally: _Tally, decode: Any, log_time_ns: int) -> None:
@@ -252,8 +297,9 @@ _IMAGE_TYPES = frozenset(
     | {"foxglove/CompressedImage"}
 )
 _JOINT_STATE = "sensor_msgs/JointState"
+_TRAJECTORY = "trajectory_msgs/JointTrajectory"  # a leader's or servo's command: an action
 # numeric types convert flattens, and the field to map (see docs/convert.md)
-_NUMERIC_FIELDS = {
+_NUMERIC_FIELDS: dict[str, str | list[str]] = {
     "geometry_msgs/PoseStamped": "pose",
     "geometry_msgs/Pose": "",
     "geometry_msgs/TwistStamped": "twist",
@@ -266,6 +312,10 @@ _NUMERIC_FIELDS = {
     "std_msgs/Float64": "data",
     "std_msgs/Float32": "data",
     "std_msgs/Bool": "data",
+    "std_msgs/Int32": "data",
+    "std_msgs/Int64": "data",
+    "geometry_msgs/TransformStamped": "transform",
+    "sensor_msgs/Joy": ["axes", "buttons"],
     "foxglove/PoseInFrame": "pose",
 }
 _ACTION_WORDS = re.compile(r"leader|master|command|cmd|target|teleop|goal|desired|setpoint", re.I)
@@ -284,8 +334,9 @@ def suggest_mapping(topics: list[TopicReport]) -> dict[str, Any] | None:
     """A mapping to start from (None when no image or JointState topic has messages).
 
     Cameras become ``observation.images.<name from the topic>``; JointState ``position``s
-    of topics named like a command (leader, master, cmd, ...) the ``action``, the others the
-    ``observation.state``; without a command topic the action is the next state
+    of topics named like a command (leader, master, cmd, ...), else JointTrajectory
+    ``points.positions`` (a leader's or servo's command), the ``action``; the other
+    JointStates the ``observation.state``; without a command topic the action is the next state
     (``shift: 1``). ``fps`` is the fastest camera's rate (at most 30), else 30 or the
     fastest joint rate below it. A topic logged once is marked ``latched``.
     """
@@ -299,16 +350,16 @@ def suggest_mapping(topics: list[TopicReport]) -> dict[str, Any] | None:
         features[f"observation.images.{name}"] = {"topic": topic.name}
     joints = [t for t in usable if _kind(t.msgtype) == _JOINT_STATE]
     state = [t for t in joints if not _ACTION_WORDS.search(t.name)]
-    action = [t for t in joints if _ACTION_WORDS.search(t.name)]
+    commands = [_source(t, "position") for t in joints if _ACTION_WORDS.search(t.name)]
+    if not commands:  # a leader's joint states are the command; else the trajectory sent
+        commands = [
+            _source(t, "points.positions") for t in usable if _kind(t.msgtype) == _TRAJECTORY
+        ]
     if state:
         features["observation.state"] = [_source(t, "position") for t in state]
-        features["action"] = (
-            [_source(t, "position") for t in action]
-            if action
-            else {"from": "observation.state", "shift": 1}
-        )
-    elif action:
-        features["action"] = [_source(t, "position") for t in action]
+        features["action"] = commands or {"from": "observation.state", "shift": 1}
+    elif commands:
+        features["action"] = commands
     if not features:
         return None
     rates = [t.rate_hz for t in cameras if t.rate_hz]
@@ -320,7 +371,7 @@ def suggest_mapping(topics: list[TopicReport]) -> dict[str, Any] | None:
     return {"fps": fps, "features": features}
 
 
-def _source(topic: TopicReport, field_name: str) -> dict[str, Any]:
+def _source(topic: TopicReport, field_name: str | list[str]) -> dict[str, Any]:
     source: dict[str, Any] = {"topic": topic.name}
     if field_name:
         source["field"] = field_name

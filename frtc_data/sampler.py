@@ -251,18 +251,45 @@ class DelaySampler:
         self._first, self._count = np.broadcast_to(first, count.shape).copy(), count
         self.handoffs_per_delay = count.sum(1)  # [d_max]
         if (self.handoffs_per_delay == 0).any():
-            bad = int(np.argmax(self.handoffs_per_delay == 0)) + 1
-            fits = f"use d_max <= {bad - 1}" if bad > 1 else "no delay fits"
-            raise FrtcUserError(
-                f"d_max {self.d_max} is too large for these episodes: no handoff has delay {bad} "
-                f"on rank {r} of {w} (the longest episode has {int(self._ep_len.max())} frames; "
-                "a delay d needs more than d frames, and more per rank when sharding); "
-                f"{fits} (data.d_max in a recipe) or add longer episodes"
-            )
+            raise FrtcUserError(self._too_short(int(np.argmax(self.handoffs_per_delay == 0)) + 1))
         cum = np.cumsum(count, axis=1)
         self._big = int(cum[:, -1].max()) + 1
         self._cum_flat = (cum + self._big * np.arange(self.d_max)[:, None]).ravel()
         self._cum = cum
+
+    def _too_short(self, bad: int) -> str:
+        """Why no handoff has delay ``bad`` (the smallest such delay) and what to change: the
+        episodes, ``d_max``, or the number of processes sharding them."""
+        w, r, n = self.world_size, self.rank, self._ep_len.size
+        longest = int(self._ep_len.max())
+        which = "the only chosen episode" if n == 1 else f"the longest of the {n} chosen episodes"
+        frames = f"{longest} frame{'s' if longest != 1 else ''}"
+        chosen = f"{which} of latent cache {self.cache.root} has {frames}"
+        if longest <= 1:  # not even d = 1 fits, whatever d_max or the number of processes
+            return (
+                f"no episode is long enough for a delay: {chosen}, and a delay d needs an "
+                f"episode of more than d frames (d_max {self.d_max}: at least {self.d_max + 1}); "
+                "choose other episodes or add longer episodes"
+            )
+        lower = f"use d_max <= {bad - 1} (data.d_max in a recipe)"
+        if bad >= longest:  # too long a delay for one process too
+            return (
+                f"d_max {self.d_max} is too large for these episodes: {chosen}, and a delay d "
+                f"needs more than d frames; {lower} or add longer episodes"
+            )
+        # only sharding leaves this rank without delay ``bad``
+        problem = (
+            f"rank {r} of {w} processes has no handoff at all"
+            if bad == 1
+            else f"d_max {self.d_max} is too large for these episodes on {w} processes: rank {r} "
+            f"has no handoff with delay {bad}"
+        )
+        return (
+            f"{problem} (each rank draws only handoffs h with h % {w} == its rank, and "
+            f"{chosen}); run on fewer processes, "
+            + (f"{lower}, " if bad > 1 else "")
+            + "or add longer episodes"
+        )
 
     def set_epoch(self, epoch: int) -> None:
         """Start epoch ``epoch`` at its first batch."""

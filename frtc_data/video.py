@@ -158,8 +158,10 @@ class VideoFileDecoder:
                 if best is None:
                     raise FrtcUserError(
                         f"video {self.path} has no frame at {from_ts + wanted / fps:.4f} s "
-                        f"(frame {wanted} of the episode starting at {from_ts:.4f} s): the video "
-                        "is missing frames; re-encode or re-convert the dataset"
+                        f"(frame {wanted} of the episode starting at {from_ts:.4f} s; the next "
+                        f"one is at {self._time(frame):.4f} s): the video is missing frames or "
+                        f"its frames are not {1 / fps:g} s apart (the dataset's {fps:g} fps); "
+                        "re-encode or re-convert the dataset"
                     )
                 yield self._rgb_view(best)
                 wanted, best = wanted + 1, None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import os
 import sys
 import time
@@ -36,6 +35,7 @@ from frtc_data.cache.pipeline import (
 from frtc_data.cache.source import DatasetSource, SourceEpisode, to_video_hint
 from frtc_data.cache.stats import nonfinite
 from frtc_data.cache.store import (
+    FULL_ERRNOS,
     CacheStore,
     disk_full_error,
     drop_unreadable_markers,
@@ -106,7 +106,7 @@ def build_cache(request: CacheRequest) -> CacheReport:
         return _build(request, ranks)
     except BaseException as err:
         failure: BaseException = err
-        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+        if isinstance(err, OSError) and err.errno in FULL_ERRNOS:
             failure = disk_full_error(request.output, err)
         distributed.stop(ranks, failure)  # every rank ends with this rank's error
         if failure is not err:
@@ -125,8 +125,10 @@ def _build(request: CacheRequest, ranks: distributed.Ranks) -> CacheReport:
     if not request.cameras and source.image_camera_keys:
         _check_image_cameras(source, encoder, cameras, ranks)
     cameras = _encoder_cameras_of(source, encoder, cameras, ranks, explicit=bool(request.cameras))
+    source.check_video_spans(cameras)
     specs = [_probe(encoder, source, key, device, request.dtype) for key in cameras]
     manifest = _manifest(source, request, encoder, specs)
+    _check_state_width(encoder, manifest.state_dim, request)
     root = Path(request.output)
     distributed.barrier(ranks)  # every rank is set up before rank 0 touches --output
     with output_lock(root, enabled=ranks.is_main):  # one run per folder; rank 0 holds it
@@ -228,7 +230,8 @@ def _check_image_cameras(
             raise FrtcUserError(
                 f"camera {key} is stored as images in the dataset; the encoder needs it: only "
                 "video cameras can be cached, so convert the dataset with that camera as video "
-                f"({to_video_hint(source.root)}) or use a checkpoint built without it"
+                f"({to_video_hint(source.root, source.meta.video_keys)}) or use a checkpoint "
+                "built without it"
             )
     if ranks.is_main:
         print(
@@ -237,6 +240,20 @@ def _check_image_cameras(
             "with --cameras)",
             file=sys.stderr,
         )
+
+
+def _check_state_width(encoder: FrozenEncoder, state_dim: int, request: CacheRequest) -> None:
+    """Refuse a dataset whose state is not as wide as the VLA checkpoint reads (its adapter
+    could never be trained with ``L_policy``, nor served), before anything is written."""
+    wanted = getattr(encoder, "state_width", None)
+    if wanted is None or wanted == state_dim:
+        return
+    raise FrtcUserError(
+        f"--encoder {request.encoder}: the checkpoint {request.checkpoint} reads a state of "
+        f"{wanted} values but the dataset's {request.state_key} has {state_dim}; cache a dataset "
+        "of the robot the checkpoint was trained on (or pass --state-key for the feature it "
+        "was trained on)"
+    )
 
 
 def _manifest(
@@ -267,6 +284,13 @@ def _columns(source: DatasetSource, request: CacheRequest) -> dict[str, np.ndarr
     keys = [request.state_key, request.action_key, "episode_index", "frame_index"]
     has_tasks = "task_index" in source.features
     cols = source.read_columns([*keys, "task_index"] if has_tasks else keys)
+    if source.unlisted_frames:
+        print(
+            f"note: leaving out the {source.unlisted_frames} frames of episode(s) "
+            f"{', '.join(map(str, source.unlisted_episodes[:8]))} in the data files: "
+            "meta/episodes does not list them",
+            file=sys.stderr,
+        )
     frame_index = np.concatenate([np.arange(e.length) for e in source.episodes])
     episode_index = np.concatenate([np.full(e.length, e.index) for e in source.episodes])
     if not (

@@ -110,7 +110,7 @@ class CacheManifest:
         is not a manifest (see :func:`read_manifest` for the user-facing error)."""
         if not isinstance(data, dict):
             raise TypeError(f"a JSON {type(data).__name__}, not an object")
-        version = int(data.get("format_version", -1))
+        version = int(data["format_version"])  # none: not a manifest (an old one has it)
         if version != FORMAT_VERSION:
             raise FrtcUserError(
                 f"latent cache format version {version} is not supported (expected "
@@ -120,8 +120,16 @@ class CacheManifest:
             encoder=EncoderIdentity.from_json(data["encoder"]),
             dataset_fingerprint=data["dataset_fingerprint"],
             fps=float(data["fps"]),
-            cameras=[CameraSpec(**c) for c in data["cameras"]],
-            episodes=[EpisodeSpan(**e) for e in data["episodes"]],
+            cameras=[
+                CameraSpec(
+                    str(c["key"]), [int(g) for g in c["grid"]], int(c["dim"]), str(c["dtype"])
+                )
+                for c in data["cameras"]
+            ],  # typed here: a hand-edited field fails as "not a manifest", not later
+            episodes=[
+                EpisodeSpan(int(e["index"]), int(e["start"]), int(e["length"]))
+                for e in data["episodes"]
+            ],
             complete_episodes=[int(i) for i in data.get("complete_episodes", [])],
             state_dim=int(data.get("state_dim", 0)),
             action_dim=int(data.get("action_dim", 0)),

@@ -7,10 +7,11 @@ columns are read straight from the data parquet files with pyarrow.
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +41,21 @@ class VideoSpan:
 
 @dataclass(frozen=True)
 class SourceEpisode:
-    """One dataset episode: global frame rows ``[start, start + length)``."""
+    """One dataset episode: rows ``[start, start + length)`` of the dataset's frames in order
+    (of :meth:`DatasetSource.read_columns`), which are frames ``[first_index, first_index +
+    length)`` by their ``index`` column (the same unless a tool left gaps in it)."""
 
     index: int
     start: int
     length: int
     videos: dict[str, VideoSpan]  # camera key -> span
+    first_index: int | None = None  # None: ``start``
+
+    @property
+    def frame_indices(self) -> np.ndarray:
+        """The ``index`` values of the episode's frames ``[length]``."""
+        first = self.start if self.first_index is None else self.first_index
+        return np.arange(first, first + self.length)
 
 
 class DatasetSource:
@@ -72,6 +82,8 @@ class DatasetSource:
         # RGB cameras stored as images: never cached
         self.image_camera_keys = [k for k in image_keys if k not in self.meta.depth_keys]
         self.episodes = self._load_episodes()
+        self.unlisted_frames = 0  # data rows of episodes meta/episodes does not list
+        self.unlisted_episodes: list[int] = []  # (both known after read_columns)
 
     def _load_episodes(self) -> list[SourceEpisode]:
         table = self.meta.episodes
@@ -90,13 +102,13 @@ class DatasetSource:
                     from_ts=float(columns[f"videos/{key}/from_timestamp"][row]),
                     to_ts=float(columns[f"videos/{key}/to_timestamp"][row]),
                 )
-            start = int(columns["dataset_from_index"][row])
+            first = int(columns["dataset_from_index"][row])
             stop = int(columns["dataset_to_index"][row])
-            episodes.append(
-                SourceEpisode(int(columns["episode_index"][row]), start, stop - start, videos)
-            )
+            index = int(columns["episode_index"][row])
+            episodes.append(SourceEpisode(index, first, stop - first, videos, first))
         episodes.sort(key=lambda e: e.start)
-        return episodes
+        starts = np.cumsum([0] + [e.length for e in episodes])  # the rows without gaps
+        return [replace(e, start=int(s)) for e, s in zip(episodes, starts, strict=False)]
 
     @property
     def num_frames(self) -> int:
@@ -113,7 +125,11 @@ class DatasetSource:
                     f"dataset {self.root} has no RGB video cameras to encode"
                     + (images if self.image_camera_keys else "")
                     + ": only video cameras can be cached"
-                    + (f"; {to_video_hint(self.root)}" if self.image_camera_keys else "")
+                    + (
+                        f"; {to_video_hint(self.root, self.meta.video_keys)}"
+                        if self.image_camera_keys
+                        else ""
+                    )
                 )
             return list(self.camera_keys)
         keys: list[str] = []
@@ -123,7 +139,7 @@ class DatasetSource:
                 if key in self.features and self.features[key].get("dtype") == "image":
                     reason = (
                         "is stored as images, not video (only video cameras can be cached; "
-                        f"{to_video_hint(self.root)})"
+                        f"{to_video_hint(self.root, self.meta.video_keys)})"
                     )
                 elif key in self.meta.depth_keys:
                     reason = "is a depth camera (encoders take RGB frames)"
@@ -171,25 +187,80 @@ class DatasetSource:
         return int(np.prod(shape))
 
     def read_columns(self, keys: list[str]) -> dict[str, np.ndarray]:
-        """Columns of every frame in dataset order: vectors ``[N, dim]`` float32, else ``[N]``."""
+        """Columns of every frame of the listed episodes in dataset order (row ``e.start + k``
+        is frame ``k`` of episode ``e``): vectors ``[N, dim]`` float32, else ``[N]``.
+
+        Rows are matched to episodes by their ``index`` (global frame number), which need not
+        be contiguous: a tool that removes episodes may leave gaps. Rows of episodes that
+        ``meta/episodes`` does not list are left out (counted in :attr:`unlisted_frames`).
+        """
         files = sorted((self.root / "data").glob("*/*.parquet"))
         if not files:
             raise FrtcUserError(f"dataset {self.root} has no data parquet files under data/")
-        wanted = list(dict.fromkeys([*keys, "index"]))  # a field read twice is a pyarrow error
+        wanted = list(dict.fromkeys([*keys, "index", "episode_index"]))  # once each for pyarrow
         tables = [_read_table(f, wanted) for f in files]
         table = pa.concat_tables(tables).sort_by("index")
+        positions = self._episode_rows(table.column("index").to_numpy())
+        self.unlisted_frames = table.num_rows - len(positions)
+        self.unlisted_episodes = sorted(
+            set(table.column("episode_index").to_pylist()) - {e.index for e in self.episodes}
+        )
+        table = table.take(positions)
         n = table.num_rows
-        if n != self.num_frames or not np.array_equal(
-            table.column("index").to_numpy(), np.arange(n)
-        ):
-            raise FrtcUserError(
-                f"dataset {self.root}: data files hold {n} frames but the episodes metadata "
-                f"lists {self.num_frames}; the dataset is incomplete or corrupt"
-            )
         for key in keys:
             if table.column(key).null_count:  # a list column would not reshape to [N, dim]
                 raise FrtcUserError(self._missing_values(table, key))
         return {key: _column_array(table.column(key), n) for key in keys}
+
+    def _episode_rows(self, index: np.ndarray) -> np.ndarray:
+        """Positions in the sorted ``index`` column ``[rows]`` of every episode's frames, in
+        episode order ``[N]``; a frame the data files lack, or hold twice, is refused."""
+        repeated = index[1:][np.diff(index) == 0]
+        if len(repeated):
+            raise FrtcUserError(
+                f"dataset {self.root}: the data files hold frame index {int(repeated[0])} more "
+                f"than once ({len(repeated)} repeated rows): the dataset is corrupt; re-convert "
+                "or re-download it"
+            )
+        positions = []
+        for e in self.episodes:
+            frames = e.frame_indices
+            at = np.minimum(np.searchsorted(index, frames), max(len(index) - 1, 0))
+            held = int(np.count_nonzero(index[at] == frames)) if len(index) else 0
+            if held < e.length:
+                raise FrtcUserError(
+                    f"dataset {self.root}: episode {e.index} lists frames {frames[0]} to "
+                    f"{frames[-1]} (meta/episodes) but the data files hold {held} of "
+                    f"its {e.length}: the dataset is incomplete or corrupt; re-convert it, or "
+                    f"{delete_hint(self.root, e.index)}"
+                )
+            positions.append(at)
+        return np.concatenate(positions)
+
+    def check_video_spans(self, cameras: list[str]) -> None:
+        """Refuse an episode whose video, in a file it shares with the next episode, holds fewer
+        frames than its rows: its last frames would be the next episode's.
+
+        A recorder that drops a frame leaves this: LeRobot places each episode's video after
+        the previous one's real duration (``from_timestamp``), not after its row count.
+        """
+        for key in cameras:
+            by_file: dict[Path, list[SourceEpisode]] = {}
+            for e in self.episodes:
+                by_file.setdefault(e.videos[key].path, []).append(e)
+            for path, episodes in by_file.items():
+                episodes.sort(key=lambda e: e.videos[key].from_ts)
+                for e, after in itertools.pairwise(episodes):
+                    start, end = e.videos[key].from_ts, after.videos[key].from_ts
+                    held = round((end - start) * self.fps)  # frames before ``after`` begins
+                    if held < e.length:
+                        raise FrtcUserError(
+                            f"dataset {self.root}: episode {e.index} has {e.length} frames but "
+                            f"its {key} video holds {held} ({start:.3f} s to {end:.3f} s of "
+                            f"{path.relative_to(self.root)}, where episode {after.index} begins): "
+                            f"its last frames would be episode {after.index}'s; re-record it, "
+                            f"or {delete_hint(self.root, e.index)}"
+                        )
 
     def _missing_values(self, table: pa.Table, key: str) -> str:
         """The error for a column with empty (null) rows, naming the first one."""
@@ -207,12 +278,28 @@ class DatasetSource:
         )
 
 
-def to_video_hint(root: Path) -> str:
-    """How to turn a dataset's image-backed cameras into video: LeRobot's own command."""
+def to_video_hint(root: Path, video_keys: list[str]) -> str:
+    """How to turn a dataset's image-backed cameras into video: LeRobot's own command, which
+    refuses a dataset that has video features (``video_keys``) too."""
+    if video_keys:
+        return (
+            "LeRobot's converter (lerobot-edit-dataset --operation.type convert_image_to_video) "
+            f"takes only datasets without video features and this one has {', '.join(video_keys)}"
+            ", so write the dataset again with that camera as video (feature dtype 'video')"
+        )
     return (
         f"LeRobot converts them: 'lerobot-edit-dataset --repo_id local/{root.name} --root "
         f"{root} --new_root {root}_video --operation.type convert_image_to_video', then cache "
         f"{root}_video"
+    )
+
+
+def delete_hint(root: Path, episode: int) -> str:
+    """How to drop ``episode`` from the dataset at ``root``: LeRobot's own command."""
+    return (
+        f"drop it with 'lerobot-edit-dataset --repo_id local/{root.name} --root {root} "
+        f"--new_root {root}_fixed --operation.type delete_episodes --operation.episode_indices "
+        f'"[{episode}]"\', then cache {root}_fixed'
     )
 
 

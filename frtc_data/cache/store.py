@@ -57,11 +57,25 @@ _CACHE_NAMES = {
 Columns = dict[str, np.ndarray]  # file name (COLUMN_FILES) -> array
 
 
+# what creating a file in a folder the run may not write fails with
+_NOT_WRITABLE = (errno.EROFS, errno.EACCES, errno.EPERM)
+# what a write that finds no room fails with: a full disk, a used-up quota, a file size limit
+FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
 def disk_full_error(root: Path, err: OSError) -> FrtcUserError:
-    """The user-facing error for ENOSPC while writing ``root``."""
+    """The user-facing error for a write into ``root`` that found no room (:data:`FULL_ERRNOS`)."""
+    again = "then run the same command again (it resumes)"
+    if err.errno == errno.EFBIG:
+        return FrtcUserError(
+            f"a file of {root} would pass the size limit for one file ({err.strerror}): raise "
+            "the limit ('ulimit -f unlimited') or choose an --output on a filesystem with no "
+            f"small file limit (FAT32 stops at 4 GB), {again}"
+        )
+    what = "your disk quota" if err.errno == errno.EDQUOT else "the disk"
     return FrtcUserError(
-        f"the disk holding {root} is full ({err.strerror}): free space or choose another "
-        "--output, then run the same command again (it resumes)"
+        f"{what} holding {root} is full ({err.strerror}): free space or choose another "
+        f"--output, {again}"
     )
 
 
@@ -122,22 +136,40 @@ def output_lock(root: Path, *, enabled: bool = True) -> Iterator[None]:
         return
     check_output_folder(root)
     created = [p for p in (root, *root.parents) if not p.exists()]  # deepest first
-    root.mkdir(parents=True, exist_ok=True)
     try:
-        lock = FolderLock(root / LOCK_FILE)
+        root.mkdir(parents=True, exist_ok=True)
+        lock: FolderLock | None = FolderLock(root / LOCK_FILE)
     except LockHeldError as held:
         raise FrtcUserError(
             f"--output {root} is in use by another cache-latents run ({held.holder}); wait for "
             "it to end or stop it, then run the same command again (it resumes), or choose "
             "another --output"
         ) from None
+    except OSError as err:
+        if err.errno not in _NOT_WRITABLE:
+            raise
+        if not _is_complete(root):
+            raise FrtcUserError(
+                f"--output {root} cannot be written ({err.strerror}): choose a folder you can "
+                "write to"
+            ) from err
+        lock = None  # a complete cache on a read-only mount: the run only reads it
     try:
         yield
     finally:
-        lock.release(remove=True)
+        if lock is not None:
+            lock.release(remove=True)
         with contextlib.suppress(OSError):  # only empty ones: a run refused before writing
             for folder in created:
                 folder.rmdir()
+
+
+def _is_complete(root: Path) -> bool:
+    """Whether ``root`` holds a complete cache (a damaged manifest is refused later)."""
+    try:
+        return (root / MANIFEST).is_file() and read_manifest(root).is_complete
+    except FrtcUserError:
+        return False
 
 
 def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Columns]) -> bool:
@@ -161,7 +193,7 @@ def prepare_output(root: Path, wanted: CacheManifest, columns: Callable[[], Colu
     try:
         _create(root, wanted, columns())
     except OSError as err:
-        if err.errno == errno.ENOSPC:
+        if err.errno in FULL_ERRNOS:
             raise disk_full_error(root, err) from err
         raise
     return False

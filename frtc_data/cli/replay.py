@@ -44,7 +44,10 @@ def run(args: argparse.Namespace) -> int:
         raise FrtcUserError(f"--tolerance must be a number >= 0, got {args.tolerance}")
     if args.report is not None:
         check_report_path(args.report)
-    results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
+    from frtc_data.workers import sigterm_interrupts
+
+    with sigterm_interrupts():  # kill or a closed terminal at any point: exit 130, workers end
+        results = replay_dataset(args.dataset, args.episodes, workers=args.workers)
     if not args.quiet:
         for result in results:
             print(format_episode(result))

@@ -7,11 +7,13 @@ Each verb module exposes ``HELP`` (one line), ``EXAMPLE`` (a command line),
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib
 import os
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from types import ModuleType
 
 from frtc_data.errors import FrtcUserError
@@ -60,7 +62,7 @@ def build_parser(prog: str, description: str, verbs: dict[str, str]) -> argparse
 
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` and run the chosen verb; user errors become one line and exit 2."""
-    args = parser.parse_args(argv)
+    args = expand_home(parser.parse_args(argv))
     try:
         return int(args._run(args) or 0)
     except FrtcUserError as err:
@@ -71,10 +73,56 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) 
         print(f"{parser.prog}: error: {err}", file=sys.stderr)
         return USER_ERROR_EXIT
     except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
+        return interrupted(f"{parser.prog}: interrupted")
     except BrokenPipeError:
         return _stdout_closed()
+    except Exception as err:
+        if not came_from_interrupt(err):
+            raise
+        return interrupted(f"{parser.prog}: interrupted")
+
+
+def expand_home(args: argparse.Namespace) -> argparse.Namespace:
+    """``args`` with a leading ``~`` of every path argument expanded: the shell leaves it alone
+    in ``--output=~/x`` and in quotes, and a folder named ``~`` would be created instead."""
+    for name, value in vars(args).items():
+        if isinstance(value, Path):
+            setattr(args, name, value.expanduser())
+        elif isinstance(value, list) and value and all(isinstance(v, Path) for v in value):
+            setattr(args, name, [v.expanduser() for v in value])
+    return args
+
+
+INTERRUPTED_EXIT = 130  # what a shell reports for Ctrl-C (128 + SIGINT)
+
+
+def came_from_interrupt(err: BaseException) -> bool:
+    """``err`` is a Ctrl-C or ``kill`` that a library turned into another exception: ctypes
+    reports one raised while it converts a call's arguments as ``ArgumentError: argument 1:
+    KeyboardInterrupt`` (MuJoCo's EGL rendering), others chain it as the cause."""
+    seen: BaseException | None = err
+    for _ in range(8):
+        if seen is None:
+            return False
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        if isinstance(seen, ctypes.ArgumentError) and "KeyboardInterrupt" in str(seen):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+def interrupted(line: str) -> int:
+    """Print ``line`` for an interrupted command and return its exit status (130).
+
+    CPython 3.12 marks a KeyboardInterrupt that ends code run from a string (``exec``/``eval``,
+    which libraries use to build classes) as unhandled even when it is caught, and ``python -m``
+    then exits by SIGINT instead of with this status; a string ``exec`` that ends normally
+    clears that mark.
+    """
+    print(line, file=sys.stderr)
+    exec("pass")  # clears the mark (see above); runs nothing
+    return INTERRUPTED_EXIT
 
 
 def _stdout_closed() -> int:

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from frtc_data.convert.joints import MergedJoints, float_values
+from frtc_data.convert.joints import MergedJoints, float_values, label_ends
 from frtc_data.errors import MappingError, did_you_mean
 
 _XYZ = ("x", "y", "z")
@@ -44,7 +44,8 @@ _GEOMETRY: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("force", "torque"), ("force", "torque")),  # Wrench
 )
 _WRAPPED = ("pose", "twist", "accel", "wrench", "transform", "point", "vector", "quaternion")
-_JOINT_ARRAYS = ("position", "velocity", "effort")
+# a JointState's arrays, then a JointTrajectoryPoint's (its ``effort`` shares the name)
+_JOINT_ARRAYS = ("position", "velocity", "effort", "positions", "velocities", "accelerations")
 
 
 def get_member(obj: Any, name: str) -> Any:
@@ -188,10 +189,31 @@ def _flatten_message(value: Any, label: str, topic: str) -> tuple[np.ndarray, li
     names = member_names(value)
     where = label or "the message"
     path = re.sub(r"\[\d+\]", "", label)  # a list's elements: the path names each member
+    numeric = _numeric_paths(value, path, topic)
+    pick = ", ".join(numeric[:2]) + (", ..." if len(numeric) > 2 else "")
     raise MappingError(
         f"topic {topic}: '{where}' is a message with fields {', '.join(names)}; "
-        f"pick numeric ones with field: [{', '.join(_join(path, n) for n in names[:2])}, ...]"
+        + (f"pick numeric ones with field: [{pick}]" if numeric else "none of them is numeric")
     )
+
+
+def _numeric_paths(value: Any, path: str, topic: str, depth: int = 2) -> list[str]:
+    """The paths below ``value`` (``depth`` members deep) that flatten to numbers, for the
+    hint of a message that does not (``points.positions`` of a JointTrajectory); a header's
+    ``seq`` and stamp are no data, and left out."""
+    out = []
+    for name in (n for n in member_names(value) if n != "header"):
+        member = get_member(value, name)
+        try:
+            if flatten(member, name, topic)[0].size:
+                out.append(_join(path, name))
+            continue
+        except MappingError:
+            pass
+        inner = member[0] if _message_list(member) else member
+        if depth > 1 and (isinstance(inner, dict) or _is_message(inner)):
+            out += _numeric_paths(inner, _join(path, name), topic, depth - 1)
+    return out
 
 
 def _unwrap(value: Any) -> tuple[str, Any] | None:
@@ -284,7 +306,9 @@ class Extractor:
 
     def _merges(self) -> bool:
         """A ``select`` by joint names only: another publisher's joint set can be merged."""
-        return self._joints is not None and all(isinstance(s, str) for s in self.select or (1,))
+        if self._joints is None or any(self._joints.outer):
+            return False  # joint sets are merged by a JointState's ``name`` only
+        return all(isinstance(s, str) for s in self.select or (1,))
 
     def _merge(self, prior: tuple[tuple[str, ...], ...] | None) -> None:
         """Read this topic as several publishers' joint sets from here on (``prior``: the
@@ -318,7 +342,8 @@ class Extractor:
                 if part.size == 0:
                     raise MappingError(
                         f"topic {self.topic}: field '{path or 'message'}' has no values in the "
-                        "first message (an empty array); drop it from the mapping's field list"
+                        f"first message (an empty array); {_filled_beside(payload, path)}drop "
+                        f"'{path or 'message'}' from the mapping's field list"
                     )
             self._first(payload, values, names)
         elif values.size != self._width:
@@ -357,6 +382,26 @@ class Extractor:
         self.names = [names[i] for i in index]
 
 
+def _filled_beside(payload: Any, path: str) -> str:
+    """The arrays beside an empty one that hold values (a JointState that publishes only
+    ``velocity``), as the start of a hint: ``map field: velocity (it holds 6 values), or ``."""
+    parent_path, _, leaf = path.rpartition(".")
+    if leaf not in _JOINT_ARRAYS:
+        return ""
+    parent = resolve(payload, parent_path, "") if parent_path else payload
+    if _message_list(parent):
+        parent = parent[0]
+    filled = [
+        (name, len(arr))
+        for name in _JOINT_ARRAYS
+        if (arr := get_member(parent, name)) is not None and hasattr(arr, "__len__") and len(arr)
+    ]
+    if not filled:
+        return ""
+    name, size = filled[0]
+    return f"map field: {_join(parent_path, name)} (it holds {size} values), or "
+
+
 def _names_hint(names: list[str], joints: JointOrder | None) -> str:
     """What the first message does name, for a ``select`` name it lacks."""
     shown = ", ".join(names[:12]) + (", ..." if len(names) > 12 else "")
@@ -384,17 +429,43 @@ def _child_frames(payload: Any, paths: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def _joint_fields(fields: tuple[str, ...]) -> bool:
-    """Every field is a ``position``/``velocity``/``effort`` array (of a JointState-like)."""
+    """Every field is a joint array: a JointState-like's ``position``/``velocity``/``effort``
+    or a trajectory point's ``positions``/``velocities``/``accelerations``/``effort``."""
     return bool(fields) and all(f.rsplit(".", 1)[-1] in _JOINT_ARRAYS for f in fields)
 
 
-def _joint_parent(payload: Any, path: str) -> tuple[Any, str]:
-    """The message holding a joint field's array (and its ``name``), and the array's name."""
+def _joint_parent(payload: Any, path: str, topic: str = "") -> tuple[Any, str, Any, bool]:
+    """``(message holding the array, array name, joint names, named by joint_names)``.
+
+    The names are the message's own ``name`` (a JointState) or else the ``joint_names`` of a
+    message around it (a JointTrajectory's ``points``, a JointTrajectoryControllerState's
+    ``desired``); None when there are neither. A list on the way (``points``) must hold one
+    point: a feature takes one value per joint and tick.
+    """
     parent_path, _, leaf = path.rpartition(".")
-    parent = payload
+    parent, outer, walked = payload, None, []
     for part in parent_path.split(".") if parent_path else ():
+        outer = get_member(parent, "joint_names") if outer is None else outer
         parent = get_member(parent, part)
-    return parent, leaf
+        walked.append(part)
+        if isinstance(parent, list | tuple) or _message_list(parent):
+            if outer is None:  # not a trajectory: its values are named by index
+                return None, leaf, None, False
+            if len(parent) == 1:
+                parent = parent[0]
+                continue
+            where = ".".join(walked)
+            raise MappingError(
+                f"topic {topic}: '{where}' holds {len(parent)} trajectory points in a message, "
+                f"but '{path}' can only be read from messages of one point (a leader's or "
+                "a servo's command): a feature takes one value per joint and tick; map the "
+                "arm's joint states (or the controller state's reference) as the action, "
+                "or use action: {from: observation.state, shift: 1}"
+            )
+    own = get_member(parent, "name")
+    if own is not None or outer is None:
+        return parent, leaf, own, False
+    return parent, leaf, outer, True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -409,6 +480,7 @@ class JointOrder:
     sizes: tuple[int, ...]
     parents: tuple[tuple[str, ...], ...] = ()  # per field: the members leading to its message
     lists: tuple[list[str], ...] = ()  # ``names`` as lists (compared without a copy)
+    outer: tuple[bool, ...] = ()  # per field: named by an enclosing message's joint_names
 
     @classmethod
     def of(
@@ -424,10 +496,11 @@ class JointOrder:
         ``name`` list whose length differs from its values' an error that says so."""
         if not _joint_fields(fields):
             return None
-        names = []
+        names, outer = [], []
         for path in fields:
-            parent, leaf = _joint_parent(payload, path)
-            joint, values = get_member(parent, "name"), get_member(parent, leaf)
+            parent, leaf, joint, around = _joint_parent(payload, path, topic)
+            values = get_member(parent, leaf)
+            outer.append(around)
             if joint is None or values is None:
                 return None
             if len(list(joint)) != len(values):
@@ -443,16 +516,14 @@ class JointOrder:
             return None
         parents = tuple(tuple(p for p in f.rpartition(".")[0].split(".") if p) for f in fields)
         sizes = tuple(len(n) for n in names)
-        return cls(fields, tuple(names), sizes, parents, tuple(list(n) for n in names))
+        lists = tuple(list(n) for n in names)
+        return cls(fields, tuple(names), sizes, parents, lists, tuple(outer))
 
     def labels(self) -> list[str]:
-        """Feature names: the joint names, suffixed by the field (``a.velocity``) for several."""
-        several = len(self.paths) > 1
-        return [
-            f"{n}.{path.rpartition('.')[2]}" if several else n
-            for path, names in zip(self.paths, self.names, strict=True)
-            for n in names
-        ]
+        """Feature names: the joint names, suffixed by the field (``a.velocity``) for several
+        (by its path, ``a.desired.positions``, where their arrays share a name)."""
+        ends = label_ends(self.paths)
+        return [f"{n}{end}" for end, names in zip(ends, self.names, strict=True) for n in names]
 
     def reorder(
         self, payload: Any, values: np.ndarray | None, topic: str, *, extra_ok: bool = False
@@ -467,10 +538,13 @@ class JointOrder:
         for i, (first, size, parts, listed) in enumerate(
             zip(self.names, self.sizes, self.parents, self.lists, strict=True)
         ):
-            parent = payload
-            for part in parts:
-                parent = get_member(parent, part)
-            joint = get_member(parent, "name")
+            if self.outer and self.outer[i]:  # a trajectory's point, named by joint_names
+                parent, _, joint, _ = _joint_parent(payload, self.paths[i], topic)
+            else:
+                parent = payload
+                for part in parts:
+                    parent = get_member(parent, part)
+                joint = get_member(parent, "name")
             if values is not None and joint == listed:
                 start += size
                 continue
@@ -510,7 +584,8 @@ class JointOrder:
                 else "; map one joint set per topic, or select the joints by name to merge "
                 "several publishers' joint sets"
             )
-            raise (JointsChangedError if missing and not repeated else MappingError)(
+            merges = missing and not repeated and not any(self.outer)
+            raise (JointsChangedError if merges else MappingError)(
                 f"topic {topic}: the joints of '{path}' changed between messages "
                 f"(missing: {', '.join(sorted(missing)) or 'none'}; "
                 f"new: {', '.join(sorted(new)) or 'none'}){keep}"

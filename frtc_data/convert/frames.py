@@ -59,12 +59,30 @@ def relative_columns(ref: SourceRef, mapping: MappingSpec, scan: Scan) -> np.nda
     By name where the names allow it: a leader and a follower that list the same joints in
     other orders (common across drivers), or a source naming a subset of the base's values
     (the arm joints of a state that ends with a gripper on its own topic), are matched joint
-    by joint. Otherwise by position, which needs equal widths.
+    by joint. Otherwise by position, which needs equal widths. A base whose sources repeat
+    names (two arms of one model: both ``j1 .. gripper``) is matched source by source: the
+    feature's k-th source relative to it takes the base's k-th source.
     """
     base_key = ref.source.relative_to
     assert base_key is not None
-    names = scan.values[ref].names
-    base = [n for r in feature_refs(mapping.feature(base_key)) for n in scan.values[r].names]
+    blocks = [scan.values[r].names for r in feature_refs(mapping.feature(base_key))]
+    base = [n for names in blocks for n in names]
+    peers = [
+        r for r in feature_refs(mapping.feature(ref.feature)) if r.source.relative_to == base_key
+    ]
+    if len(set(base)) < len(base) and len(peers) == len(blocks) > 1:
+        k = peers.index(ref)
+        offset = sum(len(names) for names in blocks[:k])
+        names = scan.values[ref].names
+        return offset + _matched_columns(ref, names, blocks[k], f"{base_key}[{k}]")
+    return _matched_columns(ref, scan.values[ref].names, base, base_key)
+
+
+def _matched_columns(
+    ref: SourceRef, names: list[str], base: list[str], base_key: str
+) -> np.ndarray:
+    """:func:`relative_columns` of ``ref`` (value names ``names``) against the value names
+    ``base`` of ``base_key``."""
     unique = len(set(names)) == len(names) and len(set(base)) == len(base)
     if unique and set(names) <= set(base) and names != base:
         return np.asarray([base.index(n) for n in names], dtype=np.intp)

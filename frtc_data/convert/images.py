@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from frtc_data.errors import FrtcUserError
+from frtc_data.errors import FrtcUserError, RecordingError
 
 if TYPE_CHECKING:
     from frtc_data.readers.base import Message
@@ -90,6 +90,11 @@ _COMPRESSED_DEPTH_HEADER = (
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+class FrameDataError(FrtcUserError):
+    """One message's image data cannot be decoded (empty, torn, corrupt): a damaged frame,
+    not a format the decoder lacks; the converter treats it as a dropped frame."""
+
+
 def decode_image(
     msgtype: str, payload: Any, *, resize: tuple[int, int] | None = None
 ) -> np.ndarray:
@@ -120,15 +125,25 @@ def decode_message(
     """:func:`decode_image` of a recording's message, its errors naming where it is.
 
     ``index`` is the message's 0-based position among its topic's messages. Errors of the
-    message's own decoder pass unchanged (they name the topic already).
+    message's own decoder pass unchanged (they name the topic already), except past the
+    topic's first message: there a message that does not deserialise (torn, cut short) is
+    a damaged frame, :class:`FrameDataError` (the first one says whether the definition fits).
     """
-    payload = message.decode()
+    try:
+        payload = message.decode()
+    except RecordingError as err:
+        if index == 0:
+            raise
+        sec, nsec = divmod(message.log_time_ns, 1_000_000_000)
+        where = f"{message.topic} message {index} (log time {sec}.{nsec:09d} s)"
+        raise FrameDataError(f"image {where}: {err}") from err
     try:
         return decode_image(message.msgtype, payload, resize=resize)
     except FrtcUserError as err:
         sec, nsec = divmod(message.log_time_ns, 1_000_000_000)
         where = f"{message.topic} message {index} (log time {sec}.{nsec:09d} s)"
-        raise FrtcUserError(f"image {where}: {err}") from err
+        kind = FrameDataError if isinstance(err, FrameDataError) else FrtcUserError
+        raise kind(f"image {where}: {err}") from err
 
 
 def is_depth_image(msgtype: str, payload: Any) -> bool:
@@ -180,13 +195,13 @@ def _decode_compressed(payload: Any) -> np.ndarray:
     if _compressed_is_depth(fmt):  # image_transport "compressed" PNG of a 16UC1 image
         depth = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
         if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
-            raise FrtcUserError(f"CompressedImage {fmt!r} is not a 16-bit 1-channel PNG")
+            raise FrameDataError(f"CompressedImage {fmt!r} is not a 16-bit 1-channel PNG")
         return depth
     image = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if _is_jpeg(data) else None
     if image is None and (bytes(data[:8]) == _PNG_MAGIC or _is_webp(data)):
         image = _decode_png_like(data)
     if image is None:
-        raise FrtcUserError(f"cannot decode CompressedImage with format {fmt!r} {_why(data)}")
+        raise FrameDataError(f"cannot decode CompressedImage with format {fmt!r} {_why(data)}")
     return image
 
 
@@ -230,13 +245,15 @@ def _decode_compressed_depth(data: np.ndarray, fmt: str) -> np.ndarray:
         )
     start = _COMPRESSED_DEPTH_HEADER
     if bytes(data[start : start + 8]) != _PNG_MAGIC:
-        raise FrtcUserError(
+        raise FrameDataError(
             f"compressedDepth image (format {fmt!r}) has no PNG after its 12-byte header: "
             "the message is corrupt or uses an unsupported depth codec"
         )
     inv = cv2.imdecode(data[start:], cv2.IMREAD_UNCHANGED)
     if inv is None or inv.ndim != 2 or inv.dtype != np.uint16:
-        raise FrtcUserError(f"compressedDepth image (format {fmt!r}) is not a 16-bit 1-channel PNG")
+        raise FrameDataError(
+            f"compressedDepth image (format {fmt!r}) is not a 16-bit 1-channel PNG"
+        )
     if original != "32fc1":
         return inv  # 16UC1: the PNG holds millimetres directly
     quant_a, quant_b = np.frombuffer(data[4:12].tobytes(), dtype="<f4")
@@ -250,9 +267,11 @@ def _decode_raw(payload: Any) -> np.ndarray:
     spec = _raw_spec(payload)
     height, width = int(_get(payload, "height") or 0), int(_get(payload, "width") or 0)
     if height <= 0 or width <= 0:
-        raise FrtcUserError(f"raw image has size {height}x{width}: the message is empty or corrupt")
+        raise FrameDataError(
+            f"raw image has size {height}x{width}: the message is empty or corrupt"
+        )
     if spec.pairs and width % 2:
-        raise FrtcUserError(
+        raise FrameDataError(
             f"raw {_get(payload, 'encoding')!r} image {height}x{width} has an odd width: 4:2:2 "
             "images need an even width (two pixels share one chroma sample); the message is "
             "corrupt or its encoding is wrong"
@@ -262,7 +281,7 @@ def _decode_raw(payload: Any) -> np.ndarray:
     step = int(_get(payload, "step") or row_bytes)
     data = _bytes_of(payload)
     if step < row_bytes or data.size < step * (height - 1) + row_bytes:
-        raise FrtcUserError(
+        raise FrameDataError(
             f"raw {_get(payload, 'encoding')!r} image {height}x{width} needs step >= {row_bytes} "
             f"and {step * (height - 1) + row_bytes} bytes, got step {step} and {data.size} bytes"
         )
@@ -288,7 +307,7 @@ def _to_rgb(pixels: np.ndarray, code: int, encoding: Any) -> np.ndarray:
         return cv2.cvtColor(pixels, code)
     except cv2.error as err:
         why = str(getattr(err, "err", "") or err).strip().splitlines()[0]
-        raise FrtcUserError(
+        raise FrameDataError(
             f"cannot convert raw {encoding!r} image {pixels.shape[0]}x{pixels.shape[1]} to RGB "
             f"(OpenCV: {why}): the message is corrupt or its encoding is wrong"
         ) from err
@@ -326,7 +345,7 @@ def _bytes_of(payload: Any) -> np.ndarray:
         try:
             data = base64.b64decode(data, validate=False)
         except ValueError as exc:
-            raise FrtcUserError(f"image 'data' is text but not base64: {exc}") from exc
+            raise FrameDataError(f"image 'data' is text but not base64: {exc}") from exc
     if isinstance(data, np.ndarray):
         return data.reshape(-1).view(np.uint8)
     if isinstance(data, bytes | bytearray | memoryview):

@@ -152,12 +152,18 @@ def _member(obj: Any, name: str) -> Any:
 
 def _labels(paths: tuple[str, ...], names: tuple[tuple[str, ...], ...]) -> list[str]:
     """Value names as :meth:`~frtc_data.convert.fields.JointOrder.labels` gives them."""
-    several = len(paths) > 1
-    return [
-        f"{n}.{path.rpartition('.')[2]}" if several else n
-        for path, joint in zip(paths, names, strict=True)
-        for n in joint
-    ]
+    return [f"{n}{end}" for end, joint in zip(label_ends(paths), names, strict=True) for n in joint]
+
+
+def label_ends(paths: tuple[str, ...]) -> list[str]:
+    """What follows a joint's name in its value names, per field: nothing for one field, else
+    the array's name (``.velocity``), or its whole path where two fields' arrays share a name
+    (``.desired.positions`` beside ``.actual.positions``)."""
+    if len(paths) == 1:
+        return [""]
+    leaves = [path.rpartition(".")[2] for path in paths]
+    whole = len(set(leaves)) < len(leaves)
+    return [f".{path}" if whole else f".{leaf}" for path, leaf in zip(paths, leaves, strict=True)]
 
 
 def _repeated(labels: list[str]) -> list[str]:

@@ -3,6 +3,8 @@
 Episodes: one per input, or, with ``episodes: {split_on: TOPIC}``, one per marker message
 (each marker starts an episode that runs until the next marker or the end of the recording;
 the part before the first marker is not converted and its messages are counted as unused).
+A marker topic published all along (most of its episodes shorter than
+:data:`MIN_MARKER_EPISODE_S`) is refused: see :func:`check_markers`.
 Derived features (``{from: F, shift: k}``) take ``F`` at tick ``f + k``; an episode loses the
 ``|k|`` ticks at its end (``k > 0``) or start (``k < 0``) that have no such tick.
 """
@@ -43,6 +45,7 @@ class EpisodePlan:
     after_gap_ns: int = 0  # the silence this episode follows, when a gap split the input
     segment: int = 0  # the input's segment (one per split_on marker) it belongs to
     pad: tuple[int, int] = (0, 0)  # picks cover lo ticks before and hi after the frames
+    grid: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # int64 [lo + F + hi]
     nonfinite: dict[str, int] = field(default_factory=dict)  # NaN/inf values per feature (pass 2)
 
     @property
@@ -115,6 +118,55 @@ def check_fps(scan: Scan, mapping: MappingSpec, where: str) -> None:
     )
 
 
+MIN_MARKER_EPISODE_S = 1.0
+"""A ``split_on`` marker is refused when more than half of its episodes (and at least
+``MIN_MARKERS`` of them) would be shorter than this many seconds: a topic published all along,
+not once per episode start."""
+
+MIN_MARKERS = 5
+"""Fewer markers are never refused (a double press of a start button is not a stream)."""
+
+
+def check_markers(scan: Scan, mapping: MappingSpec, t_start: int, t_end: int, where: str) -> None:
+    """Refuse a ``split_on`` topic that is published continuously (a ``sensor_msgs/Joy`` at
+    20 Hz, a ``std_msgs/Bool`` "recording" flag at 10 Hz): each of its messages would start an
+    episode of a frame or two, not one per take. Its values are not read, so the takes cannot
+    be recovered from it; the error says what to map instead."""
+    if mapping.episodes is None:
+        return
+    windows = np.array([(a, b) for a, b, _ in _segments(scan, mapping, t_start, t_end)])
+    if len(windows) < MIN_MARKERS:
+        return
+    lengths = np.minimum(windows[:, 1], t_end + 1) - np.maximum(windows[:, 0], t_start)
+    short = int((lengths < MIN_MARKER_EPISODE_S * NS).sum())
+    if 2 * short <= len(windows):
+        return
+    topic = mapping.episodes.split_on
+    marker = scan.topics[topic]
+    times = marker.times
+    assert times is not None
+    span = (times.last - times.first) / NS
+    rate = (
+        f"at {(times.count - 1) / span:.1f} Hz" if span > 0 else f"all at {times.first / NS:.3f} s"
+    )
+    a, b = windows[np.argsort(lengths)[len(lengths) // 2]]
+    frames = tick_times(max(int(a), t_start), min(int(b), t_end + 1) - 1, mapping.fps).size
+    key, field = _MARKER_FEATURES.get(marker.msgtype.split("/")[-1], ("next.success", "data"))
+    raise MappingError(
+        f"{where}: episodes.split_on {topic} ({marker.msgtype}) has {times.count} messages "
+        f"{rate}, so {short} of its {len(windows)} episodes would be shorter than "
+        f"{MIN_MARKER_EPISODE_S:g} s (typically {frames} frame(s) at fps {mapping.fps}): a "
+        "marker starts an episode at each message and its value is not read, so it must be "
+        "published once per episode start, not all along; map the topic as a feature instead "
+        f"(e.g. `{key}: {{topic: {topic}, field: {field}}}`) and split the dataset afterwards, "
+        "drop episodes: to convert each INPUT as one episode, or record a marker at each start"
+    )
+
+
+_MARKER_FEATURES = {"Joy": ("teleop.buttons", "buttons")}
+"""Message type name -> (feature, field) the marker refusal suggests (else next.success, data)."""
+
+
 def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
     check_fps(scan, mapping, where)
@@ -140,6 +192,7 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
             t_start, t_end = max(t_start, first), min(t_end, last)
     if t_end < t_start:
         raise no_overlap_error(bounding, where)
+    check_markers(scan, mapping, t_start, t_end, where)
     pieces, gaps = split_at_gaps(streams, t_start, t_end, mapping.max_gap_ns)
     plan = InputPlan(t_start=t_start, t_end=t_end, gaps=gaps)
     for segment, (start, stop, task) in enumerate(_segments(scan, mapping, t_start, t_end)):
@@ -211,8 +264,9 @@ def check_spans(streams: list[TopicScan], where: str) -> None:
     for scan in timed:
         times = scan.times
         if times is not None and times.first == times.last:
+            lost = f" ({scan.first_good} before it cannot be decoded)" if scan.first_good else ""
             raise MappingError(
-                f"{where}: {scan.name} has {times.count} message(s), all at "
+                f"{where}: {scan.name} has {times.count} message(s){lost}, all at "
                 f"{times.first / NS:.3f} s ({scan.clock} clock), so every episode would be one "
                 "frame: mark its source `latched: true` if it is published once (a "
                 "calibration, an initial state), or map a topic that runs through the recording"
@@ -314,12 +368,14 @@ def _pick(
     stale: dict[SourceRef, int] = {}
     any_stale = np.zeros(grid[frames].shape, dtype=bool)
     for ref in refs:
-        times = scan.topics[ref.source.topic].times
+        topic = scan.topics[ref.source.topic]
+        times = topic.selectable() if topic.image else topic.times
         assert times is not None
         idx = (select_latched if ref.source.latched else select)(times, grid)
         merged = scan.values[ref].merged if ref in scan.values else None
         if merged is None:
             mask = stale_mask(times, grid, idx, mapping.max_age_ns(ref.source))[frames]
+            idx[idx < 0] = times.order[0]  # before every decodable frame: the first, stale
         else:  # each joint's own sample: the tick is as stale as the oldest
             idx = merged.fill(idx) if ref.source.latched else idx
             mask = merged.stale(grid, idx, mapping.max_age_ns(ref.source))[frames]
@@ -327,8 +383,23 @@ def _pick(
         stale[ref] = int(mask.sum())
         any_stale |= mask
     return EpisodePlan(
-        position, task, grid[frames], picks, stale, int(any_stale.sum()), short, pad=(lo, hi)
+        position,
+        task,
+        grid[frames],
+        picks,
+        stale,
+        int(any_stale.sum()),
+        short,
+        pad=(lo, hi),
+        grid=grid,
     )
+
+
+def repick(episode: EpisodePlan, scan: Scan, mapping: MappingSpec) -> None:
+    """Choose ``episode``'s samples again on its grid (after pass 2 found image messages
+    that cannot be decoded: ``TopicScan.bad``), updating its picks and stale counts."""
+    fresh = _pick(scan, mapping, source_refs(mapping), episode.grid, episode.position, episode.task)
+    episode.picks, episode.stale, episode.stale_any = fresh.picks, fresh.stale, fresh.stale_any
 
 
 def apply_stale_policy(plan: InputPlan, mapping: MappingSpec, where: str) -> None:
@@ -337,15 +408,27 @@ def apply_stale_policy(plan: InputPlan, mapping: MappingSpec, where: str) -> Non
         if episode.frames == 0:
             episode.dropped = episode.dropped or "no ticks (the episode is shorter than one frame)"
             continue
-        if episode.stale_any == 0 or mapping.on_stale == "hold":
-            continue
-        worst = max(episode.stale, key=lambda r: episode.stale[r])
-        detail = f"{episode.stale[worst]} stale ticks in {worst.label}"
-        if mapping.on_stale == "error":
-            age = mapping.max_age_ns(worst.source) / 1e9
-            raise FrtcUserError(
-                f"{where}: episode {episode.position}: {detail} (newest sample older than "
-                f"max_age {age if math.isfinite(age) else 'inf'} s); raise max_age or use "
-                "on_stale: hold / drop_episode"
-            )
-        episode.dropped = f"on_stale: drop_episode ({detail})"
+        stale_verdict(episode, mapping, where)
+
+
+def stale_verdict(
+    episode: EpisodePlan, mapping: MappingSpec, where: str, scan: Scan | None = None
+) -> None:
+    """``on_stale`` for one episode: ``drop_episode`` marks it dropped when it has stale
+    ticks, ``error`` raises. With ``scan``, a stream whose undecodable frames (pass 2) made
+    the ticks stale is named with its first such frame."""
+    if episode.stale_any == 0 or mapping.on_stale == "hold":
+        return
+    worst = max(episode.stale, key=lambda r: episode.stale[r])
+    detail = f"{episode.stale[worst]} stale ticks in {worst.label}"
+    topic = scan.topics[worst.source.topic] if scan is not None else None
+    if topic is not None and topic.bad:
+        detail += f", which has {topic.bad_note()}"
+    if mapping.on_stale == "error":
+        age = mapping.max_age_ns(worst.source) / 1e9
+        raise FrtcUserError(
+            f"{where}: episode {episode.position}: {detail} (newest sample older than "
+            f"max_age {age if math.isfinite(age) else 'inf'} s); raise max_age or use "
+            "on_stale: hold / drop_episode"
+        )
+    episode.dropped = f"on_stale: drop_episode ({detail})"

@@ -12,13 +12,17 @@ JSON shape (``--report``)::
                    "nonfinite_values": {feature: int}}],
      "dropped_episodes": [{"input", "position", "frames", "reason"}],
      "inputs": [{"path", "parts", "salvage", "gaps", "decoded_images", "max_buffered_images",
-                 "topics": {topic: {"messages", "used", "unused": {...}}}}],
+                 "topics": {topic: {"messages", "used", "unused": {...},
+                                    "first_undecodable"?}}}],
      "totals": {"episodes", "frames", "stale_ticks", "messages", "used", "unused",
                 "nonfinite_values": {feature: int}}}
 
 For every input and mapped topic ``messages == used + sum(unused.values())``. ``unused``
 counts ``no_capture_stamp`` (left out of a stream on the header clock: see
-:data:`~frtc_data.convert.scan.MAX_UNSTAMPED_SHARE`) and, by where the message's stamp falls:
+:data:`~frtc_data.convert.scan.MAX_UNSTAMPED_SHARE`), ``undecodable`` (image messages whose
+data could not be decoded when the converter took them: dropped frames, the ticks took the
+camera's previous decodable frame; the topic's entry then has ``first_undecodable``:
+``{"message", "log_time_ns", "reason"}``) and, by where the message's stamp falls:
 ``superseded`` (inside an episode, but a newer sample was taken at every tick),
 ``before_first_tick``, ``after_last_tick``, ``between_episodes`` and ``dropped_episodes``.
 ``nonfinite_values`` counts NaN / inf values written, per numeric feature that has any.
@@ -181,6 +185,15 @@ def _warnings(report: dict[str, Any]) -> list[str]:
     lines = []
     for inp in report["inputs"]:
         for topic in inp["topics"].values():
+            n, first = topic["unused"].get("undecodable", 0), topic.get("first_undecodable")
+            if n and first:
+                sec, nsec = divmod(first["log_time_ns"], NS)
+                lines.append(
+                    f"  warning: {inp['path']}: {topic['topic']}: {n} of {topic['messages']} "
+                    "image messages cannot be decoded and were dropped (a tick that would take "
+                    "one takes the camera's latest decodable frame before it); the first: "
+                    f"message {first['message']} (log time {sec}.{nsec:09d} s): {first['reason']}"
+                )
             n = topic["unused"]["no_capture_stamp"]
             if n:
                 lines.append(
@@ -314,6 +327,13 @@ def _accounting(scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, 
             "used": int(used.sum()),
             "unused": _why_unused(topic, plan, ~used),
         }
+        if topic.bad:
+            first = min(topic.bad)
+            out[name]["first_undecodable"] = {
+                "message": first,
+                "log_time_ns": int(topic.log_ns[first]),
+                "reason": topic.bad[first],
+            }
         if mapping.episodes is not None and name == mapping.episodes.split_on:
             out[name] |= {"clock": topic.clock, "clock_note": topic.clock_note}
     return out
@@ -332,9 +352,13 @@ def _markers_used(topic: TopicScan, plan: InputPlan) -> np.ndarray:
 def _why_unused(topic: TopicScan, plan: InputPlan, unused: np.ndarray) -> dict[str, int]:
     assert topic.times is not None
     on_clock = topic.times.placed()
+    bad = np.zeros(unused.shape, dtype=bool)
+    bad[list(topic.bad)] = True
+    unused = unused & ~bad  # never used: a tick that would take one takes an older frame
     stamps = topic.times.stamps[unused & on_clock]
     why = {
         "no_capture_stamp": int((unused & ~on_clock).sum()),
+        "undecodable": int(bad.sum()),
         "superseded": 0,
         "before_first_tick": 0,
         "after_last_tick": 0,

@@ -18,10 +18,10 @@ import numpy as np
 from frtc_data.convert.fields import Extractor, get_member
 from frtc_data.convert.grid import StreamTimes
 from frtc_data.convert.heap import frozen_heap
-from frtc_data.convert.images import decode_message
+from frtc_data.convert.images import FrameDataError, decode_message
 from frtc_data.convert.joints import MergedValues, merge
 from frtc_data.convert.mapping import MappingSpec, Source
-from frtc_data.errors import MappingError, closest
+from frtc_data.errors import FrtcUserError, MappingError, closest
 from frtc_data.readers.base import Message, Recording, capture_stamp_ns
 
 IMAGE_TYPES = ("Image", "CompressedImage", "RawImage")
@@ -75,11 +75,32 @@ class TopicScan:
     clock_note: str = ""  # why the clock differs from the mapping's, if it does
     unstamped: int = 0  # messages left out: no capture stamp, on the header clock
     texts: list[str] = field(default_factory=list)  # marker task texts (split topic only)
+    bad: dict[int, str] = field(default_factory=dict)  # undecodable image messages: index -> why
+    first_good: int = 0  # image topics: the messages before it cannot be decoded (off the clock)
 
     @property
     def count(self) -> int:
         """Number of messages."""
         return len(self.log_ns)
+
+    def selectable(self) -> StreamTimes:
+        """``times`` without the messages known to be undecodable (:attr:`bad`): they keep
+        their place in the grid's bounds and silences, but no tick takes them."""
+        assert self.times is not None
+        if not self.bad:
+            return self.times
+        order = self.times.order
+        keep = ~np.isin(order, np.fromiter(self.bad, dtype=np.intp, count=len(self.bad)))
+        return StreamTimes(self.times.stamps, order[keep])
+
+    def bad_note(self) -> str:
+        """``N undecodable frames (the first: message i, log time t s: why)``."""
+        index = min(self.bad)
+        sec, nsec = divmod(int(self.log_ns[index]), 1_000_000_000)
+        return (
+            f"{len(self.bad)} undecodable frame(s) (the first: message {index}, log time "
+            f"{sec}.{nsec:09d} s: {self.bad[index]})"
+        )
 
     def skew_ms(self) -> dict[str, float] | None:
         """Capture stamp minus log time over stamped messages: median / min / max in ms."""
@@ -163,9 +184,13 @@ class TopicScan:
         stamped = cap != 0
         missing = int(cap.size - stamped.sum())
         frozen = _frozen_stamp(cap[stamped], log[stamped])
+        decodable = np.arange(cap.size) >= self.first_good if self.first_good else None
         if clock == "header" and missing < MAX_UNSTAMPED_SHARE * cap.size and frozen is None:
             self.clock, self.unstamped = "header", missing
-            self.times = StreamTimes.from_stamps(cap, stamped if missing else None)
+            keep = stamped if missing else decodable
+            if missing and decodable is not None:
+                keep = stamped & decodable
+            self.times = StreamTimes.from_stamps(cap, keep)
             return
         self.clock = "log"
         if clock == "header" and frozen is not None:
@@ -177,7 +202,7 @@ class TopicScan:
             self.clock_note = (
                 f"{missing} of {cap.size} messages have no capture stamp: log time used"
             )
-        self.times = StreamTimes.from_stamps(log)
+        self.times = StreamTimes.from_stamps(log, decodable)
 
 
 def _frozen_stamp(capture: np.ndarray, log: np.ndarray) -> int | None:
@@ -315,8 +340,13 @@ def _scan_recording(
             scan.capture_ns.append(capture_stamp_ns(payload) or 0)
         for ref in users:
             if scan.image:
-                if ref not in images:
-                    images[ref] = _image_info(msg, len(scan.log_ns) - 1, ref)
+                index = len(scan.log_ns) - 1
+                if ref not in images and index not in scan.bad:
+                    try:
+                        images[ref] = _image_info(msg, index, ref)
+                    except FrameDataError as err:  # a damaged first frame: try the next
+                        scan.bad[index] = bad_reason(err)
+                        scan.first_good = index + 1
             else:
                 try:
                     rows[ref].append(extractors[ref].extract(payload))
@@ -330,6 +360,9 @@ def _scan_recording(
             pending = 0
     if progress is not None and pending:
         progress(pending)
+    for ref in refs:
+        if topics[ref.source.topic].image and ref not in images:
+            raise _no_decodable_frame(topics[ref.source.topic], ref, str(rec.path))
     for scan in topics.values():
         scan.finish(mapping.clock)
     if split is not None:
@@ -471,6 +504,23 @@ def _at_message(err: MappingError, msg: Message, index: int, topic: str) -> Mapp
     sec, nsec = divmod(msg.log_time_ns, 1_000_000_000)
     where = f"topic {msg.topic} message {index} (log time {sec}.{nsec:09d} s)"
     return MappingError(f"{where}: {str(err).removeprefix(f'topic {topic}: ')}")
+
+
+def bad_reason(err: FrameDataError) -> str:
+    """Why an image message cannot be decoded, without :func:`decode_message`'s prefix
+    naming the message."""
+    return str(err.__cause__ or err)
+
+
+def _no_decodable_frame(topic: TopicScan, ref: SourceRef, where: str) -> FrtcUserError:
+    """The error for a camera none of whose messages can be decoded."""
+    sec, nsec = divmod(int(topic.log_ns[0]), 1_000_000_000)
+    return FrtcUserError(
+        f"{where}: none of the {topic.count} messages of camera topic {topic.name} can be "
+        f"decoded, so {ref.feature} has no frame (the first, message 0 at log time "
+        f"{sec}.{nsec:09d} s: {topic.bad[0]}); remove {ref.feature} from the mapping, or "
+        "convert a recording in which the camera worked"
+    )
 
 
 def _image_info(msg: Message, index: int, ref: SourceRef) -> ImageInfo:

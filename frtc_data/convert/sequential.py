@@ -106,7 +106,7 @@ def _convert_sequential(
                     check_same_features(features or {}, these, inputs[0], path)
                 frames = sum(e.frames for e in plan.episodes if not e.dropped)
                 with _bar(options, frames, f"write {path.name}", "frame") as bar:
-                    stats = write_input(rec, scan, plan, mapping, sink, bar.update)
+                    stats = write_input(rec, scan, plan, mapping, sink, bar.update, where=str(path))
                 split = [str(p) for p in options.splits.get(path, ())]
                 parts.append(input_report(str(path), scan, plan, mapping, stats, parts=split))
         assert sink is not None

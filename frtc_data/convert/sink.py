@@ -279,6 +279,12 @@ def _quiet_codecs() -> None:
 def check_output(output: Path, overwrite: bool) -> None:
     """Refuse an existing output unless ``overwrite``; never overwrite a file (a recording
     given as ``--output`` by mistake) or a non-dataset folder."""
+    above = next((p for p in output.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise FrtcUserError(
+            f"--output {output} cannot be created: {above} is a file, not a folder; choose "
+            "another --output"
+        )
     if not (output.exists() or output.is_symlink()):
         return
     if not overwrite:

@@ -22,6 +22,9 @@ PREPROCESSOR_FILE = "policy_preprocessor.json"
 POSTPROCESSOR_FILE = "policy_postprocessor.json"
 REQUIRED_FILES = (CONFIG_FILE, WEIGHTS_FILE, PREPROCESSOR_FILE, POSTPROCESSOR_FILE)
 PRETRAINED_DIR = "pretrained_model"
+TRAINING_STATE_DIR = "training_state"  # lerobot-train's optimizer state, beside pretrained_model
+PEFT_WEIGHTS_FILE = "adapter_model.safetensors"  # what a --peft fine-tune saves instead
+MIGRATE_COMMAND = "python -m lerobot.processor.migrate_policy_normalization"
 # where LeRobot puts the newest export below a folder a user may name instead
 NESTED_LAYOUTS = (
     PRETRAINED_DIR,  # <step>/pretrained_model
@@ -52,8 +55,13 @@ def resolve_checkpoint_dir(checkpoint: Path | None, policy_type: str) -> Path:
 
 def find_pretrained_dir(path: Path) -> Path:
     """``path`` when it holds ``config.json``, else the ``pretrained_model`` folder it names."""
-    if path.is_file() and path.name in REQUIRED_FILES:
-        return _chosen(path.parent, path)
+    if path.is_file():
+        if path.name in REQUIRED_FILES or (path.parent / CONFIG_FILE).is_file():
+            return _chosen(path.parent, path)
+        raise FrtcUserError(
+            f"checkpoint '{path}' is a file, not a LeRobot pretrained_model folder: pass the "
+            f"folder that holds {CONFIG_FILE} and {WEIGHTS_FILE}"
+        )
     if not path.is_dir():
         raise FrtcUserError(
             f"checkpoint folder '{path}' does not exist: pass a local LeRobot pretrained_model "
@@ -61,6 +69,8 @@ def find_pretrained_dir(path: Path) -> Path:
         )
     if (path / CONFIG_FILE).is_file():
         return path
+    if path.name == TRAINING_STATE_DIR and (path.parent / PRETRAINED_DIR / CONFIG_FILE).is_file():
+        return _chosen(path.parent / PRETRAINED_DIR, path)  # <step>/training_state's sibling
     for layout in NESTED_LAYOUTS:
         if (path / layout / CONFIG_FILE).is_file():
             return _chosen(path / layout, path)
@@ -86,6 +96,8 @@ def lerobot_policy_type(path: Path) -> str | None:
     path = Path(path).expanduser()
     folder = path.parent if path.is_file() else path
     layouts = [folder / layout for layout in NESTED_LAYOUTS]
+    if folder.name == TRAINING_STATE_DIR:
+        layouts.append(folder.parent / PRETRAINED_DIR)
     for candidate in (folder, *layouts, *nested_pretrained_dirs(folder)[:1]):
         try:
             found = json.loads((candidate / CONFIG_FILE).read_text()).get("type")
@@ -111,7 +123,21 @@ def _chosen(folder: Path, given: Path) -> Path:
 
 
 def check_required_files(path: Path) -> None:
-    """Every file of a saved LeRobot policy is there."""
+    """Every file of a saved LeRobot policy is there (a PEFT adapter's folder and one saved
+    before LeRobot had processor files say how to convert them)."""
+    if not (path / WEIGHTS_FILE).is_file() and (path / PEFT_WEIGHTS_FILE).is_file():
+        raise FrtcUserError(
+            f"checkpoint folder '{path}' holds a PEFT adapter ({PEFT_WEIGHTS_FILE}, trained with "
+            f"lerobot-train --peft), not the policy's full {WEIGHTS_FILE}: merge the adapter into "
+            "its base policy (peft's merge_and_unload) and save_pretrained the merged policy with "
+            "this folder's config and processors"
+        )
+    if not any((path / name).is_file() for name in (PREPROCESSOR_FILE, POSTPROCESSOR_FILE)):
+        raise FrtcUserError(
+            f"checkpoint folder '{path}' has no {PREPROCESSOR_FILE} or {POSTPROCESSOR_FILE}: it "
+            "was saved by a LeRobot older than 0.4 (normalisation inside the model); convert it "
+            f"with {MIGRATE_COMMAND} --pretrained-path {path} --output-dir NEW_DIR and pass NEW_DIR"
+        )
     for name in REQUIRED_FILES:
         if not (path / name).is_file():
             raise FrtcUserError(

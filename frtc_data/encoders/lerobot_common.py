@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,7 +24,8 @@ from typing import Any, cast
 
 import torch
 
-from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE
+from frtc_data.encoders.lerobot_cameras import NORMALIZER_STEP
+from frtc_data.encoders.lerobot_checkpoint import CONFIG_FILE, WEIGHTS_FILE, preprocessor_step
 from frtc_data.errors import FrtcUserError, did_you_mean, one_line
 
 STATE_KEY = "observation.state"
@@ -61,6 +63,11 @@ def load_policy_config(checkpoint: Path, device: torch.device) -> Any:
 
     try:
         config = PreTrainedConfig.from_pretrained(checkpoint, local_files_only=True)
+    except NotImplementedError as err:  # a setting LeRobot declares but does not run
+        raise FrtcUserError(
+            f"{checkpoint / CONFIG_FILE}: LeRobot 0.6.1 cannot run this checkpoint "
+            f"({one_line(err, 300)}); neither can frtc"
+        ) from err
     except (DraccusException, ValueError, TypeError) as err:
         reason = config_error_reason(err)
         raise FrtcUserError(
@@ -82,6 +89,51 @@ def config_error_reason(err: BaseException) -> str:
         return f"{where}: {one_line(ValueError(args[0]), 300)}" if where else args[0][:300]
     text = str(err).strip()
     return " ".join(text.splitlines()[0].split())[:300] if text else type(err).__name__
+
+
+def is_per_dim_statistic(name: str) -> bool:
+    """A statistic with one value per feature dim (not ``count``): mean, std, min, max, qNN."""
+    return name in ("mean", "std", "min", "max") or (name[:1] == "q" and name[1:].isdigit())
+
+
+def trained_state_width(checkpoint: Path) -> int | None:
+    """``S`` of the state statistics the checkpoint's normaliser holds (the training dataset's
+    state), or None without any."""
+    from safetensors import safe_open
+
+    step = preprocessor_step(checkpoint, NORMALIZER_STEP)
+    state_file = step.get("state_file") if step else None
+    if not state_file or not (checkpoint / state_file).is_file():
+        return None
+    with safe_open(str(checkpoint / state_file), framework="pt") as handle:
+        for name in handle.keys():  # noqa: SIM118 (safe_open is not a mapping)
+            key, _, statistic = name.rpartition(".")
+            if key == STATE_KEY and is_per_dim_statistic(statistic):
+                return int(torch.Size(handle.get_slice(name).get_shape()).numel())
+    return None
+
+
+def adopt_trained_state_width(config: Any, checkpoint: Path) -> None:
+    """Declare the state as wide as the checkpoint's statistics say training fed it.
+
+    ``lerobot-train --policy.path=BASE`` takes only the output features from the dataset and
+    keeps the base model's ``input_features``, so a fine-tune of ``smolvla_base`` on a 7-D arm
+    saves a 6-D state in config.json while its normaliser (and LeRobot's forward, which pads
+    whatever it gets to ``max_state_dim``) reads 7: that width is the one the policy runs with.
+    """
+    from lerobot.configs import PolicyFeature
+
+    feature = config.input_features.get(STATE_KEY)
+    width = trained_state_width(checkpoint)
+    if feature is None or width is None or width == int(feature.shape[0]):
+        return
+    print(
+        f"note: {checkpoint / CONFIG_FILE} declares a {int(feature.shape[0])}-D state (a "
+        f"fine-tune keeps its base model's), its training statistics a {width}-D one: frtc "
+        f"reads a {width}-D state, as LeRobot does",
+        file=sys.stderr,
+    )
+    config.input_features[STATE_KEY] = PolicyFeature(feature.type, (width,))
 
 
 def check_policy_features(config: Any, label: str, *, state_padded: bool) -> None:

@@ -17,6 +17,7 @@ from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.lerobot_cameras import camera_map
 from frtc_data.encoders.lerobot_checkpoint import preprocessor_step
 from frtc_data.encoders.lerobot_common import (
+    STATE_KEY,
     LatentSlot,
     dtype_name,
     frames_to_images,
@@ -81,6 +82,12 @@ class LeRobotVisionEncoder(ABC):
     def device(self) -> torch.device:
         """Where the model's parameters live."""
         return next(self.policy.parameters()).device
+
+    @property
+    def state_width(self) -> int | None:
+        """``S``: the state width the policy reads (its trained width), None without a state."""
+        feature = self.policy.config.input_features.get(STATE_KEY)
+        return int(feature.shape[0]) if feature is not None and feature.shape else None
 
     @abstractmethod
     def _vision_config(self) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from frtc_data.encoders.lerobot_checkpoint import (
     resolve_checkpoint_dir,
 )
 from frtc_data.encoders.lerobot_common import (
+    adopt_trained_state_width,
     check_policy_features,
     drop_submodules,
     install_latent_slot,
@@ -52,6 +53,7 @@ def load_pi05_config(
     path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
     compute_dtype = resolve_dtype(dtype)
     config = load_policy_config(path, checked_device(device))
+    adopt_trained_state_width(config, path)
     check_policy_features(config, "pi0.5", state_padded=False)
     height, width = (int(side) for side in config.image_resolution)
     if height != width:
@@ -61,6 +63,10 @@ def load_pi05_config(
             "checkpoint with a square image_resolution such as [224, 224]"
         )
     config.dtype = "bfloat16" if compute_dtype == torch.bfloat16 else "float32"
+    # compile_model=true (a training speed-up) compiles sample_actions / forward, which frtc never
+    # calls, and sets torch's float32 matmul precision to "high" for the whole process (TF32 on
+    # GPUs, under the adapter's training too): frtc builds the model uncompiled.
+    config.compile_model = False
     return path, config
 
 

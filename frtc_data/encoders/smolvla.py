@@ -18,6 +18,7 @@ from frtc_data.encoders.base import register_encoder
 from frtc_data.encoders.lerobot_cameras import camera_map, checked_rename_map
 from frtc_data.encoders.lerobot_checkpoint import check_tokenizer_dir, resolve_checkpoint_dir
 from frtc_data.encoders.lerobot_common import (
+    adopt_trained_state_width,
     check_policy_features,
     drop_submodules,
     install_latent_slot,
@@ -97,6 +98,7 @@ def load_smolvla_config(
 
     path = resolve_checkpoint_dir(checkpoint, POLICY_TYPE)
     config = load_policy_config(path, checked_device(device))
+    adopt_trained_state_width(config, path)
     check_policy_features(config, "SmolVLA", state_padded=True)
     config.vlm_model_name = resolve_vlm(config, path, vlm)
     config.load_vlm_weights = False

@@ -8,18 +8,17 @@ a LIBERO-fine-tuned policy is in ``docs/metaworld.md`` ("LIBERO").
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NoReturn
 
 from frtc_data.errors import FrtcUserError, did_you_mean
 
 LIBERO_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10", "libero_90")
 
 
-def make_libero_env(
-    task: str, *, image_size: tuple[int, int], cameras: tuple[str, ...] | None, render: bool
-) -> Any:
-    """Always raises: LIBERO cannot run next to frtc's MuJoCo 4 (see the module docstring)."""
-    del image_size, cameras, render
+def check_libero(task: str) -> NoReturn:
+    """Always raises a one-line :class:`FrtcUserError`: a misspelt suite names the nearest one,
+    a known suite says what LIBERO needs (it cannot run next to frtc's MuJoCo 4, see the module
+    docstring). Called when the name is parsed, so every verb stops before any model loads."""
     suite = task.split("/")[0]
     if suite not in LIBERO_SUITES:
         raise FrtcUserError(
@@ -31,3 +30,11 @@ def make_libero_env(
         "mujoco<3.4), which cannot be installed next to frtc's mujoco 4.0.1; see "
         "docs/metaworld.md (LIBERO) for running the protocol with lerobot-eval"
     )
+
+
+def make_libero_env(
+    task: str, *, image_size: tuple[int, int], cameras: tuple[str, ...] | None, render: bool
+) -> Any:
+    """Always raises (:func:`check_libero`)."""
+    del image_size, cameras, render
+    check_libero(task)

@@ -19,6 +19,7 @@ skybox stays: LeRobot's frames have its grey background, and it costs no measura
 from __future__ import annotations
 
 import copy
+import importlib
 import re
 import warnings
 from dataclasses import dataclass, field, replace
@@ -113,14 +114,34 @@ def lerobot_config(task: str) -> Any:
     return make_env_config("metaworld", task=task)
 
 
-def check_task(task: str) -> str:
-    """``task`` if LeRobot knows it, else a one-line error with the nearest names and the list."""
+def lerobot_metaworld() -> Any:
+    """LeRobot's MetaWorld module (task names, descriptions, scripted experts, gym env); a
+    one-line error when it does not import next to the installed MetaWorld (its task table
+    names each task's expert class in ``metaworld.policies``, which another MetaWorld renames)."""
     ensure_metaworld_compat()
-    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+    try:
+        module = importlib.import_module("lerobot.envs.metaworld")
+    except (ImportError, AttributeError) as err:
+        raise FrtcUserError(
+            f"LeRobot's MetaWorld env does not import with the installed MetaWorld ({err}); "
+            "install the one lerobot 0.6.1 pins: pip install frtc[metaworld] (metaworld==3.0.0)"
+        ) from err
+    return module
 
-    if task in TASK_DESCRIPTIONS:
+
+def check_task(task: str) -> str:
+    """``task`` if LeRobot knows it and has its scripted expert (LeRobot's gym env builds one
+    for every task), else a one-line error with the nearest names and the list."""
+    lerobot = lerobot_metaworld()
+    if task in lerobot.TASK_DESCRIPTIONS:
+        if task not in lerobot.TASK_POLICY_MAPPING:
+            raise FrtcUserError(
+                f"LeRobot lists the MetaWorld task {task!r} but has no scripted expert for it "
+                "(lerobot.envs.metaworld.TASK_POLICY_MAPPING), which its MetaWorld env needs: "
+                "install lerobot 0.6.1 with metaworld==3.0.0 (pip install frtc[metaworld])"
+            )
         return task
-    known = sorted(TASK_DESCRIPTIONS)
+    known = sorted(lerobot.TASK_DESCRIPTIONS)
     raise FrtcUserError(
         f"{task_problem(task)}; the {len(known)} MetaWorld v3 tasks are {', '.join(known)}"
     )

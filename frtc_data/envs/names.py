@@ -25,7 +25,8 @@ class EnvSpec:
 def parse_env_name(name: str) -> EnvSpec:
     """``"metaworld:push-v3"`` -> ``EnvSpec("metaworld", "push-v3")``.
 
-    A MetaWorld task is checked here too (so a misspelt name fails before anything loads);
+    A MetaWorld task is checked here too (so a misspelt name fails before anything loads), and
+    a LIBERO name is refused here with what it needs (:func:`frtc_data.envs.libero.check_libero`);
     every mistake is a one-line :class:`FrtcUserError` with the nearest valid names.
     """
     suite, sep, task = (part.strip() for part in str(name).strip().partition(":"))
@@ -38,6 +39,10 @@ def parse_env_name(name: str) -> EnvSpec:
         from frtc_data.envs.metaworld import check_task
 
         check_task(task)
+    else:
+        from frtc_data.envs.libero import check_libero
+
+        check_libero(task)
     return EnvSpec(suite, task)
 
 

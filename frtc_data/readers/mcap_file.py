@@ -158,7 +158,7 @@ class McapFile:
         *,
         salvage: bool = False,
         file_index: int = 0,
-        decompress: Callable[[bytes], bytes] | None = None,
+        decompress: Callable[[bytes | memoryview], bytes | memoryview] | None = None,
     ) -> None:
         """``decompress``: applied to every payload (rosbag2 ``compression_mode: MESSAGE``)."""
         self.path = path
@@ -356,7 +356,7 @@ class McapFile:
         unpack = self._decompress
         if unpack is None:
             return merged
-        return ((t, o, p, k, unpack(bytes(raw))) for t, o, p, k, raw in merged)
+        return ((t, o, p, k, unpack(raw)) for t, o, p, k, raw in merged)
 
     def _load(self, info: _BlockInfo, wanted: dict[int, int], _keys: frozenset[int]) -> list[Entry]:
         order = self._order_base | info.pos

@@ -16,7 +16,13 @@ from pathlib import Path
 from frtc_data.errors import FrtcUserError, RecordingError
 from frtc_data.readers import mcap_file, ros1, sqlite
 from frtc_data.readers.merge import MergedRecording
-from frtc_data.readers.ros2 import open_bag_folder, read_metadata, storage_files, storage_kind
+from frtc_data.readers.ros2 import (
+    ZSTD_MAGIC,
+    open_bag_folder,
+    read_metadata,
+    storage_files,
+    storage_kind,
+)
 
 CONTAINERS = ("ros1", "rosbag2-sqlite3", "rosbag2-mcap", "mcap")
 _EXPECTED = "expected a ROS1 .bag, a rosbag2 folder or .db3 file, or an .mcap file"
@@ -41,6 +47,11 @@ def detect_container(path: str | Path) -> str:
         return "mcap"
     if head.startswith(sqlite.MAGIC):
         return "rosbag2-sqlite3"
+    if head.startswith(ZSTD_MAGIC):
+        raise RecordingError(
+            f"{path} is zstd-compressed (a storage file of a rosbag2 bag recorded with "
+            f"compression_mode: file): pass its bag folder ({path.parent}) as the INPUT"
+        )
     raise RecordingError(f"{path} is not a recording ({_EXPECTED})")
 
 

@@ -164,7 +164,7 @@ class Ros1Bag:
             return
         if not salvage:
             raise TruncatedRecordingError(
-                f"{self.path} {problem}; pass --salvage to read the complete chunks before the end"
+                f"{self.path} {problem}; pass --salvage to read the messages it holds"
             )
         self._conn_channels, self._chunks = {}, []
         self._scan(first_record, problem)
@@ -211,7 +211,8 @@ class Ros1Bag:
             try:
                 fields, data_pos, dlen = self._record(pos)
                 op = _op(fields)
-                cut = data_pos + dlen > self._size
+                still_open = op == _OP_CHUNK and _open_chunk(fields, dlen, data_pos, self._size)
+                cut = still_open or data_pos + dlen > self._size
                 if op == _OP_CHUNK:
                     size = self._size - data_pos if cut else dlen
                     raw = self._read(data_pos, size)
@@ -219,7 +220,9 @@ class Ros1Bag:
                     self._chunks.append(self._scan_chunk(pos, data, partial=cut))
                 elif op == _OP_CONNECTION and not cut:
                     self._add_connection(fields, self._read(data_pos, dlen))
-                if cut:
+                if still_open:
+                    stop = f"the chunk at byte {pos} was still being written (read to the end)"
+                elif cut:
                     raise _ShortReadError(pos)
                 pos = data_pos + dlen
             except _ShortReadError:
@@ -296,7 +299,7 @@ class Ros1Bag:
             fields, data_pos, dlen = self._record(pos)
             if _op(fields) != _OP_CHUNK:
                 raise _CorruptError(f"no chunk at byte {pos}")
-            size = min(dlen, self._size - data_pos) if chunk.partial else dlen
+            size = self._size - data_pos if chunk.partial else dlen
             raw = self._read(data_pos, size)
             data = _decompress(fields.get(b"compression", b""), raw, partial=chunk.partial)
             wanted = {conn: key for conn, key in key_of.items() if key in keys}
@@ -311,12 +314,21 @@ class Ros1Bag:
         self._file.close()
 
 
+def _open_chunk(fields: dict[bytes, bytes], dlen: int, data_pos: int, file_size: int) -> bool:
+    """A chunk that ``rosbag record`` had begun but not closed (a ``.bag.active`` killed
+    mid-chunk): its header still holds the placeholder sizes 0, and its records follow it
+    to the end of the file."""
+    size = fields.get(b"size", b"")
+    return dlen == 0 and len(size) == 4 and _U32(size, 0)[0] == 0 and data_pos < file_size
+
+
 def _records(
     data: bytes, *, partial: bool = False
 ) -> Iterator[tuple[int, dict[bytes, bytes], int, int]]:
     """Records inside a decompressed chunk: (op, header fields, data pos, data length).
 
-    ``partial``: the chunk is cut off; stop quietly at the first incomplete record.
+    ``partial``: the chunk is cut off; stop quietly at the first incomplete or unreadable
+    record (a killed recorder's file may end in a torn record or zero bytes).
     """
     pos, size = 0, len(data)
     while pos + 4 <= size:
@@ -327,8 +339,14 @@ def _records(
             if partial:
                 return
             raise _CorruptError("a record runs past the end of its chunk")
-        fields = _fields(data, pos + 4, hend)
-        yield _op(fields), fields, hend + 4, dlen
+        try:
+            fields = _fields(data, pos + 4, hend)
+            op = _op(fields)
+        except _CorruptError:
+            if partial:
+                return
+            raise
+        yield op, fields, hend + 4, dlen
         pos = hend + 4 + dlen
 
 

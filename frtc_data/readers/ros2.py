@@ -24,6 +24,9 @@ from frtc_data.readers.merge import MergedRecording, Source
 from frtc_data.readers.sqlite import Sqlite3File
 
 STORAGE_SUFFIXES = (".db3", ".mcap")
+COMPRESSED_SUFFIXES = (".db3.zstd", ".mcap.zstd")
+"""Storage files of rosbag2's ``compression_mode: FILE`` (one zstd frame each)."""
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 
 
 def natural_key(path: Path) -> list[Any]:
@@ -56,7 +59,7 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
                 f"{folder}: metadata.yaml lists {', '.join(missing)}, which is missing"
             )
         return files
-    found = [p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES)]
+    found = [p for p in folder.iterdir() if p.is_file() and _is_storage_name(p.name)]
     if not found:
         bags = any(p.is_file() and p.suffix == ".bag" for p in folder.iterdir())
         bag2 = any(p.is_dir() and _holds_bag(p) for p in folder.iterdir())
@@ -65,7 +68,7 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
             if bags
             else f"; it holds rosbag2 folders: pass them as INPUTs ({folder}/*)"
             if bag2
-            else ""
+            else _not_a_recording(folder)
         )
         raise RecordingError(
             f"{folder} is not a rosbag2 folder: no metadata.yaml and no .db3 or .mcap files{hint}"
@@ -75,14 +78,41 @@ def storage_files(folder: Path, info: dict[str, Any] | None) -> list[Path]:
     return found
 
 
+def _is_storage_name(name: str) -> bool:
+    """A rosbag2 storage file's name: ``.db3``/``.mcap``, or either zstd-compressed."""
+    return name.endswith(STORAGE_SUFFIXES + COMPRESSED_SUFFIXES)
+
+
 def _holds_bag(folder: Path) -> bool:
     """Whether ``folder`` looks like a rosbag2 folder (metadata or storage files)."""
-    return any(
-        p.name == "metadata.yaml" or p.name.endswith(STORAGE_SUFFIXES) for p in folder.iterdir()
-    )
+    return any(p.name == "metadata.yaml" or _is_storage_name(p.name) for p in folder.iterdir())
 
 
-_SPLIT_NAME = re.compile(r"(.*)_(\d+)(\.db3|\.mcap)")
+_SPLIT_NAME = re.compile(r"(.*)_(\d+)(\.db3|\.mcap)(?:\.zstd)?")
+
+
+def frtc_output_kind(folder: Path) -> str | None:
+    """``"cache"`` or ``"dataset"`` for a folder frtc writes rather than reads (a latent cache,
+    finished or being written; a LeRobot dataset), else None."""
+    marked = (folder / "manifest.json").is_file() or (folder / ".progress").is_dir()
+    if marked and (folder / "latents").is_dir():
+        return "cache"
+    if (folder / "meta" / "info.json").is_file():
+        return "dataset"
+    return None
+
+
+def _not_a_recording(folder: Path) -> str:
+    """The hint for a folder frtc writes rather than reads: a dataset or a latent cache."""
+    kind = frtc_output_kind(folder)
+    if kind == "cache":
+        return f"; it is a latent cache (describe it with 'frtc-data cache-info {folder}')"
+    if kind == "dataset":
+        return (
+            "; it is a LeRobot dataset (meta/info.json), the output of a conversion: cache it "
+            f"with 'frtc-data cache-latents {folder} --encoder NAME --output CACHE'"
+        )
+    return ""
 
 
 def _check_split_names(folder: Path, files: list[Path]) -> None:
@@ -98,12 +128,12 @@ def _check_split_names(folder: Path, files: list[Path]) -> None:
     kinds = {(m.group(1), m.group(3)) for m in parts if m is not None}
     if None not in parts and len(kinds) == 1:
         return
-    suffix = files[0].suffix
+    suffix = files[0].name.removesuffix(".zstd").rsplit(".", 1)[-1]
     shown = ", ".join(f.name for f in files[:3]) + (", ..." if len(files) > 3 else "")
     raise RecordingError(
         f"{folder} holds {len(files)} storage files ({shown}) but no metadata.yaml, and "
         "they are not named as the split files of one rosbag2 bag (NAME_0, NAME_1, ...): "
-        f"if they are separate recordings pass them as INPUTs ({folder}/*{suffix}), one "
+        f"if they are separate recordings pass them as INPUTs ({folder}/*.{suffix}), one "
         "episode each; if they are one bag's splits, restore its metadata.yaml (ros2 bag reindex)"
     )
 
@@ -146,7 +176,7 @@ def open_bag_folder(
     if any(f.name.endswith(".zstd") for f in files):
         scratch = Path(tempfile.mkdtemp(prefix="frtc-rosbag2-"))
         files = [_unzstd(f, scratch) if f.name.endswith(".zstd") else f for f in files]
-    unpack = _zstd_message if mode == "MESSAGE" else None
+    unpack = _zstd_message if mode == "MESSAGE" else _zstd_framed if info is None else None
     sources: list[Source] = []
     try:
         for index, file in enumerate(files):
@@ -163,9 +193,10 @@ def open_bag_folder(
         raise
 
 
-def _open_file(
-    file: Path, index: int, salvage: bool, unpack: Callable[[bytes], bytes] | None
-) -> Source:
+Unpack = Callable[[bytes | memoryview], bytes | memoryview]
+
+
+def _open_file(file: Path, index: int, salvage: bool, unpack: Unpack | None) -> Source:
     if file.name.endswith(".mcap"):
         return McapFile(file, salvage=salvage, file_index=index, decompress=unpack)
     return Sqlite3File(file, salvage=salvage, file_index=index, decompress=unpack)
@@ -190,7 +221,14 @@ def _unzstd(file: Path, scratch: Path) -> Path:
     return target
 
 
-def _zstd_message(data: bytes) -> bytes:
+def _zstd_framed(data: bytes | memoryview) -> bytes | memoryview:
+    """A payload of a bag without ``metadata.yaml``: zstd frames (``compression_mode:
+    MESSAGE``) are decompressed, anything else passes unchanged (CDR payloads begin with
+    ``00 00`` or ``00 01``, never with the zstd magic)."""
+    return _zstd_message(data) if bytes(data[:4]) == ZSTD_MAGIC else data
+
+
+def _zstd_message(data: bytes | memoryview) -> bytes:
     try:
         return zstandard.ZstdDecompressor().decompressobj().decompress(data)
     except zstandard.ZstdError as err:

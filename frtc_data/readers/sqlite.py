@@ -57,7 +57,7 @@ class Sqlite3File:
         *,
         salvage: bool = False,
         file_index: int = 0,
-        decompress: Callable[[bytes], bytes] | None = None,
+        decompress: Callable[[bytes | memoryview], bytes | memoryview] | None = None,
     ) -> None:
         self.path = path
         self._order = file_index << FILE_ORDER_SHIFT

@@ -72,9 +72,13 @@ class SimConfig:
             )
         height, width = self.image_size
         if not (8 <= height <= 2048 and 8 <= width <= 2048):
-            raise FrtcUserError(f"image size {height}x{width} is outside 8..2048 pixels")
+            raise FrtcUserError(
+                f"image size {height}x{width} (--size H W) is outside 8..2048 pixels"
+            )
         if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
-            raise FrtcUserError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
+            raise FrtcUserError(
+                f"jpeg_quality (--jpeg-quality) must be in 1..100, got {self.jpeg_quality}"
+            )
         if self.sliding_friction is not None and not 0.0 < self.sliding_friction <= 2.0:
             raise FrtcUserError(
                 f"sim sliding_friction must be in (0, 2], got {self.sliding_friction}"

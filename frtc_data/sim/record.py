@@ -48,6 +48,7 @@ from frtc_data.sim.rollout import (
     teleop_rollout,
 )
 from frtc_data.sim.teleop import ScriptedTeleop
+from frtc_data.workers import interrupts_deferred, sigint_blocked, sigterm_interrupts, stop_workers
 
 CAMERA_TOPICS = {
     camera: f"/cam_{camera}/color/image_raw/compressed" for camera in scene.CAMERA_NAMES
@@ -284,14 +285,36 @@ def record_run(
     ``notes`` (for example the operator) are added to the summary's top level.
 
     Episodes are written to a hidden folder inside ``output`` and moved into place once all of
-    them are complete, ``record_sim.json`` last: a run that fails or is interrupted leaves
-    ``output`` as it was (earlier recordings included, even with ``overwrite``). With
+    them are complete, ``record_sim.json`` last: a run that fails or is interrupted (Ctrl-C;
+    in the main thread also SIGTERM and SIGHUP, raised as ``KeyboardInterrupt``) ends its
+    workers and leaves ``output`` as it was (earlier recordings included, even with
+    ``overwrite``). With
     ``overwrite`` only earlier recordings (``episode_NNNNNN[.mcap|.bag]``, ``record_sim.json``)
     are replaced; other files in ``output`` are kept.
     """
     if episodes < 1:
         raise FrtcUserError(f"--episodes must be at least 1, got {episodes}")
-    config = config or SimConfig()
+    with sigterm_interrupts():  # kill, a closed terminal: cleaned up as after Ctrl-C
+        return _record_into(
+            output, episodes, fmt, seed, config or SimConfig(), workers, overwrite, progress,
+            driver, label, notes,
+        )  # fmt: skip
+
+
+def _record_into(
+    output: Path,
+    episodes: int,
+    fmt: str,
+    seed: int,
+    config: SimConfig,
+    workers: int,
+    overwrite: bool,
+    progress: bool,
+    driver: Driver | None,
+    label: str,
+    notes: dict[str, Any] | None,
+) -> list[EpisodeRecord]:
+    """:func:`record_run`'s work: record into a staging folder, then move it into place."""
     created = _first_missing(output)  # removed again (when empty) unless the run completes
     old = _prepare_output(output, overwrite)
     staging, done = None, False
@@ -316,12 +339,13 @@ def record_run(
                 f"cannot write the recordings into --output {output}: {err.strerror}: free "
                 f"space or choose another --output ({output} is left as it was)"
             ) from err
-        for path in old:
-            _remove(path)
-        for record, placed in zip(records, final, strict=True):
-            Path(record.path).rename(placed.path)
-        staged_summary.rename(output / SUMMARY_FILE)
-        done = True
+        with interrupts_deferred():  # a signal here would drop the old run and half the new
+            for path in old:
+                _remove(path)
+            for record, placed in zip(records, final, strict=True):
+                Path(record.path).rename(placed.path)
+            staged_summary.rename(output / SUMMARY_FILE)
+            done = True
     finally:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
@@ -341,14 +365,17 @@ def _record_all(jobs: list[_Job], workers: int, progress: bool, label: str) -> l
                 bar.update()
             return records
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context) as pool:
-            try:
-                for record in pool.map(_record_job, jobs):
-                    records.append(record)
-                    bar.update()
-            except BaseException:
-                pool.shutdown(cancel_futures=True)  # Ctrl-C: run no further queued episodes
-                raise
+        pool = ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context)
+        try:
+            with sigint_blocked():  # map starts the workers: a terminal's Ctrl-C reaches us only
+                results = pool.map(_record_job, jobs)
+            for record in results:
+                records.append(record)
+                bar.update()
+        except BaseException:  # Ctrl-C, SIGTERM, a failed episode or a failed write
+            stop_workers(pool)  # shutdown() would finish the running episodes; exit, orphan them
+            raise
+        pool.shutdown()
     return records
 
 

@@ -24,6 +24,7 @@ from frtc_data.errors import FrtcUserError, one_line
 from frtc_data.sim import scene
 from frtc_data.sim.env import INITIAL_STATE_NAMES, SimConfig, SimEnv
 from frtc_data.sim.scenes import SCENES, scene_for_robot_type
+from frtc_data.workers import sigint_blocked, sigterm_interrupts, stop_workers
 
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
@@ -342,8 +343,16 @@ def replay_dataset(
         return _replay_all(config, data)
     parts = [data[i::workers] for i in range(min(workers, len(data)))]
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=len(parts), mp_context=context) as pool:
-        done = [r for part in pool.map(_replay_all, [config] * len(parts), parts) for r in part]
+    pool = ProcessPoolExecutor(max_workers=len(parts), mp_context=context)
+    try:
+        with sigterm_interrupts():  # kill / a closed terminal stop the workers too
+            with sigint_blocked():  # map starts the workers: only this process sees Ctrl-C
+                results = pool.map(_replay_all, [config] * len(parts), parts)
+            done = [r for part in results for r in part]
+    except BaseException:  # Ctrl-C, SIGTERM, a failed episode
+        stop_workers(pool)  # shutdown() would replay every part left
+        raise
+    pool.shutdown()
     order = {episode.index: i for i, episode in enumerate(data)}
     return sorted(done, key=lambda r: order[r.index])
 

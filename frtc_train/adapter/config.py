@@ -80,8 +80,21 @@ class AdapterConfig(AdapterSettings):
         if not self.cameras:
             raise FrtcUserError("adapter config: 'cameras' is empty; list at least one camera")
         for cam in self.cameras:
-            if len(cam.grid) != 2 or min(cam.grid) < 1 or cam.dim < 1:
-                raise FrtcUserError(f"adapter config: camera '{cam.key}' has a bad grid/dim")
+            sizes = [*cam.grid, cam.dim] if isinstance(cam.grid, list | tuple) else [None]
+            whole = all(isinstance(n, int) and not isinstance(n, bool) for n in sizes)
+            if len(sizes) != 3 or not whole or min(sizes) < 1:
+                raise FrtcUserError(
+                    f"adapter config: camera '{cam.key}' has grid {cam.grid!r} and dim "
+                    f"{cam.dim!r}; a grid is two whole numbers [gh, gw] >= 1 and dim one >= 1"
+                )
+        keys = [c.key for c in self.cameras]
+        twice = [k for i, k in enumerate(keys) if k in keys[:i]]
+        if twice:
+            raise FrtcUserError(
+                f"adapter config: camera '{twice[0]}' is listed twice in 'cameras'; list each "
+                "camera once"
+            )
+        _check_encoder(self.encoder)
         dims = {c.dim for c in self.cameras}
         if len(dims) != 1:
             raise FrtcUserError(
@@ -160,6 +173,21 @@ class AdapterConfig(AdapterSettings):
     def encoder_identity(self) -> EncoderIdentity | None:
         """The encoder of the latents this adapter was trained on (None: not recorded)."""
         return EncoderIdentity.from_json(self.encoder) if self.encoder else None
+
+
+def _check_encoder(encoder: dict[str, Any] | None) -> None:
+    """``encoder`` is None or an :class:`EncoderIdentity` in JSON (``name``, ``config``,
+    ``weights_sha256``), so the runtime can compare it with a policy's encoder."""
+    if encoder is None:
+        return
+    types = {"name": str, "config": dict, "weights_sha256": str}
+    wrong = [k for k, t in types.items() if not isinstance(encoder.get(k, t()), t)]
+    if not isinstance(encoder.get("name"), str) or wrong:
+        raise FrtcUserError(
+            f"adapter config: 'encoder' is {encoder!r}, not an encoder identity "
+            "{name: str, config: map, weights_sha256: str}; export the adapter again "
+            "(or set it to null when the encoder is unknown)"
+        )
 
 
 _JSON_TYPES: dict[str, tuple[type, ...]] = {

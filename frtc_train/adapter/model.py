@@ -222,6 +222,12 @@ class FutureRTCAdapter(nn.Module):
         """Refuse inputs laid out for another policy, naming the input and both shapes."""
         c = self.config
         b = s_stale.shape[0]
+        weights = self.norm.state_std.dtype
+        if weights != torch.float32:
+            raise FrtcUserError(
+                f"the adapter's weights are {weights}; it computes in float32 (rotations, "
+                "statistics): call adapter.float(), and torch.autocast for mixed precision"
+            )
         if s_stale.ndim != 2 or s_stale.shape[1] != c.state_dim:
             raise FrtcUserError(
                 f"adapter input: s_stale has shape {list(s_stale.shape)} but the adapter was "
@@ -292,6 +298,11 @@ class FutureRTCAdapter(nn.Module):
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``adapter_config.json`` + ``adapter.safetensors`` atomically; return the folder."""
         folder = Path(directory)
+        if folder.exists() and not folder.is_dir():
+            raise FrtcUserError(
+                f"{folder} is a file, not a folder; pass the folder to write "
+                f"{CONFIG_FILE} and {WEIGHTS_FILE} into"
+            )
         folder.mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": FORMAT_VERSION, "config": self.config.to_json()}
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
@@ -368,6 +379,13 @@ class FutureRTCAdapter(nn.Module):
             raise FrtcUserError(
                 f"{weights_path} does not match its config ({len(wrong)} tensors missing or of "
                 f"another shape, e.g. {wrong[:3]}); export the adapter again"
+            )
+        broken = [k for k, v in weights.items() if v.is_floating_point() and not v.isfinite().all()]
+        if broken:
+            raise FrtcUserError(
+                f"{weights_path} holds non-finite values (NaN or inf) in {len(broken)} tensors, "
+                f"e.g. {broken[:3]}: its training run diverged; export a checkpoint from before "
+                "it diverged or retrain with a lower learning rate"
             )
         adapter.load_state_dict(weights)
         return adapter.to(device).eval()

@@ -10,7 +10,7 @@ from frtc_train.adapter.action_space import ACTION_SPACES
 from frtc_train.adapter.config import AdapterSettings
 from frtc_train.adapter.losses import LossWeights
 from frtc_train.recipe.schema import HeldOutConfig
-from frtc_train.recipe.typed import RecipeError
+from frtc_train.recipe.typed import RecipeError, expand_home
 from frtc_train.recipe.validate_section import ValidateConfig
 
 
@@ -28,6 +28,7 @@ class AdapterDataConfig:
     )
 
     def __post_init__(self) -> None:
+        self.cache = expand_home(self.cache)  # the resolved recipe.yaml holds it expanded
         if self.d_max < 1 or self.chunk_size < 1:
             raise RecipeError(
                 f"data.d_max ({self.d_max}) and data.chunk_size ({self.chunk_size}) must be >= 1"
@@ -67,6 +68,8 @@ class FrozenPolicyConfig:
     options: dict[str, Any] = field(default_factory=dict)  # backend options (e.g. task, vlm)
 
     def __post_init__(self) -> None:
+        if self.checkpoint:
+            self.checkpoint = expand_home(self.checkpoint)
         if self.backend is not None and not self.checkpoint:
             raise RecipeError(f"policy.checkpoint is required for policy.backend {self.backend}")
 

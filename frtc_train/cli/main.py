@@ -60,6 +60,11 @@ def mistyped_verb(word: str, verbs: Iterable[str]) -> str | None:
     """The error for ``word``, taken for a recipe, when it is no file but near a verb's name."""
     if Path(word).exists() or Path(word).suffix in (".yaml", ".yml"):
         return None
+    if "=" in word and not word.startswith("="):  # an override written before its recipe
+        return (
+            f"'{word}' is an override: give the recipe first, then key=value overrides "
+            f"(frtc-train RECIPE.yaml {word})"
+        )
     hint = did_you_mean(word, list(verbs))
     if not hint:
         return None

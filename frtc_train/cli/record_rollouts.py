@@ -14,7 +14,6 @@ EXAMPLE = (
     "frtc-train record-rollouts outputs/demo/policy/model --episodes 100 --output "
     "outputs/rollouts --workers 2"
 )
-SCENE_SIZE = (64, 64)  # the built-in scene's default camera size (the demo policy's frames)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--size", type=int, nargs=2, default=None, metavar=("H", "W"),
-        help="camera size (default: with --env the policy's training frames, as validate; "
-        "64 64 in the built-in scene)",
+        help="camera size (default: the policy's training frames, as validate; 64 64 for a "
+        "policy that records none)",
     )  # fmt: skip
     add_scene_options(
         parser,
@@ -93,11 +92,11 @@ def run(args: argparse.Namespace) -> int:
             "--option applies with --env (the built-in scene records the demo policy); drop it"
         )
     adapter = None if args.adapter is None else resolve_adapter(args.adapter)[0]
-    height, width = args.size or SCENE_SIZE
     records = record_rollouts(
         args.policy, args.output, args.episodes, backend=args.backend, execute=args.execute,
         delays=(args.delays[0], args.delays[1]), seed=args.seed,
-        image_size=(height, width), scene=args.scene, fmt=args.format or "mcap",
+        image_size=None if args.size is None else (args.size[0], args.size[1]),
+        scene=args.scene, fmt=args.format or "mcap",
         workers=args.workers or 1, overwrite=args.overwrite, progress=not args.quiet,
         adapter_dir=adapter,
     )  # fmt: skip

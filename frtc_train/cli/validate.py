@@ -12,6 +12,11 @@ from frtc_data.cli.runner import seed_arg
 from frtc_train.cli.scene_options import add_scene_options, check_env_options
 
 EXPERT_HORIZON = 16  # the chunk length --expert plans by default (the demo policy's)
+# options --expert has no use for (None or [] unless given; --videos 0): refused, not ignored
+EXPERT_IGNORES = (
+    "modes", "compare", "reuse", "videos", "backend", "option", "size", "jpeg_quality", "steps",
+    "task",
+)  # fmt: skip
 
 if TYPE_CHECKING:
     from frtc_train.simeval.modes import ExecMode
@@ -334,7 +339,9 @@ def resolve_policy(args: argparse.Namespace, run: Path | None) -> tuple[str, Pat
     if run is not None:
         loaded = yaml.safe_load((run / RECIPE_FILE).read_text()) or {}
         recipe = loaded.get("policy") or {}
-    checkpoint = args.policy or (Path(recipe["checkpoint"]) if recipe.get("checkpoint") else None)
+    checkpoint = args.policy or (
+        Path(recipe["checkpoint"]).expanduser() if recipe.get("checkpoint") else None
+    )  # a run saved before recipes expanded ~ keeps it in recipe.yaml
     if checkpoint is None:
         raise FrtcUserError("no frozen policy: pass --policy DIR (the policy the adapter serves)")
     if not checkpoint.exists():
@@ -417,13 +424,23 @@ def run_expert(args: argparse.Namespace) -> int:
     """``--expert``: the misalignment rows of the perfect-forecast chunker, validate's outputs."""
     from frtc_data.errors import FrtcUserError
     from frtc_data.sim.scenes import DEFAULT_SCENE, scene_variant
-    from frtc_train.simeval.expert import expert_misalignment, expert_settings
+    from frtc_train.simeval.expert import EXPERT_MODES, expert_misalignment, expert_settings
     from frtc_train.simeval.report import check_output, write_outputs
 
     if args.analysis != "misalignment" or args.checkpoint or args.policy or args.env:
         raise FrtcUserError(
             "--expert runs the misalignment analysis of the built-in scene without a policy: "
             "pass --analysis misalignment and no CHECKPOINT, --policy or --env"
+        )
+    ignored = [
+        f"--{name.replace('_', '-')}" for name in EXPERT_IGNORES
+        if getattr(args, name) not in (None, []) and (name != "videos" or args.videos)
+    ]  # fmt: skip
+    if ignored:  # they were silently ignored: the table would not be what they asked for
+        raise FrtcUserError(
+            f"{ignored[0]} does not apply to --expert (its table runs the expert's "
+            f"{len(EXPERT_MODES)} misalignment rows and sync at d = 0 in one process, from the "
+            "simulator's state): drop it, or validate a policy instead of --expert"
         )
     scene = scene_variant(args.scene or DEFAULT_SCENE).name
     horizon = EXPERT_HORIZON if args.horizon is None else args.horizon
@@ -448,7 +465,18 @@ def run_expert(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Resolve models, run every (mode, delay, episode), write and print the results."""
+    """Resolve models, run every (mode, delay, episode), write and print the results; the
+    process gets back its torch thread count (validation runs on one)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        return _run(args)
+    finally:  # an in-process caller (the demo, a notebook) trains on all of them after
+        torch.set_num_threads(threads)
+
+
+def _run(args: argparse.Namespace) -> int:
     import torch
 
     if args.expert:
@@ -516,7 +544,10 @@ def run(args: argparse.Namespace) -> int:
             )
     for mode in resolve_modes(modes, tuple(compare)):
         check_reveal(mode, cameras, args.env)
-    resolve_modes(args.video_modes, tuple(compare))
+    try:
+        resolve_modes(args.video_modes, tuple(compare))
+    except FrtcUserError as err:
+        raise FrtcUserError(f"--video-modes: {err}") from err
     settings = ValidationSettings(
         policy_backend=backend, policy_dir=str(policy_dir),
         policy_options=policy_options(args, run_dir, backend),

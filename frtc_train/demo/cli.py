@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Iterator, Sequence
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from frtc_data.cli.runner import _stdout_closed as stdout_closed
+from frtc_data.cli.runner import came_from_interrupt, expand_home, interrupted
 from frtc_data.errors import FrtcUserError
 from frtc_data.locks import FolderLock, LockHeldError
 
@@ -113,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if args.plan:
         return _plan(stages, root, f"{size.name} {scene}", args.rerun)
-    with _claim(root, f"{size.name} {scene}"):
+    with _claim(root, f"{size.name} {scene}"), _interruptible():
         print(f"frtc demo ({size.name} size, scene {scene}) in {root}", flush=True)
         results = run_stages(stages, root, rerun=args.rerun)
         print(format_summary(root, write_summary(root, size.name, results)))
@@ -141,7 +143,7 @@ def _run_env(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if args.plan:
         return _plan(stages, root, f"{size.name} {spec.name}", args.rerun)
-    with _claim(root, f"{size.name} {spec.name}"):
+    with _claim(root, f"{size.name} {spec.name}"), _interruptible():
         print(f"frtc demo ({size.name} size, {spec.name}) in {root}", flush=True)
         results = run_stages(stages, root, rerun=args.rerun)
         write_summary(root, f"{size.name} {spec.name}", results)  # ROOT/demo.json
@@ -165,28 +167,44 @@ def _refuse_other(root: Path, size: str) -> Path:
     """Refuse a folder the demo must not run in (what :func:`_claim` would say, creating
     nothing): a file; a folder of other things (a fresh run deletes the stages' folders, such
     as ``dataset/``, before writing them); one holding another demo (another size, scene or env:
-    running there would replace its finished stages); one another demo run is using. The
-    marker file that says which demo a folder holds."""
+    running there would replace its finished stages); one it cannot write into; one another
+    demo run is using. The marker file that says which demo a folder holds."""
     from frtc_train.demo.reuse import MARKER_DIR
 
     tag = root / MARKER_DIR / "size"
     existing = next((p for p in (root, *root.parents) if p.exists()), None)
     if existing is not None and not existing.is_dir():
         raise FrtcUserError(f"--output {root}: {existing} is a file; pass a folder")
-    if root.is_dir() and any(root.iterdir()) and not (root / MARKER_DIR).is_dir():
+    markers = [tag, *(root / MARKER_DIR / f"{name}.json" for name in STAGE_NAMES)]
+    if root.is_dir() and any(root.iterdir()) and not any(m.is_file() for m in markers):
+        # no demo's stages/ (another tool's stages/ folder is not one either)
         raise FrtcUserError(
-            f"--output {root} holds other things and no demo (no {MARKER_DIR}/ folder); a demo "
-            "run deletes and rewrites folders such as dataset/ there: pass a new or empty folder"
+            f"--output {root} holds other things and no demo (no {MARKER_DIR}/size or stage "
+            f"marker); a demo run deletes and rewrites folders such as dataset/ there: pass a "
+            "new or empty folder"
         )
-    if tag.is_file() and tag.read_text().strip() != size:
+    held = tag.read_text().strip() if tag.is_file() else ""  # empty: cut off by a full disk
+    if held and held != size:
         raise FrtcUserError(
-            f"{root} holds the {tag.read_text().strip()!r} demo; running the {size!r} one there "
-            "would replace it: pass another --output (or delete the folder)"
+            f"{root} holds the {held!r} demo; running the {size!r} one there would replace it: "
+            "pass another --output (or delete the folder)"
         )
+    written = [f for f in (root / MARKER_DIR, root) if f.is_dir()] or [existing or Path("/")]
+    for folder in written:  # a read-only demo folder: no lock, marker or demo.json goes there
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise _unwritable(root, folder, "Permission denied")
     lock = root / MARKER_DIR / LOCK_FILE
     if lock.is_file():  # left by a run that ended without cleaning up, or held by one running
         _lock(root, lock).release()
     return tag
+
+
+def _unwritable(root: Path, folder: Path, why: str) -> FrtcUserError:
+    """The one line for an ``--output`` the demo cannot write into."""
+    return FrtcUserError(
+        f"--output {root}: cannot write into {folder} ({why}): make it writable or pass "
+        "another --output"
+    )
 
 
 @contextlib.contextmanager
@@ -201,16 +219,31 @@ def _claim(root: Path, size: str) -> Iterator[None]:
         raise FrtcUserError(f"--output {root}: cannot create it ({err.strerror})") from None
     lock = _lock(root, tag.parent / LOCK_FILE)
     try:
-        tag.write_text(size + "\n")
+        try:
+            if not tag.is_file() or tag.read_text() != size + "\n":
+                tag.write_text(size + "\n")
+        except OSError as err:
+            raise _unwritable(root, tag.parent, err.strerror or str(err)) from None
         yield
     finally:
         lock.release(remove=True)
+
+
+def _interruptible() -> contextlib.AbstractContextManager[None]:
+    """``kill`` (SIGTERM) and a closed terminal (SIGHUP) stop the run as Ctrl-C does: the
+    stage in progress ends through its own clean-up (its worker processes too, not orphaned
+    and writing into a folder the next run deletes) and the demo ends with its one line."""
+    from frtc_train.demo.stages import interrupt_on
+
+    return interrupt_on(signal.SIGTERM, signal.SIGHUP)
 
 
 def _lock(root: Path, path: Path) -> FolderLock:
     """Hold ``path``, the demo folder's lock; one line naming the holder when another has it."""
     try:
         return FolderLock(path)
+    except OSError as err:  # read-only, not the user's, a full disk
+        raise _unwritable(root, path.parent, err.strerror or str(err)) from None
     except LockHeldError as held:
         raise FrtcUserError(
             f"{root} is in use by another demo run ({held.holder}); wait for it to end or stop "
@@ -221,7 +254,7 @@ def _lock(root: Path, path: Path) -> FolderLock:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; a user error or a failed stage ends with one line and exit status 2."""
-    args = build_parser().parse_args(argv)
+    args = expand_home(build_parser().parse_args(argv))
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
         return run(args)
@@ -231,7 +264,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; finished stages are reused next time", file=sys.stderr)
-        return 130
+        return interrupted(f"{PROG}: interrupted; finished stages are reused next time")
     except BrokenPipeError:  # `--plan | head`: end quietly, as the frtc verbs do
         return stdout_closed()
+    except Exception as err:
+        if not came_from_interrupt(err):
+            raise
+        return interrupted(f"{PROG}: interrupted; finished stages are reused next time")

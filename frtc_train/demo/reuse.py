@@ -11,6 +11,7 @@ of it reruns too.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
@@ -20,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from frtc_data.errors import FrtcUserError
 from frtc_train.demo.stage import Stage
 
 MARKER_DIR = "stages"
@@ -68,10 +70,18 @@ def read_marker(root: Path, name: str) -> Marker | None:
 def write_marker(root: Path, marker: Marker) -> None:
     """Write ``marker`` atomically (temp file + rename)."""
     path = marker_path(root, marker.stage)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(asdict(marker), indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(asdict(marker), indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+    except OSError as err:  # a full disk: the stage stays unfinished and runs again
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise FrtcUserError(
+            f"cannot write the marker {path} of stage '{marker.stage}' ({err.strerror}): free "
+            "space, then run the same command again (that stage runs again)"
+        ) from None
 
 
 def start_marker(root: Path, stage: Stage, upstream_runs: dict[str, str]) -> Marker:

@@ -109,8 +109,15 @@ def _execute(stage: Stage, root: Path, decision: Decision) -> float:
     if status == INTERRUPTED:  # an in-process verb caught Ctrl-C: the demo was interrupted
         raise KeyboardInterrupt
     if status != 0:
+        # a resumed stage fails on what the interrupted run left (a checkpoint edited or
+        # removed by hand): the way out is the demo's, not the verb's "another output_dir"
+        fresh = (
+            f"; it was resuming an interrupted run: --rerun {stage.name} runs it afresh"
+            if decision.action == "resume"
+            else ""
+        )
         raise StageFailedError(
-            f"stage '{stage.name}' ({stage.title}) exited with status {status}; "
+            f"stage '{stage.name}' ({stage.title}) exited with status {status}{fresh}; "
             f"its command was: {stage.command}"
         )
     absent = [p for p in stage.outputs if not p.exists()]
@@ -125,10 +132,16 @@ def _remove(path: Path, root: Path) -> None:
     resolved, base = path.resolve(), root.resolve()
     if resolved == base or base not in resolved.parents:
         raise StageFailedError(f"refusing to delete {path}: it is not inside {root}")
-    if resolved.is_dir():
-        shutil.rmtree(resolved)
-    elif resolved.exists():
-        resolved.unlink()
+    try:
+        if resolved.is_dir():
+            shutil.rmtree(resolved)
+        elif resolved.exists():
+            resolved.unlink()
+    except OSError as err:  # a read-only folder in it, a file that is not the user's
+        raise StageFailedError(
+            f"cannot delete the old {path} to run its stage again ({err.strerror}): make "
+            "it writable or delete it yourself, then run again"
+        ) from None
 
 
 def _verb(decision: Decision) -> str:

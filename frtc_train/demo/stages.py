@@ -309,7 +309,8 @@ def _frtc_data(argv: Callable[[], list[str]]) -> Callable[[], int]:
     def run() -> int:
         from frtc_data.cli.main import main
 
-        return main(argv())
+        with torch_threads_kept():
+            return main(argv())
 
     return run
 
@@ -318,9 +319,27 @@ def _frtc_train(argv: Callable[[], list[str]]) -> Callable[[], int]:
     def run() -> int:
         from frtc_train.cli.main import main
 
-        return main(argv())
+        with torch_threads_kept():
+            return main(argv())
 
     return run
+
+
+@contextlib.contextmanager
+def torch_threads_kept() -> Iterator[None]:
+    """Run an in-process stage and give the process back with the torch thread count it had.
+
+    ``validate`` leaves torch at one thread: without this the stages after it (cache, the two
+    adapters) would run on one thread in a run that validated first, on all of them in a run
+    that reused the validation (a resumed demo), and train other weights, so a resumed demo
+    would not end with the figures of an uninterrupted one."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _trainer(argv: Callable[[], list[str]], workers: int, device: str) -> Callable[[], int]:
@@ -345,11 +364,14 @@ def run_process_group(command: list[str], env: dict[str, str]) -> int:
     and killing torchrun alone would leave them training on. ``kill`` (SIGTERM) and a closed
     terminal (SIGHUP) count as an interruption: the group is in a session of its own, so they
     do not reach it, and this process would otherwise end without stopping it."""
-    process = subprocess.Popen(command, env=env, start_new_session=True)
-    try:
-        with _interrupt_on(signal.SIGTERM, signal.SIGHUP):
+    process: subprocess.Popen[bytes] | None = None
+    try:  # the handlers first: a signal right after the start still ends the group
+        with interrupt_on(signal.SIGTERM, signal.SIGHUP):
+            process = subprocess.Popen(command, env=env, start_new_session=True)
             return process.wait()
     except BaseException:
+        if process is None:
+            raise
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGTERM)
         try:
@@ -361,7 +383,7 @@ def run_process_group(command: list[str], env: dict[str, str]) -> int:
 
 
 @contextlib.contextmanager
-def _interrupt_on(*signals: signal.Signals) -> Iterator[None]:
+def interrupt_on(*signals: signal.Signals) -> Iterator[None]:
     """Turn ``signals`` into :class:`KeyboardInterrupt` while the block runs, then restore the
     previous handlers. Only signals whose default action (ending the process) is in force: one
     that is ignored (``nohup``) or handled stays so; and only in the main thread, where Python

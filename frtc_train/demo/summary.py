@@ -5,12 +5,14 @@ Also writes ``ROOT/demo.json`` (the same facts, machine-readable) for the notebo
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from frtc_data.errors import FrtcUserError
 from frtc_train.demo.heldout import heldout_check, read_eval_log
 from frtc_train.demo.runner import StageResult
 from frtc_train.demo.stages import DemoPaths
@@ -20,6 +22,9 @@ from frtc_train.trainer.logs import EVAL_LOG
 
 SUMMARY_FILE = "demo.json"
 PLOTS = ("success_vs_delay.png", "kinematics.png")
+# the package's notebooks (in a source checkout a link to notebooks/): the printed path is
+# one that exists wherever the demo is started from
+NOTEBOOK_DIR = (Path(__file__).resolve().parents[1] / "notebooks").resolve()
 NOTEBOOKS = (
     "01_dataset.ipynb",
     "02_latent_cache.ipynb",
@@ -52,17 +57,28 @@ def write_summary(root: Path, size: str, stages: Sequence[StageResult]) -> dict[
         "size": size,
         "root": str(root),
         "stages": [asdict(s) for s in stages],
-        "paths": {
-            "recordings": str(p.recordings), "dataset": str(p.dataset),
-            "policy": str(p.policy / "model"), "cache": str(p.cache),
-            "adapter": str(p.adapter / "model"), "ablation": str(p.ablation / "model"),
-            "validation": str(p.validation), "misalignment": str(p.misalignment),
-            "gap": str(p.gap),
+        "paths": {  # those this demo wrote (a MetaWorld demo records no MCAP, runs no gap)
+            name: str(path) for name, path in {
+                "recordings": p.recordings, "dataset": p.dataset, "policy": p.policy / "model",
+                "cache": p.cache, "adapter": p.adapter / "model",
+                "ablation": p.ablation / "model", "validation": p.validation,
+                "misalignment": p.misalignment, "gap": p.gap,
+            }.items() if path.exists()
         },
         "plots": [str(p.validation / name) for name in PLOTS if (p.validation / name).is_file()],
         "total_seconds": sum(s.seconds for s in stages if s.status != "reused"),
     }  # fmt: skip
-    (root / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    path, tmp = root / SUMMARY_FILE, root / f".{SUMMARY_FILE}.tmp"
+    try:  # temp file + rename: a full disk keeps the last demo.json whole
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        tmp.replace(path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise FrtcUserError(
+            f"cannot write {path} ({err.strerror}): free space (or make the folder "
+            "writable), then run the same command again (every stage is reused)"
+        ) from None
     return summary
 
 
@@ -105,14 +121,16 @@ def format_summary(root: Path, summary: dict[str, Any]) -> str:
     gap = gap_markdown(_load(p.gap / "results.json"))
     if gap:
         lines += ["", "== " + gap[1].lstrip("# ") + " (validate --analysis gap)", *gap[2:]]
-    lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"]]
-    if videos:
-        lines += ["videos (the modes side by side):"]
-        lines += [f"  {p.validation / video}" for video in videos]
+    # only paths that are there (a reused stage's folder may have lost its videos since)
+    lines += ["", "plots:"] + [f"  {path}" for path in summary["plots"] if Path(path).is_file()]
+    clips = [p.validation / video for video in videos if (p.validation / video).is_file()]
+    if clips:
+        lines += ["videos (the modes side by side):"] + [f"  {clip}" for clip in clips]
+    tables = [p.validation / "results.md", p.validation / "results.csv", p.gap / "results.md"]
     lines += [
-        f"tables: {p.validation / 'results.md'}, {p.validation / 'results.csv'}, "
-        f"{p.gap / 'results.md'}",
-        f"notebooks: FRTC_DEMO_DIR={root} jupyter execute notebooks/NAME.ipynb (headless), or "
-        f"jupyter lab notebooks/ after pip install jupyterlab  ({', '.join(NOTEBOOKS)})",
+        f"tables: {', '.join(str(t) for t in tables if t.is_file())}",
+        f"notebooks: FRTC_DEMO_DIR={root} jupyter execute {NOTEBOOK_DIR}/NAME.ipynb "
+        f"(headless), or jupyter lab {NOTEBOOK_DIR} after pip install jupyterlab  "
+        f"({', '.join(NOTEBOOKS)})",
     ]
     return "\n".join(lines)

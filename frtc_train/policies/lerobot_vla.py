@@ -24,7 +24,11 @@ import torch
 
 from frtc_data.encoders.identity import EncoderIdentity
 from frtc_data.encoders.lerobot_checkpoint import POSTPROCESSOR_FILE, PREPROCESSOR_FILE
-from frtc_data.encoders.lerobot_common import check_latents, processor_step
+from frtc_data.encoders.lerobot_common import (
+    check_latents,
+    is_per_dim_statistic,
+    processor_step,
+)
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import checked_steps
 
@@ -33,11 +37,6 @@ STATE_KEY = "observation.state"
 ACTION_KEY = "action"
 TOKENS_KEY = "observation.language.tokens"
 TOKEN_MASK_KEY = "observation.language.attention_mask"
-
-
-def is_per_dim_statistic(name: str) -> bool:
-    """A statistic with one value per feature dim (not ``count``): mean, std, min, max, qNN."""
-    return name in ("mean", "std", "min", "max") or (name[:1] == "q" and name[1:].isdigit())
 
 
 def check_statistics_widths(step: Any, widths: dict[str, int], checkpoint: Any) -> None:

@@ -52,10 +52,11 @@ def _not_a_mapping(data: object) -> str:
     return f"{shape}: a recipe is a mapping of sections (kind, output_dir, ...); see recipes/"
 
 
-def _nan_key(data: Any, path: str = "") -> str | None:
-    """The dotted key of the first NaN value in a recipe mapping (lists included), or None."""
-    if isinstance(data, float) and math.isnan(data):
-        return path
+def _non_finite(data: Any, path: str = "") -> tuple[str, float] | None:
+    """The dotted key and value of the first NaN or infinite number in a recipe mapping (lists
+    included), or None."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return path, data
     if isinstance(data, dict):
         items: list[tuple[str, Any]] = [
             (f"{path}.{k}" if path else str(k), v) for k, v in data.items()
@@ -65,7 +66,7 @@ def _nan_key(data: Any, path: str = "") -> str | None:
     else:
         return None
     for key, value in items:
-        found = _nan_key(value, key)
+        found = _non_finite(value, key)
         if found is not None:
             return found
     return None
@@ -91,9 +92,11 @@ def recipe_from_data(data: dict[str, Any]) -> Recipe:
             raise unknown_key_error(str(key), "", valid)
     recipe = build(Recipe, {k: v for k, v in data.items() if k in COMMON_KEYS})
     recipe.task = build(kind.options, {k: v for k, v in data.items() if k in own})
-    nan = _nan_key(data)  # after the key checks: a mistyped key is named as unknown first
-    if nan is not None:  # NaN passes every range check (nan < 0 is False) and breaks training
-        raise RecipeError(f"'{nan}' is NaN; give a number")
+    bad = _non_finite(data)  # after the key checks: a mistyped key is named as unknown first
+    if bad is not None:  # NaN passes every range check (nan < 0 is False), inf every ">= 0"
+        key, value = bad  # one, and either breaks training (or never ends a validation episode)
+        shown = "NaN" if math.isnan(value) else f"{value}"
+        raise RecipeError(f"'{key}' is {shown}; give a finite number")
     return recipe
 
 

@@ -38,14 +38,19 @@ cameras are ignored. Refused in one line naming the input: a missing camera, a f
 not uint8 ``[H, W, 3]`` (channels-first, float, RGBA), a state or action of another width, a
 non-finite value, and a call whose delay ``d = len(committed)`` is above the adapter's d_max
 (adapter modes) or leaves fewer than ``K`` actions (shifted modes). The delay may change from
-call to call; ``d = 0`` uses the observation as given. At construction an adapter or roll-forward
-built for another state or action width, or (when the adapter recorded it) another chunk size,
-is refused naming both.
+call to call; ``d = 0`` uses the observation as given. Also refused: images not in a dict, a
+task that is not a string, a seed that is not a whole number >= 0 and an ``rtc_beta`` that is
+not a number >= 0. At construction an adapter or roll-forward built for another state or action
+width, or (when the adapter recorded it) another chunk size, is refused naming both; an adapter
+of another latent grid or width is refused then when the policy exposes its encoder (``grid``,
+``dim``: the LeRobot backends), else at the first frame encoded, before any chunk is returned.
+The adapter runs in float32 on the policy's device (the runtime moves and casts it).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -64,12 +69,24 @@ from frtc_train.policies.base import (
     policy_device,
 )
 from frtc_train.recipe.validate_section import RTC_BETA
-from frtc_train.runtime.inputs import check_actions, check_frame, check_state, count
+from frtc_train.runtime.inputs import (
+    check_actions,
+    check_frame,
+    check_images,
+    check_state,
+    check_task,
+    count,
+)
 from frtc_train.runtime.modes import ADAPTER_MODES, RUNTIME_MODES, SHIFTED_MODES
 from frtc_train.runtime.reveal import Reveal, apply_reveals
 from frtc_train.runtime.rtc import prefix_weights, rtc_sample
 
 RENAME_KEYS = ("camera_rename", "unfed_cameras")  # what a rename_map sets in an encoder identity
+
+
+class NonFiniteChunkError(FrtcUserError):
+    """The policy produced a NaN or infinite action (a broken checkpoint or dtype): the chunk
+    is not returned, so no such target reaches a robot."""
 
 
 @dataclass
@@ -179,16 +196,21 @@ class FutureRTCRuntime:
         self.noise_scale = float(noise_scale)
         self.rollforward = rollforward or (adapter.rollforward if adapter is not None else None)
         self.device = policy_device(policy)
-        if adapter is not None:
-            adapter.to(self.device).eval().requires_grad_(False)
+        if adapter is not None:  # it computes in float32 (a .half() copy would fail each chunk)
+            adapter.to(self.device, torch.float32).eval().requires_grad_(False)
         self._check()
         self.noise_dim = noise_dim(policy)
-        self.episode = EpisodeState(torch.Generator().manual_seed(int(seed)))
+        self.episode = EpisodeState(_generator(seed))
 
     def _check(self) -> None:
         h, k, d = self.policy.chunk_size, self.execute, self.delay
         if k < 1 or d < 0:
             raise FrtcUserError(f"execute (K) must be >= 1 and delay (d) >= 0, got {k} and {d}")
+        if not (math.isfinite(self.rtc_beta) and self.rtc_beta >= 0):
+            raise FrtcUserError(
+                f"rtc_beta (RTC's guidance clip, --rtc-beta) must be a number >= 0, got "
+                f"{self.rtc_beta:g}; leave it out for Black et al.'s {RTC_BETA:g}"
+            )
         if not 0.0 <= self.noise_scale <= 10.0:
             raise FrtcUserError(
                 f"noise scale must be in [0, 10] (1: the policy's own sampling), got "
@@ -220,10 +242,14 @@ class FutureRTCRuntime:
                     "its stale latent; pair the adapter with the policy it was trained for"
                 )
             self._check_encoder()
+            declared = declared_latent_shape(self.policy)
+            if declared is not None:
+                self._check_latent_shapes(dict.fromkeys(self.adapter.config.camera_keys, declared))
             if d > self.adapter.config.d_max:
                 raise FrtcUserError(
                     f"delay {d} is above the adapter's d_max ({self.adapter.config.d_max}); "
-                    "validate smaller delays or train the adapter with a larger d_max"
+                    f"run it at delays up to {self.adapter.config.d_max} or train the adapter "
+                    "with a larger d_max"
                 )
 
     def _check_widths(self) -> None:
@@ -290,6 +316,24 @@ class FutureRTCRuntime:
         if message is not None:
             raise FrtcUserError(message)
 
+    def _check_latent_shapes(self, shapes: dict[str, list[int]]) -> None:
+        """Refuse an adapter whose latent grid or width is not the policy's: ``shapes`` maps a
+        camera to its ``[T, D]`` latents (declared by the policy's encoder or encoded). Only
+        the encoder identity would catch it otherwise, and an adapter exported without one
+        would run the first chunk (``d = 0`` skips it) and fail every chunk after."""
+        if self.adapter is None:
+            return
+        for layout in self.adapter.config.cameras:
+            shape = shapes.get(layout.key)
+            if shape is not None and list(shape) != [layout.tokens, layout.dim]:
+                raise FrtcUserError(
+                    f"mode {self.mode}: the adapter was trained on latents of camera "
+                    f"'{layout.key}' of shape [{layout.tokens}, {layout.dim}] (a "
+                    f"{layout.grid[0]}x{layout.grid[1]} grid of width {layout.dim}) but the "
+                    f"policy's encoder gives {list(shape)}; pair the adapter with the policy "
+                    "whose latents it was trained on"
+                )
+
     # -- episode ---------------------------------------------------------------------------
     def reset(self, images: dict[str, np.ndarray] | None = None, seed: int | None = None) -> None:
         """Start an episode: ``images`` is its first frame (the adapter's ``z[0]``).
@@ -297,9 +341,7 @@ class FutureRTCRuntime:
         Without ``images`` the first :meth:`next_chunk` call's frame is taken as ``z[0]``.
         ``seed`` reseeds the flow noise (the same seed gives the same noise sequence).
         """
-        generator = self.episode.generator
-        if seed is not None:
-            generator = torch.Generator().manual_seed(int(seed))
+        generator = self.episode.generator if seed is None else _generator(seed)
         z_init = self.encode(images) if images is not None else None
         self.episode = EpisodeState(generator, z_init)
 
@@ -309,10 +351,7 @@ class FutureRTCRuntime:
         """The states of episodes run side by side (:meth:`next_chunks`), one per first frame
         and noise seed; the runtime's own episode (:meth:`reset`) is left alone."""
         z = self.encode_many(first_frames)
-        return [
-            EpisodeState(torch.Generator().manual_seed(int(seed)), latent_row(z, i))
-            for i, seed in enumerate(seeds)
-        ]
+        return [EpisodeState(_generator(seed), latent_row(z, i)) for i, seed in enumerate(seeds)]
 
     @torch.no_grad()
     def encode(self, images: dict[str, np.ndarray]) -> Latents:
@@ -322,16 +361,17 @@ class FutureRTCRuntime:
     @torch.no_grad()
     def encode_many(self, frames: list[dict[str, np.ndarray]]) -> Latents:
         """``B`` observations (uint8 ``[H, W, 3]`` per camera key) -> latents ``[B, T, D]``."""
+        given = [check_images(images, self.policy.cameras) for images in frames]
         batch = {}
         for key in self.policy.cameras:
-            missing = [images for images in frames if key not in images]
+            missing = [images for images in given if key not in images]
             if missing:
                 got = ", ".join(missing[0]) or "no camera"
                 raise FrtcUserError(
                     f"the policy needs camera '{key}' (got {got}); pass a frame for every camera "
                     f"the policy reads ({', '.join(self.policy.cameras)})"
                 )
-            shown = [check_frame(key, images[key]) for images in frames]
+            shown = [check_frame(key, images[key]) for images in given]
             sizes = {f.shape for f in shown}
             if len(sizes) > 1:
                 raise FrtcUserError(
@@ -339,7 +379,9 @@ class FutureRTCRuntime:
                     "give every episode's camera the same size"
                 )
             batch[key] = torch.from_numpy(np.stack(shown)).to(self.device)
-        return self.policy.encode(batch)
+        latents = self.policy.encode(batch)
+        self._check_latent_shapes({k: list(v.shape[1:]) for k, v in latents.items()})
+        return latents
 
     # -- one chunk ---------------------------------------------------------------------------
     def next_chunk(
@@ -394,7 +436,8 @@ class FutureRTCRuntime:
         if pending is not None:
             pending = check_actions("pending", pending, p.action_dim)
         self._check_delay(len(committed))
-        return replace(request, state=state, committed=committed, pending=pending)
+        task = check_task(request.task)
+        return replace(request, state=state, committed=committed, pending=pending, task=task)
 
     def _check_delay(self, d: int) -> None:
         """Refuse a call's delay (its committed actions) that the mode cannot serve."""
@@ -444,6 +487,11 @@ class FutureRTCRuntime:
             chunk = self.policy.sample(z_used, s_used, noise, self.steps, **extra)
         shift = d if self.mode in SHIFTED_MODES else 0
         actions = chunk.double().cpu().numpy()[:, shift:]
+        if not np.isfinite(actions).all():
+            raise NonFiniteChunkError(
+                f"mode {self.mode}: the policy returned a non-finite action (NaN or inf) in "
+                "its chunk; nothing was returned (check the checkpoint and its dtype)"
+            )
         used = s_used.double().cpu().numpy()
         return [
             Plan(
@@ -463,6 +511,7 @@ class FutureRTCRuntime:
         rows, n = [], 0
         for r in requests:
             if r.latents is not None:
+                self._check_latent_shapes({k: list(v.shape[1:]) for k, v in r.latents.items()})
                 rows.append(r.latents)
             else:
                 rows.append(latent_row(encoded, n))
@@ -530,6 +579,22 @@ class FutureRTCRuntime:
         return rtc_sample(
             self.policy, z, s, noise, self.steps, flow_target, weights, self.rtc_beta, task=task
         )
+
+
+def _generator(seed: object) -> torch.Generator:
+    """The flow-noise generator of ``seed`` (a whole number >= 0, as numpy's seeds are)."""
+    return torch.Generator().manual_seed(count("seed", seed, 0, ""))
+
+
+def declared_latent_shape(policy: FrozenPolicy) -> list[int] | None:
+    """``[T, D]``: the latents the policy's encoder gives every camera, where the policy
+    exposes its :class:`~frtc_data.encoders.base.FrozenEncoder` as ``encoder`` (the LeRobot
+    backends); None where it does not (its first encoded frame tells)."""
+    encoder = getattr(policy, "encoder", None)
+    grid, dim = getattr(encoder, "grid", None), getattr(encoder, "dim", None)
+    if not isinstance(grid, (tuple, list)) or len(grid) != 2 or not isinstance(dim, int):
+        return None
+    return [int(grid[0]) * int(grid[1]), dim]
 
 
 def _first_latent(episode: EpisodeState) -> Latents:

@@ -10,6 +10,7 @@ apply, not converted.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -17,22 +18,28 @@ import torch
 
 from frtc_data.errors import FrtcUserError
 
+NUMPY_FLOATS = (torch.float16, torch.float32, torch.float64)  # float tensors numpy can hold
+
 
 def as_array(name: str, value: Any) -> np.ndarray:
-    """``value`` (numpy, torch, list) as a numpy array; a CUDA tensor is copied to the CPU."""
+    """``value`` (numpy, torch, list) as a numpy array; a CUDA tensor is copied to the CPU, a
+    float tensor of a width numpy lacks (bfloat16, float8) is widened to float32."""
     if isinstance(value, torch.Tensor):
-        return value.detach().cpu().numpy()
+        value = value.detach().cpu()
+        if value.is_floating_point() and value.dtype not in NUMPY_FLOATS:
+            value = value.float()
+        return value.numpy()
     try:
         return np.asarray(value)
     except (TypeError, ValueError) as err:
         raise FrtcUserError(f"{name} is not an array ({err}); pass a numpy array") from err
 
 
-def count(name: str, value: Any, minimum: int) -> int:
+def count(name: str, value: Any, minimum: int, unit: str = " of control steps") -> int:
     """An integer argument (an integral float is fine, a bool or 4.5 is not)."""
     ok = isinstance(value, numbers.Integral) or (isinstance(value, float) and value.is_integer())
     if isinstance(value, bool) or not ok:
-        raise FrtcUserError(f"{name} must be a whole number of control steps, got {value!r}")
+        raise FrtcUserError(f"{name} must be a whole number{unit}, got {value!r}")
     if int(value) < minimum:
         raise FrtcUserError(f"{name} must be >= {minimum}, got {int(value)}")
     return int(value)
@@ -42,7 +49,8 @@ def _finite(name: str, values: np.ndarray, what: str) -> np.ndarray:
     """``values`` as float32, refusing a non-finite entry (named by its index)."""
     if not np.issubdtype(values.dtype, np.number) or np.iscomplexobj(values):
         raise FrtcUserError(f"{name} holds {values.dtype} values; pass real numbers")
-    out = values.astype(np.float32)
+    with np.errstate(over="ignore"):  # a value beyond float32 becomes inf, refused below
+        out = values.astype(np.float32)
     bad = np.argwhere(~np.isfinite(out))
     if bad.size:
         where = ", ".join(str(int(i)) for i in bad[0])
@@ -101,3 +109,23 @@ def check_frame(key: str, frame: Any) -> np.ndarray:
             hint = "frame.astype(np.uint8) when its values are 0..255"
         raise FrtcUserError(f"camera '{key}': the frame is {x.dtype}, not uint8; pass {hint}")
     return np.ascontiguousarray(x)
+
+
+def check_images(images: Any, cameras: list[str]) -> Mapping[str, Any]:
+    """One observation's frames: a mapping camera key -> frame (checked by :func:`check_frame`)."""
+    if not isinstance(images, Mapping):
+        raise FrtcUserError(
+            f"images is {type(images).__name__}, not a dict of camera key -> uint8 [H, W, 3] "
+            f"frame; pass {{{', '.join(repr(c) + ': frame' for c in cameras)}}}"
+        )
+    return images
+
+
+def check_task(task: Any) -> str | None:
+    """The language instruction of one chunk: a string, or None for the policy's default."""
+    if task is not None and not isinstance(task, str):
+        raise FrtcUserError(
+            f"task is {task!r} ({type(task).__name__}); pass the instruction as a string, or "
+            "None for the policy's default"
+        )
+    return task

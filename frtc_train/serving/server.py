@@ -15,7 +15,9 @@ The protocol is LeRobot 0.6.1's own (``lerobot.transport.services.proto``, servi
 - ``GetActions``: a pickled ``list[TimedAction]`` for timesteps ``g + d, g + d + 1, ...``,
   timestamped ``t_g + (d + i) / fps``: the chunk aligned to execution time, computed from
   the observation of step ``g`` and the actions this server sent for ``g .. g + d - 1``
-  (the committed actions, see :mod:`frtc_train.serving.actions`).
+  (the committed actions, see :mod:`frtc_train.serving.actions`). It leaves when it is due
+  (:func:`send_at`): LeRobot's client runs a chunk the moment it arrives and drops the actions
+  still queued, so an early chunk would skip the committed actions it was computed after.
 
 Like LeRobot's server, this one unpickles what clients send: listen on a trusted network only.
 """
@@ -28,10 +30,10 @@ import pickle  # nosec B403: LeRobot's protocol is pickled dataclasses
 import threading
 import time
 from concurrent import futures
+from dataclasses import dataclass
 from typing import Any, NoReturn
 
 import grpc
-import numpy as np
 import torch
 from lerobot.async_inference.configs import PolicyServerConfig
 from lerobot.async_inference.helpers import TimedAction, TimedObservation
@@ -41,7 +43,7 @@ from lerobot.transport.utils import receive_bytes_in_chunks
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import camera_aliases
-from frtc_train.runtime.futurertc import FutureRTCRuntime
+from frtc_train.runtime.futurertc import FutureRTCRuntime, NonFiniteChunkError
 from frtc_train.runtime.modes import GUIDED_MODES, SHIFTED_MODES
 from frtc_train.serving.actions import ActionLog
 from frtc_train.serving.observations import ClientSpec, ObservationError, check_spec, decode
@@ -49,8 +51,33 @@ from frtc_train.serving.observations import ClientSpec, ObservationError, check_
 REPLACED_PEERS_KEPT = 64  # the replaced clients remembered (one per Ready from a new robot)
 
 
-class NonFiniteChunkError(Exception):
-    """The policy produced a NaN or infinite action: the chunk is not sent to the robot."""
+class EndedConnectionError(FrtcUserError):
+    """An observation of a connection that a ``Ready`` ended while it was on its way."""
+
+
+@dataclass
+class ReceivedObservation(TimedObservation):
+    """A client's ``TimedObservation``, the server's ``time.time()`` when it arrived and the
+    connection (a count of ``Ready`` / instructions) it arrived on."""
+
+    received: float = 0.0
+    connection: int = 0
+
+
+def send_at(observation: ReceivedObservation, d: int, dt: float) -> float:
+    """When (server ``time.time()``) the chunk of ``observation`` (step ``g``) is due to leave.
+
+    LeRobot's client takes the observation of step ``g`` right after it sent the action of
+    step ``g``, then runs one queued action per ``dt``; a chunk replaces its queue when it
+    arrives. So the chunk (for ``g + d, ...``) must arrive between the actions of ``g + d - 1``
+    and ``g + d``: it is aimed at ``(d - 0.5) dt`` after the capture, less the one-way latency
+    it measures (the client's timestamp against this clock; clocks that disagree, a latency
+    outside ``0 .. d dt``, count the arrival as the capture and the latency as 0).
+    """
+    captured, latency = observation.get_timestamp(), observation.received - observation.timestamp
+    if not 0.0 <= latency <= d * dt:
+        captured, latency = observation.received, 0.0
+    return captured + (d - 0.5) * dt - latency
 
 
 def _abort(context: Any, code: grpc.StatusCode, message: str) -> NoReturn:
@@ -84,11 +111,14 @@ class FutureRTCPolicyServer(PolicyServer):
         self.slow_chunks = 0  # chunks slower than the delay on this connection
         self.peer: str | None = None  # the gRPC peer whose Ready opened this connection
         self.replaced: dict[str, str] = {}  # replaced peer -> the peer that replaced it
+        self.connection = 0  # counts the connections: an observation is served on its own
+        self.last_processed_obs: ReceivedObservation | None = None  # LeRobot's filter reads it
         self._lock = threading.Lock()
 
     def _new_connection(self, spec: ClientSpec | None = None) -> None:
         """Forget the previous client: its instructions, actions, first frame and noise."""
         with self._lock:
+            self.connection += 1  # observations on their way from before are not served
             self.runtime.reset(seed=self.seed)  # the next observation becomes the adapter's z[0]
             self.log.clear()
             self.last_processed_obs = None
@@ -101,10 +131,9 @@ class FutureRTCPolicyServer(PolicyServer):
     # -- the AsyncInference service ------------------------------------------------------
     def Ready(self, request: Any, context: Any) -> Any:  # noqa: N802
         """A client connects (or reconnects): start from a clean connection."""
-        reply = super().Ready(request, context)
         self._take_over(None if context is None else context.peer())
         self._new_connection()
-        return reply
+        return super().Ready(request, context)  # LeRobot's: a new, empty observation queue
 
     def _take_over(self, peer: str | None) -> None:
         """``peer`` owns the connection now; the previous owner, if another, is replaced."""
@@ -185,12 +214,22 @@ class FutureRTCPolicyServer(PolicyServer):
         """
         observation: Any = None
         self._refuse_replaced(context)
+        connection = self.connection
         try:
             payload = receive_bytes_in_chunks(
                 request_iterator, None, self.shutdown_event, self.logger
             )
-            if payload is None:  # shutting down, or the stream ended before TRANSFER_END
-                return services_pb2.Empty()
+        except grpc.RpcError:  # grpc ends the stream so when the client cancels the call
+            payload = None
+        if payload is None:  # the client stopped before TRANSFER_END, or the server stops
+            if self.running:
+                peer = "-" if context is None else context.peer()
+                self.logger.info(f"client {peer} left while it sent an observation")
+            return services_pb2.Empty()
+        received = time.time()  # the client's timestamps are time.time() too
+        if connection != self.connection:
+            _abort(context, grpc.StatusCode.FAILED_PRECONDITION, ended(connection))
+        try:
             observation = pickle.loads(payload)  # nosec B301: LeRobot's protocol
         except Exception as err:  # any undecodable payload is the client's error
             self._refuse(context, grpc.StatusCode.INVALID_ARGUMENT,
@@ -209,8 +248,15 @@ class FutureRTCPolicyServer(PolicyServer):
         if self.owed:
             observation.must_go, self.owed = True, False
         self.fps_tracker.calculate_fps_metrics(observation.get_timestamp())
-        self._enqueue_observation(observation)  # LeRobot's own filter (must_go, similarity)
-        return services_pb2.Empty()
+        arrived = ReceivedObservation(
+            observation.timestamp, observation.timestep, observation.observation,
+            observation.must_go, received=received, connection=connection,
+        )  # fmt: skip
+        with self._lock:
+            if connection == self.connection:
+                self._enqueue_observation(arrived)  # LeRobot's filter (must_go, similarity)
+                return services_pb2.Empty()
+        _abort(context, grpc.StatusCode.FAILED_PRECONDITION, ended(connection))
 
     def _refuse(
         self, context: Any, code: grpc.StatusCode, message: str, observation: Any = None
@@ -221,12 +267,12 @@ class FutureRTCPolicyServer(PolicyServer):
         _abort(context, code, message)
 
     def GetActions(self, request: Any, context: Any) -> Any:  # noqa: N802
-        """The chunk for the latest queued observation (``Empty`` if none came in time)."""
+        """The chunk for the latest queued observation (``Empty`` if none came in time), sent
+        when it is due (:func:`send_at`)."""
         del request  # google.protobuf Empty
         from queue import Empty
 
         self._refuse_replaced(context)
-        started = time.perf_counter()
         try:
             observation = self.observation_queue.get(timeout=self.config.obs_queue_timeout)
         except Empty:
@@ -235,18 +281,26 @@ class FutureRTCPolicyServer(PolicyServer):
             self._predicted_timesteps.add(observation.get_timestep())
         try:
             chunk = self._predict_action_chunk(observation)
+        except EndedConnectionError as err:
+            _abort(context, grpc.StatusCode.FAILED_PRECONDITION, str(err))
+        except NonFiniteChunkError:
+            g = observation.get_timestep()
+            message = (
+                f"the policy returned a non-finite action for the observation of step {g}; "
+                "nothing was sent (check the checkpoint and its dtype)"
+            )
+            self._refuse(context, grpc.StatusCode.INTERNAL, message, observation)
         except FrtcUserError as err:
             self._refuse(context, grpc.StatusCode.FAILED_PRECONDITION, str(err), observation)
-        except NonFiniteChunkError as err:
-            self._refuse(context, grpc.StatusCode.INTERNAL, str(err), observation)
         except Exception as err:  # report it to the client, keep serving
             self.logger.exception("inference failed")
             self._refuse(context, grpc.StatusCode.INTERNAL, f"inference failed: {err}", observation)
-        time.sleep(max(0.0, self.config.inference_latency - (time.perf_counter() - started)))
+        due = send_at(observation, self.runtime.delay, self.config.environment_dt)
+        self.shutdown_event.wait(max(0.0, due - time.time()))  # a stopping server sends at once
         return services_pb2.Actions(data=pickle.dumps(chunk))
 
     # -- one chunk ------------------------------------------------------------------------
-    def _predict_action_chunk(self, observation_t: TimedObservation) -> list[TimedAction]:
+    def _predict_action_chunk(self, observation_t: ReceivedObservation) -> list[TimedAction]:
         """Observation of step ``g`` -> ``TimedAction`` s for ``g + d, g + d + 1, ...``."""
         if self.spec is None:
             raise ObservationError("no policy instructions yet: send them before observations")
@@ -254,16 +308,13 @@ class FutureRTCPolicyServer(PolicyServer):
         g, d = int(observation_t.get_timestep()), self.runtime.delay
         started = time.perf_counter()
         with self._lock:
+            if observation_t.connection != self.connection:
+                raise EndedConnectionError(ended(observation_t.connection))
             committed = self.log.committed(g, d, obs.state)
             pending = self.log.pending(g + d) if self.runtime.mode in GUIDED_MODES else None
             task = obs.task if self.takes_task else None
             plan = self.runtime.next_chunk(obs.images, obs.state, committed, pending, task=task)
-            actions = plan.actions[: self.spec.actions_per_chunk]
-            if not np.all(np.isfinite(actions)):
-                raise NonFiniteChunkError(
-                    f"the policy returned a non-finite action for the observation of step {g}; "
-                    "nothing was sent (check the checkpoint and its dtype)"
-                )
+            actions = plan.actions[: self.spec.actions_per_chunk]  # finite (the runtime checks)
             self.log.record(g + d, actions)
             self.log.forget_before(g)
             self.last_processed_obs = observation_t
@@ -285,6 +336,14 @@ class FutureRTCPolicyServer(PolicyServer):
         ]  # fmt: skip
 
 
+def ended(connection: int) -> str:
+    """The refusal of an observation that arrived on ``connection``, which a Ready ended."""
+    return (
+        f"the observation came on connection #{connection}, which a client's Ready ended while "
+        "it was on its way; it is not served (a RobotClient that was restarted sends again)"
+    )
+
+
 def listen(host: str, port: int, workers: int = 4) -> tuple[grpc.Server, int]:
     """A gRPC server bound to ``host:port`` (0: a free port), not started: ``(server, port)``.
 
@@ -293,14 +352,41 @@ def listen(host: str, port: int, workers: int = 4) -> tuple[grpc.Server, int]:
     """
     pool = futures.ThreadPoolExecutor(max_workers=workers)
     server = grpc.server(pool, options=[("grpc.so_reuseport", 0)])  # a taken port fails
+    literal = ":" in host and not host.startswith("[")  # an IPv6 address: grpc needs [::1]:P
     try:
-        bound = server.add_insecure_port(f"{host}:{port}")
+        bound = server.add_insecure_port(f"[{host}]:{port}" if literal else f"{host}:{port}")
     except RuntimeError:
         bound = 0
     if not bound:
         server.stop(grace=None)
-        raise FrtcUserError(f"cannot listen on {host}:{port} (in use?); pick another --port")
+        raise FrtcUserError(bind_problem(host, port))
     return server, bound
+
+
+def bind_problem(host: str, port: int) -> str:
+    """Why ``host:port`` cannot be listened on, as the OS tells a plain socket (grpc's error
+    names no cause): the port is taken, or the host is no address of this machine."""
+    import errno
+    import socket
+
+    foreign = (
+        f"cannot listen on {host}:{port}: --host {host} is no address of this machine; pass one "
+        "of its own (127.0.0.1, the LAN address the robot reaches, or 0.0.0.0 for all)"
+    )
+    try:
+        addresses = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM)
+    except OSError:
+        return foreign
+    for family, kind, proto, _, address in addresses:
+        with socket.socket(family, kind, proto) as probe:
+            try:
+                probe.bind(address)
+            except OSError as err:
+                if err.errno == errno.EADDRNOTAVAIL:
+                    return foreign
+                cause = "the port is in use" if err.errno == errno.EADDRINUSE else err.strerror
+                return f"cannot listen on {host}:{port}: {cause}; pick another --port"
+    return f"cannot listen on {host}:{port}; pick another --port or --host"
 
 
 def start_server(servicer: FutureRTCPolicyServer, server: grpc.Server) -> None:

@@ -45,8 +45,12 @@ def build_runtime(settings: ServeSettings) -> Any:
     from frtc_train.policies.base import build_policy
     from frtc_train.runtime.futurertc import FutureRTCRuntime
 
-    if settings.delay < 0:
-        raise FrtcUserError(f"--delay must be >= 0 control steps, got {settings.delay}")
+    if settings.delay < 1:  # LeRobot's client has run step g before any chunk can arrive
+        raise FrtcUserError(
+            f"--delay must be >= 1 control step, got {settings.delay}: the robot client runs "
+            "the action of the observation's own step before its chunk can arrive; pass the "
+            "steps an observation's round trip and inference take"
+        )
     adapter = (
         FutureRTCAdapter.from_pretrained(settings.adapter_dir) if settings.adapter_dir else None
     )

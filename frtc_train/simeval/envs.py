@@ -195,18 +195,25 @@ def default_task(settings: Any) -> str | None:
     return None if task is None else str(task)
 
 
+def check_scene_fits(policy: Any) -> None:
+    """Refuse a policy whose cameras, state or action do not fit the built-in scene (one line:
+    validate and record-rollouts, before any episode)."""
+    joints = len(JOINT_NAMES)
+    missing = [k for k in policy.cameras if sim_camera(k) not in CAMERA_NAMES]
+    if missing or policy.action_dim != joints or policy.state_dim != joints:
+        raise FrtcUserError(
+            f"the policy (cameras {', '.join(policy.cameras)}; state {policy.state_dim}, "
+            f"action {policy.action_dim}) does not fit the MuJoCo scene (cameras "
+            f"{', '.join(CAMERA_NAMES)}; {joints} joints): pass a policy trained on the "
+            "simulated dataset (its cameras observation.images.<camera>), or --env for another "
+            "environment"
+        )
+
+
 def check_policy_fits(policy: Any, env: Environment, settings: Any) -> None:
     """Refuse a policy whose cameras, state or action do not fit the env (one line)."""
     if not getattr(settings, "env", None):
-        joints = len(JOINT_NAMES)
-        missing = [k for k in policy.cameras if sim_camera(k) not in CAMERA_NAMES]
-        if missing or policy.action_dim != joints or policy.state_dim != joints:
-            raise FrtcUserError(
-                f"the policy (cameras {', '.join(policy.cameras)}; state {policy.state_dim}, "
-                f"action {policy.action_dim}) does not fit the MuJoCo scene (cameras "
-                f"{', '.join(CAMERA_NAMES)}; {joints} joints): validate a policy trained on the "
-                "simulated dataset"
-            )
+        check_scene_fits(policy)
         return
     frames = env.render()
     state = env.reset(seed=0).state

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from frtc_data.errors import FrtcUserError
 from frtc_data.sim import SimConfig
 from frtc_data.sim.scenes import scene_variant
 from frtc_data.sim.teleop import ScriptedTeleop
@@ -112,7 +113,19 @@ def expert_settings(
     scene: str, operator: str, delays: list[int], episodes: int, *, execute: int = 8,
     horizon: int = 16, seed: int = 12345, max_seconds: float = 15.0,
 ) -> ValidationSettings:  # fmt: skip
-    """The settings an expert table records (its ``results.json`` reads like validate's)."""
+    """The settings an expert table records (its ``results.json`` reads like validate's).
+
+    Its ``A[d:d+K]`` rows execute actions up to ``d + K`` of the expert's ``H = horizon``
+    action chunk: a shorter chunk is refused (``--horizon``), as a policy's is."""
+    if horizon < 1:
+        raise FrtcUserError(f"--horizon must be >= 1 action, got {horizon}")
+    need = execute + max([0, *delays])
+    if horizon < need:
+        raise FrtcUserError(
+            f"--horizon {horizon}: the expert's A[d:d+K] rows execute up to action {need} of "
+            f"its chunk (d = {max(delays)}, K = {execute}); pass --horizon {need} or more, or "
+            "lower --execute or --delays"
+        )
     return ValidationSettings(
         policy_backend="expert", policy_dir=f"scripted {operator} teleoperator, H = {horizon}",
         adapter_dir=None, modes=list(EXPERT_MODES), delays=list(delays), episodes=episodes,

@@ -29,6 +29,7 @@ from frtc_train.simeval.loop import LoopConfig, run_episode
 from frtc_train.simeval.modes import MODES
 
 MAX_SECONDS = EPISODE_SECONDS  # the teleop recorder's and the validation's episode time-out
+SCENE_SIZE = (64, 64)  # camera [H, W] for a policy that records no training frame size
 TAIL_SECONDS = 0.3  # recorded after success, as the teleop recorder does
 
 
@@ -78,6 +79,13 @@ class PolicyDriver:
             adapter = None
             if self.adapter_dir is not None:
                 adapter = FutureRTCAdapter.from_pretrained(self.adapter_dir).eval()
+                d_max = adapter.config.d_max
+                if self.delays[1] > d_max:
+                    raise FrtcUserError(
+                        f"--delays {self.delays[0]} {self.delays[1]}: the --adapter was trained "
+                        f"for delays up to its d_max = {d_max}; pass a D_MAX of at most {d_max} "
+                        "or train the adapter with a larger d_max"
+                    )
             self._runtime = FutureRTCRuntime(
                 policy, adapter, execute=self.execute, delay=self.delays[1], mode=self.mode,
                 rollforward=None if adapter is None else adapter.rollforward,
@@ -130,7 +138,7 @@ def record_rollouts(
     execute: int = 8,
     delays: tuple[int, int] = (1, 8),
     seed: int = 1,
-    image_size: tuple[int, int] = (64, 64),
+    image_size: tuple[int, int] | None = None,
     scene: str | None = None,
     fmt: str = "mcap",
     workers: int = 1,
@@ -139,9 +147,14 @@ def record_rollouts(
     adapter_dir: Path | None = None,
 ) -> list[Any]:
     """Record ``episodes`` policy rollouts into ``output`` (``record_sim.json`` included);
-    with ``adapter_dir`` the policy runs conditioned on that adapter (``futurertc``)."""
+    with ``adapter_dir`` the policy runs conditioned on that adapter (``futurertc``).
+
+    ``image_size`` ``[H, W]`` defaults to the policy's training frames (as ``validate``
+    renders them; :data:`SCENE_SIZE` for a policy that records none), so the policy sees and
+    the recordings hold frames like its training data's."""
     from frtc_data.sim.env import SimConfig
     from frtc_data.sim.record import record_run
+    from frtc_train.simeval.envs import check_scene_fits
     from frtc_train.simeval.sync_eval import resolve_scene
 
     if not Path(policy_dir).is_dir():
@@ -151,7 +164,11 @@ def record_rollouts(
     adapter = None if adapter_dir is None else str(adapter_dir)
     driver = PolicyDriver(str(policy_dir), backend, execute, delays, seed, adapter)
     policy = driver.runtime().policy  # fail early on a wrong checkpoint, before any episode
+    check_scene_fits(policy)
     variant = resolve_scene(policy, scene)
+    if image_size is None:
+        height, width = getattr(policy, "frame_size", None) or SCENE_SIZE
+        image_size = (int(height), int(width))
     return record_run(
         output, episodes, fmt=fmt, seed=seed,
         config=SimConfig(image_size=image_size, **variant.sim_options()),

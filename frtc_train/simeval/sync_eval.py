@@ -31,11 +31,13 @@ class RolloutConfig:
     max_seconds: float = EPISODE_SECONDS  # episode time-out (simulated seconds)
 
     def __post_init__(self) -> None:
-        if self.execute < 1 or self.delay < 0 or self.max_seconds <= 0:
-            raise FrtcUserError(
-                f"rollout needs execute >= 1, delay >= 0 and max_seconds > 0 (got "
-                f"{self.execute}, {self.delay}, {self.max_seconds})"
-            )
+        for option, value, bad, need in (
+            ("--execute", self.execute, self.execute < 1, ">= 1 action per chunk"),
+            ("--delay", self.delay, self.delay < 0, ">= 0 control steps"),
+            ("--max-seconds", self.max_seconds, not self.max_seconds > 0, "> 0 seconds"),
+        ):
+            if bad:
+                raise FrtcUserError(f"{option} must be {need}, got {value:g}")
 
 
 def resolve_scene(policy: object, name: str | None = None) -> SceneVariant:

@@ -140,7 +140,9 @@ class ValidationSettings:
 
     def _check_numbers(self) -> None:
         """The loop's numeric options: a positive finite time-out, >= 1 Euler step, finite
-        baseline parameters (RTC's clip >= 0)."""
+        baseline parameters (RTC's clip >= 0), >= 1 action executed per chunk."""
+        if self.execute < 1:
+            raise FrtcUserError(f"--execute must be >= 1 action per chunk, got {self.execute}")
         if not (math.isfinite(self.max_seconds) and self.max_seconds > 0):
             raise FrtcUserError(
                 f"--max-seconds must be a positive number of simulated seconds, got "
@@ -299,6 +301,7 @@ class Validator:
                 if problem:
                     raise FrtcUserError(problem)
                 try:
+                    self._check_horizon(mode, delay)
                     self.runtime(mode, delay)
                     if mode.needs_adapter:
                         self._check_latents(mode)
@@ -307,6 +310,21 @@ class Validator:
                         raise
                     where = f"--compare {mode.adapter}={s.compare[mode.adapter]}"
                     raise FrtcUserError(f"{where}: {err}") from err
+
+    def _check_horizon(self, mode: ExecMode, delay: int) -> None:
+        """Refuse a delay beyond the ``d_max`` of the adapter serving ``mode``: it never learned
+        to predict that far ahead (the modes without an adapter run at any delay <= K)."""
+        adapter = self.adapters.get(mode.adapter) if mode.needs_adapter else None
+        if adapter is None or delay <= adapter.config.d_max:
+            return
+        d_max = adapter.config.d_max
+        free = [m for m in self.settings.modes if not self.modes[m].needs_adapter_folder]
+        keep = f" (--modes {' '.join(free)} run there)" if free else ""
+        raise FrtcUserError(
+            f"--delays {delay}: mode {mode.name} runs the adapter, trained for delays up to its "
+            f"d_max = {d_max}; pass --delays up to {d_max}, validate the larger delays without "
+            f"the adapter's modes in another run{keep}, or train the adapter with a larger d_max"
+        )
 
     def _check_latents(self, mode: ExecMode) -> None:
         """Refuse an adapter whose latent grid or width is not the policy's (it would fail at

@@ -161,11 +161,12 @@ def list_checkpoints(root: Path) -> list[Path]:
 
 def latest_checkpoint(root: Path) -> Path | None:
     """The newest complete checkpoint (``latest`` if valid, else the highest step)."""
-    pointer = root / LATEST_FILE
-    if pointer.is_file():
-        named = root / pointer.read_text().strip()
-        if (named / STATE_FILE).is_file():
-            return named
+    try:  # only a hint: an unreadable or overwritten pointer falls back to the highest step
+        name = (root / LATEST_FILE).read_bytes().decode("utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        name = ""
+    if name.startswith("step_") and "/" not in name and (root / name / STATE_FILE).is_file():
+        return root / name
     found = list_checkpoints(root)
     return found[-1] if found else None
 
@@ -208,7 +209,8 @@ def move_later(root: Path, step: int, dest: Path) -> list[str]:
 
 
 def read_state(folder: Path) -> dict[str, Any]:
-    """``trainer_state.json`` of a checkpoint, checked."""
+    """``trainer_state.json`` of a checkpoint, checked: a damaged or unreadable one (truncated,
+    overwritten, its fields missing) is a one-line error naming an older checkpoint to use."""
     path = folder / STATE_FILE
     if not path.is_file():
         raise FrtcUserError(
@@ -216,10 +218,17 @@ def read_state(folder: Path) -> dict[str, Any]:
             "checkpoints/step_* folder or resume=auto"
         )
     try:
-        state = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise FrtcUserError(f"{path} is corrupt ({err}); resume from an older checkpoint") from err
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        state = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise FrtcUserError(
+            f"{path} cannot be read ({err.strerror}); make it readable, or "
+            f"{older_checkpoint_hint(folder)}"
+        ) from err
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _corrupt(path, str(err)) from err
+    if not isinstance(state, dict):
+        raise _corrupt(path, f"it holds a {type(state).__name__}, not a mapping")
+    if state.get("format") != FORMAT:
         raise FrtcUserError(f"{path} is not a {FORMAT} state; pass a checkpoints/step_* folder")
     version = state.get("version")
     if isinstance(version, int) and not isinstance(version, bool) and version > VERSION:
@@ -230,7 +239,34 @@ def read_state(folder: Path) -> dict[str, Any]:
         )
     if version != VERSION:
         raise FrtcUserError(f"{path} is not a version-{VERSION} {FORMAT}")
+    problem = _state_problem(state)
+    if problem:
+        raise _corrupt(path, problem)
     return state
+
+
+STATE_FIELDS: dict[str, type] = {"step": int, "world_size": int, "optimizer": dict, "task": dict}
+
+
+def _state_problem(state: dict[str, Any]) -> str | None:
+    """What is missing or mistyped in a checkpoint state (None when its fields are usable)."""
+    for name, kind in STATE_FIELDS.items():
+        value = state.get(name)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"its '{name}' is {value!r}, not {'an integer' if kind is int else 'a mapping'}"
+    if state["step"] < 0 or state["world_size"] < 1:
+        return f"step {state['step']} / world_size {state['world_size']} are out of range"
+    optimizer = state["optimizer"]
+    if not isinstance(optimizer.get("param_groups"), list) or not isinstance(
+        optimizer.get("scalars"), dict
+    ):
+        return "its optimizer state lacks param_groups or scalars"
+    return None
+
+
+def _corrupt(path: Path, why: str) -> FrtcUserError:
+    """The error for a damaged ``trainer_state.json`` at ``path``."""
+    return FrtcUserError(f"{path} is corrupt ({why}); {older_checkpoint_hint(path.parent)}")
 
 
 def older_checkpoint_hint(folder: Path) -> str:
@@ -253,6 +289,18 @@ def check_resumable(folder: Path, info: DistInfo, steps: int) -> dict[str, Any]:
             "another output_dir"
         )
     return state
+
+
+def check_kind(folder: Path, kind: str) -> None:
+    """Refuse to continue checkpoint ``folder`` with a recipe of another ``kind`` (its weights
+    and sampler belong to a model of its own kind: torch would only list missing keys)."""
+    saved = read_state(folder).get("recipe")
+    was = saved.get("kind") if isinstance(saved, dict) else None
+    if isinstance(was, str) and was != kind:
+        raise FrtcUserError(
+            f"checkpoint {folder} is of a kind {was} run but this recipe is kind {kind}; a run "
+            f"cannot change kind: train into another output_dir"
+        )
 
 
 def _check_world_size(folder: Path, state: dict[str, Any], info: DistInfo) -> None:

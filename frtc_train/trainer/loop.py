@@ -241,6 +241,7 @@ class Trainer:
         else:
             target = checkpoint_folder(Path(mode), self.out)
         if target is not None:
+            checkpoint.check_kind(target, self.recipe.kind)  # e.g. a policy recipe, adapter run
             checkpoint.check_resumable(target, self.info, steps)
         return target
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -91,3 +92,59 @@ def test_frtc_train_info_takes_debug_among_its_overrides(
     assert frtc_train(["info", str(recipe), f"data.cache={missing}", "--debug"]) == 2
     err = capsys.readouterr().err
     assert "Traceback" in err and "is not a latent cache" in err and "unrecognized" not in err
+
+
+_INTERRUPTED_VERB = """
+import argparse, ctypes, sys
+from frtc_data.cli.runner import run_cli
+
+def run(args):
+    if args.how == "exec":  # a library building a class with exec when the signal lands
+        exec("raise KeyboardInterrupt", {})
+    abs_ = ctypes.CDLL(None).abs
+    abs_.argtypes = [ctypes.c_int]
+    class Arg:  # MuJoCo's EGL call converting its arguments when the signal lands
+        @property
+        def _as_parameter_(self):
+            raise KeyboardInterrupt
+    abs_(Arg())
+
+parser = argparse.ArgumentParser(prog="frtc-data")
+parser.add_argument("how")
+parser.set_defaults(_run=run)
+sys.exit(run_cli(parser))
+"""
+
+
+@pytest.mark.parametrize("how", ["exec", "ctypes"])
+def test_an_interrupt_inside_library_code_exits_130_under_python_m(
+    tmp_path: Path, how: str
+) -> None:
+    """``python -m`` (how the demo and the tests run the CLIs) exited by SIGINT (-2) when the
+    KeyboardInterrupt of a ``kill`` ended a string ``exec`` (CPython 3.12 marks it unhandled
+    even when caught), and with a traceback and exit 1 when ctypes wrapped it in ArgumentError."""
+    (tmp_path / "interrupted_verb.py").write_text(_INTERRUPTED_VERB)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(ROOT)])}
+    done = subprocess.run(
+        [sys.executable, "-m", "interrupted_verb", how], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 130, done.stderr[-500:]
+    assert done.stderr.strip().splitlines() == ["frtc-data: interrupted"]
+
+
+def test_a_path_argument_with_a_tilde_the_shell_left_is_the_home_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--output=~/x`` and quoted paths reach frtc with the ``~``: a folder named ``~`` was
+    created in the working directory (``record-env`` wrote its dataset home, then crashed)."""
+    from frtc_data.cli.main import main
+    from tests.fixtures.latent_cache_factory import write_latent_cache
+
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path)
+    write_latent_cache(tmp_path / "home" / "cache", [3])
+    assert main(["cache-info", "~/cache"]) == 0
+    assert str(tmp_path / "home" / "cache") in capsys.readouterr().out
+    assert main(["cache-info", "~/nothing"]) == 2
+    assert f"{tmp_path / 'home' / 'nothing'} is not a latent cache" in capsys.readouterr().err
+    assert not (tmp_path / "~").exists()

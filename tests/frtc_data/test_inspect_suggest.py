@@ -13,7 +13,7 @@ from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
-from tests.fixtures.ros_messages import JOINTS, NS, header, joint_state
+from tests.fixtures.ros_messages import JOINTS, NS, converted_with, header, joint_state
 
 T0 = 1_700_000_000 * NS
 STORE = get_typestore(Stores.ROS1_NOETIC)
@@ -81,12 +81,7 @@ def test_the_suggested_mapping_names_cameras_state_and_action_and_converts(
     # the printed YAML is the JSON's mapping, and convert takes it unchanged
     lines = table.split("mapping to start from", 1)[1].split("\n\n", 1)[0].splitlines()[1:]
     assert yaml.safe_load("\n".join(line[2:] for line in lines)) == suggested
-    mapping = tmp_path / "rig.yaml"
-    mapping.write_text(yaml.safe_dump(suggested))
-    output = tmp_path / "out"
-    args = ["convert", str(bag), "--mapping", str(mapping), "--output", str(output), "--quiet"]
-    assert main(args) == 0
-    info = json.loads((output / "meta/info.json").read_text())
+    info = converted_with(bag, suggested, tmp_path)
     assert info["total_frames"] == 30
     assert set(info["features"]) >= {"observation.images.wrist_cam", "observation.state"}
 

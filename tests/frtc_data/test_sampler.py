@@ -139,7 +139,7 @@ def test_episode_subset(cache: LatentCache) -> None:
         (
             {"d_max": 10},
             FrtcUserError,
-            "d_max 10 is too large for these episodes: no handoff has delay 10",
+            "d_max 10 is too large for these episodes: the longest of the 4 chosen episodes",
         ),
         ({"episodes": [9]}, FrtcUserError, "episode 9 is not in the latent cache"),
         ({"rank": 2, "world_size": 2}, ValueError, "rank must be in"),

@@ -37,7 +37,7 @@ from frtc_train.policies.demo_policy.model import (
     save_demo_policy,
 )
 from frtc_train.recipe.schema import HeldOutConfig
-from frtc_train.recipe.typed import RecipeError
+from frtc_train.recipe.typed import RecipeError, expand_home
 from frtc_train.trainer.split import split_episodes
 from frtc_train.trainer.task import Batch, TaskContext, register_task, to_device
 
@@ -58,6 +58,7 @@ class PolicyDataConfig:
     action_key: str = ACTION_KEY  # the feature read as the action (1-D float)
 
     def __post_init__(self) -> None:
+        self.dataset = expand_home(self.dataset)  # the resolved recipe.yaml holds it expanded
         if self.eval_episodes < 0 or self.shift < 0:
             raise RecipeError("data.eval_episodes and data.shift must be >= 0")
         if self.max_episodes is not None and self.max_episodes < 1:

@@ -82,9 +82,11 @@ def test_a_rank_waiting_at_a_barrier_stops_with_the_failed_ranks_error() -> None
     started = time.monotonic()
     failing, failed = _in_thread(refuse, main)
     for thread in (waiting, failing):
-        thread.join(timeout=10)
+        thread.join(timeout=60)
         assert not thread.is_alive()
-    assert time.monotonic() - started < 5  # both stop at once (neither waits for a timeout)
+    # both stop at once: neither waits out the 30 s a failed rank gives the others to stop
+    # (they poll the store every 50 ms; the bound leaves a loaded machine room)
+    assert time.monotonic() - started < 20
     assert len(errors) == 1 and isinstance(errors[0], PeerFailedError)
     assert str(errors[0]) == str(failed[0])
 
@@ -182,18 +184,32 @@ def test_a_video_error_on_rank_1_stops_rank_0_with_it(dataset, tmp_path) -> None
     assert not LatentCache(out, require_complete=False).manifest.is_complete
 
 
+SHARD = 10  # episodes per rank in the Ctrl-C test, each followed by a SLOW_S pause
+SLOW_S = 3.0
+
+
 @pytest.mark.integration
-def test_ctrl_c_of_one_rank_stops_the_other_with_a_resume_hint(dataset, tmp_path) -> None:
+def test_ctrl_c_of_one_rank_stops_the_other_with_a_resume_hint(tmp_path) -> None:
+    # rank 1 is signalled once it has finished an episode of its own (so it is encoding,
+    # past every import and the first barrier) with 9 episodes and 27 s to go: a test or a
+    # rank descheduled for seconds still interrupts a running rank
+    dataset = make_lerobot_dataset(
+        tmp_path / "ds", episode_lengths=(6,) * (2 * SHARD), cameras={"front": (16, 16)}
+    )
     out = tmp_path / "cache"
-    env = {**os.environ, SLOW_ENV: "1.5"}
+    env = {**os.environ, SLOW_ENV: str(SLOW_S)}
     launcher = subprocess.Popen(
         _command(dataset, out), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True, preexec_fn=default_sigint,
     )  # fmt: skip
     try:
+        rank1_marks = [f"episode-{i:06d}.npz" for i in range(SHARD, 2 * SHARD)]
         deadline = time.monotonic() + 120
-        while not list((out / PROGRESS_DIR).glob("*.npz")) and time.monotonic() < deadline:
+        while time.monotonic() < deadline and launcher.poll() is None:
+            if any((out / PROGRESS_DIR / name).exists() for name in rank1_marks):
+                break
             time.sleep(0.05)
+        assert launcher.poll() is None, "the run ended before rank 1 was signalled"
         rank1 = _rank_pid(launcher.pid, 1)
         os.kill(rank1, signal.SIGINT)
         started = time.monotonic()

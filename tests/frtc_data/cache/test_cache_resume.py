@@ -86,11 +86,14 @@ def test_sigkilled_run_resumes_to_identical_bytes(setup, tmp_path, capsys) -> No
     out = tmp_path / "cache"
     command = [sys.executable, "-m", "frtc_data.cli.main", *_args(dataset, checkpoint, out)]
     env = {**os.environ, **THREADS}
-    slow_env = {**env, SLOW_ENV: "0.5"}
+    # a pause after each episode: killed after its second, the run has four more pauses (24 s)
+    # before its last episode, however long this test is descheduled before the kill
+    slow_env = {**env, SLOW_ENV: "6"}
     proc = subprocess.Popen(command, env=slow_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 120
     while len(_markers(out)) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before the kill"
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
     assert proc.returncode == -signal.SIGKILL

@@ -122,3 +122,25 @@ def test_a_misspelt_camera_names_the_nearest(tmp_path: Path) -> None:
     cache = LatentCache(write_latent_cache(tmp_path / "c", [4], cameras=cams))
     with pytest.raises(FrtcUserError, match=r"camera 'frnt' is not in the cache \(did you mean"):
         cache.camera("frnt")
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("length", "x"), ("start", None), ("grid", ["a", 2]), ("dim", [64]), ("format_version", None)],
+)
+def test_a_hand_edited_manifest_field_of_the_wrong_type_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], field: str, value: object
+) -> None:
+    """``cache-info`` used to crash with a TypeError traceback on a string episode length."""
+    root = write_latent_cache(tmp_path / "cache", [3, 2])
+    manifest = json.loads((root / "manifest.json").read_text())
+    if field == "format_version":  # ``{}`` was "format version -1 is not supported"
+        manifest = {}
+    else:
+        part = "episodes" if field in ("length", "start") else "cameras"
+        manifest[part][0][field] = value
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert main(["cache-info", str(root)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "is not a latent cache manifest" in err, err

@@ -124,11 +124,16 @@ def test_other_feature_names_and_image_cameras_say_what_to_pass(dataset, tmp_pat
     assert f"with --action-key ({STATE}, {ACTION})" in err
     err = _cli_error(_argv(dataset, out, "--cameras", "wrist"), capsys)
     assert "camera 'wrist' is stored as images, not video" in err
-    assert (
-        f"lerobot-edit-dataset --repo_id local/ds --root {dataset} --new_root {dataset}_video "
-        "--operation.type convert_image_to_video" in err
-    )
+    # before: it named LeRobot's convert_image_to_video, which refuses a dataset with videos
+    assert f"takes only datasets without video features and this one has {TOP}" in err
+    assert "write the dataset again with that camera as video" in err
     assert not out.exists()
+    from lerobot.datasets.dataset_tools import convert_image_to_video_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    with pytest.raises(ValueError, match="image datasets only"):
+        reader = LeRobotDataset("other/so100", root=dataset, video_backend="pyav")
+        convert_image_to_video_dataset(reader, tmp_path / "converted")
 
 
 def test_a_state_row_without_values_is_one_line(dataset, tmp_path, capsys) -> None:

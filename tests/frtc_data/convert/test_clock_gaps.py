@@ -13,12 +13,10 @@ from typing import Any
 import pytest
 import yaml
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from rosbags.rosbag1 import Writer as Ros1Writer
-from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from frtc_data.cli.main import main
-from tests.fixtures.ros_messages import JOINTS, NS, joint_state
+from tests.fixtures.ros_messages import JOINTS, NS, joint_state, write_messages
 
 T0 = 1_700_000_000 * NS
 STRING = "std_msgs/msg/String"
@@ -36,9 +34,6 @@ MAPPING: dict[str, Any] = {
 def write(path: Path, store: Any, streams: dict[str, list[int]], markers: list[int] = ()) -> Path:
     """Each topic's message ``i`` at ``times[i]`` (log time = header stamp), value ``i``
     (``/cmd``: 100 + i); ``markers``: ``std_msgs/String`` messages on ``/marker``."""
-    ros1 = store is ROS1
-    writer: Any = Ros1Writer(path) if ros1 else Ros2Writer(path, version=9)
-    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
     msgs = [
         (t, topic, JOINTS, joint_state(store, t, [i + (100 if topic == "/cmd" else 0)]))
         for topic, times in streams.items()
@@ -47,14 +42,7 @@ def write(path: Path, store: Any, streams: dict[str, list[int]], markers: list[i
     msgs += [
         (t, "/marker", STRING, store.types[STRING](data=f"task {i}")) for i, t in enumerate(markers)
     ]
-    with writer:
-        conns = {}
-        for _, topic, msgtype, _ in msgs:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
-        for t, topic, msgtype, msg in sorted(msgs, key=lambda m: m[0]):
-            writer.write(conns[topic], t, serialize(msg, msgtype))
-    return path
+    return write_messages(path, store is ROS1, store, msgs)
 
 
 def times(start_s: float, count: int, hz: float = 10.0) -> list[int]:

@@ -140,21 +140,38 @@ def test_empty_corrupt_and_truncated_inputs(
     assert 0 < r["totals"]["frames"] < 20  # a prefix of the 2 s recording at 10 fps
 
 
-def test_a_corrupt_first_or_later_frame_names_topic_index_and_time(
+def test_corrupt_frames_are_dropped_and_on_stale_error_names_topic_index_and_time(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """A corrupt frame is a dropped frame (tests/frtc_data/convert/test_bad_frames.py); when
+    every later frame is corrupt the held first frame goes stale, which ``on_stale: error``
+    refuses, naming the camera and its first corrupt message."""
     rec, mapping = recording(tmp_path)
     original = rec.read_bytes()
     starts = [i for i in range(len(original) - 2) if original[i : i + 3] == b"\xff\xd8\xff"]
-    for broken, first in ((starts[1:], r"[1-9]\d*"), (starts[:1], "0")):
+    strict = tmp_path / "strict.yaml"
+    strict.write_text(yaml.safe_dump({**yaml.safe_load(mapping.read_text()), "on_stale": "error"}))
+    report = tmp_path / "r.json"
+    for broken, first in ((starts[1:], 1), (starts[:1], 0)):
         data = bytearray(original)
         for start in broken:  # no marker after SOI: those frames are undecodable
             data[start + 2 : start + 18] = bytes(16)
         rec.write_bytes(bytes(data))
-        code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", tmp_path / "out")
-        one_line_error(code, err, "image /front/image_raw/compressed message ", "JPEG data is")
-        assert re.search(rf"message {first} \(log time \d+\.\d{{9}} s\)", err)
-        assert not (tmp_path / "out").exists()
+        out = tmp_path / f"out{first}"
+        code, _, err = cli(capsys, rec, "--mapping", mapping, "--output", out, "--report", report)
+        assert code == 0, err
+        topic = json.loads(report.read_text())["inputs"][0]["topics"]["/front/image_raw/compressed"]
+        assert 0 < topic["unused"]["undecodable"] <= len(broken)  # those a tick took
+        assert topic["first_undecodable"]["message"] == first
+        assert "JPEG data is corrupt" in topic["first_undecodable"]["reason"]
+    data = bytearray(original)
+    for start in starts[1:]:
+        data[start + 2 : start + 18] = bytes(16)
+    rec.write_bytes(bytes(data))
+    code, _, err = cli(capsys, rec, "--mapping", strict, "--output", tmp_path / "o2")  # held
+    one_line_error(code, err, "<- /front/image_raw/compressed", "undecodable frame(s)")
+    assert re.search(r"the first: message 1, log time \d+\.\d{9} s: ", err)
+    assert not (tmp_path / "o2").exists()
 
 
 def test_mapping_file_not_text_or_not_a_mapping(

@@ -122,26 +122,70 @@ def test_parts_that_disagree_fail_like_a_sequential_run(tmp_path: Path) -> None:
 def test_sigterm_during_a_parallel_convert_leaves_nothing_and_stops_the_workers(
     tmp_path: Path,
 ) -> None:
-    # long enough that the workers are still converting when SIGTERM comes (on an idle
-    # machine 120 s of joints converted before the parts were seen)
-    inputs = [_arm_recording(tmp_path / f"r{i}.bag", 7, seconds=300) for i in range(2)]
+    # ten 300 s recordings per worker (links to one: the same bytes, 20 inputs): a worker
+    # starts its part once it has read its first input and writes for about 2 s per input
+    # (loaded machine), so the convert runs on for tens of seconds after the signal's cue,
+    # however long this test is descheduled before it sends the signal
+    first = _arm_recording(tmp_path / "r00.bag", 7, seconds=300)
+    inputs = [first] + [tmp_path / f"r{i:02d}.bag" for i in range(1, 20)]
+    for link in inputs[1:]:
+        link.hardlink_to(first)
     mapping = tmp_path / "m.yaml"
     mapping.write_text(json.dumps({**ARM_MAPPING, "fps": 50}))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "frtc_data.cli.main", "convert", *map(str, inputs)]
     cmd += ["--mapping", str(mapping), "--output", str(out), "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     children: list[int] = []
-    while time.monotonic() < deadline:  # the workers have started writing their parts
+    parts = False
+    while time.monotonic() < deadline and proc.poll() is None and not parts:
         children = sorted(set(children) | set(child_pids(proc.pid)))
-        if any(tmp_path.glob(".out.parts-*/part-*/meta")):
-            break
+        # a part being written (a finished one is renamed to part-N: a worker done, its
+        # inputs all converted, the run about to merge, a few seconds from its end)
+        parts = any(tmp_path.glob(".out.parts-*/.part-*.partial-*/dataset/meta"))
         time.sleep(0.1)
+    assert parts and proc.poll() is None, "the workers did not start writing their parts"
     assert children, "no worker process was started"
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr[-500:]
     assert stderr.strip().splitlines()[-1] == "frtc-data: interrupted"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.yaml", "r0.bag", "r1.bag"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.yaml", *(p.name for p in inputs)]
     assert not [pid for pid in children if Path(f"/proc/{pid}").exists()]
+
+
+@pytest.mark.integration
+def test_a_mapping_error_with_workers_is_one_line_without_worker_tracebacks(
+    tmp_path: Path,
+) -> None:
+    """The workers inherit the parent's SIGTERM handler; ended by it after a user error they
+    printed a KeyboardInterrupt traceback each above the parent's one line."""
+    inputs = [_arm_recording(tmp_path / f"r{i}.bag", 7) for i in range(2)]
+    mapping = tmp_path / "m.yaml"
+    mapping.write_text(json.dumps({**ARM_MAPPING, "fps": 1000}))  # far above every stream
+    cmd = [sys.executable, "-m", "frtc_data.cli.main", "convert", *map(str, inputs)]
+    cmd += ["--mapping", str(mapping), "--output", str(tmp_path / "out"), "--workers", "2"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr[-500:]
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("frtc-data: error:"), done.stderr[-2000:]
+    assert "fps 1000 is far above" in lines[0]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_an_output_inside_a_file_is_refused_before_any_work(tmp_path: Path, workers: int) -> None:
+    """``--output notes.txt/ds`` (a file where a folder should be) was a FileExistsError
+    traceback from the writer's mkdir."""
+    bag = _arm_recording(tmp_path / "a.bag", 3)
+    (tmp_path / "notes.txt").write_text("mine")
+    out = tmp_path / "notes.txt" / "ds"
+    with pytest.raises(FrtcUserError) as err:
+        convert(
+            [bag], parse_mapping(ARM_MAPPING), out, ConvertOptions(progress=False, workers=workers)
+        )
+    assert str(err.value) == (
+        f"--output {out} cannot be created: {tmp_path / 'notes.txt'} is a file, not a folder; "
+        "choose another --output"
+    )
+    assert (tmp_path / "notes.txt").read_text() == "mine"

@@ -70,7 +70,7 @@ def test_bad_requests_fail_with_one_line(tmp_path: Path, capsys: pytest.CaptureF
     assert main(["record-env", "--env", ENV, "--episodes", "1", "--size", "24", "24", *out]) == 2
     err = capsys.readouterr().err
     assert "--episodes must be at least 1" in err and "crashes on smaller frames" in err
-    assert "MetaWorld only" in err and "Traceback" not in err
+    assert "needs LeRobot's LIBERO extra (hf-libero" in err and "Traceback" not in err
 
 
 def test_bad_seeds_and_cameras_fail_before_any_worker(

@@ -13,15 +13,18 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import child_pids, default_sigint, interrupted_cleanly
+from tests.fixtures.processes import interrupted_cleanly, spawned_workers, started_cli
 
 pytestmark = pytest.mark.integration
+
+# far more than run before the signal (about 0.5 s each per worker): a test or a command
+# descheduled for seconds still signals the recording, not a command that has finished
+EPISODES = 300
 
 
 def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], list[int], list[str]]:
@@ -29,27 +32,18 @@ def _start(tmp_path: Path, *, written: bool) -> tuple[subprocess.Popen[str], lis
     while both workers still import and build their envs (the first 5-15 s)."""
     pytest.importorskip("metaworld")
     cmd = [sys.executable, "-m", "frtc_data.cli.main", "record-env", "--env", "metaworld:reach-v3"]
-    cmd += ["--episodes", "40", "--output", str(tmp_path / "ds"), "--size", "32", "32"]
+    cmd += ["--episodes", str(EPISODES), "--output", str(tmp_path / "ds"), "--size", "32", "32"]
     cmd += ["--workers", "2"]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        preexec_fn=default_sigint,  # a shell's background job ignores SIGINT; Ctrl-C does not
-    )  # fmt: skip
-    shown: dict[str, list[str]] = {"stdout": [], "stderr": []}
-    for name, text in shown.items():  # both read as they come (a full pipe would stall it)
-        stream = getattr(proc, name)
-        threading.Thread(
-            target=lambda s=stream, t=text: t.extend(iter(s.readline, "")), daemon=True
-        ).start()
+    proc, shown = started_cli(cmd)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if written and "episodes 1/" in "".join(shown["stdout"]):
             break
-        if not written and len(child_pids(proc.pid)) >= 3:  # the resource tracker and 2 workers
-            time.sleep(1.0)  # past the pool's start (SIGINT is ignored while workers spawn)
+        if not written and len(spawned_workers(proc.pid)) == 2:  # both pool workers started
+            time.sleep(1.0)  # and importing (their SIGINT blocked: only the parent's acts)
             break
         time.sleep(0.2)
-    children = child_pids(proc.pid)
+    children = spawned_workers(proc.pid)
     assert proc.poll() is None and len(children) >= 2, "the workers did not start"
     assert any(tmp_path.glob(".ds.partial-*")), "the dataset is not being written"
     return proc, children, shown["stderr"]

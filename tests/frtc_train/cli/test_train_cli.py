@@ -26,6 +26,18 @@ def test_a_mistyped_verb_is_named_as_one(capsys: pytest.CaptureFixture[str]) -> 
     assert "'valdiate' is neither a verb nor a recipe file (did you mean 'validate'" in err
 
 
+def test_an_override_before_the_recipe_says_to_put_the_recipe_first(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """It was called a mistyped verb ("did you mean 'train'?")."""
+    assert main(["train.steps=3", str(DEBUG)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "frtc-train: error: 'train.steps=3' is an override: give the recipe first, then "
+        "key=value overrides (frtc-train RECIPE.yaml train.steps=3)"
+    )
+
+
 def test_a_missing_recipe_file_is_still_called_a_recipe(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["no_such_recipe.yaml"]) == 2
     assert "recipe no_such_recipe.yaml does not exist" in capsys.readouterr().err

@@ -281,9 +281,10 @@ def test_validate_stage_asks_for_videos_and_the_summary_lists_them(tmp_path: Pat
     validate = {s.name: s for s in build_stages(QUICK, tmp_path)}["validate"]
     assert "--videos 1" in validate.command
     assert "--videos 3" in {s.name: s for s in build_stages(FULL, tmp_path)}["validate"].command
-    (tmp_path / "validation").mkdir()
+    (tmp_path / "validation" / "videos").mkdir(parents=True)
     results = {"rows": [], "videos": ["videos/state_0_d4.mp4"]}
     (tmp_path / "validation" / "results.json").write_text(json.dumps(results))
+    (tmp_path / "validation" / "videos" / "state_0_d4.mp4").write_bytes(b"mp4")
     text = format_summary(tmp_path, {"stages": [], "total_seconds": 0.0, "plots": []})
     assert f"  {tmp_path / 'validation' / 'videos' / 'state_0_d4.mp4'}" in text.splitlines()
 
@@ -583,6 +584,14 @@ def test_policy_and_adapter_overrides_reach_their_stages_and_change_their_finger
     assert "[3/9] policy: run (its settings changed)" in capsys.readouterr().out
 
 
+def _catches(pid: int, signum: int) -> bool:
+    """Process ``pid`` has a handler for ``signum`` (``SigCgt`` of its ``/proc`` status)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    return False
+
+
 def _alive(pid: int) -> bool:
     """The process exists and is not a zombie."""
     status = Path(f"/proc/{pid}/status")
@@ -628,6 +637,11 @@ def test_an_interrupted_trainer_launch_ends_every_process_it_started(
         time.sleep(0.1)
     grandchild = int(pid_file.read_text())
     assert _alive(grandchild)
+    # SIGTERM once run_process_group turns it into an interruption (it starts the group
+    # first: a driver descheduled between the two would die by SIGTERM, its group left over)
+    deadline = time.monotonic() + 60
+    while not _catches(proc.pid, getattr(signal, signum)) and time.monotonic() < deadline:
+        time.sleep(0.1)
     os.kill(proc.pid, getattr(signal, signum))
     assert proc.wait(timeout=60) != 0
     deadline = time.monotonic() + 10

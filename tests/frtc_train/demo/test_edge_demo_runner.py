@@ -15,13 +15,13 @@ import pytest
 from frtc_train.demo import runner
 from frtc_train.demo.cli import LOCK_FILE, _claim
 from frtc_train.demo.cli import main as demo_main
-from frtc_train.demo.reuse import finish_marker, plan, read_marker, start_marker
+from frtc_train.demo.reuse import plan, read_marker
 from frtc_train.demo.runner import run_stages
-from frtc_train.demo.sizes import QUICK
 from frtc_train.demo.stage import Stage
-from frtc_train.demo.stages import ADAPTER_FILES, POLICY_FILES, build_stages
+from frtc_train.demo.stages import ADAPTER_FILES, POLICY_FILES
+from tests.fixtures.demo_factory import QUICK_TAG, finished_demo
 
-TAG = "quick push-slide"  # what `--quick` with the default scene writes to ROOT/stages/size
+TAG = QUICK_TAG
 
 
 class _Sink:
@@ -55,19 +55,6 @@ def _actions(stages: list[Stage], root: Path) -> list[str]:
     return [d.action for d in plan(stages, root)]
 
 
-def _finish_demo(root: Path) -> list[Stage]:
-    """A quick demo folder whose nine stages all look finished (fake outputs, real markers)."""
-    stages = build_stages(QUICK, root)
-    for stage in stages:
-        for path in stage.outputs:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(f"{path.name}\n")
-        upstream = {n: read_marker(root, n).run_id for n in stage.upstream}  # type: ignore[union-attr]
-        finish_marker(root, start_marker(root, stage, upstream), stage.outputs)
-    (root / "stages" / "size").write_text(TAG + "\n")
-    return stages
-
-
 def _no_stage_may_run(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*args: object, **kwargs: object) -> list:
         raise AssertionError("the demo ran its stages")
@@ -93,13 +80,13 @@ def test_a_removed_adapter_weights_file_or_a_corrupt_result_reruns_downstream(
     from frtc_train.adapter.model import CONFIG_FILE, WEIGHTS_FILE
 
     assert POLICY_WEIGHTS in POLICY_FILES and {CONFIG_FILE, WEIGHTS_FILE} == set(ADAPTER_FILES)
-    stages = _finish_demo(tmp_path)
+    stages = finished_demo(tmp_path)
     assert set(_actions(stages, tmp_path)) == {"reuse"}
     (tmp_path / "adapter" / "model" / WEIGHTS_FILE).unlink()
     names = [s.name for s in stages]
     rerun = {n for n, a in zip(names, _actions(stages, tmp_path), strict=True) if a == "run"}
     assert rerun == {"adapter", "validate", "gap"}
-    stages = _finish_demo(tmp_path)
+    stages = finished_demo(tmp_path)
     (tmp_path / "validation" / "results.json").write_text("{")
     assert demo_main(["--quick", "--output", str(tmp_path), "--plan"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -214,12 +201,12 @@ def test_output_pointing_at_a_folder_of_other_things_is_refused(
 
 def test_an_ignored_hangup_stays_ignored_while_the_trainer_runs() -> None:
     """Under ``nohup`` SIGHUP is ignored: closing the terminal must not stop the demo."""
-    from frtc_train.demo.stages import _interrupt_on
+    from frtc_train.demo.stages import interrupt_on
 
     previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)
     term = signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
-        with _interrupt_on(signal.SIGHUP, signal.SIGTERM):
+        with interrupt_on(signal.SIGHUP, signal.SIGTERM):
             assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
             assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)
         assert signal.getsignal(signal.SIGHUP) == signal.SIG_IGN

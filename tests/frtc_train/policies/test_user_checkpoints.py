@@ -208,11 +208,14 @@ def test_a_config_without_state_or_action_features_is_refused(
 def test_statistics_of_another_width_than_the_config_are_refused(
     tiny: dict[str, Path], backend: str, tmp_path: Path
 ) -> None:
+    """lerobot-train takes the action feature from the dataset its statistics come from, so
+    another width means another training. (A state of another width is a fine-tune that kept
+    its base model's input features: tests/frtc_train/policies/test_lerobot_train_checkpoints.)"""
     folder = copy_of(tiny, backend, tmp_path / "ckpt")
     config = json.loads((folder / "config.json").read_text())
-    config["input_features"]["observation.state"]["shape"] = [7]
-    edit_config(folder, input_features=config["input_features"])
-    with pytest.raises(FrtcUserError, match=r"statistics of 'observation\.state' have 6 values"):
+    config["output_features"]["action"]["shape"] = [4]
+    edit_config(folder, output_features=config["output_features"])
+    with pytest.raises(FrtcUserError, match=r"statistics of 'action' have 5 values"):
         build_policy(backend, folder, device="cpu")
 
 

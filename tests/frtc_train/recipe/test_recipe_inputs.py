@@ -140,7 +140,7 @@ def test_a_nan_value_is_refused_naming_its_key(override: str, key: str) -> None:
     ``train.grad_clip=.nan`` trained silently without the term or the clipping."""
     with pytest.raises(RecipeError) as info:
         load_recipe(DEBUG, [override])
-    assert str(info.value) == f"recipe {DEBUG}: '{key}' is NaN; give a number"
+    assert str(info.value) == f"recipe {DEBUG}: '{key}' is NaN; give a finite number"
 
 
 def test_a_run_folder_given_as_the_recipe_names_its_resolved_recipe(tmp_path: Path) -> None:

@@ -166,7 +166,7 @@ def test_latents_of_another_grid_are_named(policy):
     config = _config(cameras=[{"key": c, "grid": [2, 2], "dim": 16} for c in CAMERAS])
     images, state, committed = _obs()
     runtime = FutureRTCRuntime(policy, FutureRTCAdapter(config), execute=K, delay=D)
-    with pytest.raises(FrtcUserError, match=r"has shape \[1, 16, 16\] .* \[1, 4, 16\] latents"):
+    with pytest.raises(FrtcUserError, match=r"of shape \[4, 16\] \(a 2x2 grid .* gives \[16, 16\]"):
         runtime.next_chunk(images, state, committed)
 
 

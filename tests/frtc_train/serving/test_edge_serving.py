@@ -88,9 +88,9 @@ def test_a_port_out_of_range_is_one_clear_error(tmp_path: Path, monkeypatch, por
         ("futurertc", 5, r"--delay 5 is above the adapter's d_max \(4\); lower --delay to at most"),
         ("naive_async", H, rf"--delay {H} leaves no action of the policy's {H}-action chunk"),
         ("rtc", H + 3, rf"in mode rtc .*lower --delay below {H}"),
-        ("futurertc", -1, r"--delay must be >= 0"),
+        ("futurertc", 0, r"--delay must be >= 1 control step, got 0: the robot client runs"),
     ],
-    ids=["d_max", "naive_async", "rtc", "negative"],
+    ids=["d_max", "naive_async", "rtc", "zero"],
 )
 def test_a_delay_the_models_cannot_serve_names_the_flag(
     tmp_path: Path, mode: str, delay: int, message: str

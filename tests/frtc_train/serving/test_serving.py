@@ -251,7 +251,9 @@ def test_the_serve_command_refuses_a_delay_above_d_max(tmp_path: Path, monkeypat
     argv = ["serve", str(adapter_dir), "--policy", str(policy_dir), "--port", "0", "--delay", "5"]
     start = time.perf_counter()
     assert main(argv) == 2
-    assert time.perf_counter() - start < 30
+    # refused up front, never served (generous: a loaded machine may take tens of seconds to
+    # import LeRobot's server the first time)
+    assert time.perf_counter() - start < 120
 
 
 def test_serve_passes_the_noise_scale_and_refuses_a_bad_one(tmp_path: Path, monkeypatch) -> None:

@@ -241,8 +241,8 @@ def test_compare_errors_name_the_compared_adapter(models, tmp_path, capsys):
             "--output", str(tmp_path / "out")]  # fmt: skip
     none = tmp_path / "none"
     cases = [
-        (["--compare", f"short={short}"], f"--compare short={short}: delay 3 is above the "
-         "adapter's d_max (2)"),
+        (["--compare", f"short={short}"], f"--compare short={short}: --delays 3: mode "
+         "futurertc[short] runs the adapter, trained for delays up to its d_max = 2"),
         (["--compare", f"x={none}"], f"--compare x={none}: {none} holds no exported adapter "
          "(adapter_config.json) (no such folder)"),
         (["--compare", f"x={short}", "--compare", f"x={adapter}"], "the label 'x' is given twice"),

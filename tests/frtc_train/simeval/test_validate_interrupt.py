@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fixtures.processes import child_pids, default_sigint, interrupted_cleanly
+from tests.fixtures.processes import default_sigint, interrupted_cleanly, spawned_workers
 from tests.fixtures.validation_factory import write_models
 
 pytestmark = pytest.mark.integration
@@ -43,11 +43,11 @@ def _start(tmp_path: Path) -> tuple[subprocess.Popen[str], list[int], list[str]]
     threading.Thread(target=out.read, daemon=True).start()
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if len(child_pids(proc.pid)) >= 3:  # the resource tracker and 2 workers
+        if len(spawned_workers(proc.pid)) == 2:  # (not the resource tracker, nor a helper)
             time.sleep(1.0)  # the workers import and load the models
             break
         time.sleep(0.2)
-    children = child_pids(proc.pid)
+    children = spawned_workers(proc.pid)
     assert proc.poll() is None and len(children) >= 2, "the workers did not start"
     return proc, children, stderr
 

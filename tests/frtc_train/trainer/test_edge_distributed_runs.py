@@ -25,6 +25,9 @@ DEBUG = ROOT / "recipes" / "debug.yaml"
 TORCHRUN = Path(sys.executable).with_name("torchrun")
 CAMS = {"observation.images.front": ((2, 3), 8, "float16")}
 ENV = dict(os.environ, OMP_NUM_THREADS="1", HF_HUB_OFFLINE="1")
+# a torchrun start (two ranks importing torch) can take a minute on a loaded 2-core machine,
+# more beside a training run: the waits below are for correctness, not speed
+START_S = 240
 
 # rank 1 of the job reads a corrupt shard: its batch of step FAIL_AT raises
 FAILING_RANK = """
@@ -84,19 +87,19 @@ def test_a_second_run_into_a_busy_output_dir_is_refused(cache: Path, tmp_path: P
     first = subprocess.Popen(torchrun(*args), env=ENV, text=True, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + START_S
         while checkpoint.latest_checkpoint(out / "checkpoints") is None:
             assert time.monotonic() < deadline and first.poll() is None
             time.sleep(0.1)
         second = subprocess.Popen(torchrun(*args), env=ENV, text=True, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
-        _, err = finish(second, 60)  # without the lock it resumes the first run's checkpoint
+        _, err = finish(second, START_S)  # without the lock it resumes the first run's checkpoint
         assert second.returncode != 0
         assert f"error: output_dir {out} is in use by another frtc-train run (pid " in err, err
         assert first.poll() is None  # the first run trains on, alone
     finally:
         first.terminate()  # torchrun stops its workers
-        finish(first, 60)
+        finish(first, START_S)
     steps = steps_logged(out)
     assert steps == list(range(1, len(steps) + 1))  # each step logged once, by one run
     # the lock went with the processes: the same command continues the run
@@ -104,7 +107,7 @@ def test_a_second_run_into_a_busy_output_dir_is_refused(cache: Path, tmp_path: P
     assert last is not None
     step = int(last.name.removeprefix("step_"))
     again = subprocess.run(torchrun(*args[:2], f"train.steps={step + 1}", "train.eval_every=0"),
-                           env=ENV, capture_output=True, text=True, timeout=120)  # fmt: skip
+                           env=ENV, capture_output=True, text=True, timeout=START_S)  # fmt: skip
     assert again.returncode == 0, again.stderr[-2000:]
     assert steps_logged(out) == list(range(1, step + 2))
     assert again.stdout.count("frtc-train: done; run folder") == 1  # rank 0 says it, once
@@ -120,9 +123,9 @@ def test_a_failing_rank_ends_every_process_promptly(cache: Path, tmp_path: Path)
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)  # fmt: skip
     started = time.monotonic()
-    _, err = finish(proc, 90)
+    _, err = finish(proc, START_S)
     assert proc.returncode != 0
-    assert time.monotonic() - started < 90
+    assert time.monotonic() - started < START_S  # not gloo's 30 min for the rank left waiting
     assert "corrupt latents in rank 1's shard" in err
     # the checkpoint before the failure is complete; nothing of a later step was published
     assert checkpoint.latest_checkpoint(out / "checkpoints") == out / "checkpoints/step_00000002"
@@ -134,7 +137,7 @@ def test_a_refused_torchrun_start_leaves_no_folder(cache: Path, tmp_path: Path) 
     out = tmp_path / "run"
     run = subprocess.run(
         torchrun(f"data.cache={cache}", f"output_dir={out}", "train.batch_size=7"),
-        env=ENV, capture_output=True, text=True, timeout=120,
+        env=ENV, capture_output=True, text=True, timeout=START_S,
     )  # fmt: skip
     assert run.returncode != 0
     assert "train.batch_size 7 does not split evenly across 2 ranks" in run.stderr
@@ -149,7 +152,7 @@ def test_a_single_process_run_resumed_by_two_processes_is_refused(
     run(load_recipe(DEBUG, [*args, "train.steps=2"]))
     before = files_of(out)
     refused = subprocess.run(torchrun(*args, "train.steps=4"), env=ENV, capture_output=True,
-                             text=True, timeout=120)  # fmt: skip
+                             text=True, timeout=START_S)  # fmt: skip
     assert refused.returncode != 0
     assert "was written by a run of 1 process(es) but this one has 2; resume without torchrun" in (
         refused.stderr

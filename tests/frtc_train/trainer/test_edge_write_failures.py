@@ -4,7 +4,6 @@ the folder takes writes again."""
 
 from __future__ import annotations
 
-import ctypes
 import os
 import resource
 import signal
@@ -17,25 +16,12 @@ import pytest
 
 from frtc_train.trainer import checkpoint
 from tests.fixtures.debug_runs import DEBUG, debug_cache, steps_logged, train_debug
-
-PR_CAPBSET_DROP = 24
-CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH, CAP_FOWNER = 1, 2, 3
+from tests.fixtures.processes import honour_file_modes
 
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return debug_cache(tmp_path_factory.mktemp("cache") / "cache", [12, 10, 9])
-
-
-def honour_file_modes() -> None:
-    """``preexec_fn``: as root, drop the capabilities that let root write into a read-only
-    folder (the child then meets the mode bits as a user does)."""
-    if os.geteuid() != 0:
-        return
-    prctl = ctypes.CDLL(None, use_errno=True).prctl
-    for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH, CAP_FOWNER):
-        if prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
-            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
 
 
 def small_disk() -> None:

@@ -211,3 +211,22 @@ def test_a_renamed_smolvla_fine_tune_trains_and_runs_on_the_dataset_cameras(
     frames = {k: np.zeros((24, 40, 3), np.uint8) for k in (front, wrist)}
     chunk = runtime.next_chunk(frames, np.zeros(6), np.zeros((2, 5)), task="stack")
     assert np.isfinite(chunk.actions).all() and chunk.actions.shape[1] == 5
+
+
+def test_cache_latents_refuses_a_dataset_of_another_state_width(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A checkpoint trained on a 7-joint arm and a 6-joint dataset: refused before any latent
+    is written (its adapter could never train with L_policy nor be served)."""
+    from frtc_data.cli.main import main as frtc_data
+    from frtc_train.testing.tiny_vla import build_tiny_smolvla
+
+    checkpoint = build_tiny_smolvla(tmp_path / "ckpt", state_dim=7)
+    cache = tmp_path / "cache"
+    argv = ["cache-latents", str(dataset), "--encoder", "smolvla", "--checkpoint",
+            str(checkpoint), "--output", str(cache), "--device", "cpu",
+            "--no-progress"]  # fmt: skip
+    assert frtc_data(argv) == 2
+    err = capsys.readouterr().err
+    assert "reads a state of 7 values but the dataset's observation.state has 6" in err, err
+    assert not cache.exists()
