@@ -186,6 +186,7 @@ def record_expert_dataset(
     from frtc_data.convert.sink import DatasetSink
     from frtc_data.envs.metaworld import ROBOT_TYPE, metaworld_config
     from frtc_data.envs.names import parse_env_name
+    from frtc_data.video import quiet_ffmpeg
 
     if workers < 1:
         raise FrtcUserError(f"--workers must be at least 1, got {workers}")
@@ -204,6 +205,7 @@ def record_expert_dataset(
     seeds: list[int] = []  # the reset seed of each kept episode, in dataset order
     physics = render = 0.0
     with (
+        quiet_ffmpeg(),  # LeRobot's writer has FFmpeg print a line per video file it rewrites
         DatasetSink(
             Path(output), fps=config.fps, robot_type=ROBOT_TYPE,
             features=dataset_features(spec), overwrite=overwrite,

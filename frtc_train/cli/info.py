@@ -269,11 +269,14 @@ def print_status(status: RunStatus, what: str) -> None:
         state = "its training command starts it again"
     elif status.finished:
         state = "finished"
-    elif what == "checkpoint":
+    elif what == "checkpoint" or status.damaged:
         state = f"resume={status.checkpoint.parent.name}/{status.checkpoint.name} continues it"
+        state = f"stopped at its newest usable checkpoint; {state}" if status.damaged else state
     else:
         state = "stopped; its training command resumes it (resume: auto)"
     print(f"progress    {step}: {state}")
+    if status.damaged:
+        print(f"damaged     {status.damaged}")
     if what == "checkpoint":
         print(f"checkpoint  {status.checkpoint} (written by {status.world_size} process(es); "
               "resume it with as many)")  # fmt: skip

@@ -131,7 +131,7 @@ def _record(size: MetaWorldDemoSize, env: str, p: DemoPaths, quiet: bool) -> Sta
     return Stage(
         name="record", title=f"record scripted {env} expert episodes as a LeRobot dataset",
         run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
-        config=_config(p, argv), outputs=(p.dataset / "meta" / "info.json",),
+        config=_config(p, argv), outputs=(p.dataset / "meta" / "info.json", p.dataset),
         clean=(p.dataset,), requires=("frtc_data.cli.record_env", "metaworld"),
     )  # fmt: skip
 

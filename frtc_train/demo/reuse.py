@@ -2,11 +2,11 @@
 
 Every stage writes ``ROOT/stages/<name>.json`` (a *marker*) holding the fingerprint of its
 settings, a fresh ``run_id`` per execution, the ``run_id`` of each upstream stage it consumed
-and the sha256 of each output file it wrote. A stage is **finished** when its marker says
-``done``, its fingerprint equals the one its current settings give, the upstream run ids it
-recorded are those of the upstream stages as they stand, and its output files exist unchanged.
-Anything else reruns it, and a stage that reruns gets a new run id, so every stage downstream
-of it reruns too.
+and the sha256 of each output file it wrote (of an output folder, its listing). A stage is
+**finished** when its marker says ``done``, its fingerprint equals the one its current settings
+give, the upstream run ids it recorded are those of the upstream stages as they stand, and its
+outputs exist unchanged. Anything else reruns it, and a stage that reruns gets a new run id, so
+every stage downstream of it reruns too.
 """
 
 from __future__ import annotations
@@ -97,11 +97,12 @@ def start_marker(root: Path, stage: Stage, upstream_runs: dict[str, str]) -> Mar
 
 def finish_marker(root: Path, marker: Marker, outputs: Sequence[Path] = ()) -> Marker:
     """Mark ``marker``'s execution ``done`` with its wall time and the digests of ``outputs``
-    (a later edit or corruption of one of them makes the stage run again)."""
+    (a later edit or corruption of a file, or a file deleted from or added to a folder, makes
+    the stage run again)."""
     marker.status = "done"
     marker.seconds = time.time() - marker.started
-    files = [path for path in outputs if path.is_file()]
-    marker.outputs = {_output_key(root, path): file_digest(path) for path in files}
+    kept = [path for path in outputs if path.exists()]
+    marker.outputs = {_output_key(root, path): output_digest(path) for path in kept}
     write_marker(root, marker)
     return marker
 
@@ -113,6 +114,21 @@ def file_digest(path: Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return "sha256:" + digest.hexdigest()
+
+
+def output_digest(path: Path) -> str:
+    """:func:`file_digest` of a file; of a folder, :func:`listing_digest` (its files' bytes are
+    not read: a dataset's videos or a latent cache are large)."""
+    return listing_digest(path) if path.is_dir() else file_digest(path)
+
+
+def listing_digest(folder: Path) -> str:
+    """``listing:<hex>``: the sha256 of every file's path under ``folder`` and its size, so a
+    deleted, added or truncated file changes it."""
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        digest.update(f"{path.relative_to(folder).as_posix()}\0{path.stat().st_size}\n".encode())
+    return "listing:" + digest.hexdigest()
 
 
 def _output_key(root: Path, path: Path) -> str:
@@ -174,6 +190,6 @@ def _decide(
         return "run", f"its output {missing[0]} is missing"
     for path in stage.outputs:  # markers from before the digests were kept have none
         recorded = marker.outputs.get(_output_key(root, path))
-        if recorded is not None and path.is_file() and recorded != file_digest(path):
+        if recorded is not None and recorded != output_digest(path):
             return "run", f"its output {path} changed since it ran"
     return "reuse", "finished earlier with the same inputs"

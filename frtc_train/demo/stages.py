@@ -137,7 +137,7 @@ def _record(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Stag
     return Stage(
         name="record", title="record simulated teleop episodes",
         run=_frtc_data(lambda: argv + _flag(quiet, "--quiet")), command=_show("frtc-data", argv),
-        config=_config(p, argv), outputs=(p.recordings / "record_sim.json",),
+        config=_config(p, argv), outputs=(p.recordings / "record_sim.json", p.recordings),
         clean=(p.recordings,), requires=("frtc_data.cli.record_sim", "frtc_data.sim"),
     )  # fmt: skip
 
@@ -159,7 +159,7 @@ def _convert(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> Sta
     return Stage(
         name="convert", title="convert the recordings to a LeRobot dataset",
         run=run, command=_show("frtc-data", shown), config=_config(p, shown),
-        outputs=(p.dataset / "meta" / "info.json", p.convert_report),
+        outputs=(p.dataset / "meta" / "info.json", p.dataset, p.convert_report),
         clean=(p.dataset, p.convert_report), upstream=("record",),
         requires=("frtc_data.cli.convert",),
     )  # fmt: skip
@@ -205,7 +205,7 @@ def cache_stage(p: DemoPaths, device: str, quiet: bool, data_stage: str = "conve
         run=_frtc_data(lambda: [*argv, "--device", device, *_flag(quiet, "--no-progress")]),
         command=_show("frtc-data", [*argv, "--device", device]),
         config=_config(p, [*argv, "--device", device_key(device)]),
-        outputs=(p.cache / "manifest.json", p.cache / "stats.json"), clean=(p.cache,),
+        outputs=(p.cache / "manifest.json", p.cache / "stats.json", p.cache), clean=(p.cache,),
         upstream=(data_stage, "policy"), resumable=True,
         requires=("frtc_data.cli.cache_latents", "frtc_data.encoders.demo"),
     )  # fmt: skip
@@ -265,7 +265,8 @@ def _validate(size: DemoSize, scene: DemoScene, p: DemoPaths, quiet: bool) -> St
     argv += ["--reuse", str(p.misalignment)]
     argv += ["--output", str(p.validation), "--workers", str(size.workers), *size.validate]
     argv += ["--videos", str(size.videos)]
-    title, upstream = "validate asynchronous execution in MuJoCo", ("adapter", "ablation", "policy")
+    title = "validate asynchronous execution in MuJoCo"
+    upstream = ("adapter", "ablation", "policy", "misalignment")  # --reuse takes its rows
     return _validate_stage("validate", title, argv, p, p.validation, upstream, quiet)
 
 

@@ -208,6 +208,11 @@ def move_later(root: Path, step: int, dest: Path) -> list[str]:
     return [p.name for p in later]
 
 
+class DamagedCheckpointError(FrtcUserError):
+    """A checkpoint whose files are truncated, corrupt or unreadable (an older one may be fine);
+    its message names the older checkpoint to resume from."""
+
+
 def read_state(folder: Path) -> dict[str, Any]:
     """``trainer_state.json`` of a checkpoint, checked: a damaged or unreadable one (truncated,
     overwritten, its fields missing) is a one-line error naming an older checkpoint to use."""
@@ -220,7 +225,7 @@ def read_state(folder: Path) -> dict[str, Any]:
     try:
         state = json.loads(path.read_bytes().decode("utf-8"))
     except OSError as err:
-        raise FrtcUserError(
+        raise DamagedCheckpointError(
             f"{path} cannot be read ({err.strerror}); make it readable, or "
             f"{older_checkpoint_hint(folder)}"
         ) from err
@@ -264,9 +269,11 @@ def _state_problem(state: dict[str, Any]) -> str | None:
     return None
 
 
-def _corrupt(path: Path, why: str) -> FrtcUserError:
+def _corrupt(path: Path, why: str) -> DamagedCheckpointError:
     """The error for a damaged ``trainer_state.json`` at ``path``."""
-    return FrtcUserError(f"{path} is corrupt ({why}); {older_checkpoint_hint(path.parent)}")
+    return DamagedCheckpointError(
+        f"{path} is corrupt ({why}); {older_checkpoint_hint(path.parent)}"
+    )
 
 
 def older_checkpoint_hint(folder: Path) -> str:
@@ -347,7 +354,7 @@ def load_checkpoint(
         opt_tensors = load_file(str(folder / OPTIMIZER_FILE))
         rng = load_file(str(folder / _rng_file(info.rank)))
     except (SafetensorError, OSError) as err:
-        raise FrtcUserError(
+        raise DamagedCheckpointError(
             f"checkpoint {folder} cannot be read ({err}); {older_checkpoint_hint(folder)}"
         ) from err
     try:

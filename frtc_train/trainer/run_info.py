@@ -34,6 +34,7 @@ class RunStatus:
     holder: str | None = None  # "pid N on HOST" while a run trains in the folder
     evaluation: dict[str, Any] | None = None  # the last overall held-out row (delay "all")
     model: Path | None = None  # the exported model of that checkpoint (or the run's model/)
+    damaged: str | None = None  # why the run's newest checkpoint, newer than this one, is unusable
 
     @property
     def finished(self) -> bool:
@@ -46,7 +47,7 @@ def run_status(folder: Path) -> RunStatus:
     root = folder / CHECKPOINT_DIR
     latest = checkpoint.latest_checkpoint(root)
     if latest is not None:
-        status = checkpoint_status(latest, folder)
+        status = _newest_usable_status(latest, folder)
     else:
         recipe = _resolved_recipe(folder)
         train = recipe.get("train")
@@ -57,6 +58,22 @@ def run_status(folder: Path) -> RunStatus:
         status.model = folder / EXPORT_DIR if (folder / EXPORT_DIR).is_dir() else None
     status.holder = lock_holder(folder)
     return status
+
+
+def _newest_usable_status(latest: Path, run: Path) -> RunStatus:
+    """The status at ``latest`` or, when it is damaged (a run killed by a full disk), at the
+    newest older checkpoint that reads, with the damage noted; none reads: the damage error."""
+    try:
+        return checkpoint_status(latest, run)
+    except checkpoint.DamagedCheckpointError as err:
+        damage = err
+    older = [p for p in checkpoint.list_checkpoints(latest.parent) if p.name < latest.name]
+    for candidate in reversed(older):
+        with contextlib.suppress(checkpoint.DamagedCheckpointError):
+            status = checkpoint_status(candidate, run)
+            status.damaged = str(damage)
+            return status
+    raise damage
 
 
 def checkpoint_status(folder: Path, run: Path | None = None) -> RunStatus:
@@ -88,7 +105,7 @@ def check_readable(folder: Path) -> None:
             with safe_open(str(path), framework="pt"):
                 pass
         except (SafetensorError, OSError) as err:
-            raise FrtcUserError(
+            raise checkpoint.DamagedCheckpointError(
                 f"checkpoint {folder} is damaged: {path.name} cannot be read ({err}); "
                 f"{checkpoint.older_checkpoint_hint(folder)}"
             ) from err

@@ -103,3 +103,19 @@ def test_an_expert_that_never_succeeds_says_so(
     assert "the scripted expert solved none of the 1 episode(s) of metaworld:soccer-v3" in err
     assert "seeds 0..0, 400 steps each" in err and "mapping" not in err
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_quiet_prints_nothing(tmp_path: Path) -> None:
+    # FFmpeg printed "[mp4 @ 0x...] Starting second pass: moving the moov atom ..." for every
+    # episode appended to a video file (the second on)
+    import subprocess
+    import sys
+
+    pytest.importorskip("metaworld")
+    argv = ["record-env", "--env", ENV, "--episodes", "2", "--size", "32", "32", "--quiet"]
+    done = subprocess.run(
+        [sys.executable, "-m", "frtc_data.cli.main", *argv, "--output", str(tmp_path / "mw")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-800:]
+    assert done.stdout == "" and done.stderr == ""

@@ -133,10 +133,21 @@ def test_a_damaged_or_newer_checkpoint_is_named_with_what_to_do(
     shutil.copytree(runs["finished"], damaged)
     weights = damaged / "checkpoints" / "step_00000004" / "weights.safetensors"
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])  # a full disk
-    code, _, err = info(capsys, str(damaged))
+    code, _, err = info(capsys, str(damaged / "checkpoints" / "step_00000004"))
     assert code == 2
     assert "step_00000004 is damaged: weights.safetensors cannot be read" in err
     assert "resume from an older one (resume=checkpoints/step_00000002)" in err
+    # the run itself is described at its newest usable checkpoint, the damage named
+    code, out, err = info(capsys, str(damaged))
+    assert code == 0 and err == ""
+    assert "progress    step 2 of 4: stopped at its newest usable checkpoint; " in out
+    assert "resume=checkpoints/step_00000002 continues it" in out
+    damage = next(line for line in out.splitlines() if line.startswith("damaged "))
+    assert "step_00000004 is damaged: weights.safetensors cannot be read" in damage
+    (damaged / "checkpoints" / "step_00000002" / "trainer_state.json").write_text("{")
+    code, _, err = info(capsys, str(damaged))  # none left that reads: the newest one's damage
+    assert code == 2 and "step_00000004 is damaged" in err
+    assert "no older checkpoint is left" not in err
     with pytest.raises(FrtcUserError, match=r"cannot be read .*resume=checkpoints/step_00000002"):
         train_debug(runs["cache"], damaged, "train.steps=6")  # training says the same
 

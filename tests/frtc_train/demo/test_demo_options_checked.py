@@ -16,9 +16,10 @@ import torch
 from frtc_train.demo.cli import main as demo_main
 from frtc_train.demo.metaworld import QUICK as METAWORLD_QUICK
 from frtc_train.demo.metaworld import build_metaworld_stages
-from frtc_train.demo.reuse import finish_marker, plan, read_marker, start_marker
+from frtc_train.demo.reuse import plan
 from frtc_train.demo.sizes import QUICK
 from frtc_train.demo.stages import build_stages
+from tests.fixtures.demo_factory import finished_demo
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -111,13 +112,7 @@ def test_a_bad_device_is_refused_before_any_stage_runs(
 def test_naming_the_device_auto_picks_reuses_a_default_run(tmp_path: Path) -> None:
     # `--device cpu` after `make demo` (device auto) on a CPU-only machine trained the policy,
     # the cache and both adapters again, for the same device
-    stages = build_stages(QUICK, tmp_path)  # --device auto
-    for stage in stages:
-        for path in stage.outputs:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(f"{path.name}\n")
-        upstream = {n: read_marker(tmp_path, n).run_id for n in stage.upstream}  # type: ignore[union-attr]
-        finish_marker(tmp_path, start_marker(tmp_path, stage, upstream), stage.outputs)
+    finished_demo(tmp_path)  # --device auto
     same = "cuda:0" if torch.cuda.is_available() else "cpu"
     assert {d.action for d in plan(build_stages(QUICK, tmp_path, device=same), tmp_path)} == {
         "reuse"

@@ -173,7 +173,7 @@ def test_demo_stages_chain_the_public_verbs_and_survive_a_moved_folder(tmp_path:
     assert list(by) == ["record", "convert", "policy", "misalignment", "cache", "adapter",
                         "ablation", "validate", "gap"]  # fmt: skip
     assert by["convert"].upstream == ("record",)
-    assert set(by["validate"].upstream) == {"adapter", "ablation", "policy"}
+    assert set(by["validate"].upstream) == {"adapter", "ablation", "policy", "misalignment"}
     assert "loss.policy=0 loss.readout=0" in by["ablation"].command  # the paper's +OPM row
     assert "loss.policy=0" not in by["adapter"].command
     assert "--compare no_lpolicy=" in by["validate"].command

@@ -19,7 +19,7 @@ from frtc_train.demo.reuse import plan, read_marker
 from frtc_train.demo.runner import run_stages
 from frtc_train.demo.stage import Stage
 from frtc_train.demo.stages import ADAPTER_FILES, POLICY_FILES
-from tests.fixtures.demo_factory import QUICK_TAG, finished_demo
+from tests.fixtures.demo_factory import FOLDER_PART, QUICK_TAG, finished_demo
 
 TAG = QUICK_TAG
 
@@ -71,6 +71,37 @@ def test_an_edited_or_corrupted_output_reruns_its_stage_and_downstream(tmp_path:
     assert decisions[1].reason == f"its output {tmp_path / 'b' / 'out.txt'} changed since it ran"
     assert [r.status for r in run_stages(stages, tmp_path, out=_Sink())] == ["reused", "ran", "ran"]
     assert _actions(stages, tmp_path) == ["reuse", "reuse", "reuse"]
+
+
+@pytest.mark.parametrize(
+    ("folder", "rerun"),
+    [
+        ("recordings", {"record", "convert", "policy", "cache", "adapter", "ablation"}),
+        ("dataset", {"convert", "policy", "cache", "adapter", "ablation"}),
+        ("cache", {"cache", "adapter", "ablation"}),
+    ],
+)
+def test_a_file_removed_from_an_output_folder_reruns_its_stage_and_downstream(
+    folder: str, rerun: set[str], tmp_path: Path
+) -> None:
+    # e.g. a deleted dataset/data/ parquet file: meta/info.json alone looked finished
+    stages = finished_demo(tmp_path)
+    (tmp_path / folder / FOLDER_PART).unlink()
+    decisions = {d.stage: d for d in plan(stages, tmp_path)}
+    ran = {name for name, d in decisions.items() if d.action == "run"}
+    assert rerun <= ran and "validate" in ran
+    first = next(s.name for s in stages if s.name in rerun)
+    assert decisions[first].reason == f"its output {tmp_path / folder} changed since it ran"
+
+
+def test_a_rerun_misalignment_stage_revalidates(tmp_path: Path) -> None:
+    # validate takes the sync/stale/naive_async/oracle rows over from the misalignment folder
+    # (--reuse): rerunning that stage left the validation's rows from the run before
+    stages = finished_demo(tmp_path)
+    (tmp_path / "misalignment" / "results.json").write_text("{")
+    names = [s.name for s in stages]
+    rerun = {n for n, a in zip(names, _actions(stages, tmp_path), strict=True) if a == "run"}
+    assert rerun == {"misalignment", "validate", "gap"}
 
 
 def test_a_removed_adapter_weights_file_or_a_corrupt_result_reruns_downstream(

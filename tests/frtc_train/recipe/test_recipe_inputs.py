@@ -62,6 +62,12 @@ def test_a_folder_given_as_the_recipe_is_named_a_folder(tmp_path: Path) -> None:
         load_recipe(tmp_path)
 
 
+def test_of_a_key_given_twice_the_last_override_wins() -> None:
+    # a wrapper's base overrides, then the caller's own (as Hydra and argparse order them)
+    recipe = load_recipe(DEBUG, ["train.steps=7", "optim.lr=1e-4", "train.steps=9"])
+    assert recipe.train.steps == 9 and recipe.optim.lr == pytest.approx(1e-4)
+
+
 def test_an_override_value_that_is_not_yaml_is_one_line() -> None:
     # what the shell leaves of an unquoted `data.cameras=[front, wrist]`
     with pytest.raises(RecipeError) as info:

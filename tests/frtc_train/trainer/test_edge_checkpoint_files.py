@@ -73,11 +73,15 @@ def test_a_damaged_trainer_state_is_named_with_an_older_checkpoint(
         state["step"] = "4"
     (run / STATE).write_bytes(damage if isinstance(damage, bytes) else json.dumps(state).encode())
     for argv in ([str(DEBUG), f"data.cache={cache}", f"output_dir={run}", "train.steps=6"],
-                 ["info", str(run)]):  # fmt: skip
+                 ["info", str(run / STATE.parent)]):  # fmt: skip
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith(f"frtc-train: error: {run / STATE} {expected}"), err
         assert err.endswith(OLDER) and len(err.splitlines()) == 1, err
+    assert main(["info", str(run), "--repeats", "1"]) == 0  # the run: at the older checkpoint
+    out = capsys.readouterr().out
+    assert "step 2 of 4: stopped at its newest usable checkpoint" in out
+    assert f"damaged     {run / STATE} {expected}" in out
     train_debug(cache, run, "resume=checkpoints/step_00000002")  # the older one, as named
     assert steps_logged(run) == [1, 2, 3, 4]
 
