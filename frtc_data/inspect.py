@@ -52,6 +52,7 @@ class TopicReport:
     skew: Skew | None = None
     note: str = ""
     definition_error: str = ""
+    frames: list[str] = field(default_factory=list)  # a tf topic's "parent -> child" transforms
 
 
 @dataclass
@@ -104,6 +105,7 @@ class _Tally:
     skews: list[int] = field(default_factory=list)
     unstamped: int = 0
     note: str = ""
+    frames: dict[str, None] = field(default_factory=dict)  # tf: "parent -> child", in order
 
 
 def inspect_recording(
@@ -140,6 +142,8 @@ def inspect_recording(
             tally.last = message.log_time_ns
             if tally.count % tally.stride == 0 and infos[message.topic].definition_found:
                 _sample_skew(tally, message.decode, message.log_time_ns)
+            if is_tf_type(message.msgtype) and infos[message.topic].definition_found:
+                _tf_frames(tally, message.decode)
             tally.count += 1
         topics = [
             _topic_report(infos[name], msgtype, tally)
@@ -216,6 +220,29 @@ def _sample_skew(tally: _Tally, decode: Any, log_time_ns: int) -> None:
         tally.skews.append(stamp - log_time_ns)
 
 
+MAX_TF_FRAMES = 200  # transforms listed per tf topic
+
+
+def is_tf_type(msgtype: str) -> bool:
+    """A tf topic's type (``tf2_msgs/msg/TFMessage``, ROS1's ``tf/tfMessage``)."""
+    return msgtype.rsplit("/", 1)[-1] in ("TFMessage", "tfMessage")
+
+
+def _tf_frames(tally: _Tally, decode: Any) -> None:
+    """Add the ``parent -> child`` transforms of one tf message (every message is read: each
+    publisher has its own frames, and a slow one would be missed by sampling)."""
+    if tally.note or len(tally.frames) >= MAX_TF_FRAMES:
+        return
+    try:
+        transforms = getattr(decode(), "transforms", None) or ()
+    except FrtcUserError as err:
+        tally.note = str(err)
+        return
+    for t in transforms:
+        parent = str(getattr(getattr(t, "header", None), "frame_id", "") or "?")
+        tally.frames[f"{parent} -> {getattr(t, 'child_frame_id', '') or '?'}"] = None
+
+
 def _shown(by_type: dict[str, _Tally]) -> list[tuple[str, _Tally]]:
     """The rows of one topic: its listed type, then each other type its messages have."""
     return list(by_type.items())
@@ -247,6 +274,7 @@ def _topic_report(info: Any, msgtype: str, tally: _Tally) -> TopicReport:
         skew=skew,
         note=tally.note,
         definition_error=info.definition_error,
+        frames=list(tally.frames),
     )
 
 
@@ -276,6 +304,16 @@ def format_report(report: InspectReport) -> str:
             "mapping that reads one gets messages of every type on it"
         )
         lines.extend(f"  {name}: {', '.join(types)}" for name, types in shared.items())
+    for topic in (t for t in report.topics if t.frames):
+        lines.append("")
+        lines.append(
+            f"transforms on {topic.name} ({len(topic.frames)}"
+            f"{'+' if len(topic.frames) >= MAX_TF_FRAMES else ''}; a mapping reads one with "
+            "{topic: " + topic.name + ", frame: CHILD}):"
+        )
+        shown = topic.frames[:24]
+        more = f", ... ({len(topic.frames) - len(shown)} more)" if len(topic.frames) > 24 else ""
+        lines.append("  " + ", ".join(shown) + more)
     noted = [t for t in report.topics if t.note]
     if noted:
         lines.append("")

@@ -330,12 +330,14 @@ class Extractor:
         if self._frames is None:
             self._frames = frames
         elif frames != self._frames:
+            example = (self._frames or ("base_link",))[0]
             raise MappingError(
                 f"topic {self.topic}: its {'/'.join(self.fields) or 'message'} hold frames "
                 f"{', '.join(frames) or 'none'} but the first message's held "
                 f"{', '.join(self._frames) or 'none'} (several tf publishers on one topic), "
-                "so the feature's values would switch frames from message to message; map a "
-                "topic that carries only that frame (e.g. the end-effector's PoseStamped)"
+                "so the feature's values would switch frames from message to message; map one "
+                f"frame with frame: CHILD_FRAME (e.g. frame: {example}) "
+                "instead of a path through the transforms"
             )
         if self._width is None:
             for path, (part, _) in zip(paths, parts, strict=True):

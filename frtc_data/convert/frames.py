@@ -20,7 +20,7 @@ def feature_refs(feature: Feature) -> list[SourceRef]:
 
 def is_image_feature(feature: Feature, scan: Scan) -> bool:
     """True when the feature's (single) source is an image topic."""
-    return bool(feature.sources) and scan.topics[feature.sources[0].topic].image
+    return bool(feature.sources) and scan.topics[feature.sources[0].stream].image
 
 
 def lerobot_features(mapping: MappingSpec, scan: Scan) -> dict[str, dict[str, Any]]:
@@ -105,7 +105,7 @@ def _matched_columns(
 
 def _feature_names(feature: Feature, scan: Scan) -> list[str]:
     """Concatenated value names; prefixed by topic when two sources repeat a name."""
-    per_source = [(ref.source.topic, scan.values[ref].names) for ref in feature_refs(feature)]
+    per_source = [(ref.source.stream, scan.values[ref].names) for ref in feature_refs(feature)]
     flat = [n for _, names in per_source for n in names]
     if len(set(flat)) == len(flat):
         return flat

@@ -17,6 +17,8 @@ Shape (issue 2; extended, never changed)::
       # or, for rigs without a leader arm: action: {from: observation.state, shift: 1}
       # or relative actions (leader minus follower at the same tick, LeRobot's "relative"):
       # action: [{topic: /leader/joint_states, field: position, relative_to: observation.state}]
+      # one frame of a /tf that several publishers feed (the transform to that child frame):
+      # observation.base_pose: {topic: /tf, frame: base_link}
 
 Every key is checked when the file is loaded: an unknown or mistyped key fails with its full
 path (``features.action[0].feild``) and the nearest valid key.
@@ -51,7 +53,9 @@ TOP_KEYS = (
 DEFAULT_MAX_GAP_S = 5.0
 """Seconds in which no mapped stream may have a message (a paused recording, a clock that
 stepped ahead) before the episode is split there (``max_gap``; ``.inf``: never split)."""
-SOURCE_KEYS = ("topic", "field", "select", "max_age", "resize", "latched", "relative_to")
+SOURCE_KEYS = (
+    "topic", "field", "select", "max_age", "resize", "latched", "relative_to", "frame",
+)  # fmt: skip
 DERIVED_KEYS = ("from", "shift")
 EPISODE_KEYS = ("split_on", "task_field")
 
@@ -67,10 +71,22 @@ class Source:
     resize: tuple[int, int] | None = None  # images only: output (height, width)
     latched: bool = False  # published once (e.g. initial scene state): holds forever
     relative_to: str | None = None  # values minus this feature's at the same tick (same width)
+    frame: str | None = None  # a tf topic: the transform to this child frame, from the messages
+    # that hold it (fields are read from that TransformStamped); one publisher's frames of many
+
+    @property
+    def stream(self) -> str:
+        """What the source's samples are: the topic, or one frame of a tf topic
+        (``/tf [base_link]``), a stream of its own with its own times."""
+        return self.topic if self.frame is None else f"{self.topic} [{self.frame}]"
 
     def __post_init__(self) -> None:
         if not self.topic:
             raise ValueError("topic must not be empty")
+        if self.frame is not None and not self.frame.strip("/ "):
+            raise ValueError("frame must name a child frame (child_frame_id), e.g. base_link")
+        if self.frame is not None and self.resize is not None:
+            raise ValueError("frame picks a transform out of a tf topic; resize is for images")
         if self.max_age_s is not None and not self.max_age_s > 0:
             raise ValueError(f"max_age must be > 0 seconds, got {self.max_age_s}")
         if self.resize is not None and min(self.resize) <= 0:
@@ -347,6 +363,7 @@ def _parse_source(value: Any, ctx: _Ctx) -> Source:
             relative_to=None
             if relative_to is None
             else _as_str(relative_to, ctx.at("relative_to")),
+            frame=None if raw.get("frame") is None else _as_str(raw["frame"], ctx.at("frame")),
         )
     except ValueError as err:
         raise ctx.fail(str(err)) from err

@@ -83,7 +83,7 @@ def stream_rates(scan: Scan, mapping: MappingSpec) -> dict[str, float]:
     """
     rates: dict[str, float] = {}
     for ref in source_refs(mapping):
-        topic = ref.source.topic
+        topic = ref.source.stream
         times = scan.topics[topic].times
         if ref.source.latched or times is None or topic in rates:
             continue
@@ -171,7 +171,7 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
     """Cut ``scan``'s recording into episodes on the ``mapping.fps`` grid."""
     check_fps(scan, mapping, where)
     refs = source_refs(mapping)
-    topics = dict.fromkeys(r.source.topic for r in refs if not r.source.latched)
+    topics = dict.fromkeys(r.source.stream for r in refs if not r.source.latched)
     bounding = [scan.topics[t] for t in topics]
     streams = [t.times for t in bounding if t.times is not None]
     if not streams:
@@ -187,7 +187,7 @@ def plan_input(scan: Scan, mapping: MappingSpec, where: str) -> InputPlan:
             first, last = merged.bounds()
             if last < first:
                 raise merged.overlap_error(
-                    ref.source.topic, where, scan.topics[ref.source.topic].clock
+                    ref.source.stream, where, scan.topics[ref.source.stream].clock
                 )
             t_start, t_end = max(t_start, first), min(t_end, last)
     if t_end < t_start:
@@ -212,7 +212,7 @@ def _publishers(scan: Scan, refs: list[SourceRef]) -> list[TopicScan]:
     publishers' joint sets as one stream per set (whose times are checked on their own)."""
     out: dict[str, list[TopicScan]] = {}
     for ref in refs:
-        topic = ref.source.topic
+        topic = ref.source.stream
         value = scan.values.get(ref)
         if value is not None and value.streams:
             out[topic] = [*(s for s in out.get(topic, []) if s is not scan.topics[topic])]
@@ -368,7 +368,7 @@ def _pick(
     stale: dict[SourceRef, int] = {}
     any_stale = np.zeros(grid[frames].shape, dtype=bool)
     for ref in refs:
-        topic = scan.topics[ref.source.topic]
+        topic = scan.topics[ref.source.stream]
         times = topic.selectable() if topic.image else topic.times
         assert times is not None
         idx = (select_latched if ref.source.latched else select)(times, grid)
@@ -421,7 +421,7 @@ def stale_verdict(
         return
     worst = max(episode.stale, key=lambda r: episode.stale[r])
     detail = f"{episode.stale[worst]} stale ticks in {worst.label}"
-    topic = scan.topics[worst.source.topic] if scan is not None else None
+    topic = scan.topics[worst.source.stream] if scan is not None else None
     if topic is not None and topic.bad:
         detail += f", which has {topic.bad_note()}"
     if mapping.on_stale == "error":

@@ -254,7 +254,7 @@ def _episode(path: str, e: EpisodePlan, scan: Scan, mapping: MappingSpec) -> dic
     lo, _ = e.pad
     streams = []
     for ref in source_refs(mapping):
-        topic = scan.topics[ref.source.topic]
+        topic = scan.topics[ref.source.stream]
         assert topic.times is not None
         inside = _count_between(topic.times.sorted, int(e.ticks[0]), int(e.ticks[-1]))
         span = (e.ticks[-1] - e.ticks[0]) / NS
@@ -317,7 +317,7 @@ def _accounting(scan: Scan, plan: InputPlan, mapping: MappingSpec) -> dict[str, 
         used = np.zeros(topic.count, dtype=bool)
         for e in kept:
             for ref in refs:
-                if ref.source.topic == name:
+                if ref.source.stream == name:
                     used[_sources(scan, ref, e.picks[ref])] = True
         if mapping.episodes is not None and name == mapping.episodes.split_on:
             used[:] = _markers_used(topic, plan)

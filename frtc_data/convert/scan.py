@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import struct
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from frtc_data.convert.heap import frozen_heap
 from frtc_data.convert.images import FrameDataError, decode_message
 from frtc_data.convert.joints import MergedValues, merge
 from frtc_data.convert.mapping import MappingSpec, Source
+from frtc_data.convert.tf_frames import TfFrame
 from frtc_data.errors import FrtcUserError, MappingError, closest
 from frtc_data.readers.base import Message, Recording, capture_stamp_ns
 
@@ -54,8 +55,8 @@ class SourceRef:
 
     @property
     def label(self) -> str:
-        """Human name: ``feature[i] <- topic``."""
-        return f"{self.feature}[{self.index}] <- {self.source.topic}"
+        """Human name: ``feature[i] <- topic`` (``<- /tf [base_link]`` for one tf frame)."""
+        return f"{self.feature}[{self.index}] <- {self.source.stream}"
 
 
 @dataclass
@@ -308,52 +309,63 @@ def _scan_recording(
 ) -> Scan:
     info = rec.topics()
     names = resolve_topics(mapping, info, str(rec.path))
-    topics = {
-        t: TopicScan(t, n, info[n].msgtype, is_image_type(info[n].msgtype))
-        for t, n in names.items()
-    }
     refs = source_refs(mapping)
+    streams = {r.source.stream: (r.source.topic, r.source.frame) for r in refs}
+    if mapping.episodes is not None:
+        streams.setdefault(mapping.episodes.split_on, (mapping.episodes.split_on, None))
+    topics = {  # a tf frame's stream is named like its source: ``/tf [base_link]``
+        key: TopicScan(key, names[t] if child is None else f"{names[t]} [{child}]",
+                       info[names[t]].msgtype, is_image_type(info[names[t]].msgtype))
+        for key, (t, child) in streams.items()
+    }  # fmt: skip
     _check_sources(mapping, topics, refs)
-    by_topic: dict[str, list[SourceRef]] = {}
+    readers: dict[str, list[tuple[TopicScan, TfFrame | None]]] = {}
+    for key, (t, child) in streams.items():
+        reader = None if child is None else TfFrame(child)
+        readers.setdefault(names[t], []).append((topics[key], reader))
+    by_stream: dict[str, list[SourceRef]] = {}
     for ref in refs:
-        by_topic.setdefault(names[ref.source.topic], []).append(ref)
-    extractors = {r: Extractor(r.source.topic, r.source.fields, r.source.select) for r in refs}
+        by_stream.setdefault(ref.source.stream, []).append(ref)
+    extractors = {r: Extractor(r.source.stream, r.source.fields, r.source.select) for r in refs}
     rows = {r: _Rows() for r in refs}
     images: dict[SourceRef, ImageInfo] = {}
-    scans = {n: topics[t] for t, n in names.items()}
     split = mapping.episodes
     split_name = names[split.split_on] if split is not None else None
     need_decode = mapping.clock == "header"
-    raw_stamps = {n: _RawStamp(info[n].encoding) for n in scans if scans[n].image}
+    raw_stamps = {n: _RawStamp(info[n].encoding) for n, rs in readers.items() if rs[0][0].image}
     pending = 0
-    for msg in rec.messages(list(scans)):
-        scan = scans[msg.topic]
-        scan.log_ns.append(msg.log_time_ns)
-        scan.file_order.append(msg.file_order)
-        scan.file_position.append(msg.file_position)
-        users = by_topic.get(msg.topic, ())
-        if scan.image:  # pixels stay undecoded; the stamp comes from the raw bytes if it can
-            payload = None
-            scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg) if need_decode else 0)
-        else:
-            payload = msg.decode()
-            scan.capture_ns.append(capture_stamp_ns(payload) or 0)
-        for ref in users:
-            if scan.image:
-                index = len(scan.log_ns) - 1
-                if ref not in images and index not in scan.bad:
-                    try:
-                        images[ref] = _image_info(msg, index, ref)
-                    except FrameDataError as err:  # a damaged first frame: try the next
-                        scan.bad[index] = bad_reason(err)
-                        scan.first_good = index + 1
+    for msg in rec.messages(list(readers)):
+        decoded: Any = None
+        for scan, frame in readers[msg.topic]:
+            users = by_stream.get(scan.topic, ())
+            if frame is not None:  # one frame of a tf topic: only the messages that hold it
+                decoded = msg.decode() if decoded is None else decoded
+                element = frame.pick(decoded, msg.topic, msg.log_time_ns)
+                if element is None:
+                    continue
+                _scan_numeric(
+                    scan, msg, element, capture_stamp_ns(element) or 0, users, extractors, rows
+                )
+                continue
+            if scan.image:  # pixels stay undecoded; the stamp comes from the raw bytes if it can
+                scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg) if need_decode else 0)
+                _append_position(scan, msg)
+                for ref in users:
+                    index = len(scan.log_ns) - 1
+                    if ref not in images and index not in scan.bad:
+                        try:
+                            images[ref] = _image_info(msg, index, ref)
+                        except FrameDataError as err:  # a damaged first frame: try the next
+                            scan.bad[index] = bad_reason(err)
+                            scan.first_good = index + 1
             else:
-                try:
-                    rows[ref].append(extractors[ref].extract(payload))
-                except MappingError as err:
-                    raise _at_message(err, msg, len(scan.log_ns) - 1, ref.source.topic) from err
-        if msg.topic == split_name and split is not None:
-            scan.texts.append(_marker_text(msg.decode(), split.task_field, split.split_on))
+                decoded = msg.decode() if decoded is None else decoded
+                _scan_numeric(
+                    scan, msg, decoded, capture_stamp_ns(decoded) or 0, users, extractors, rows
+                )
+            if msg.topic == split_name and split is not None and scan.topic == split.split_on:
+                decoded = msg.decode() if decoded is None else decoded
+                scan.texts.append(_marker_text(decoded, split.task_field, split.split_on))
         pending += 1
         if progress is not None and pending >= 256:
             progress(pending)
@@ -361,18 +373,49 @@ def _scan_recording(
     if progress is not None and pending:
         progress(pending)
     for ref in refs:
-        if topics[ref.source.topic].image and ref not in images:
-            raise _no_decodable_frame(topics[ref.source.topic], ref, str(rec.path))
+        if topics[ref.source.stream].image and ref not in images:
+            raise _no_decodable_frame(topics[ref.source.stream], ref, str(rec.path))
+    for name, frames in readers.items():
+        for scan, frame in frames:
+            if frame is not None and scan.count == 0:
+                raise MappingError(frame.absent_error(name, str(rec.path)))
     for scan in topics.values():
         scan.finish(mapping.clock)
     if split is not None:
-        _align_marker(topics[split.split_on], [topics[r.source.topic] for r in refs])
+        _align_marker(topics[split.split_on], [topics[r.source.stream] for r in refs])
     values = {
-        r: _source_values(rows[r].array(), extractors[r], topics[r.source.topic], mapping.clock)
+        r: _source_values(rows[r].array(), extractors[r], topics[r.source.stream], mapping.clock)
         for r in refs
-        if not topics[r.source.topic].image
+        if not topics[r.source.stream].image
     }
     return Scan(topics, values, images, _salvage_dict(rec))
+
+
+def _append_position(scan: TopicScan, msg: Message) -> None:
+    """Record ``msg``'s log time and place in the file as the stream's next message."""
+    scan.log_ns.append(msg.log_time_ns)
+    scan.file_order.append(msg.file_order)
+    scan.file_position.append(msg.file_position)
+
+
+def _scan_numeric(
+    scan: TopicScan,
+    msg: Message,
+    payload: Any,
+    capture_ns: int,
+    users: Sequence[SourceRef],
+    extractors: dict[SourceRef, Extractor],
+    rows: dict[SourceRef, _Rows],
+) -> None:
+    """Add ``payload`` (a decoded message, or the transform one tf frame picked out of it)
+    as the next message of ``scan``, with a row of values for each source reading it."""
+    _append_position(scan, msg)
+    scan.capture_ns.append(capture_ns)
+    for ref in users:
+        try:
+            rows[ref].append(extractors[ref].extract(payload))
+        except MappingError as err:
+            raise _at_message(err, msg, len(scan.log_ns) - 1, ref.source.stream) from err
 
 
 def _source_values(
@@ -544,23 +587,27 @@ def _check_sources(
     mapping: MappingSpec, topics: dict[str, TopicScan], refs: list[SourceRef]
 ) -> None:
     for ref in refs:
-        scan = topics[ref.source.topic]
+        scan = topics[ref.source.stream]
+        if scan.image and ref.source.frame is not None:
+            raise MappingError(
+                f"{ref.label}: frame picks a transform out of a tf topic, not an image"
+            )
         if scan.image and (ref.source.fields or ref.source.select):
             raise MappingError(f"{ref.label}: an image topic takes no field/select (use resize)")
         if not scan.image and ref.source.resize is not None:
             raise MappingError(f"{ref.label}: resize applies to image topics only ({scan.msgtype})")
         base = ref.source.relative_to
-        if base is not None and any(topics[s.topic].image for s in mapping.feature(base).sources):
+        if base is not None and any(topics[s.stream].image for s in mapping.feature(base).sources):
             raise MappingError(
                 f"{ref.label}: relative_to '{base}' is an image feature; name a numeric one "
                 "(e.g. observation.state)"
             )
     for feat in mapping.features:
-        kinds = {topics[s.topic].image for s in feat.sources}
+        kinds = {topics[s.stream].image for s in feat.sources}
         if True in kinds and len(feat.sources) > 1:
             raise MappingError(f"feature {feat.key}: an image feature has exactly one source")
         if feat.derived is not None and any(
-            topics[s.topic].image for s in mapping.feature(feat.derived.from_feature).sources
+            topics[s.stream].image for s in mapping.feature(feat.derived.from_feature).sources
         ):
             raise MappingError(
                 f"feature {feat.key}: from: must name a numeric feature, not an image"

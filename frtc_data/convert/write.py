@@ -157,7 +157,7 @@ def _cameras(kept: list[EpisodePlan], mapping: MappingSpec, scan: Scan) -> list[
         if not is_image_feature(feat, scan):
             continue
         ref = feature_refs(feat)[0]
-        cam = _Camera(feat.key, ref, scan.topics[ref.source.topic].name, np.zeros(0), {})
+        cam = _Camera(feat.key, ref, scan.topics[ref.source.stream].name, np.zeros(0), {})
         cam.plan(kept)
         cams.append(cam)
     return cams
@@ -304,7 +304,7 @@ class _Images:
     def _undecodable(self, cam: _Camera, sample: int, err: FrameDataError) -> None:
         """Drop ``sample`` of ``cam``'s topic and pick the episodes from the current one on
         again; raises :class:`_ReadAgainError` when a replacement must be read again."""
-        topic = self.scan.topics[cam.ref.source.topic]
+        topic = self.scan.topics[cam.ref.source.stream]
         topic.bad[sample] = bad_reason(err)
         later = self.writer.episodes[self.writer.episode :]
         for episode in later:

@@ -100,7 +100,7 @@ def test_derived_and_split() -> None:
         (base(fsp=3), "at 'fsp': unknown key 'fsp' (did you mean 'fps'?)"),
         (
             {"fps": 5, "features": {"action": [{"topic": "/a", "feild": "x"}]}},
-            "at 'features.action[0].feild': unknown key 'feild' (did you mean 'field'?)",
+            "at 'features.action[0].feild': unknown key 'feild' (did you mean 'field' or 'frame'?)",
         ),
         (base(clock="headers"), "'headers' is not one of header, log (did you mean 'header'?)"),
         (base(on_stale="drop"), "at 'on_stale'"),

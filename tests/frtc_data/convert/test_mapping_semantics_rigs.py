@@ -231,7 +231,14 @@ def test_tf_from_several_publishers_is_refused_not_mixed(
     bag = write_ros2(tmp_path / "tf", tf_messages(together=False))
     out = tmp_path / "data"
     code, err = convert(tmp_path, capsys, [bag], out, TF_MAPPING)
-    one_line_error(code, err, "/tf message 1", "frames ee", "held link1", "only that frame")
+    one_line_error(
+        code,
+        err,
+        "/tf message 1",
+        "frames ee",
+        "held link1",
+        "map one frame with frame: CHILD_FRAME",
+    )
     nothing_written(out)
 
 

@@ -133,6 +133,10 @@ def test_tf_frames_are_checked_on_a_path_through_the_transforms() -> None:
     assert extractor.names[0] == "transforms.transform[0].translation.x"
     with pytest.raises(MappingError, match="hold frames wheel but the first message's held ee"):
         extractor.extract(tf("wheel", 2.0))
+    with pytest.raises(
+        MappingError, match=r"map one frame with frame: CHILD_FRAME \(e.g. frame: ee\)"
+    ):
+        extractor.extract(tf("wheel", 2.0))
 
 
 def test_an_indexed_path_into_the_motors_names_the_field_and_select_that_work() -> None:
