@@ -19,22 +19,11 @@ from frtc_data.encoders.base import build_encoder
 from frtc_data.encoders.lerobot_checkpoint import lerobot_policy_type, resolve_checkpoint_dir
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
-from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05, build_tiny_smolvla
+from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_smolvla
 from tests.fixtures.lerobot_inputs import lerobot_batch, lerobot_reference, make_inputs
+from tests.fixtures.tiny_vla_folders import BUILDERS
 
-BUILDERS = {"smolvla": build_tiny_smolvla, "pi05": build_tiny_pi05}
 STATE = "observation.state"
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("tiny")
-    return {name: build(root / name / "pretrained_model") for name, build in BUILDERS.items()}
-
-
-@pytest.fixture(params=list(BUILDERS))
-def backend(request: pytest.FixtureRequest) -> str:
-    return str(request.param)
 
 
 def training_run(tiny: dict[str, Path], backend: str, run: Path) -> Path:

@@ -21,20 +21,9 @@ from frtc_data.encoders.base import build_encoder
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
 from frtc_train.testing.tiny_vla import DEFAULT_CAMERAS, build_tiny_pi05, build_tiny_smolvla
+from tests.fixtures.tiny_vla_folders import BUILDERS
 
-BUILDERS = {"smolvla": build_tiny_smolvla, "pi05": build_tiny_pi05}
 FRAMES = torch.randint(0, 256, (2, 24, 40, 3), dtype=torch.uint8, generator=torch.Generator())
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("tiny")
-    return {name: build(root / name / "pretrained_model") for name, build in BUILDERS.items()}
-
-
-@pytest.fixture(params=list(BUILDERS))
-def backend(request: pytest.FixtureRequest) -> str:
-    return str(request.param)
 
 
 def copy_of(tiny: dict[str, Path], backend: str, folder: Path) -> Path:

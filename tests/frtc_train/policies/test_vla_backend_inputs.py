@@ -20,27 +20,15 @@ import torch
 
 from frtc_data.errors import FrtcUserError
 from frtc_train.policies.base import build_policy
-from frtc_train.testing.tiny_vla import build_tiny_pi05, build_tiny_smolvla
+from frtc_train.testing.tiny_vla import build_tiny_smolvla
 from tests.fixtures.lerobot_inputs import lerobot_batch, lerobot_reference, make_inputs
 
-BUILDERS = {"smolvla": build_tiny_smolvla, "pi05": build_tiny_pi05}
 PROCESSORS = ("policy_preprocessor.json", "policy_postprocessor.json")
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("tiny")
-    return {name: build(root / name / "pretrained_model") for name, build in BUILDERS.items()}
 
 
 @pytest.fixture(scope="module")
 def policies(tiny: dict[str, Path]) -> dict[str, Any]:
     return {name: build_policy(name, folder, device="cpu") for name, folder in tiny.items()}
-
-
-@pytest.fixture(params=list(BUILDERS))
-def backend(request: pytest.FixtureRequest) -> str:
-    return str(request.param)
 
 
 def edit_json(file: Path, change: Callable[[dict[str, Any]], None]) -> None:
