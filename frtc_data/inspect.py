@@ -309,7 +309,8 @@ def format_report(report: InspectReport) -> str:
         lines.append(
             f"transforms on {topic.name} ({len(topic.frames)}"
             f"{'+' if len(topic.frames) >= MAX_TF_FRAMES else ''}; a mapping reads one with "
-            "{topic: " + topic.name + ", frame: CHILD}):"
+            "{topic: " + topic.name + ", frame: CHILD}, its pose in another frame with "
+            "parent: FRAME):"
         )
         shown = topic.frames[:24]
         more = f", ... ({len(topic.frames) - len(shown)} more)" if len(topic.frames) > 24 else ""

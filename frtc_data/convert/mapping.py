@@ -19,6 +19,8 @@ Shape (issue 2; extended, never changed)::
       # action: [{topic: /leader/joint_states, field: position, relative_to: observation.state}]
       # one frame of a /tf that several publishers feed (the transform to that child frame):
       # observation.base_pose: {topic: /tf, frame: base_link}
+      # an end effector's pose in the base frame, composed through the tree (and /tf_static):
+      # observation.ee_pose: {topic: /tf, frame: tool0, parent: base_link}
 
 Every key is checked when the file is loaded: an unknown or mistyped key fails with its full
 path (``features.action[0].feild``) and the nearest valid key.
@@ -54,7 +56,7 @@ DEFAULT_MAX_GAP_S = 5.0
 """Seconds in which no mapped stream may have a message (a paused recording, a clock that
 stepped ahead) before the episode is split there (``max_gap``; ``.inf``: never split)."""
 SOURCE_KEYS = (
-    "topic", "field", "select", "max_age", "resize", "latched", "relative_to", "frame",
+    "topic", "field", "select", "max_age", "resize", "latched", "relative_to", "frame", "parent",
 )  # fmt: skip
 DERIVED_KEYS = ("from", "shift")
 EPISODE_KEYS = ("split_on", "task_field")
@@ -73,12 +75,17 @@ class Source:
     relative_to: str | None = None  # values minus this feature's at the same tick (same width)
     frame: str | None = None  # a tf topic: the transform to this child frame, from the messages
     # that hold it (fields are read from that TransformStamped); one publisher's frames of many
+    parent: str | None = None  # with frame: the frame's pose in this one, composed through tf
 
     @property
     def stream(self) -> str:
         """What the source's samples are: the topic, or one frame of a tf topic
-        (``/tf [base_link]``), a stream of its own with its own times."""
-        return self.topic if self.frame is None else f"{self.topic} [{self.frame}]"
+        (``/tf [base_link]``, ``/tf [base -> ee]`` composed), a stream with its own times."""
+        if self.frame is None:
+            return self.topic
+        if self.parent is None:
+            return f"{self.topic} [{self.frame}]"
+        return f"{self.topic} [{self.parent} -> {self.frame}]"
 
     def __post_init__(self) -> None:
         if not self.topic:
@@ -87,6 +94,13 @@ class Source:
             raise ValueError("frame must name a child frame (child_frame_id), e.g. base_link")
         if self.frame is not None and self.resize is not None:
             raise ValueError("frame picks a transform out of a tf topic; resize is for images")
+        if self.parent is not None and self.frame is None:
+            raise ValueError("parent needs frame: the child frame whose pose in parent is read")
+        if self.parent is not None and not self.parent.strip("/ "):
+            raise ValueError("parent must name a frame of the tf tree, e.g. base_link")
+        same = self.parent is not None and self.frame is not None
+        if same and str(self.parent).strip("/ ") == str(self.frame).strip("/ "):
+            raise ValueError(f"parent and frame are both '{self.frame}': name two frames")
         if self.max_age_s is not None and not self.max_age_s > 0:
             raise ValueError(f"max_age must be > 0 seconds, got {self.max_age_s}")
         if self.resize is not None and min(self.resize) <= 0:
@@ -364,6 +378,7 @@ def _parse_source(value: Any, ctx: _Ctx) -> Source:
             if relative_to is None
             else _as_str(relative_to, ctx.at("relative_to")),
             frame=None if raw.get("frame") is None else _as_str(raw["frame"], ctx.at("frame")),
+            parent=None if raw.get("parent") is None else _as_str(raw["parent"], ctx.at("parent")),
         )
     except ValueError as err:
         raise ctx.fail(str(err)) from err

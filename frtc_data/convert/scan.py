@@ -21,7 +21,7 @@ from frtc_data.convert.heap import frozen_heap
 from frtc_data.convert.images import FrameDataError, decode_message
 from frtc_data.convert.joints import MergedValues, merge
 from frtc_data.convert.mapping import MappingSpec, Source
-from frtc_data.convert.tf_frames import TfFrame
+from frtc_data.convert.tf_frames import TfChain, TfFrame
 from frtc_data.errors import FrtcUserError, MappingError, closest
 from frtc_data.readers.base import Message, Recording, capture_stamp_ns
 
@@ -310,23 +310,25 @@ def _scan_recording(
     info = rec.topics()
     names = resolve_topics(mapping, info, str(rec.path))
     refs = source_refs(mapping)
-    streams = {r.source.stream: (r.source.topic, r.source.frame) for r in refs}
+    streams = {r.source.stream: r.source for r in refs}
     if mapping.episodes is not None:
-        streams.setdefault(mapping.episodes.split_on, (mapping.episodes.split_on, None))
+        streams.setdefault(mapping.episodes.split_on, Source(mapping.episodes.split_on))
     topics = {  # a tf frame's stream is named like its source: ``/tf [base_link]``
-        key: TopicScan(key, names[t] if child is None else f"{names[t]} [{child}]",
-                       info[names[t]].msgtype, is_image_type(info[names[t]].msgtype))
-        for key, (t, child) in streams.items()
+        key: TopicScan(key, names[s.topic] + key.removeprefix(s.topic),
+                       info[names[s.topic]].msgtype, is_image_type(info[names[s.topic]].msgtype))
+        for key, s in streams.items()
     }  # fmt: skip
     _check_sources(mapping, topics, refs)
-    readers: dict[str, list[tuple[TopicScan, TfFrame | None]]] = {}
-    for key, (t, child) in streams.items():
-        reader = None if child is None else TfFrame(child)
-        readers.setdefault(names[t], []).append((topics[key], reader))
+    readers: dict[str, list[tuple[TopicScan, TfFrame | TfChain | None]]] = {}
+    for key, source in streams.items():
+        reader = _tf_reader(source, names[source.topic], info)
+        readers.setdefault(names[source.topic], []).append((topics[key], reader))
+        if isinstance(reader, TfChain) and reader.static is not None:  # its static links
+            readers.setdefault(reader.static, []).append((topics[key], reader))
     by_stream: dict[str, list[SourceRef]] = {}
     for ref in refs:
         by_stream.setdefault(ref.source.stream, []).append(ref)
-    extractors = {r: Extractor(r.source.stream, r.source.fields, r.source.select) for r in refs}
+    extractors = {r: Extractor(r.source.stream, _fields(r.source), r.source.select) for r in refs}
     rows = {r: _Rows() for r in refs}
     images: dict[SourceRef, ImageInfo] = {}
     split = mapping.episodes
@@ -340,12 +342,10 @@ def _scan_recording(
             users = by_stream.get(scan.topic, ())
             if frame is not None:  # one frame of a tf topic: only the messages that hold it
                 decoded = msg.decode() if decoded is None else decoded
-                element = frame.pick(decoded, msg.topic, msg.log_time_ns)
-                if element is None:
+                picked = frame.pick(decoded, msg.topic, msg.log_time_ns)
+                if picked is None:
                     continue
-                _scan_numeric(
-                    scan, msg, element, capture_stamp_ns(element) or 0, users, extractors, rows
-                )
+                _scan_numeric(scan, msg, picked[0], picked[1], users, extractors, rows)
                 continue
             if scan.image:  # pixels stay undecoded; the stamp comes from the raw bytes if it can
                 scan.capture_ns.append(raw_stamps[msg.topic].stamp(msg) if need_decode else 0)
@@ -377,7 +377,7 @@ def _scan_recording(
             raise _no_decodable_frame(topics[ref.source.stream], ref, str(rec.path))
     for name, frames in readers.items():
         for scan, frame in frames:
-            if frame is not None and scan.count == 0:
+            if frame is not None and scan.count == 0 and name != getattr(frame, "static", None):
                 raise MappingError(frame.absent_error(name, str(rec.path)))
     for scan in topics.values():
         scan.finish(mapping.clock)
@@ -389,6 +389,27 @@ def _scan_recording(
         if not topics[r.source.stream].image
     }
     return Scan(topics, values, images, _salvage_dict(rec))
+
+
+def _fields(source: Source) -> tuple[str, ...]:
+    """The paths a source reads; a composed tf pose's default is its whole ``transform``."""
+    if source.parent is not None and not source.fields:
+        return ("transform",)
+    return source.fields
+
+
+TF_STATIC = "/tf_static"  # where tf2 publishes the tree's fixed links (latched)
+
+
+def _tf_reader(source: Source, topic: str, info: dict[str, Any]) -> TfFrame | TfChain | None:
+    """What picks ``source``'s samples out of ``topic``'s tf messages (None: not a tf frame);
+    a composed pose also reads the recording's ``/tf_static``."""
+    if source.frame is None:
+        return None
+    if source.parent is None:
+        return TfFrame(source.frame)
+    static = next((n for n in (TF_STATIC, TF_STATIC[1:]) if n in info and info[n].count), None)
+    return TfChain(source.frame, source.parent, None if static == topic else static)
 
 
 def _append_position(scan: TopicScan, msg: Message) -> None:

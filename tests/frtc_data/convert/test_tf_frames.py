@@ -10,6 +10,7 @@ recordings are the conformance set's: a TurtleBot's nav2 MCAP (odometry, wheels 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -200,5 +201,135 @@ def test_inspect_lists_the_transforms_a_mapping_can_pick(
     assert topics["/odom"]["frames"] == []
     assert main(["inspect", recording]) == 0
     text = capsys.readouterr().out
-    assert "transforms on /tf (4; a mapping reads one with {topic: /tf, frame: CHILD}):" in text
+    assert "transforms on /tf (4; a mapping reads one with {topic: /tf, frame: CHILD}, its " in text
     assert "  odom -> base_link, map -> odom, base_link -> left_wheel" in text
+
+
+def _tf_rotated(
+    store: Any, stamp: int, *links: tuple[str, str, tuple[float, float, float], float]
+) -> Any:
+    """A TFMessage of ``(parent, child, translation, angle about z)`` transforms."""
+    types = store.types
+    out = []
+    for parent, child, (x, y, z), angle in links:
+        transform = types["geometry_msgs/msg/Transform"](
+            translation=types["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+            rotation=types["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=float(np.sin(angle / 2)), w=float(np.cos(angle / 2))
+            ),
+        )
+        stamped = types["geometry_msgs/msg/TransformStamped"]
+        out.append(
+            stamped(header=header(store, stamp, parent), child_frame_id=child, transform=transform)
+        )
+    return types[TF](transforms=out)
+
+
+def test_a_pose_composed_through_the_tree_and_tf_static(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A two-joint arm on a pillar: /tf_static holds base -> shoulder (1 m up) and base ->
+    camera; /tf the two joints. The end effector's pose in base and in the camera's frame is
+    what the kinematics give, at every tick."""
+    from scipy.spatial.transform import Rotation
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    static = _tf_rotated(store, T0, ("base", "shoulder", (0.0, 0.0, 1.0), 0.0),
+                         ("base", "camera", (1.0, 0.0, 0.5), np.pi / 2))  # fmt: skip
+    rows = [(T0, "/tf_static", TF, static)]
+    angles = []
+    for i in range(40):  # the arm's robot_state_publisher at 20 Hz: both joints in one message
+        t = T0 + NS // 100 + i * NS // 20
+        q1, q2 = 0.05 * i, -0.03 * i
+        angles.append((q1, q2))
+        joints = (("shoulder", "upper", (0.0, 0.0, 0.0), q1), ("upper", "ee", (0.5, 0.0, 0.0), q2))
+        rows.append((t + NS // 200, "/tf", TF, _tf_rotated(store, t, *joints)))
+    path = write_messages(tmp_path / "arm", False, store, rows)
+    features = {
+        "observation.state": [
+            {"topic": "/tf", "frame": "ee", "parent": "base"},
+            {"topic": "/tf", "frame": "ee", "parent": "camera"},
+        ],
+        "action": {"from": "observation.state", "shift": 1},
+    }
+    out = _convert(tmp_path / "ok", path, features, fps=20)
+    state = _state(out)
+    assert state.shape == (39, 14)
+    q1, q2 = np.asarray(angles[: len(state)]).T  # tick k takes the arm's message k
+    ee_in_base = np.stack([0.5 * np.cos(q1), 0.5 * np.sin(q1), np.ones_like(q1)], axis=1)
+    np.testing.assert_allclose(state[:, :3], ee_in_base, atol=1e-6)
+    rotation = Rotation.from_quat(state[:, 3:7].astype(np.float64))
+    np.testing.assert_allclose(rotation.as_rotvec()[:, 2], q1 + q2, atol=1e-6)
+    cam = Rotation.from_euler("z", np.pi / 2)
+    np.testing.assert_allclose(
+        state[:, 7:10], cam.inv().apply(ee_in_base - [1.0, 0.0, 0.5]), atol=1e-6
+    )
+    report = json.loads((tmp_path / "ok" / "report.json").read_text())
+    assert report["episodes"][0]["streams"][0]["topic"] == "/tf [base -> ee]"
+
+    features["observation.state"] = [{"topic": "/tf", "frame": "ee", "parent": "odom"}]
+    mapping = tmp_path / "ok" / "tf.yaml"
+    mapping.write_text(yaml.safe_dump({"fps": 20, "features": features}))
+    code = main(["convert", str(path), "--mapping", str(mapping), "--output", str(tmp_path / "o")])
+    one_line_error(
+        code, capsys.readouterr().err,
+        "frames 'odom' and 'ee' are in no common tree", "base -> shoulder -> upper -> ee",
+    )  # fmt: skip
+
+
+def _chain_poses(recording: Path, frame: str, parent: str) -> np.ndarray:
+    """``frame``'s pose in ``parent`` after every /tf message, composed independently (scipy
+    rotations over the latest transform of each link): ``[n, 7]``, ``x y z qx qy qz qw``."""
+    from scipy.spatial.transform import Rotation
+
+    links: dict[str, tuple[str, np.ndarray, Rotation]] = {}
+    out = []
+    with AnyReader([recording]) as reader:
+        conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
+        for conn, _, raw in reader.messages(connections=conns):
+            for t in reader.deserialize(raw, conn.msgtype).transforms:
+                p, q = t.transform.translation, t.transform.rotation
+                links[t.child_frame_id.strip("/")] = (
+                    t.header.frame_id.strip("/"), np.array([p.x, p.y, p.z]),
+                    Rotation.from_quat([q.x, q.y, q.z, q.w]),
+                )  # fmt: skip
+            f, pos, rot = frame, np.zeros(3), Rotation.identity()
+            while f != parent and f in links:  # up from the frame: pose in the link's parent
+                above, t_link, r_link = links[f]
+                pos, rot, f = r_link.apply(pos) + t_link, r_link * rot, above
+            if f == parent and conn.topic == "/tf":
+                out.append(np.concatenate([pos, rot.as_quat()]))
+    return np.stack(out)
+
+
+@pytest.mark.integration
+def test_a_gripper_pose_in_the_base_frame_of_a_real_pr2(
+    conformance_dir: Path, tmp_path: Path
+) -> None:
+    recording = conformance_dir / "jsk" / "pr1012_sensors.bag"  # ROS1 names: "/base_link"
+    source = {"topic": "/tf", "frame": "l_gripper_tool_frame", "parent": "base_link"}
+    features = {"observation.state": [source], "action": {"from": "observation.state", "shift": 1}}
+    state = _state(_convert(tmp_path, recording, features))
+    truth = _chain_poses(recording, "l_gripper_tool_frame", "base_link").astype(np.float32)
+    sign = np.where(np.sum(state[:, None, 3:] * truth[None, :, 3:], axis=2) < 0, -1.0, 1.0)
+    position = np.abs(state[:, None, :3] - truth[None, :, :3]).max(axis=2)
+    rotation = np.abs(state[:, None, 3:] - sign[..., None] * truth[None, :, 3:]).max(axis=2)
+    assert (position + rotation).min(axis=1).max() < 1e-5  # each frame one of the true poses
+    assert 0.3 < np.linalg.norm(state[0, :3]) < 1.5  # an arm's reach, not a link's offset
+
+
+@pytest.mark.parametrize(
+    ("source", "message"),
+    [
+        ({"topic": "/tf", "parent": "base"}, "parent needs frame"),
+        ({"topic": "/tf", "frame": "/ee", "parent": "ee"}, "parent and frame are both '/ee'"),
+        ({"topic": "/tf", "frame": "ee", "parent": " "}, "parent must name a frame"),
+        ({"topic": "/tf", "frame": "ee", "parnt": "base"}, "unknown key 'parnt' (did you mean"),
+    ],
+)
+def test_a_mistyped_tf_source_is_named_at_load(source: dict[str, str], message: str) -> None:
+    from frtc_data.convert.mapping import parse_mapping
+    from frtc_data.errors import MappingError
+
+    with pytest.raises(MappingError, match=re.escape(message)):
+        parse_mapping({"fps": 10, "features": {"observation.state": source}}, origin="m.yaml")
