@@ -19,17 +19,14 @@ from typing import Any
 import pytest
 
 from tests.fixtures.serving_client import LeRobotClient
-from tests.fixtures.serving_robot import CHUNK, FEATURES, raw_observation, serving
+from tests.fixtures.serving_robot import (
+    CHUNK,
+    FEATURES,
+    fresh_server,  # noqa: F401  (the served fixture)
+    raw_observation,
+)
 
 pytestmark = pytest.mark.timeout(60)
-
-
-@pytest.fixture()
-def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[Any, str]]:
-    """``(servicer, address)``: the demo policy + identity adapter on a free loopback port."""
-    monkeypatch.chdir(tmp_path)  # LeRobot's server logs into ./logs
-    with serving(obs_queue_timeout=1.0) as served:
-        yield served
 
 
 def held_stream(timestep: int, release: threading.Event) -> Iterator[Any]:

@@ -32,23 +32,15 @@ from tests.fixtures.serving_robot import (
     H,
     as_runtime_inputs,
     connected,
+    fresh_server,  # noqa: F401  (the served fixture)
     make_runtime,
     raw_observation,
-    serving,
 )
 from tests.fixtures.validation_factory import (
     write_models,
 )
 
 pytestmark = pytest.mark.timeout(60)
-
-
-@pytest.fixture()
-def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[Any, str]]:
-    """``(servicer, address)``: the demo policy + identity adapter on a free loopback port."""
-    monkeypatch.chdir(tmp_path)  # LeRobot's server logs into ./logs
-    with serving(obs_queue_timeout=1.0) as served:
-        yield served
 
 
 @pytest.fixture()
