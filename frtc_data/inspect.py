@@ -210,10 +210,14 @@ def _sample_skew(tally: _Tally, decode: Any, log_time_ns: int) -> None:
     if tally.note:
         return
     try:
-        stamp = capture_stamp_ns(decode())
+        message = decode()
     except FrtcUserError as err:
         tally.note = str(err)
         return
+    stamp = capture_stamp_ns(message)
+    transforms = getattr(message, "transforms", None) if stamp is None else None
+    if transforms:  # a tf message has no header: its (first) transform's stamp
+        stamp = capture_stamp_ns(transforms[0])
     if stamp is None:
         tally.unstamped += 1
     else:

@@ -199,6 +199,10 @@ def test_inspect_lists_the_transforms_a_mapping_can_pick(
         "odom -> base_link", "map -> odom", "base_link -> left_wheel", "base_link -> right_wheel"
     ]  # every publisher's (amcl's map -> odom among them)  # fmt: skip
     assert topics["/odom"]["frames"] == []
+    # a tf message has no header: its transforms' stamps (sim time here, like /odom's) show
+    assert topics["/tf"]["skew"]["median_s"] == pytest.approx(
+        topics["/odom"]["skew"]["median_s"], abs=1.0
+    )
     assert main(["inspect", recording]) == 0
     text = capsys.readouterr().out
     assert "transforms on /tf (4; a mapping reads one with {topic: /tf, frame: CHILD}, its " in text
