@@ -377,7 +377,7 @@ def _scan_recording(
             raise _no_decodable_frame(topics[ref.source.stream], ref, str(rec.path))
     for name, frames in readers.items():
         for scan, frame in frames:
-            if frame is not None and scan.count == 0 and name != getattr(frame, "static", None):
+            if frame is not None and scan.count == 0 and name != frame.static:
                 raise MappingError(frame.absent_error(name, str(rec.path)))
     for scan in topics.values():
         scan.finish(mapping.clock)

@@ -30,6 +30,8 @@ class TfFrame:
     """Picks the transform to one child frame out of tf messages (``tf2_msgs/TFMessage``,
     ROS1's ``tf/tfMessage``)."""
 
+    static: str | None = None  # (a composed pose's static topic; one frame reads none)
+
     def __init__(self, frame: str) -> None:
         self.frame = frame
         self._key = frame.strip("/ ")
@@ -133,7 +135,8 @@ class TfChain:
         """The links from the common ancestor down to ``frame`` and down to ``parent`` (each
         listed by child frame, nearest the ancestor last), or None when they do not meet."""
         up_child, up_parent = self._ancestors(self._child), self._ancestors(self._root)
-        common = next((f for f in up_child if f in set(up_parent)), None)
+        above_parent = set(up_parent)
+        common = next((f for f in up_child if f in above_parent), None)
         if common is None:
             return None
         return up_child[: up_child.index(common)], up_parent[: up_parent.index(common)]
