@@ -281,29 +281,138 @@ def test_a_pose_composed_through_the_tree_and_tf_static(
     )  # fmt: skip
 
 
-def _chain_poses(recording: Path, frame: str, parent: str) -> np.ndarray:
-    """``frame``'s pose in ``parent`` after every /tf message, composed independently (scipy
-    rotations over the latest transform of each link): ``[n, 7]``, ``x y z qx qy qz qw``."""
+V, OMEGA, JOINT_RATE = 0.5, 0.4, 0.3  # the base's speed (m/s), its yaw and the joint's (rad/s)
+
+
+def _ee_in_world(t_s: float) -> np.ndarray:
+    """``[x y z yaw]`` of the end effector: a base driving along x and turning at ``OMEGA``,
+    and an arm link 0.5 m ahead, 0.2 m up, turning at ``JOINT_RATE`` from 0.2 rad."""
+    yaw = OMEGA * t_s
+    x = V * t_s + 0.5 * np.cos(yaw)
+    return np.array([x, 0.5 * np.sin(yaw), 0.2, yaw + JOINT_RATE * t_s + 0.2])
+
+
+def _two_rate_tree(store: Any, seconds: float, arm_until: float) -> list[tuple[int, str, str, Any]]:
+    """An odometry publisher (``world -> base``, 50 Hz) and an arm's (``base -> ee``, 10 Hz,
+    7 ms after the odometry's ticks, silent after ``arm_until`` s) on one ``/tf``; each
+    message logged 2 ms after its stamp."""
+    rows = []
+    for i in range(int(seconds * 50)):
+        t = i / 50
+        odom = ("world", "base", (V * t, 0.0, 0.0), OMEGA * t)
+        rows.append((T0 + i * NS // 50, odom))
+        if i % 5 == 0 and t < arm_until:
+            arm = ("base", "ee", (0.5, 0.0, 0.2), JOINT_RATE * (t + 0.007) + 0.2)
+            rows.append((T0 + i * NS // 50 + 7 * NS // 1000, arm))
+    return [(stamp + 2 * NS // 1000, "/tf", TF, _tf_rotated(store, stamp, link))
+            for stamp, link in rows]  # fmt: skip
+
+
+def _chain_samples(rows: list[tuple[int, str, str, Any]]) -> list[tuple[int, np.ndarray]]:
+    """``(stamp ns, [x y z yaw])`` of every sample a ``TfChain`` of ``ee`` in ``world`` takes."""
     from scipy.spatial.transform import Rotation
 
-    links: dict[str, tuple[str, np.ndarray, Rotation]] = {}
-    out = []
+    from frtc_data.convert.tf_frames import TfChain
+
+    chain, out = TfChain("ee", "world", None), []
+    for log_ns, topic, _, message in rows:
+        picked = chain.pick(message, topic, log_ns)
+        if picked is not None:
+            t, q = picked[0].transform.translation, picked[0].transform.rotation
+            yaw = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_rotvec()[2]
+            out.append((picked[1], np.array([t.x, t.y, t.z, yaw])))
+    return out
+
+
+def test_links_published_at_two_rates_are_composed_at_one_time() -> None:
+    """An end effector on a driving base, its two links from two publishers (50 and 10 Hz):
+    each sample is the pose at its stamp, every link interpolated there as tf2 does. Composed
+    from each link's latest transform instead, the arm's link is up to 93 ms older than the
+    base's, 0.03 rad off at these speeds."""
+    samples = _chain_samples(_two_rate_tree(get_typestore(Stores.ROS2_HUMBLE), 2.0, 9.0))
+    stamps = np.array([s for s, _ in samples])
+    # each arm message advances the common time twice: to the base's stamp before it, then to
+    # its own once the base's next one is in
+    assert len(samples) == 39 and np.all(np.diff(stamps) > 0)
+    for stamp, pose in samples:
+        np.testing.assert_allclose(pose, _ee_in_world((stamp - T0) / NS), atol=1e-9)
+
+
+def test_a_link_that_stops_holds_its_last_transform() -> None:
+    """The arm's publisher stops after 1 s: the pose goes on with the base's motion (the arm
+    held at its last transform, 0.9 s) once it is 1 s behind, instead of the stream ending."""
+    samples = _chain_samples(_two_rate_tree(get_typestore(Stores.ROS2_HUMBLE), 3.0, 1.0))
+    times = np.array([(s - T0) / NS for s, _ in samples])
+    assert times.max() > 2.9  # the base's last tick
+    for t_s, (_, pose) in zip(times, samples, strict=True):
+        truth = _ee_in_world(t_s)
+        if t_s > 0.907 + 1.0:  # held: the arm's joint stays at its last angle
+            truth[3] -= JOINT_RATE * (t_s - 0.907)
+        np.testing.assert_allclose(pose, truth, atol=1e-9)
+    assert not np.any((times > 0.907) & (times < 1.9)), "no sample inside the hold window"
+
+
+@pytest.mark.integration
+def test_a_converted_pose_through_two_rates_is_the_pose_at_its_stamp(tmp_path: Path) -> None:
+    """The same tree written as a rosbag2 and converted at 10 Hz: every row is the end
+    effector's pose at one stamp of the recording (composed there), not a mix of two times."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    path = write_messages(tmp_path / "rig", False, store, _two_rate_tree(store, 2.0, 9.0))
+    source = {"topic": "/tf", "frame": "ee", "parent": "world"}
+    features = {"observation.state": [source], "action": {"from": "observation.state", "shift": 1}}
+    state = _state(_convert(tmp_path, path, features))
+    from scipy.spatial.transform import Rotation
+
+    rows = np.concatenate(
+        [state[:, :3], Rotation.from_quat(state[:, 3:7]).as_rotvec()[:, 2:]], axis=1
+    )
+    stamps = [i / 10 + 0.007 for i in range(20)] + [i / 50 for i in range(100)]
+    truth = np.stack([_ee_in_world(t) for t in stamps])
+    error = np.abs(rows[:, None, :] - truth[None, :, :]).max(axis=2).min(axis=1)
+    assert len(rows) >= 15 and error.max() < 1e-5
+
+
+def _chain_poses(recording: Path, frame: str, parent: str) -> np.ndarray:
+    """``frame``'s pose in ``parent`` (which must be above it) at every stamp of a moving link
+    of the path, composed independently as tf2 does: each /tf link interpolated at that time
+    (``np.interp``, scipy's ``Slerp``), /tf_static links fixed. ``[n, 7]``, ``x y z qx qy qz
+    qw``."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    moving: dict[str, tuple[str, list[float], list[np.ndarray], list[np.ndarray]]] = {}
+    fixed: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
     with AnyReader([recording]) as reader:
         conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
         for conn, _, raw in reader.messages(connections=conns):
             for t in reader.deserialize(raw, conn.msgtype).transforms:
                 p, q = t.transform.translation, t.transform.rotation
-                links[t.child_frame_id.strip("/")] = (
-                    t.header.frame_id.strip("/"), np.array([p.x, p.y, p.z]),
-                    Rotation.from_quat([q.x, q.y, q.z, q.w]),
-                )  # fmt: skip
-            f, pos, rot = frame, np.zeros(3), Rotation.identity()
-            while f != parent and f in links:  # up from the frame: pose in the link's parent
-                above, t_link, r_link = links[f]
-                pos, rot, f = r_link.apply(pos) + t_link, r_link * rot, above
-            if f == parent and conn.topic == "/tf":
-                out.append(np.concatenate([pos, rot.as_quat()]))
-    return np.stack(out)
+                child, above = t.child_frame_id.strip("/"), t.header.frame_id.strip("/")
+                pos, quat = np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w])
+                if conn.topic == "/tf_static":
+                    fixed[child] = (above, pos, quat)
+                    continue
+                link = moving.setdefault(child, (above, [], [], []))
+                link[1].append(t.header.stamp.sec + t.header.stamp.nanosec * 1e-9)
+                link[2].append(pos)
+                link[3].append(quat)
+    path, f = [], frame
+    while f != parent:
+        path.append(f)
+        f = moving[f][0] if f in moving else fixed[f][0]
+    times = np.unique(np.concatenate([moving[f][1] for f in path if f in moving]))
+    pos, rot = np.zeros((len(times), 3)), Rotation.identity(len(times))
+    for f in path:  # up from the frame: pose in the link's parent
+        if f in fixed:
+            t_link, r_link = np.tile(fixed[f][1], (len(times), 1)), Rotation.from_quat(fixed[f][2])
+        else:
+            stamps = np.asarray(moving[f][1])
+            order = np.argsort(stamps)
+            stamps, positions = stamps[order], np.stack(moving[f][2])[order]
+            t_link = np.stack([np.interp(times, stamps, positions[:, k]) for k in range(3)], 1)
+            quats = np.stack(moving[f][3])[order]
+            r_link = Slerp(stamps, Rotation.from_quat(quats))(np.clip(times, stamps[0], stamps[-1]))
+        pos, rot = r_link.apply(pos) + t_link, r_link * rot
+    return np.concatenate([pos, rot.as_quat()], axis=1)
 
 
 @pytest.mark.integration
