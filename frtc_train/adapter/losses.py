@@ -6,7 +6,10 @@
 * ``L_obs = |norm(z[h]) - norm(z_hat)|^2`` on normalised latents, plus an optional
   ``w_cos * (1 - cos(z[h], z_hat))`` per token,
 * ``L_policy = |A_hat(z_hat, s_hat) - A_hat(z[h], s[h])|^2`` with the frozen policy's one-step
-  estimate at a shared noise and a shared ``x_tau`` built from the true chunk,
+  estimate at a shared noise and a shared ``x_tau`` built from the true chunk (the paper's
+  consistency with the policy at the true context); with ``policy_target: data`` the recorded
+  chunk ``A`` itself replaces the teacher, ``|A_hat(z_hat, s_hat) - A|^2`` (the policy's own
+  flow-matching target, read through the adapter's context),
 * optional ``w_readout * L_readout = |R(z_hat) - R(z[h])|^2 / var(R(z[h]))``: the latent error
   seen through the frozen policy's readout ``R`` (policies that expose ``readout``, the demo
   policy), in units of the batch's readout variance.
@@ -33,6 +36,8 @@ from frtc_data.errors import FrtcUserError
 from frtc_train.adapter.model import AdapterOutput, FutureRTCAdapter
 from frtc_train.policies.base import FrozenPolicy
 
+POLICY_TARGETS = ("teacher", "data")
+
 
 @dataclass
 class LossWeights:
@@ -45,8 +50,16 @@ class LossWeights:
     tau_min: float = 0.1  # flow time range of L_policy (tau = 1 is noise)
     tau_max: float = 0.9
     readout: float = 0.0  # optional L_readout (needs a policy with ``readout``)
+    policy_target: str = "teacher"  # L_policy against: teacher (the policy at the true context)
+    # or data (the recorded chunk)
 
     def __post_init__(self) -> None:
+        if self.policy_target not in POLICY_TARGETS:
+            raise FrtcUserError(
+                f"loss.policy_target '{self.policy_target}' is not one of "
+                f"{', '.join(POLICY_TARGETS)} (teacher: the frozen policy at the true context, "
+                "the paper's; data: the recorded chunk)"
+            )
         for name in ("state", "obs", "policy", "cosine", "readout"):
             if getattr(self, name) < 0:
                 raise FrtcUserError(f"loss weight '{name}' must be >= 0, got {getattr(self, name)}")
@@ -108,8 +121,10 @@ def policy_loss(
     *,
     tau_range: tuple[float, float] = (0.1, 0.9),
     generator: torch.Generator | None = None,
+    target_kind: str = "teacher",
 ) -> torch.Tensor:
-    """``L_policy`` through the frozen policy's velocity at shared noise and ``x_tau`` (scalar)."""
+    """``L_policy`` through the frozen policy's velocity at shared noise and ``x_tau``, against
+    the teacher's estimate or (``target_kind="data"``) the recorded chunk (scalar)."""
     chunk = batch["chunk_future"]
     if chunk.shape[1] != policy.chunk_size:
         raise FrtcUserError(
@@ -124,10 +139,14 @@ def policy_loss(
     x_tau = tau[:, None, None] * noise + (1 - tau[:, None, None]) * target
     keys = list(policy.cameras)
     task = batch.get("task")
-    with torch.no_grad():
-        teacher = one_step_estimate(
-            policy, x_tau, tau, {k: batch["z_future"][k] for k in keys}, batch["s_future"], task
-        )
+    if target_kind == "data":
+        teacher = target
+    else:
+        with torch.no_grad():
+            teacher = one_step_estimate(
+                policy, x_tau, tau, {k: batch["z_future"][k] for k in keys}, batch["s_future"],
+                task,
+            )  # fmt: skip
     student = one_step_estimate(
         policy, x_tau, tau, {k: out.z_hat[k] for k in keys}, out.s_hat, task
     )
@@ -186,8 +205,9 @@ def adapter_loss(
                 "L_policy needs the frozen policy: configure one or set its weight to 0"
             )
         terms["policy"] = policy_loss(
-            policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator
-        )
+            policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator,
+            target_kind=weights.policy_target,
+        )  # fmt: skip
     if weights.readout > 0:
         terms["readout"] = readout_loss(policy, out, batch)
     scale = {

@@ -122,6 +122,33 @@ def test_policy_loss_is_zero_for_the_true_context(setup) -> None:  # type: ignor
     assert policy_loss(policy, out, batch, generator=gen).item() == 0.0
 
 
+def test_policy_loss_against_the_data_is_the_policy_flow_error(setup) -> None:  # type: ignore[no-untyped-def]
+    """``policy_target: data``: at the true context the term is the frozen policy's own
+    flow-matching error on the recorded chunks (not 0, as against the teacher), by hand."""
+    cache, adapter, policy = setup
+    batch = DelaySampler(cache, d_max=3, chunk_size=H, seed=5).batch(8)
+    out = adapter.predict(batch)
+    out.z_hat, out.s_hat = batch["z_future"], batch["s_future"]
+    loss = policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(6),
+                       target_kind="data")  # fmt: skip
+    gen = torch.Generator().manual_seed(6)  # the same draw: noise, then tau
+    target = policy.to_policy_actions(batch["chunk_future"])
+    noise = torch.randn(target.shape, generator=gen)
+    tau = 0.1 + 0.8 * torch.rand(target.shape[0], generator=gen)
+    x_tau = tau[:, None, None] * noise + (1 - tau[:, None, None]) * target
+    estimate = one_step_estimate(policy, x_tau, tau, batch["z_future"], batch["s_future"])
+    keep = (~batch["chunk_pad"]).float()[..., None]
+    expected = (((estimate - target) ** 2) * keep).sum() / (keep.sum() * target.shape[-1])
+    assert loss.item() > 0
+    assert torch.allclose(loss, expected)
+    assert policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(6)) == 0.0
+
+
+def test_an_unknown_policy_target_is_named() -> None:
+    with pytest.raises(FrtcUserError, match=r"policy_target 'dat' is not one of teacher, data"):
+        LossWeights(policy_target="dat")
+
+
 def test_policy_loss_gradients_reach_the_adapter_only(setup) -> None:  # type: ignore[no-untyped-def]
     cache, adapter, policy = setup
     batch = DelaySampler(cache, d_max=3, chunk_size=H, seed=2).batch(8)
