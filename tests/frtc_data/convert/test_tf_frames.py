@@ -372,11 +372,13 @@ def test_a_converted_pose_through_two_rates_is_the_pose_at_its_stamp(tmp_path: P
     assert len(rows) >= 15 and error.max() < 1e-5
 
 
-def _chain_poses(recording: Path, frame: str, parent: str) -> np.ndarray:
-    """``frame``'s pose in ``parent`` (which must be above it) at every stamp of a moving link
-    of the path, composed independently as tf2 does: each /tf link interpolated at that time
-    (``np.interp``, scipy's ``Slerp``), /tf_static links fixed. ``[n, 7]``, ``x y z qx qy qz
-    qw``."""
+def _chain_poses(
+    recording: Path, frame: str, parent: str, at: np.ndarray | None = None
+) -> tuple[np.ndarray, list[tuple[float, float]]]:
+    """``frame``'s pose in ``parent`` (which must be above it) at the times ``at`` (s; default:
+    every stamp of a moving link of the path), composed independently as tf2 does: each /tf
+    link interpolated there (``np.interp``, scipy's ``Slerp``), /tf_static links fixed.
+    ``([n, 7] x y z qx qy qz qw, the silences longer than 1 s of the path's moving links)``."""
     from scipy.spatial.transform import Rotation, Slerp
 
     moving: dict[str, tuple[str, list[float], list[np.ndarray], list[np.ndarray]]] = {}
@@ -400,19 +402,21 @@ def _chain_poses(recording: Path, frame: str, parent: str) -> np.ndarray:
         path.append(f)
         f = moving[f][0] if f in moving else fixed[f][0]
     times = np.unique(np.concatenate([moving[f][1] for f in path if f in moving]))
+    times = times if at is None else np.asarray(at, dtype=np.float64)
+    silences: list[tuple[float, float]] = []
     pos, rot = np.zeros((len(times), 3)), Rotation.identity(len(times))
     for f in path:  # up from the frame: pose in the link's parent
         if f in fixed:
             t_link, r_link = np.tile(fixed[f][1], (len(times), 1)), Rotation.from_quat(fixed[f][2])
         else:
-            stamps = np.asarray(moving[f][1])
-            order = np.argsort(stamps)
-            stamps, positions = stamps[order], np.stack(moving[f][2])[order]
+            stamps, order = np.unique(np.asarray(moving[f][1]), return_index=True)
+            positions = np.stack(moving[f][2])[order]
             t_link = np.stack([np.interp(times, stamps, positions[:, k]) for k in range(3)], 1)
             quats = np.stack(moving[f][3])[order]
             r_link = Slerp(stamps, Rotation.from_quat(quats))(np.clip(times, stamps[0], stamps[-1]))
+            silences += [(stamps[i], stamps[i + 1]) for i in np.flatnonzero(np.diff(stamps) > 1)]
         pos, rot = r_link.apply(pos) + t_link, r_link * rot
-    return np.concatenate([pos, rot.as_quat()], axis=1)
+    return np.concatenate([pos, rot.as_quat()], axis=1), silences
 
 
 @pytest.mark.integration
@@ -423,12 +427,51 @@ def test_a_gripper_pose_in_the_base_frame_of_a_real_pr2(
     source = {"topic": "/tf", "frame": "l_gripper_tool_frame", "parent": "base_link"}
     features = {"observation.state": [source], "action": {"from": "observation.state", "shift": 1}}
     state = _state(_convert(tmp_path, recording, features))
-    truth = _chain_poses(recording, "l_gripper_tool_frame", "base_link").astype(np.float32)
+    truth = _chain_poses(recording, "l_gripper_tool_frame", "base_link")[0].astype(np.float32)
     sign = np.where(np.sum(state[:, None, 3:] * truth[None, :, 3:], axis=2) < 0, -1.0, 1.0)
     position = np.abs(state[:, None, :3] - truth[None, :, :3]).max(axis=2)
     rotation = np.abs(state[:, None, 3:] - sign[..., None] * truth[None, :, 3:]).max(axis=2)
     assert (position + rotation).min(axis=1).max() < 1e-5  # each frame one of the true poses
     assert 0.3 < np.linalg.norm(state[0, :3]) < 1.5  # an arm's reach, not a link's offset
+
+
+@pytest.mark.integration
+def test_a_robot_base_in_the_map_frame_of_a_real_nav2_run(
+    conformance_dir: Path, tmp_path: Path
+) -> None:
+    """nav2's TurtleBot: ``map -> odom`` from amcl (post-dated, at the scans) and ``odom ->
+    base_link`` from the odometry on one /tf. Each sample is tf2's pose at its stamp, composed
+    independently (scipy), except inside a link's silences of more than 1 s (amcl pauses
+    twice), where frtc holds the silent link; and the pose converts. Composed from each link's
+    newest transform, the stamps went back 1.7 s and the recording was refused as a clock
+    step."""
+    from frtc_data.convert.tf_frames import TfChain
+
+    recording = conformance_dir / "evo" / "nav2_turtlebot.mcap"
+    chain, stamps, poses = TfChain("base_link", "map", "/tf_static"), [], []
+    with AnyReader([recording]) as reader:
+        conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            picked = chain.pick(reader.deserialize(raw, conn.msgtype), conn.topic, log_ns)
+            if picked is not None:
+                t, q = picked[0].transform.translation, picked[0].transform.rotation
+                stamps.append(picked[1] / NS)
+                poses.append([t.x, t.y, t.z, q.x, q.y, q.z, q.w])
+    at = np.asarray(stamps)
+    truth, silences = _chain_poses(recording, "base_link", "map", at)
+    held = np.zeros(len(at), dtype=bool)
+    for start, end in silences:
+        held |= (at > start) & (at < end)
+    found = np.asarray(poses)
+    sign = np.where(np.sum(found[:, 3:] * truth[:, 3:], axis=1) < 0, -1.0, 1.0)  # q and -q
+    error = np.abs(found - np.concatenate([truth[:, :3], sign[:, None] * truth[:, 3:]], axis=1))
+    assert len(silences) == 3 and held.sum() < 0.03 * len(at)
+    assert np.all(np.diff(at) > 0) and error[~held].max() < 1e-6
+
+    source = {"topic": "/tf", "frame": "base_link", "parent": "map"}
+    features = {"observation.state": [source], "action": {"from": "observation.state", "shift": 1}}
+    state = _state(_convert(tmp_path, recording, features))
+    assert len(state) > 900 and np.ptp(state[:, 0]) > 0.5  # a path through the map
 
 
 @pytest.mark.parametrize(
