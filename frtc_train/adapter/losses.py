@@ -50,8 +50,7 @@ class LossWeights:
     tau_min: float = 0.1  # flow time range of L_policy (tau = 1 is noise)
     tau_max: float = 0.9
     readout: float = 0.0  # optional L_readout (needs a policy with ``readout``)
-    policy_target: str = "teacher"  # L_policy against: teacher (the policy at the true context)
-    # or data (the recorded chunk)
+    policy_target: str = "teacher"  # L_policy against: teacher (true context) or data (chunk)
 
     def __post_init__(self) -> None:
         if self.policy_target not in POLICY_TARGETS:
@@ -121,10 +120,10 @@ def policy_loss(
     *,
     tau_range: tuple[float, float] = (0.1, 0.9),
     generator: torch.Generator | None = None,
-    target_kind: str = "teacher",
+    policy_target: str = "teacher",
 ) -> torch.Tensor:
     """``L_policy`` through the frozen policy's velocity at shared noise and ``x_tau``, against
-    the teacher's estimate or (``target_kind="data"``) the recorded chunk (scalar)."""
+    the teacher's estimate or (``policy_target="data"``) the recorded chunk (scalar)."""
     chunk = batch["chunk_future"]
     if chunk.shape[1] != policy.chunk_size:
         raise FrtcUserError(
@@ -139,11 +138,11 @@ def policy_loss(
     x_tau = tau[:, None, None] * noise + (1 - tau[:, None, None]) * target
     keys = list(policy.cameras)
     task = batch.get("task")
-    if target_kind == "data":
-        teacher = target
+    if policy_target == "data":
+        reference = target
     else:
         with torch.no_grad():
-            teacher = one_step_estimate(
+            reference = one_step_estimate(
                 policy, x_tau, tau, {k: batch["z_future"][k] for k in keys}, batch["s_future"],
                 task,
             )  # fmt: skip
@@ -152,7 +151,7 @@ def policy_loss(
     )
     real = int(policy.action_dim)  # the flow's first A dims; the rest is LeRobot's padding
     keep = (~batch["chunk_pad"]).to(target.dtype)[..., None]  # [B, H, 1]
-    sq = ((student[..., :real] - teacher[..., :real]) ** 2) * keep
+    sq = ((student[..., :real] - reference[..., :real]) ** 2) * keep
     return sq.sum() / (keep.sum() * real).clamp(min=1.0)
 
 
@@ -206,7 +205,7 @@ def adapter_loss(
             )
         terms["policy"] = policy_loss(
             policy, out, batch, tau_range=(weights.tau_min, weights.tau_max), generator=generator,
-            target_kind=weights.policy_target,
+            policy_target=weights.policy_target,
         )  # fmt: skip
     if weights.readout > 0:
         terms["readout"] = readout_loss(policy, out, batch)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -308,20 +309,30 @@ def _two_rate_tree(store: Any, seconds: float, arm_until: float) -> list[tuple[i
             for stamp, link in rows]  # fmt: skip
 
 
+def _chain_picks(
+    frame: str, parent: str, static: str | None, messages: Iterable[tuple[int, str, Any]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every sample a ``TfChain`` of ``frame`` in ``parent`` takes from ``(log ns, topic,
+    message)`` in log order: ``(stamps [n] ns, poses [n, 7] x y z qx qy qz qw)``."""
+    from frtc_data.convert.tf_frames import TfChain
+
+    chain, stamps, poses = TfChain(frame, parent, static), [], []
+    for log_ns, topic, message in messages:
+        picked = chain.pick(message, topic, log_ns)
+        if picked is not None:
+            t, q = picked[0].transform.translation, picked[0].transform.rotation
+            stamps.append(picked[1])
+            poses.append([t.x, t.y, t.z, q.x, q.y, q.z, q.w])
+    return np.asarray(stamps, dtype=np.int64), np.asarray(poses)
+
+
 def _chain_samples(rows: list[tuple[int, str, str, Any]]) -> list[tuple[int, np.ndarray]]:
     """``(stamp ns, [x y z yaw])`` of every sample a ``TfChain`` of ``ee`` in ``world`` takes."""
     from scipy.spatial.transform import Rotation
 
-    from frtc_data.convert.tf_frames import TfChain
-
-    chain, out = TfChain("ee", "world", None), []
-    for log_ns, topic, _, message in rows:
-        picked = chain.pick(message, topic, log_ns)
-        if picked is not None:
-            t, q = picked[0].transform.translation, picked[0].transform.rotation
-            yaw = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_rotvec()[2]
-            out.append((picked[1], np.array([t.x, t.y, t.z, yaw])))
-    return out
+    stamps, poses = _chain_picks("ee", "world", None, ((n, t, m) for n, t, _, m in rows))
+    yaw = Rotation.from_quat(poses[:, 3:]).as_rotvec()[:, 2]
+    return [(int(s), np.r_[p[:3], y]) for s, p, y in zip(stamps, poses, yaw, strict=True)]
 
 
 def test_links_published_at_two_rates_are_composed_at_one_time() -> None:
@@ -445,24 +456,19 @@ def test_a_robot_base_in_the_map_frame_of_a_real_nav2_run(
     twice), where frtc holds the silent link; and the pose converts. Composed from each link's
     newest transform, the stamps went back 1.7 s and the recording was refused as a clock
     step."""
-    from frtc_data.convert.tf_frames import TfChain
-
     recording = conformance_dir / "evo" / "nav2_turtlebot.mcap"
-    chain, stamps, poses = TfChain("base_link", "map", "/tf_static"), [], []
     with AnyReader([recording]) as reader:
         conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            picked = chain.pick(reader.deserialize(raw, conn.msgtype), conn.topic, log_ns)
-            if picked is not None:
-                t, q = picked[0].transform.translation, picked[0].transform.rotation
-                stamps.append(picked[1] / NS)
-                poses.append([t.x, t.y, t.z, q.x, q.y, q.z, q.w])
-    at = np.asarray(stamps)
+        messages = (
+            (log_ns, conn.topic, reader.deserialize(raw, conn.msgtype))
+            for conn, log_ns, raw in reader.messages(connections=conns)
+        )
+        stamps, found = _chain_picks("base_link", "map", "/tf_static", messages)
+    at = stamps / NS
     truth, silences = _chain_poses(recording, "base_link", "map", at)
     held = np.zeros(len(at), dtype=bool)
     for start, end in silences:
         held |= (at > start) & (at < end)
-    found = np.asarray(poses)
     sign = np.where(np.sum(found[:, 3:] * truth[:, 3:], axis=1) < 0, -1.0, 1.0)  # q and -q
     error = np.abs(found - np.concatenate([truth[:, :3], sign[:, None] * truth[:, 3:]], axis=1))
     assert len(silences) == 3 and held.sum() < 0.03 * len(at)

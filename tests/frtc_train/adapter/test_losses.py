@@ -130,7 +130,7 @@ def test_policy_loss_against_the_data_is_the_policy_flow_error(setup) -> None:  
     out = adapter.predict(batch)
     out.z_hat, out.s_hat = batch["z_future"], batch["s_future"]
     loss = policy_loss(policy, out, batch, generator=torch.Generator().manual_seed(6),
-                       target_kind="data")  # fmt: skip
+                       policy_target="data")  # fmt: skip
     gen = torch.Generator().manual_seed(6)  # the same draw: noise, then tau
     target = policy.to_policy_actions(batch["chunk_future"])
     noise = torch.randn(target.shape, generator=gen)
